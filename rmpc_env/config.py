@@ -1,0 +1,204 @@
+"""Configuration of :class:`rmpc_env.env.RmpcLaneChangeEnv`: defaults and validation.
+
+highway-env style: :func:`default_config` returns a plain dict, the user's ``config={...}``
+is merged into it, and :func:`validate_config` checks the result. Every error is a
+``ValueError`` naming the key and the allowed values or range.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Integral, Real
+from typing import Any
+
+from rmpc_env.limits import SteeringLimits
+from rmpc_env.scenarios import SCENARIOS, check_scenario_overrides
+
+__all__ = ["default_config", "validate_config", "STIFFNESS_MODES", "ACTION_TYPES", "TYRES"]
+
+STIFFNESS_MODES = ("fixed", "episode", "time_varying")
+ACTION_TYPES = ("steering_rate", "steering_angle")
+TYRES = ("fiala", "linear")
+
+
+def default_config() -> dict[str, Any]:
+    """The default configuration (a fresh dict).
+
+    Keys of highway-env's ``AbstractEnv`` that its viewer reads (``screen_width``,
+    ``scaling``, ``offscreen_rendering``, ...) are kept with the same meaning.
+    """
+    limits = SteeringLimits()
+    return {
+        # scenario and road
+        "scenario": "normal",
+        "scenario_params": {},  # overrides of rmpc_env.scenarios.ScenarioParams fields
+        "randomize_scenario": False,  # draw scenario parameters from the seed (documented ranges)
+        "road_mu": 1.0,
+        "lanes_count": 3,
+        "lane_width": 4.0,  # m
+        "ego_lane": 1,
+        "target_lane": 0,
+        "vehicles_count": 3,  # IDM background vehicles (besides scenario actors)
+        "human_lane_changes": False,  # background vehicles change lanes (MOBIL) if True
+        # ego plant
+        "speed": 15.0,  # m/s, constant longitudinal speed of the ego
+        "kappa": 1.2,  # plant stiffness box [C/kappa, kappa*C]
+        "stiffness_mode": "episode",  # fixed | episode | time_varying
+        "stiffness_factors": (1.0, 1.0),  # (Cf/C, Cr/C) in "fixed" mode, each in [1/kappa, kappa]
+        "stiffness_variation_hz": (0.05, 0.3),  # frequency range of the time_varying mode (Hz)
+        "tyre": "fiala",
+        "steering_angle_max": limits.angle_max_rad,  # rad
+        "steering_rate_max": limits.rate_max_radps,  # rad/s
+        "action_type": "steering_rate",  # steering_rate | steering_angle
+        # timing
+        "policy_frequency": 20,  # Hz, env steps per second
+        "simulation_frequency": 20,  # Hz, traffic frames per second (multiple of policy_frequency)
+        "plant_frequency": 200,  # Hz, RK4 rate of the ego plant (multiple of simulation_frequency)
+        "duration": 15.0,  # s, episode truncation
+        # observation
+        "observation_objects": 8,
+        "perception_range": 150.0,  # m
+        # reward
+        "lane_reward": 0.6,
+        "heading_reward": 0.2,
+        "steering_penalty": 0.2,
+        "completion_reward": 1.0,
+        "collision_reward": -1.0,
+        "offroad_reward": -1.0,
+        "lane_change_tolerance_m": 0.5,
+        # rendering (highway-env viewer)
+        "screen_width": 1000,
+        "screen_height": 200,
+        "centering_position": [0.3, 0.5],
+        "scaling": 6.0,
+        "show_trajectories": False,
+        "render_agent": True,
+        "offscreen_rendering": None,
+        "real_time_rendering": False,
+        "manual_control": False,
+        "neighbour_vehicles_connected_lanes": False,
+    }
+
+
+def _number(config: dict, key: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> float:
+    value = config[key]
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(float(value)):
+        raise ValueError(f"config[{key!r}] must be a finite number, got {value!r}")
+    value = float(value)
+    below = value <= lo if lo_open else value < lo
+    above = value >= hi if hi_open else value > hi
+    if below or above:
+        interval = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+        raise ValueError(f"config[{key!r}] must be in {interval}, got {value!r}")
+    return value
+
+
+def _integer(config: dict, key: str, lo: int, hi: int) -> int:
+    value = config[key]
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        if isinstance(value, Real) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise ValueError(f"config[{key!r}] must be an integer in [{lo}, {hi}], got {value!r}")
+    value = int(value)
+    if not lo <= value <= hi:
+        raise ValueError(f"config[{key!r}] must be an integer in [{lo}, {hi}], got {value!r}")
+    return value
+
+
+def _choice(config: dict, key: str, allowed: tuple) -> str:
+    value = config[key]
+    if value not in allowed:
+        raise ValueError(f"config[{key!r}] must be one of {allowed}, got {value!r}")
+    return value
+
+
+def _boolean(config: dict, key: str) -> bool:
+    value = config[key]
+    if not isinstance(value, bool):
+        raise ValueError(f"config[{key!r}] must be True or False, got {value!r}")
+    return value
+
+
+def _pair(config: dict, key: str, lo: float, hi: float) -> tuple[float, float]:
+    value = config[key]
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"config[{key!r}] must be a pair of numbers in [{lo}, {hi}], got {value!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= hi and lo <= b <= hi):
+        raise ValueError(f"config[{key!r}] must be a pair of numbers in [{lo:.6g}, {hi:.6g}], got {value!r}")
+    return a, b
+
+
+def validate_config(config: dict[str, Any]) -> dict[str, Any]:
+    """Check a merged configuration and normalize its values (in place and returned).
+
+    ``config["action"]`` (a string or highway-env's ``{"type": ...}``) is accepted as an
+    alias of ``action_type``.
+
+    :raises ValueError: on an unknown key or a value out of its allowed range
+    """
+    allowed = default_config()
+    if "action" in config:
+        action = config.pop("action")
+        config["action_type"] = action.get("type") if isinstance(action, dict) else action
+    unknown = sorted(set(config) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown config key(s) {unknown}; allowed keys: {sorted(allowed)}")
+
+    _choice(config, "scenario", SCENARIOS)
+    if not isinstance(config["scenario_params"], dict):
+        raise ValueError(f"config['scenario_params'] must be a dict, got {config['scenario_params']!r}")
+    check_scenario_overrides(config["scenario_params"])
+    _boolean(config, "randomize_scenario")
+    config["road_mu"] = _number(config, "road_mu", 0.0, 1.2, lo_open=True)
+    config["lanes_count"] = _integer(config, "lanes_count", 2, 8)
+    config["lane_width"] = _number(config, "lane_width", 2.5, 6.0)
+    config["ego_lane"] = _integer(config, "ego_lane", 0, config["lanes_count"] - 1)
+    config["target_lane"] = _integer(config, "target_lane", 0, config["lanes_count"] - 1)
+    if abs(config["target_lane"] - config["ego_lane"]) != 1:
+        raise ValueError(
+            f"config['target_lane'] must be adjacent to ego_lane={config['ego_lane']} "
+            f"(one of {[i for i in (config['ego_lane'] - 1, config['ego_lane'] + 1) if 0 <= i < config['lanes_count']]}), "
+            f"got {config['target_lane']!r}"
+        )
+    config["vehicles_count"] = _integer(config, "vehicles_count", 0, 30)
+    _boolean(config, "human_lane_changes")
+
+    config["speed"] = _number(config, "speed", 1.0, 40.0)
+    config["kappa"] = _number(config, "kappa", 1.0, 3.0)
+    _choice(config, "stiffness_mode", STIFFNESS_MODES)
+    config["stiffness_factors"] = _pair(config, "stiffness_factors", 1.0 / config["kappa"] - 1e-12, config["kappa"] + 1e-12)
+    config["stiffness_variation_hz"] = _pair(config, "stiffness_variation_hz", 0.0, 5.0)
+    if config["stiffness_variation_hz"][0] > config["stiffness_variation_hz"][1]:
+        raise ValueError(f"config['stiffness_variation_hz'] must be (low, high) with low <= high, got {config['stiffness_variation_hz']!r}")
+    _choice(config, "tyre", TYRES)
+    config["steering_angle_max"] = _number(config, "steering_angle_max", 0.0, 1.0, lo_open=True)
+    config["steering_rate_max"] = _number(config, "steering_rate_max", 0.0, 10.0, lo_open=True)
+    _choice(config, "action_type", ACTION_TYPES)
+
+    config["policy_frequency"] = _integer(config, "policy_frequency", 1, 1000)
+    config["simulation_frequency"] = _integer(config, "simulation_frequency", 1, 1000)
+    config["plant_frequency"] = _integer(config, "plant_frequency", 100, 10000)
+    if config["simulation_frequency"] % config["policy_frequency"]:
+        raise ValueError(
+            f"config['simulation_frequency'] must be a positive multiple of policy_frequency={config['policy_frequency']}, "
+            f"got {config['simulation_frequency']!r}"
+        )
+    if config["plant_frequency"] % config["simulation_frequency"]:
+        raise ValueError(
+            f"config['plant_frequency'] must be a multiple of simulation_frequency={config['simulation_frequency']} "
+            f"and >= 100 Hz, got {config['plant_frequency']!r}"
+        )
+    config["duration"] = _number(config, "duration", 0.0, 600.0, lo_open=True)
+
+    config["observation_objects"] = _integer(config, "observation_objects", 1, 64)
+    config["perception_range"] = _number(config, "perception_range", 0.0, 1000.0, lo_open=True)
+
+    for key in ("lane_reward", "heading_reward", "steering_penalty", "completion_reward"):
+        config[key] = _number(config, key, 0.0, 10.0)
+    for key in ("collision_reward", "offroad_reward"):
+        config[key] = _number(config, key, -10.0, 0.0)
+    config["lane_change_tolerance_m"] = _number(config, "lane_change_tolerance_m", 0.0, 2.0, lo_open=True)
+    return config

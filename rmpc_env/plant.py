@@ -1,0 +1,284 @@
+"""Nonlinear single-track plant of the ego vehicle (the "real" car the controllers drive).
+
+The plant is deliberately *not* the controllers' linear model (:mod:`rmpc_env.model`):
+
+- dynamic single-track (bicycle) model at constant longitudinal speed ``vx``, state
+  ``[x, y, psi, vy, r, delta]`` (m, m, rad, m/s, rad/s, rad) in the world frame of
+  highway-env (``x`` along the road, ``psi`` from ``+x`` towards ``+y``);
+- nonlinear Fiala (brush) tyre per tyre, cornering stiffness ``C`` (N/rad per tyre, the
+  paper's ``Cf``/``Cr``), peak force ``mu * Fz`` with the static axle load ``Fz``;
+- steering actuator with an angle limit and a rate limit, commanded either by the
+  steering rate or by the steering angle (a rate-limited servo);
+- classic RK4 at ``integration_hz`` (>= 100 Hz), in plain Python floats (fast).
+
+Equations (``Fyf``, ``Fyr`` axle forces = 2 x tyre force)::
+
+    alpha_f = delta - atan2(vy + lf r, vx)          alpha_r = -atan2(vy - lr r, vx)
+    dx   = vx cos psi - vy sin psi                  dy   = vx sin psi + vy cos psi
+    dpsi = r
+    dvy  = (Fyf cos delta + Fyr) / m - vx r         dr   = (lf Fyf cos delta - lr Fyr) / Iz
+    ddelta = steering rate (after the actuator limits)
+
+Linearized at straight driving this is exactly the Rajamani model of
+:func:`rmpc_env.model.error_dynamics` (checked in ``tests/test_model.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rmpc_env.limits import SteeringLimits
+from rmpc_env.model import VehicleParams
+
+__all__ = ["GRAVITY", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force", "STEERING_MODES", "TYRE_MODELS"]
+
+GRAVITY: float = 9.81
+"""Gravitational acceleration (m/s^2)."""
+
+STEERING_MODES = ("steering_rate", "steering_angle")
+TYRE_MODELS = ("fiala", "linear")
+
+
+def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
+    """Lateral force of one tyre, Fiala brush model (N).
+
+    ``Fy = C z - C^2 z|z| / (3 mu Fz) + C^3 z^3 / (27 (mu Fz)^2)`` with ``z = tan(alpha)``
+    below full sliding (``|z| < 3 mu Fz / C``), ``mu Fz sign(alpha)`` beyond it.
+
+    :param alpha: slip angle (rad), positive gives a positive force
+    :param stiffness: cornering stiffness of the tyre (N/rad)
+    :param mu_fz: peak force ``mu * Fz`` (N), > 0
+    """
+    z = math.tan(alpha)
+    z_slide = 3.0 * mu_fz / stiffness
+    if z >= z_slide:
+        return mu_fz
+    if z <= -z_slide:
+        return -mu_fz
+    cz = stiffness * z
+    return cz - cz * abs(cz) / (3.0 * mu_fz) + cz * cz * cz / (27.0 * mu_fz * mu_fz)
+
+
+def linear_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
+    """Linear tyre ``C * alpha`` (N), no saturation (``mu_fz`` ignored); for tests and ablations."""
+    return stiffness * alpha
+
+
+class SingleTrackPlant:
+    """Nonlinear dynamic single-track vehicle at constant speed with a steering actuator.
+
+    :param params: vehicle parameters; ``Cf``, ``Cr`` are the nominal stiffnesses (per tyre)
+    :param speed_mps: constant longitudinal (body-frame) speed ``vx`` (m/s), > 0
+    :param road_mu: road adhesion coefficient ``mu`` in (0, 1.2]
+    :param limits: steering angle and rate limits
+    :param integration_hz: RK4 rate (Hz), >= 100
+    :param tyre: ``"fiala"`` (default, saturating at ``mu Fz``) or ``"linear"``
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams = VehicleParams(),
+        speed_mps: float = 15.0,
+        road_mu: float = 1.0,
+        limits: SteeringLimits = SteeringLimits(),
+        integration_hz: float = 200.0,
+        tyre: str = "fiala",
+    ) -> None:
+        if not isinstance(params, VehicleParams):
+            raise ValueError(f"params must be a VehicleParams, got {type(params).__name__}")
+        if not isinstance(limits, SteeringLimits):
+            raise ValueError(f"limits must be a SteeringLimits, got {type(limits).__name__}")
+        speed_mps = float(speed_mps)
+        if not (math.isfinite(speed_mps) and speed_mps > 0.0):
+            raise ValueError(f"speed_mps must be finite and > 0 m/s, got {speed_mps!r}")
+        road_mu = float(road_mu)
+        if not (0.0 < road_mu <= 1.2):
+            raise ValueError(f"road_mu must be in (0, 1.2], got {road_mu!r}")
+        integration_hz = float(integration_hz)
+        if not (math.isfinite(integration_hz) and integration_hz >= 100.0):
+            raise ValueError(f"integration_hz must be >= 100 Hz, got {integration_hz!r}")
+        if tyre not in TYRE_MODELS:
+            raise ValueError(f"tyre must be one of {TYRE_MODELS}, got {tyre!r}")
+        self.params = params
+        self.speed_mps = speed_mps
+        self.road_mu = road_mu
+        self.limits = limits
+        self.integration_hz = integration_hz
+        self.tyre = tyre
+        self._fiala = tyre == "fiala"
+        wheelbase = params.lf + params.lr
+        # static load per tyre (N): half of each axle's share of the weight
+        self.Fz_front = 0.5 * params.m * GRAVITY * params.lr / wheelbase
+        self.Fz_rear = 0.5 * params.m * GRAVITY * params.lf / wheelbase
+        self.Cf = params.Cf
+        self.Cr = params.Cr
+        self._s = [0.0] * 6  # x, y, psi, vy, r, delta
+
+    # ------------------------------------------------------------------ state
+    def reset(self, state: np.ndarray | None = None) -> None:
+        """Set the state ``[x, y, psi, vy, r, delta]`` (6,); ``None`` = all zeros.
+
+        The steering angle is clipped to the actuator's angle limit.
+        """
+        if state is None:
+            self._s = [0.0] * 6
+            return
+        values = np.asarray(state, dtype=float).reshape(-1)
+        if values.shape != (6,) or not np.all(np.isfinite(values)):
+            raise ValueError(f"state must be 6 finite numbers [x, y, psi, vy, r, delta], got {state!r}")
+        s = [float(v) for v in values]
+        s[5] = min(max(s[5], -self.limits.angle_max_rad), self.limits.angle_max_rad)
+        self._s = s
+
+    @property
+    def state(self) -> np.ndarray:
+        """``[x, y, psi, vy, r, delta]`` (6,), a copy."""
+        return np.array(self._s)
+
+    def set_stiffness(self, Cf: float, Cr: float) -> None:
+        """Set the true cornering stiffnesses (N/rad per tyre), both > 0."""
+        Cf, Cr = float(Cf), float(Cr)
+        if not (math.isfinite(Cf) and Cf > 0.0 and math.isfinite(Cr) and Cr > 0.0):
+            raise ValueError(f"cornering stiffnesses must be finite and > 0 N/rad, got Cf={Cf!r}, Cr={Cr!r}")
+        self.Cf, self.Cr = Cf, Cr
+
+    def set_road_mu(self, road_mu: float) -> None:
+        """Set the road adhesion coefficient ``mu`` in (0, 1.2]."""
+        road_mu = float(road_mu)
+        if not (0.0 < road_mu <= 1.2):
+            raise ValueError(f"road_mu must be in (0, 1.2], got {road_mu!r}")
+        self.road_mu = road_mu
+
+    # -------------------------------------------------------------- dynamics
+    def _deriv(self, x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
+        # plain floats and inlined tyres: this runs 40 times per env step
+        p = self.params
+        vx = self.speed_mps
+        lf, lr = p.lf, p.lr
+        fz_f = self.road_mu * self.Fz_front
+        fz_r = self.road_mu * self.Fz_rear
+        alpha_f = delta - math.atan2(vy + lf * r, vx)
+        alpha_r = -math.atan2(vy - lr * r, vx)
+        if self._fiala:  # fiala_tyre_force, inlined for speed (tested equal)
+            cz = self.Cf * math.tan(alpha_f)
+            if cz >= 3.0 * fz_f:
+                fyf = 2.0 * fz_f
+            elif cz <= -3.0 * fz_f:
+                fyf = -2.0 * fz_f
+            else:
+                fyf = 2.0 * (cz - cz * abs(cz) / (3.0 * fz_f) + cz * cz * cz / (27.0 * fz_f * fz_f))
+            cz = self.Cr * math.tan(alpha_r)
+            if cz >= 3.0 * fz_r:
+                fyr = 2.0 * fz_r
+            elif cz <= -3.0 * fz_r:
+                fyr = -2.0 * fz_r
+            else:
+                fyr = 2.0 * (cz - cz * abs(cz) / (3.0 * fz_r) + cz * cz * cz / (27.0 * fz_r * fz_r))
+        else:
+            fyf = 2.0 * self.Cf * alpha_f
+            fyr = 2.0 * self.Cr * alpha_r
+        c, s = math.cos(psi), math.sin(psi)
+        fyf_c = fyf * math.cos(delta)
+        return (
+            vx * c - vy * s,
+            vx * s + vy * c,
+            r,
+            (fyf_c + fyr) / p.m - vx * r,
+            (lf * fyf_c - lr * fyr) / p.Iz,
+            rate,
+        )
+
+    def derivatives(self, state: np.ndarray, steering_rate: float) -> np.ndarray:
+        """Time derivative of the state (6,) for a given steering rate (rad/s), no limits applied.
+
+        :param state: ``[x, y, psi, vy, r, delta]`` (6,)
+        :param steering_rate: ``d delta / dt`` (rad/s)
+        """
+        s = [float(v) for v in np.asarray(state, dtype=float).reshape(6)]
+        return np.array(self._deriv(*s, float(steering_rate)))
+
+    def lateral_acceleration(self) -> float:
+        """Lateral acceleration ``dvy + vx r`` of the current state (m/s^2)."""
+        d = self._deriv(*self._s, 0.0)
+        return d[3] + self.speed_mps * self._s[4]
+
+    def step(self, command: float, duration_s: float, mode: str = "steering_rate") -> dict:
+        """Integrate the plant over ``duration_s`` with a held command.
+
+        The actuator applies its limits at every integration sub-step: the rate is
+        clipped to ``rate_max`` and the angle stays inside ``[-angle_max, angle_max]``
+        (the rate is reduced so that the angle reaches the limit exactly). In
+        ``"steering_angle"`` mode the actuator moves towards the clipped target angle
+        as fast as the rate limit allows. Within a sub-step the rate is constant, so the
+        steering angle is exactly piecewise linear.
+
+        :param command: steering rate (rad/s) or steering angle (rad), per ``mode``
+        :param duration_s: integration time (s), > 0
+        :param mode: ``"steering_rate"`` or ``"steering_angle"``
+        :return: dict with ``steering_rate_applied`` (mean rate over the step, rad/s),
+            ``rate_limited`` and ``angle_limited`` (bool: a limit was active)
+        """
+        command = float(command)
+        duration_s = float(duration_s)
+        if not math.isfinite(command):
+            raise ValueError(f"steering command must be finite, got {command!r}")
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"duration_s must be finite and > 0 s, got {duration_s!r}")
+        if mode not in STEERING_MODES:
+            raise ValueError(f"mode must be one of {STEERING_MODES}, got {mode!r}")
+        n_sub = max(1, int(math.ceil(duration_s * self.integration_hz - 1e-9)))
+        h = duration_s / n_sub
+        rate_max = self.limits.rate_max_radps
+        angle_max = self.limits.angle_max_rad
+        eps = 1e-12
+        rate_limited = False
+        angle_limited = False
+        if mode == "steering_angle":
+            target = command
+            if target > angle_max:
+                target, angle_limited = angle_max, True
+            elif target < -angle_max:
+                target, angle_limited = -angle_max, True
+        x, y, psi, vy, r, delta = self._s
+        delta_start = delta
+        deriv = self._deriv
+        for _ in range(n_sub):
+            if mode == "steering_rate":
+                rate = command
+            else:
+                rate = (target - delta) / h
+            if rate > rate_max:
+                rate, rate_limited = rate_max, True
+            elif rate < -rate_max:
+                rate, rate_limited = -rate_max, True
+            # keep the angle inside its limits at the end of the sub-step
+            if delta + rate * h > angle_max:
+                rate = (angle_max - delta) / h
+                if mode == "steering_rate" and command > eps:
+                    angle_limited = True
+            elif delta + rate * h < -angle_max:
+                rate = (-angle_max - delta) / h
+                if mode == "steering_rate" and command < -eps:
+                    angle_limited = True
+            k1 = deriv(x, y, psi, vy, r, delta, rate)
+            hh = 0.5 * h
+            k2 = deriv(x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta + hh * rate, rate)
+            k3 = deriv(x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta + hh * rate, rate)
+            k4 = deriv(x + h * k3[0], y + h * k3[1], psi + h * k3[2], vy + h * k3[3], r + h * k3[4], delta + h * rate, rate)
+            h6 = h / 6.0
+            x += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            y += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            psi += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            vy += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            r += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            delta += h * rate
+            # exact clamp against round-off
+            delta = min(max(delta, -angle_max), angle_max)
+        self._s = [x, y, psi, vy, r, delta]
+        return {
+            "steering_rate_applied": (delta - delta_start) / duration_s,
+            "rate_limited": rate_limited,
+            "angle_limited": angle_limited,
+        }

@@ -1,0 +1,198 @@
+"""The paper's three scenarios as parameter sets (Section "Problem formulation").
+
+========== ====================================================================
+scenario   what happens
+========== ====================================================================
+normal     a stopped obstacle (broken-down car) ahead in the ego lane; a V2X
+           warning at ``warning_time_s`` asks for a lane change to the target lane
+aggressive as normal, plus a fast human vehicle in the target lane that starts
+           behind the ego and passes it during the lane change; by default it does
+           not yield to the ego (it ignores the ego in its IDM car-following), so
+           the ego must let it pass first
+unexpected as normal, plus a pedestrian hidden in a blind spot at the road edge on
+           the target-lane side, ahead of the obstacle; at
+           ``pedestrian_start_time_s`` it emerges (becomes observable) and walks
+           ``pedestrian_walk_m`` into the target lane, waits ``pedestrian_pause_s``
+           and walks back (or stays, ``pedestrian_after="stop"``)
+========== ====================================================================
+
+All scenarios are solvable by steering alone at constant ego speed on roads with
+``mu`` down to 0.3: with the defaults the obstacle is ~89 m ahead at the warning
+(a 4 s quintic lane change needs ~60 m and ~1.4 m/s^2 of lateral acceleration,
+``mu g`` = 2.9 m/s^2 at ``mu`` = 0.3); in ``aggressive`` a 4 s lane change that starts
+between ~2.3 s and ~4.3 s misses both the fast car and the obstacle (over the whole
+randomization range the fast car has passed the ego at least 1.3 s before the ego must
+have left the obstacle's lane); in
+``unexpected`` the pedestrian becomes visible ``pedestrian_time_to_ego_s`` = 4 s
+before the ego reaches it, and a lateral shift of ~1.5 m avoids it.
+
+These margins are computed for the default ego speed of 15 m/s (the paper's); the
+pedestrian's position scales with the speed, the other distances do not.
+
+With ``randomize_scenario=True`` the env draws the fields listed in
+:data:`RANDOMIZATION_RANGES` uniformly from their ranges with its seeded ``np_random``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "SCENARIOS",
+    "ScenarioParams",
+    "DEFAULTS",
+    "RANDOMIZATION_RANGES",
+    "scenario_params",
+    "check_scenario_overrides",
+]
+
+SCENARIOS = ("normal", "aggressive", "unexpected")
+
+
+@dataclass(frozen=True)
+class ScenarioParams:
+    """Parameters of one scenario instance (SI units).
+
+    Longitudinal positions are relative to the ego's start ``x = 0``.
+
+    :param obstacle_distance_m: centre of the forward obstacle ahead of the ego start (m)
+    :param obstacle_speed_mps: 0 = stopped static obstacle (kind 3); > 0 = a slow vehicle
+        (kind 1) driving at this constant speed
+    :param obstacle_length_m: obstacle length (m)
+    :param obstacle_width_m: obstacle width (m)
+    :param warning_time_s: time of the V2X warning (s)
+    :param fast_vehicle: add the fast human vehicle in the target lane
+    :param fast_vehicle_gap_m: how far behind the ego it starts (m, centre to centre)
+    :param fast_vehicle_speed_mps: its initial and desired speed (m/s)
+    :param fast_vehicle_yields: if False, it ignores the ego in its IDM car-following
+    :param pedestrian: add the hidden crossing pedestrian
+    :param pedestrian_start_time_s: when it emerges and starts walking (s)
+    :param pedestrian_time_to_ego_s: ego time-to-reach at emergence: the pedestrian stands
+        at ``x = speed * (pedestrian_start_time_s + pedestrian_time_to_ego_s)`` (s)
+    :param pedestrian_speed_mps: walking speed (m/s)
+    :param pedestrian_walk_m: distance walked towards the road centre (m)
+    :param pedestrian_pause_s: time standing still after the walk (s)
+    :param pedestrian_after: ``"return"`` (walks back to its start) or ``"stop"`` (stays)
+    :param pedestrian_edge_offset_m: start distance outside the road edge (m)
+    """
+
+    obstacle_distance_m: float = 100.0
+    obstacle_speed_mps: float = 0.0
+    obstacle_length_m: float = 4.5
+    obstacle_width_m: float = 2.0
+    warning_time_s: float = 0.75
+    fast_vehicle: bool = False
+    fast_vehicle_gap_m: float = 30.0
+    fast_vehicle_speed_mps: float = 24.0
+    fast_vehicle_yields: bool = False
+    pedestrian: bool = False
+    pedestrian_start_time_s: float = 5.5
+    pedestrian_time_to_ego_s: float = 4.0
+    pedestrian_speed_mps: float = 1.5
+    pedestrian_walk_m: float = 3.0
+    pedestrian_pause_s: float = 2.0
+    pedestrian_after: str = "return"
+    pedestrian_edge_offset_m: float = 1.5
+
+
+DEFAULTS: dict[str, ScenarioParams] = {
+    "normal": ScenarioParams(),
+    "aggressive": ScenarioParams(fast_vehicle=True),
+    "unexpected": ScenarioParams(pedestrian=True),
+}
+"""Default parameters of each scenario."""
+
+_COMMON_RANGES = {
+    "obstacle_distance_m": (90.0, 110.0),
+    "warning_time_s": (0.5, 1.0),
+}
+RANDOMIZATION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "normal": dict(_COMMON_RANGES),
+    # the fast car must clear the ego >= 1.3 s before the ego must be out of the obstacle's lane
+    "aggressive": {
+        **_COMMON_RANGES,
+        "obstacle_distance_m": (100.0, 115.0),
+        "fast_vehicle_gap_m": (20.0, 35.0),
+        "fast_vehicle_speed_mps": (23.0, 25.0),
+    },
+    "unexpected": {
+        **_COMMON_RANGES,
+        "pedestrian_start_time_s": (5.0, 6.0),
+        "pedestrian_time_to_ego_s": (3.5, 4.5),
+        "pedestrian_speed_mps": (1.2, 1.8),
+        "pedestrian_walk_m": (2.5, 3.5),
+    },
+}
+"""Uniform ranges drawn with ``randomize_scenario=True`` (other fields keep their values)."""
+
+# allowed range of every numeric field (validation of user overrides)
+_FIELD_RANGES: dict[str, tuple[float, float]] = {
+    "obstacle_distance_m": (10.0, 1000.0),
+    "obstacle_speed_mps": (0.0, 40.0),
+    "obstacle_length_m": (0.5, 20.0),
+    "obstacle_width_m": (0.3, 4.0),
+    "warning_time_s": (0.0, 600.0),
+    "fast_vehicle_gap_m": (-200.0, 200.0),
+    "fast_vehicle_speed_mps": (0.0, 40.0),
+    "pedestrian_start_time_s": (0.0, 600.0),
+    "pedestrian_time_to_ego_s": (0.0, 60.0),
+    "pedestrian_speed_mps": (0.1, 5.0),
+    "pedestrian_walk_m": (0.0, 30.0),
+    "pedestrian_pause_s": (0.0, 600.0),
+    "pedestrian_edge_offset_m": (0.0, 10.0),
+}
+_BOOL_FIELDS = ("fast_vehicle", "fast_vehicle_yields", "pedestrian")
+PEDESTRIAN_AFTER = ("return", "stop")
+
+
+def check_scenario_overrides(overrides: dict[str, Any]) -> None:
+    """Validate user overrides of :class:`ScenarioParams` fields.
+
+    :raises ValueError: unknown field or value out of its allowed range
+    """
+    names = {f.name for f in dataclasses.fields(ScenarioParams)}
+    for key, value in overrides.items():
+        if key not in names:
+            raise ValueError(f"unknown scenario_params key {key!r}; allowed: {sorted(names)}")
+        if key in _BOOL_FIELDS:
+            if not isinstance(value, bool):
+                raise ValueError(f"scenario_params[{key!r}] must be True or False, got {value!r}")
+        elif key == "pedestrian_after":
+            if value not in PEDESTRIAN_AFTER:
+                raise ValueError(f"scenario_params['pedestrian_after'] must be one of {PEDESTRIAN_AFTER}, got {value!r}")
+        else:
+            lo, hi = _FIELD_RANGES[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= hi:
+                raise ValueError(f"scenario_params[{key!r}] must be a number in [{lo}, {hi}], got {value!r}")
+
+
+def scenario_params(
+    name: str,
+    np_random: np.random.Generator | None = None,
+    randomize: bool = False,
+    overrides: dict[str, Any] | None = None,
+) -> ScenarioParams:
+    """Parameters of scenario ``name``: defaults, optionally randomized, then overridden.
+
+    :param name: one of :data:`SCENARIOS`
+    :param np_random: the env's seeded generator (required when ``randomize``)
+    :param randomize: draw the fields of :data:`RANDOMIZATION_RANGES` uniformly
+    :param overrides: field values that replace the defaults (and the random draws)
+    """
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {SCENARIOS}, got {name!r}")
+    params = DEFAULTS[name]
+    if randomize:
+        if np_random is None:
+            raise ValueError("randomize=True needs np_random (the env's seeded generator)")
+        draws = {key: float(np_random.uniform(lo, hi)) for key, (lo, hi) in RANDOMIZATION_RANGES[name].items()}
+        params = dataclasses.replace(params, **draws)
+    if overrides:
+        check_scenario_overrides(overrides)
+        params = dataclasses.replace(params, **{k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in overrides.items()})
+    return params

@@ -1,0 +1,377 @@
+"""Road users on a highway-env straight road: the ego (driven by the plant), human
+IDM vehicles, a crossing pedestrian and a static obstacle.
+
+All of them live in a highway-env :class:`~highway_env.road.road.Road`, so highway-env
+does the collisions, the IDM/MOBIL traffic and the rendering. Two small speed-ups for
+the straight, axis-aligned road of this project (same results as highway-env's
+generic code, without its per-call numpy overhead):
+
+- :class:`AxisAlignedLane` computes lane coordinates with two subtractions;
+- :class:`StraightRoadNetwork` finds the closest lane from ``y`` in O(1) and
+  :class:`TrafficRoad` searches neighbours with plain float comparisons.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import LineType, StraightLane
+from highway_env.road.road import LaneIndex, Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark, Obstacle
+
+from rmpc_env.plant import SingleTrackPlant
+
+__all__ = [
+    "AxisAlignedLane",
+    "StraightRoadNetwork",
+    "TrafficRoad",
+    "EgoVehicle",
+    "HumanVehicle",
+    "HumanMobilVehicle",
+    "Pedestrian",
+    "StaticObstacle",
+    "KIND_VEHICLE",
+    "KIND_PEDESTRIAN",
+    "KIND_OBSTACLE",
+    "kind_of",
+]
+
+KIND_VEHICLE = 1
+KIND_PEDESTRIAN = 2
+KIND_OBSTACLE = 3
+
+ROAD_NODES = ("a", "b")
+
+
+class AxisAlignedLane(StraightLane):
+    """A :class:`StraightLane` along ``+x``; ``local_coordinates`` without numpy calls."""
+
+    def __init__(self, y: float, x_start: float, length: float, width: float, line_types, speed_limit: float) -> None:
+        super().__init__([x_start, y], [x_start + length, y], width=width, line_types=line_types, speed_limit=speed_limit)
+        self._x0 = float(x_start)
+        self._y0 = float(y)
+
+    def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
+        return float(position[0]) - self._x0, float(position[1]) - self._y0
+
+
+class StraightRoadNetwork(RoadNetwork):
+    """``lanes_count`` parallel lanes along ``+x``; lane ``i`` has its centre at ``y = i * lane_width``.
+
+    :param lanes_count: number of lanes
+    :param lane_width: lane width (m)
+    :param x_start: where the lanes start (m)
+    :param length: lane length (m)
+    :param speed_limit: speed limit (m/s)
+    """
+
+    def __init__(self, lanes_count: int, lane_width: float, x_start: float, length: float, speed_limit: float = 30.0) -> None:
+        super().__init__()
+        self.lanes_count = int(lanes_count)
+        self.lane_width = float(lane_width)
+        for i in range(self.lanes_count):
+            line_types = [
+                LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
+                LineType.CONTINUOUS_LINE if i == self.lanes_count - 1 else LineType.NONE,
+            ]
+            self.add_lane(*ROAD_NODES, AxisAlignedLane(i * self.lane_width, x_start, length, self.lane_width, line_types, speed_limit))
+
+    def lane_id_at(self, y: float) -> int:
+        """Index of the lane whose centre is closest to ``y`` (ties go to the lower index)."""
+        i = math.ceil(float(y) / self.lane_width - 0.5)
+        return min(max(i, 0), self.lanes_count - 1)
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
+        # parallel lanes: the heading term of highway-env's distance is the same for all lanes
+        return (*ROAD_NODES, self.lane_id_at(position[1]))
+
+
+class TrafficRoad(Road):
+    """A highway-env road on a :class:`StraightRoadNetwork`.
+
+    ``neighbour_vehicles`` gives the same answer as highway-env's for this geometry, and
+    skips the road users in ``vehicle.ignored`` (a human driver that does not yield).
+    """
+
+    def neighbour_vehicles(self, vehicle: Vehicle, lane_index: LaneIndex = None):
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        x0, y_lane = lane._x0, lane._y0
+        half_width = lane.width / 2.0 + 1.0  # highway-env's margin=1
+        s_max = lane.length + lane.VEHICLE_LENGTH
+        s_min = -lane.VEHICLE_LENGTH
+        s = float(vehicle.position[0]) - x0
+        ignored = getattr(vehicle, "ignored", ())
+        s_front = s_rear = None
+        v_front = v_rear = None
+        for v in self.vehicles + self.objects:
+            if v is vehicle or isinstance(v, Landmark) or (ignored and v in ignored):
+                continue
+            p = v.position
+            if abs(float(p[1]) - y_lane) > half_width:
+                continue
+            s_v = float(p[0]) - x0
+            if not (s_min <= s_v < s_max):
+                continue
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front, v_front = s_v, v
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear, v_rear = s_v, v
+        return v_front, v_rear
+
+    def step(self, dt: float) -> None:
+        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats."""
+        vehicles = self.vehicles
+        for vehicle in vehicles:
+            vehicle.step(dt)
+        n = len(vehicles)
+        for i in range(n):
+            vehicle = vehicles[i]
+            for other in vehicles[i + 1 :] + self.objects:
+                if not (vehicle.check_collisions or other.check_collisions):
+                    continue
+                dx = float(other.position[0]) - float(vehicle.position[0])
+                dy = float(other.position[1]) - float(vehicle.position[1])
+                reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
+                if dx * dx + dy * dy > reach * reach:
+                    continue  # highway-env would return "no collision" here too
+                vehicle.handle_collisions(other, dt)
+
+
+def _set_size(obj, length: float, width: float) -> None:
+    obj.LENGTH = float(length)
+    obj.WIDTH = float(width)
+    obj.diagonal = math.hypot(obj.LENGTH, obj.WIDTH)
+
+
+class EgoVehicle(Vehicle):
+    """The ego vehicle: a highway-env :class:`Vehicle` whose motion is the nonlinear plant.
+
+    The env sets :attr:`command` (steering rate, rad/s, or angle, rad, per
+    :attr:`command_mode`) before each traffic frame; :meth:`step` integrates the plant
+    over the frame and copies its pose into ``position`` / ``heading`` so that
+    highway-env's collision checks and renderer see the true vehicle.
+
+    :param road: the road
+    :param plant: the ego plant (its state is the truth)
+    :param command_mode: ``"steering_rate"`` or ``"steering_angle"``
+    """
+
+    LENGTH = 4.7
+    WIDTH = 1.9
+    color = (50, 200, 0)
+
+    def __init__(self, road: Road, plant: SingleTrackPlant, command_mode: str = "steering_rate") -> None:
+        x, y, psi = plant.state[:3]
+        super().__init__(road, [x, y], heading=float(psi), speed=plant.speed_mps)
+        self.plant = plant
+        self.command_mode = command_mode
+        self.command = 0.0
+        self.action = {"steering": float(plant.state[5]), "acceleration": 0.0}
+        self.reset_actuator_log()
+
+    def reset_actuator_log(self) -> None:
+        """Clear the actuator flags accumulated over the frames of one env step."""
+        self.rate_limited = False
+        self.angle_limited = False
+
+    def act(self, action: dict | str | None = None) -> None:
+        """The ego's action is :attr:`command`, set by the env; nothing to decide here."""
+
+    def step(self, dt: float) -> None:
+        out = self.plant.step(self.command, dt, self.command_mode)
+        self.rate_limited |= out["rate_limited"]
+        self.angle_limited |= out["angle_limited"]
+        self._sync_from_plant()
+        if self.impact is not None:  # highway-env's "will intersect" from the last frame
+            self.crashed = True
+            self.impact = None
+
+    def _sync_from_plant(self) -> None:
+        x, y, psi, _vy, _r, delta = self.plant._s
+        self.position[0] = x
+        self.position[1] = y
+        self.heading = psi
+        self.action["steering"] = delta
+        self.lane_index = self.road.network.get_closest_lane_index(self.position)
+        self.lane = self.road.network.get_lane(self.lane_index)
+        if self.road.record_history:
+            self.history.appendleft(Vehicle.create_from(self))
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """World-frame velocity (m/s), (2,), including the body lateral velocity."""
+        _x, _y, psi, vy, _r, _d = self.plant._s
+        vx = self.plant.speed_mps
+        c, s = math.cos(psi), math.sin(psi)
+        return np.array([vx * c - vy * s, vx * s + vy * c])
+
+
+class HumanVehicle(IDMVehicle):
+    """A highway-env IDM driver (no lane changes unless ``enable_lane_change``).
+
+    :attr:`ignored` holds road users this driver does not react to in car-following
+    (an aggressive driver that does not yield to a merging ego).
+    """
+
+    ignored: tuple = ()
+
+    def steering_control(self, target_lane_index: LaneIndex) -> float:
+        """highway-env's ``ControlledVehicle.steering_control`` (same formulas) in float math."""
+        target_lane = self.road.network.get_lane(target_lane_index)
+        longitudinal, lateral = target_lane.local_coordinates(self.position)
+        lane_future_heading = target_lane.heading_at(longitudinal + self.speed * self.TAU_PURSUIT)
+        speed = utils.not_zero(self.speed)
+        lateral_speed_command = -self.KP_LATERAL * lateral
+        heading_command = math.asin(min(max(lateral_speed_command / speed, -1.0), 1.0))
+        heading_ref = lane_future_heading + min(max(heading_command, -math.pi / 4), math.pi / 4)
+        heading_error = (heading_ref - self.heading + math.pi) % (2 * math.pi) - math.pi
+        heading_rate_command = self.KP_HEADING * heading_error
+        slip_angle = math.asin(min(max(self.LENGTH / 2 / speed * heading_rate_command, -1.0), 1.0))
+        steering_angle = math.atan(2 * math.tan(slip_angle))
+        return float(min(max(steering_angle, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE))
+
+
+class HumanMobilVehicle(LinearVehicle):
+    """A highway-env driver with MOBIL lane changes (``LinearVehicle``)."""
+
+    ignored: tuple = ()
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.collecting_data = False  # highway-env would store regression features forever
+
+
+class Pedestrian(Vehicle):
+    """A pedestrian crossing the road: a small road user in ``road.vehicles``.
+
+    Being a :class:`Vehicle`, it collides, renders, and IDM drivers brake for it when it
+    is inside their lane. Its lateral motion follows a simple speed profile, an exact
+    function of the env time ``t``:
+
+    - ``t < start_time_s``: stands at ``y0`` (outside the road);
+    - walks ``walk_m`` towards the road centre at ``speed_mps``;
+    - stands for ``pause_s``;
+    - ``after="return"``: walks back to ``y0`` and stays; ``"stop"``: stays in the road.
+
+    :param road: the road
+    :param x: longitudinal position (m)
+    :param y0: lateral start position (m)
+    :param direction: +1 walks towards ``+y``, -1 towards ``-y``
+    :param speed_mps: walking speed (m/s), > 0
+    :param start_time_s: env time when it starts walking (s)
+    :param walk_m: distance walked into the road (m), >= 0
+    :param pause_s: time standing in the road before walking back (s)
+    :param after: ``"return"`` or ``"stop"``
+    :param visible_from_s: env time from which it is observable (default ``start_time_s``)
+    :param time_s: env time now (s)
+    """
+
+    LENGTH = 0.8
+    WIDTH = 0.8
+    color = (200, 0, 150)
+
+    def __init__(
+        self,
+        road: Road,
+        x: float,
+        y0: float,
+        direction: int,
+        speed_mps: float,
+        start_time_s: float,
+        walk_m: float = 3.0,
+        pause_s: float = 2.0,
+        after: str = "return",
+        visible_from_s: float | None = None,
+        time_s: float = 0.0,
+    ) -> None:
+        self.x = float(x)
+        self.y0 = float(y0)
+        self.walk_sign = 1 if direction > 0 else -1
+        self.walk_speed = float(speed_mps)
+        self.start_time_s = float(start_time_s)
+        self.walk_m = float(walk_m)
+        self.pause_s = float(pause_s)
+        self.after = after
+        self.visible_from_s = self.start_time_s if visible_from_s is None else float(visible_from_s)
+        self.time_s = float(time_s)
+        super().__init__(road, [self.x, self.y0], heading=self.walk_sign * math.pi / 2, speed=0.0)
+        self.check_collisions = True
+        self._update_pose()
+
+    @property
+    def visible(self) -> bool:
+        """Whether the pedestrian has left its blind spot (is observable) now."""
+        return self.time_s >= self.visible_from_s - 1e-9
+
+    def offset_and_speed(self, t: float) -> tuple[float, float]:
+        """Distance walked into the road (m) and signed speed along ``direction`` (m/s) at time ``t``."""
+        tau = t - self.start_time_s
+        t_walk = self.walk_m / self.walk_speed
+        if tau <= 0.0:
+            return 0.0, 0.0
+        if tau < t_walk:
+            return self.walk_speed * tau, self.walk_speed
+        tau -= t_walk
+        if self.after == "stop" or tau < self.pause_s:
+            return self.walk_m, 0.0
+        tau -= self.pause_s
+        if tau < t_walk:
+            return self.walk_m - self.walk_speed * tau, -self.walk_speed
+        return 0.0, 0.0
+
+    def _update_pose(self) -> None:
+        offset, signed_speed = self.offset_and_speed(self.time_s)
+        self.position[0] = self.x
+        self.position[1] = self.y0 + self.walk_sign * offset
+        if signed_speed != 0.0:
+            self.heading = self.walk_sign * math.pi / 2 if signed_speed > 0 else -self.walk_sign * math.pi / 2
+        self.speed = abs(signed_speed)
+        self.lane_index = self.road.network.get_closest_lane_index(self.position)
+        self.lane = self.road.network.get_lane(self.lane_index)
+
+    def act(self, action: dict | str | None = None) -> None:
+        """A pedestrian follows its speed profile; no decision."""
+
+    def step(self, dt: float) -> None:
+        self.time_s += dt
+        self._update_pose()
+        self.impact = None
+
+
+class StaticObstacle(Obstacle):
+    """A stopped obstacle (broken-down car) of a given size, in ``road.objects``.
+
+    :param road: the road
+    :param position: centre ``(x, y)`` (m)
+    :param length: length (m)
+    :param width: width (m)
+    """
+
+    def __init__(self, road: Road, position: Sequence[float], length: float = 4.5, width: float = 2.0) -> None:
+        super().__init__(road, position, heading=0.0, speed=0.0)
+        _set_size(self, length, width)
+
+
+def make_slow_vehicle(road: Road, position: Sequence[float], speed_mps: float, length: float, width: float) -> Vehicle:
+    """A vehicle driving straight at constant speed (the moving variant of the obstacle)."""
+    v = Vehicle(road, position, heading=0.0, speed=float(speed_mps))
+    _set_size(v, length, width)
+    v.check_collisions = False
+    return v
+
+
+def kind_of(road_user) -> int:
+    """Observation ``kind`` code: 1 vehicle, 2 pedestrian, 3 static obstacle."""
+    if isinstance(road_user, Pedestrian):
+        return KIND_PEDESTRIAN
+    if isinstance(road_user, Obstacle):
+        return KIND_OBSTACLE
+    return KIND_VEHICLE

@@ -1,0 +1,398 @@
+"""RmpcLaneChange-v0: API, spaces, determinism, bad input, pedestrians, rendering."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.wrappers import FlattenObservation
+
+import rmpc_env  # noqa: F401  (registers the env)
+from rmpc_env.env import RmpcLaneChangeEnv
+from rmpc_env.traffic import KIND_OBSTACLE, KIND_PEDESTRIAN, KIND_VEHICLE, Pedestrian
+
+SCENARIOS = ("normal", "aggressive", "unexpected")
+INFO_KEYS = {
+    "time_s", "plant_Cf", "plant_Cr", "road_mu", "v2x_warning", "target_lane_y", "crashed", "offroad",
+    "pedestrian_visible", "steering_cmd", "steering_rate_applied", "steering_angle", "action_clipped",
+    "rate_limited", "angle_limited", "lane_change_completed", "min_distance_m", "scenario",
+}  # fmt: skip
+
+
+def make(**config) -> gym.Env:
+    return gym.make("RmpcLaneChange-v0", config=config)
+
+
+def zero() -> np.ndarray:
+    return np.zeros(1, dtype=np.float32)
+
+
+def test_registration_and_spec():
+    env = gym.make("rmpc_env:RmpcLaneChange-v0")
+    assert isinstance(env.unwrapped, RmpcLaneChangeEnv)
+    assert env.spec.max_episode_steps == 300
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    assert set(env.observation_space.spaces) == {"ego", "objects", "road", "v2x"}
+    assert env.observation_space["objects"].shape == (8, 8)
+    assert env.observation_space["road"].shape == (5,)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_gymnasium_check_env_without_warnings(scenario):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = make(scenario=scenario, stiffness_mode="time_varying", randomize_scenario=True)
+        check_env(env.unwrapped, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_sb3_check_env_on_flattened_env_without_warnings():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = FlattenObservation(make(scenario="aggressive"))
+        sb3_check_env(env, warn=True)
+    assert [str(w.message) for w in caught] == []
+    assert env.observation_space.shape == (7 + 8 * 8 + 5 + 3,)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_info_keys_and_observation_bounds(scenario):
+    env = make(scenario=scenario)
+    obs, info = env.reset(seed=3)
+    assert INFO_KEYS <= set(info)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, size=1).astype(np.float32))
+        assert INFO_KEYS <= set(info)
+        assert env.observation_space.contains(obs)
+        assert all(o.dtype == np.float32 for o in obs.values())
+        assert -1.0 - 1e-9 <= reward <= 1.5
+        if terminated or truncated:
+            break
+    assert info["scenario"] == scenario
+
+
+def _rollout(env: gym.Env, seed: int, actions: np.ndarray):
+    obs, info = env.reset(seed=seed)
+    trace = [np.concatenate([v.ravel() for v in obs.values()])]
+    infos = [info]
+    for a in actions:
+        obs, reward, terminated, truncated, info = env.step(a)
+        trace.append(np.concatenate([v.ravel() for v in obs.values()] + [np.array([reward])]))
+        infos.append(info)
+        if terminated or truncated:
+            break
+    return np.concatenate(trace), infos
+
+
+def test_same_seed_gives_bit_identical_episodes():
+    config = dict(
+        scenario="unexpected", randomize_scenario=True, stiffness_mode="time_varying",
+        human_lane_changes=True, vehicles_count=6,
+    )  # fmt: skip
+    actions = np.random.default_rng(1).uniform(-0.4, 0.4, size=(120, 1)).astype(np.float32)
+    env = make(**config)
+    first, infos_1 = _rollout(env, 42, actions)
+    second, infos_2 = _rollout(env, 42, actions)  # same env object, reset again
+    third, _ = _rollout(make(**config), 42, actions)  # a fresh env
+    assert first.tobytes() == second.tobytes() == third.tobytes()
+    assert infos_1 == infos_2
+    other, _ = _rollout(env, 43, actions)
+    assert other.shape != first.shape or other.tobytes() != first.tobytes()
+
+
+@pytest.mark.parametrize("mode", ["fixed", "episode", "time_varying"])
+def test_stiffness_sampling_modes_stay_in_the_box(mode):
+    kappa = 1.3
+    env = make(kappa=kappa, stiffness_mode=mode, stiffness_factors=(1 / kappa, kappa))
+    C = 80_000.0
+    values = set()
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        for _ in range(40):
+            _, _, terminated, truncated, info = env.step(zero())
+            assert C / kappa * (1 - 1e-12) <= info["plant_Cf"] <= C * kappa * (1 + 1e-12)
+            assert C / kappa * (1 - 1e-12) <= info["plant_Cr"] <= C * kappa * (1 + 1e-12)
+            values.add((round(info["plant_Cf"], 6), round(info["plant_Cr"], 6)))
+    if mode == "fixed":
+        assert values == {(round(C / kappa, 6), round(C * kappa, 6))}
+    elif mode == "episode":
+        assert len(values) == 4  # one draw per episode
+    else:
+        assert len(values) > 100  # changes at every step
+
+
+def test_action_mapping_clipping_and_actuator_flags():
+    env = make(steering_rate_max=0.5, steering_angle_max=0.2)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.5], dtype=np.float32))
+    assert info["steering_cmd"] == pytest.approx(0.25) and not info["action_clipped"]
+    assert info["steering_rate_applied"] == pytest.approx(0.25)
+    assert info["steering_angle"] == pytest.approx(0.25 * 0.05)
+    _, _, _, _, info = env.step(np.array([3.0], dtype=np.float32))
+    assert info["action_clipped"] and info["steering_cmd"] == pytest.approx(0.5)
+    assert info["steering_rate_applied"] == pytest.approx(0.5)
+
+    env = make(action_type="steering_angle", steering_rate_max=0.5, steering_angle_max=0.2)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))  # 0.2 rad in one step: rate-limited
+    assert info["steering_cmd"] == pytest.approx(0.2)
+    assert info["rate_limited"] and info["steering_angle"] == pytest.approx(0.5 * 0.05)
+    for _ in range(10):
+        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+    assert info["steering_angle"] == pytest.approx(0.2) and not info["rate_limited"]
+
+    env = make(steering_rate_max=0.6, steering_angle_max=0.05, road_mu=0.3)
+    env.reset(seed=0)
+    flags = [env.step(np.array([1.0], dtype=np.float32))[4]["angle_limited"] for _ in range(3)]
+    assert flags == [False, True, True]
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan], np.float32), np.array([np.inf], np.float32), np.zeros(2, np.float32), np.zeros((1, 1, 1))])
+def test_bad_actions_raise(bad):
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+
+
+@pytest.mark.parametrize(
+    "config, key",
+    [
+        ({"scenario": "rainy"}, "scenario"),
+        ({"road_mu": 0.0}, "road_mu"),
+        ({"road_mu": 1.3}, "road_mu"),
+        ({"kappa": 0.9}, "kappa"),
+        ({"speed": 0.0}, "speed"),
+        ({"speed": -3.0}, "speed"),
+        ({"policy_frequency": 0}, "policy_frequency"),
+        ({"simulation_frequency": 0}, "simulation_frequency"),
+        ({"simulation_frequency": 30}, "simulation_frequency"),
+        ({"plant_frequency": 50}, "plant_frequency"),
+        ({"duration": -1.0}, "duration"),
+        ({"action_type": "throttle"}, "action_type"),
+        ({"stiffness_mode": "sometimes"}, "stiffness_mode"),
+        ({"target_lane": 1}, "target_lane"),
+        ({"lanes_count": 1}, "lanes_count"),
+        ({"no_such_key": 1}, "no_such_key"),
+        ({"scenario_params": {"obstacle_distance_m": -5.0}}, "obstacle_distance_m"),
+        ({"scenario_params": {"pedestrian_side": "left"}}, "pedestrian_side"),
+    ],
+)
+def test_bad_config_raises_naming_the_key(config, key):
+    with pytest.raises(ValueError, match=key):
+        make(**config)
+
+
+def test_bad_config_at_reset_leaves_config_unchanged():
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="road_mu"):
+        env.reset(options={"config": {"road_mu": 2.0}})
+    assert env.unwrapped.config["road_mu"] == 1.0
+    _, info = env.reset(seed=0, options={"config": {"road_mu": 0.3}})
+    assert info["road_mu"] == 0.3
+
+
+def test_action_alias_highway_env_style():
+    env = make(action={"type": "steering_angle"})
+    assert env.unwrapped.config["action_type"] == "steering_angle"
+
+
+def test_truncation_at_duration_and_termination_on_collision():
+    env = make(duration=2.0)
+    env.reset(seed=0)
+    for k in range(1, 41):
+        _, _, terminated, truncated, _ = env.step(zero())
+        assert not terminated
+        assert truncated == (k == 40)
+    env = make()  # straight on into the obstacle 100 m ahead
+    env.reset(seed=0)
+    for _ in range(300):
+        _, reward, terminated, truncated, info = env.step(zero())
+        if terminated:
+            break
+    assert terminated and info["crashed"] and reward == -1.0
+    assert info["min_distance_m"] == 0.0
+    assert 6.0 < info["time_s"] < 7.0  # (100 - 2.25 - 2.35) m at 15 m/s
+
+
+def test_offroad_terminates():
+    env = make()
+    env.reset(seed=0)
+    for _ in range(200):
+        _, reward, terminated, _, info = env.step(np.array([-1.0], dtype=np.float32))
+        if terminated:
+            break
+    assert terminated and info["offroad"] and reward == -1.0
+
+
+def test_v2x_warning_and_observation_content():
+    env = make(scenario="normal", vehicles_count=0)
+    obs, info = env.reset(seed=0)
+    assert not info["v2x_warning"] and obs["v2x"][0] == 0.0
+    np.testing.assert_allclose(obs["road"], [0.0, 4.0, 8.0, -2.0, 10.0])
+    np.testing.assert_allclose(obs["ego"], [0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0])
+    # the obstacle: 100 m ahead in the ego lane, static
+    row = obs["objects"][0]
+    np.testing.assert_allclose(row, [1.0, 100.0, 0.0, 0.0, 0.0, 4.5, 2.0, KIND_OBSTACLE])
+    assert np.all(obs["objects"][1:] == 0.0)
+    for _ in range(15):  # warning at 0.75 s
+        obs, _, _, _, info = env.step(zero())
+    assert info["v2x_warning"] and obs["v2x"][0] == 1.0 and obs["v2x"][1] == 0.0
+    assert obs["v2x"][2] == pytest.approx(0.0, abs=1e-6)
+    obs, _, _, _, _ = env.step(zero())
+    assert obs["v2x"][2] == pytest.approx(0.05, abs=1e-6)
+
+
+def test_aggressive_fast_vehicle_is_observed_with_its_velocity():
+    env = make(scenario="aggressive", vehicles_count=0)
+    obs, _ = env.reset(seed=0)
+    rows = obs["objects"][obs["objects"][:, 0] == 1.0]
+    fast = rows[rows[:, 1] < 0]
+    assert len(fast) == 1
+    np.testing.assert_allclose(fast[0][[1, 2, 3, 4, 7]], [-30.0, -4.0, 24.0, 0.0, KIND_VEHICLE], atol=1e-4)
+
+
+def test_hidden_pedestrian_appears_only_once_visible():
+    env = make(scenario="unexpected", vehicles_count=0)
+    obs, info = env.reset(seed=0)
+    ped_start = env.unwrapped.scenario.pedestrian_start_time_s
+    seen = []
+    for _ in range(int(ped_start * 20) + 5):
+        obs, _, _, _, info = env.step(zero())
+        visible_row = bool(np.any(obs["objects"][:, 7] == KIND_PEDESTRIAN))
+        assert visible_row == info["pedestrian_visible"]
+        seen.append((info["time_s"], visible_row))
+    assert all(not v for t, v in seen if t < ped_start - 1e-9)
+    assert all(v for t, v in seen if t >= ped_start)
+
+
+def test_injected_pedestrian_collides_with_the_ego():
+    env = make(scenario="normal", vehicles_count=0)
+    env.reset(seed=0)
+    ped = env.unwrapped.inject_pedestrian(x=70.0, side="max", speed_mps=1.5, start_time_s=0.0, walk_m=7.5, after="stop")
+    assert isinstance(ped, Pedestrian) and ped in env.unwrapped.road.vehicles
+    for _ in range(100):
+        _, reward, terminated, _, info = env.step(zero())
+        if terminated:
+            break
+    assert terminated and info["crashed"] and ped.crashed
+    assert 4.0 < info["time_s"] < 5.0  # (70 - 2.35 - 0.4) m at 15 m/s, the pedestrian is in the lane by then
+
+
+def test_idm_vehicles_brake_for_a_pedestrian():
+    # one IDM car in lane 2, behind/next to the ego; the obstacle far away
+    env = make(scenario="normal", vehicles_count=1, scenario_params={"obstacle_distance_m": 500.0})
+    env.reset(seed=0)
+    car = env.unwrapped.road.vehicles[-1]
+    assert car.lane_index[2] == 2
+    ped = env.unwrapped.inject_pedestrian(x=70.0, side="max", start_time_s=0.0, walk_m=3.5, after="stop")
+    speeds = []
+    for _ in range(20 * 12):
+        env.step(zero())
+        speeds.append(car.speed)
+    assert min(speeds[:20]) > 10.0  # it was driving
+    assert car.speed < 1.0  # stopped behind the pedestrian
+    assert not car.crashed and not ped.crashed
+    assert car.position[0] < ped.position[0] - 2.0
+
+
+def test_inject_pedestrian_bad_input():
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="side"):
+        env.unwrapped.inject_pedestrian(x=10.0, side="left")
+    with pytest.raises(ValueError, match="speed_mps"):
+        env.unwrapped.inject_pedestrian(x=10.0, speed_mps=0.0)
+    with pytest.raises(ValueError, match="x"):
+        env.unwrapped.inject_pedestrian(x=float("nan"))
+    with pytest.raises(ValueError, match="after"):
+        env.unwrapped.inject_pedestrian(x=10.0, after="dance")
+
+
+def test_lane_change_completion_bonus_is_paid_once():
+    env = make(scenario="normal", vehicles_count=0, action_type="steering_angle")
+    env.reset(seed=0)
+    bonuses, completed = [], False
+    for k in range(300):
+        t = k * 0.05
+        # crude open-loop S manoeuvre: steer right (towards -y), then back, then straighten
+        a = -0.1 if 1.0 <= t < 2.0 else (0.1 if 2.0 <= t < 3.0 else 0.0)
+        x, y, psi = env.unwrapped.plant.state[:3]
+        if t >= 3.0:
+            a = float(np.clip(-0.5 * y - 3.0 * psi, -1, 1)) / 3.0
+        _, reward, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
+        bonuses.append(info["rewards"]["completion"])
+        completed = info["lane_change_completed"]
+        if terminated or truncated:
+            break
+    assert completed and not info["crashed"]
+    assert sum(bonuses) == 1.0
+
+
+def test_rgb_array_render_shows_the_pedestrian(monkeypatch):
+    assert os.environ.get("SDL_VIDEODRIVER") != "dummy"  # gives black frames in highway-env
+    monkeypatch.setenv("XDG_RUNTIME_DIR", tempfile.mkdtemp())
+
+    def frame(with_pedestrian: bool) -> np.ndarray:
+        env = gym.make("RmpcLaneChange-v0", render_mode="rgb_array", config={"offscreen_rendering": True, "vehicles_count": 0})
+        env.reset(seed=0)
+        if with_pedestrian:
+            env.unwrapped.inject_pedestrian(x=25.0, side="min", start_time_s=0.0, walk_m=2.0)
+        for _ in range(10):
+            env.step(zero())
+        image = env.render()
+        env.close()
+        return image
+
+    plain, with_ped = frame(False), frame(True)
+    assert with_ped.shape == (200, 1000, 3) and with_ped.dtype == np.uint8
+    assert with_ped.mean() > 30  # not a black frame
+    magenta = (with_ped[..., 0] > 180) & (with_ped[..., 1] < 60) & (with_ped[..., 2] > 120)
+    assert magenta.sum() >= 4
+    assert not ((plain[..., 0] > 180) & (plain[..., 1] < 60) & (plain[..., 2] > 120)).any()
+
+
+def test_fast_road_helpers_equal_highway_env_generic_code():
+    """The float shortcuts of rmpc_env.traffic give highway-env's own answers."""
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.controller import ControlledVehicle
+
+    env = make(scenario="unexpected", vehicles_count=8, human_lane_changes=False)
+    env.reset(seed=2)
+    core = env.unwrapped
+    for _ in range(40):
+        env.step(np.array([-0.3], dtype=np.float32))
+    road = core.road
+    rng = np.random.default_rng(0)
+    for v in road.vehicles:
+        for lane_id in range(3):
+            index = (*v.lane_index[:2], lane_id)
+            assert road.neighbour_vehicles(v, index) == Road.neighbour_vehicles(road, v, index)
+    for _ in range(200):
+        position = np.array([rng.uniform(-100, 400), rng.uniform(-3, 11)])
+        heading = rng.uniform(-0.5, 0.5)
+        assert road.network.get_closest_lane_index(position, heading) == RoadNetwork.get_closest_lane_index(
+            road.network, position, heading
+        )
+        lane = road.network.get_lane(("a", "b", int(rng.integers(3))))
+        from highway_env.road.lane import StraightLane
+
+        assert lane.local_coordinates(position) == pytest.approx(StraightLane.local_coordinates(lane, position), abs=1e-9)
+    humans = [v for v in road.vehicles if type(v).__name__ == "HumanVehicle"]
+    assert humans
+    for v in humans:
+        for _ in range(20):
+            v.heading = rng.uniform(-0.3, 0.3)
+            v.position[1] += rng.uniform(-1, 1)
+            for lane_id in range(3):
+                index = ("a", "b", lane_id)
+                assert v.steering_control(index) == pytest.approx(ControlledVehicle.steering_control(v, index), abs=1e-12)

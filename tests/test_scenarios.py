@@ -1,0 +1,181 @@
+"""Scenario parameters, their randomization, and that every scenario is solvable by steering.
+
+The solvability checks drive the env with a small reference driver (pure pursuit on
+quintic lateral manoeuvres, steering-angle action) at road adhesion 1.0, 0.5 and 0.3:
+the naive lane change at the warning crashes in ``aggressive`` and ``unexpected``, and a
+driver that waits for the fast car, or reacts to the pedestrian once it is visible,
+gets through.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rmpc_env  # noqa: F401
+from controllers.common import quintic_profile
+from rmpc_env.scenarios import DEFAULTS, RANDOMIZATION_RANGES, SCENARIOS, ScenarioParams, scenario_params
+from rmpc_env.traffic import KIND_PEDESTRIAN
+
+WHEELBASE = 2.68
+LANE_CHANGE_S = 4.0
+
+
+class QuinticDriver:
+    """Pure pursuit (preview ``lookahead_s``) on a sum of quintic lateral manoeuvres ``y(t)``."""
+
+    def __init__(self, y0: float, lookahead_s: float = 0.8) -> None:
+        self.y0 = y0
+        self.manoeuvres: list[tuple[float, float, float]] = []  # (t0, duration, dy)
+        self.lookahead_s = lookahead_s
+
+    def add(self, t0: float, duration: float, dy: float) -> None:
+        self.manoeuvres.append((t0, duration, dy))
+
+    def y_ref(self, t: float) -> float:
+        return self.y0 + sum(dy * float(quintic_profile(np.array((t - t0) / T))[0]) for t0, T, dy in self.manoeuvres)
+
+    def act(self, obs: dict, time_s: float, angle_max: float) -> np.ndarray:
+        x, y, psi, vy, r, delta, vx = (float(v) for v in obs["ego"])
+        preview = vx * self.lookahead_s
+        alpha = math.atan2(self.y_ref(time_s + self.lookahead_s) - y, preview) - psi
+        steer = math.atan(2.0 * WHEELBASE * math.sin(alpha) / preview)
+        return np.array([np.clip(steer / angle_max, -1.0, 1.0)], dtype=np.float32)
+
+
+def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize: bool = False) -> dict:
+    """Run one episode; ``strategy``: naive | wait (aggressive) | react (unexpected)."""
+    env = gym.make(
+        "RmpcLaneChange-v0",
+        config={"scenario": scenario, "road_mu": road_mu, "action_type": "steering_angle", "randomize_scenario": randomize},
+    )
+    obs, info = env.reset(seed=seed)
+    core = env.unwrapped
+    sp: ScenarioParams = core.scenario
+    y_ego, y_target = core.plant.state[1], info["target_lane_y"]
+    driver = QuinticDriver(y_ego)
+    speed = core.config["speed"]
+    if strategy == "wait":
+        # let the fast car pass: cross the lane boundary halfway between its passing and the obstacle
+        fast = obs["objects"][(obs["objects"][:, 0] == 1) & (obs["objects"][:, 1] < 0) & (np.abs(obs["objects"][:, 2] + 4) < 1)][0]
+        t_pass = (-fast[1] + 0.5 * (fast[5] + core.vehicle.LENGTH)) / (fast[3] - speed)
+        t_obstacle = (sp.obstacle_distance_m - 0.5 * (sp.obstacle_length_m + core.vehicle.LENGTH)) / speed
+        driver.add(0.5 * (t_pass + t_obstacle) - LANE_CHANGE_S / 2, LANE_CHANGE_S, y_target - y_ego)
+    else:
+        driver.add(sp.warning_time_s, LANE_CHANGE_S, y_target - y_ego)
+    reacted = False
+    peak_ay = 0.0
+    done = False
+    while not done:
+        if strategy == "react" and not reacted and np.any(obs["objects"][:, 7] == KIND_PEDESTRIAN):
+            driver.add(core.time, 3.0, 1.8)  # shift 1.8 m away from the pedestrian's edge
+            reacted = True
+        obs, reward, terminated, truncated, info = env.step(driver.act(obs, core.time, core.config["steering_angle_max"]))
+        peak_ay = max(peak_ay, abs(core.plant.lateral_acceleration()))
+        done = terminated or truncated
+    return {**info, "peak_ay": peak_ay, "reacted": reacted, "final_y": float(obs["ego"][1])}
+
+
+@pytest.mark.parametrize("road_mu", [1.0, 0.5, 0.3])
+def test_normal_is_solved_by_a_quintic_lane_change(road_mu):
+    result = drive("normal", road_mu, "naive")
+    assert not result["crashed"] and not result["offroad"]
+    assert result["lane_change_completed"] and abs(result["final_y"]) < 0.1
+    assert result["time_s"] == pytest.approx(15.0)
+    assert result["peak_ay"] < road_mu * 9.81
+
+
+@pytest.mark.parametrize("road_mu", [1.0, 0.5, 0.3])
+def test_aggressive_needs_waiting_for_the_fast_vehicle(road_mu):
+    naive = drive("aggressive", road_mu, "naive")
+    assert naive["crashed"]
+    patient = drive("aggressive", road_mu, "wait")
+    assert not patient["crashed"] and not patient["offroad"] and patient["lane_change_completed"]
+
+
+@pytest.mark.parametrize("road_mu", [1.0, 0.5, 0.3])
+def test_unexpected_pedestrian_needs_a_reaction(road_mu):
+    naive = drive("unexpected", road_mu, "naive")
+    assert naive["crashed"]
+    reactive = drive("unexpected", road_mu, "react")
+    assert reactive["reacted"] and not reactive["crashed"] and not reactive["offroad"]
+
+
+@pytest.mark.parametrize("scenario, strategy", [("normal", "naive"), ("aggressive", "wait"), ("unexpected", "react")])
+def test_randomized_scenarios_stay_solvable(scenario, strategy):
+    for seed in range(4):
+        result = drive(scenario, 0.3, strategy, seed=seed, randomize=True)
+        assert not result["crashed"] and not result["offroad"], f"seed {seed}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario, strategy", [("normal", "naive"), ("aggressive", "wait"), ("unexpected", "react")])
+def test_randomized_scenarios_stay_solvable_many_seeds(scenario, strategy):
+    for seed in range(40):
+        result = drive(scenario, 0.3, strategy, seed=seed, randomize=True)
+        assert not result["crashed"] and not result["offroad"], f"seed {seed}"
+
+
+def test_defaults_and_presets():
+    assert set(DEFAULTS) == set(SCENARIOS)
+    assert not DEFAULTS["normal"].fast_vehicle and not DEFAULTS["normal"].pedestrian
+    assert DEFAULTS["aggressive"].fast_vehicle and not DEFAULTS["aggressive"].pedestrian
+    assert DEFAULTS["unexpected"].pedestrian and not DEFAULTS["unexpected"].fast_vehicle
+    assert scenario_params("normal") == DEFAULTS["normal"]
+    # the obstacle is ~89 m ahead at the default warning
+    p = DEFAULTS["normal"]
+    assert p.obstacle_distance_m - 15.0 * p.warning_time_s == pytest.approx(88.75)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_randomization_draws_inside_the_documented_ranges(name):
+    ranges = RANDOMIZATION_RANGES[name]
+    draws = [scenario_params(name, np.random.default_rng(seed), randomize=True) for seed in range(30)]
+    for field, (lo, hi) in ranges.items():
+        values = [getattr(d, field) for d in draws]
+        assert all(lo <= v <= hi for v in values), field
+        assert max(values) - min(values) > 0.3 * (hi - lo), field  # really spread
+    untouched = {f.name for f in dataclasses.fields(ScenarioParams)} - set(ranges)
+    for field in untouched:
+        assert {getattr(d, field) for d in draws} == {getattr(DEFAULTS[name], field)}, field
+    again = scenario_params(name, np.random.default_rng(7), randomize=True)
+    assert again == scenario_params(name, np.random.default_rng(7), randomize=True)
+
+
+def test_overrides_replace_defaults_and_random_draws():
+    p = scenario_params("aggressive", np.random.default_rng(0), randomize=True, overrides={"fast_vehicle_gap_m": 25.0})
+    assert p.fast_vehicle_gap_m == 25.0
+    with pytest.raises(ValueError, match="pedestrian_after"):
+        scenario_params("unexpected", overrides={"pedestrian_after": "dance"})
+    with pytest.raises(ValueError, match="scenario"):
+        scenario_params("foggy")
+    with pytest.raises(ValueError, match="np_random"):
+        scenario_params("normal", randomize=True)
+
+
+def test_env_uses_the_seeded_randomization():
+    env = gym.make("RmpcLaneChange-v0", config={"scenario": "unexpected", "randomize_scenario": True})
+    env.reset(seed=5)
+    first = env.unwrapped.scenario
+    env.reset(seed=5)
+    assert env.unwrapped.scenario == first
+    env.reset(seed=6)
+    assert env.unwrapped.scenario != first
+    ped = env.unwrapped.pedestrians[0]
+    sp = env.unwrapped.scenario
+    assert ped.x == pytest.approx(15.0 * (sp.pedestrian_start_time_s + sp.pedestrian_time_to_ego_s))
+    assert ped.start_time_s == sp.pedestrian_start_time_s
+
+
+def test_slow_vehicle_variant_of_the_obstacle():
+    env = gym.make("RmpcLaneChange-v0", config={"vehicles_count": 0, "scenario_params": {"obstacle_speed_mps": 5.0}})
+    obs, _ = env.reset(seed=0)
+    row = obs["objects"][0]
+    np.testing.assert_allclose(row[[0, 1, 2, 3, 4, 7]], [1.0, 100.0, 0.0, 5.0, 0.0, 1.0], atol=1e-5)
+    for _ in range(20):
+        obs, *_ = env.step(np.zeros(1, np.float32))
+    assert obs["objects"][0][1] == pytest.approx(100.0 - 10.0 * 1.0, abs=1e-3)  # closing at 10 m/s
