@@ -1,0 +1,110 @@
+"""Time per ``control()`` call of every tracker, side by side, and the offline table build.
+
+``python -m benchmarks.controller_speed [--steps N] [--online-steps M]`` prints a markdown
+table: median and max microseconds per call on the states of a closed-loop quintic lane
+change (nonlinear plant, mu = 1.0), ``online`` also against re-building its cvxpy problem
+at every step, and the table build time without cache. Figures are wall-clock on this
+machine; run it on an idle machine and read the medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+from controllers.common import quintic_lane_change, tracking_error
+from controllers.lmi import KothareProblem
+from controllers.trackers import TRACKER_NAMES, TrackerDesign, make_tracker
+from rmpc_env.model import VehicleParams
+from rmpc_env.plant import SingleTrackPlant
+
+TS, SPEED = 0.05, 15.0
+
+
+def recorded_states(steps: int) -> np.ndarray:
+    """Augmented error states (steps, 6) of an ``offline``-tracked lane change on the nonlinear plant."""
+    tracker = make_tracker("offline")
+    traj = quintic_lane_change(0.0, 0.0, 4.0, SPEED, 4.0, TS, horizon_s=8.0, t_start_s=0.5)
+    plant = SingleTrackPlant(VehicleParams(), speed_mps=SPEED, road_mu=1.0)
+    plant.reset()
+    states = []
+    for _ in range(steps):
+        s = plant.state
+        err = tracking_error(np.r_[s, SPEED], traj)
+        xi = np.r_[err[:4], s[5], err[4]]
+        states.append(xi)
+        plant.step(tracker.control(xi) / TS, TS, mode="steering_rate")
+    return np.array(states)
+
+
+def time_calls(fn, inputs) -> list[float]:
+    out = []
+    for x in inputs:
+        t0 = time.perf_counter()
+        fn(x)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=140, help="closed-loop states per tracker (default 140)")
+    parser.add_argument("--online-steps", type=int, default=40, help="states timed for online (default 40)")
+    args = parser.parse_args(argv)
+    states = recorded_states(args.steps)
+    # online: states during the manoeuvre (at exactly 0 the LMI problem is degenerate)
+    moving = states[np.linalg.norm(states, axis=1) > 1e-3][: args.online_steps]
+    rows = []
+    for name in TRACKER_NAMES:
+        tracker = make_tracker(name)
+        xs = moving if name == "online" else states
+        if name == "offline-no-am":
+            xs = xs[:, :4]
+        for x in xs[:5]:  # warm-up
+            tracker.control(x)
+        tracker.reset()
+        rows.append((name, time_calls(tracker.control, xs)))
+
+    # online, re-building the cvxpy problem at every step (what DPP avoids)
+    design = TrackerDesign()
+    Qw, Rw = design.weights(True)
+    u_max, x_max = design.bounds(True)
+    vertices = design.vertices(True)
+
+    def rebuild_and_solve(x):
+        KothareProblem(vertices, Qw, Rw, u_max, x_max).solve(x)
+
+    rows.append(("online (rebuild each step)", time_calls(rebuild_and_solve, moving)))
+
+    build_times = {}
+    for augmented in (True, False):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            TrackerDesign(cache_dir=tmp).table(augmented)
+            build_times["augmented (6 states)" if augmented else "tracking (4 states)"] = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        TrackerDesign(cache_dir=tmp).table(True)
+        t0 = time.perf_counter()
+        TrackerDesign(cache_dir=tmp).table(True)
+        cached = time.perf_counter() - t0
+
+    print("| tracker | calls | median (us) | max (us) |")
+    print("| --- | ---: | ---: | ---: |")
+    medians = {}
+    for name, ts in rows:
+        medians[name] = statistics.median(ts)
+        print(f"| {name} | {len(ts)} | {1e6 * medians[name]:.1f} | {1e6 * max(ts):.1f} |")
+    ratio = medians["online (rebuild each step)"] / medians["online"]
+    print()
+    print(f"online vs rebuild: {ratio:.2f}x faster (median)")
+    for label, t in build_times.items():
+        print(f"offline table build, {label}, {design.table_size} ellipsoids: {t:.2f} s")
+    print(f"offline table load from cache (with re-verification): {1e3 * cached:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,504 @@
+"""The min-gamma LMI problem of Kothare, Balakrishnan & Morari (1996) for polytopic systems.
+
+For the uncertain system ``x(k+1) = A x(k) + B u(k)`` with ``[A, B]`` in the convex hull
+of the vertices ``[(A_1, B_1), ..., (A_L, B_L)]``, the state feedback ``u = K x`` with
+``K = Y Q^-1`` minimizes an upper bound ``gamma`` of the infinite-horizon worst-case cost
+``sum x'Qw x + u'Rw u`` from the current state ``x`` when (``M_j = A_j Q + B_j Y``)::
+
+    [1, x'; x, Q] >= 0                                          ellipsoid (x inside E(Q))
+    [Q, M_j', Q Lw', Y' Lr'; M_j, Q, 0, 0; Lw Q, 0, gamma I, 0;
+     Lr Y, 0, 0, gamma I] >= 0                  for every j      cost / Lyapunov decrease
+    [u_max_i^2, Y_i; Y_i', Q] >= 0              for every input  |u_i| <= u_max_i on E(Q)
+    [x_max_i^2, (M_j)_i; (M_j)_i', Q] >= 0      for every j and constrained state
+                                                                 |x_i(k+1)| <= x_max_i
+    Q_outer - Q >= 0                            optional         E(Q) inside E(Q_outer)
+
+``Qw = Lw' Lw`` and ``Rw = Lr' Lr`` are rank factors, so positive *semi*definite weights
+are allowed (a zero eigenvalue simply drops a row). ``E(Q) = {x : x' Q^-1 x <= 1}`` is a
+robust invariant ellipsoid of the closed loop on which all constraints hold.
+
+The problem is built **once** with :mod:`cvxpy` parameters (DPP): a new ``x`` (and, for
+nested tables, ``Q_outer``) only updates parameter values. Every solution is verified
+independently of the solver: the smallest eigenvalue of every LMI block, recomputed in
+numpy from ``gamma, Q, Y``, must be ``>= -tol`` (relative to the block's norm), and
+``Q`` must be well conditioned. Anything else raises :class:`LMIError`, whose message
+names the failing constraint and by how much it fails.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import cvxpy as cp
+import numpy as np
+
+__all__ = [
+    "LMIError",
+    "KothareSolution",
+    "KothareProblem",
+    "solve_kothare",
+    "rank_factor",
+    "SDP_SOLVERS",
+]
+
+SDP_SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
+"""cvxpy solvers that accept the semidefinite cone (those installed are usable)."""
+
+DEFAULT_VERIFY_TOL: float = 1e-7
+"""Allowed relative negative eigenvalue of an LMI block after a solve."""
+
+MAX_Q_CONDITION: float = 1e12
+"""Largest accepted condition number of ``Q`` (else ``K = Y Q^-1`` is meaningless)."""
+
+_CLARABEL_DEFAULTS: dict[str, Any] = {
+    "tol_gap_abs": 1e-7,
+    "tol_gap_rel": 1e-7,
+    "tol_feas": 1e-7,
+    # measured on the vehicle tables: the default 1e-8 often ends AlmostSolved
+    "static_regularization_constant": 1e-7,
+}
+_CLARABEL_RETRY: dict[str, Any] = {"chordal_decomposition_enable": False}
+"""Second attempt when Clarabel does not end ``optimal`` (about 2x slower, more robust)."""
+_SCS_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 20000}
+
+
+class LMIError(RuntimeError):
+    """An LMI problem is infeasible, was solved inaccurately, or its solution failed verification.
+
+    :param message: what failed, naming the constraint and the violation
+    :param constraint: name of the (first) failing LMI block, e.g. ``"cost[2]"``, if known
+    :param violation: how much it fails (negative smallest eigenvalue, or the uniform
+        relaxation needed to make the problem feasible), if known
+    :param status: the solver's status string
+    """
+
+    def __init__(
+        self, message: str, *, constraint: str | None = None, violation: float | None = None, status: str | None = None
+    ) -> None:
+        super().__init__(message)
+        self.constraint = constraint
+        self.violation = violation
+        self.status = status
+
+
+@dataclass(frozen=True)
+class KothareSolution:
+    """A verified solution of the min-gamma problem.
+
+    :param gamma: the cost bound ``gamma`` (>= 0)
+    :param Q: ellipsoid matrix ``Q = gamma P^-1`` (n, n), positive definite
+    :param Y: ``Y = K Q`` (m, n)
+    :param K: state-feedback gain ``Y Q^-1`` (m, n)
+    :param status: the solver's status (``"optimal"``)
+    :param solver: which solver produced it
+    :param solve_time_s: wall-clock time of the solver call (s)
+    :param min_eigs: smallest eigenvalue of every LMI block, by block name
+    :param iterations: solver iterations, if reported
+    """
+
+    gamma: float
+    Q: np.ndarray
+    Y: np.ndarray
+    K: np.ndarray
+    status: str
+    solver: str
+    solve_time_s: float
+    min_eigs: dict[str, float] = field(default_factory=dict)
+    iterations: int | None = None
+
+    @property
+    def P(self) -> np.ndarray:
+        """``Q^-1`` (n, n): the ellipsoid is ``{x : x' P x <= 1}``."""
+        return np.linalg.inv(self.Q)
+
+
+def rank_factor(W: np.ndarray, name: str = "weight", rtol: float = 1e-12) -> np.ndarray:
+    """A factor ``L`` (r, n) with ``L' L = W`` for a symmetric PSD ``W`` (n, n), ``r = rank W``.
+
+    :raises ValueError: ``W`` is not square, not finite, not symmetric or has a negative eigenvalue
+    """
+    W = np.atleast_2d(np.asarray(W, dtype=float))
+    if W.ndim != 2 or W.shape[0] != W.shape[1]:
+        raise ValueError(f"{name} must be a square matrix, got shape {W.shape}")
+    if not np.all(np.isfinite(W)):
+        raise ValueError(f"{name} must be finite, got {W!r}")
+    scale = max(1.0, float(np.abs(W).max()))
+    if np.abs(W - W.T).max() > 1e-9 * scale:
+        raise ValueError(f"{name} must be symmetric, got {W!r}")
+    w, U = np.linalg.eigh(0.5 * (W + W.T))
+    if w.min() < -1e-9 * scale:
+        raise ValueError(f"{name} must be positive semidefinite, smallest eigenvalue {w.min():.3g}")
+    keep = w > rtol * max(w.max(), 0.0)
+    return (U[:, keep] * np.sqrt(w[keep])).T
+
+
+def _check_vertices(vertices: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    try:
+        pairs = [(np.atleast_2d(np.asarray(A, dtype=float)), np.atleast_2d(np.asarray(B, dtype=float))) for A, B in vertices]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"vertices must be a sequence of (A_j, B_j) pairs of arrays: {exc}") from None
+    if not pairs:
+        raise ValueError("vertices must hold at least one (A_j, B_j) pair")
+    n, m = pairs[0][1].shape
+    for j, (A, B) in enumerate(pairs):
+        if A.shape != (n, n) or B.shape != (n, m):
+            raise ValueError(
+                f"vertex {j}: A must be ({n}, {n}) and B ({n}, {m}) like vertex 0, got A {A.shape}, B {B.shape}"
+            )
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise ValueError(f"vertex {j}: A and B must be finite")
+    return pairs
+
+
+def _bounds(values: Any, size: int, name: str, allow_inf: bool) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must be a scalar or have shape ({size},), got shape {arr.shape}")
+    if np.any(np.isnan(arr)) or np.any(arr <= 0) or (not allow_inf and not np.all(np.isfinite(arr))):
+        allowed = "positive (np.inf = unconstrained)" if allow_inf else "finite and positive"
+        raise ValueError(f"{name} must be {allowed}, got {arr!r}")
+    return arr
+
+
+class KothareProblem:
+    """The min-gamma problem for a fixed polytope, weights and constraints; re-solved for new ``x``.
+
+    :param vertices: ``[(A_j, B_j)]``, ``A_j`` (n, n), ``B_j`` (n, m), at least one
+    :param Qw: state weight (n, n), symmetric positive semidefinite
+    :param Rw: input weight (m, m), symmetric positive semidefinite (scalar for m = 1)
+    :param u_max: input bounds ``|u_i| <= u_max_i``, scalar or (m,), positive
+    :param x_max: state bounds ``|x_i| <= x_max_i`` on the predicted states, scalar or (n,);
+        ``np.inf`` leaves a component unconstrained (no LMI is added for it); ``None`` = none
+    :param nested: add the LMI ``Q_outer - Q >= 0`` (``Q_outer`` given to :meth:`solve`)
+    :param solver: a cvxpy SDP solver name (``"CLARABEL"`` default, ``"SCS"``)
+    :param solver_options: options passed to the solver (defaults: tolerances 1e-7)
+    :param verify_tol: allowed negative smallest eigenvalue of a block, relative to its norm
+    :param retry: Clarabel only: if a solve does not end ``optimal``, retry once without
+        chordal decomposition before failing (an inaccurate result is never accepted)
+    """
+
+    def __init__(
+        self,
+        vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+        Qw: np.ndarray,
+        Rw: np.ndarray | float,
+        u_max: np.ndarray | float,
+        x_max: np.ndarray | float | None = None,
+        *,
+        nested: bool = False,
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+        verify_tol: float = DEFAULT_VERIFY_TOL,
+        retry: bool = True,
+    ) -> None:
+        self.vertices = _check_vertices(vertices)
+        n, m = self.vertices[0][1].shape
+        self.n, self.m = n, m
+        Qw = np.atleast_2d(np.asarray(Qw, dtype=float))
+        Rw = np.atleast_2d(np.asarray(Rw, dtype=float))
+        if Qw.shape != (n, n):
+            raise ValueError(f"Qw must have shape ({n}, {n}), got {Qw.shape}")
+        if Rw.shape != (m, m):
+            raise ValueError(f"Rw must have shape ({m}, {m}), got {Rw.shape}")
+        self.Qw, self.Rw = Qw, Rw
+        self.Lw = rank_factor(Qw, "Qw")
+        self.Lr = rank_factor(Rw, "Rw")
+        if self.Lw.shape[0] + self.Lr.shape[0] == 0:
+            raise ValueError("Qw and Rw are both zero: the cost bound gamma is not defined")
+        self.u_max = _bounds(u_max, m, "u_max", allow_inf=False)
+        self.x_max = np.full(n, np.inf) if x_max is None else _bounds(x_max, n, "x_max", allow_inf=True)
+        self.constrained_states = tuple(int(i) for i in np.flatnonzero(np.isfinite(self.x_max)))
+        self.nested = bool(nested)
+        solver = str(solver).upper()
+        if solver not in SDP_SOLVERS:
+            raise ValueError(f"solver must be one of {SDP_SOLVERS}, got {solver!r}")
+        if solver not in cp.installed_solvers():
+            raise ValueError(f"solver {solver!r} is not installed; installed: {cp.installed_solvers()}")
+        self.solver = solver
+        defaults = _CLARABEL_DEFAULTS if solver == "CLARABEL" else _SCS_DEFAULTS
+        self.solver_options = {**defaults, **dict(solver_options or {})}
+        if not (np.isfinite(verify_tol) and verify_tol > 0):
+            raise ValueError(f"verify_tol must be finite and > 0, got {verify_tol!r}")
+        self.verify_tol = float(verify_tol)
+        self.retry = bool(retry)
+        self.block_names = self._block_names()
+        self.problem: cp.Problem | None = None  # built on the first solve (verification needs no cvxpy)
+
+    # ------------------------------------------------------------ formulation
+    def _block_names(self) -> list[str]:
+        names = ["ellipsoid"]
+        for j in range(len(self.vertices)):
+            names.append(f"cost[{j}]")
+            names += [f"state[{j},{i}]" for i in self.constrained_states]
+        names += [f"input[{i}]" for i in range(self.m)]
+        if self.nested:
+            names.append("nesting")
+        return names
+
+    def blocks(
+        self,
+        bmat: Callable,
+        gamma: Any,
+        Q: Any,
+        Y: Any,
+        x_col: Any,
+        Q_outer: Any = None,
+        u_max2: Any = None,
+        x_max2: Any = None,
+    ) -> list:
+        """The LMI blocks (each must be PSD), in the order of :attr:`block_names`.
+
+        Written once for numpy (``bmat=np.block``) and cvxpy (``bmat=cp.bmat``) operands.
+
+        :param x_col: the state as an (n, 1) column
+        :param u_max2: squared input bounds as (1, 1) entries, one per input (default: ``u_max**2``)
+        :param x_max2: squared state bounds as (1, 1) entries, one per constrained state
+        """
+        n, m = self.n, self.m
+        if u_max2 is None:
+            u_max2 = [np.array([[b**2]]) for b in self.u_max]
+        if x_max2 is None:
+            x_max2 = [np.array([[self.x_max[i] ** 2]]) for i in self.constrained_states]
+        r, s = self.Lw.shape[0], self.Lr.shape[0]
+        one = np.ones((1, 1))
+        out = [bmat([[one, x_col.T], [x_col, Q]])]
+        for A, B in self.vertices:
+            M = A @ Q + B @ Y
+            rows = [[Q, M.T], [M, Q]]
+            tail_rows = []
+            if r:
+                rows[0].append((self.Lw @ Q).T)
+                rows[1].append(np.zeros((n, r)))
+                tail_rows.append([self.Lw @ Q, np.zeros((r, n)), gamma * np.eye(r)] + ([np.zeros((r, s))] if s else []))
+            if s:
+                rows[0].append((self.Lr @ Y).T)
+                rows[1].append(np.zeros((n, s)))
+                tail_rows.append([self.Lr @ Y, np.zeros((s, n))] + ([np.zeros((s, r))] if r else []) + [gamma * np.eye(s)])
+            out.append(bmat(rows + tail_rows))
+            for k, i in enumerate(self.constrained_states):
+                Mi = M[i : i + 1, :]
+                out.append(bmat([[x_max2[k], Mi], [Mi.T, Q]]))
+        for i in range(m):
+            Yi = Y[i : i + 1, :]
+            out.append(bmat([[u_max2[i], Yi], [Yi.T, Q]]))
+        if self.nested:
+            out.append(Q_outer - Q)
+        return out
+
+    def _build(self) -> None:
+        n, m = self.n, self.m
+        self._gamma = cp.Variable(name="gamma")
+        self._Q = cp.Variable((n, n), symmetric=True, name="Q")
+        self._Y = cp.Variable((m, n), name="Y")
+        self._x = cp.Parameter(n, name="x")
+        self._Q_outer = cp.Parameter((n, n), symmetric=True, name="Q_outer") if self.nested else None
+        # squared bounds are parameters too: solve() scales the problem so that |x| = 1
+        self._u_max2 = cp.Parameter(m, nonneg=True, name="u_max2")
+        self._x_max2 = cp.Parameter(len(self.constrained_states), nonneg=True, name="x_max2")
+        x_col = cp.reshape(self._x, (n, 1), order="F")
+        u2 = [cp.reshape(self._u_max2[i], (1, 1), order="F") for i in range(m)]
+        x2 = [cp.reshape(self._x_max2[k], (1, 1), order="F") for k in range(len(self.constrained_states))]
+        lmis = self.blocks(cp.bmat, self._gamma, self._Q, self._Y, x_col, self._Q_outer, u2, x2)
+        constraints = [0.5 * (M + M.T) >> 0 for M in lmis]
+        self.problem = cp.Problem(cp.Minimize(self._gamma), constraints)
+        if not self.problem.is_dpp():  # pragma: no cover - a formulation bug, not a user error
+            raise RuntimeError("the Kothare problem is not DPP: parameters would force a rebuild per solve")
+
+    # ------------------------------------------------------------------ solve
+    def _check_x(self, x: np.ndarray, Q_outer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n,):
+            raise ValueError(f"x must have shape ({self.n},), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"x must be finite, got {x!r}")
+        if self.nested:
+            if Q_outer is None:
+                raise ValueError("this problem is nested: give Q_outer (n, n)")
+            Q_outer = np.asarray(Q_outer, dtype=float)
+            if Q_outer.shape != (self.n, self.n) or not np.all(np.isfinite(Q_outer)):
+                raise ValueError(f"Q_outer must be a finite ({self.n}, {self.n}) matrix, got shape {Q_outer.shape}")
+            Q_outer = 0.5 * (Q_outer + Q_outer.T)
+        elif Q_outer is not None:
+            raise ValueError("Q_outer given but the problem was built with nested=False")
+        return x, Q_outer
+
+    def solve(self, x: np.ndarray, Q_outer: np.ndarray | None = None) -> KothareSolution:
+        """Solve for the state ``x`` (n,) and return the verified solution.
+
+        :param Q_outer: (n, n), required iff the problem is ``nested``
+        :raises LMIError: infeasible, inaccurate, or the solution fails verification
+        :raises ValueError: ``x`` or ``Q_outer`` has a wrong shape or is not finite
+        """
+        x, Q_outer = self._check_x(x, Q_outer)
+        if self.problem is None:
+            self._build()
+        # The LMIs are homogeneous in (gamma, Q, Y) except the bounds: solving at
+        # x / s with bounds / s and scaling gamma, Q, Y back by s^2 is exactly equivalent
+        # and keeps the solver's tolerances meaningful for small and large states.
+        scale = float(np.linalg.norm(x))
+        if scale == 0.0:
+            raise LMIError(
+                "x = 0: the min-gamma problem is degenerate (gamma = 0, Q = 0, K undefined)",
+                constraint="ellipsoid",
+                violation=0.0,
+                status="degenerate",
+            )
+        self._x.value = x / scale
+        self._u_max2.value = (self.u_max / scale) ** 2
+        self._x_max2.value = (self.x_max[list(self.constrained_states)] / scale) ** 2
+        if self.nested:
+            self._Q_outer.value = Q_outer / scale**2
+        t0 = time.perf_counter()
+        attempts = [self.solver_options]
+        if self.solver == "CLARABEL" and self.retry:
+            attempts.append({**self.solver_options, **_CLARABEL_RETRY})
+        for options in attempts:
+            try:
+                with warnings.catch_warnings():  # an inaccurate status is raised as LMIError below
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=self.solver, **options)
+            except cp.error.SolverError as exc:
+                raise LMIError(f"{self.solver} failed on the Kothare LMIs at x={x}: {exc}", status="solver_error") from exc
+            if self.problem.status in (cp.OPTIMAL, cp.INFEASIBLE):
+                break
+        solve_time = time.perf_counter() - t0
+        status = self.problem.status
+        stats = self.problem.solver_stats
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            raise self._infeasibility_error(x, Q_outer, status)
+        if status != cp.OPTIMAL:
+            raise LMIError(
+                f"{self.solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status
+            )
+        s2 = scale**2
+        gamma = float(self._gamma.value) * s2
+        Q = 0.5 * (self._Q.value + self._Q.value.T) * s2
+        Y = np.array(self._Y.value, dtype=float).reshape(self.m, self.n) * s2
+        min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
+        return KothareSolution(
+            gamma=gamma,
+            Q=Q,
+            Y=Y,
+            K=K,
+            status=status,
+            solver=self.solver,
+            solve_time_s=solve_time,
+            min_eigs=min_eigs,
+            iterations=getattr(stats, "num_iters", None),
+        )
+
+    def block_min_eigs(
+        self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray, Q_outer: np.ndarray | None = None
+    ) -> dict[str, tuple[float, float]]:
+        """``{block name: (smallest eigenvalue, spectral norm)}`` of every LMI block at ``(gamma, Q, Y)``."""
+        blocks = self.blocks(np.block, gamma, Q, Y, np.asarray(x, dtype=float).reshape(-1, 1), Q_outer)
+        out = {}
+        for name, M in zip(self.block_names, blocks):
+            w = np.linalg.eigvalsh(0.5 * (M + M.T))
+            out[name] = (float(w[0]), float(max(abs(w[0]), abs(w[-1]))))
+        return out
+
+    def verify(
+        self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray, Q_outer: np.ndarray | None = None
+    ) -> tuple[dict[str, float], np.ndarray]:
+        """Check every LMI block of a candidate solution; return ``(min eigenvalues, K)``.
+
+        :raises LMIError: a block has an eigenvalue below ``-verify_tol * ||block||``,
+            a value is not finite, or ``Q`` is not positive definite / is ill conditioned
+        """
+        if not (np.isfinite(gamma) and np.all(np.isfinite(Q)) and np.all(np.isfinite(Y))):
+            raise LMIError("the solver returned non-finite values", status="nan")
+        eigs = self.block_min_eigs(gamma, Q, Y, x, Q_outer)
+        worst_name, worst = None, 0.0
+        for name, (lam, norm) in eigs.items():
+            rel = lam / norm if norm > 0 else 0.0
+            if rel < -self.verify_tol and rel < worst:
+                worst_name, worst = name, rel
+        if worst_name is not None:
+            lam = eigs[worst_name][0]
+            raise LMIError(
+                f"verification failed: LMI block {worst_name!r} has smallest eigenvalue {lam:.3e} "
+                f"({worst:.2e} relative to its norm, tolerance {self.verify_tol:.0e})",
+                constraint=worst_name,
+                violation=-lam,
+                status="verification_failed",
+            )
+        wq = np.linalg.eigvalsh(Q)
+        if wq[0] <= 0 or wq[-1] / wq[0] > MAX_Q_CONDITION:
+            raise LMIError(
+                f"verification failed: Q is singular or ill conditioned (eigenvalues {wq[0]:.3e} .. {wq[-1]:.3e}); "
+                "is x (nearly) zero? The gain K = Y Q^-1 is then undefined.",
+                constraint="Q>0",
+                violation=float(-wq[0]),
+                status="verification_failed",
+            )
+        K = np.linalg.solve(Q, Y.T).T
+        return {name: lam for name, (lam, _norm) in eigs.items()}, K
+
+    def _infeasibility_error(self, x: np.ndarray, Q_outer: np.ndarray | None, status: str) -> LMIError:
+        """Diagnose an infeasible problem: the smallest uniform relaxation ``t`` of all blocks.
+
+        Solves ``min t s.t. block + t I >= 0`` and names the blocks with the largest dual
+        multipliers (the ones that make the problem infeasible).
+        """
+        n = self.n
+        t = cp.Variable(name="t")
+        gamma, Q, Y = cp.Variable(), cp.Variable((n, n), symmetric=True), cp.Variable((self.m, n))
+        lmis = self.blocks(cp.bmat, gamma, Q, Y, x.reshape(-1, 1), Q_outer)
+        cons = [0.5 * (M + M.T) + t * np.eye(M.shape[0]) >> 0 for M in lmis]
+        # bound the variables so the relaxation is bounded below
+        cons += [gamma <= 1e6, cp.trace(Q) <= 1e6 * n]
+        relax = cp.Problem(cp.Minimize(t), cons)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                relax.solve(solver=self.solver, **self.solver_options)
+            duals = [float(np.trace(c.dual_value)) if c.dual_value is not None else 0.0 for c in cons[: len(lmis)]]
+            order = np.argsort(duals)[::-1]
+            total = sum(duals) or 1.0
+            binding = [f"{self.block_names[k]} ({duals[k] / total:.0%})" for k in order[:3] if duals[k] > 1e-3 * total]
+            t_val = float(t.value)
+            worst = self.block_names[int(order[0])]
+        except (cp.error.SolverError, TypeError, ValueError):
+            binding, t_val, worst = ["unknown"], float("nan"), None
+        return LMIError(
+            f"the Kothare LMIs are infeasible at x={x} ({self.solver}: {status}); every block must be relaxed by "
+            f"t = {t_val:.3e} to become feasible; binding constraints: {', '.join(binding)}",
+            constraint=worst,
+            violation=t_val,
+            status=status,
+        )
+
+
+def solve_kothare(
+    vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+    x: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray | float,
+    u_max: np.ndarray | float,
+    x_max: np.ndarray | float | None = None,
+    **solver_options: Any,
+) -> KothareSolution:
+    """One-shot min-gamma problem of Kothare et al. (1996) at the state ``x``.
+
+    Builds a :class:`KothareProblem` and solves it; for repeated solves keep the problem.
+
+    :param vertices: ``[(A_j, B_j)]`` of the polytope, any state size n and input size m
+    :param x: current state (n,)
+    :param Q: state weight (n, n), PSD
+    :param R: input weight (m, m), PSD
+    :param u_max: input bounds, scalar or (m,)
+    :param x_max: state bounds, scalar or (n,) (``np.inf`` = unconstrained), or ``None``
+    :param solver_options: ``solver=`` (``"CLARABEL"`` default, ``"SCS"``), ``verify_tol=``,
+        and any option of the solver itself (e.g. ``max_iter=50`` for Clarabel)
+    :raises LMIError: infeasible, inaccurate or unverified
+    """
+    solver = solver_options.pop("solver", "CLARABEL")
+    verify_tol = solver_options.pop("verify_tol", DEFAULT_VERIFY_TOL)
+    problem = KothareProblem(vertices, Q, R, u_max, x_max, solver=solver, solver_options=solver_options, verify_tol=verify_tol)
+    return problem.solve(x)

@@ -1,0 +1,472 @@
+"""Offline robust MPC: the look-up table of nested invariant ellipsoids (Wan & Kothare, 2003).
+
+Design (the paper's Steps 1-2), for states ``x_1, ..., x_N`` of decreasing size:
+
+1. ``k = 1``: solve the min-gamma problem of :mod:`controllers.lmi` at ``x_1``;
+   ``k > 1``: solve it at ``x_k`` with the extra LMI ``Q_{k-1} - Q_k >= 0``, so
+   ``E_k = {x : x' Q_k^-1 x <= 1}`` lies inside ``E_{k-1}``.
+2. Store ``Q_k``, ``Y_k``, ``K_k = Y_k Q_k^-1`` (and ``P_k = Q_k^-1``).
+
+The states are chosen by :func:`geometric_states`: ``x_k = s_k d`` along a direction ``d``
+with ``s_k`` a geometric sequence from ``s_1`` down to ``s_N`` (each ``x_{k+1}`` is then
+inside ``E_k``, as Step 2 requires); any other decreasing sequence can be given.
+
+Beyond the paper, the gain is interpolated between neighbouring ellipsoids as in Wan &
+Kothare (2003): for ``x`` in ``E_k`` but not in ``E_{k+1}``, ``K = a K_k + (1 - a) K_{k+1}``
+with ``a`` from ``x' (a P_k + (1 - a) P_{k+1}) x = 1``. This keeps the robust guarantees
+only if ``P_k - (A_j + B_j K_{k+1})' P_k (A_j + B_j K_{k+1}) > 0`` at every vertex ``j``
+(their condition); it is checked per pair, and a pair that fails it switches gains
+discretely instead (still robustly stabilizing: each ``E_k`` is invariant under ``K_k``).
+
+Online (:meth:`OfflineTable.control`): one stacked quadratic form gives ``x' P_k x`` for
+all ``k`` at once; since the ellipsoids are nested these values increase with ``k`` and
+the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. A state outside
+``E_1`` gets the outermost gain with the input saturated and is flagged, never an exception.
+
+Tables are cached on disk (``.npz``, no pickle, written atomically) under a key that
+hashes every design parameter; a corrupt or stale file is rebuilt with a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from controllers.lmi import KothareProblem, LMIError
+
+__all__ = [
+    "OfflineTable",
+    "TableLookup",
+    "geometric_states",
+    "default_cache_dir",
+    "design_key",
+    "CACHE_FORMAT_VERSION",
+]
+
+CACHE_FORMAT_VERSION: int = 1
+"""Bumped whenever the table format or the design algorithm changes (invalidates caches)."""
+
+INTERPOLATION_MARGIN: float = 1e-9
+"""Smallest eigenvalue (relative) of Wan & Kothare's condition accepted for interpolation."""
+
+
+def default_cache_dir() -> Path:
+    """``$RMPC_CACHE_DIR`` if set, else ``~/.cache/rmpc-env``."""
+    env = os.environ.get("RMPC_CACHE_DIR")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "rmpc-env"
+
+
+def geometric_states(direction: Sequence[float], start: float, stop: float, count: int) -> np.ndarray:
+    """States ``s_k * d`` with ``s_k`` geometric from ``start`` down to ``stop``.
+
+    :param direction: ``d`` (n,), not zero (units of the state per unit of ``s``)
+    :param start: largest scale ``s_1`` > 0
+    :param stop: smallest scale ``s_N``, ``0 < stop < start``
+    :param count: number of states ``N >= 2``
+    :return: (N, n), largest first
+    """
+    d = np.asarray(direction, dtype=float)
+    if d.ndim != 1 or not np.all(np.isfinite(d)) or not np.any(d):
+        raise ValueError(f"direction must be a finite non-zero vector, got {direction!r}")
+    if not (np.isfinite(start) and np.isfinite(stop) and 0 < stop < start):
+        raise ValueError(f"need 0 < stop < start (finite), got start={start!r}, stop={stop!r}")
+    if int(count) != count or count < 2:
+        raise ValueError(f"count must be an integer >= 2, got {count!r}")
+    scales = np.geomspace(start, stop, int(count))
+    return scales[:, None] * d[None, :]
+
+
+def _hash_array(h: "hashlib._Hash", name: str, a: Any) -> None:
+    a = np.ascontiguousarray(np.asarray(a, dtype=float))
+    h.update(f"{name}:{a.shape}:".encode())
+    h.update(a.tobytes())
+
+
+def design_key(
+    vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+    Qw: np.ndarray,
+    Rw: np.ndarray,
+    u_max: np.ndarray,
+    x_max: np.ndarray,
+    states: np.ndarray,
+    solver: str,
+    solver_options: dict[str, Any],
+) -> str:
+    """SHA-256 (hex) of every design parameter of a table, and of the format version."""
+    h = hashlib.sha256()
+    h.update(f"rmpc-env offline table v{CACHE_FORMAT_VERSION}".encode())
+    for j, (A, B) in enumerate(vertices):
+        _hash_array(h, f"A{j}", A)
+        _hash_array(h, f"B{j}", B)
+    for name, a in (("Qw", Qw), ("Rw", Rw), ("u_max", u_max), ("x_max", x_max), ("states", states)):
+        _hash_array(h, name, a)
+    h.update(json.dumps({"solver": solver, "options": solver_options}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class TableLookup:
+    """Result of one table step.
+
+    :param u: input (m,), saturated to ``u_max``
+    :param region: index of the smallest ellipsoid holding ``x`` (0 = outermost), ``-1`` outside all
+    :param alpha: interpolation weight of ``K_region`` against ``K_region+1`` (1.0 = no interpolation)
+    :param outside: ``x`` is outside the outermost ellipsoid
+    :param saturated: the input had to be clipped to ``u_max``
+    """
+
+    u: np.ndarray
+    region: int
+    alpha: float
+    outside: bool
+    saturated: bool
+
+
+class OfflineTable:
+    """A verified look-up table of nested ellipsoids and gains (see the module docstring).
+
+    Build it with :meth:`build` or :meth:`load_or_build`; the arrays are read-only.
+
+    :ivar Q: (N, n, n) ellipsoid matrices, ``Q[k+1] <= Q[k]``
+    :ivar P: (N, n, n) their inverses
+    :ivar Y: (N, m, n)
+    :ivar K: (N, m, n) gains ``Y_k Q_k^-1``
+    :ivar gamma: (N,) cost bounds
+    :ivar states: (N, n) the design states ``x_k``
+    :ivar interpolable: (N-1,) Wan & Kothare's condition holds for the pair ``(k, k+1)``
+    :ivar u_max: (m,) input bounds
+    :ivar key: the design key (:func:`design_key`)
+    """
+
+    def __init__(
+        self,
+        Q: np.ndarray,
+        Y: np.ndarray,
+        gamma: np.ndarray,
+        states: np.ndarray,
+        interpolable: np.ndarray,
+        u_max: np.ndarray,
+        key: str = "",
+        build_time_s: float = float("nan"),
+        interpolate: bool = True,
+    ) -> None:
+        self.Q = np.array(Q, dtype=float)
+        self.Y = np.array(Y, dtype=float)
+        self.gamma = np.array(gamma, dtype=float)
+        self.states = np.array(states, dtype=float)
+        self.interpolable = np.array(interpolable, dtype=bool)
+        self.u_max = np.array(u_max, dtype=float).reshape(-1)
+        N, n, _ = self.Q.shape
+        m = self.Y.shape[1]
+        if self.Y.shape != (N, m, n) or self.gamma.shape != (N,) or self.states.shape != (N, n):
+            raise ValueError("inconsistent table arrays")
+        if self.interpolable.shape != (max(N - 1, 0),) or self.u_max.shape != (m,):
+            raise ValueError("inconsistent table arrays (interpolable / u_max)")
+        self.P = np.linalg.inv(self.Q)
+        self.P = 0.5 * (self.P + np.swapaxes(self.P, 1, 2))
+        self.K = np.linalg.solve(self.Q, np.swapaxes(self.Y, 1, 2)).swapaxes(1, 2)
+        self.key = str(key)
+        self.build_time_s = float(build_time_s)
+        self.interpolate = bool(interpolate)
+        self.loaded_from_cache = False
+        # flat copies for the online step: x' P_k x for all k = P_flat @ vec(x x')
+        self._P_flat = np.ascontiguousarray(self.P.reshape(N, n * n))
+        self._K_flat = np.ascontiguousarray(self.K.reshape(N * m, n))
+        self._use_pair = self.interpolable & self.interpolate
+        for a in (self.Q, self.P, self.Y, self.K, self.gamma, self.states, self.interpolable, self.u_max):
+            a.setflags(write=False)
+
+    # ------------------------------------------------------------ properties
+    @property
+    def size(self) -> int:
+        """Number of ellipsoids ``N``."""
+        return int(self.Q.shape[0])
+
+    @property
+    def n(self) -> int:
+        return int(self.Q.shape[1])
+
+    @property
+    def m(self) -> int:
+        return int(self.Y.shape[1])
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def build(
+        cls,
+        vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+        Qw: np.ndarray,
+        Rw: np.ndarray | float,
+        u_max: np.ndarray | float,
+        x_max: np.ndarray | float | None,
+        states: np.ndarray,
+        *,
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+        interpolate: bool = True,
+    ) -> "OfflineTable":
+        """Solve the N nested min-gamma problems (Steps 1-2) and check the interpolation condition.
+
+        :param states: (N, n) design states, largest first; ``x_{k+1}`` must lie in ``E_k``
+        :raises LMIError: a level is infeasible / fails verification (the message names it)
+        :raises ValueError: bad shapes, or a state outside the previous ellipsoid
+        """
+        t0 = time.perf_counter()
+        first = KothareProblem(vertices, Qw, Rw, u_max, x_max, solver=solver, solver_options=solver_options)
+        states = np.asarray(states, dtype=float)
+        if states.ndim != 2 or states.shape[1] != first.n or states.shape[0] < 1:
+            raise ValueError(f"states must have shape (N, {first.n}) with N >= 1, got {states.shape}")
+        if not np.all(np.isfinite(states)):
+            raise ValueError("states must be finite")
+        nested = KothareProblem(
+            vertices, Qw, Rw, u_max, x_max, nested=True, solver=solver, solver_options=solver_options
+        )
+        Qs, Ys, gammas = [], [], []
+        for k, x in enumerate(states):
+            if k:
+                v = float(x @ np.linalg.solve(Qs[-1], x))
+                if v > 1.0 + 1e-6:
+                    raise ValueError(
+                        f"design state {k} is outside ellipsoid {k - 1} (x' P x = {v:.4g} > 1): "
+                        "the states must shrink (Step 2 of the design)"
+                    )
+            try:
+                sol = first.solve(x) if k == 0 else nested.solve(x, Q_outer=Qs[-1])
+            except LMIError as exc:
+                raise LMIError(f"offline table level {k} (x = {x}): {exc}", constraint=exc.constraint,
+                               violation=exc.violation, status=exc.status) from exc
+            Qs.append(sol.Q)
+            Ys.append(sol.Y)
+            gammas.append(sol.gamma)
+        Q, Y = np.array(Qs), np.array(Ys)
+        interpolable = _interpolation_condition(first.vertices, Q, Y)
+        key = design_key(first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver,
+                         first.solver_options)
+        return cls(Q, Y, np.array(gammas), states, interpolable, first.u_max, key=key,
+                   build_time_s=time.perf_counter() - t0, interpolate=interpolate)
+
+    @classmethod
+    def load_or_build(
+        cls,
+        vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+        Qw: np.ndarray,
+        Rw: np.ndarray | float,
+        u_max: np.ndarray | float,
+        x_max: np.ndarray | float | None,
+        states: np.ndarray,
+        *,
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+        interpolate: bool = True,
+        cache_dir: str | os.PathLike | None = None,
+        use_cache: bool = True,
+    ) -> "OfflineTable":
+        """:meth:`build`, or load the cached table with the same design key.
+
+        A cache file that cannot be read, holds another key or fails verification is
+        rebuilt (with a ``UserWarning``) and overwritten atomically.
+
+        :param cache_dir: directory of the cache (default :func:`default_cache_dir`)
+        :param use_cache: ``False``: always build, never touch the disk
+        """
+        problem = KothareProblem(vertices, Qw, Rw, u_max, x_max, solver=solver, solver_options=solver_options)
+        states_arr = np.asarray(states, dtype=float)
+        key = design_key(problem.vertices, problem.Qw, problem.Rw, problem.u_max, problem.x_max, states_arr,
+                         problem.solver, problem.solver_options)
+        kwargs = dict(solver=solver, solver_options=solver_options, interpolate=interpolate)
+        if not use_cache:
+            return cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
+        path = cls.cache_path(key, cache_dir)
+        if path.exists():
+            try:
+                table = cls.load(path, expected_key=key, interpolate=interpolate)
+                table.verify(vertices, Qw, Rw, u_max, x_max)
+                table.loaded_from_cache = True
+                return table
+            except (OSError, ValueError, KeyError, LMIError, EOFError) as exc:
+                warnings.warn(f"offline table cache {path} is unusable ({exc}); rebuilding it", UserWarning,
+                              stacklevel=2)
+        table = cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
+        try:
+            table.save(path)
+        except OSError as exc:
+            warnings.warn(f"could not write the offline table cache {path}: {exc}", UserWarning, stacklevel=2)
+        return table
+
+    @staticmethod
+    def cache_path(key: str, cache_dir: str | os.PathLike | None = None) -> Path:
+        """``<cache_dir>/offline-table-<first 24 hex digits of key>.npz``."""
+        directory = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+        return directory / f"offline-table-{key[:24]}.npz"
+
+    # ---------------------------------------------------------------- storage
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the table to ``path`` (``.npz``) atomically: a temporary file, then ``os.replace``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(
+                    f,
+                    format_version=np.array(CACHE_FORMAT_VERSION),
+                    key=np.array(self.key),
+                    Q=self.Q,
+                    Y=self.Y,
+                    gamma=self.gamma,
+                    states=self.states,
+                    interpolable=self.interpolable,
+                    u_max=self.u_max,
+                    build_time_s=np.array(self.build_time_s),
+                )
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, expected_key: str | None = None, interpolate: bool = True) -> "OfflineTable":
+        """Read a table written by :meth:`save` (``allow_pickle=False``).
+
+        :raises ValueError: wrong format version, another design key, or inconsistent arrays
+        """
+        with np.load(Path(path), allow_pickle=False) as data:
+            version = int(data["format_version"])
+            if version != CACHE_FORMAT_VERSION:
+                raise ValueError(f"format version {version}, expected {CACHE_FORMAT_VERSION}")
+            key = str(data["key"])
+            if expected_key is not None and key != expected_key:
+                raise ValueError(f"stale cache: key {key[:12]}... differs from the design key {expected_key[:12]}...")
+            arrays = {name: np.array(data[name]) for name in ("Q", "Y", "gamma", "states", "interpolable", "u_max")}
+            build_time = float(data["build_time_s"])
+        for name, a in arrays.items():
+            if a.dtype.kind not in "fb" or not np.all(np.isfinite(a.astype(float))):
+                raise ValueError(f"array {name!r} is not finite numbers")
+        return cls(**arrays, key=key, build_time_s=build_time, interpolate=interpolate)
+
+    def verify(
+        self,
+        vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+        Qw: np.ndarray,
+        Rw: np.ndarray | float,
+        u_max: np.ndarray | float,
+        x_max: np.ndarray | float | None,
+    ) -> None:
+        """Re-check every level's LMI blocks (and the nesting) for this design in numpy.
+
+        :raises LMIError: a level fails, naming it and the block
+        """
+        first = KothareProblem(vertices, Qw, Rw, u_max, x_max)
+        nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True)
+        for k in range(self.size):
+            try:
+                if k == 0:
+                    first.verify(self.gamma[0], self.Q[0], self.Y[0], self.states[0])
+                else:
+                    nested.verify(self.gamma[k], self.Q[k], self.Y[k], self.states[k], self.Q[k - 1])
+            except LMIError as exc:
+                raise LMIError(f"table level {k}: {exc}", constraint=exc.constraint, violation=exc.violation,
+                               status=exc.status) from exc
+        check = _interpolation_condition(first.vertices, self.Q, self.Y)
+        if np.any(self.interpolable & ~check):
+            raise LMIError("stored interpolation flags claim pairs that fail Wan & Kothare's condition",
+                           constraint="interpolation")
+
+    # ----------------------------------------------------------------- online
+    def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
+        """``x' P_k x`` for every ellipsoid ``k`` (N,), or (B, N) for a batch ``x`` (B, n)."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            return self._P_flat @ np.outer(x, x).ravel()
+        return np.einsum("kij,bi,bj->bk", self.P, x, x, optimize=True)
+
+    def lookup(self, x: np.ndarray) -> TableLookup:
+        """One step: the region of ``x`` (n,) and the (interpolated, saturated) input.
+
+        No validation here (the tracker validates its input); never raises for finite ``x``.
+        """
+        v = self._P_flat @ np.outer(x, x).ravel()
+        inside = int(np.count_nonzero(v <= 1.0))
+        Kx = self._K_flat @ x  # (N*m,): K_k x for every k
+        m = self.u_max.shape[0]
+        if inside == 0:
+            region, alpha = -1, 1.0
+            u = Kx[:m]
+        else:
+            region = inside - 1
+            u = Kx[region * m : region * m + m]
+            alpha = 1.0
+            if region < self.size - 1 and self._use_pair[region]:
+                vi, vo = v[region], v[region + 1]
+                alpha = (vo - 1.0) / (vo - vi) if vo > vi else 1.0
+                alpha = min(max(alpha, 0.0), 1.0)
+                u = alpha * u + (1.0 - alpha) * Kx[(region + 1) * m : (region + 1) * m + m]
+        umax = self.u_max
+        saturated = bool(np.any(np.abs(u) > umax * (1.0 + 1e-9)))
+        if saturated:
+            u = np.clip(u, -umax, umax)
+        return TableLookup(u=u, region=region, alpha=float(alpha), outside=inside == 0, saturated=saturated)
+
+    def control_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorized :meth:`lookup` for a batch of states ``X`` (B, n).
+
+        :return: ``U`` (B, m) saturated inputs, ``region`` (B,) ints (-1 = outside),
+            ``alpha`` (B,), ``saturated`` (B,) bools (the unclipped input exceeded ``u_max``)
+        """
+        X = np.asarray(X, dtype=float)
+        B = X.shape[0]
+        v = self.quadratic_forms(X)  # (B, N)
+        region = np.count_nonzero(v <= 1.0, axis=1) - 1
+        r = np.maximum(region, 0)
+        Kx = np.einsum("kmn,bn->bkm", self.K, X)  # (B, N, m)
+        rows = np.arange(B)
+        u_in = Kx[rows, r]
+        alpha = np.ones(B)
+        nxt = np.minimum(r + 1, self.size - 1)
+        pair = (region >= 0) & (region < self.size - 1) & self._use_pair[np.minimum(r, max(self.size - 2, 0))] \
+            if self.size > 1 else np.zeros(B, dtype=bool)
+        vi, vo = v[rows, r], v[rows, nxt]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = np.where(vo > vi, (vo - 1.0) / (vo - vi), 1.0)
+        alpha = np.where(pair, np.clip(a, 0.0, 1.0), 1.0)
+        U = alpha[:, None] * u_in + (1.0 - alpha[:, None]) * Kx[rows, nxt]
+        saturated = np.any(np.abs(U) > self.u_max * (1.0 + 1e-9), axis=1)
+        U = np.clip(U, -self.u_max, self.u_max)
+        return U, region, alpha, saturated
+
+
+def _interpolation_condition(vertices: Sequence[tuple[np.ndarray, np.ndarray]], Q: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Wan & Kothare's condition per pair: ``P_k - Phi' P_k Phi > 0`` with ``Phi = A_j + B_j K_{k+1}``, all j.
+
+    :return: (N-1,) bool
+    """
+    N = Q.shape[0]
+    ok = np.zeros(max(N - 1, 0), dtype=bool)
+    for k in range(N - 1):
+        P = np.linalg.inv(Q[k])
+        P = 0.5 * (P + P.T)
+        K = np.linalg.solve(Q[k + 1], Y[k + 1].T).T
+        good = True
+        for A, B in vertices:
+            Phi = A + B @ K
+            M = P - Phi.T @ P @ Phi
+            w = np.linalg.eigvalsh(0.5 * (M + M.T))
+            if w[0] <= INTERPOLATION_MARGIN * np.abs(w).max():
+                good = False
+                break
+        ok[k] = good
+    return ok

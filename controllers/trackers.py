@@ -1,0 +1,391 @@
+"""Lower-layer trackers: offline / offset-offline / offline-no-am / online RMPC and LQR.
+
+``make_tracker(name, **options)`` builds one; every tracker has ``reset()``,
+``control(xi) -> float`` (one step), ``model``, ``input_kind`` and ``diagnostics`` (the
+last step: ``time_s``, ``region`` or ``status``, ``saturated``, ``outside``, ``fallback``),
+as fixed in ``docs/interfaces.md``.
+
+Models and inputs (``rmpc_env.model``):
+
+============== ============================================ ============================
+tracker        state ``xi``                                 returns
+============== ============================================ ============================
+offline        ``[e_y, de_y, e_psi, de_psi, delta, psi_dot_ref]`` ``Delta u`` (rad / period)
+offset-offline same                                         ``Delta u``
+online         same                                         ``Delta u``
+lqr            same                                         ``Delta u``
+offline-no-am  ``[e_y, de_y, e_psi, de_psi]``               ``delta_f`` (rad)
+============== ============================================ ============================
+
+Design (all options of :class:`TrackerDesign`, defaults documented there):
+
+- polytope: the 4 vertices ``Cf, Cr in {C/kappa, kappa C}`` (``kappa = 1.2``), augmented
+  with the ``psi_dot_ref(k+1) = lambda psi_dot_ref(k)`` leak ``lambda = 0.95`` (the paper's
+  ``lambda = 1`` makes the LMIs infeasible: an uncontrollable unit mode);
+- input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 50 ms period) for the
+  augmented model, ``|delta_f| <= angle_max`` (0.30 rad) for the 4-state model;
+- state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
+  ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
+- weights ``Qw = diag(1, 0.1, 1, 0.1[, 0, 0])`` (PSD: no weight on the steering angle and
+  the exogenous ``psi_dot_ref``), ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
+- offline tables: 30 states ``x_k = s_k e_y`` with ``s_k`` geometric from 0.6 m to 0.01 m.
+
+``offset-offline`` adds the paper's steady-state offset: for the measured
+``psi_dot_ref = r`` the nominal model's steady state ``xi_o(r)`` (constant cornering with
+``e_y = 0``, ``de_y = 0``, ``de_psi = 0`` and ``Delta u_o = 0``) solves
+``xi_o = A xi_o + B Delta u_o + E r``, a 4x4 linear system for
+``(de_y, e_psi, de_psi, delta)`` solved once for ``r = 1`` (linear in ``r``). The control is
+``Delta u = K (xi - xi_o) = K xi + Delta u_o`` with ``Delta u_o = -K xi_o``, the table
+region being looked up for ``xi - xi_o``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from controllers.lmi import KothareProblem, LMIError
+from controllers.offline import OfflineTable, geometric_states
+from rmpc_env.limits import SteeringLimits
+from rmpc_env.model import (
+    DEFAULT_SPEED_MPS,
+    DEFAULT_TS_S,
+    YAW_REF_DECAY,
+    VehicleParams,
+    discrete_error_model,
+    polytope,
+)
+
+__all__ = [
+    "TRACKER_NAMES",
+    "TrackerDesign",
+    "make_tracker",
+    "OfflineTracker",
+    "OnlineTracker",
+    "LQRTracker",
+    "steady_state_gain",
+]
+
+TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
+
+
+@dataclass(frozen=True)
+class TrackerDesign:
+    """Every design option of the trackers (``make_tracker(name, **options)`` keys).
+
+    :param params: vehicle parameters (nominal stiffnesses)
+    :param speed_mps: design speed ``vx`` (m/s)
+    :param Ts: control period (s)
+    :param kappa: stiffness uncertainty ``[C/kappa, kappa C]``, >= 1
+    :param yaw_ref_decay: ``lambda`` of the augmented ``psi_dot_ref`` state, in (0, 1)
+    :param limits: steering angle / rate limits
+    :param state_weights: diagonal of ``Qw`` (6 augmented or 4 tracking entries), >= 0;
+        ``None`` = the defaults of the module docstring
+    :param input_weight: ``Rw`` (> 0); ``None`` = 100 (augmented) / 10 (tracking)
+    :param e_y_max: bound on the predicted lateral error (m)
+    :param e_psi_max: bound on the predicted heading error (rad)
+    :param table_size: number of ellipsoids of an offline table, >= 2
+    :param table_start_m: lateral error of the outermost design state (m)
+    :param table_stop_m: lateral error of the innermost design state (m)
+    :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
+    :param use_cache: cache offline tables on disk
+    :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
+    :param solver: cvxpy SDP solver (``"CLARABEL"`` or ``"SCS"``)
+    :param solver_options: options for the solver
+    :param min_state_norm: online only: states with a smaller 2-norm are solved at this norm
+        (the min-gamma problem is degenerate at 0; a larger ellipsoid through ``xi`` is still valid)
+    """
+
+    params: VehicleParams = field(default_factory=VehicleParams)
+    speed_mps: float = DEFAULT_SPEED_MPS
+    Ts: float = DEFAULT_TS_S
+    kappa: float = 1.2
+    yaw_ref_decay: float = YAW_REF_DECAY
+    limits: SteeringLimits = field(default_factory=SteeringLimits)
+    state_weights: tuple[float, ...] | None = None
+    input_weight: float | None = None
+    e_y_max: float = 1.0
+    e_psi_max: float = 0.2
+    table_size: int = 30
+    table_start_m: float = 0.6
+    table_stop_m: float = 0.01
+    interpolate: bool = True
+    use_cache: bool = True
+    cache_dir: str | None = None
+    solver: str = "CLARABEL"
+    solver_options: dict[str, Any] | None = None
+    min_state_norm: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, VehicleParams):
+            raise ValueError(f"params must be a VehicleParams, got {type(self.params).__name__}")
+        if not isinstance(self.limits, SteeringLimits):
+            raise ValueError(f"limits must be a SteeringLimits, got {type(self.limits).__name__}")
+        for name in ("speed_mps", "Ts", "e_y_max", "e_psi_max", "table_start_m", "table_stop_m", "min_state_norm"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.kappa, (int, float)) and math.isfinite(self.kappa) and self.kappa >= 1.0):
+            raise ValueError(f"kappa must be a finite number >= 1 (stiffness box [C/kappa, kappa*C]), got {self.kappa!r}")
+        if not (0.0 < self.yaw_ref_decay < 1.0):
+            raise ValueError(
+                f"yaw_ref_decay must be in (0, 1), got {self.yaw_ref_decay!r} "
+                "(1.0, the paper's model, makes the RMPC LMIs infeasible)"
+            )
+        if int(self.table_size) != self.table_size or self.table_size < 2:
+            raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
+        if self.table_stop_m >= self.table_start_m:
+            raise ValueError(f"table_stop_m ({self.table_stop_m}) must be < table_start_m ({self.table_start_m})")
+        if self.input_weight is not None and not (math.isfinite(self.input_weight) and self.input_weight > 0):
+            raise ValueError(f"input_weight must be finite and > 0, got {self.input_weight!r}")
+        if self.state_weights is not None:
+            w = np.asarray(self.state_weights, dtype=float)
+            if w.ndim != 1 or w.size not in (4, 6) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(f"state_weights must be 4 or 6 finite numbers >= 0, got {self.state_weights!r}")
+
+    # ------------------------------------------------------------- matrices
+    def vertices(self, augmented: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The polytope vertices of the augmented (6) or tracking (4) model."""
+        return polytope(self.params, self.speed_mps, self.Ts, self.kappa, augmented=augmented,
+                        yaw_ref_decay=self.yaw_ref_decay)
+
+    def nominal(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)`` at the nominal stiffnesses."""
+        return polytope(self.params, self.speed_mps, self.Ts, 1.0, augmented=augmented,
+                        yaw_ref_decay=self.yaw_ref_decay)[0]
+
+    def weights(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(Qw, Rw)`` for the model."""
+        n = 6 if augmented else 4
+        default = (1.0, 0.1, 1.0, 0.1, 0.0, 0.0)[:n]
+        w = np.asarray(self.state_weights if self.state_weights is not None else default, dtype=float)
+        if w.size != n:
+            raise ValueError(f"state_weights must have {n} entries for this model, got {w.size}")
+        r = self.input_weight if self.input_weight is not None else (100.0 if augmented else 10.0)
+        return np.diag(w), np.array([[float(r)]])
+
+    def bounds(self, augmented: bool) -> tuple[float, np.ndarray]:
+        """``(u_max, x_max)``: the input bound and the state bounds (``inf`` = none)."""
+        inf = np.inf
+        if augmented:
+            u_max = self.limits.increment_max(self.Ts)
+            x_max = np.array([self.e_y_max, inf, self.e_psi_max, inf, self.limits.angle_max_rad, inf])
+        else:
+            u_max = self.limits.angle_max_rad
+            x_max = np.array([self.e_y_max, inf, self.e_psi_max, inf])
+        return u_max, x_max
+
+    def table_states(self, augmented: bool) -> np.ndarray:
+        """The offline design states (N, n): ``s_k e_y``, ``s_k`` geometric."""
+        d = np.zeros(6 if augmented else 4)
+        d[0] = 1.0
+        return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
+
+    def table(self, augmented: bool) -> OfflineTable:
+        """The (cached) offline table of this design."""
+        u_max, x_max = self.bounds(augmented)
+        Qw, Rw = self.weights(augmented)
+        return OfflineTable.load_or_build(
+            self.vertices(augmented), Qw, Rw, u_max, x_max, self.table_states(augmented),
+            solver=self.solver, solver_options=self.solver_options, interpolate=self.interpolate,
+            cache_dir=self.cache_dir, use_cache=self.use_cache,
+        )
+
+
+def _check_xi(xi: Any, n: int) -> np.ndarray:
+    x = np.asarray(xi, dtype=float)
+    if x.shape != (n,):
+        x = x.reshape(-1) if x.size == n else x
+        if x.shape != (n,):
+            raise ValueError(f"xi must have shape ({n},), got {np.shape(xi)}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"xi must be finite, got {x!r}")
+    return x
+
+
+class _Tracker:
+    """Common interface: ``control(xi) -> float``, ``reset()``, ``model``, ``input_kind``, ``diagnostics``."""
+
+    name: str = ""
+
+    def __init__(self, design: TrackerDesign, augmented: bool) -> None:
+        self.design = design
+        self.augmented = augmented
+        self.model: str = "augmented" if augmented else "tracking"
+        self.input_kind: str = "steering_increment" if augmented else "steering_angle"
+        self.n: int = 6 if augmented else 4
+        self.u_max, self.x_max = design.bounds(augmented)
+        self.diagnostics: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        """Forget the episode's state (diagnostics, last gain of ``online``)."""
+        self.diagnostics = {}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, model={self.model!r})"
+
+
+class OfflineTracker(_Tracker):
+    """Table look-up tracker (``offline``, ``offset-offline``, ``offline-no-am``).
+
+    :param table: the offline table (built on the tracker's model)
+    :param offset: add the steady-state offset (``offset-offline``, augmented only)
+    """
+
+    def __init__(self, name: str, design: TrackerDesign, augmented: bool, offset: bool = False,
+                 table: OfflineTable | None = None) -> None:
+        super().__init__(design, augmented)
+        self.name = name
+        self.table = table if table is not None else design.table(augmented)
+        self.offset = bool(offset)
+        self._xi_o = steady_state_gain(design) if offset else None
+
+    def control(self, xi: Any) -> float:
+        """One step: ``Delta u`` (rad) or ``delta_f`` (rad) for the error state ``xi``."""
+        t0 = time.perf_counter()
+        x = _check_xi(xi, self.n)
+        if self._xi_o is not None:
+            x = x - self._xi_o * x[5]
+        res = self.table.lookup(x)
+        u = float(res.u[0])
+        self.diagnostics = {
+            "time_s": time.perf_counter() - t0,
+            "region": res.region,
+            "alpha": res.alpha,
+            "saturated": res.saturated,
+            "outside": res.outside,
+            "fallback": False,
+        }
+        return u
+
+
+class OnlineTracker(_Tracker):
+    """Kothare et al. (1996) LMI solved at every step on the augmented model (``online``).
+
+    A failed solve falls back to the last verified gain (flag ``fallback``); before the
+    first successful solve the fallback is the gain solved at construction for the
+    outermost table design state.
+    """
+
+    name = "online"
+
+    def __init__(self, design: TrackerDesign) -> None:
+        super().__init__(design, augmented=True)
+        Qw, Rw = design.weights(True)
+        self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max,
+                                      solver=design.solver, solver_options=design.solver_options)
+        self._initial = self.problem.solve(design.table_states(True)[0])
+        self.K = self._initial.K.copy()
+        self.last_solution = self._initial
+
+    def reset(self) -> None:
+        super().reset()
+        self.K = self._initial.K.copy()
+        self.last_solution = self._initial
+
+    def control(self, xi: Any) -> float:
+        """One step: solve the LMIs at ``xi`` and return ``Delta u = K xi`` (rad)."""
+        t0 = time.perf_counter()
+        x = _check_xi(xi, self.n)
+        norm = float(np.linalg.norm(x))
+        fallback, status, gamma = False, "optimal", float("nan")
+        if norm == 0.0:
+            status = "zero_state"
+        else:
+            x_solve = x if norm >= self.design.min_state_norm else x * (self.design.min_state_norm / norm)
+            try:
+                sol = self.problem.solve(x_solve)
+                self.K = sol.K
+                self.last_solution = sol
+                gamma = sol.gamma
+            except LMIError as exc:
+                fallback, status = True, f"{exc.status or 'error'}: {exc}"
+        u = float((self.K @ x)[0])
+        saturated = abs(u) > self.u_max * (1.0 + 1e-9)
+        if saturated:
+            u = float(np.clip(u, -self.u_max, self.u_max))
+        self.diagnostics = {
+            "time_s": time.perf_counter() - t0,
+            "status": status,
+            "gamma": gamma,
+            "saturated": saturated,
+            "outside": fallback,
+            "fallback": fallback,
+        }
+        return u
+
+
+class LQRTracker(_Tracker):
+    """Nominal discrete LQR on the augmented model (``lqr``): ``Delta u = K xi``, saturated."""
+
+    name = "lqr"
+
+    def __init__(self, design: TrackerDesign) -> None:
+        super().__init__(design, augmented=True)
+        A, B = design.nominal(True)
+        Qw, Rw = design.weights(True)
+        P = scipy.linalg.solve_discrete_are(A, B, Qw, Rw)
+        self.K = -np.linalg.solve(Rw + B.T @ P @ B, B.T @ P @ A)
+        self.P = P
+
+    def control(self, xi: Any) -> float:
+        """One step: ``Delta u = K xi`` clipped to ``|Delta u| <= u_max`` (rad)."""
+        t0 = time.perf_counter()
+        x = _check_xi(xi, self.n)
+        u = float(self.K[0] @ x)
+        saturated = abs(u) > self.u_max
+        if saturated:
+            u = math.copysign(self.u_max, u)
+        self.diagnostics = {"time_s": time.perf_counter() - t0, "status": "lqr", "saturated": saturated,
+                            "outside": False, "fallback": False}
+        return u
+
+
+def steady_state_gain(design: TrackerDesign) -> np.ndarray:
+    """``xi_o`` per unit ``psi_dot_ref`` (6,): the nominal steady state of constant cornering.
+
+    Solves ``xi_o = A xi_o + B Delta u_o + E r`` of the extended nominal model with
+    ``Delta u_o = 0``, ``e_y = 0`` and ``r = 1``: the 4 equations of the error model for
+    the unknowns ``(de_y, e_psi, de_psi, delta)``; the augmented entry is ``r = 1``.
+    """
+    Ad, Bd, Ed = discrete_error_model(design.params, design.speed_mps, design.Ts)
+    I = np.eye(4)
+    M = np.column_stack([(I - Ad)[:, 1:4], -Bd[:, 0]])
+    cond = np.linalg.cond(M)
+    if not np.isfinite(cond) or cond > 1e12:
+        raise ValueError(f"the steady-state condition is singular (condition number {cond:.3g})")
+    z = np.linalg.solve(M, Ed[:, 0])
+    return np.array([0.0, z[0], z[1], z[2], z[3], 1.0])
+
+
+_DESIGN_KEYS = tuple(f.name for f in fields(TrackerDesign))
+
+
+def make_tracker(name: str, **options: Any) -> _Tracker:
+    """Build the tracker ``name`` (one of :data:`TRACKER_NAMES`).
+
+    :param options: fields of :class:`TrackerDesign` (e.g. ``kappa=1.3``, ``use_cache=False``)
+    :raises ValueError: unknown name, unknown option or an out-of-range value
+    """
+    if name not in TRACKER_NAMES:
+        raise ValueError(f"unknown tracker {name!r}; valid: {', '.join(TRACKER_NAMES)}")
+    unknown = sorted(set(options) - set(_DESIGN_KEYS))
+    if unknown:
+        raise ValueError(f"unknown tracker option(s) {unknown}; valid: {', '.join(_DESIGN_KEYS)}")
+    if isinstance(options.get("state_weights"), (list, np.ndarray)):
+        options["state_weights"] = tuple(float(v) for v in options["state_weights"])
+    design = TrackerDesign(**options)
+    if name == "offline":
+        return OfflineTracker(name, design, augmented=True)
+    if name == "offset-offline":
+        return OfflineTracker(name, design, augmented=True, offset=True)
+    if name == "offline-no-am":
+        return OfflineTracker(name, design, augmented=False)
+    if name == "online":
+        return OnlineTracker(design)
+    return LQRTracker(design)

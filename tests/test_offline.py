@@ -1,0 +1,165 @@
+"""The Wan & Kothare (2003) offline table: nesting, interpolation, look-up, disk cache."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+from controllers.lmi import LMIError
+from controllers.offline import OfflineTable, design_key, geometric_states
+
+# Kothare et al. (1996) Example 1 (2 states, 2 vertices), see tests/test_lmi.py
+VERTICES = [(np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * a]]), np.array([[0.0], [0.0787]])) for a in (0.1, 10.0)]
+QW, RW, U_MAX = np.eye(2), np.array([[2e-5]]), 2.0
+STATES = geometric_states([1.0, 0.0], 1.0, 0.01, 8)
+
+
+@pytest.fixture(scope="module")
+def table() -> OfflineTable:
+    return OfflineTable.build(VERTICES, QW, RW, U_MAX, None, STATES)
+
+
+def test_geometric_states():
+    s = geometric_states([2.0, 0.0, 1.0], 1.0, 0.1, 3)
+    np.testing.assert_allclose(s, [[2.0, 0.0, 1.0], [np.sqrt(0.1) * 2, 0.0, np.sqrt(0.1)], [0.2, 0.0, 0.1]])
+    for bad in (dict(direction=[0.0, 0.0]), dict(start=0.1, stop=1.0), dict(count=1)):
+        args = dict(direction=[1.0, 0.0], start=1.0, stop=0.1, count=3) | bad
+        with pytest.raises(ValueError):
+            geometric_states(**args)
+
+
+def test_ellipsoids_are_nested_and_hold_their_design_states(table):
+    assert table.size == len(STATES)
+    for k in range(table.size):
+        assert STATES[k] @ table.P[k] @ STATES[k] <= 1 + 1e-5
+        if k:
+            # E_k inside E_{k-1}  <=>  Q_{k-1} - Q_k >= 0
+            assert np.linalg.eigvalsh(table.Q[k - 1] - table.Q[k]).min() >= -1e-7 * np.abs(table.Q[k - 1]).max()
+    assert np.all(np.diff(table.gamma) < 0)  # smaller states, smaller cost bounds
+    table.verify(VERTICES, QW, RW, U_MAX, None)  # every level's LMI blocks re-checked
+
+
+def test_interpolation_condition_is_checked_per_pair_at_every_vertex(table):
+    assert table.interpolable.shape == (table.size - 1,)
+    assert table.interpolable.any()
+    for k in range(table.size - 1):
+        worst = min(
+            np.linalg.eigvalsh(table.P[k] - (A + B @ table.K[k + 1]).T @ table.P[k] @ (A + B @ table.K[k + 1])).min()
+            for A, B in VERTICES
+        )
+        assert bool(worst > 0) == bool(table.interpolable[k]) or abs(worst) < 1e-9
+
+
+def test_lookup_finds_smallest_ellipsoid_and_interpolates_continuously(table):
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(200, 2)) * [0.5, 1.0]
+    for x in X:
+        res = table.lookup(x)
+        v = np.array([x @ P @ x for P in table.P])  # brute force
+        inside = np.flatnonzero(v <= 1.0)
+        assert res.region == (inside.max() if inside.size else -1)
+        assert res.outside == (inside.size == 0)
+    # continuity across an ellipsoid boundary: inputs just inside / outside E_k agree
+    k = 3
+    d = np.array([1.0, 0.3])
+    s_boundary = 1.0 / np.sqrt(d @ table.P[k] @ d)
+    u_in = table.lookup(d * s_boundary * (1 - 1e-7)).u
+    u_out = table.lookup(d * s_boundary * (1 + 1e-7)).u
+    assert table.interpolable[k - 1] and table.interpolable[k]
+    np.testing.assert_allclose(u_in, u_out, rtol=1e-4, atol=1e-9)
+
+
+def test_batch_lookup_matches_single_lookup(table):
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(300, 2)) * [0.3, 0.5]
+    U, region, alpha, saturated = table.control_batch(X)
+    for i, x in enumerate(X):
+        res = table.lookup(x)
+        assert region[i] == res.region
+        np.testing.assert_allclose(U[i], res.u, rtol=1e-10, atol=1e-14)
+        assert saturated[i] == res.saturated
+
+
+def test_outside_the_table_saturates_and_flags_never_raises(table):
+    res = table.lookup(np.array([50.0, -20.0]))
+    assert res.outside and res.region == -1
+    assert np.all(np.abs(res.u) <= U_MAX)
+    assert res.saturated
+
+
+def test_infeasible_level_names_the_level():
+    with pytest.raises(LMIError, match="level 0"):
+        OfflineTable.build(VERTICES, QW, RW, 1e-3, [0.01, 1e-3], geometric_states([1.0, 0.0], 1.0, 0.5, 2))
+
+
+def test_design_state_outside_previous_ellipsoid_is_rejected():
+    states = np.array([[0.1, 0.0], [1.0, 0.0]])  # growing: violates Step 2
+    with pytest.raises(ValueError, match="outside ellipsoid 0"):
+        OfflineTable.build(VERTICES, QW, RW, U_MAX, None, states)
+
+
+def test_design_key_changes_with_every_parameter():
+    base = dict(vertices=VERTICES, Qw=QW, Rw=RW, u_max=np.array([U_MAX]), x_max=np.full(2, np.inf), states=STATES,
+                solver="CLARABEL", solver_options={"tol_feas": 1e-7})
+    key = design_key(**base)
+    changes = [
+        dict(vertices=[(A * 1.0001, B) for A, B in VERTICES]),
+        dict(Qw=2 * QW),
+        dict(Rw=2 * RW),
+        dict(u_max=np.array([1.0])),
+        dict(x_max=np.array([1.0, np.inf])),
+        dict(states=STATES[:-1]),
+        dict(solver="SCS"),
+        dict(solver_options={"tol_feas": 1e-6}),
+    ]
+    keys = {design_key(**(base | c)) for c in changes}
+    assert key not in keys and len(keys) == len(changes)
+
+
+def test_cache_roundtrip_corrupt_and_stale(tmp_path):
+    kwargs = dict(cache_dir=tmp_path)
+    first = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+    path = OfflineTable.cache_path(first.key, tmp_path)
+    assert path.exists() and not first.loaded_from_cache
+    assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]  # atomic write left nothing behind
+    with np.load(path, allow_pickle=False) as data:  # readable without pickle
+        assert str(data["key"]) == first.key
+
+    again = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+    assert again.loaded_from_cache
+    np.testing.assert_array_equal(again.K, first.K)
+
+    # corrupt file: rebuilt with a warning, then usable again
+    path.write_bytes(b"not an npz file")
+    with pytest.warns(UserWarning, match="rebuilding"):
+        rebuilt = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+    assert not rebuilt.loaded_from_cache
+    np.testing.assert_allclose(rebuilt.K, first.K, rtol=1e-6)
+    assert OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs).loaded_from_cache
+
+    # stale file: another design's table stored under this design's path
+    other = OfflineTable.build(VERTICES, 2 * QW, RW, U_MAX, None, STATES)
+    other.save(path)
+    with pytest.warns(UserWarning, match="stale"):
+        fresh = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+    np.testing.assert_allclose(fresh.K, first.K, rtol=1e-6)
+
+    # tampered values with the right key: fails verification, rebuilt
+    tampered = OfflineTable(first.Q * 3.0, first.Y, first.gamma, first.states, first.interpolable, first.u_max,
+                            key=first.key)
+    tampered.save(path)
+    with pytest.warns(UserWarning, match="rebuilding"):
+        OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+
+
+def test_cache_dir_from_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("RMPC_CACHE_DIR", str(tmp_path / "envcache"))
+    t = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES[:3])
+    assert OfflineTable.cache_path(t.key).parent == tmp_path / "envcache"
+    assert OfflineTable.cache_path(t.key).exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES[:3]).loaded_from_cache

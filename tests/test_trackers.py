@@ -1,0 +1,237 @@
+"""Trackers on the linear LPV model: robust invariance (Monte Carlo), the psi_dot_ref fix, bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import controllers
+from controllers.lmi import KothareProblem, LMIError
+from controllers.trackers import TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
+from rmpc_env.model import VehicleParams, discrete_error_model, polytope
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("rmpc-cache"))
+
+
+@pytest.fixture(scope="module")
+def offline(cache_dir):
+    return make_tracker("offline", cache_dir=cache_dir)
+
+
+@pytest.fixture(scope="module")
+def online():
+    return make_tracker("online")
+
+
+def _random_mixtures(rng, batch, n_vertices):
+    """Random convex weights (batch, n_vertices), uniform on the simplex."""
+    return rng.dirichlet(np.ones(n_vertices), size=batch)
+
+
+def _starts_inside(rng, P, count):
+    """``count`` random states with ``x' P x`` uniform in [0.05, 1] (inside the ellipsoid of P)."""
+    d = rng.normal(size=(count, P.shape[0]))
+    v = np.einsum("bi,ij,bj->b", d, P, d)
+    level = rng.uniform(0.05, 1.0, size=count)
+    return d * np.sqrt(level / v)[:, None]
+
+
+def test_interface_of_every_tracker(cache_dir):
+    for name in TRACKER_NAMES:
+        tr = controllers.make_tracker(name, cache_dir=cache_dir) if name != "online" else None
+        if tr is None:
+            continue
+        n = 4 if name == "offline-no-am" else 6
+        assert tr.model == ("tracking" if n == 4 else "augmented")
+        assert tr.input_kind == ("steering_angle" if n == 4 else "steering_increment")
+        u = tr.control(np.r_[0.2, np.zeros(n - 1)])
+        assert isinstance(u, float) and np.isfinite(u)
+        assert u < 0  # positive lateral error -> steer back (negative)
+        for key in ("time_s", "saturated", "outside", "fallback"):
+            assert key in tr.diagnostics
+        tr.reset()
+        assert tr.diagnostics == {}
+
+
+def test_offline_monte_carlo_robust_invariance(offline):
+    """1000 trajectories, a random vertex mixture at every step, from inside the outermost ellipsoid."""
+    table, design = offline.table, offline.design
+    vertices = design.vertices(True)
+    A = np.array([a for a, _ in vertices])
+    B = np.array([b for _, b in vertices])
+    u_max, x_max = design.bounds(True)
+    rng = np.random.default_rng(42)
+    X = _starts_inside(rng, table.P[0], 1000)
+    x0_norm = np.linalg.norm(X, axis=1)
+    for _ in range(300):
+        U, region, _alpha, saturated = table.control_batch(X)
+        assert np.all(region >= 0), "a state left the outermost ellipsoid"
+        assert not saturated.any(), "an input constraint was violated inside the table"
+        w = _random_mixtures(rng, len(X), len(vertices))
+        X = np.einsum("bj,jkl,bl->bk", w, A, X) + np.einsum("bj,jkl,bl->bk", w, B, U)
+        assert np.all(np.abs(X) <= x_max * (1 + 1e-6)), "a state constraint was violated"
+        assert np.all(np.einsum("bi,ij,bj->b", X, table.P[0], X) <= 1 + 1e-6)
+    assert np.all(np.linalg.norm(X, axis=1) < 1e-3 * x0_norm), "not converged"
+
+
+def _online_monte_carlo(tracker, n_traj, n_steps, seed):
+    design = tracker.design
+    vertices = design.vertices(True)
+    u_max, x_max = design.bounds(True)
+    rng = np.random.default_rng(seed)
+    P0 = tracker.problem.solve(design.table_states(True)[0]).P
+    for x in _starts_inside(rng, P0, n_traj):
+        tracker.reset()
+        gammas = []
+        for _ in range(n_steps):
+            u = tracker.control(x)
+            d = tracker.diagnostics
+            assert not d["fallback"] and not d["saturated"], d["status"]
+            assert abs(u) <= u_max * (1 + 1e-9)
+            sol = tracker.last_solution
+            gammas.append(sol.gamma)
+            w = _random_mixtures(rng, 1, len(vertices))[0]
+            A = sum(wj * a for wj, (a, _) in zip(w, vertices))
+            B = sum(wj * b for wj, (_, b) in zip(w, vertices))
+            x_next = A @ x + B[:, 0] * u
+            assert x_next @ sol.P @ x_next <= 1 + 1e-5  # x(k+1) inside E(k)
+            assert np.all(np.abs(x_next) <= x_max * (1 + 1e-6))
+            x = x_next
+        assert np.all(np.diff(gammas) <= 1e-4 * gammas[0]), "the cost bound increased"
+
+
+def test_online_monte_carlo_robust_invariance_short(online):
+    """Default run: 4 trajectories x 6 steps (each step is an LMI solve); 1000 under -m slow."""
+    _online_monte_carlo(online, n_traj=4, n_steps=6, seed=7)
+
+
+@pytest.mark.slow
+def test_online_monte_carlo_robust_invariance_1000(online):
+    _online_monte_carlo(online, n_traj=1000, n_steps=5, seed=8)
+
+
+def test_online_falls_back_to_last_verified_gain(online, monkeypatch):
+    online.reset()
+    x = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.05])
+    online.control(x)
+    K_good = online.K.copy()
+
+    def failing_solve(*args, **kwargs):
+        raise LMIError("forced failure", constraint="cost[0]", violation=1.0, status="infeasible")
+
+    monkeypatch.setattr(online.problem, "solve", failing_solve)
+    u = online.control(x)
+    assert online.diagnostics["fallback"] and "forced failure" in online.diagnostics["status"]
+    np.testing.assert_allclose(u, float((K_good @ x)[0]))
+
+
+def test_paper_psi_dot_ref_model_is_infeasible_leak_is_feasible_and_stabilizing():
+    design = TrackerDesign(use_cache=False)
+    Qw, Rw = design.weights(True)
+    u_max, x_max = design.bounds(True)
+    x_curve = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.1])  # lateral error while cornering
+    x_straight = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    # lambda = 1 (the paper): psi_dot_ref is an uncontrollable mode with eigenvalue 1 at every
+    # vertex (PBH rank test), so no gain can make a quadratic Lyapunov function decrease
+    paper = polytope(VehicleParams(), kappa=1.2, yaw_ref_decay=1.0)
+    for A, B in paper:
+        assert np.linalg.matrix_rank(np.hstack([A - np.eye(6), B])) == 5
+    problem = KothareProblem(paper, Qw, Rw, u_max, x_max)
+    with pytest.raises(LMIError):
+        problem.solve(x_curve)
+    try:  # at psi_dot_ref = 0 a solver may return a gain: it cannot be stabilizing
+        sol = problem.solve(x_straight)
+        assert max(np.abs(np.linalg.eigvals(A + B @ sol.K)).max() for A, B in paper) >= 1 - 1e-9
+    except LMIError:
+        pass
+
+    # lambda = 0.95 (our default): feasible and robustly stabilizing at all 4 vertices
+    leak = design.vertices(True)
+    problem = KothareProblem(leak, Qw, Rw, u_max, x_max)
+    for x in (x_curve, x_straight):
+        sol = problem.solve(x)
+        for A, B in leak:
+            Phi = A + B @ sol.K
+            assert np.abs(np.linalg.eigvals(Phi)).max() < 1
+            assert np.linalg.eigvalsh(Phi.T @ sol.P @ Phi - sol.P).max() < 0
+
+
+def test_half_metre_lateral_error_is_inside_the_outermost_ellipsoid(offline):
+    for e_y in (0.3, 0.5, -0.5):
+        xi = np.array([e_y, 0.0, 0.0, 0.0, 0.0, 0.0])
+        offline.control(xi)
+        assert not offline.diagnostics["outside"]
+    assert offline.table.states[0, 0] >= 0.5 and np.all(np.diff(offline.table.gamma) < 0)
+
+
+def test_offset_steady_state_satisfies_the_condition():
+    design = TrackerDesign(use_cache=False)
+    xi_o = steady_state_gain(design)
+    Ad, Bd, Ed = discrete_error_model(design.params, design.speed_mps, design.Ts)
+    e = xi_o[:4]
+    np.testing.assert_allclose(Ad @ e + Bd[:, 0] * xi_o[4] + Ed[:, 0] * 1.0, e, atol=1e-12)
+    assert e[0] == 0 and abs(e[1]) < 1e-12 and abs(e[3]) < 1e-12
+    assert xi_o[4] > 0  # steering into a left turn (positive yaw rate)
+
+
+def test_offset_tracker_holds_a_steady_curve_without_offset(cache_dir):
+    """Nominal linear model, constant psi_dot_ref: offset-offline converges to e_y = 0."""
+    tr = make_tracker("offset-offline", cache_dir=cache_dir)
+    A, B = tr.design.nominal(True)
+    A = A.copy()
+    A[5, 5] = 1.0  # the real reference yaw rate stays constant on a circle
+    x = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.05])
+    for _ in range(600):
+        x = A @ x + B[:, 0] * tr.control(x)
+    assert abs(x[0]) < 1e-3
+
+
+def test_lqr_matches_the_riccati_solution():
+    tr = make_tracker("lqr")
+    A, B = tr.design.nominal(True)
+    Qw, Rw = tr.design.weights(True)
+    P = scipy.linalg.solve_discrete_are(A, B, Qw, Rw)
+    np.testing.assert_allclose(tr.K, -np.linalg.solve(Rw + B.T @ P @ B, B.T @ P @ A))
+    assert np.abs(np.linalg.eigvals(A + B @ tr.K)).max() < 1
+    tr.control(np.array([5.0, 0, 0, 0, 0, 0]))
+    assert tr.diagnostics["saturated"]
+
+
+@pytest.mark.parametrize(
+    "name, options, match",
+    [
+        ("nope", {}, "unknown tracker"),
+        ("offline", {"bogus": 1}, "unknown tracker option"),
+        ("offline", {"kappa": 0.9}, "kappa"),
+        ("lqr", {"kappa": float("nan")}, "kappa"),
+        ("offline", {"yaw_ref_decay": 1.0}, "yaw_ref_decay"),
+        ("offline", {"Ts": -0.05}, "Ts"),
+        ("offline", {"state_weights": (1.0, -1.0, 0.0, 0.0)}, "state_weights"),
+        ("offline", {"table_start_m": 0.01, "table_stop_m": 0.1}, "table_stop_m"),
+    ],
+)
+def test_bad_options_raise_value_error(name, options, match):
+    with pytest.raises(ValueError, match=match):
+        make_tracker(name, use_cache=False, **options)
+
+
+def test_constraints_that_make_the_design_infeasible_raise_lmi_error():
+    with pytest.raises(LMIError, match="level 0"):
+        make_tracker("offline", e_y_max=0.05, use_cache=False)  # 0.6 m design state, 5 cm bound
+
+
+@pytest.mark.parametrize("xi", [np.zeros(5), np.zeros((2, 6)), np.array([0.1, 0, 0, np.nan, 0, 0]), "abc"])
+def test_bad_states_raise_value_error(offline, xi):
+    with pytest.raises(ValueError):
+        offline.control(xi)
+
+
+def test_outside_state_is_flagged_and_saturated_not_raised(offline):
+    u = offline.control(np.array([5.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert offline.diagnostics["outside"] and offline.diagnostics["saturated"]
+    assert abs(u) == pytest.approx(offline.u_max)
