@@ -1,0 +1,212 @@
+"""RL baseline: PPO training end to end, the saved file format, the policy interface."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import rmpc_env  # noqa: E402,F401  (registers RmpcLaneChange-v0)
+import controllers  # noqa: E402
+from controllers import rl  # noqa: E402
+
+TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
+
+
+def _observations(n: int, seed: int = 3, scenario: str = "normal") -> list[dict]:
+    """Observations of one episode under random actions (varied inputs for the policy)."""
+    env = gym.make(rl.ENV_ID, config={"scenario": scenario, "road_mu": 1.0})
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    while len(out) < n:
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        out.append(obs)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A few thousand steps of real PPO training, with evaluation and checkpoints."""
+    out = tmp_path_factory.mktemp("rl")
+    result = rl.train(total_timesteps=2048, n_envs=1, seed=7, output_dir=out, eval_freq=1024,
+                      n_eval_episodes=1, checkpoint_freq=1024, **TINY)
+    return result
+
+
+def test_training_writes_model_metadata_best_and_checkpoints(trained):
+    out = trained.path.parent
+    assert trained.path == out / "rl_ppo.zip" and trained.model.num_timesteps >= 2048
+    meta = json.loads((out / "rl_ppo.json").read_text())
+    assert meta["seed"] == 7 and meta["total_timesteps"] == trained.model.num_timesteps
+    assert meta["library_versions"]["stable-baselines3"] and meta["training_time_s"] > 0
+    assert meta["scenarios"] == list(rl.SCENARIOS) and meta["road_mus"] == list(rl.ROAD_MUS)
+    assert (out / "eval" / "evaluations.npz").is_file()
+    checkpoints = sorted((out / "checkpoints").glob("rl_ppo_*_steps.zip"))
+    assert len(checkpoints) == 2
+    # every saved file carries the normalization statistics and loads as a policy
+    for path in [trained.path, out / "best" / "best_model.zip", *checkpoints]:
+        with zipfile.ZipFile(path) as archive:
+            stats = json.loads(archive.read(rl.STATS_MEMBER))
+        assert stats["observation_layout"]["objects"] == [8, 8]
+        rl.RLPolicy(path)
+    assert trained.path.stat().st_size < 1_000_000
+
+
+def test_reloaded_policy_acts_exactly_like_the_trained_model(trained):
+    policy = rl.RLPolicy(trained.path)
+    vec_normalize = trained.vec_normalize
+    assert not np.allclose(vec_normalize.obs_rms.var, 1.0)  # statistics were learned
+    observations = _observations(40)
+    policy.reset(observations[0], {})
+    for obs in observations:
+        features = vec_normalize.normalize_obs(rl.observation_features(obs)[None])
+        expected, _ = trained.model.predict(features, deterministic=True)
+        action = policy.act(obs)
+        assert action.shape == (1,) and action.dtype == np.float32
+        np.testing.assert_array_equal(action, np.clip(expected[0], -1, 1).astype(np.float32))
+    # two loads agree, and predict is the SB3-style wrapper of the same action
+    again = rl.RLPolicy(trained.path)
+    for obs in observations[:10]:
+        action, state = again.predict(obs, state="s", episode_start=np.array([False]))
+        np.testing.assert_array_equal(action, policy.act(obs))
+        assert state == "s"
+
+
+def test_stochastic_policy_samples_around_the_deterministic_one(trained):
+    obs = _observations(1)[0]
+    policy = rl.RLPolicy(trained.path, deterministic=False)
+    samples = np.array([policy.act(obs)[0] for _ in range(30)])
+    assert np.all(np.abs(samples) <= 1.0) and np.std(samples) > 1e-3
+    deterministic = policy.predict(obs, deterministic=True)[0]
+    assert np.all(deterministic == policy.predict(obs, deterministic=True)[0])
+
+
+def test_missing_file_names_the_file(tmp_path):
+    missing = tmp_path / "nowhere.zip"
+    with pytest.raises(FileNotFoundError, match="nowhere.zip.*stable-baselines3 PPO"):
+        controllers.make("rl-ppo", path=missing)
+
+
+def test_not_a_zip_is_rejected(tmp_path):
+    bad = tmp_path / "model.zip"
+    bad.write_text("not a model")
+    with pytest.raises(ValueError, match="model.zip is not a zip file"):
+        rl.RLPolicy(bad)
+
+
+def test_bare_sb3_save_without_statistics_is_rejected(trained, tmp_path):
+    bare = tmp_path / "bare.zip"
+    trained.model.save(bare)
+    with pytest.raises(ValueError, match="bare.zip has no rmpc_rl.json"):
+        rl.RLPolicy(bare)
+
+
+def test_model_with_another_action_space_is_rejected(trained, tmp_path):
+    from stable_baselines3 import PPO
+
+    other = tmp_path / "pendulum.zip"
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, device="cpu").save(other)
+    with zipfile.ZipFile(trained.path) as archive, zipfile.ZipFile(other, "a") as target:
+        target.writestr(rl.STATS_MEMBER, archive.read(rl.STATS_MEMBER))
+    with pytest.raises(ValueError, match=r"pendulum.zip: action space .* expected Box\(-1.0, 1.0"):
+        rl.RLPolicy(other)
+
+
+def test_observation_of_another_layout_is_rejected(trained):
+    policy = rl.RLPolicy(trained.path)
+    obs = _observations(1)[0]
+    fewer_objects = {**obs, "objects": obs["objects"][:4]}
+    with pytest.raises(ValueError, match=r"observation\['objects'\] has shape \(4, 8\).*trained on \(8, 8\)"):
+        policy.reset(fewer_objects, {})
+    with pytest.raises(ValueError, match="lacks 'v2x'"):
+        policy.act({k: v for k, v in obs.items() if k != "v2x"})
+
+
+def test_episode_sampler_draws_reproducibly_and_configures_the_env():
+    env = rl.EpisodeSampler(gym.make(rl.ENV_ID), scenarios=("normal", "aggressive"), road_mus=(1.0, 0.3),
+                            warning_time_s=(1.0, 2.0), seed=5)
+
+    def draw():
+        out = []
+        for episode in range(12):
+            _, info = env.reset(seed=100 if episode == 0 else None)
+            out.append((info["scenario"], float(info["road_mu"]), env.unwrapped.scenario.warning_time_s))
+        return out
+
+    drawn = draw()
+    assert {d[:2] for d in drawn} == {("normal", 1.0), ("normal", 0.3), ("aggressive", 1.0), ("aggressive", 0.3)}
+    warnings = np.array([d[2] for d in drawn])
+    assert np.all((warnings >= 1.0) & (warnings <= 2.0)) and np.ptp(warnings) > 0.3
+    assert draw() == drawn
+    # the end of an episode reports is_success for SB3's EvalCallback
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+        done = terminated or truncated
+    assert info["is_success"] is False  # driving straight never changes lane
+    env.close()
+
+
+def test_prewarning_penalty_charges_leaving_the_lane_before_the_warning_only():
+    config = {"scenario": "normal", "scenario_params": {"warning_time_s": 1.0}}
+    shaped = rl.PreWarningPenalty(gym.make(rl.ENV_ID, config=config), weight=5.0)
+    plain = gym.make(rl.ENV_ID, config=config)
+    obs, _ = shaped.reset(seed=0)
+    plain.reset(seed=0)
+    y0, width = float(obs["ego"][1]), float(obs["road"][1] - obs["road"][0])
+    penalties = []
+    for k in range(26):  # a steering pulse towards the target lane from t = 0
+        action = np.array([-0.3 if k < 5 else 0.3 if k < 10 else 0.0], dtype=np.float32)
+        obs, reward, terminated, _, info = shaped.step(action)
+        _, plain_reward, _, _, _ = plain.step(action)
+        expected = 0.0 if obs["v2x"][0] else 5.0 * min(abs(float(obs["ego"][1]) - y0) / width, 1.0)
+        assert info["prewarning_penalty"] == pytest.approx(expected)
+        assert reward == pytest.approx(plain_reward - expected) and not terminated
+        penalties.append(info["prewarning_penalty"])
+    assert max(penalties[:19]) > 0.0 and penalties[19:] == [0.0] * 7  # warning at 1 s = step 20
+    shaped.close()
+    plain.close()
+
+
+def test_bad_arguments_raise_value_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario 'icy'"):
+        rl.EpisodeSampler(gym.make(rl.ENV_ID), scenarios=("icy",))
+    with pytest.raises(ValueError, match="warning_time_s must satisfy"):
+        rl.EpisodeSampler(gym.make(rl.ENV_ID), warning_time_s=(2.0, 1.0))
+    with pytest.raises(ValueError, match="road_mu must be in"):
+        rl.make_env(0, road_mus=(0.0,))
+    with pytest.raises(ValueError, match="n_envs must be an integer >= 1"):
+        rl.train(total_timesteps=10, n_envs=0, output_dir=tmp_path)
+
+
+def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
+    argv = ["--total-timesteps", "256", "--n-envs", "2", "--n-steps", "64", "--batch-size", "64",
+            "--n-epochs", "1", "--seed", "3", "--output-dir", str(tmp_path), "--eval-freq", "0",
+            "--checkpoint-freq", "0", "--final-eval-episodes", "0", "--no-progress-bar"]
+    assert rl.main(argv) == 0
+    meta = json.loads((tmp_path / "rl_ppo.json").read_text())
+    assert meta["command"].startswith("rmpc-train-rl --total-timesteps 256 --n-envs 2")
+    assert meta["n_envs"] == 2 and meta["seed"] == 3 and meta["total_timesteps"] == 256
+    rl.RLPolicy(tmp_path / "rl_ppo.zip")
+
+
+def test_shipped_policy_loads_and_changes_lane_in_normal_traffic():
+    policy = controllers.make("rl-ppo")
+    assert policy.path == rl.DEFAULT_MODEL_PATH and policy.action_type == "steering_rate"
+    assert rl.DEFAULT_MODEL_PATH.stat().st_size + rl.DEFAULT_MODEL_PATH.with_suffix(".json").stat().st_size < 5_000_000
+    meta = json.loads(rl.DEFAULT_MODEL_PATH.with_suffix(".json").read_text())
+    assert meta["command"].startswith("rmpc-train-rl") and "seed" in meta
+    rows = rl.evaluate(policy, scenarios=("normal",), road_mus=(1.0,), n_episodes=3, seed=0)
+    assert rows[0]["success_rate"] >= 2 / 3 and rows[0]["collision_rate"] <= 1 / 3
+    diag = policy.diagnostics
+    assert diag["planner_time_s"] == 0.0 and diag["tracker_time_s"] > 0.0
+    assert {"xi", "trajectory", "saturated", "outside", "fallback"} <= diag.keys()
