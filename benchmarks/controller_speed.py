@@ -2,8 +2,10 @@
 
 ``python -m benchmarks.controller_speed [--steps N] [--online-steps M]`` prints a markdown
 table: median and max microseconds per call on the states of a closed-loop quintic lane
-change (nonlinear plant, mu = 1.0), ``online`` also against re-building its cvxpy problem
-at every step, and the table build time without cache. Figures are wall-clock on this
+change (nonlinear plant, mu = 1.0), ``online`` (dense IPM of :mod:`controllers.sdp`, the
+default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
+problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
+build time without cache. Figures are wall-clock on this
 machine; run it on an idle machine and read the medians.
 """
 
@@ -59,6 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     # online: states during the manoeuvre (at exactly 0 the LMI problem is degenerate)
     moving = states[np.linalg.norm(states, axis=1) > 1e-3][: args.online_steps]
     rows = []
+    online_diagnostics = []
     for name in TRACKER_NAMES:
         tracker = make_tracker(name)
         xs = moving if name == "online" else states
@@ -67,7 +70,17 @@ def main(argv: list[str] | None = None) -> None:
         for x in xs[:5]:  # warm-up
             tracker.control(x)
         tracker.reset()
-        rows.append((name, time_calls(tracker.control, xs)))
+        if name == "online":
+            def control_and_record(x, tracker=tracker):
+                tracker.control(x)
+                online_diagnostics.append(dict(tracker.diagnostics))
+            rows.append((name, time_calls(control_and_record, xs)))
+        else:
+            rows.append((name, time_calls(tracker.control, xs)))
+    clarabel = make_tracker("online", online_solver="CLARABEL")
+    for x in moving[:3]:
+        clarabel.control(x)
+    rows.append(("online (cvxpy + Clarabel, DPP)", time_calls(clarabel.control, moving)))
 
     # online, re-building the cvxpy problem at every step (what DPP avoids)
     design = TrackerDesign()
@@ -101,6 +114,12 @@ def main(argv: list[str] | None = None) -> None:
     ratio = medians["online (rebuild each step)"] / medians["online"]
     print()
     print(f"online vs rebuild: {ratio:.2f}x faster (median)")
+    print(f"online vs cvxpy + Clarabel (DPP): {medians['online (cvxpy + Clarabel, DPP)'] / medians['online']:.2f}x faster")
+    iterations = [d["iterations"] for d in online_diagnostics if d["solver"] == "IPM"]
+    fallbacks = sum(d["solver_fallback"] is not None for d in online_diagnostics)
+    failed = sum(d["fallback"] for d in online_diagnostics)
+    print(f"online IPM iterations per step: median {statistics.median(iterations):.0f}, max {max(iterations)}; "
+          f"Clarabel fallback {fallbacks}/{len(online_diagnostics)} steps; last-gain fallback {failed}")
     for label, t in build_times.items():
         print(f"offline table build, {label}, {design.table_size} ellipsoids: {t:.2f} s")
     print(f"offline table load from cache (with re-verification): {1e3 * cached:.1f} ms")

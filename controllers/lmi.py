@@ -18,7 +18,13 @@ are allowed (a zero eigenvalue simply drops a row). ``E(Q) = {x : x' Q^-1 x <= 1
 robust invariant ellipsoid of the closed loop on which all constraints hold.
 
 The problem is built **once** with :mod:`cvxpy` parameters (DPP): a new ``x`` (and, for
-nested tables, ``Q_outer``) only updates parameter values. Every solution is verified
+nested tables, ``Q_outer``) only updates parameter values. ``solver="IPM"`` instead uses
+the dense primal-dual interior-point method of :mod:`controllers.sdp` (about 10x faster
+on these small problems): the coefficient matrices of the LMIs in the 28-ish scalar
+variables ``(Q upper triangle, Y, gamma)`` are extracted once from :meth:`KothareProblem.blocks`,
+so both paths solve exactly the same LMIs; when the IPM fails or its result does not
+verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
+solution says so (``KothareSolution.fallback``). Every solution is verified
 independently of the solver: the smallest eigenvalue of every LMI block, recomputed in
 numpy from ``gamma, Q, Y``, must be ``>= -tol`` (relative to the block's norm), and
 ``Q`` must be well conditioned. Anything else raises :class:`LMIError`, whose message
@@ -29,11 +35,13 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import cvxpy as cp
 import numpy as np
+
+from controllers.sdp import LMIProgram, SDPError
 
 __all__ = [
     "LMIError",
@@ -42,10 +50,20 @@ __all__ = [
     "solve_kothare",
     "rank_factor",
     "SDP_SOLVERS",
+    "FAST_SOLVER",
+    "SOLVERS",
 ]
 
 SDP_SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
 """cvxpy solvers that accept the semidefinite cone (those installed are usable)."""
+
+FAST_SOLVER: str = "IPM"
+"""The dense interior-point solver of :mod:`controllers.sdp` (no cvxpy)."""
+
+SOLVERS: tuple[str, ...] = (FAST_SOLVER,) + SDP_SOLVERS
+"""Every accepted ``solver`` name."""
+
+_IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-7, "tol_feas": 1e-6, "max_iter": 60}
 
 DEFAULT_VERIFY_TOL: float = 1e-7
 """Allowed relative negative eigenvalue of an LMI block after a solve."""
@@ -97,6 +115,8 @@ class KothareSolution:
     :param solve_time_s: wall-clock time of the solver call (s)
     :param min_eigs: smallest eigenvalue of every LMI block, by block name
     :param iterations: solver iterations, if reported
+    :param fallback: why the primary solver (``"IPM"``) was not used, when this solution
+        comes from the fallback solver; ``None`` otherwise
     """
 
     gamma: float
@@ -108,6 +128,7 @@ class KothareSolution:
     solve_time_s: float
     min_eigs: dict[str, float] = field(default_factory=dict)
     iterations: int | None = None
+    fallback: str | None = None
 
     @property
     def P(self) -> np.ndarray:
@@ -175,11 +196,16 @@ class KothareProblem:
     :param x_max: state bounds ``|x_i| <= x_max_i`` on the predicted states, scalar or (n,);
         ``np.inf`` leaves a component unconstrained (no LMI is added for it); ``None`` = none
     :param nested: add the LMI ``Q_outer - Q >= 0`` (``Q_outer`` given to :meth:`solve`)
-    :param solver: a cvxpy SDP solver name (``"CLARABEL"`` default, ``"SCS"``)
-    :param solver_options: options passed to the solver (defaults: tolerances 1e-7)
+    :param solver: ``"CLARABEL"`` (default) or ``"SCS"`` through cvxpy, or ``"IPM"``, the
+        dense interior-point method of :mod:`controllers.sdp`
+    :param solver_options: options passed to the solver (defaults: tolerances 1e-7 for the
+        cvxpy solvers; ``tol_gap=1e-7, tol_feas=1e-6, max_iter=60`` for ``"IPM"``)
     :param verify_tol: allowed negative smallest eigenvalue of a block, relative to its norm
     :param retry: Clarabel only: if a solve does not end ``optimal``, retry once without
         chordal decomposition before failing (an inaccurate result is never accepted)
+    :param fallback_solver: ``"IPM"`` only: the cvxpy solver used when the IPM fails or its
+        result does not verify (``None``: raise instead)
+    :param fallback_options: options of the fallback solver (default: its defaults above)
     """
 
     def __init__(
@@ -195,6 +221,8 @@ class KothareProblem:
         solver_options: dict[str, Any] | None = None,
         verify_tol: float = DEFAULT_VERIFY_TOL,
         retry: bool = True,
+        fallback_solver: str | None = "CLARABEL",
+        fallback_options: dict[str, Any] | None = None,
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape
@@ -215,19 +243,38 @@ class KothareProblem:
         self.constrained_states = tuple(int(i) for i in np.flatnonzero(np.isfinite(self.x_max)))
         self.nested = bool(nested)
         solver = str(solver).upper()
-        if solver not in SDP_SOLVERS:
-            raise ValueError(f"solver must be one of {SDP_SOLVERS}, got {solver!r}")
-        if solver not in cp.installed_solvers():
-            raise ValueError(f"solver {solver!r} is not installed; installed: {cp.installed_solvers()}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         self.solver = solver
-        defaults = _CLARABEL_DEFAULTS if solver == "CLARABEL" else _SCS_DEFAULTS
-        self.solver_options = {**defaults, **dict(solver_options or {})}
+        self.solver_options = {**self._defaults(solver), **dict(solver_options or {})}
+        if solver == FAST_SOLVER:
+            unknown = sorted(set(self.solver_options) - set(_IPM_DEFAULTS))
+            if unknown:
+                raise ValueError(f"unknown IPM option(s) {unknown}; valid: {sorted(_IPM_DEFAULTS)}")
+            if fallback_solver is not None:
+                fallback_solver = str(fallback_solver).upper()
+                if fallback_solver not in SDP_SOLVERS:
+                    raise ValueError(f"fallback_solver must be one of {SDP_SOLVERS} or None, got {fallback_solver!r}")
+            # the cvxpy path (fallback and infeasibility diagnosis)
+            self._cvx_solver = fallback_solver or "CLARABEL"
+            self._cvx_options = {**self._defaults(self._cvx_solver), **dict(fallback_options or {})}
+        else:
+            fallback_solver = None
+            self._cvx_solver, self._cvx_options = solver, self.solver_options
+        self.fallback_solver = fallback_solver
+        if self._cvx_solver not in cp.installed_solvers() and (solver != FAST_SOLVER or fallback_solver):
+            raise ValueError(f"solver {self._cvx_solver!r} is not installed; installed: {cp.installed_solvers()}")
         if not (np.isfinite(verify_tol) and verify_tol > 0):
             raise ValueError(f"verify_tol must be finite and > 0, got {verify_tol!r}")
         self.verify_tol = float(verify_tol)
         self.retry = bool(retry)
         self.block_names = self._block_names()
         self.problem: cp.Problem | None = None  # built on the first solve (verification needs no cvxpy)
+        self.program: LMIProgram | None = None  # the IPM's form, built on the first IPM solve
+
+    @staticmethod
+    def _defaults(solver: str) -> dict[str, Any]:
+        return {"CLARABEL": _CLARABEL_DEFAULTS, "SCS": _SCS_DEFAULTS, FAST_SOLVER: _IPM_DEFAULTS}[solver]
 
     # ------------------------------------------------------------ formulation
     def _block_names(self) -> list[str]:
@@ -309,6 +356,55 @@ class KothareProblem:
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug, not a user error
             raise RuntimeError("the Kothare problem is not DPP: parameters would force a rebuild per solve")
 
+    def _variables(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(gamma, Q, Y)`` from the IPM variables ``z = [Q upper triangle (row-major), Y (row-major), gamma]``."""
+        n, m = self.n, self.m
+        iu = np.triu_indices(n)
+        k = len(iu[0])
+        Q = np.zeros((n, n))
+        Q[iu] = z[:k]
+        Q = Q + np.triu(Q, 1).T
+        return float(z[-1]), Q, z[k : k + m * n].reshape(m, n).copy()
+
+    def _build_program(self) -> None:
+        """Extract ``F_bi`` of every block for each scalar variable (blocks are affine in ``gamma, Q, Y``)."""
+        n, m = self.n, self.m
+        p = n * (n + 1) // 2 + m * n + 1
+        zero_x = np.zeros((n, 1))
+        zero_outer = np.zeros((n, n)) if self.nested else None
+        zeros_u = [np.zeros((1, 1))] * m
+        zeros_x = [np.zeros((1, 1))] * len(self.constrained_states)
+
+        def at(z: np.ndarray) -> list[np.ndarray]:
+            gamma, Q, Y = self._variables(z)
+            return [np.asarray(b, dtype=float) for b in self.blocks(np.block, gamma, Q, Y, zero_x, zero_outer, zeros_u, zeros_x)]
+
+        base = at(np.zeros(p))
+        coef = [np.empty((p,) + b.shape) for b in base]
+        for i in range(p):
+            e = np.zeros(p)
+            e[i] = 1.0
+            for b, (blk, b0) in enumerate(zip(at(e), base)):
+                coef[b][i] = blk - b0
+        c = np.zeros(p)
+        c[-1] = 1.0
+        self.program = LMIProgram(c, coef)
+
+    def _solve_ipm(
+        self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
+    ) -> tuple[float, np.ndarray, np.ndarray, int]:
+        """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`."""
+        if self.program is None:
+            self._build_program()
+        n = self.n
+        offsets = self.blocks(
+            np.block, 0.0, np.zeros((n, n)), np.zeros((self.m, n)), x.reshape(-1, 1), Q_outer,
+            [np.array([[v]]) for v in u_max2], [np.array([[v]]) for v in x_max2],
+        )
+        res = self.program.solve([np.asarray(b, dtype=float) for b in offsets], **self.solver_options)
+        gamma, Q, Y = self._variables(res.z)
+        return gamma, Q, Y, res.iterations
+
     # ------------------------------------------------------------------ solve
     def _check_x(self, x: np.ndarray, Q_outer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
         x = np.asarray(x, dtype=float)
@@ -330,13 +426,14 @@ class KothareProblem:
     def solve(self, x: np.ndarray, Q_outer: np.ndarray | None = None) -> KothareSolution:
         """Solve for the state ``x`` (n,) and return the verified solution.
 
+        With ``solver="IPM"``: a failed or unverified IPM solve is re-solved with the
+        fallback solver (``KothareSolution.fallback`` says why); without a fallback it raises.
+
         :param Q_outer: (n, n), required iff the problem is ``nested``
         :raises LMIError: infeasible, inaccurate, or the solution fails verification
         :raises ValueError: ``x`` or ``Q_outer`` has a wrong shape or is not finite
         """
         x, Q_outer = self._check_x(x, Q_outer)
-        if self.problem is None:
-            self._build()
         # The LMIs are homogeneous in (gamma, Q, Y) except the bounds: solving at
         # x / s with bounds / s and scaling gamma, Q, Y back by s^2 is exactly equivalent
         # and keeps the solver's tolerances meaningful for small and large states.
@@ -348,22 +445,57 @@ class KothareProblem:
                 violation=0.0,
                 status="degenerate",
             )
-        self._x.value = x / scale
-        self._u_max2.value = (self.u_max / scale) ** 2
-        self._x_max2.value = (self.x_max[list(self.constrained_states)] / scale) ** 2
+        s2 = scale**2
+        x_s = x / scale
+        u_max2 = (self.u_max / scale) ** 2
+        x_max2 = (self.x_max[list(self.constrained_states)] / scale) ** 2
+        Q_outer_s = Q_outer / s2 if self.nested else None
+        fallback = None
+        if self.solver == FAST_SOLVER:
+            t0 = time.perf_counter()
+            try:
+                gamma, Q, Y, iterations = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2)
+                gamma, Q, Y = gamma * s2, Q * s2, Y * s2
+                min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
+                return KothareSolution(gamma=gamma, Q=Q, Y=Y, K=K, status="optimal", solver=FAST_SOLVER,
+                                       solve_time_s=time.perf_counter() - t0, min_eigs=min_eigs,
+                                       iterations=iterations)
+            except (SDPError, LMIError) as exc:
+                if self.fallback_solver is None:
+                    if isinstance(exc, LMIError):
+                        raise
+                    raise LMIError(f"{FAST_SOLVER} failed on the Kothare LMIs at x={x}: {exc}",
+                                   status=exc.status) from exc
+                fallback = f"{FAST_SOLVER} {getattr(exc, 'status', None) or 'error'}: {exc}"
+        sol = self._solve_cvxpy(x, Q_outer, x_s, u_max2, x_max2, Q_outer_s, s2)
+        if fallback is not None:
+            sol = replace(sol, fallback=fallback)
+        return sol
+
+    def _solve_cvxpy(
+        self, x: np.ndarray, Q_outer: np.ndarray | None, x_s: np.ndarray, u_max2: np.ndarray,
+        x_max2: np.ndarray, Q_outer_s: np.ndarray | None, s2: float,
+    ) -> KothareSolution:
+        """The DPP cvxpy path on the problem scaled by ``s2 = |x|^2``; verified on the unscaled values."""
+        if self.problem is None:
+            self._build()
+        solver, solver_options = self._cvx_solver, self._cvx_options
+        self._x.value = x_s
+        self._u_max2.value = u_max2
+        self._x_max2.value = x_max2
         if self.nested:
-            self._Q_outer.value = Q_outer / scale**2
+            self._Q_outer.value = Q_outer_s
         t0 = time.perf_counter()
-        attempts = [self.solver_options]
-        if self.solver == "CLARABEL" and self.retry:
-            attempts.append({**self.solver_options, **_CLARABEL_RETRY})
+        attempts = [solver_options]
+        if solver == "CLARABEL" and self.retry:
+            attempts.append({**solver_options, **_CLARABEL_RETRY})
         for options in attempts:
             try:
                 with warnings.catch_warnings():  # an inaccurate status is raised as LMIError below
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=self.solver, **options)
+                    self.problem.solve(solver=solver, **options)
             except cp.error.SolverError as exc:
-                raise LMIError(f"{self.solver} failed on the Kothare LMIs at x={x}: {exc}", status="solver_error") from exc
+                raise LMIError(f"{solver} failed on the Kothare LMIs at x={x}: {exc}", status="solver_error") from exc
             if self.problem.status in (cp.OPTIMAL, cp.INFEASIBLE):
                 break
         solve_time = time.perf_counter() - t0
@@ -373,9 +505,8 @@ class KothareProblem:
             raise self._infeasibility_error(x, Q_outer, status)
         if status != cp.OPTIMAL:
             raise LMIError(
-                f"{self.solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status
+                f"{solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status
             )
-        s2 = scale**2
         gamma = float(self._gamma.value) * s2
         Q = 0.5 * (self._Q.value + self._Q.value.T) * s2
         Y = np.array(self._Y.value, dtype=float).reshape(self.m, self.n) * s2
@@ -386,7 +517,7 @@ class KothareProblem:
             Y=Y,
             K=K,
             status=status,
-            solver=self.solver,
+            solver=solver,
             solve_time_s=solve_time,
             min_eigs=min_eigs,
             iterations=getattr(stats, "num_iters", None),
@@ -457,7 +588,7 @@ class KothareProblem:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)
-                relax.solve(solver=self.solver, **self.solver_options)
+                relax.solve(solver=self._cvx_solver, **self._cvx_options)
             duals = [float(np.trace(c.dual_value)) if c.dual_value is not None else 0.0 for c in cons[: len(lmis)]]
             order = np.argsort(duals)[::-1]
             total = sum(duals) or 1.0
@@ -467,7 +598,7 @@ class KothareProblem:
         except (cp.error.SolverError, TypeError, ValueError):
             binding, t_val, worst = ["unknown"], float("nan"), None
         return LMIError(
-            f"the Kothare LMIs are infeasible at x={x} ({self.solver}: {status}); every block must be relaxed by "
+            f"the Kothare LMIs are infeasible at x={x} ({self._cvx_solver}: {status}); every block must be relaxed by "
             f"t = {t_val:.3e} to become feasible; binding constraints: {', '.join(binding)}",
             constraint=worst,
             violation=t_val,
@@ -494,7 +625,7 @@ def solve_kothare(
     :param R: input weight (m, m), PSD
     :param u_max: input bounds, scalar or (m,)
     :param x_max: state bounds, scalar or (n,) (``np.inf`` = unconstrained), or ``None``
-    :param solver_options: ``solver=`` (``"CLARABEL"`` default, ``"SCS"``), ``verify_tol=``,
+    :param solver_options: ``solver=`` (``"CLARABEL"`` default, ``"SCS"``, ``"IPM"``), ``verify_tol=``,
         and any option of the solver itself (e.g. ``max_iter=50`` for Clarabel)
     :raises LMIError: infeasible, inaccurate or unverified
     """

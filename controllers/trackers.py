@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from controllers.lmi import KothareProblem, LMIError
+from controllers.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.offline import OfflineTable, geometric_states
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
@@ -95,8 +95,12 @@ class TrackerDesign:
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
-    :param solver: cvxpy SDP solver (``"CLARABEL"`` or ``"SCS"``)
-    :param solver_options: options for the solver
+    :param solver: cvxpy SDP solver of the offline tables and of the ``online`` fallback
+        (``"CLARABEL"`` or ``"SCS"``)
+    :param solver_options: options for that solver
+    :param online_solver: solver of ``online``: ``"IPM"`` (default, the dense interior-point
+        method of :mod:`controllers.sdp`, falling back to ``solver`` when it fails or its
+        result does not verify) or a cvxpy solver name
     :param min_state_norm: online only: states with a smaller 2-norm are solved at this norm
         (the min-gamma problem is degenerate at 0; a larger ellipsoid through ``xi`` is still valid)
     """
@@ -119,6 +123,7 @@ class TrackerDesign:
     cache_dir: str | None = None
     solver: str = "CLARABEL"
     solver_options: dict[str, Any] | None = None
+    online_solver: str = FAST_SOLVER
     min_state_norm: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -137,6 +142,8 @@ class TrackerDesign:
                 f"yaw_ref_decay must be in (0, 1), got {self.yaw_ref_decay!r} "
                 "(1.0, the paper's model, makes the RMPC LMIs infeasible)"
             )
+        if str(self.online_solver).upper() not in SOLVERS:
+            raise ValueError(f"online_solver must be one of {SOLVERS}, got {self.online_solver!r}")
         if int(self.table_size) != self.table_size or self.table_size < 2:
             raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
         if self.table_stop_m >= self.table_start_m:
@@ -269,7 +276,10 @@ class OnlineTracker(_Tracker):
 
     A failed solve falls back to the last verified gain (flag ``fallback``); before the
     first successful solve the fallback is the gain solved at construction for the
-    outermost table design state.
+    outermost table design state. With ``online_solver="IPM"`` a failed or unverified IPM
+    solve is first re-solved with ``design.solver`` (Clarabel): diagnostics ``solver`` (which
+    solver produced the gain), ``iterations`` and ``solver_fallback`` (the IPM failure, or
+    ``None``).
     """
 
     name = "online"
@@ -277,8 +287,12 @@ class OnlineTracker(_Tracker):
     def __init__(self, design: TrackerDesign) -> None:
         super().__init__(design, augmented=True)
         Qw, Rw = design.weights(True)
-        self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max,
-                                      solver=design.solver, solver_options=design.solver_options)
+        online = str(design.online_solver).upper()
+        if online == FAST_SOLVER:
+            options = dict(solver=FAST_SOLVER, fallback_solver=design.solver, fallback_options=design.solver_options)
+        else:
+            options = dict(solver=online, solver_options=design.solver_options)
+        self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max, **options)
         self._initial = self.problem.solve(design.table_states(True)[0])
         self.K = self._initial.K.copy()
         self.last_solution = self._initial
@@ -294,6 +308,7 @@ class OnlineTracker(_Tracker):
         x = _check_xi(xi, self.n)
         norm = float(np.linalg.norm(x))
         fallback, status, gamma = False, "optimal", float("nan")
+        solver, iterations, solver_fallback = None, None, None
         if norm == 0.0:
             status = "zero_state"
         else:
@@ -303,6 +318,7 @@ class OnlineTracker(_Tracker):
                 self.K = sol.K
                 self.last_solution = sol
                 gamma = sol.gamma
+                solver, iterations, solver_fallback = sol.solver, sol.iterations, sol.fallback
             except LMIError as exc:
                 fallback, status = True, f"{exc.status or 'error'}: {exc}"
         u = float((self.K @ x)[0])
@@ -313,6 +329,9 @@ class OnlineTracker(_Tracker):
             "time_s": time.perf_counter() - t0,
             "status": status,
             "gamma": gamma,
+            "solver": solver,
+            "iterations": iterations,
+            "solver_fallback": solver_fallback,
             "saturated": saturated,
             "outside": fallback,
             "fallback": fallback,

@@ -84,6 +84,7 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed):
     u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(seed)
     P0 = tracker.problem.solve(design.table_states(True)[0]).P
+    solves, solver_fallbacks = 0, 0
     for x in _starts_inside(rng, P0, n_traj):
         tracker.reset()
         gammas = []
@@ -92,6 +93,8 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed):
             d = tracker.diagnostics
             assert not d["fallback"] and not d["saturated"], d["status"]
             assert abs(u) <= u_max * (1 + 1e-9)
+            solves += 1
+            solver_fallbacks += d["solver_fallback"] is not None
             sol = tracker.last_solution
             gammas.append(sol.gamma)
             w = _random_mixtures(rng, 1, len(vertices))[0]
@@ -102,11 +105,20 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed):
             assert np.all(np.abs(x_next) <= x_max * (1 + 1e-6))
             x = x_next
         assert np.all(np.diff(gammas) <= 1e-4 * gammas[0]), "the cost bound increased"
+    # the dense IPM solves (nearly) every step; Clarabel only rescues its rare failures
+    assert solver_fallbacks <= 0.05 * solves, f"{solver_fallbacks}/{solves} solves fell back to Clarabel"
+
+
+def test_online_uses_the_ipm(online):
+    online.reset()
+    online.control(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.05]))
+    d = online.diagnostics
+    assert d["solver"] == "IPM" and d["solver_fallback"] is None and d["iterations"] > 0
 
 
 def test_online_monte_carlo_robust_invariance_short(online):
-    """Default run: 4 trajectories x 6 steps (each step is an LMI solve); 1000 under -m slow."""
-    _online_monte_carlo(online, n_traj=4, n_steps=6, seed=7)
+    """Default run: 40 trajectories x 5 steps (each step is an LMI solve, ~40-70 ms); 1000 under -m slow."""
+    _online_monte_carlo(online, n_traj=40, n_steps=5, seed=7)
 
 
 @pytest.mark.slow
@@ -213,6 +225,7 @@ def test_lqr_matches_the_riccati_solution():
         ("offline", {"Ts": -0.05}, "Ts"),
         ("offline", {"state_weights": (1.0, -1.0, 0.0, 0.0)}, "state_weights"),
         ("offline", {"table_start_m": 0.01, "table_stop_m": 0.1}, "table_stop_m"),
+        ("online", {"online_solver": "NOPE"}, "online_solver"),
     ],
 )
 def test_bad_options_raise_value_error(name, options, match):

@@ -1,0 +1,453 @@
+"""A small dense primal-dual interior-point solver for LMI problems, in numpy.
+
+Solves ::
+
+    minimize    c' z
+    subject to  F_b(z) = F_b0 + sum_i z_i F_bi  >= 0      for every block b
+
+for a few tens of variables ``z`` (p,) and blocks of size up to a few tens, e.g. the
+min-gamma problem of Kothare et al. (1996) (28 variables, ~20 blocks of size <= 17).
+Its dual is ``max -sum_b tr(F_b0 X_b) s.t. sum_b tr(F_bi X_b) = c_i, X_b >= 0``.
+
+Method: the infeasible-start primal-dual path-following method with the HKM (``XZ``)
+search direction and Mehrotra's predictor-corrector, as in SDPT3 (Toh, Todd & Tutuncu
+1999). Each iteration solves the ``p x p`` Schur-complement system
+``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)``, assembled with batched BLAS products over the
+blocks of equal size (the coefficient matrices ``F_bi`` are stacked once in
+:class:`LMIProgram`; only the offsets ``F_b0`` change between solves). Step lengths keep
+``X`` and ``S`` positive definite (smallest eigenvalue of ``L^-1 dX L^-T``).
+
+Before iterating, every block is equilibrated by a diagonal congruence and every ``F_i``
+normalized (same feasible set and optimum; it matters when the data mix scales, like a
+squared input bound of 1e-3 next to entries of order 1). ``warm=`` starts from an interior
+iterate of a previous solve; measured on the vehicle's Kothare problem in closed loop it
+does *not* reduce the iteration count (~25 cold, 25-50 warm), so
+:class:`controllers.lmi.KothareProblem` does not use it.
+
+A returned ``z`` is *strictly* feasible: the final ``F_b(z)`` is recomputed from ``z`` and
+Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >= 0`` with
+``tr(F_bi X) ~ 0`` and ``tr(F_b0 X) < 0``); failures raise :class:`SDPError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["SDPError", "SDPResult", "WarmStart", "LMIProgram", "solve_lmi_program"]
+
+
+class SDPError(RuntimeError):
+    """The LMI program is infeasible, unbounded, or the solver did not converge.
+
+    :param message: what happened
+    :param status: ``"infeasible"``, ``"unbounded"``, ``"max_iterations"``, ``"stalled"`` or ``"numerical_error"``
+    :param iterations: iterations done
+    """
+
+    def __init__(self, message: str, *, status: str, iterations: int = 0) -> None:
+        super().__init__(message)
+        self.status = status
+        self.iterations = iterations
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """An interior iterate ``(z, X, S)`` of a previous solve of the same :class:`LMIProgram`.
+
+    Taken on the central path at a moderate duality gap (not the final, nearly
+    complementary iterate, from which an interior-point method would move slowly).
+    ``X`` and ``S`` are stacks per block-size group of the program.
+    """
+
+    z: np.ndarray
+    X: tuple[np.ndarray, ...]
+    S: tuple[np.ndarray, ...]
+
+    def scaled(self, r: float) -> "WarmStart":
+        """The iterate for the problem whose offsets and solution are ``r`` times larger
+        (``z, S -> r z, r S``; ``X`` is unchanged since ``c`` is)."""
+        return WarmStart(self.z * r, self.X, tuple(s_ * r for s_ in self.S))
+
+
+@dataclass(frozen=True)
+class SDPResult:
+    """A strictly feasible, (near-)optimal point of an :class:`LMIProgram`.
+
+    :param z: the variables (p,)
+    :param objective: ``c' z``
+    :param gap: duality gap ``sum_b tr(X_b S_b)`` at the end (>= 0); ``c'z - gap`` bounds
+        the optimum from below
+    :param iterations: interior-point iterations
+    :param X: the dual matrices, one (s_b, s_b) per block (a certificate of optimality)
+    :param min_eigs: smallest eigenvalue of every ``F_b(z)`` (all > 0)
+    :param warm: an interior iterate to warm-start the next solve of a nearby problem
+    """
+
+    z: np.ndarray
+    objective: float
+    gap: float
+    iterations: int
+    X: list[np.ndarray]
+    min_eigs: np.ndarray
+    warm: WarmStart | None = None
+
+
+class _Group:
+    """The blocks of one size ``s``: indices into the block list and stacked ``F_bi`` (nb, p, s, s)."""
+
+    def __init__(self, index: list[int], F: np.ndarray) -> None:
+        self.index = np.asarray(index, dtype=int)
+        self.F = F  # (nb, p, s, s)
+        nb, p, s, _ = F.shape
+        self.size = s
+        self.nb = nb
+        # F_p[i] = all blocks' F_bi flattened: sum_i z_i F_bi = (z @ F_p), <F_bi, W_b> summed = F_p @ W.ravel()
+        self.F_p = np.ascontiguousarray(F.transpose(1, 0, 2, 3).reshape(p, nb * s * s))
+        self.F_rows = F.reshape(nb, p * s, s)  # rows of all F_bi of block b stacked
+
+    def congruence(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``A_b F_bi B_b`` for stacks ``A, B`` (nb, s, s), flattened to (p, nb * s * s)."""
+        nb, s, p = self.nb, self.size, self.F_p.shape[0]
+        FB = (self.F_rows @ B).reshape(nb, p, s, s)  # F_bi B_b, one GEMM per block
+        AFB = A @ FB.transpose(0, 2, 1, 3).reshape(nb, s, p * s)  # A_b [F_b1 B_b, ..., F_bp B_b]
+        return AFB.reshape(nb, s, p, s).transpose(2, 0, 1, 3).reshape(p, -1)
+
+    def combine(self, z: np.ndarray) -> np.ndarray:
+        """``sum_i z_i F_bi`` (nb, s, s)."""
+        return (z @ self.F_p).reshape(self.nb, self.size, self.size)
+
+    def traces(self, W: np.ndarray) -> np.ndarray:
+        """``(sum_b tr(F_bi W_b))_i`` (p,) for a symmetric stack ``W`` (nb, s, s)."""
+        return self.F_p @ W.reshape(-1)
+
+
+def _symmetric(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def _all_positive_definite(stacks: list[np.ndarray]) -> bool:
+    try:
+        for a in stacks:
+            np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _max_steps(L_inv: np.ndarray, d: np.ndarray, split: int) -> tuple[float, float]:
+    """Largest ``alpha`` (inf if unbounded) with ``V + alpha dV >= 0`` over a stack ``V = L L'``
+    (``L_inv = L^-1``), separately for the stack entries before and after ``split``."""
+    w = np.linalg.eigvalsh(_symmetric(L_inv @ d @ np.swapaxes(L_inv, -1, -2)))[:, 0]
+    lam_a, lam_b = float(w[:split].min()), float(w[split:].min())
+    return (np.inf if lam_a >= 0 else -1.0 / lam_a), (np.inf if lam_b >= 0 else -1.0 / lam_b)
+
+
+class LMIProgram:
+    """``min c'z s.t. F_b0 + sum_i z_i F_bi >= 0``: fixed ``c`` and ``F_bi``, offsets ``F_b0`` per solve.
+
+    :param c: objective (p,)
+    :param coefficients: per block b, the stack ``[F_b1, ..., F_bp]`` of shape (p, s_b, s_b),
+        symmetric matrices (symmetrized here)
+    :raises ValueError: wrong shapes, non-finite entries, or linearly dependent ``F_i``
+        (the Schur complement would be singular)
+    """
+
+    def __init__(self, c: np.ndarray, coefficients: Sequence[np.ndarray]) -> None:
+        c = np.asarray(c, dtype=float)
+        if c.ndim != 1 or c.size == 0 or not np.all(np.isfinite(c)):
+            raise ValueError(f"c must be a finite non-empty vector, got shape {c.shape}")
+        p = c.size
+        if len(coefficients) == 0:
+            raise ValueError("at least one LMI block is required")
+        blocks = []
+        for b, F in enumerate(coefficients):
+            F = np.asarray(F, dtype=float)
+            if F.ndim != 3 or F.shape[0] != p or F.shape[1] != F.shape[2] or F.shape[1] == 0:
+                raise ValueError(f"coefficients[{b}] must have shape ({p}, s, s), got {F.shape}")
+            if not np.all(np.isfinite(F)):
+                raise ValueError(f"coefficients[{b}] must be finite")
+            blocks.append(_symmetric(F))
+        stacked = np.concatenate([F.reshape(p, -1) for F in blocks], axis=1)
+        if np.linalg.matrix_rank(stacked) < p:
+            raise ValueError("the coefficient matrices F_i are linearly dependent: some variable is not determined")
+        self.c = c
+        self.p = p
+        self.sizes = [F.shape[1] for F in blocks]
+        self.dim = int(sum(self.sizes))
+        by_size: dict[int, list[int]] = {}
+        for b, s in enumerate(self.sizes):
+            by_size.setdefault(s, []).append(b)
+        self.groups = [_Group(idx, np.stack([blocks[b] for b in idx])) for idx in by_size.values()]
+
+    # -------------------------------------------------------------- helpers
+    def _group_offsets(self, offsets: Sequence[np.ndarray]) -> list[np.ndarray]:
+        if len(offsets) != len(self.sizes):
+            raise ValueError(f"offsets must hold {len(self.sizes)} blocks, got {len(offsets)}")
+        out = []
+        for g in self.groups:
+            F0 = np.stack([np.asarray(offsets[b], dtype=float) for b in g.index])
+            if F0.shape[1:] != (g.size, g.size):
+                raise ValueError(f"offset blocks {list(g.index)} must be ({g.size}, {g.size}), got {F0.shape[1:]}")
+            if not np.all(np.isfinite(F0)):
+                raise ValueError("offsets must be finite")
+            out.append(_symmetric(F0))
+        return out
+
+    @staticmethod
+    def _evaluate(groups: list[_Group], F0: list[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
+        """``F_b(z)`` per group, stacks (nb, s, s)."""
+        return [f0 + g.combine(z) for f0, g in zip(F0, groups)]
+
+    def evaluate(self, offsets: Sequence[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
+        """``F_b(z)`` for every block b, in the order of the blocks."""
+        stacks = self._evaluate(self.groups, self._group_offsets(offsets), np.asarray(z, dtype=float))
+        out: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
+        for g, f in zip(self.groups, stacks):
+            for k, b in enumerate(g.index):
+                out[b] = f[k]
+        return out
+
+    @staticmethod
+    def _trace_F(groups: list[_Group], W: list[np.ndarray]) -> np.ndarray:
+        """``(sum_b tr(F_bi W_b))_i`` (p,) for symmetric ``W`` (stacks per group)."""
+        return sum(g.traces(w) for g, w in zip(groups, W))
+
+    def _scaled(self, F0: list[np.ndarray]) -> tuple[list[_Group], list[np.ndarray], list[np.ndarray], np.ndarray]:
+        """Equilibrate: congruence ``D_b F_b D_b`` with ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))``
+        (``i = 0..p``), then unit-norm coefficient matrices (``z_i = w_i / nu_i``).
+
+        Same feasible set and optimum; much better conditioned when the data mix scales
+        (e.g. a squared input bound 1e-3 next to entries of order 1).
+
+        :returns: ``(scaled groups, scaled offsets, D per group (nb, s), nu (p,))``
+        """
+        D, Fs, F0s = [], [], []
+        for g, f0 in zip(self.groups, F0):
+            diag = np.maximum(np.abs(np.diagonal(f0, axis1=-2, axis2=-1)),
+                              np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1))  # (nb, s)
+            d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
+            dd = d[:, :, None] * d[:, None, :]
+            D.append(d)
+            Fs.append(g.F * dd[:, None])
+            F0s.append(f0 * dd)
+        nu = np.sqrt(sum(np.sum(F * F, axis=(0, 2, 3)) for F in Fs))
+        groups = [_Group(list(g.index), F / nu[None, :, None, None]) for g, F in zip(self.groups, Fs)]
+        return groups, F0s, D, nu
+
+    # ---------------------------------------------------------------- solve
+    def solve(
+        self,
+        offsets: Sequence[np.ndarray],
+        *,
+        tol_gap: float = 1e-7,
+        tol_feas: float = 1e-6,
+        max_iter: int = 60,
+        step_fraction: float = 0.93,
+        refine: int = 0,
+        warm: WarmStart | None = None,
+        warm_gap: float = 1e-2,
+        verbose: bool = False,
+    ) -> SDPResult:
+        """Solve for the offsets ``F_b0`` (one (s_b, s_b) matrix per block).
+
+        :param tol_gap: stop when ``gap <= tol_gap * (1 + |c'z|)``
+        :param tol_feas: and the residuals (of the equilibrated problem) relative to
+            ``1 + ||c||`` / ``1 + ||F_0||`` are below this
+        :param max_iter: iteration limit
+        :param step_fraction: fraction of the step to the boundary of the PD cone
+        :param refine: iterative-refinement steps of each Newton direction
+        :param warm: start from this iterate of a previous solve (``SDPResult.warm``) instead
+            of SDPT3's default point; it need not be feasible for the new offsets
+        :param warm_gap: the returned ``warm`` is the first iterate with a relative gap below this
+        :param verbose: print one line per iteration (objective, gap, residuals, step lengths)
+        :raises SDPError: infeasible, unbounded, not converged or numerical breakdown
+        :raises ValueError: offsets of the wrong shape or not finite
+        """
+        F0 = self._group_offsets(offsets)
+        groups, F0s, D, nu = self._scaled(F0)
+        start = None
+        if warm is not None:
+            if warm.z.shape != (self.p,) or len(warm.X) != len(self.groups):
+                raise ValueError("warm start from a different LMI program")
+            start = (warm.z * nu, [x / (d[:, :, None] * d[:, None, :]) for x, d in zip(warm.X, D)],
+                     [s_ * (d[:, :, None] * d[:, None, :]) for s_, d in zip(warm.S, D)])
+        w, Xs, iterations, gap, mid = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
+                                                    step_fraction, refine, start, warm_gap, verbose)
+        z = w / nu
+        next_warm = None
+        if mid is not None:
+            wm, Xm, Sm = mid
+            next_warm = WarmStart(wm / nu, tuple(x * (d[:, :, None] * d[:, None, :]) for x, d in zip(Xm, D)),
+                                  tuple(s_ / (d[:, :, None] * d[:, None, :]) for s_, d in zip(Sm, D)))
+        min_eigs = np.empty(len(self.sizes))
+        X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
+        for g, f, x, d in zip(self.groups, self._evaluate(self.groups, F0, z), Xs, D):
+            min_eigs[g.index] = np.linalg.eigvalsh(f)[:, 0]
+            for k, b in enumerate(g.index):
+                X[b] = d[k][:, None] * x[k] * d[k][None, :]
+        if not np.all(min_eigs > 0):
+            b = int(np.argmin(min_eigs))
+            raise SDPError(f"numerical breakdown: block {b} has eigenvalue {min_eigs[b]:.3e} at the solution",
+                           status="numerical_error", iterations=iterations)
+        return SDPResult(z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=X, min_eigs=min_eigs,
+                         warm=next_warm)
+
+    def _iterate(
+        self, c: np.ndarray, groups: list[_Group], F0: list[np.ndarray], tol_gap: float, tol_feas: float,
+        max_iter: int, step_fraction: float, refine: int, start, warm_gap: float, verbose: bool,
+    ):
+        """Mehrotra predictor-corrector iterations (HKM direction).
+
+        :returns: ``(z, X stacks, iterations, gap, warm iterate (z, X, S) or None)``
+        """
+        n, p = self.dim, self.p
+        norm_c = 1.0 + float(np.linalg.norm(c))
+        norm_F0 = 1.0 + float(np.sqrt(sum(np.sum(f * f) for f in F0)))
+        # SDPT3's initial point: X = xi I, S = eta I, z = 0 (not feasible: residuals vanish on the way)
+        col_norms = np.sqrt(sum(np.sum(g.F_p * g.F_p, axis=1) for g in groups))
+        xi = max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
+        eta = max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
+        eyes = [np.eye(g.size) for g in groups]
+        if start is None:
+            z = np.zeros(p)
+            X = [xi * np.broadcast_to(e, (len(g.index),) + e.shape).copy() for g, e in zip(groups, eyes)]
+            S = [eta * np.broadcast_to(e, (len(g.index),) + e.shape).copy() for g, e in zip(groups, eyes)]
+        else:
+            z, X, S = start
+        mid = None
+        gaps: list[float] = []
+        status, obj, gap, pinf, dinf = "max_iterations", 0.0, np.inf, np.inf, np.inf
+        it = 0
+        for it in range(max_iter + 1):
+            Fz = self._evaluate(groups, F0, z)
+            Rd = [f - s for f, s in zip(Fz, S)]  # F(z) - S
+            rp = c - self._trace_F(groups, X)  # c - A(X)
+            gap = float(sum(np.vdot(x, s) for x, s in zip(X, S)))
+            obj = float(c @ z)
+            dinf = float(np.sqrt(sum(np.sum(r * r) for r in Rd))) / norm_F0
+            pinf = float(np.linalg.norm(rp)) / norm_c
+            if verbose:
+                print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
+            if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas:
+                try:
+                    for f in Fz:
+                        np.linalg.cholesky(f)
+                    return z, X, it, gap, mid
+                except np.linalg.LinAlgError:
+                    pass
+            # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
+            trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X)))
+            if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
+                status = "infeasible"
+                break
+            if obj < 0 and dinf <= tol_feas and -obj > 1e10 * norm_c * (1.0 + float(np.linalg.norm(z)) ** 0.5):
+                status = "unbounded"
+                break
+            gaps.append(gap if dinf <= tol_feas else np.inf)
+            if len(gaps) > 5 and gaps[-6] < np.inf and gap >= 0.9 * gaps[-6]:  # dual feasible, no progress
+                status = "stalled"
+                break
+            if mid is None and gap <= warm_gap * (1.0 + abs(obj)):
+                mid = (z.copy(), [x.copy() for x in X], [s_.copy() for s_ in S])
+            if it == max_iter:
+                break
+            try:
+                L_X = [np.linalg.cholesky(x) for x in X]
+                LS_inv = [np.linalg.inv(np.linalg.cholesky(s)) for s in S]
+            except np.linalg.LinAlgError:
+                status = "numerical_error"
+                break
+            LX_inv = [np.linalg.inv(l) for l in L_X]
+            S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
+            # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
+            # (X = L_X L_X', S = L_S L_S'): one Gram matrix, symmetric PSD by construction
+            G = np.concatenate([g.congruence(li, lx) for g, li, lx in zip(groups, LS_inv, L_X)], axis=1)
+            M = G @ G.T
+            try:
+                L_M = np.linalg.cholesky(M)
+            except np.linalg.LinAlgError:
+                M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.abs(np.diag(M)).max()))
+                try:
+                    L_M = np.linalg.cholesky(M)
+                except np.linalg.LinAlgError:
+                    status = "numerical_error"
+                    break
+
+            def direction(Rc: list[np.ndarray]):
+                """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``."""
+                W = [(rc - x @ rd) @ si for rc, x, rd, si in zip(Rc, X, Rd, S_inv)]
+                rhs = self._trace_F(groups, [_symmetric(w) for w in W]) - rp
+                dz = np.linalg.solve(L_M.T, np.linalg.solve(L_M, rhs))
+                for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
+                    dS = [g.combine(dz) + rd for g, rd in zip(groups, Rd)]
+                    dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, X, dS, S_inv)]
+                    if k < refine:
+                        res = self._trace_F(groups, dX) - rp
+                        dz = dz + np.linalg.solve(L_M.T, np.linalg.solve(L_M, res))
+                return dz, dS, dX
+
+            def steps(dX, dS) -> tuple[float, float]:
+                ap, ad = np.inf, np.inf
+                for lx, dx, ls, ds in zip(LX_inv, dX, LS_inv, dS):
+                    a, b = _max_steps(np.concatenate([lx, ls]), np.concatenate([dx, ds]), len(dx))
+                    ap, ad = min(ap, a), min(ad, b)
+                return min(1.0, step_fraction * ap), min(1.0, step_fraction * ad)
+
+            XS = [x @ s for x, s in zip(X, S)]
+            mu = gap / n
+            # predictor (affine scaling direction)
+            dz_a, dS_a, dX_a = direction([-xs for xs in XS])
+            ap, ad = steps(dX_a, dS_a)
+            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds)
+                              for x, dx, s, ds in zip(X, dX_a, S, dS_a)))
+            expon = max(1.0, 3.0 * min(ap, ad) ** 2)
+            sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
+            # corrector (centering + second-order term)
+            Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a)]
+            dz, dS, dX = direction(Rc)
+            ap, ad = steps(dX, dS)
+            if verbose:
+                print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
+            for _ in range(30):  # the eigenvalue step bound is inexact near the boundary: back off
+                X_new = [x + ap * dx for x, dx in zip(X, dX)]
+                S_new = self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else \
+                    [s + ad * ds for s, ds in zip(S, dS)]  # at a full step: dual feasible, no drift
+                if _all_positive_definite(X_new) and _all_positive_definite(S_new):
+                    break
+                ap, ad = 0.5 * ap, 0.5 * ad
+            else:
+                status = "numerical_error"
+                break
+            X, S, z = X_new, S_new, z + ad * dz
+        iterations = min(it, max_iter)
+        if status == "infeasible":
+            raise SDPError(
+                "the LMIs are infeasible: no z makes every block positive definite "
+                f"(Farkas certificate found after {iterations} iterations)", status=status, iterations=iterations)
+        if status == "unbounded":
+            raise SDPError(f"the objective is unbounded below (c'z = {obj:.3e})", status=status, iterations=iterations)
+        if status == "numerical_error":
+            raise SDPError(f"numerical breakdown after {iterations} iterations (a matrix lost definiteness)",
+                           status=status, iterations=iterations)
+        if status == "stalled":
+            raise SDPError(f"stalled after {iterations} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, "
+                           f"dual residual {dinf:.2e}", status=status, iterations=iterations)
+        raise SDPError(
+            f"not converged in {max_iter} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, "
+            f"dual residual {dinf:.2e}", status=status, iterations=iterations)
+
+
+def solve_lmi_program(
+    c: np.ndarray, offsets: Sequence[np.ndarray], coefficients: Sequence[np.ndarray], **options
+) -> SDPResult:
+    """One-shot ``min c'z s.t. F_b0 + sum_i z_i F_bi >= 0``; keep an :class:`LMIProgram` for re-solves.
+
+    :param c: objective (p,)
+    :param offsets: ``F_b0`` per block, (s_b, s_b)
+    :param coefficients: ``[F_b1..F_bp]`` per block, (p, s_b, s_b)
+    :param options: see :meth:`LMIProgram.solve`
+    """
+    return LMIProgram(c, coefficients).solve(offsets, **options)

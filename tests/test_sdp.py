@@ -1,0 +1,245 @@
+"""The dense LMI interior-point solver (controllers/sdp.py) and its use for the Kothare problem."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.lmi import KothareProblem, LMIError
+from controllers.sdp import LMIProgram, SDPError, solve_lmi_program
+from controllers.trackers import TrackerDesign
+
+# Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
+KOTHARE_VERTICES = [
+    (np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)
+]
+
+
+def _sym(rng, n):
+    a = rng.normal(size=(n, n))
+    return a + a.T
+
+
+def test_max_eigenvalue_of_a_fixed_matrix_is_found():
+    """min t s.t. t I - A >= 0 has the optimum lambda_max(A); the dual X is the top eigenprojector."""
+    A = _sym(np.random.default_rng(0), 6)
+    res = solve_lmi_program(np.array([1.0]), [-A], [np.eye(6)[None]])
+    lam = np.linalg.eigvalsh(A)
+    assert res.objective == pytest.approx(lam[-1], rel=1e-7, abs=1e-8)
+    assert np.all(res.min_eigs > 0)  # strictly feasible
+    v = np.linalg.eigh(A)[1][:, -1]
+    np.testing.assert_allclose(res.X[0], np.outer(v, v), atol=1e-5)
+
+
+def test_two_by_two_lmi_with_analytic_optimum():
+    """min a s.t. [[a, 1], [1, b]] >= 0, b <= 2: a b >= 1, so a* = 1/2 at b = 2."""
+    F_a = np.array([[1.0, 0.0], [0.0, 0.0]])
+    F_b = np.array([[0.0, 0.0], [0.0, 1.0]])
+    coef = [np.stack([F_a, F_b]), np.stack([np.zeros((1, 1)), -np.ones((1, 1))])]
+    res = solve_lmi_program(np.array([1.0, 0.0]), [np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([[2.0]])], coef)
+    np.testing.assert_allclose(res.z, [0.5, 2.0], rtol=1e-6)
+    assert res.gap >= 0 and res.gap < 1e-6
+
+
+def test_max_eigenvalue_minimization_matches_clarabel():
+    """min_{|y_k| <= 1} lambda_max(A_0 + sum y_k A_k), a textbook SDP, against cvxpy + Clarabel."""
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(1)
+    n, p = 5, 3
+    A = [_sym(rng, n) for _ in range(p + 1)]
+    c = np.r_[1.0, np.zeros(p)]  # z = (t, y)
+    blocks = [np.stack([np.eye(n)] + [-A[k + 1] for k in range(p)])]
+    offsets = [-A[0]]
+    for k in range(p):  # 1 - y_k >= 0 and 1 + y_k >= 0 as a diagonal 2x2 block
+        F = np.zeros((p + 1, 2, 2))
+        F[k + 1] = np.diag([-1.0, 1.0])
+        blocks.append(F)
+        offsets.append(np.eye(2))
+    res = LMIProgram(c, blocks).solve(offsets)
+    t, y = cp.Variable(), cp.Variable(p)
+    ref = cp.Problem(cp.Minimize(t), [t * np.eye(n) - A[0] - sum(y[k] * A[k + 1] for k in range(p)) >> 0,
+                                      cp.abs(y) <= 1])
+    ref.solve(solver="CLARABEL")
+    assert res.objective == pytest.approx(ref.value, rel=1e-6)
+    assert np.linalg.eigvalsh(A[0] + sum(res.z[k + 1] * A[k + 1] for k in range(p)))[-1] <= res.z[0]
+    assert np.all(np.abs(res.z[1:]) < 1)
+
+
+def test_warm_start_from_a_previous_iterate_reaches_the_same_optimum():
+    rng = np.random.default_rng(2)
+    A0, A1 = _sym(rng, 4), _sym(rng, 4)
+    prog = LMIProgram(np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]),
+                                            np.array([[[0.0]], [[1.0]]])])
+    offsets = [-A0, np.array([[1.0]]), np.array([[1.0]])]  # min lambda_max(A0 + y A1), |y| <= 1
+    cold = prog.solve(offsets)
+    assert cold.warm is not None
+    warm = prog.solve([-(A0 + 0.01 * A1), offsets[1], offsets[2]], warm=cold.warm)
+    ref = prog.solve([-(A0 + 0.01 * A1), offsets[1], offsets[2]])
+    assert warm.objective == pytest.approx(ref.objective, rel=1e-6)
+
+
+def test_infeasible_lmis_raise_a_clear_error():
+    """z >= 1 and z <= -1 cannot both hold."""
+    coef = [np.ones((1, 1, 1)), -np.ones((1, 1, 1))]
+    with pytest.raises(SDPError, match="infeasible") as err:
+        solve_lmi_program(np.array([1.0]), [-np.ones((1, 1)), -np.ones((1, 1))], coef)
+    assert err.value.status == "infeasible"
+
+
+def test_infeasible_matrix_lmi_raises():
+    """[[z, 1], [1, -z]] >= 0 would need z >= 0 and -z >= 0 with z * (-z) >= 1."""
+    coef = [np.array([[[1.0, 0.0], [0.0, -1.0]]])]
+    with pytest.raises(SDPError, match="infeasible"):
+        solve_lmi_program(np.array([0.0]), [np.array([[0.0, 1.0], [1.0, 0.0]])], coef)
+
+
+@pytest.mark.parametrize(
+    "c, coef, match",
+    [
+        (np.array([1.0, 1.0]), [np.stack([np.eye(2), np.eye(2)])], "linearly dependent"),
+        (np.array([1.0]), [np.ones((2, 2, 2))], "must have shape"),
+        (np.array([np.nan]), [np.ones((1, 1, 1))], "finite"),
+        (np.array([1.0]), [], "at least one"),
+    ],
+)
+def test_bad_programs_raise_value_error(c, coef, match):
+    with pytest.raises(ValueError, match=match):
+        LMIProgram(c, coef)
+
+
+def test_wrong_offsets_raise_value_error():
+    prog = LMIProgram(np.array([1.0]), [np.eye(2)[None]])
+    with pytest.raises(ValueError, match="offsets must hold"):
+        prog.solve([np.eye(2), np.eye(2)])
+    with pytest.raises(ValueError, match="must be"):
+        prog.solve([np.eye(3)])
+
+
+# ------------------------------------------------------------------ Kothare problem
+def test_kothare_textbook_example_ipm_matches_clarabel():
+    x = np.array([0.05, 0.0])
+    fast = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", fallback_solver=None)
+    ref = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0)
+    a, b = fast.solve(x), ref.solve(x)
+    assert a.solver == "IPM" and a.fallback is None and a.iterations > 0
+    assert a.gamma == pytest.approx(b.gamma, rel=1e-5)
+    assert min(a.min_eigs.values()) > -1e-9  # verified by the same block eigenvalue check
+    assert x @ a.P @ x <= 1 + 1e-9
+
+
+TIGHT_CLARABEL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "static_regularization_constant": 1e-8}
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    d = TrackerDesign(use_cache=False)
+    Qw, Rw = d.weights(True)
+    u_max, x_max = d.bounds(True)
+    args = (d.vertices(True), Qw, Rw, u_max, x_max)
+    fast = KothareProblem(*args, solver="IPM", fallback_solver=None)
+    default = KothareProblem(*args)
+    # Clarabel at its default 1e-7 tolerances returns gammas up to ~1e-3 (relative) *below* the
+    # optimum, its LMI blocks having eigenvalues down to -7e-7: the precise reference is a
+    # tight solve (which sometimes ends optimal_inaccurate; then only the default is compared)
+    tight = KothareProblem(*args, solver_options=TIGHT_CLARABEL, verify_tol=1e-9)
+    P0 = default.solve(d.table_states(True)[0]).P
+    return fast, default, tight, P0
+
+
+def _states_inside(P, count, seed):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(count, P.shape[0]))
+    level = rng.uniform(0.05, 1.0, size=count)
+    return d * np.sqrt(level / np.einsum("bi,ij,bj->b", d, P, d))[:, None]
+
+
+def _compare_gamma(vehicle, count, seed):
+    fast, default, tight, P0 = vehicle
+    rel_tight, rel_default = [], []
+    for x in _states_inside(P0, count, seed):
+        a = fast.solve(x)  # no fallback: raises if the IPM fails or does not verify
+        rel_default.append((a.gamma - default.solve(x).gamma) / a.gamma)
+        try:
+            rel_tight.append(abs(a.gamma - tight.solve(x).gamma) / a.gamma)
+        except LMIError:
+            pass
+        for A, B in fast.vertices:  # the IPM gain is robustly contracting on its ellipsoid
+            Phi = A + B @ a.K
+            assert np.linalg.eigvalsh(Phi.T @ a.P @ Phi - a.P).max() < 0
+    assert len(rel_tight) >= count // 2  # tight Clarabel ends optimal_inaccurate on ~1 state in 4
+    assert max(rel_tight) < 1e-5, f"worst relative gamma difference to tight Clarabel {max(rel_tight):.2e}"
+    # default Clarabel is slightly infeasible (block eigenvalues down to -7e-7), hence up to 1.2e-3
+    # lower on 200 states (tighter Clarabel solves of those states agree with the IPM to 1e-7);
+    # it is never noticeably above the IPM's strictly feasible optimum
+    assert -1e-6 < min(rel_default) and max(rel_default) < 5e-3
+
+
+def test_vehicle_ipm_gamma_matches_clarabel(vehicle):
+    """Default run: 15 random states inside the outermost ellipsoid; 200 under -m slow."""
+    _compare_gamma(vehicle, 15, seed=11)
+
+
+@pytest.mark.slow
+def test_vehicle_ipm_gamma_matches_clarabel_200(vehicle):
+    _compare_gamma(vehicle, 200, seed=12)
+
+
+def test_ipm_failure_falls_back_to_clarabel_and_says_so(monkeypatch):
+    problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM")
+    x = np.array([0.05, 0.0])
+    problem.solve(x)
+
+    def broken(*args, **kwargs):
+        raise SDPError("forced", status="max_iterations")
+
+    monkeypatch.setattr(problem.program, "solve", broken)
+    sol = problem.solve(x)
+    assert sol.solver == "CLARABEL" and "max_iterations" in sol.fallback
+
+
+def test_unverified_ipm_result_is_never_accepted(monkeypatch):
+    problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM")
+    x = np.array([0.05, 0.0])
+    good = problem.solve(x)
+    s2 = float(x @ x)
+
+    def tampered(*args, **kwargs):  # a Y three times too large violates the input and cost LMIs
+        return good.gamma / s2, good.Q / s2, 3.0 * good.Y / s2, 7
+
+    monkeypatch.setattr(problem, "_solve_ipm", tampered)
+    sol = problem.solve(x)
+    assert sol.solver == "CLARABEL" and "verification failed" in sol.fallback
+    assert sol.gamma == pytest.approx(good.gamma, rel=1e-4)
+    strict = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", fallback_solver=None)
+    monkeypatch.setattr(strict, "_solve_ipm", tampered)
+    with pytest.raises(LMIError, match="verification failed"):
+        strict.solve(x)
+
+
+def test_ipm_on_infeasible_kothare_problem_raises_lmi_error():
+    args = (KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 1e-3, [0.01, 1e-3])
+    with pytest.raises(LMIError, match="infeasible") as err:
+        KothareProblem(*args, solver="IPM").solve(np.array([1.0, 0.0]))  # diagnosed by the fallback
+    assert err.value.violation > 0
+    with pytest.raises(LMIError, match="IPM failed") as err:
+        KothareProblem(*args, solver="IPM", fallback_solver=None).solve(np.array([1.0, 0.0]))
+    assert err.value.status == "infeasible"
+
+
+def test_bad_ipm_options_raise_value_error():
+    with pytest.raises(ValueError, match="unknown IPM option"):
+        KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM",
+                       solver_options={"max_iters": 5})
+    with pytest.raises(ValueError, match="fallback_solver"):
+        KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", fallback_solver="NOPE")
+
+
+def test_ipm_solves_the_nested_problem_like_clarabel():
+    """The nesting LMI Q_outer - Q >= 0 of the offline tables, with the IPM."""
+    args = (KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0)
+    outer = KothareProblem(*args).solve(np.array([0.05, 0.0]))
+    x = np.array([0.02, 0.01])
+    fast = KothareProblem(*args, nested=True, solver="IPM", fallback_solver=None).solve(x, outer.Q)
+    ref = KothareProblem(*args, nested=True).solve(x, outer.Q)
+    assert fast.gamma == pytest.approx(ref.gamma, rel=1e-4)
+    assert np.linalg.eigvalsh(outer.Q - fast.Q).min() > -1e-9
