@@ -1,0 +1,303 @@
+"""``rmpc-bench``: compare every controller on every scenario and write the report.
+
+    rmpc-bench run [--controllers ...] [--scenarios ...] [--mu ...] [--seeds ...]
+                   [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
+                   [--quick] [--record]
+    rmpc-bench report DIR
+
+``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
+again with the same ``--out`` resumes), then writes ``summary.md``, ``results.csv``,
+``results.json`` and the PNG figures into ``DIR``. ``report`` rebuilds them from the saved
+records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "build_parser", "DEFAULT_MU", "DEFAULT_SEEDS", "QUICK_DURATION_S", "SCENARIO_NAMES"]
+
+DEFAULT_MU: tuple[float, ...] = (1.0, 0.5, 0.3)
+DEFAULT_SEEDS: tuple[int, ...] = (0, 1)
+"""Seeds of the default run, chosen so that it fits in 10 min on 2 cores."""
+QUICK_DURATION_S = 8.0
+"""Episode length (s) of ``--quick`` runs."""
+DEFAULT_OUT = Path("runs") / "bench"
+QUICK_OUT = Path("runs") / "bench-quick"
+SCENARIO_NAMES: tuple[str, ...] = ("normal", "aggressive", "unexpected")
+EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
+SERIES_CHOICES: tuple[str, ...] = ("first", "all", "none")
+# relative cost of an episode, to start the slow ones first (longest-processing-time order)
+_COST = {"online": 10.0, "rl-ppo": 2.0}
+
+
+def _controller_names() -> tuple[str, ...]:
+    from controllers import POLICY_NAMES
+
+    return tuple(POLICY_NAMES)
+
+
+def _scenario_names() -> tuple[str, ...]:
+    try:
+        from rmpc_env.scenarios import SCENARIOS
+    except ImportError:
+        return SCENARIO_NAMES
+    return tuple(SCENARIOS)
+
+
+def _mu(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: expected a number in (0, 1.2]") from None
+    if not (math.isfinite(value) and 0.0 < value <= 1.2):
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: road adhesion must be in (0, 1.2]")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: expected an integer >= 0") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: expected an integer >= 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected an integer >= 1") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected an integer >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a number > 0") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a number > 0")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``rmpc-bench`` (subcommands ``run`` and ``report``)."""
+    controllers = _controller_names()
+    scenarios = _scenario_names()
+    parser = argparse.ArgumentParser(
+        prog="rmpc-bench",
+        description="Benchmark the lane-change controllers of rmpc-env on the paper's scenarios.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report}")
+    run = commands.add_parser(
+        "run",
+        help="run the comparison (resumes from --out) and write the report",
+        description="Run every (controller, scenario, mu, seed) episode not yet in OUT/episodes.jsonl, "
+        "then write summary.md, results.csv/.json and the figures into OUT.",
+    )
+    run.add_argument("--controllers", nargs="+", choices=controllers, default=None, metavar="NAME",
+                     help=f"controllers to compare (default: all available); valid: {', '.join(controllers)}")
+    run.add_argument("--scenarios", nargs="+", choices=scenarios, default=None, metavar="NAME",
+                     help=f"scenarios (default: all); valid: {', '.join(scenarios)}")
+    run.add_argument("--mu", nargs="+", type=_mu, default=None, metavar="MU",
+                     help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, DEFAULT_MU))}; --quick: 1.0)")
+    run.add_argument("--seeds", nargs="+", type=_seed, default=None, metavar="SEED",
+                     help=f"episode seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; --quick: 0)")
+    run.add_argument("--out", type=Path, default=None,
+                     help=f"results directory (default: {DEFAULT_OUT}; --quick: {QUICK_OUT})")
+    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes (default: all cores, %(default)s here)")
+    run.add_argument("--executor", choices=EXECUTOR_NAMES, default="local",
+                     help=f"where episodes run (default: local); valid: {', '.join(EXECUTOR_NAMES)}")
+    run.add_argument("--ray-address", default=None,
+                     help="address of a running Ray cluster (default: start a local instance)")
+    run.add_argument("--quick", action="store_true",
+                     help=f"smoke run: seed 0, mu 1.0, {QUICK_DURATION_S:g} s episodes, all controllers and scenarios")
+    run.add_argument("--duration", type=_positive_float, default=None,
+                     help="episode length in s (env config 'duration'; default: the env's own)")
+    run.add_argument("--fixed-scenarios", action="store_true",
+                     help="use the scenarios' default parameters for every seed (default: each seed draws "
+                     "obstacle distance, warning time and the actors' parameters from the documented ranges)")
+    run.add_argument("--record", action="store_true",
+                     help="write a GIF of one episode per controller and scenario into OUT/videos")
+    run.add_argument("--series", choices=SERIES_CHOICES, default="first",
+                     help="keep per-step series (for the figures) for the first seed (default), all seeds, or none")
+    run.add_argument("--retry-failed", action="store_true", help="run again the episodes recorded as failed")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    report = commands.add_parser("report", help="rebuild the report of a results directory",
+                                 description="Rebuild summary.md, results.csv/.json and the figures from DIR/episodes.jsonl.")
+    report.add_argument("dir", type=Path, metavar="DIR", help="results directory of a previous run")
+    report.add_argument("--no-figures", action="store_true", help="tables only")
+    return parser
+
+
+def _check_writable(out: Path) -> str | None:
+    """None if ``out`` can be created and written, else the reason."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".rmpc-bench-write-test"
+        probe.write_text("ok", encoding="utf-8")
+        probe.unlink()
+    except OSError as error:
+        return f"{type(error).__name__}: {error}"
+    return None
+
+
+def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Drop the controllers that cannot be built here (the RL policy without its model)."""
+    import controllers
+
+    kept, notes = [], []
+    for name in names:
+        if name == "rl-ppo":
+            try:
+                controllers.make(name)
+            except Exception as error:  # noqa: BLE001 - any reason to skip is reported
+                notes.append(f"rl-ppo skipped: {type(error).__name__}: {error}")
+                continue
+        kept.append(name)
+    return kept, notes
+
+
+def _selection(args: argparse.Namespace) -> dict[str, Any]:
+    env_config: dict[str, Any] = {"randomize_scenario": not args.fixed_scenarios}
+    duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else None)
+    if duration is not None:
+        env_config["duration"] = float(duration)
+    return {
+        "controllers": list(dict.fromkeys(args.controllers or _controller_names())),
+        "scenarios": list(dict.fromkeys(args.scenarios or _scenario_names())),
+        "mu": list(dict.fromkeys(args.mu or ((1.0,) if args.quick else DEFAULT_MU))),
+        "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else ((0,) if args.quick else DEFAULT_SEEDS))),
+        "out": args.out or (QUICK_OUT if args.quick else DEFAULT_OUT),
+        "env_config": env_config,
+    }
+
+
+def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> list:
+    from benchmarks.harness import EpisodeTask
+
+    first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
+    tasks = []
+    for controller, scenario, mu, seed in itertools.product(
+        selection["controllers"], selection["scenarios"], selection["mu"], selection["seeds"]
+    ):
+        video = None
+        if record and seed == first_seed and mu == first_mu:
+            video = str(out / "videos" / f"{controller}_{scenario}.gif")
+        tasks.append(EpisodeTask(
+            controller=controller, scenario=scenario, mu=float(mu), seed=int(seed),
+            env_config=dict(selection["env_config"]),
+            keep_series=series == "all" or (series == "first" and seed == first_seed),
+            record_path=video,
+        ))
+    tasks.sort(key=lambda t: -_COST.get(t.controller, 1.0))
+    return tasks
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from benchmarks.executors import WorkerPoolBroken, make_executor
+    from benchmarks.harness import ResultsStore, run_sweep
+    from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
+
+    if args.ray_address is not None and args.executor != "ray":
+        parser.error("--ray-address needs --executor ray")
+    selection = _selection(args)
+    out: Path = selection["out"]
+    problem = _check_writable(out)
+    if problem is not None:
+        parser.error(f"--out {out} is not writable ({problem})")
+    store = ResultsStore(out / RESULTS_FILE)
+    mismatched = [r for r in store.load() if (r.get("env_config") or {}) != selection["env_config"]]
+    if mismatched:
+        parser.error(
+            f"--out {out} holds episodes run with env config {json.dumps(mismatched[0].get('env_config') or {})}, "
+            f"this run uses {json.dumps(selection['env_config'])}; choose another --out to keep results comparable"
+        )
+    controllers, notes = _available_controllers(selection["controllers"])
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if not controllers:
+        parser.error("no controller left to run: " + "; ".join(notes))
+    selection["controllers"] = controllers
+    tasks = _tasks(selection, args.series, args.record, out.resolve())
+    executor = make_executor(args.executor, args.workers, args.ray_address)
+    started = time.perf_counter()
+    try:
+        records = run_sweep(tasks, store, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished episodes are in {store.path}; run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    except WorkerPoolBroken as error:
+        print(f"error: {error} ({store.path})", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - started
+    run_info = {
+        "controllers": controllers,
+        "scenarios": selection["scenarios"],
+        "mu": selection["mu"],
+        "seeds": selection["seeds"],
+        "env_config": selection["env_config"],
+        "quick": bool(args.quick),
+        "executor": args.executor,
+        "workers": args.workers,
+        "episodes_run": len(records),
+        "episodes_total": len(tasks),
+        "wall_time_s": wall,
+        "notes": notes,
+        "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
+    build_report(out)
+    failed = sum(r.get("status") != "ok" for r in records)
+    print(f"{len(records)} episodes run ({len(tasks) - len(records)} resumed, {failed} failed) in {wall:.1f} s")
+    print("method            tracker avg/max [ms]   step avg/max [ms]")
+    for row in timing_table(ResultsStore(out / RESULTS_FILE).load()):
+        print(f"{row['controller']:<16}  {row['tracker_mean_ms']:8.3f} / {row['tracker_max_ms']:8.3f}"
+              f"   {row['step_mean_ms']:8.3f} / {row['step_max_ms']:8.3f}")
+    print(f"report: {out / 'summary.md'}")
+    return 0
+
+
+def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from benchmarks.report import build_report
+
+    try:
+        figures = build_report(args.dir, figures=not args.no_figures)
+    except FileNotFoundError as error:
+        parser.error(str(error))
+    print(f"report: {args.dir / 'summary.md'} ({sum(len(v) for v in figures.values())} figures)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc-bench`` / ``python -m benchmarks``; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    try:
+        if args.command == "run":
+            return _run(args, parser)
+        return _report(args, parser)
+    except SystemExit as exit_:  # parser.error inside the commands
+        return int(exit_.code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

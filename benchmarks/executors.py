@@ -1,0 +1,152 @@
+"""Executors: run a list of episode tasks and yield their records as they finish.
+
+- ``local``: a :class:`concurrent.futures.ProcessPoolExecutor` over the cores (in-process
+  when ``workers == 1``);
+- ``ray``: the same :func:`benchmarks.harness.run_episode` as Ray tasks, on the cluster at
+  ``address`` or on a local instance started for the sweep.
+
+Every episode is seeded by its task alone, so the records do not depend on the executor
+or the number of workers (except the measured times).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing import get_context
+from typing import Any
+
+from benchmarks.harness import EpisodeTask, run_episode
+
+__all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "make_executor", "local_executor", "ray_executor"]
+
+EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
+
+Executor = Callable[[list[EpisodeTask]], Iterator[dict[str, Any]]]
+
+_SINGLE_THREAD_ENV = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+class WorkerPoolBroken(RuntimeError):
+    """A worker process of the local pool died; the sweep stops (and can be resumed)."""
+
+
+def _init_worker() -> None:
+    """One BLAS/torch thread per worker process: the pool already uses every core."""
+    os.environ.update(_SINGLE_THREAD_ENV)
+
+
+def _crashed_record(task: EpisodeTask, error: BaseException) -> dict[str, Any]:
+    """Record of an episode whose task raised outside :func:`run_episode`'s own handler
+    (a Ray worker that died in this episode, an unpicklable result)."""
+    return {
+        "controller": task.controller,
+        "scenario": task.scenario,
+        "mu": float(task.mu),
+        "seed": int(task.seed),
+        "env_config": dict(task.env_config),
+        "status": "failed",
+        "error": f"worker failed: {type(error).__name__}: {error}",
+        "metrics": None,
+        "series": None,
+        "snapshot": None,
+        "wall_time_s": float("nan"),
+    }
+
+
+def local_executor(workers: int | None = None) -> Executor:
+    """Process-pool executor.
+
+    :param workers: number of processes (default: all cores); 1 runs in this process
+    """
+    count = workers or os.cpu_count() or 1
+    if count < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+
+    def execute(tasks: list[EpisodeTask]) -> Iterator[dict[str, Any]]:
+        if not tasks:
+            return
+        if count == 1:
+            for task in tasks:
+                yield run_episode(task)
+            return
+        pool = ProcessPoolExecutor(
+            max_workers=min(count, len(tasks)), mp_context=get_context("spawn"), initializer=_init_worker
+        )
+        try:
+            futures: dict[Future, EpisodeTask] = {pool.submit(run_episode, task): task for task in tasks}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    error = future.exception()
+                    if isinstance(error, BrokenProcessPool):
+                        # the pool cannot tell which episode killed it: record none of them
+                        raise WorkerPoolBroken(
+                            "a worker process died (killed, out of memory or crashed); the finished episodes "
+                            "are saved, run the same command again to resume"
+                        ) from error
+                    yield _crashed_record(futures[future], error) if error is not None else future.result()
+        finally:
+            # on an interruption, drop the queued episodes instead of finishing them
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    return execute
+
+
+def ray_executor(workers: int | None = None, address: str | None = None) -> Executor:
+    """Ray executor.
+
+    :param workers: CPUs of the local Ray instance started when ``address`` is None
+        (default: all cores); each episode task takes one CPU
+    :param address: address of a running Ray cluster (``ray.init(address=...)``), or None
+        to start a local instance for the sweep (shut down at the end)
+    """
+    count = workers or os.cpu_count() or 1
+    if count < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+
+    def execute(tasks: list[EpisodeTask]) -> Iterator[dict[str, Any]]:
+        if not tasks:
+            return
+        try:
+            import ray
+        except ImportError as error:  # pragma: no cover - depends on the install
+            raise RuntimeError("the ray executor needs Ray: pip install 'rmpc-env[ray]'") from error
+        started_here = False
+        if not ray.is_initialized():
+            runtime_env = {"env_vars": dict(_SINGLE_THREAD_ENV)}
+            if address is None:
+                ray.init(num_cpus=count, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+            else:
+                ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
+            started_here = True
+        try:
+            remote_episode = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+            refs = {remote_episode.remote(task): task for task in tasks}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for ref in ready:
+                    try:
+                        yield ray.get(ref)
+                    except Exception as error:  # noqa: BLE001 - a dead worker is a failed episode
+                        yield _crashed_record(refs[ref], error)
+        finally:
+            if started_here:
+                ray.shutdown()
+
+    return execute
+
+
+def make_executor(name: str, workers: int | None = None, address: str | None = None) -> Executor:
+    """Executor by name (one of :data:`EXECUTOR_NAMES`)."""
+    if name == "local":
+        if address is not None:
+            raise ValueError("--ray-address is only valid with the ray executor")
+        return local_executor(workers)
+    if name == "ray":
+        return ray_executor(workers, address)
+    raise ValueError(f"unknown executor {name!r}; valid: {', '.join(EXECUTOR_NAMES)}")

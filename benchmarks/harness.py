@@ -1,0 +1,476 @@
+"""Episode tasks of the benchmark and the append-only results file.
+
+One task is one episode ``(controller, scenario, mu, seed)``: :func:`run_episode` plays
+it with ``controllers.make(controller)`` on ``gym.make("RmpcLaneChange-v0")`` and returns
+one JSON-serializable record (metrics, and optionally the per-step series needed for the
+figures, stored compactly). :class:`ResultsStore` appends records to a JSONL file, one
+flushed line per episode, so an interrupted sweep keeps what it finished and
+:func:`run_sweep` resumes by skipping the keys already in the file.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import time
+import traceback
+import zlib
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.metrics import DEFAULT_STATE_MAX, episode_metrics
+
+__all__ = [
+    "ENV_ID",
+    "EpisodeTask",
+    "ResultsStore",
+    "encode_array",
+    "SERIES_QUANTA",
+    "decode_array",
+    "decode_series",
+    "record_key",
+    "run_episode",
+    "run_sweep",
+]
+
+ENV_ID = "RmpcLaneChange-v0"
+MAX_STEPS = 10_000
+"""Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
+
+Key = tuple[str, str, float, int]
+_SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One benchmark episode.
+
+    :param controller: a name of ``controllers.POLICY_NAMES``
+    :param scenario: an env scenario (``normal``, ``aggressive``, ``unexpected``)
+    :param mu: road adhesion coefficient (-)
+    :param seed: seed of ``env.reset`` (traffic, plant stiffness)
+    :param env_config: extra env config entries (for example ``{"duration": 8.0}``)
+    :param keep_series: store the per-step series in the record (for the figures)
+    :param record_path: write a GIF of the episode's ``rgb_array`` frames there (None: no video)
+    """
+
+    controller: str
+    scenario: str
+    mu: float
+    seed: int
+    env_config: Mapping[str, Any] = field(default_factory=dict)
+    keep_series: bool = True
+    record_path: str | None = None
+
+    @property
+    def key(self) -> Key:
+        return (self.controller, self.scenario, float(self.mu), int(self.seed))
+
+
+def record_key(record: Mapping[str, Any]) -> Key:
+    """The ``(controller, scenario, mu, seed)`` key of a record."""
+    return (str(record["controller"]), str(record["scenario"]), float(record["mu"]), int(record["seed"]))
+
+
+# --------------------------------------------------------------------------- compact arrays
+
+
+def _pack(data: bytes) -> str:
+    return base64.b64encode(zlib.compress(data, 9)).decode("ascii")
+
+
+def _unpack(text: str) -> bytes:
+    return zlib.decompress(base64.b64decode(text))
+
+
+def encode_array(array: np.ndarray, quantum: float | None = None) -> dict[str, Any]:
+    """Encode an array compactly as JSON-friendly text (zlib-compressed, base64).
+
+    :param array: any shape; the first axis is time
+    :param quantum: None: store float32. Else store ``round(x / quantum)`` as int32
+        differences along the first axis (smooth per-step series then compress ~10x),
+        exact to ``quantum / 2``; NaN entries are kept in a bit mask.
+    """
+    values = np.asarray(array, dtype=float)
+    if quantum is None:
+        data = np.ascontiguousarray(values.astype(np.float32))
+        return {"dtype": "float32", "shape": list(data.shape), "zlib_b64": _pack(data.tobytes())}
+    if not (np.isfinite(quantum) and quantum > 0):
+        raise ValueError(f"quantum must be finite and > 0, got {quantum!r}")
+    nan = ~np.isfinite(values)
+    steps = np.round(np.where(nan, 0.0, values) / quantum)
+    if steps.size and np.max(np.abs(steps)) >= 2**30:
+        raise ValueError(f"values up to {np.max(np.abs(values[~nan])):.3g} are too large for quantum {quantum}")
+    deltas = np.diff(steps, axis=0, prepend=0.0) if steps.ndim and steps.shape[0] else steps
+    encoded = {"dtype": "delta_int32", "quantum": float(quantum), "shape": list(values.shape),
+               "zlib_b64": _pack(np.ascontiguousarray(deltas.astype(np.int32)).tobytes())}
+    if nan.any():
+        encoded["nan_mask_b64"] = _pack(np.packbits(nan.ravel()).tobytes())
+    return encoded
+
+
+def decode_array(encoded: Mapping[str, Any]) -> np.ndarray:
+    """Inverse of :func:`encode_array` (returns float64)."""
+    shape = tuple(encoded["shape"])
+    if encoded["dtype"] == "float32":
+        return np.frombuffer(_unpack(encoded["zlib_b64"]), dtype=np.float32).reshape(shape).astype(float)
+    deltas = np.frombuffer(_unpack(encoded["zlib_b64"]), dtype=np.int32).reshape(shape).astype(np.int64)
+    values = (np.cumsum(deltas, axis=0) if deltas.ndim and shape[0] else deltas) * float(encoded["quantum"])
+    if "nan_mask_b64" in encoded:
+        size = int(np.prod(shape))
+        mask = np.unpackbits(np.frombuffer(_unpack(encoded["nan_mask_b64"]), dtype=np.uint8))[:size].astype(bool)
+        values = np.where(mask.reshape(shape), np.nan, values)
+    return values
+
+
+SERIES_QUANTA: dict[str, float] = {
+    "t": 1e-4,  # s
+    "steering_angle": 1e-6,  # rad
+    "steering_rate": 1e-6,  # rad/s
+    "xi": 1e-5,  # m, m/s, rad, rad/s
+    "ego_xy": 1e-3,  # m
+    "users_xy": 1e-3,  # m
+    "act_time_s": 1e-6,  # s
+    "min_distance_m": 1e-3,  # m
+}
+"""The per-step series kept in a record for the figures, with their storage resolution."""
+
+
+def decode_series(record: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The per-step series of a record as numpy arrays (None if it has none)."""
+    series = record.get("series")
+    if not series:
+        return None
+    decoded: dict[str, Any] = {}
+    for name, value in series.items():
+        decoded[name] = decode_array(value) if isinstance(value, Mapping) and "zlib_b64" in value else value
+    return decoded
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+def _make_env(task: EpisodeTask, action_type: str):
+    import gymnasium as gym
+
+    import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
+
+    config = {"scenario": task.scenario, "road_mu": float(task.mu), "action_type": action_type}
+    config.update(dict(task.env_config))
+    kwargs: dict[str, Any] = {}
+    if task.record_path is not None:
+        config["offscreen_rendering"] = True
+        kwargs["render_mode"] = "rgb_array"
+    return gym.make(ENV_ID, config=config, disable_env_checker=True, **kwargs)
+
+
+def _road_users(env) -> list[Any]:
+    """The other road users of the highway-env road (vehicles, pedestrian, obstacles)."""
+    base = env.unwrapped
+    road = getattr(base, "road", None)
+    if road is None:
+        return []
+    ego = getattr(base, "vehicle", None)
+    users = list(getattr(road, "vehicles", [])) + list(getattr(road, "objects", []))
+    return [user for user in users if user is not ego]
+
+
+def _user_kind(user: Any) -> str:
+    name = type(user).__name__.lower()
+    if "pedestrian" in name:
+        return "pedestrian"
+    if "obstacle" in name or "landmark" in name:
+        return "obstacle"
+    return "vehicle"
+
+
+def _diag_time(diagnostics: Mapping[str, Any], key: str) -> float:
+    value = diagnostics.get(key)
+    try:
+        return float(value) if value is not None else float("nan")
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _diag_xi(diagnostics: Mapping[str, Any]) -> np.ndarray:
+    xi = diagnostics.get("xi")
+    out = np.full(4, np.nan)
+    if xi is not None:
+        values = np.ravel(np.asarray(xi, dtype=float))[:4]
+        out[: values.size] = values
+    return out
+
+
+class _PassiveReference:
+    """Error state for a policy that has no planner of its own (the RL baseline).
+
+    Runs the APF planner on the same observations, for measurement only (outside the
+    timed ``act`` call), so every controller's errors are taken against the same kind of
+    plan.
+    """
+
+    def __init__(self, obs: Mapping[str, Any], info: Mapping[str, Any], Ts: float) -> None:
+        from controllers.planner import APFPlanner
+
+        self._planner = APFPlanner(Ts=Ts)
+        self._planner.reset(obs, info)
+
+    def xi(self, obs: Mapping[str, Any]) -> np.ndarray:
+        from controllers.common import tracking_error
+
+        trajectory = self._planner.step(obs)
+        return tracking_error(np.asarray(obs["ego"], dtype=float), trajectory)[:4]
+
+
+def _snapshot(obs: Mapping[str, Any], time_s: float) -> dict[str, Any]:
+    return {"time_s": float(time_s), "obs": {name: np.asarray(value, dtype=float).tolist() for name, value in obs.items()}}
+
+
+def _write_gif(frames: list[np.ndarray], path: str, fps: float) -> None:
+    import imageio.v2 as imageio
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
+
+
+class _EpisodeRecorder:
+    """Collects the per-step rows of one episode and turns them into series and a snapshot.
+
+    Row ``k`` holds the state observed at ``t[k]``, the action computed from it (and its
+    computation time) and the env's ``info`` after applying it.
+    """
+
+    FLAGS = ("angle_limited", "rate_limited", "action_clipped", "crashed", "offroad", "lane_change_completed")
+
+    def __init__(self, env, obs: Mapping[str, Any], time_s: float) -> None:
+        self._env = env
+        self.rows: dict[str, list[Any]] = defaultdict(list)
+        self.users: list[Any] = []
+        self._user_index: dict[int, int] = {}
+        self.snapshot_event = "start"
+        self.snapshot = _snapshot(obs, time_s) | {"event": "start"}
+
+    def before_step(self, time_s: float, obs: Mapping[str, Any], info: Mapping[str, Any], act_time_s: float,
+                    diagnostics: Mapping[str, Any], xi: np.ndarray) -> None:
+        rows = self.rows
+        rows["t"].append(time_s)
+        rows["act_time_s"].append(act_time_s)
+        rows["planner_time_s"].append(_diag_time(diagnostics, "planner_time_s"))
+        rows["tracker_time_s"].append(_diag_time(diagnostics, "tracker_time_s"))
+        rows["xi"].append(xi)
+        rows["ego_xy"].append(np.asarray(obs["ego"], dtype=float)[:2].copy())
+        present = _road_users(self._env)
+        for user in present:  # road users keep their column; late arrivals get a new one
+            if id(user) not in self._user_index:
+                self._user_index[id(user)] = len(self.users)
+                self.users.append(user)
+        positions = np.full((len(self.users), 2), np.nan)
+        for user in present:
+            positions[self._user_index[id(user)]] = np.asarray(user.position, dtype=float)[:2]
+        rows["users_xy"].append(positions)
+        # the APF heat map of the report shows the observation of the first step that sees
+        # the pedestrian, else of the first step after the V2X warning
+        event = "pedestrian" if info.get("pedestrian_visible") else ("warning" if info.get("v2x_warning") else "start")
+        if _SNAPSHOT_EVENTS.index(event) > _SNAPSHOT_EVENTS.index(self.snapshot_event):
+            self.snapshot_event = event
+            self.snapshot = _snapshot(obs, time_s) | {"event": event}
+
+    def after_step(self, reward: float, info: Mapping[str, Any]) -> None:
+        rows = self.rows
+        rows["reward"].append(float(reward))
+        rows["steering_angle"].append(float(info.get("steering_angle", np.nan)))
+        rows["steering_rate"].append(float(info.get("steering_rate_applied", np.nan)))
+        rows["steering_cmd"].append(float(info.get("steering_cmd", np.nan)))
+        rows["min_distance_m"].append(float(info.get("min_distance_m", np.nan)))
+        for flag in self.FLAGS:
+            rows[flag].append(bool(info.get(flag, False)))
+
+    def series(self) -> dict[str, np.ndarray]:
+        """All rows as arrays: ``(T,)``, ``xi (T, 4)``, ``ego_xy (T, 2)``, ``users_xy (T, M, 2)``."""
+        steps = len(self.rows["t"])
+        series = {name: np.asarray(values) for name, values in self.rows.items() if name != "users_xy"}
+        series["xi"] = np.asarray(self.rows["xi"], dtype=float).reshape(steps, 4)
+        series["ego_xy"] = np.asarray(self.rows["ego_xy"], dtype=float).reshape(steps, 2)
+        users_xy = np.full((steps, len(self.users), 2), np.nan)
+        for k, positions in enumerate(self.rows["users_xy"]):
+            users_xy[k, : len(positions)] = positions
+        series["users_xy"] = users_xy
+        return series
+
+    def stored_series(self, series: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        """The figure series in their compact form, with the road users' kinds and sizes (m)."""
+        stored: dict[str, Any] = {name: encode_array(series[name], quantum) for name, quantum in SERIES_QUANTA.items()}
+        stored["users_kind"] = [_user_kind(user) for user in self.users]
+        stored["users_size"] = [[float(getattr(user, "LENGTH", 0.0)), float(getattr(user, "WIDTH", 0.0))]
+                                for user in self.users]
+        return stored
+
+
+def run_episode(task: EpisodeTask) -> dict[str, Any]:
+    """Play one episode and return its record.
+
+    A controller (or env) that raises is caught: the record then has ``status="failed"``
+    and the error text, so a sweep goes on.
+
+    :return: a JSON-serializable dict with ``controller, scenario, mu, seed, env_config,
+        status, error, metrics, series, snapshot, xi_source, xi_max, wall_time_s``
+        (and ``video`` with ``record_path``)
+    """
+    import controllers
+
+    record: dict[str, Any] = {
+        "controller": task.controller, "scenario": task.scenario, "mu": float(task.mu), "seed": int(task.seed),
+        "env_config": dict(task.env_config), "status": "ok", "error": None, "metrics": None, "series": None,
+        "snapshot": None, "xi_source": "policy", "xi_max": list(DEFAULT_STATE_MAX),
+    }
+    started = time.perf_counter()
+    env = None
+    try:
+        policy = controllers.make(task.controller)
+        env = _make_env(task, policy.action_type)
+        obs, info = env.reset(seed=int(task.seed))
+        policy.reset(obs, info)
+        Ts = 1.0 / float(env.unwrapped.config["policy_frequency"])
+        reference: _PassiveReference | None = None
+        recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
+        frames: list[np.ndarray] = []
+        for _ in range(MAX_STEPS):
+            tic = time.perf_counter()
+            action = policy.act(obs)
+            act_time = time.perf_counter() - tic
+            diagnostics = getattr(policy, "diagnostics", None) or {}
+            if reference is None and diagnostics.get("xi") is None:
+                reference = _PassiveReference(obs, info, Ts)  # first step: obs, info are the reset's
+                record["xi_source"] = "passive APF planner (the policy has no plan of its own)"
+            xi = reference.xi(obs) if reference is not None else _diag_xi(diagnostics)
+            recorder.before_step(float(info.get("time_s", 0.0)), obs, info, act_time, diagnostics, xi)
+            obs, reward, terminated, truncated, info = env.step(action)
+            recorder.after_step(reward, info)
+            if task.record_path is not None:
+                frame = env.render()
+                if frame is not None:
+                    frames.append(np.asarray(frame))
+            if terminated or truncated:
+                break
+        series = recorder.series()
+        record["metrics"] = episode_metrics(series, DEFAULT_STATE_MAX)
+        record["snapshot"] = recorder.snapshot
+        if task.keep_series:
+            record["series"] = recorder.stored_series(series)
+        if task.record_path is not None and frames:
+            _write_gif(frames, task.record_path, 1.0 / Ts)
+            record["video"] = task.record_path
+    except Exception as error:  # noqa: BLE001 - a failing controller is a result, not a crash
+        record.update(status="failed", metrics=None, series=None,
+                      error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6))
+    finally:
+        if env is not None:
+            env.close()
+    record["wall_time_s"] = time.perf_counter() - started
+    return _jsonable(record)
+
+
+def _jsonable(value: Any) -> Any:
+    """Convert numpy scalars and arrays inside ``value`` to plain Python (NaN stays NaN)."""
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+# --------------------------------------------------------------------------- results file
+
+
+class ResultsStore:
+    """Append-only JSONL file of episode records.
+
+    :param path: the JSONL file (created with its directory on first append)
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    def load(self) -> list[dict[str, Any]]:
+        """All complete records in the file; a truncated last line (interrupted write) is skipped."""
+        if not self.path.exists():
+            return []
+        records = []
+        with self.path.open("r", encoding="utf-8") as handle:
+            for line in handle:
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    records.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+        return records
+
+    def finished_keys(self, retry_failed: bool = False) -> set[Key]:
+        """Keys of the episodes already recorded (failed ones too, unless ``retry_failed``)."""
+        return {record_key(r) for r in self.load() if not (retry_failed and r.get("status") != "ok")}
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Write one record as one line and flush it to disk."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        needs_newline = self.path.exists() and self.path.stat().st_size > 0 and not self._ends_with_newline()
+        with self.path.open("a", encoding="utf-8") as handle:
+            if needs_newline:
+                handle.write("\n")
+            handle.write(json.dumps(record, allow_nan=True) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    def _ends_with_newline(self) -> bool:
+        with self.path.open("rb") as handle:
+            handle.seek(-1, os.SEEK_END)
+            return handle.read(1) == b"\n"
+
+
+# --------------------------------------------------------------------------- sweep
+
+
+def run_sweep(
+    tasks: Iterable[EpisodeTask],
+    store: ResultsStore,
+    executor: Callable[[list[EpisodeTask]], Iterator[dict[str, Any]]],
+    progress: bool = True,
+    retry_failed: bool = False,
+) -> list[dict[str, Any]]:
+    """Run the tasks not yet in ``store`` and append each record as soon as it finishes.
+
+    :param tasks: the episodes of the sweep
+    :param store: results file; its finished keys are skipped (resume)
+    :param executor: maps a list of tasks to an iterator of records in completion order
+        (see :mod:`benchmarks.executors`)
+    :param progress: show a tqdm bar with the running success rate
+    :param retry_failed: run again the episodes recorded as failed
+    :return: the records produced by this call
+    """
+    from tqdm.auto import tqdm
+
+    done = store.finished_keys(retry_failed=retry_failed)
+    pending = [task for task in tasks if task.key not in done]
+    records: list[dict[str, Any]] = []
+    successes = failures = 0
+    with tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress, dynamic_ncols=True) as bar:
+        for record in executor(pending):
+            store.append(record)
+            records.append(record)
+            metrics = record.get("metrics") or {}
+            successes += bool(metrics.get("success", False))
+            failures += record.get("status") != "ok"
+            bar.set_postfix(success=f"{successes / len(records):.0%}", failed=failures, last=record["controller"])
+            bar.update(1)
+    return records

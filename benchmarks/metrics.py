@@ -1,0 +1,157 @@
+"""Per-episode metrics of the benchmark, as pure functions on numpy arrays.
+
+Every function takes the per-step series of one episode (shape ``(T,)`` or ``(T, k)``,
+one row per control step) and returns plain Python numbers, so the results serialize to
+JSON directly. Missing quantities (for example the error state of a policy without a
+planner) are ``NaN`` and are skipped by the statistics (a statistic with no finite
+input is ``NaN``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "ERROR_STATE_NAMES",
+    "DEFAULT_STATE_MAX",
+    "timing_stats",
+    "rms",
+    "max_abs",
+    "error_state_stats",
+    "input_vibration",
+    "count_steps",
+    "state_violations",
+    "episode_metrics",
+]
+
+ERROR_STATE_NAMES: tuple[str, ...] = ("e_y", "de_y", "e_psi", "de_psi")
+"""Names of the four tracking-error states, in the order of ``xi[:, :4]``."""
+
+DEFAULT_STATE_MAX: tuple[float, float, float, float] = (1.0, math.inf, 0.2, math.inf)
+"""State-constraint bounds ``|xi| <= xi_max`` for ``e_y`` (m), ``de_y`` (m/s), ``e_psi`` (rad)
+and ``de_psi`` (rad/s): the RMPC design constraints of ``controllers.trackers.TrackerDesign``
+(``e_y_max``, ``e_psi_max``; the rates are unconstrained), applied to every controller."""
+
+
+def _as_float_array(values: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional (T,), got shape {array.shape}")
+    return array
+
+
+def timing_stats(times_s: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """Mean, maximum and 99th percentile of per-step computation times.
+
+    :param times_s: per-step times (s), shape (T,); NaN entries are ignored
+    :return: ``{"mean_ms", "max_ms", "p99_ms"}`` in milliseconds (NaN if no finite entry)
+    """
+    times = _as_float_array(times_s, "times_s")
+    finite = times[np.isfinite(times)]
+    if finite.size == 0:
+        return {"mean_ms": float("nan"), "max_ms": float("nan"), "p99_ms": float("nan")}
+    return {
+        "mean_ms": float(np.mean(finite) * 1e3),
+        "max_ms": float(np.max(finite) * 1e3),
+        "p99_ms": float(np.percentile(finite, 99) * 1e3),
+    }
+
+
+def rms(values: Sequence[float] | np.ndarray) -> float:
+    """Root mean square of ``values`` (shape (T,)); NaN if empty or all NaN."""
+    array = _as_float_array(values, "values")
+    finite = array[np.isfinite(array)]
+    return float(np.sqrt(np.mean(finite**2))) if finite.size else float("nan")
+
+
+def max_abs(values: Sequence[float] | np.ndarray) -> float:
+    """Largest magnitude of ``values`` (shape (T,)); NaN if empty or all NaN."""
+    array = _as_float_array(values, "values")
+    finite = array[np.isfinite(array)]
+    return float(np.max(np.abs(finite))) if finite.size else float("nan")
+
+
+def error_state_stats(xi: np.ndarray) -> dict[str, float]:
+    """RMS and maximum magnitude of each tracking-error state.
+
+    :param xi: error states, shape (T, >=4), columns ``e_y`` (m), ``de_y`` (m/s),
+        ``e_psi`` (rad), ``de_psi`` (rad/s); extra columns are ignored
+    :return: ``{"rms_e_y", "max_e_y", "rms_de_y", ...}``
+    """
+    xi = np.asarray(xi, dtype=float)
+    if xi.ndim != 2 or xi.shape[1] < 4:
+        raise ValueError(f"xi must have shape (T, >=4), got {xi.shape}")
+    stats: dict[str, float] = {}
+    for j, name in enumerate(ERROR_STATE_NAMES):
+        stats[f"rms_{name}"] = rms(xi[:, j])
+        stats[f"max_{name}"] = max_abs(xi[:, j])
+    return stats
+
+
+def input_vibration(steering_rate_radps: Sequence[float] | np.ndarray) -> float:
+    """Input vibration: ``sum_k |rate(k) - rate(k-1)|`` (rad/s), 0 for fewer than 2 steps."""
+    rate = _as_float_array(steering_rate_radps, "steering_rate_radps")
+    if rate.size < 2:
+        return 0.0
+    return float(np.nansum(np.abs(np.diff(rate))))
+
+
+def count_steps(flags: Sequence[bool] | np.ndarray) -> int:
+    """Number of steps where ``flags`` (shape (T,)) is true."""
+    return int(np.count_nonzero(np.asarray(flags, dtype=bool)))
+
+
+def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX) -> int:
+    """Number of steps where any error state exceeds its bound, ``|xi_j| > xi_max_j``.
+
+    :param xi: error states, shape (T, >=4); NaN entries never count as violations
+    :param xi_max: bounds for the first ``len(xi_max)`` columns, each > 0 (``inf`` = none)
+    """
+    xi = np.asarray(xi, dtype=float)
+    bounds = np.asarray(xi_max, dtype=float)
+    if bounds.ndim != 1 or bounds.size == 0 or np.any(~(bounds > 0)):
+        raise ValueError(f"xi_max must be a non-empty sequence of positive bounds, got {list(xi_max)}")
+    if xi.ndim != 2 or xi.shape[1] < bounds.size:
+        raise ValueError(f"xi must have shape (T, >={bounds.size}), got {xi.shape}")
+    with np.errstate(invalid="ignore"):
+        outside = np.abs(xi[:, : bounds.size]) > bounds
+    return int(np.count_nonzero(np.any(outside, axis=1)))
+
+
+def episode_metrics(series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX) -> dict[str, float | int | bool]:
+    """All metrics of one episode from its per-step series.
+
+    :param series: arrays with one row per control step (length T):
+        ``act_time_s``, ``planner_time_s``, ``tracker_time_s`` (s; NaN where unknown),
+        ``xi`` (T, 4), ``steering_angle`` (rad), ``steering_rate`` (rad/s),
+        ``angle_limited``, ``rate_limited``, ``action_clipped``, ``crashed``, ``offroad``,
+        ``lane_change_completed`` (bool), ``min_distance_m`` (m), ``reward``
+    :param xi_max: state-constraint bounds for :func:`state_violations`
+    :return: a flat dict of numbers (times in ms), JSON-serializable
+    """
+    steps = len(np.asarray(series["steering_angle"]))
+    metrics: dict[str, float | int | bool] = {"steps": steps}
+    for prefix, key in (("step", "act_time_s"), ("planner", "planner_time_s"), ("tracker", "tracker_time_s")):
+        for stat, value in timing_stats(series[key]).items():
+            metrics[f"{prefix}_time_{stat}"] = value
+    metrics.update(error_state_stats(series["xi"]))
+    metrics["max_steering_angle_rad"] = max_abs(series["steering_angle"])
+    metrics["max_steering_rate_radps"] = max_abs(series["steering_rate"])
+    metrics["input_vibration_radps"] = input_vibration(series["steering_rate"])
+    metrics["angle_limit_steps"] = count_steps(series["angle_limited"])
+    metrics["rate_limit_steps"] = count_steps(series["rate_limited"])
+    metrics["action_clipped_steps"] = count_steps(series["action_clipped"])
+    metrics["state_violation_steps"] = state_violations(series["xi"], xi_max)
+    metrics["collision"] = bool(np.any(np.asarray(series["crashed"], dtype=bool)))
+    metrics["offroad"] = bool(np.any(np.asarray(series["offroad"], dtype=bool)))
+    distances = np.asarray(series["min_distance_m"], dtype=float)
+    finite = distances[np.isfinite(distances)]
+    metrics["min_distance_m"] = float(np.min(finite)) if finite.size else float("nan")
+    completed = np.asarray(series["lane_change_completed"], dtype=bool)
+    metrics["lane_change_completed"] = bool(np.any(completed))
+    metrics["return"] = float(np.nansum(np.asarray(series["reward"], dtype=float)))
+    metrics["success"] = bool(metrics["lane_change_completed"] and not metrics["collision"] and not metrics["offroad"])
+    return metrics

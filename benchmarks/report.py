@@ -1,0 +1,570 @@
+"""Benchmark report: tables (summary.md, results.csv/.json) and figures from saved records.
+
+:func:`build_report` reads ``episodes.jsonl`` (and ``run.json`` if present) in a results
+directory and writes
+
+- ``summary.md``: the paper's Table I analogue (average and maximum computation time per
+  control step and method), success/collision rates against ``mu``, and per scenario and
+  ``mu`` a table of the metrics per controller (mean over seeds, with the spread);
+- ``results.csv`` and ``results.json``: one row per episode (metrics, no series);
+- PNG figures: steering angle and rate against time per scenario (paper Figs. 3, 5, 7),
+  the four error states against time per scenario (Figs. 4, 6, 8), x-y paths with the
+  road users over the APF potential, and success/collision rate against ``mu``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.harness import ResultsStore, decode_series, record_key
+from benchmarks.metrics import ERROR_STATE_NAMES
+from rmpc_env.limits import SteeringLimits
+
+__all__ = [
+    "RESULTS_FILE",
+    "RUN_FILE",
+    "load_results",
+    "episode_rows",
+    "timing_table",
+    "metric_summary",
+    "plot_steering",
+    "plot_errors",
+    "plot_paths",
+    "plot_rates_vs_mu",
+    "build_report",
+]
+
+RESULTS_FILE = "episodes.jsonl"
+RUN_FILE = "run.json"
+
+CONTROLLER_ORDER = ("offline", "offset-offline", "offline-no-am", "online", "lqr", "rl-ppo")
+SCENARIO_ORDER = ("normal", "aggressive", "unexpected")
+
+# (metric key, column title, format) of the two per-scenario tables
+OUTCOME_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("success", "success", "rate"),
+    ("collision", "collision", "rate"),
+    ("offroad", "off-road", "rate"),
+    ("lane_change_completed", "LC done", "rate"),
+    ("min_distance_m", "min dist [m]", ".2f"),
+    ("state_violation_steps", "state viol. steps", ".1f"),
+    ("return", "return", ".1f"),
+    ("tracker_time_mean_ms", "tracker avg [ms]", ".2f"),
+    ("step_time_mean_ms", "step avg [ms]", ".1f"),
+)
+TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("rms_e_y", "RMS e_y [m]", ".3f"),
+    ("max_e_y", "max abs e_y [m]", ".3f"),
+    ("rms_de_y", "RMS de_y [m/s]", ".3f"),
+    ("rms_e_psi", "RMS e_psi [rad]", ".4f"),
+    ("rms_de_psi", "RMS de_psi [rad/s]", ".4f"),
+    ("max_steering_angle_rad", "max abs delta [rad]", ".3f"),
+    ("max_steering_rate_radps", "max abs rate [rad/s]", ".3f"),
+    ("input_vibration_radps", "vibration [rad/s]", ".2f"),
+    ("angle_limit_steps", "angle-limit steps", ".1f"),
+    ("rate_limit_steps", "rate-limit steps", ".1f"),
+)
+
+CSV_METRICS: tuple[str, ...] = (
+    "success", "collision", "offroad", "lane_change_completed", "steps",
+    "step_time_mean_ms", "step_time_max_ms", "step_time_p99_ms",
+    "planner_time_mean_ms", "planner_time_max_ms", "planner_time_p99_ms",
+    "tracker_time_mean_ms", "tracker_time_max_ms", "tracker_time_p99_ms",
+    *(f"{stat}_{name}" for name in ERROR_STATE_NAMES for stat in ("rms", "max")),
+    "max_steering_angle_rad", "max_steering_rate_radps", "input_vibration_radps",
+    "angle_limit_steps", "rate_limit_steps", "action_clipped_steps", "state_violation_steps",
+    "min_distance_m", "return",
+)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_results(out_dir: str | Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Records of ``out_dir/episodes.jsonl`` (last record per key wins) and ``run.json``.
+
+    :raises FileNotFoundError: if the directory has no results file
+    """
+    out = Path(out_dir)
+    path = out / RESULTS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"no {RESULTS_FILE} in {out}: run `rmpc-bench run --out {out}` first")
+    latest: dict[tuple, dict[str, Any]] = {}
+    for record in ResultsStore(path).load():
+        latest[record_key(record)] = record
+    run_path = out / RUN_FILE
+    run = json.loads(run_path.read_text(encoding="utf-8")) if run_path.exists() else {}
+    return list(latest.values()), run
+
+
+def _ordered(values: Sequence[str], order: Sequence[str]) -> list[str]:
+    unique = list(dict.fromkeys(values))
+    return sorted(unique, key=lambda v: (order.index(v) if v in order else len(order), v))
+
+
+def _axes_of(records: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str], list[float], list[int]]:
+    controllers = _ordered([r["controller"] for r in records], CONTROLLER_ORDER)
+    scenarios = _ordered([r["scenario"] for r in records], SCENARIO_ORDER)
+    mus = sorted({float(r["mu"]) for r in records}, reverse=True)
+    seeds = sorted({int(r["seed"]) for r in records})
+    return controllers, scenarios, mus, seeds
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def episode_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One flat row per episode: key, status, first error line, and :data:`CSV_METRICS`."""
+    rows = []
+    for record in sorted(records, key=record_key):
+        metrics = record.get("metrics") or {}
+        error = record.get("error")
+        row: dict[str, Any] = {
+            "controller": record["controller"],
+            "scenario": record["scenario"],
+            "mu": float(record["mu"]),
+            "seed": int(record["seed"]),
+            "status": record.get("status", "ok"),
+            "error": error.splitlines()[0] if error else "",
+            "wall_time_s": record.get("wall_time_s"),
+        }
+        for name in CSV_METRICS:
+            row[name] = metrics.get(name)
+        rows.append(row)
+    return rows
+
+
+def _finite(values: Sequence[Any]) -> np.ndarray:
+    array = np.asarray([float(v) for v in values if v is not None], dtype=float)
+    return array[np.isfinite(array)]
+
+
+def timing_table(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's Table I analogue: per-step computation time per controller.
+
+    Averages pool every step of every successful episode (episode means weighted by their
+    step counts); maxima are over all steps; ``step_p99_ms`` is the median over episodes
+    of the per-episode 99th percentile.
+
+    :return: one dict per controller with ``controller, episodes, steps,
+        tracker_mean_ms, tracker_max_ms, planner_mean_ms, planner_max_ms,
+        step_mean_ms, step_max_ms, step_p99_ms``
+    """
+    controllers = _axes_of(records)[0]
+    table = []
+    for name in controllers:
+        episodes = [r["metrics"] for r in records if r["controller"] == name and r.get("metrics")]
+        row: dict[str, Any] = {"controller": name, "episodes": len(episodes), "steps": int(sum(m["steps"] for m in episodes))}
+        for part in ("tracker", "planner", "step"):
+            means = np.array([m.get(f"{part}_time_mean_ms", math.nan) for m in episodes], dtype=float)
+            steps = np.array([m["steps"] for m in episodes], dtype=float)
+            ok = np.isfinite(means)
+            row[f"{part}_mean_ms"] = float(np.sum(means[ok] * steps[ok]) / np.sum(steps[ok])) if ok.any() else math.nan
+            maxima = _finite([m.get(f"{part}_time_max_ms") for m in episodes])
+            row[f"{part}_max_ms"] = float(np.max(maxima)) if maxima.size else math.nan
+        p99 = _finite([m.get("step_time_p99_ms") for m in episodes])
+        row["step_p99_ms"] = float(np.median(p99)) if p99.size else math.nan
+        table.append(row)
+    return table
+
+
+def metric_summary(records: Sequence[Mapping[str, Any]], key: str) -> tuple[float, float, int]:
+    """Mean, standard deviation (population) and count of metric ``key`` over ``records``.
+
+    Failed episodes count as unsuccessful (``success`` = 0) and are otherwise ignored.
+    """
+    values = []
+    for record in records:
+        metrics = record.get("metrics")
+        if metrics is None:
+            if key == "success":
+                values.append(0.0)
+            continue
+        value = metrics.get(key)
+        if value is not None:
+            values.append(float(value))
+    finite = _finite(values)
+    if finite.size == 0:
+        return math.nan, math.nan, 0
+    return float(np.mean(finite)), float(np.std(finite)), int(finite.size)
+
+
+def _format_ms(value: float) -> str:
+    if not math.isfinite(value):
+        return "n/a"
+    return f"{value:.3g}" if value < 100 else f"{value:.0f}"
+
+
+def _format_cell(mean: float, std: float, count: int, style: str) -> str:
+    if count == 0 or not math.isfinite(mean):
+        return "n/a"
+    if style == "rate":
+        return f"{mean:.0%}"
+    text = format(mean, style)
+    return text if count < 2 else f"{text} ± {format(std, style)}"
+
+
+def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _summary_markdown(records: list[dict[str, Any]], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
+    controllers, scenarios, mus, seeds = _axes_of(records)
+    parts = ["# rmpc-bench results", ""]
+    config = run.get("env_config") or (records[0].get("env_config") if records else {})
+    parts.append(
+        f"Controllers: {', '.join(controllers)}. Scenarios: {', '.join(scenarios)}. "
+        f"mu: {', '.join(f'{m:g}' for m in mus)}. Seeds: {', '.join(map(str, seeds))}. "
+        f"Episodes: {len(records)} ({sum(r.get('status') != 'ok' for r in records)} failed). "
+        f"Env config overrides: {json.dumps(config or {})}."
+    )
+    if run.get("wall_time_s") is not None:
+        parts.append(
+            f"Wall time of the last `rmpc-bench run`: {run['wall_time_s']:.1f} s "
+            f"(executor {run.get('executor', '?')}, {run.get('workers', '?')} workers, "
+            f"{run.get('episodes_run', '?')} episodes run in it)."
+        )
+    for note in run.get("notes", []):
+        parts.append(f"\nNote: {note}")
+    parts += ["", "## Table I analogue: computation time per control step", ""]
+    parts.append(
+        "Tracker = the RMPC/LQR law (the paper's Table I); planner = APF upper layer; step = the whole "
+        "`policy.act` call measured by the harness. Averages over all steps, maxima over all steps, "
+        "p99 = median over episodes of the per-episode 99th percentile. Wall-clock times of this machine, "
+        f"measured while {run.get('workers', 'several')} episodes ran in parallel."
+    )
+    parts.append("")
+    header = ["method", "tracker avg [ms]", "tracker max [ms]", "planner avg [ms]", "planner max [ms]",
+              "step avg [ms]", "step max [ms]", "step p99 [ms]", "episodes"]
+    rows = [[r["controller"], *(_format_ms(r[k]) for k in ("tracker_mean_ms", "tracker_max_ms", "planner_mean_ms",
+             "planner_max_ms", "step_mean_ms", "step_max_ms", "step_p99_ms")), str(r["episodes"])]
+            for r in timing_table(records)]
+    parts += [_markdown_table(header, rows), ""]
+
+    parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
+    header = ["controller", *(f"mu = {m:g}" for m in mus)]
+    rows = []
+    for name in controllers:
+        cells = []
+        for mu in mus:
+            group = [r for r in records if r["controller"] == name and float(r["mu"]) == mu]
+            success, _, n = metric_summary(group, "success")
+            collision, _, _ = metric_summary(group, "collision")
+            cells.append(f"{success:.0%} / {collision:.0%} (n={n})" if n else "n/a")
+        rows.append([name, *cells])
+    parts += [_markdown_table(header, rows), ""]
+
+    for scenario in scenarios:
+        for mu in mus:
+            group = [r for r in records if r["scenario"] == scenario and float(r["mu"]) == mu]
+            if not group:
+                continue
+            parts += [f"## Scenario `{scenario}`, mu = {mu:g}", ""]
+            for columns in (OUTCOME_COLUMNS, TRACKING_COLUMNS):
+                header = ["controller", "n", *(title for _, title, _ in columns)]
+                rows = []
+                for name in controllers:
+                    episodes = [r for r in group if r["controller"] == name]
+                    if episodes:
+                        cells = [_format_cell(*metric_summary(episodes, key), style) for key, _, style in columns]
+                        rows.append([name, str(len(episodes)), *cells])
+                parts += [_markdown_table(header, rows), ""]
+    parts.append("Cells: mean ± standard deviation over seeds; rates are fractions of episodes (a failed episode "
+                 "counts as unsuccessful).")
+    failed = [r for r in records if r.get("status") != "ok"]
+    if failed:
+        parts += ["", "## Failed episodes", ""]
+        for record in sorted(failed, key=record_key):
+            first = (record.get("error") or "").splitlines()[0] if record.get("error") else "?"
+            parts.append(f"- {record['controller']} / {record['scenario']} / mu={record['mu']:g} / seed={record['seed']}: `{first}`")
+    if figures:
+        parts += ["", "## Figures", ""]
+        for title, paths in figures.items():
+            parts.append(f"- {title}: " + ", ".join(f"[{Path(p).name}]({Path(p).name})" for p in paths))
+    return "\n".join(parts) + "\n"
+
+
+def _strict_json(value: Any) -> Any:
+    """NaN/inf -> None so that results.json is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_strict_json(v) for v in value]
+    return value
+
+
+def _write_tables(records: list[dict[str, Any]], out: Path) -> None:
+    rows = episode_rows(records)
+    with (out / "results.csv").open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]) if rows else ["controller"])
+        writer.writeheader()
+        writer.writerows(rows)
+    payload = {"episodes": rows, "table_i": timing_table(records)}
+    (out / "results.json").write_text(json.dumps(_strict_json(payload), indent=1), encoding="utf-8")
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _colors(controllers: Sequence[str]) -> dict[str, Any]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return {name: cmap(CONTROLLER_ORDER.index(name) if name in CONTROLLER_ORDER else 6 + i)
+            for i, name in enumerate(controllers)}
+
+
+def _series_records(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, float], tuple[Mapping[str, Any], dict]]:
+    """Per (controller, scenario, mu): the record with series of the smallest seed, decoded."""
+    chosen: dict[tuple[str, str, float], tuple[Mapping[str, Any], dict]] = {}
+    for record in sorted(records, key=lambda r: int(r["seed"])):
+        key = (record["controller"], record["scenario"], float(record["mu"]))
+        if key in chosen or record.get("status") != "ok":
+            continue
+        series = decode_series(record)
+        if series is not None:
+            chosen[key] = (record, series)
+    return chosen
+
+
+def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
+    """Grid of time series: one row per ``(label, extractor, limit)``, one column per mu,
+    every controller on the same axes; ``limit`` (or None) is drawn as dashed +-lines."""
+    import matplotlib.pyplot as plt
+
+    controllers, _, mus, _ = _axes_of(records)
+    data = _series_records(records)
+    mus = [mu for mu in mus if any((c, scenario, mu) in data for c in controllers)]
+    if not mus:
+        return False
+    colors = _colors(controllers)
+    fig, axes = plt.subplots(len(rows), len(mus), figsize=(max(4.2 * len(mus), 9.0), 2.1 * len(rows) + 0.6),
+                             sharex=True, squeeze=False)
+    for j, mu in enumerate(mus):
+        for i, (label, extract, limit) in enumerate(rows):
+            ax = axes[i][j]
+            if limit is not None:
+                for sign in (-1.0, 1.0):
+                    ax.axhline(sign * limit, color="black", lw=0.8, ls="--", alpha=0.6)
+            for k, name in enumerate(controllers):  # thinner lines on top: coinciding curves stay visible
+                if (name, scenario, mu) not in data:
+                    continue
+                series = data[(name, scenario, mu)][1]
+                values = extract(series)
+                if np.all(~np.isfinite(values)):
+                    continue
+                width = 2.2 - 1.3 * k / max(len(controllers) - 1, 1)
+                ax.plot(series["t"], values, color=colors[name], lw=width, label=name)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(label)
+            if i == 0:
+                ax.set_title(f"mu = {mu:g}")
+            if i == len(rows) - 1:
+                ax.set_xlabel("time [s]")
+    handles, labels = [], []
+    for ax in axes.ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    height = fig.get_figheight()
+    fig.suptitle(suptitle, y=1.0 - 0.08 / height, va="top", fontsize=10)
+    fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False,
+               bbox_to_anchor=(0.5, 1.0 - 0.3 / height))
+    fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.5 / height))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def plot_steering(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+    """Steering angle and rate against time, all controllers (paper Figs. 3, 5, 7).
+
+    Dashed lines: the actuator limits."""
+    config = next((r.get("env_config") or {} for r in records if r["scenario"] == scenario), {})
+    limits = SteeringLimits()
+    angle_max = float(config.get("steering_angle_max", limits.angle_max_rad))
+    rate_max = float(config.get("steering_rate_max", limits.rate_max_radps))
+    rows = [("steering angle [deg]", lambda s: np.degrees(s["steering_angle"]), math.degrees(angle_max)),
+            ("steering rate [deg/s]", lambda s: np.degrees(s["steering_rate"]), math.degrees(rate_max))]
+    return _plot_time_series(records, scenario, rows, path, f"Scenario {scenario}: front road-wheel angle and rate")
+
+
+def plot_errors(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+    """The four tracking-error states against time, all controllers (paper Figs. 4, 6, 8)."""
+    labels = ("e_y [m]", "de_y [m/s]", "e_psi [deg]", "de_psi [deg/s]")
+    scale = (1.0, 1.0, 180.0 / math.pi, 180.0 / math.pi)
+    rows = [(labels[j], (lambda s, j=j: s["xi"][:, j] * scale[j]), None) for j in range(4)]
+    return _plot_time_series(records, scenario, rows, path, f"Scenario {scenario}: tracking errors against the planned trajectory")
+
+
+def _potential_map(snapshot: Mapping[str, Any] | None, x_range, y_range) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """APF potential on a world grid from a stored observation (None if unavailable)."""
+    if not snapshot:
+        return None
+    try:
+        from controllers.planner import potential_field
+    except ImportError:
+        return None
+    obs = {name: np.asarray(value, dtype=float) for name, value in snapshot["obs"].items()}
+    X, Y = np.meshgrid(np.linspace(*x_range, 240), np.linspace(*y_range, 60))
+    try:
+        values = np.asarray(potential_field(obs, (X, Y)), dtype=float).reshape(X.shape)
+    except Exception:  # noqa: BLE001 - the heat map is decoration, the paths are the content
+        return None
+    return X, Y, values
+
+
+def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+    """x-y paths of every controller with the road users, over the APF potential heat map."""
+    import matplotlib.pyplot as plt
+
+    controllers, _, mus, _ = _axes_of(records)
+    data = _series_records(records)
+    mus = [mu for mu in mus if any((c, scenario, mu) in data for c in controllers)]
+    if not mus:
+        return False
+    colors = _colors(controllers)
+    markers = {"vehicle": "s", "pedestrian": "o", "obstacle": "X"}
+    fig, axes = plt.subplots(len(mus), 1, figsize=(11, 2.3 * len(mus) + 0.8), squeeze=False)
+    for i, mu in enumerate(mus):
+        ax = axes[i][0]
+        available = [name for name in controllers if (name, scenario, mu) in data]
+        reference_record, reference = data[(available[0], scenario, mu)]
+        ego_all = np.concatenate([data[(n, scenario, mu)][1]["ego_xy"] for n in available])
+        users = reference["users_xy"]
+        finite_users = users[np.isfinite(users).all(axis=-1)] if users.size else np.empty((0, 2))
+        points = np.concatenate([ego_all, finite_users]) if finite_users.size else ego_all
+        x_range = (float(np.nanmin(ego_all[:, 0])) - 10.0, float(np.nanmax(ego_all[:, 0])) + 30.0)
+        road = reference_record.get("snapshot", {}) or {}
+        road_obs = np.asarray(road.get("obs", {}).get("road", []), dtype=float)
+        y_range = (float(road_obs[-2]) - 2.5, float(road_obs[-1]) + 1.0) if road_obs.size >= 2 else (
+            float(np.nanmin(points[:, 1])) - 2.0, float(np.nanmax(points[:, 1])) + 2.0)
+        field = _potential_map(reference_record.get("snapshot"), x_range, y_range)
+        if field is not None:
+            X, Y, values = field
+            mesh = ax.pcolormesh(X, Y, np.log1p(np.clip(values, 0.0, None)), cmap="magma", shading="auto", alpha=0.55)
+            fig.colorbar(mesh, ax=ax, pad=0.01, label="log(1 + APF potential)")
+        if road_obs.size >= 2:
+            for lane_y in road_obs[:-2][:-1] + np.diff(road_obs[:-2]) / 2.0:
+                ax.axhline(lane_y, color="grey", lw=0.8, ls="--")
+            ax.axhline(road_obs[-2], color="black", lw=1.2)
+            ax.axhline(road_obs[-1], color="black", lw=1.2)
+        for k, name in enumerate(available):  # thinner lines on top: coinciding paths stay visible
+            ego = data[(name, scenario, mu)][1]["ego_xy"]
+            ax.plot(ego[:, 0], ego[:, 1], color=colors[name], lw=3.0 - 2.0 * k / max(len(available) - 1, 1), label=name)
+        snapshot = reference_record.get("snapshot") or {}
+        k_snap = int(np.argmin(np.abs(reference["t"] - float(snapshot.get("time_s", reference["t"][-1])))))
+        ego_snap = reference["ego_xy"][k_snap]
+        ax.plot(ego_snap[0], ego_snap[1], ">", color="white", ms=7, mec="k", label="ego (plot time)")
+        for u, kind in enumerate(reference.get("users_kind", [])):
+            track = users[:, u, :]
+            if not np.isfinite(track).all(axis=1).any():
+                continue
+            ax.plot(track[:, 0], track[:, 1], color="tab:cyan", lw=0.9, ls=":")
+            if np.isfinite(track[k_snap]).all():
+                ax.plot(track[k_snap, 0], track[k_snap, 1], markers.get(kind, "s"), color="tab:cyan", ms=7, mec="k",
+                        label=kind if kind not in ax.get_legend_handles_labels()[1] else None)
+        ax.set_xlim(*x_range)
+        ax.set_ylim(*y_range)
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"mu = {mu:g}: ego paths; road users (dotted: their tracks in the {available[0]} episode) "
+                     f"and the APF potential at t = {reference['t'][k_snap]:.2f} s", fontsize=9)
+    axes[-1][0].set_xlabel("x [m]")
+    handles, labels = [], []
+    for ax in axes.ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    fig.suptitle(f"Scenario {scenario}: ego paths", fontsize=10)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 8), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def plot_rates_vs_mu(records: Sequence[Mapping[str, Any]], path: Path) -> bool:
+    """Success and collision rate against mu, per controller, one column per scenario."""
+    import matplotlib.pyplot as plt
+
+    controllers, scenarios, mus, _ = _axes_of(records)
+    if not records:
+        return False
+    colors = _colors(controllers)
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(3.8 * len(scenarios), 5.0), sharex=True, sharey=True, squeeze=False)
+    for j, scenario in enumerate(scenarios):
+        for i, key in enumerate(("success", "collision")):
+            ax = axes[i][j]
+            for offset, name in enumerate(controllers):
+                xs, ys = [], []
+                for mu in sorted(mus):
+                    group = [r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu]
+                    mean, _, n = metric_summary(group, key)
+                    if n:
+                        xs.append(mu)
+                        ys.append(mean)
+                # small x offsets and distinct markers keep coinciding lines visible
+                jitter = (offset - (len(controllers) - 1) / 2) * 0.012
+                ax.plot(np.asarray(xs) + jitter, ys, marker="osD^vP"[offset % 6], ls="-", color=colors[name],
+                        label=name, ms=5, alpha=0.85)
+            ax.set_ylim(-0.05, 1.05)
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(scenario)
+            if j == 0:
+                ax.set_ylabel(f"{key} rate")
+            if i == 1:
+                ax.set_xlabel("road adhesion mu")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def build_report(out_dir: str | Path, figures: bool = True) -> dict[str, list[str]]:
+    """Rebuild summary.md, results.csv/.json and the figures of ``out_dir`` from its records.
+
+    :param out_dir: results directory with ``episodes.jsonl``
+    :param figures: also draw the PNG figures
+    :return: figure titles -> written PNG paths
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out = Path(out_dir)
+    records, run = load_results(out)
+    _, scenarios, _, _ = _axes_of(records)
+    written: dict[str, list[str]] = defaultdict(list)
+    if figures and records:
+        for scenario in scenarios:
+            for title, plot, stem in (
+                ("Steering angle and rate (paper Figs. 3, 5, 7)", plot_steering, "steering"),
+                ("Tracking errors (paper Figs. 4, 6, 8)", plot_errors, "errors"),
+                ("x-y paths over the APF potential", plot_paths, "paths"),
+            ):
+                path = out / f"{stem}_{scenario}.png"
+                if plot(records, scenario, path):
+                    written[title].append(str(path))
+        path = out / "rates_vs_mu.png"
+        if plot_rates_vs_mu(records, path):
+            written["Success and collision rate against mu"].append(str(path))
+    _write_tables(records, out)
+    (out / "summary.md").write_text(_summary_markdown(records, run, written), encoding="utf-8")
+    return dict(written)

@@ -1,0 +1,120 @@
+"""rmpc-bench command line: bad input exits 2 with the valid values, before any episode runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import benchmarks.executors
+from benchmarks.cli import DEFAULT_MU, main
+from benchmarks.harness import EpisodeTask, ResultsStore
+from controllers import POLICY_NAMES
+
+
+@pytest.fixture()
+def no_episodes(monkeypatch):
+    """Fail the test if an episode starts."""
+
+    def forbidden(task):
+        raise AssertionError(f"an episode ran: {task}")
+
+    monkeypatch.setattr(benchmarks.executors, "run_episode", forbidden)
+
+
+def _fake_episode(task: EpisodeTask) -> dict:
+    return {"controller": task.controller, "scenario": task.scenario, "mu": task.mu, "seed": task.seed,
+            "env_config": dict(task.env_config), "status": "ok", "error": None, "series": None, "snapshot": None,
+            "metrics": {"steps": 3, "success": True, "collision": False, "step_time_mean_ms": 1.0,
+                        "step_time_max_ms": 2.0, "tracker_time_mean_ms": 0.5, "tracker_time_max_ms": 0.7,
+                        "planner_time_mean_ms": 0.4, "planner_time_max_ms": 0.6, "step_time_p99_ms": 2.0},
+            "wall_time_s": 0.0}
+
+
+def test_help_lists_the_subcommands_and_options(capsys):
+    assert main(["--help"]) == 0
+    assert "run" in capsys.readouterr().out
+    assert main(["run", "--help"]) == 0
+    text = capsys.readouterr().out
+    for option in ("--controllers", "--scenarios", "--mu", "--seeds", "--out", "--workers", "--executor",
+                   "--ray-address", "--quick", "--record"):
+        assert option in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["run", "--controllers", "pid"], list(POLICY_NAMES)),
+        (["run", "--scenarios", "icy"], ["normal", "aggressive", "unexpected"]),
+        (["run", "--executor", "dask"], ["local", "ray"]),
+        (["run", "--mu", "2.5"], ["(0, 1.2]"]),
+        (["run", "--mu", "wet"], ["(0, 1.2]"]),
+        (["run", "--seeds", "-1"], [">= 0"]),
+        (["run", "--workers", "0"], [">= 1"]),
+        (["run", "--series", "some"], ["first", "all", "none"]),
+        (["explain"], ["run", "report"]),
+    ],
+)
+def test_invalid_values_exit_2_and_list_the_valid_ones(argv, expected, capsys, no_episodes):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    for word in expected:
+        assert word in err
+
+
+def test_unwritable_out_fails_before_any_episode(tmp_path: Path, capsys, no_episodes):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    assert main(["run", "--controllers", "lqr", "--scenarios", "normal", "--out", str(blocker / "results")]) == 2
+    assert "not writable" in capsys.readouterr().err
+
+
+def test_ray_address_needs_the_ray_executor(tmp_path: Path, capsys, no_episodes):
+    assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--ray-address", "auto"]) == 2
+    assert "--executor ray" in capsys.readouterr().err
+
+
+def test_results_of_another_config_are_not_mixed(tmp_path: Path, capsys, no_episodes):
+    ResultsStore(tmp_path / "episodes.jsonl").append(
+        _fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0})))
+    assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--duration", "5"]) == 2
+    assert "another --out" in capsys.readouterr().err
+
+
+def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, capsys):
+    ran: list[tuple] = []
+
+    def episode(task):
+        ran.append(task.key)
+        return _fake_episode(task)
+
+    monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
+    argv = ["run", "--controllers", "lqr", "offline", "--scenarios", "normal", "unexpected", "--seeds", "0", "3",
+            "--out", str(tmp_path), "--workers", "1", "--no-progress"]
+    assert main(argv) == 0
+    assert len(ran) == 2 * 2 * len(DEFAULT_MU) * 2
+    assert {key[2] for key in ran} == set(DEFAULT_MU)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["episodes_run"] == len(ran) and run["env_config"] == {"randomize_scenario": True}
+    assert (tmp_path / "summary.md").exists()
+    ran.clear()
+    assert main(argv) == 0  # everything is finished: nothing runs again
+    assert ran == []
+
+
+def test_quick_covers_every_scenario_with_one_seed_and_mu(tmp_path: Path, monkeypatch):
+    ran: list[EpisodeTask] = []
+
+    def episode(task):
+        ran.append(task)
+        return _fake_episode(task)
+
+    monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
+    assert main(["run", "--quick", "--controllers", "lqr", "online", "--out", str(tmp_path), "--workers", "1",
+                 "--no-progress"]) == 0
+    assert sorted((t.controller, t.scenario) for t in ran) == sorted(
+        (c, s) for c in ("lqr", "online") for s in ("normal", "aggressive", "unexpected"))
+    assert {(t.mu, t.seed) for t in ran} == {(1.0, 0)}
+    assert all("duration" in t.env_config for t in ran)
+    assert ran[0].controller == "online"  # the slowest episodes start first

@@ -1,0 +1,197 @@
+"""Episode harness: resume after interruption, failed episodes, worker-count independence."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import controllers
+from benchmarks.executors import local_executor
+from benchmarks.harness import EpisodeTask, ResultsStore, decode_array, decode_series, encode_array, run_episode, run_sweep
+
+SHORT = {"duration": 2.0}
+"""A 2 s episode (40 steps): the V2X warning and the start of the lane change."""
+
+TIMING_KEYS = ("time_",)
+
+
+def _fake(task: EpisodeTask) -> dict:
+    return {"controller": task.controller, "scenario": task.scenario, "mu": task.mu, "seed": task.seed,
+            "env_config": dict(task.env_config), "status": "ok", "error": None,
+            "metrics": {"success": True}, "series": None}
+
+
+def _tasks(n: int) -> list[EpisodeTask]:
+    return [EpisodeTask("lqr", "normal", 1.0, seed) for seed in range(n)]
+
+
+def test_encode_array_round_trip_is_float32_exact():
+    array = np.random.default_rng(0).normal(size=(30, 4, 2))
+    array[3, 1, 0] = np.nan
+    decoded = decode_array(encode_array(array))
+    assert decoded.shape == array.shape
+    np.testing.assert_array_equal(decoded, array.astype(np.float32).astype(float))
+
+
+def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path: Path):
+    store = ResultsStore(tmp_path / "episodes.jsonl")
+
+    def interrupted(tasks):
+        for i, task in enumerate(tasks):
+            if i == 3:
+                raise KeyboardInterrupt
+            yield _fake(task)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(_tasks(6), store, interrupted, progress=False)
+    assert [r["seed"] for r in store.load()] == [0, 1, 2]
+    # the process died in the middle of writing a fourth line
+    with store.path.open("a") as handle:
+        handle.write('{"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 3, "sta')
+
+    received: list[int] = []
+
+    def resumed(tasks):
+        for task in tasks:
+            received.append(task.seed)
+            yield _fake(task)
+
+    records = run_sweep(_tasks(6), store, resumed, progress=False)
+    assert received == [3, 4, 5] and len(records) == 3
+    assert sorted(r["seed"] for r in store.load()) == [0, 1, 2, 3, 4, 5]
+
+
+def test_failed_episodes_are_kept_unless_retried(tmp_path: Path):
+    store = ResultsStore(tmp_path / "episodes.jsonl")
+    store.append(_fake(_tasks(1)[0]) | {"status": "failed", "error": "boom"})
+    assert store.finished_keys() == {("lqr", "normal", 1.0, 0)}
+    assert store.finished_keys(retry_failed=True) == set()
+
+
+class _ExplodingPolicy:
+    """The real LQR policy that raises after a few steps (a controller bug)."""
+
+    def __init__(self, after_steps: int = 5) -> None:
+        self._inner = controllers.make("lqr")
+        self.action_type = self._inner.action_type
+        self._steps = 0
+        self._after = after_steps
+
+    def reset(self, obs, info):
+        self._steps = 0
+        self._inner.reset(obs, info)
+
+    def act(self, obs):
+        self._steps += 1
+        if self._steps > self._after:
+            raise np.linalg.LinAlgError("tracker exploded")
+        return self._inner.act(obs)
+
+    @property
+    def diagnostics(self):
+        return self._inner.diagnostics
+
+
+def test_a_controller_that_raises_is_a_failed_episode_and_the_sweep_goes_on(tmp_path: Path, monkeypatch):
+    real_make = controllers.make
+    monkeypatch.setattr(controllers, "make", lambda name, **kw: _ExplodingPolicy() if name == "offline" else real_make(name, **kw))
+    store = ResultsStore(tmp_path / "episodes.jsonl")
+    tasks = [EpisodeTask("offline", "normal", 1.0, 0, env_config=SHORT),
+             EpisodeTask("lqr", "normal", 1.0, 0, env_config=SHORT)]
+    records = run_sweep(tasks, store, local_executor(1), progress=False)
+    failed, ok = records
+    assert failed["status"] == "failed" and failed["metrics"] is None
+    assert "LinAlgError: tracker exploded" in failed["error"]
+    assert ok["status"] == "ok" and ok["metrics"]["steps"] == 40
+    assert [r["status"] for r in store.load()] == ["failed", "ok"]
+
+
+def test_a_real_episode_records_metrics_and_series():
+    record = run_episode(EpisodeTask("lqr", "aggressive", 0.5, 1, env_config=SHORT))
+    assert record["status"] == "ok", record["error"]
+    metrics = record["metrics"]
+    assert metrics["steps"] == 40
+    assert metrics["step_time_mean_ms"] > 0 and math.isfinite(metrics["rms_e_y"])
+    assert metrics["max_steering_rate_radps"] <= 0.6 + 1e-9
+    series = decode_series(record)
+    assert series["t"].shape == (40,) and series["xi"].shape == (40, 4) and series["ego_xy"].shape == (40, 2)
+    assert series["users_xy"].shape[0] == 40 and series["users_xy"].shape[1] == len(series["users_kind"]) >= 2
+    assert np.all(np.diff(series["t"]) > 0)
+    assert record["snapshot"]["obs"]["ego"]
+
+
+def _without_timings(record: dict) -> dict:
+    metrics = {k: v for k, v in record["metrics"].items() if not any(t in k for t in TIMING_KEYS)}
+    series = {k: v for k, v in (record["series"] or {}).items() if k != "act_time_s"}
+    return {"key": (record["controller"], record["scenario"], record["mu"], record["seed"]),
+            "metrics": metrics, "series": series, "snapshot": record["snapshot"]}
+
+
+def test_results_do_not_depend_on_the_number_of_workers():
+    tasks = [EpisodeTask(c, "normal", 1.0, seed, env_config=SHORT) for c in ("lqr", "offline") for seed in (0, 1)]
+    serial = sorted((_without_timings(r) for r in local_executor(1)(tasks)), key=lambda r: r["key"])
+    parallel = sorted((_without_timings(r) for r in local_executor(2)(tasks)), key=lambda r: r["key"])
+    assert serial == parallel
+    assert serial[0]["metrics"] != serial[1]["metrics"]  # the seed matters: the comparison is not vacuous
+
+
+def test_state_violations_are_counted_against_the_rmpc_design_constraints():
+    from benchmarks.metrics import DEFAULT_STATE_MAX
+    from controllers.trackers import TrackerDesign
+
+    _, x_max = TrackerDesign().bounds(augmented=False)
+    assert tuple(float(b) for b in x_max) == DEFAULT_STATE_MAX
+
+
+def test_record_writes_a_gif_of_the_episode_frames(tmp_path: Path):
+    import imageio.v2 as imageio
+
+    path = tmp_path / "videos" / "lqr_normal.gif"
+    record = run_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 0.5}, record_path=str(path)))
+    assert record["status"] == "ok", record["error"]
+    frames = imageio.mimread(path)
+    assert len(frames) == record["metrics"]["steps"] == 10
+    assert frames[0].ndim == 3 and frames[0].shape[2] in (3, 4) and np.ptp(frames[0]) > 0
+
+
+def test_quantized_encoding_is_exact_to_half_a_quantum_and_keeps_nan():
+    t = np.arange(300) * 0.05
+    tracks = np.stack([np.stack([15.0 * t, 4.0 - 0.5 * np.sin(t)], axis=1)] * 3, axis=1)  # (300, 3, 2)
+    tracks[:40, 2, :] = np.nan  # a road user that appears later
+    encoded = encode_array(tracks, quantum=1e-3)
+    decoded = decode_array(encoded)
+    assert decoded.shape == tracks.shape
+    np.testing.assert_array_equal(np.isnan(decoded), np.isnan(tracks))
+    finite = np.isfinite(tracks)
+    assert np.max(np.abs(decoded[finite] - tracks[finite])) <= 0.5e-3 + 1e-9
+    assert len(encoded["zlib_b64"]) < len(encode_array(tracks)["zlib_b64"]) / 3
+    with pytest.raises(ValueError, match="quantum"):
+        encode_array(tracks, quantum=0.0)
+
+
+class _PlanlessPolicy:
+    """A policy without a plan of its own (like the RL baseline): drives straight ahead."""
+
+    action_type = "steering_rate"
+    diagnostics = {"xi": None, "planner_time_s": 0.0, "tracker_time_s": 1e-4}  # as controllers.rl.RLPolicy
+
+    def reset(self, obs, info):
+        pass
+
+    def act(self, obs):
+        return np.zeros(1, dtype=np.float32)
+
+
+def test_errors_of_a_policy_without_a_plan_are_taken_against_the_apf_plan(monkeypatch):
+    monkeypatch.setattr(controllers, "make", lambda name, **kw: _PlanlessPolicy())
+    record = run_episode(EpisodeTask("rl-ppo", "normal", 1.0, 0, env_config={"duration": 3.0}))
+    assert record["status"] == "ok", record["error"]
+    assert record["xi_source"].startswith("passive APF planner")
+    xi = decode_series(record)["xi"]
+    assert np.all(np.isfinite(xi))
+    # after the warning the plan turns towards the target lane while the car drives straight on
+    assert abs(xi[0, 0]) < 1e-3 and np.max(np.abs(xi[:, 0])) > 0.1
+    assert record["metrics"]["max_steering_rate_radps"] == 0.0

@@ -1,0 +1,136 @@
+"""Benchmark metrics on hand-made trajectories with known values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.metrics import (
+    count_steps,
+    episode_metrics,
+    error_state_stats,
+    input_vibration,
+    max_abs,
+    rms,
+    state_violations,
+    timing_stats,
+)
+
+
+def test_rms_and_max_of_a_square_wave_and_a_sine():
+    assert rms([1.0, -1.0, 1.0, -1.0]) == pytest.approx(1.0)
+    assert rms([3.0, 4.0]) == pytest.approx(math.sqrt(12.5))
+    t = np.linspace(0.0, 1.0, 10_001)
+    sine = 2.0 * np.sin(2 * np.pi * 5 * t)
+    assert rms(sine) == pytest.approx(2.0 / math.sqrt(2.0), rel=1e-3)
+    assert max_abs([0.5, -3.0, 2.0]) == 3.0
+
+
+def test_nan_entries_are_ignored_and_all_nan_gives_nan():
+    assert rms([np.nan, 3.0, 4.0]) == pytest.approx(math.sqrt(12.5))
+    assert math.isnan(rms([np.nan, np.nan]))
+    assert math.isnan(max_abs([]))
+
+
+def test_timing_stats_in_milliseconds():
+    times = np.full(100, 0.001)
+    times[-1] = 0.050
+    stats = timing_stats(times)
+    assert stats["mean_ms"] == pytest.approx((99 * 1.0 + 50.0) / 100)
+    assert stats["max_ms"] == pytest.approx(50.0)
+    assert 1.0 <= stats["p99_ms"] <= 50.0
+    assert math.isnan(timing_stats([np.nan])["mean_ms"])
+
+
+def test_error_state_stats_per_column():
+    xi = np.zeros((4, 6))
+    xi[:, 0] = [1.0, -1.0, 1.0, -1.0]  # e_y: RMS 1, max 1
+    xi[:, 2] = [0.0, 0.0, 0.0, -0.2]  # e_psi: RMS 0.1, max 0.2
+    xi[:, 5] = 99.0  # extra augmented-state columns are ignored
+    stats = error_state_stats(xi)
+    assert stats["rms_e_y"] == pytest.approx(1.0)
+    assert stats["max_e_y"] == pytest.approx(1.0)
+    assert stats["rms_e_psi"] == pytest.approx(0.1)
+    assert stats["max_e_psi"] == pytest.approx(0.2)
+    assert stats["rms_de_y"] == 0.0 and stats["max_de_psi"] == 0.0
+    with pytest.raises(ValueError, match="xi"):
+        error_state_stats(np.zeros((5, 3)))
+
+
+def test_input_vibration_sums_absolute_rate_changes():
+    assert input_vibration([0.0, 0.5, -0.5, -0.5, 0.0]) == pytest.approx(0.5 + 1.0 + 0.0 + 0.5)
+    assert input_vibration([0.3]) == 0.0
+    assert input_vibration(np.full(50, 0.2)) == 0.0
+
+
+def test_counts_of_limited_steps_and_state_violations():
+    assert count_steps([True, False, True, True]) == 3
+    xi = np.array([
+        [0.5, 0.0, 0.0, 0.0],  # inside
+        [1.5, 0.0, 0.0, 0.0],  # e_y out
+        [0.0, 0.0, 0.2, 0.0],  # e_psi out
+        [1.5, 3.0, 0.2, 0.0],  # several out, counted once
+        [np.nan, 0.0, 0.0, 0.0],  # unknown: not a violation
+    ])
+    assert state_violations(xi, (1.0, 2.0, 0.15, 0.5)) == 3
+    assert state_violations(xi, (1.0, np.inf, np.inf, np.inf)) == 2  # inf = unconstrained
+    with pytest.raises(ValueError, match="xi_max"):
+        state_violations(xi, (1.0, -2.0))
+
+
+def _episode(steps: int = 40) -> dict[str, np.ndarray]:
+    rate = np.zeros(steps)
+    rate[10:20] = 0.6
+    rate[20:30] = -0.6
+    angle = np.cumsum(rate) * 0.05
+    xi = np.zeros((steps, 4))
+    xi[:, 0] = 0.2
+    return {
+        "act_time_s": np.full(steps, 0.002),
+        "planner_time_s": np.full(steps, 0.0015),
+        "tracker_time_s": np.full(steps, 0.0005),
+        "xi": xi,
+        "steering_angle": angle,
+        "steering_rate": rate,
+        "angle_limited": np.zeros(steps, bool),
+        "rate_limited": rate != 0.0,
+        "action_clipped": np.zeros(steps, bool),
+        "crashed": np.zeros(steps, bool),
+        "offroad": np.zeros(steps, bool),
+        "lane_change_completed": np.arange(steps) >= 35,
+        "min_distance_m": np.linspace(30.0, 5.0, steps),
+        "reward": np.full(steps, 0.5),
+    }
+
+
+def test_episode_metrics_of_a_clean_lane_change():
+    metrics = episode_metrics(_episode())
+    assert metrics["steps"] == 40
+    assert metrics["step_time_mean_ms"] == pytest.approx(2.0)
+    assert metrics["tracker_time_max_ms"] == pytest.approx(0.5)
+    assert metrics["planner_time_mean_ms"] == pytest.approx(1.5)
+    assert metrics["rms_e_y"] == pytest.approx(0.2)
+    assert metrics["max_steering_rate_radps"] == pytest.approx(0.6)
+    assert metrics["max_steering_angle_rad"] == pytest.approx(0.3)
+    assert metrics["input_vibration_radps"] == pytest.approx(0.6 + 1.2 + 0.6)
+    assert metrics["rate_limit_steps"] == 20
+    assert metrics["angle_limit_steps"] == 0
+    assert metrics["state_violation_steps"] == 0
+    assert metrics["min_distance_m"] == pytest.approx(5.0)
+    assert metrics["return"] == pytest.approx(20.0)
+    assert metrics["lane_change_completed"] and metrics["success"]
+    assert not metrics["collision"] and not metrics["offroad"]
+
+
+def test_a_collision_is_not_a_success_even_after_the_lane_change():
+    episode = _episode()
+    episode["crashed"][-1] = True
+    metrics = episode_metrics(episode)
+    assert metrics["collision"] and metrics["lane_change_completed"] and not metrics["success"]
+
+
+def test_state_violations_use_the_given_bounds():
+    episode = _episode()
+    assert episode_metrics(episode, xi_max=(0.1, 1.0, 1.0, 1.0))["state_violation_steps"] == 40

@@ -1,0 +1,129 @@
+"""The report is rebuilt from saved records: tables, Table I analogue, figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.harness import ResultsStore, encode_array
+from benchmarks.metrics import episode_metrics
+from benchmarks.report import RESULTS_FILE, build_report, load_results, metric_summary, timing_table
+
+
+def fake_record(controller: str, scenario: str, mu: float, seed: int, step_time_s: float, steps: int = 60,
+                crashed: bool = False, keep_series: bool = True) -> dict:
+    """A record with the structure run_episode writes, from a hand-made trajectory."""
+    t = np.arange(steps) * 0.05
+    rate = 0.3 * np.sin(2 * np.pi * t / 3.0)
+    angle = np.cumsum(rate) * 0.05
+    xi = np.stack([0.1 * np.sin(t), 0.1 * np.cos(t), 0.01 * np.sin(t), 0.01 * np.cos(t)], axis=1)
+    ego_xy = np.stack([15.0 * t, 4.0 - 4.0 * np.clip(t / 2.5, 0, 1)], axis=1)
+    users_xy = np.stack([np.stack([np.full(steps, 100.0), np.full(steps, 4.0)], 1),
+                         np.stack([20.0 + 24.0 * t, np.zeros(steps)], 1)], axis=1)
+    series = {
+        "act_time_s": np.full(steps, step_time_s), "planner_time_s": np.full(steps, step_time_s / 2),
+        "tracker_time_s": np.full(steps, step_time_s / 4), "xi": xi, "steering_angle": angle,
+        "steering_rate": rate, "angle_limited": np.zeros(steps, bool), "rate_limited": np.abs(rate) > 0.25,
+        "action_clipped": np.zeros(steps, bool), "crashed": np.arange(steps) == steps - 1 if crashed else np.zeros(steps, bool),
+        "offroad": np.zeros(steps, bool), "lane_change_completed": t > 2.5, "min_distance_m": 30 - t,
+        "reward": np.full(steps, 0.1),
+    }
+    record = {"controller": controller, "scenario": scenario, "mu": mu, "seed": seed, "env_config": {"duration": 3.0},
+              "status": "ok", "error": None, "metrics": episode_metrics(series), "series": None, "snapshot": None,
+              "wall_time_s": 1.0}
+    if keep_series:
+        stored = {"t": t, "steering_angle": angle, "steering_rate": rate, "xi": xi, "ego_xy": ego_xy, "users_xy": users_xy}
+        record["series"] = {name: encode_array(value) for name, value in stored.items()}
+        record["series"] |= {"users_kind": ["obstacle", "vehicle"], "users_size": [[4.5, 2.0], [5.0, 2.0]]}
+        record["snapshot"] = {"time_s": 1.0, "obs": {
+            "ego": [15.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0],
+            "objects": [[1, 85.0, 0.0, 0.0, 0.0, 4.5, 2.0, 3]] + [[0] * 8] * 7,
+            "road": [0.0, 4.0, 8.0, -2.0, 10.0],
+            "v2x": [1.0, 0.0, 0.25]}}
+    return record
+
+
+@pytest.fixture()
+def results_dir(tmp_path: Path) -> Path:
+    store = ResultsStore(tmp_path / RESULTS_FILE)
+    for controller, step_time in (("offline", 0.001), ("online", 0.050)):
+        for scenario in ("normal", "aggressive"):
+            for mu in (1.0, 0.3):
+                for seed in (0, 1):
+                    store.append(fake_record(controller, scenario, mu, seed, step_time * (1 + seed),
+                                             crashed=(controller == "online" and mu == 0.3), keep_series=seed == 0))
+    failed = {"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 0, "env_config": {"duration": 3.0},
+              "status": "failed", "error": "RuntimeError: solver exploded\ntraceback...", "metrics": None,
+              "series": None, "snapshot": None, "wall_time_s": 0.1}
+    store.append(failed)
+    return tmp_path
+
+
+def test_table_i_pools_step_times_per_controller(results_dir: Path):
+    records, _ = load_results(results_dir)
+    table = {row["controller"]: row for row in timing_table(records)}
+    assert list(table) == ["offline", "online", "lqr"]
+    # seeds 0 and 1 have equal step counts and times t and 2t: pooled mean 1.5 t, max 2 t
+    assert table["offline"]["step_mean_ms"] == pytest.approx(1.5)
+    assert table["offline"]["step_max_ms"] == pytest.approx(2.0)
+    assert table["online"]["tracker_mean_ms"] == pytest.approx(1.5 * 50.0 / 4)
+    assert table["online"]["episodes"] == 8
+    assert table["lqr"]["episodes"] == 0  # its only episode failed
+
+
+def test_failed_episodes_count_as_unsuccessful(results_dir: Path):
+    records, _ = load_results(results_dir)
+    lqr = [r for r in records if r["controller"] == "lqr"]
+    assert metric_summary(lqr, "success") == (0.0, 0.0, 1)
+    online_slippery = [r for r in records if r["controller"] == "online" and r["mu"] == 0.3]
+    assert metric_summary(online_slippery, "collision")[0] == 1.0
+    assert metric_summary(online_slippery, "success")[0] == 0.0
+
+
+def test_build_report_writes_tables_and_figures(results_dir: Path):
+    figures = build_report(results_dir)
+    summary = (results_dir / "summary.md").read_text()
+    assert "Table I analogue" in summary
+    assert "## Scenario `normal`, mu = 0.3" in summary and "## Scenario `aggressive`, mu = 1" in summary
+    assert "solver exploded" in summary  # the failed episode is listed with its error
+    rows = list(csv.DictReader((results_dir / "results.csv").open()))
+    assert len(rows) == 17
+    assert {r["status"] for r in rows} == {"ok", "failed"}
+    payload = json.loads((results_dir / "results.json").read_text())  # strict JSON: NaN became null
+    assert len(payload["episodes"]) == 17 and payload["table_i"][0]["controller"] == "offline"
+    pngs = sorted(Path(p).name for paths in figures.values() for p in paths)
+    assert pngs == sorted(["steering_normal.png", "steering_aggressive.png", "errors_normal.png", "errors_aggressive.png",
+                           "paths_normal.png", "paths_aggressive.png", "rates_vs_mu.png"])
+    for name in pngs:
+        assert (results_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_command_rebuilds_the_same_summary(results_dir: Path):
+    build_report(results_dir, figures=False)
+    first = (results_dir / "summary.md").read_text()
+    for name in ("summary.md", "results.csv", "results.json"):
+        (results_dir / name).unlink()
+    assert main(["report", str(results_dir), "--no-figures"]) == 0
+    assert (results_dir / "summary.md").read_text() == first
+    assert (results_dir / "results.csv").exists()
+
+
+def test_last_record_of_a_key_wins_and_a_truncated_line_is_skipped(results_dir: Path):
+    store = ResultsStore(results_dir / RESULTS_FILE)
+    retried = fake_record("lqr", "normal", 1.0, 0, 0.002)
+    store.append(retried)
+    with (results_dir / RESULTS_FILE).open("a") as handle:
+        handle.write('{"controller": "lqr", "scenario": "normal", "mu": 1.0, "se')  # interrupted write
+    records, _ = load_results(results_dir)
+    lqr = [r for r in records if r["controller"] == "lqr"]
+    assert len(lqr) == 1 and lqr[0]["status"] == "ok"
+
+
+def test_report_of_a_directory_without_results_exits_2(tmp_path: Path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no episodes.jsonl" in capsys.readouterr().err
