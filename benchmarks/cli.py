@@ -2,7 +2,7 @@
 
     rmpc-bench run [--controllers ...] [--scenarios ...] [--mu ...] [--seeds ...]
                    [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
-                   [--quick] [--record]
+                   [--quick] [--env KEY=VALUE ...] [--record]
     rmpc-bench report DIR
 
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
@@ -94,6 +94,18 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _env_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with VALUE parsed as JSON when it is JSON (numbers, true/false, lists), else a string."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"invalid --env {text!r}: expected KEY=VALUE, e.g. stiffness_mode=time_varying")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip(), value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rmpc-bench`` (subcommands ``run`` and ``report``)."""
     controllers = _controller_names()
@@ -131,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fixed-scenarios", action="store_true",
                      help="use the scenarios' default parameters for every seed (default: each seed draws "
                      "obstacle distance, warning time and the actors' parameters from the documented ranges)")
+    run.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                     help="override an env config key for every episode (repeatable), e.g. --env kappa=1.5 "
+                     "--env stiffness_mode=time_varying; keys and ranges: rmpc_env.config.default_config")
     run.add_argument("--record", action="store_true",
                      help="write a GIF of one episode per controller and scenario into OUT/videos")
     run.add_argument("--series", choices=SERIES_CHOICES, default="first",
@@ -156,6 +171,20 @@ def _check_writable(out: Path) -> str | None:
     return None
 
 
+def _invalid_env_config(overrides: dict[str, Any]) -> str | None:
+    """None if the env accepts ``overrides`` (with every scenario and mu), else its error message."""
+    from rmpc_env.config import default_config, validate_config
+
+    reserved = sorted({"scenario", "road_mu"} & set(overrides))
+    if reserved:
+        return f"{reserved} are set per episode by --scenarios / --mu"
+    try:
+        validate_config({**default_config(), **overrides})
+    except ValueError as error:
+        return str(error)
+    return None
+
+
 def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
     """Drop the controllers that cannot be built here (the RL policy without its model)."""
     import controllers
@@ -177,6 +206,7 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
     duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else None)
     if duration is not None:
         env_config["duration"] = float(duration)
+    env_config.update(dict(args.env))
     return {
         "controllers": list(dict.fromkeys(args.controllers or _controller_names())),
         "scenarios": list(dict.fromkeys(args.scenarios or _scenario_names())),
@@ -216,6 +246,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
     selection = _selection(args)
+    problem = _invalid_env_config(selection["env_config"])
+    if problem is not None:
+        parser.error(f"--env: {problem}")
     out: Path = selection["out"]
     problem = _check_writable(out)
     if problem is not None:

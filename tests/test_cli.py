@@ -63,6 +63,26 @@ def test_invalid_values_exit_2_and_list_the_valid_ones(argv, expected, capsys, n
         assert word in err
 
 
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [("kappa=0.5", "kappa"), ("no_such_key=1", "unknown config key"), ("road_mu=0.5", "--mu"), ("kappa", "KEY=VALUE")],
+)
+def test_bad_env_overrides_exit_2_naming_the_key(override, expected, tmp_path: Path, capsys, no_episodes):
+    assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--env", override]) == 2
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "episodes.jsonl").exists()
+
+
+def test_env_overrides_reach_every_episode(tmp_path: Path, monkeypatch):
+    seen = []
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or _fake_episode(task))
+    argv = ["run", "--controllers", "lqr", "--scenarios", "normal", "--mu", "1.0", "--seeds", "0", "--workers", "1",
+            "--out", str(tmp_path), "--no-progress", "--env", "kappa=1.5", "--env", "stiffness_mode=time_varying"]
+    assert main(argv) == 0
+    assert [t.env_config["kappa"] for t in seen] == [1.5]
+    assert seen[0].env_config["stiffness_mode"] == "time_varying"
+
+
 def test_unwritable_out_fails_before_any_episode(tmp_path: Path, capsys, no_episodes):
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
