@@ -21,7 +21,8 @@ Before iterating, every block is equilibrated by a diagonal congruence and every
 normalized (same feasible set and optimum; it matters when the data mix scales, like a
 squared input bound of 1e-3 next to entries of order 1). ``warm=`` starts from an interior
 iterate of a previous solve; measured on the vehicle's Kothare problem in closed loop it
-does *not* reduce the iteration count (~25 cold, 25-50 warm), so
+does *not* reduce the iteration count (measured with the SDPT3 start: ~25 cold,
+25-50 warm; the default start is now SDPT3's scaled by ``_START_SCALE``, ~20 cold), so
 :class:`controllers.lmi.KothareProblem` does not use it.
 
 A returned ``z`` is *strictly* feasible: the final ``F_b(z)`` is recomputed from ``z`` and
@@ -137,12 +138,16 @@ def _all_positive_definite(stacks: list[np.ndarray]) -> bool:
     return True
 
 
-def _max_steps(L_inv: np.ndarray, d: np.ndarray, split: int) -> tuple[float, float]:
-    """Largest ``alpha`` (inf if unbounded) with ``V + alpha dV >= 0`` over a stack ``V = L L'``
-    (``L_inv = L^-1``), separately for the stack entries before and after ``split``."""
-    w = np.linalg.eigvalsh(_symmetric(L_inv @ d @ np.swapaxes(L_inv, -1, -2)))[:, 0]
-    lam_a, lam_b = float(w[:split].min()), float(w[split:].min())
-    return (np.inf if lam_a >= 0 else -1.0 / lam_a), (np.inf if lam_b >= 0 else -1.0 / lam_b)
+def _smallest_eigenvalues(V: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of every matrix of a stack ``V`` (k, s, s), symmetrized (k,)."""
+    return np.linalg.eigvalsh(_symmetric(V))[:, 0]
+
+
+_START_SCALE = 0.1
+"""Factor on SDPT3's initial ``X = xi I, S = eta I``: measured on the vehicle's Kothare problem
+(equilibrated, optimum ~0.3), SDPT3's values start at a gap ~2e5 and need 25 iterations, a
+tenth of them 20 (with one step of iterative refinement per direction, the default: without it
+the primal residual stalls above tolerance on ~1 state in 100); 0.03 breaks a small test problem."""
 
 
 class LMIProgram:
@@ -246,7 +251,7 @@ class LMIProgram:
         tol_feas: float = 1e-6,
         max_iter: int = 60,
         step_fraction: float = 0.93,
-        refine: int = 0,
+        refine: int = 1,
         warm: WarmStart | None = None,
         warm_gap: float = 1e-2,
         verbose: bool = False,
@@ -258,7 +263,8 @@ class LMIProgram:
             ``1 + ||c||`` / ``1 + ||F_0||`` are below this
         :param max_iter: iteration limit
         :param step_fraction: fraction of the step to the boundary of the PD cone
-        :param refine: iterative-refinement steps of each Newton direction
+        :param refine: iterative-refinement steps of each Newton direction (1 by default: the Schur
+            complement is ill-conditioned near the optimum)
         :param warm: start from this iterate of a previous solve (``SDPResult.warm``) instead
             of SDPT3's default point; it need not be feasible for the new offsets
         :param warm_gap: the returned ``warm`` is the first iterate with a relative gap below this
@@ -301,22 +307,33 @@ class LMIProgram:
     ):
         """Mehrotra predictor-corrector iterations (HKM direction).
 
+        Per iteration and block-size group: one inverse of the Cholesky factors of the stack
+        ``[X; S]``, one Gram product for the Schur complement, one ``eigvalsh`` per step-length
+        computation (predictor and corrector). The Cholesky factorization that accepts a step
+        (``X`` and ``S`` positive definite) is the next iteration's.
+
         :returns: ``(z, X stacks, iterations, gap, warm iterate (z, X, S) or None)``
         """
         n, p = self.dim, self.p
         norm_c = 1.0 + float(np.linalg.norm(c))
         norm_F0 = 1.0 + float(np.sqrt(sum(np.sum(f * f) for f in F0)))
-        # SDPT3's initial point: X = xi I, S = eta I, z = 0 (not feasible: residuals vanish on the way)
+        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
+        # on the way), scaled down by _START_SCALE
         col_norms = np.sqrt(sum(np.sum(g.F_p * g.F_p, axis=1) for g in groups))
-        xi = max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
-        eta = max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
+        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
+        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
         eyes = [np.eye(g.size) for g in groups]
+        nbs = [len(g.index) for g in groups]
         if start is None:
             z = np.zeros(p)
-            X = [xi * np.broadcast_to(e, (len(g.index),) + e.shape).copy() for g, e in zip(groups, eyes)]
-            S = [eta * np.broadcast_to(e, (len(g.index),) + e.shape).copy() for g, e in zip(groups, eyes)]
+            X = [xi * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
+            S = [eta * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
         else:
             z, X, S = start
+        try:
+            chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X, S)]
+        except np.linalg.LinAlgError:
+            raise SDPError("the starting point is not positive definite", status="numerical_error") from None
         mid = None
         gaps: list[float] = []
         status, obj, gap, pinf, dinf = "max_iterations", 0.0, np.inf, np.inf, np.inf
@@ -327,17 +344,13 @@ class LMIProgram:
             rp = c - self._trace_F(groups, X)  # c - A(X)
             gap = float(sum(np.vdot(x, s) for x, s in zip(X, S)))
             obj = float(c @ z)
-            dinf = float(np.sqrt(sum(np.sum(r * r) for r in Rd))) / norm_F0
+            dinf = float(np.sqrt(sum(np.vdot(r, r) for r in Rd))) / norm_F0
             pinf = float(np.linalg.norm(rp)) / norm_c
             if verbose:
                 print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
             if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas:
-                try:
-                    for f in Fz:
-                        np.linalg.cholesky(f)
+                if _all_positive_definite(Fz):
                     return z, X, it, gap, mid
-                except np.linalg.LinAlgError:
-                    pass
             # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
             trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X)))
             if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
@@ -354,13 +367,10 @@ class LMIProgram:
                 mid = (z.copy(), [x.copy() for x in X], [s_.copy() for s_ in S])
             if it == max_iter:
                 break
-            try:
-                L_X = [np.linalg.cholesky(x) for x in X]
-                LS_inv = [np.linalg.inv(np.linalg.cholesky(s)) for s in S]
-            except np.linalg.LinAlgError:
-                status = "numerical_error"
-                break
-            LX_inv = [np.linalg.inv(l) for l in L_X]
+            # [L_X; L_S] per group (from the step test), their inverses in one call per group
+            L_X = [l[:nb] for l, nb in zip(chol, nbs)]
+            L_inv = [np.linalg.inv(l) for l in chol]
+            LS_inv = [li[nb:] for li, nb in zip(L_inv, nbs)]
             S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
             # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
             # (X = L_X L_X', S = L_S L_S'): one Gram matrix, symmetric PSD by construction
@@ -375,25 +385,35 @@ class LMIProgram:
                 except np.linalg.LinAlgError:
                     status = "numerical_error"
                     break
+            L_M_T = L_M.T
+            XRd = [x @ rd for x, rd in zip(X, Rd)]
 
             def direction(Rc: list[np.ndarray]):
                 """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``."""
-                W = [(rc - x @ rd) @ si for rc, x, rd, si in zip(Rc, X, Rd, S_inv)]
-                rhs = self._trace_F(groups, [_symmetric(w) for w in W]) - rp
-                dz = np.linalg.solve(L_M.T, np.linalg.solve(L_M, rhs))
+                # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
+                W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, XRd, S_inv)]
+                rhs = self._trace_F(groups, W) - rp
+                dz = np.linalg.solve(L_M_T, np.linalg.solve(L_M, rhs))
                 for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
                     dS = [g.combine(dz) + rd for g, rd in zip(groups, Rd)]
                     dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, X, dS, S_inv)]
                     if k < refine:
                         res = self._trace_F(groups, dX) - rp
-                        dz = dz + np.linalg.solve(L_M.T, np.linalg.solve(L_M, res))
+                        dz = dz + np.linalg.solve(L_M_T, np.linalg.solve(L_M, res))
                 return dz, dS, dX
 
+            def scaled_directions(dX, dS) -> list[np.ndarray]:
+                """``[L_X^-1 dX L_X^-T; L_S^-1 dS L_S^-T]`` per group."""
+                return [li @ np.concatenate([dx, ds]) @ np.swapaxes(li, -1, -2) for li, dx, ds in zip(L_inv, dX, dS)]
+
             def steps(dX, dS) -> tuple[float, float]:
-                ap, ad = np.inf, np.inf
-                for lx, dx, ls, ds in zip(LX_inv, dX, LS_inv, dS):
-                    a, b = _max_steps(np.concatenate([lx, ls]), np.concatenate([dx, ds]), len(dx))
-                    ap, ad = min(ap, a), min(ad, b)
+                """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD (times ``step_fraction``, <= 1)."""
+                lam_p, lam_d = np.inf, np.inf
+                for V, nb in zip(scaled_directions(dX, dS), nbs):
+                    w = _smallest_eigenvalues(V)
+                    lam_p, lam_d = min(lam_p, float(w[:nb].min())), min(lam_d, float(w[nb:].min()))
+                ap = np.inf if lam_p >= 0 else -1.0 / lam_p
+                ad = np.inf if lam_d >= 0 else -1.0 / lam_d
                 return min(1.0, step_fraction * ap), min(1.0, step_fraction * ad)
 
             XS = [x @ s for x, s in zip(X, S)]
@@ -415,9 +435,11 @@ class LMIProgram:
                 X_new = [x + ap * dx for x, dx in zip(X, dX)]
                 S_new = self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else \
                     [s + ad * ds for s, ds in zip(S, dS)]  # at a full step: dual feasible, no drift
-                if _all_positive_definite(X_new) and _all_positive_definite(S_new):
+                try:  # the factors of the accepted point are the next iteration's
+                    chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X_new, S_new)]
                     break
-                ap, ad = 0.5 * ap, 0.5 * ad
+                except np.linalg.LinAlgError:
+                    ap, ad = 0.5 * ap, 0.5 * ad
             else:
                 status = "numerical_error"
                 break
