@@ -4,6 +4,5 @@
 # stable-baselines3 never pulls a multi-GB CUDA build on a machine without a GPU.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python -m pip install --quiet --upgrade pip
 python -m pip install --quiet "torch==2.13.0"
 python -m pip install --quiet -e ".[rl,ray,media,dev]"
