@@ -206,6 +206,10 @@ class KothareProblem:
     :param fallback_solver: ``"IPM"`` only: the cvxpy solver used when the IPM fails or its
         result does not verify (``None``: raise instead)
     :param fallback_options: options of the fallback solver (default: its defaults above)
+    :param dual_start: ``"IPM"`` only: start each solve from the dual matrices of the previous
+        successful solve (dual feasible for every ``x``, since only the offsets change; ~3
+        fewer iterations). The result is still verified; a failed solve from this start is
+        retried from the default start before the fallback solver
     """
 
     def __init__(
@@ -223,6 +227,7 @@ class KothareProblem:
         retry: bool = True,
         fallback_solver: str | None = "CLARABEL",
         fallback_options: dict[str, Any] | None = None,
+        dual_start: bool = True,
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape
@@ -271,6 +276,8 @@ class KothareProblem:
         self.block_names = self._block_names()
         self.problem: cp.Problem | None = None  # built on the first solve (verification needs no cvxpy)
         self.program: LMIProgram | None = None  # the IPM's form, built on the first IPM solve
+        self.dual_start = bool(dual_start)
+        self._last_dual: list[np.ndarray] | None = None  # SDPResult.X of the last successful IPM solve
 
     @staticmethod
     def _defaults(solver: str) -> dict[str, Any]:
@@ -390,18 +397,70 @@ class KothareProblem:
         c[-1] = 1.0
         self.program = LMIProgram(c, coef)
 
+    def _build_offset_map(self) -> None:
+        """Index map of the offsets ``F_b0``: affine in ``theta = [x, u_max2, x_max2, Q_outer (row-major)]``.
+
+        Probed once from :meth:`blocks` at ``gamma, Q, Y = 0`` (one unit ``theta_k`` at a time), so
+        :meth:`_offsets` only writes the few ``theta``-dependent entries (the ``x`` row and column of
+        the ellipsoid block, the squared bounds, ``Q_outer``) into a preallocated copy of the constant part.
+        """
+        n, m, nc = self.n, self.m, len(self.constrained_states)
+        q = n + m + nc + (n * n if self.nested else 0)
+
+        def at(theta: np.ndarray) -> list[np.ndarray]:
+            x_col = theta[:n].reshape(n, 1)
+            u2 = [theta[n + i].reshape(1, 1) for i in range(m)]
+            x2 = [theta[n + m + k].reshape(1, 1) for k in range(nc)]
+            Q_outer = theta[n + m + nc :].reshape(n, n) if self.nested else None
+            return [np.asarray(b, dtype=float) for b in
+                    self.blocks(np.block, 0.0, np.zeros((n, n)), np.zeros((m, n)), x_col, Q_outer, u2, x2)]
+
+        base = at(np.zeros(q))
+        self._offset_base = base
+        self._offset_buffer = [b.copy() for b in base]
+        # per block: (flat entry indices, theta indices, coefficients) of the theta-dependent entries
+        entries: list[list[tuple[int, int, float]]] = [[] for _ in base]
+        for k in range(q):
+            e = np.zeros(q)
+            e[k] = 1.0
+            for b, (blk, b0) in enumerate(zip(at(e), base)):
+                for flat in np.flatnonzero(blk.ravel() != b0.ravel()):
+                    entries[b].append((int(flat), k, float(blk.ravel()[flat] - b0.ravel()[flat])))
+        self._offset_map = [
+            (b, np.array([f for f, _, _ in ent], dtype=int), np.array([k for _, k, _ in ent], dtype=int),
+             np.array([v for _, _, v in ent]))
+            for b, ent in enumerate(entries) if ent
+        ]
+
+    def _offsets(
+        self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
+    ) -> list[np.ndarray]:
+        """``F_b0`` of every block at ``x`` and the (squared) bounds, in a preallocated buffer (reused per call)."""
+        parts = [x, u_max2, x_max2] + ([Q_outer.ravel()] if self.nested else [])
+        theta = np.concatenate(parts)
+        for b, flat, k, coef in self._offset_map:
+            buf = self._offset_buffer[b].reshape(-1)
+            buf[flat] = self._offset_base[b].reshape(-1)[flat] + coef * theta[k]
+        return self._offset_buffer
+
     def _solve_ipm(
         self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray, int]:
         """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`."""
         if self.program is None:
             self._build_program()
-        n = self.n
-        offsets = self.blocks(
-            np.block, 0.0, np.zeros((n, n)), np.zeros((self.m, n)), x.reshape(-1, 1), Q_outer,
-            [np.array([[v]]) for v in u_max2], [np.array([[v]]) for v in x_max2],
-        )
-        res = self.program.solve([np.asarray(b, dtype=float) for b in offsets], **self.solver_options)
+            self._build_offset_map()
+        offsets = self._offsets(x, Q_outer, u_max2, x_max2)
+        res = None
+        if self.dual_start and self._last_dual is not None:
+            try:
+                res = self.program.solve(offsets, dual_start=self._last_dual, **self.solver_options)
+            except SDPError:
+                self._last_dual = None  # retried below from the default start
+        if res is None:
+            res = self.program.solve(offsets, **self.solver_options)
+        if self.dual_start:
+            self._last_dual = res.X
         gamma, Q, Y = self._variables(res.z)
         return gamma, Q, Y, res.iterations
 
@@ -528,11 +587,16 @@ class KothareProblem:
     ) -> dict[str, tuple[float, float]]:
         """``{block name: (smallest eigenvalue, spectral norm)}`` of every LMI block at ``(gamma, Q, Y)``."""
         blocks = self.blocks(np.block, gamma, Q, Y, np.asarray(x, dtype=float).reshape(-1, 1), Q_outer)
-        out = {}
-        for name, M in zip(self.block_names, blocks):
-            w = np.linalg.eigvalsh(0.5 * (M + M.T))
-            out[name] = (float(w[0]), float(max(abs(w[0]), abs(w[-1]))))
-        return out
+        by_size: dict[int, list[int]] = {}
+        for b, M in enumerate(blocks):
+            by_size.setdefault(M.shape[0], []).append(b)
+        lam, norm = np.empty(len(blocks)), np.empty(len(blocks))
+        for index in by_size.values():  # one batched eigvalsh per block size
+            stack = np.stack([blocks[b] for b in index])
+            w = np.linalg.eigvalsh(0.5 * (stack + np.swapaxes(stack, -1, -2)))
+            lam[index] = w[:, 0]
+            norm[index] = np.maximum(np.abs(w[:, 0]), np.abs(w[:, -1]))
+        return {name: (float(lam[b]), float(norm[b])) for b, name in enumerate(self.block_names)}
 
     def verify(
         self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray, Q_outer: np.ndarray | None = None

@@ -23,7 +23,13 @@ squared input bound of 1e-3 next to entries of order 1). ``warm=`` starts from a
 iterate of a previous solve; measured on the vehicle's Kothare problem in closed loop it
 does *not* reduce the iteration count (measured with the SDPT3 start: ~25 cold,
 25-50 warm; the default start is now SDPT3's scaled by ``_START_SCALE``, ~20 cold), so
-:class:`controllers.lmi.KothareProblem` does not use it.
+:class:`controllers.lmi.KothareProblem` does not use it. ``dual_start=`` only replaces the
+initial ``X`` by the dual matrices of a previous solve (``SDPResult.X``): since ``c`` and the
+``F_i`` do not change between solves, they are dual feasible for every offset; shifted by
+``_DUAL_START_SHIFT * xi I`` into the interior (``z``, ``S`` keep the default start), they
+save ~3 of ~20 iterations on the vehicle's Kothare problem in closed loop (measured: median
+17 instead of 20). Any start is valid for this infeasible-start method: only the iteration
+count depends on it.
 
 A returned ``z`` is *strictly* feasible: the final ``F_b(z)`` is recomputed from ``z`` and
 Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >= 0`` with
@@ -143,6 +149,11 @@ def _smallest_eigenvalues(V: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(_symmetric(V))[:, 0]
 
 
+_DUAL_START_SHIFT = 0.01
+"""Shift ``dual_start X -> X + _DUAL_START_SHIFT * xi I`` (``xi`` of the default start) into the PD
+interior: measured on the vehicle's Kothare problem in closed loop, median iterations 18 with
+0.1, 17 with 0.03 and 0.01, 16 with 0.003 (0.01 chosen: farther from the boundary)."""
+
 _START_SCALE = 0.1
 """Factor on SDPT3's initial ``X = xi I, S = eta I``: measured on the vehicle's Kothare problem
 (equilibrated, optimum ~0.3), SDPT3's values start at a gap ~2e5 and need 25 iterations, a
@@ -254,6 +265,7 @@ class LMIProgram:
         refine: int = 1,
         warm: WarmStart | None = None,
         warm_gap: float = 1e-2,
+        dual_start: Sequence[np.ndarray] | None = None,
         verbose: bool = False,
     ) -> SDPResult:
         """Solve for the offsets ``F_b0`` (one (s_b, s_b) matrix per block).
@@ -268,6 +280,9 @@ class LMIProgram:
         :param warm: start from this iterate of a previous solve (``SDPResult.warm``) instead
             of SDPT3's default point; it need not be feasible for the new offsets
         :param warm_gap: the returned ``warm`` is the first iterate with a relative gap below this
+        :param dual_start: the dual matrices ``X`` of a previous solve of this program
+            (``SDPResult.X``, one (s_b, s_b) PSD matrix per block): the initial ``X`` is these,
+            shifted into the interior (``z`` and ``S`` start as by default); ignored with ``warm``
         :param verbose: print one line per iteration (objective, gap, residuals, step lengths)
         :raises SDPError: infeasible, unbounded, not converged or numerical breakdown
         :raises ValueError: offsets of the wrong shape or not finite
@@ -280,8 +295,18 @@ class LMIProgram:
                 raise ValueError("warm start from a different LMI program")
             start = (warm.z * nu, [x / (d[:, :, None] * d[:, None, :]) for x, d in zip(warm.X, D)],
                      [s_ * (d[:, :, None] * d[:, None, :]) for s_, d in zip(warm.S, D)])
+        X_dual = None
+        if dual_start is not None and start is None:
+            if len(dual_start) != len(self.sizes):
+                raise ValueError(f"dual_start must hold {len(self.sizes)} blocks, got {len(dual_start)}")
+            X_dual = []
+            for g, d in zip(self.groups, D):
+                Xg = np.stack([np.asarray(dual_start[b], dtype=float) for b in g.index])
+                if Xg.shape[1:] != (g.size, g.size) or not np.all(np.isfinite(Xg)):
+                    raise ValueError(f"dual_start blocks {list(g.index)} must be finite ({g.size}, {g.size})")
+                X_dual.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
         w, Xs, iterations, gap, mid = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
-                                                    step_fraction, refine, start, warm_gap, verbose)
+                                                    step_fraction, refine, start, warm_gap, verbose, X_dual)
         z = w / nu
         next_warm = None
         if mid is not None:
@@ -304,6 +329,7 @@ class LMIProgram:
     def _iterate(
         self, c: np.ndarray, groups: list[_Group], F0: list[np.ndarray], tol_gap: float, tol_feas: float,
         max_iter: int, step_fraction: float, refine: int, start, warm_gap: float, verbose: bool,
+        X_dual: list[np.ndarray] | None = None,
     ):
         """Mehrotra predictor-corrector iterations (HKM direction).
 
@@ -328,6 +354,8 @@ class LMIProgram:
             z = np.zeros(p)
             X = [xi * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
             S = [eta * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
+            if X_dual is not None:
+                X = [xd + _DUAL_START_SHIFT * xi * e for xd, e in zip(X_dual, eyes)]
         else:
             z, X, S = start
         try:

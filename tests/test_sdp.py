@@ -78,6 +78,31 @@ def test_warm_start_from_a_previous_iterate_reaches_the_same_optimum():
     assert warm.objective == pytest.approx(ref.objective, rel=1e-6)
 
 
+def test_dual_start_from_a_previous_solve_reaches_the_same_optimum_sooner():
+    rng = np.random.default_rng(2)
+    A0, A1 = _sym(rng, 4), _sym(rng, 4)
+    prog = LMIProgram(np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]),
+                                            np.array([[[0.0]], [[1.0]]])])
+    first = prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])])
+    shifted = [-(A0 + 0.01 * A1), np.array([[1.0]]), np.array([[1.0]])]
+    cold = prog.solve(shifted)
+    dual = prog.solve(shifted, dual_start=first.X)
+    assert dual.objective == pytest.approx(cold.objective, rel=1e-6)
+    assert dual.iterations <= cold.iterations
+    with pytest.raises(ValueError, match="dual_start"):
+        prog.solve(shifted, dual_start=first.X[:1])
+
+
+def test_kothare_dual_start_gives_the_cold_start_gamma():
+    d = TrackerDesign(use_cache=False)
+    args = (d.vertices(True), *d.weights(True), *d.bounds(True))
+    cold = KothareProblem(*args, solver="IPM", fallback_solver=None, dual_start=False)
+    warm = KothareProblem(*args, solver="IPM", fallback_solver=None, dual_start=True)
+    P0 = cold.solve(d.table_states(True)[0]).P
+    for x in _states_inside(P0, 6, seed=5):
+        assert warm.solve(x).gamma == pytest.approx(cold.solve(x).gamma, rel=1e-5)
+
+
 def test_infeasible_lmis_raise_a_clear_error():
     """z >= 1 and z <= -1 cannot both hold."""
     coef = [np.ones((1, 1, 1)), -np.ones((1, 1, 1))]
