@@ -27,7 +27,7 @@ from typing import Any
 __all__ = ["main", "build_parser", "DEFAULT_MU", "DEFAULT_SEEDS", "QUICK_DURATION_S", "SCENARIO_NAMES"]
 
 DEFAULT_MU: tuple[float, ...] = (1.0, 0.5, 0.3)
-DEFAULT_SEEDS: tuple[int, ...] = (0, 1)
+DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 """Seeds of the default run, chosen so that it fits in 10 min on 2 cores."""
 QUICK_DURATION_S = 8.0
 """Episode length (s) of ``--quick`` runs."""
