@@ -32,9 +32,9 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
 
 ``offset-offline`` adds the paper's steady-state offset: for the measured
 ``psi_dot_ref = r`` the nominal model's steady state ``xi_o(r)`` (constant cornering with
-``e_y = 0``, ``de_y = 0``, ``de_psi = 0`` and ``Delta u_o = 0``) solves
-``xi_o = A xi_o + B Delta u_o + E r``, a 4x4 linear system for
-``(de_y, e_psi, de_psi, delta)`` solved once for ``r = 1`` (linear in ``r``). The control is
+``e_y = 0`` and ``Delta u_o = 0``) solves ``xi_o = A xi_o + B Delta u_o + E r``, a 4x4
+linear system for ``(de_y, e_psi, de_psi, delta)`` solved once for ``r = 1`` (linear in
+``r``; :func:`steady_state_gain`). The control is
 ``Delta u = K (xi - xi_o) = K xi + Delta u_o`` with ``Delta u_o = -K xi_o``, the table
 region being looked up for ``xi - xi_o``.
 """
