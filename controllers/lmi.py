@@ -63,7 +63,7 @@ FAST_SOLVER: str = "IPM"
 SOLVERS: tuple[str, ...] = (FAST_SOLVER,) + SDP_SOLVERS
 """Every accepted ``solver`` name."""
 
-_IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-7, "tol_feas": 1e-6, "max_iter": 60}
+_IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-6, "tol_feas": 1e-6, "max_iter": 60}
 
 DEFAULT_VERIFY_TOL: float = 1e-7
 """Allowed relative negative eigenvalue of an LMI block after a solve."""
@@ -199,7 +199,7 @@ class KothareProblem:
     :param solver: ``"CLARABEL"`` (default) or ``"SCS"`` through cvxpy, or ``"IPM"``, the
         dense interior-point method of :mod:`controllers.sdp`
     :param solver_options: options passed to the solver (defaults: tolerances 1e-7 for the
-        cvxpy solvers; ``tol_gap=1e-7, tol_feas=1e-6, max_iter=60`` for ``"IPM"``)
+        cvxpy solvers; ``tol_gap=1e-6, tol_feas=1e-6, max_iter=60`` for ``"IPM"``)
     :param verify_tol: allowed negative smallest eigenvalue of a block, relative to its norm
     :param retry: Clarabel only: if a solve does not end ``optimal``, retry once without
         chordal decomposition before failing (an inaccurate result is never accepted)
