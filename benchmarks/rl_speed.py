@@ -24,19 +24,14 @@ TARGET_STEPS_PER_S = 500.0
 
 def env_steps_per_s(n_steps: int, seed: int = 0) -> float:
     """Raw speed of one wrapped training env with random actions (steps/s)."""
+    from benchmarks.env_speed import steps_per_s
     from controllers.rl import make_env
 
     env = make_env(seed)()
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    start = time.perf_counter()
-    for _ in range(n_steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        if terminated or truncated:
-            env.reset()
-    elapsed = time.perf_counter() - start
-    env.close()
-    return n_steps / elapsed
+    try:
+        return steps_per_s(env, n_steps, seed=seed)[0]
+    finally:
+        env.close()
 
 
 def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: int = 0) -> list[float]:
