@@ -22,7 +22,9 @@ nested tables, ``Q_outer``) only updates parameter values. ``solver="IPM"`` inst
 the dense primal-dual interior-point method of :mod:`controllers.sdp` (about 10x faster
 on these small problems): the coefficient matrices of the LMIs in the 28-ish scalar
 variables ``(Q upper triangle, Y, gamma)`` are extracted once from :meth:`KothareProblem.blocks`,
-so both paths solve exactly the same LMIs; when the IPM fails or its result does not
+so both paths solve exactly the same LMIs (the IPM without repeated blocks, e.g. a state bound
+whose row is the same at every vertex; verification checks them all), each solve starting
+from the previous solution (``warm_start``); when the IPM fails or its result does not
 verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
 solution says so (``KothareSolution.fallback``). Every solution is verified
 independently of the solver: the smallest eigenvalue of every LMI block, recomputed in
@@ -41,7 +43,7 @@ from typing import Any, Callable, Sequence
 import cvxpy as cp
 import numpy as np
 
-from controllers.sdp import LMIProgram, SDPError
+from controllers.sdp import LMIProgram, SDPError, SDPResult
 
 __all__ = [
     "LMIError",
@@ -206,10 +208,11 @@ class KothareProblem:
     :param fallback_solver: ``"IPM"`` only: the cvxpy solver used when the IPM fails or its
         result does not verify (``None``: raise instead)
     :param fallback_options: options of the fallback solver (default: its defaults above)
-    :param dual_start: ``"IPM"`` only: start each solve from the dual matrices of the previous
-        successful solve (dual feasible for every ``x``, since only the offsets change; ~3
-        fewer iterations). The result is still verified; a failed solve from this start is
-        retried from the default start before the fallback solver
+    :param warm_start: ``"IPM"`` only: start each solve from the previous successful solve's
+        solution (its variables and dual matrices, shifted into the interior: see
+        :mod:`controllers.sdp`; about 5 of 15 iterations fewer along a closed-loop trajectory).
+        The result is still verified; a failed solve from this start is retried from the
+        default start before the fallback solver. :meth:`forget_warm_start` drops it
     """
 
     def __init__(
@@ -227,7 +230,7 @@ class KothareProblem:
         retry: bool = True,
         fallback_solver: str | None = "CLARABEL",
         fallback_options: dict[str, Any] | None = None,
-        dual_start: bool = True,
+        warm_start: bool = True,
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape
@@ -276,8 +279,9 @@ class KothareProblem:
         self.block_names = self._block_names()
         self.problem: cp.Problem | None = None  # built on the first solve (verification needs no cvxpy)
         self.program: LMIProgram | None = None  # the IPM's form, built on the first IPM solve
-        self.dual_start = bool(dual_start)
-        self._last_dual: list[np.ndarray] | None = None  # SDPResult.X of the last successful IPM solve
+        self.ipm_blocks: list[int] = []  # indices (into block_names) of the blocks the IPM solves: no repeats
+        self.warm_start = bool(warm_start)
+        self._last_ipm: SDPResult | None = None  # the last successful IPM solve (of the scaled problem)
 
     @staticmethod
     def _defaults(solver: str) -> dict[str, Any]:
@@ -395,7 +399,29 @@ class KothareProblem:
                 coef[b][i] = blk - b0
         c = np.zeros(p)
         c[-1] = 1.0
-        self.program = LMIProgram(c, coef)
+        self._build_offset_map()
+        self.ipm_blocks = self._distinct_blocks(coef)
+        self.program = LMIProgram(c, [coef[b] for b in self.ipm_blocks])
+
+    def _distinct_blocks(self, coef: list[np.ndarray]) -> list[int]:
+        """Indices of the blocks that differ from every earlier block (in ``F_bi`` and in ``F_b0``).
+
+        A repeated block is the same constraint twice: e.g. the bound on a state whose row of
+        ``[A_j, B_j]`` is the same at every vertex (the vehicle's steering angle and
+        ``psi_dot_ref`` rows). The IPM solves without repeats (fewer, equally sized blocks);
+        :meth:`verify` still checks every block. ``F_b0`` is compared at a random ``theta``.
+        """
+        rng = np.random.default_rng(0)
+        n, m, nc = self.n, self.m, len(self.constrained_states)
+        Q_outer = rng.standard_normal((n, n)) if self.nested else None
+        probe = [b.copy() for b in self._offsets(rng.standard_normal(n), Q_outer, 1.0 + rng.random(m),
+                                                 1.0 + rng.random(nc))]
+        kept: list[int] = []
+        for b in range(len(coef)):
+            if not any(coef[a].shape == coef[b].shape and np.array_equal(coef[a], coef[b])
+                       and np.array_equal(probe[a], probe[b]) for a in kept):
+                kept.append(b)
+        return kept
 
     def _build_offset_map(self) -> None:
         """Index map of the offsets ``F_b0``: affine in ``theta = [x, u_max2, x_max2, Q_outer (row-major)]``.
@@ -449,20 +475,25 @@ class KothareProblem:
         """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`."""
         if self.program is None:
             self._build_program()
-            self._build_offset_map()
         offsets = self._offsets(x, Q_outer, u_max2, x_max2)
+        offsets = [offsets[b] for b in self.ipm_blocks]
         res = None
-        if self.dual_start and self._last_dual is not None:
+        if self.warm_start and self._last_ipm is not None:
             try:
-                res = self.program.solve(offsets, dual_start=self._last_dual, **self.solver_options)
+                res = self.program.solve(offsets, warm=self._last_ipm, **self.solver_options)
             except SDPError:
-                self._last_dual = None  # retried below from the default start
+                self._last_ipm = None  # retried below from the default start
         if res is None:
             res = self.program.solve(offsets, **self.solver_options)
-        if self.dual_start:
-            self._last_dual = res.X
+        if self.warm_start:
+            self._last_ipm = res
         gamma, Q, Y = self._variables(res.z)
         return gamma, Q, Y, res.iterations
+
+    def forget_warm_start(self) -> None:
+        """Start the next IPM solve from the default point (e.g. at the start of an episode, so
+        that its solutions do not depend on earlier episodes)."""
+        self._last_ipm = None
 
     # ------------------------------------------------------------------ solve
     def _check_x(self, x: np.ndarray, Q_outer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:

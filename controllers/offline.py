@@ -37,7 +37,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -113,9 +113,8 @@ def design_key(
     return h.hexdigest()
 
 
-@dataclass(frozen=True)
-class TableLookup:
-    """Result of one table step.
+class TableLookup(NamedTuple):
+    """Result of one table step (a named tuple: built at every control step, cheaply).
 
     :param u: input (m,), saturated to ``u_max``
     :param region: index of the smallest ellipsoid holding ``x`` (0 = outermost), ``-1`` outside all
@@ -182,6 +181,8 @@ class OfflineTable:
         self._P_flat = np.ascontiguousarray(self.P.reshape(N, n * n))
         self._K_flat = np.ascontiguousarray(self.K.reshape(N * m, n))
         self._use_pair = self.interpolable & self.interpolate
+        self._m, self._last = m, N - 1
+        self._u_limit = self.u_max * (1.0 + 1e-9)  # |u| above this is saturated
         for a in (self.Q, self.P, self.Y, self.K, self.gamma, self.states, self.interpolable, self.u_max):
             a.setflags(write=False)
 
@@ -399,27 +400,27 @@ class OfflineTable:
 
         No validation here (the tracker validates its input); never raises for finite ``x``.
         """
-        v = self._P_flat @ np.outer(x, x).ravel()
+        v = self._P_flat @ (x[:, None] * x).reshape(-1)
         inside = int(np.count_nonzero(v <= 1.0))
-        Kx = self._K_flat @ x  # (N*m,): K_k x for every k
-        m = self.u_max.shape[0]
+        m = self._m
         if inside == 0:
             region, alpha = -1, 1.0
-            u = Kx[:m]
+            u = self._K_flat[:m] @ x
         else:
             region = inside - 1
-            u = Kx[region * m : region * m + m]
+            lo = region * m
             alpha = 1.0
-            if region < self.size - 1 and self._use_pair[region]:
-                vi, vo = v[region], v[region + 1]
-                alpha = (vo - 1.0) / (vo - vi) if vo > vi else 1.0
-                alpha = min(max(alpha, 0.0), 1.0)
-                u = alpha * u + (1.0 - alpha) * Kx[(region + 1) * m : (region + 1) * m + m]
-        umax = self.u_max
-        saturated = bool(np.any(np.abs(u) > umax * (1.0 + 1e-9)))
+            if region < self._last and self._use_pair[region]:
+                vi, vo = float(v[region]), float(v[region + 1])
+                alpha = min(max((vo - 1.0) / (vo - vi), 0.0), 1.0) if vo > vi else 1.0
+                Kx = self._K_flat[lo : lo + 2 * m] @ x  # K_region x, K_region+1 x
+                u = Kx[m:] + alpha * (Kx[:m] - Kx[m:])
+            else:
+                u = self._K_flat[lo : lo + m] @ x
+        saturated = bool((np.abs(u) > self._u_limit).any())
         if saturated:
-            u = np.clip(u, -umax, umax)
-        return TableLookup(u=u, region=region, alpha=float(alpha), outside=inside == 0, saturated=saturated)
+            u = np.clip(u, -self.u_max, self.u_max)
+        return TableLookup(u, region, alpha, inside == 0, saturated)
 
     def control_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized :meth:`lookup` for a batch of states ``X`` (B, n).

@@ -19,17 +19,17 @@ blocks of equal size (the coefficient matrices ``F_bi`` are stacked once in
 
 Before iterating, every block is equilibrated by a diagonal congruence and every ``F_i``
 normalized (same feasible set and optimum; it matters when the data mix scales, like a
-squared input bound of 1e-3 next to entries of order 1). ``warm=`` starts from an interior
-iterate of a previous solve; measured on the vehicle's Kothare problem in closed loop it
-does *not* reduce the iteration count (measured with the SDPT3 start: ~25 cold,
-25-50 warm; the default start is now SDPT3's scaled by ``_START_SCALE``, ~20 cold), so
-:class:`controllers.lmi.KothareProblem` does not use it. ``dual_start=`` only replaces the
-initial ``X`` by the dual matrices of a previous solve (``SDPResult.X``): since ``c`` and the
-``F_i`` do not change between solves, they are dual feasible for every offset; shifted by
-``_DUAL_START_SHIFT * xi I`` into the interior (``z``, ``S`` keep the default start), they
-save ~3 of ~20 iterations on the vehicle's Kothare problem in closed loop (measured: median
-17 instead of 20). Any start is valid for this infeasible-start method: only the iteration
-count depends on it.
+squared input bound of 1e-3 next to entries of order 1). Repeated solves of one program for
+nearby offsets can start from the previous solution (``warm=``, an :class:`SDPResult`):
+``z`` is kept and ``S = F(z)`` of the *new* offsets, shifted into the interior by
+``_WARM_S_SHIFT`` (more if ``F(z)`` is not PSD there), and ``X`` the previous dual matrices
+shifted by ``_WARM_X_SHIFT`` (``c`` and the ``F_i`` do not change, so they stay dual
+feasible). Both shifts are relative to SDPT3's initial point in the equilibrated problem.
+Measured on the vehicle's Kothare problem along a closed-loop lane change (112 states):
+mean 10.4 iterations (max 15) instead of 15.4 (max 20) from the default start; a start
+from only the dual matrices gave ~15, an interior iterate of the previous solve taken at a
+moderate gap (an earlier design) 25-50. Any start is valid for this infeasible-start
+method: only the iteration count depends on it.
 
 A returned ``z`` is *strictly* feasible: the final ``F_b(z)`` is recomputed from ``z`` and
 Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >= 0`` with
@@ -42,8 +42,9 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dpotrs as _potrs
 
-__all__ = ["SDPError", "SDPResult", "WarmStart", "LMIProgram", "solve_lmi_program"]
+__all__ = ["SDPError", "SDPResult", "LMIProgram", "solve_lmi_program"]
 
 
 class SDPError(RuntimeError):
@@ -61,25 +62,6 @@ class SDPError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class WarmStart:
-    """An interior iterate ``(z, X, S)`` of a previous solve of the same :class:`LMIProgram`.
-
-    Taken on the central path at a moderate duality gap (not the final, nearly
-    complementary iterate, from which an interior-point method would move slowly).
-    ``X`` and ``S`` are stacks per block-size group of the program.
-    """
-
-    z: np.ndarray
-    X: tuple[np.ndarray, ...]
-    S: tuple[np.ndarray, ...]
-
-    def scaled(self, r: float) -> "WarmStart":
-        """The iterate for the problem whose offsets and solution are ``r`` times larger
-        (``z, S -> r z, r S``; ``X`` is unchanged since ``c`` is)."""
-        return WarmStart(self.z * r, self.X, tuple(s_ * r for s_ in self.S))
-
-
-@dataclass(frozen=True)
 class SDPResult:
     """A strictly feasible, (near-)optimal point of an :class:`LMIProgram`.
 
@@ -90,7 +72,6 @@ class SDPResult:
     :param iterations: interior-point iterations
     :param X: the dual matrices, one (s_b, s_b) per block (a certificate of optimality)
     :param min_eigs: smallest eigenvalue of every ``F_b(z)`` (all > 0)
-    :param warm: an interior iterate to warm-start the next solve of a nearby problem
     """
 
     z: np.ndarray
@@ -99,7 +80,6 @@ class SDPResult:
     iterations: int
     X: list[np.ndarray]
     min_eigs: np.ndarray
-    warm: WarmStart | None = None
 
 
 class _Group:
@@ -145,14 +125,28 @@ def _all_positive_definite(stacks: list[np.ndarray]) -> bool:
 
 
 def _smallest_eigenvalues(V: np.ndarray) -> np.ndarray:
-    """Smallest eigenvalue of every matrix of a stack ``V`` (k, s, s), symmetrized (k,)."""
-    return np.linalg.eigvalsh(_symmetric(V))[:, 0]
+    """Smallest eigenvalue of every matrix of a stack ``V`` (k, s, s) of symmetric matrices (k,);
+    only the lower triangles are read."""
+    return np.linalg.eigvalsh(V)[:, 0]
 
 
-_DUAL_START_SHIFT = 0.01
-"""Shift ``dual_start X -> X + _DUAL_START_SHIFT * xi I`` (``xi`` of the default start) into the PD
-interior: measured on the vehicle's Kothare problem in closed loop, median iterations 18 with
-0.1, 17 with 0.03 and 0.01, 16 with 0.003 (0.01 chosen: farther from the boundary)."""
+def _cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(L L')^-1 b`` for a lower Cholesky factor ``L`` (p, p) and ``b`` (p,): one LAPACK ``potrs``."""
+    x, info = _potrs(L, b, lower=1)
+    if info != 0:  # pragma: no cover - only for malformed arguments
+        raise SDPError(f"LAPACK potrs failed (info {info})", status="numerical_error")
+    return x
+
+
+_WARM_X_SHIFT = 0.01
+"""``warm=``: the previous dual matrices are shifted by this times SDPT3's initial ``X`` scale ``xi``
+(equilibrated problem). Measured on the vehicle's Kothare problem along a lane change (mean
+iterations, with ``_WARM_S_SHIFT`` 0.05): 10.3 with 0.003, 10.4 with 0.01; 0.01 is farther from the boundary."""
+
+_WARM_S_SHIFT = 0.05
+"""``warm=``: ``S = F(z_prev) + max(_WARM_S_SHIFT * eta, -2 lambda_min F(z_prev)) I`` (``eta``: SDPT3's
+initial ``S`` scale, equilibrated problem). Measured as above (mean iterations): 10.4 with 0.05,
+10.6 with 0.1, 11.0 with 0.01, 11.5 with 0.3, 13.5 with 1.0, 13.9 with 0.001."""
 
 _START_SCALE = 0.1
 """Factor on SDPT3's initial ``X = xi I, S = eta I``: measured on the vehicle's Kothare problem
@@ -263,9 +257,7 @@ class LMIProgram:
         max_iter: int = 60,
         step_fraction: float = 0.93,
         refine: int = 1,
-        warm: WarmStart | None = None,
-        warm_gap: float = 1e-2,
-        dual_start: Sequence[np.ndarray] | None = None,
+        warm: SDPResult | None = None,
         verbose: bool = False,
     ) -> SDPResult:
         """Solve for the offsets ``F_b0`` (one (s_b, s_b) matrix per block).
@@ -275,14 +267,12 @@ class LMIProgram:
             ``1 + ||c||`` / ``1 + ||F_0||`` are below this
         :param max_iter: iteration limit
         :param step_fraction: fraction of the step to the boundary of the PD cone
-        :param refine: iterative-refinement steps of each Newton direction (1 by default: the Schur
-            complement is ill-conditioned near the optimum)
-        :param warm: start from this iterate of a previous solve (``SDPResult.warm``) instead
-            of SDPT3's default point; it need not be feasible for the new offsets
-        :param warm_gap: the returned ``warm`` is the first iterate with a relative gap below this
-        :param dual_start: the dual matrices ``X`` of a previous solve of this program
-            (``SDPResult.X``, one (s_b, s_b) PSD matrix per block): the initial ``X`` is these,
-            shifted into the interior (``z`` and ``S`` start as by default); ignored with ``warm``
+        :param refine: iterative-refinement steps of the corrector's Newton direction (1 by default:
+            the Schur complement is ill-conditioned near the optimum); the predictor direction, which
+            only sets the centering parameter and a second-order term, is not refined
+        :param warm: a previous solution of this program (for other offsets): start from its
+            ``z`` and dual matrices ``X``, shifted into the interior (see the module docstring)
+            instead of SDPT3's default point; it need not be feasible for the new offsets
         :param verbose: print one line per iteration (objective, gap, residuals, step lengths)
         :raises SDPError: infeasible, unbounded, not converged or numerical breakdown
         :raises ValueError: offsets of the wrong shape or not finite
@@ -291,28 +281,19 @@ class LMIProgram:
         groups, F0s, D, nu = self._scaled(F0)
         start = None
         if warm is not None:
-            if warm.z.shape != (self.p,) or len(warm.X) != len(self.groups):
-                raise ValueError("warm start from a different LMI program")
-            start = (warm.z * nu, [x / (d[:, :, None] * d[:, None, :]) for x, d in zip(warm.X, D)],
-                     [s_ * (d[:, :, None] * d[:, None, :]) for s_, d in zip(warm.S, D)])
-        X_dual = None
-        if dual_start is not None and start is None:
-            if len(dual_start) != len(self.sizes):
-                raise ValueError(f"dual_start must hold {len(self.sizes)} blocks, got {len(dual_start)}")
-            X_dual = []
+            if warm.z.shape != (self.p,) or len(warm.X) != len(self.sizes):
+                raise ValueError(f"warm must be a solution of this program ({self.p} variables, "
+                                 f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}")
+            X_warm = []
             for g, d in zip(self.groups, D):
-                Xg = np.stack([np.asarray(dual_start[b], dtype=float) for b in g.index])
+                Xg = np.stack([np.asarray(warm.X[b], dtype=float) for b in g.index])
                 if Xg.shape[1:] != (g.size, g.size) or not np.all(np.isfinite(Xg)):
-                    raise ValueError(f"dual_start blocks {list(g.index)} must be finite ({g.size}, {g.size})")
-                X_dual.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
-        w, Xs, iterations, gap, mid = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
-                                                    step_fraction, refine, start, warm_gap, verbose, X_dual)
+                    raise ValueError(f"warm.X blocks {list(g.index)} must be finite ({g.size}, {g.size})")
+                X_warm.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
+            start = (np.asarray(warm.z, dtype=float) * nu, X_warm)
+        w, Xs, iterations, gap = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
+                                               step_fraction, refine, start, verbose)
         z = w / nu
-        next_warm = None
-        if mid is not None:
-            wm, Xm, Sm = mid
-            next_warm = WarmStart(wm / nu, tuple(x * (d[:, :, None] * d[:, None, :]) for x, d in zip(Xm, D)),
-                                  tuple(s_ / (d[:, :, None] * d[:, None, :]) for s_, d in zip(Sm, D)))
         min_eigs = np.empty(len(self.sizes))
         X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
         for g, f, x, d in zip(self.groups, self._evaluate(self.groups, F0, z), Xs, D):
@@ -323,14 +304,13 @@ class LMIProgram:
             b = int(np.argmin(min_eigs))
             raise SDPError(f"numerical breakdown: block {b} has eigenvalue {min_eigs[b]:.3e} at the solution",
                            status="numerical_error", iterations=iterations)
-        return SDPResult(z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=X, min_eigs=min_eigs,
-                         warm=next_warm)
+        return SDPResult(z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=X, min_eigs=min_eigs)
 
     def _iterate(
         self, c: np.ndarray, groups: list[_Group], F0: list[np.ndarray], tol_gap: float, tol_feas: float,
-        max_iter: int, step_fraction: float, refine: int, start, warm_gap: float, verbose: bool,
-        X_dual: list[np.ndarray] | None = None,
-    ):
+        max_iter: int, step_fraction: float, refine: int, start: tuple[np.ndarray, list[np.ndarray]] | None,
+        verbose: bool,
+    ) -> tuple[np.ndarray, list[np.ndarray], int, float]:
         """Mehrotra predictor-corrector iterations (HKM direction).
 
         Per iteration and block-size group: one inverse of the Cholesky factors of the stack
@@ -338,7 +318,8 @@ class LMIProgram:
         computation (predictor and corrector). The Cholesky factorization that accepts a step
         (``X`` and ``S`` positive definite) is the next iteration's.
 
-        :returns: ``(z, X stacks, iterations, gap, warm iterate (z, X, S) or None)``
+        :param start: ``(z, X stacks)`` of a previous solution (equilibrated), or ``None`` for SDPT3's start
+        :returns: ``(z, X stacks, iterations, gap)``
         """
         n, p = self.dim, self.p
         norm_c = 1.0 + float(np.linalg.norm(c))
@@ -354,15 +335,17 @@ class LMIProgram:
             z = np.zeros(p)
             X = [xi * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
             S = [eta * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
-            if X_dual is not None:
-                X = [xd + _DUAL_START_SHIFT * xi * e for xd, e in zip(X_dual, eyes)]
         else:
-            z, X, S = start
+            z, X_prev = start
+            X = [x + _WARM_X_SHIFT * xi * e for x, e in zip(X_prev, eyes)]
+            Fz = self._evaluate(groups, F0, z)
+            lam = min(float(_smallest_eigenvalues(f).min()) for f in Fz)
+            shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
+            S = [f + shift * e for f, e in zip(Fz, eyes)]
         try:
             chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X, S)]
         except np.linalg.LinAlgError:
             raise SDPError("the starting point is not positive definite", status="numerical_error") from None
-        mid = None
         gaps: list[float] = []
         status, obj, gap, pinf, dinf = "max_iterations", 0.0, np.inf, np.inf, np.inf
         it = 0
@@ -378,7 +361,7 @@ class LMIProgram:
                 print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
             if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas:
                 if _all_positive_definite(Fz):
-                    return z, X, it, gap, mid
+                    return z, X, it, gap
             # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
             trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X)))
             if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
@@ -391,8 +374,6 @@ class LMIProgram:
             if len(gaps) > 5 and gaps[-6] < np.inf and gap >= 0.9 * gaps[-6]:  # dual feasible, no progress
                 status = "stalled"
                 break
-            if mid is None and gap <= warm_gap * (1.0 + abs(obj)):
-                mid = (z.copy(), [x.copy() for x in X], [s_.copy() for s_ in S])
             if it == max_iter:
                 break
             # [L_X; L_S] per group (from the step test), their inverses in one call per group
@@ -413,21 +394,18 @@ class LMIProgram:
                 except np.linalg.LinAlgError:
                     status = "numerical_error"
                     break
-            L_M_T = L_M.T
             XRd = [x @ rd for x, rd in zip(X, Rd)]
 
-            def direction(Rc: list[np.ndarray]):
+            def direction(Rc: list[np.ndarray], refine: int):
                 """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``."""
                 # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
                 W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, XRd, S_inv)]
-                rhs = self._trace_F(groups, W) - rp
-                dz = np.linalg.solve(L_M_T, np.linalg.solve(L_M, rhs))
+                dz = _cholesky_solve(L_M, self._trace_F(groups, W) - rp)
                 for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
                     dS = [g.combine(dz) + rd for g, rd in zip(groups, Rd)]
                     dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, X, dS, S_inv)]
                     if k < refine:
-                        res = self._trace_F(groups, dX) - rp
-                        dz = dz + np.linalg.solve(L_M_T, np.linalg.solve(L_M, res))
+                        dz = dz + _cholesky_solve(L_M, self._trace_F(groups, dX) - rp)
                 return dz, dS, dX
 
             def scaled_directions(dX, dS) -> list[np.ndarray]:
@@ -447,7 +425,7 @@ class LMIProgram:
             XS = [x @ s for x, s in zip(X, S)]
             mu = gap / n
             # predictor (affine scaling direction)
-            dz_a, dS_a, dX_a = direction([-xs for xs in XS])
+            dz_a, dS_a, dX_a = direction([-xs for xs in XS], 0)  # only sets sigma and a 2nd-order term
             ap, ad = steps(dX_a, dS_a)
             gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds)
                               for x, dx, s, ds in zip(X, dX_a, S, dS_a)))
@@ -455,7 +433,7 @@ class LMIProgram:
             sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
             # corrector (centering + second-order term)
             Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a)]
-            dz, dS, dX = direction(Rc)
+            dz, dS, dX = direction(Rc, refine)
             ap, ad = steps(dX, dS)
             if verbose:
                 print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")

@@ -298,9 +298,11 @@ class OnlineTracker(_Tracker):
         self.last_solution = self._initial
 
     def reset(self) -> None:
+        """Forget the episode: diagnostics, last gain and the IPM's warm start."""
         super().reset()
         self.K = self._initial.K.copy()
         self.last_solution = self._initial
+        self.problem.forget_warm_start()
 
     def control(self, xi: Any) -> float:
         """One step: solve the LMIs at ``xi`` and return ``Delta u = K xi`` (rad)."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controllers.lmi import KothareProblem, LMIError
-from controllers.sdp import LMIProgram, SDPError, solve_lmi_program
+from controllers.sdp import LMIProgram, SDPError, SDPResult, solve_lmi_program
 from controllers.trackers import TrackerDesign
 
 # Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
@@ -65,42 +65,75 @@ def test_max_eigenvalue_minimization_matches_clarabel():
     assert np.all(np.abs(res.z[1:]) < 1)
 
 
-def test_warm_start_from_a_previous_iterate_reaches_the_same_optimum():
+def _lambda_max_program():
+    """min lambda_max(A0 + y A1) s.t. |y| <= 1, as an LMI program in z = (t, y)."""
     rng = np.random.default_rng(2)
     A0, A1 = _sym(rng, 4), _sym(rng, 4)
     prog = LMIProgram(np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]),
                                             np.array([[[0.0]], [[1.0]]])])
-    offsets = [-A0, np.array([[1.0]]), np.array([[1.0]])]  # min lambda_max(A0 + y A1), |y| <= 1
-    cold = prog.solve(offsets)
-    assert cold.warm is not None
-    warm = prog.solve([-(A0 + 0.01 * A1), offsets[1], offsets[2]], warm=cold.warm)
-    ref = prog.solve([-(A0 + 0.01 * A1), offsets[1], offsets[2]])
-    assert warm.objective == pytest.approx(ref.objective, rel=1e-6)
+    return prog, A0, A1
 
 
-def test_dual_start_from_a_previous_solve_reaches_the_same_optimum_sooner():
-    rng = np.random.default_rng(2)
-    A0, A1 = _sym(rng, 4), _sym(rng, 4)
-    prog = LMIProgram(np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]),
-                                            np.array([[[0.0]], [[1.0]]])])
+def test_warm_start_from_a_previous_solution_reaches_the_same_optimum_sooner():
+    prog, A0, A1 = _lambda_max_program()
     first = prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])])
     shifted = [-(A0 + 0.01 * A1), np.array([[1.0]]), np.array([[1.0]])]
     cold = prog.solve(shifted)
-    dual = prog.solve(shifted, dual_start=first.X)
-    assert dual.objective == pytest.approx(cold.objective, rel=1e-6)
-    assert dual.iterations <= cold.iterations
-    with pytest.raises(ValueError, match="dual_start"):
-        prog.solve(shifted, dual_start=first.X[:1])
+    warm = prog.solve(shifted, warm=first)
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
+    assert warm.iterations < cold.iterations
+    assert np.all(warm.min_eigs > 0)
 
 
-def test_kothare_dual_start_gives_the_cold_start_gamma():
+def test_warm_start_far_from_the_new_optimum_still_converges():
+    """Any start is valid for the infeasible-start method: a previous solution that is not
+    even feasible for the new offsets only costs iterations."""
+    prog, A0, A1 = _lambda_max_program()
+    first = prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])])
+    far = [-(10.0 * A1 - A0), np.array([[1.0]]), np.array([[1.0]])]
+    assert prog.solve(far, warm=first).objective == pytest.approx(prog.solve(far).objective, rel=1e-6)
+
+
+def test_warm_start_from_another_program_raises_value_error():
+    prog, A0, _ = _lambda_max_program()
+    first = prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])])
+    other = solve_lmi_program(np.array([1.0]), [-A0], [np.eye(4)[None]])
+    with pytest.raises(ValueError, match="warm must be a solution of this program"):
+        prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])], warm=other)
+    bad = SDPResult(z=first.z, objective=first.objective, gap=first.gap, iterations=1,
+                    X=[first.X[0], np.full((1, 1), np.nan), first.X[2]], min_eigs=first.min_eigs)
+    with pytest.raises(ValueError, match="warm.X"):
+        prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])], warm=bad)
+
+
+def test_kothare_warm_start_gives_the_cold_start_gamma():
     d = TrackerDesign(use_cache=False)
     args = (d.vertices(True), *d.weights(True), *d.bounds(True))
-    cold = KothareProblem(*args, solver="IPM", fallback_solver=None, dual_start=False)
-    warm = KothareProblem(*args, solver="IPM", fallback_solver=None, dual_start=True)
+    cold = KothareProblem(*args, solver="IPM", fallback_solver=None, warm_start=False)
+    warm = KothareProblem(*args, solver="IPM", fallback_solver=None, warm_start=True)
     P0 = cold.solve(d.table_states(True)[0]).P
     for x in _states_inside(P0, 6, seed=5):
         assert warm.solve(x).gamma == pytest.approx(cold.solve(x).gamma, rel=1e-5)
+
+
+def test_repeated_lmi_blocks_are_solved_once_and_verified_every_time():
+    """The vehicle's steering-angle row is the same at every vertex: its four state-constraint
+    blocks are one constraint. The IPM solves 15 distinct blocks; verification checks all 18."""
+    d = TrackerDesign(use_cache=False)
+    problem = KothareProblem(d.vertices(True), *d.weights(True), *d.bounds(True), solver="IPM", fallback_solver=None)
+    sol = problem.solve(d.table_states(True)[0])
+    solved = [problem.block_names[b] for b in problem.ipm_blocks]
+    assert len(problem.block_names) == 18 and len(solved) == 15
+    assert "state[0,4]" in solved and not {"state[1,4]", "state[2,4]", "state[3,4]"} & set(solved)
+    assert set(sol.min_eigs) == set(problem.block_names)
+    # a vertex given twice: the same problem, the same optimum
+    doubled = KOTHARE_VERTICES + KOTHARE_VERTICES[:1]
+    x = np.array([0.05, 0.0])
+    a = KothareProblem(doubled, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5], solver="IPM", fallback_solver=None)
+    b = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5], solver="IPM",
+                       fallback_solver=None)
+    assert a.solve(x).gamma == pytest.approx(b.solve(x).gamma, rel=1e-6)
+    assert len(a.ipm_blocks) == len(b.ipm_blocks) < len(a.block_names)
 
 
 def test_infeasible_lmis_raise_a_clear_error():

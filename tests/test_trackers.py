@@ -78,7 +78,13 @@ def test_offline_monte_carlo_robust_invariance(offline):
     assert np.all(np.linalg.norm(X, axis=1) < 1e-3 * x0_norm), "not converged"
 
 
-def _online_monte_carlo(tracker, n_traj, n_steps, seed):
+def _online_monte_carlo(tracker, n_traj, n_steps, seed, converge_to=None):
+    """``n_traj`` LPV trajectories of ``n_steps`` under ``online`` from inside its outermost ellipsoid.
+
+    Every step: no fallback, no saturation, the next state inside the step's ellipsoid E(k), the
+    state constraints hold, the cost bound gamma does not increase; with ``converge_to``, the final
+    state norm is below that fraction of the initial one.
+    """
     design = tracker.design
     vertices = design.vertices(True)
     u_max, x_max = design.bounds(True)
@@ -87,8 +93,10 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed):
     solves, solver_fallbacks = 0, 0
     for x in _starts_inside(rng, P0, n_traj):
         tracker.reset()
-        gammas = []
+        x0_norm = np.linalg.norm(x)
+        gammas, as_is = [], []
         for _ in range(n_steps):
+            as_is.append(np.linalg.norm(x) >= design.min_state_norm)  # else solved at a rescaled state
             u = tracker.control(x)
             d = tracker.diagnostics
             assert not d["fallback"] and not d["saturated"], d["status"]
@@ -104,7 +112,12 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed):
             assert x_next @ sol.P @ x_next <= 1 + 1e-5  # x(k+1) inside E(k)
             assert np.all(np.abs(x_next) <= x_max * (1 + 1e-6))
             x = x_next
-        assert np.all(np.diff(gammas) <= 1e-4 * gammas[0]), "the cost bound increased"
+        # gamma(k) bounds the remaining cost from x(k): it does not increase from one step to the
+        # next while the state is solved as is (below min_state_norm it is solved rescaled)
+        both = np.array(as_is[:-1]) & np.array(as_is[1:])
+        assert np.all(np.diff(gammas)[both] <= 1e-4 * gammas[0]), "the cost bound increased"
+        if converge_to is not None:
+            assert np.linalg.norm(x) < converge_to * x0_norm, "not converged"
     # the dense IPM solves (nearly) every step; Clarabel only rescues its rare failures
     assert solver_fallbacks <= 0.05 * solves, f"{solver_fallbacks}/{solves} solves fell back to Clarabel"
 
@@ -116,14 +129,34 @@ def test_online_uses_the_ipm(online):
     assert d["solver"] == "IPM" and d["solver_fallback"] is None and d["iterations"] > 0
 
 
-def test_online_monte_carlo_robust_invariance_short(online):
-    """Default run: 40 trajectories x 5 steps (each step is an LMI solve, ~40-70 ms); 1000 under -m slow."""
-    _online_monte_carlo(online, n_traj=40, n_steps=5, seed=7)
+def test_online_monte_carlo_robust_invariance_1000(online):
+    """1000 trajectories x 5 steps (5000 LMI solves, ~2 min): invariance, constraints, gamma decreasing."""
+    _online_monte_carlo(online, n_traj=1000, n_steps=5, seed=8)
+
+
+def test_online_monte_carlo_converges(online):
+    """10 trajectories x 150 steps: the same checks, and the state norm falls below 1e-3 of its start."""
+    _online_monte_carlo(online, n_traj=10, n_steps=150, seed=9, converge_to=1e-3)
 
 
 @pytest.mark.slow
-def test_online_monte_carlo_robust_invariance_1000(online):
-    _online_monte_carlo(online, n_traj=1000, n_steps=5, seed=8)
+def test_online_monte_carlo_converges_100(online):
+    _online_monte_carlo(online, n_traj=100, n_steps=150, seed=10, converge_to=1e-3)
+
+
+def test_online_episode_does_not_depend_on_earlier_episodes(online):
+    """The IPM warm-starts from the previous step's solution; reset() drops it, so replaying an
+    episode gives the same inputs (the warm start changes iterations, not the answer)."""
+    xs = [np.array([0.3, 0.0, 0.02, 0.0, 0.0, 0.05]) * (1.0 - 0.1 * k) for k in range(5)]
+    online.reset()
+    first = [online.control(x) for x in xs]
+    warm_iterations = online.diagnostics["iterations"]
+    online.control(np.array([-0.5, 0.1, 0.0, 0.0, 0.01, 0.0]))  # another episode in between
+    online.reset()
+    assert [online.control(x) for x in xs] == first
+    online.reset()
+    online.control(xs[-1])
+    assert online.diagnostics["iterations"] > warm_iterations  # cold start: more iterations
 
 
 def test_online_falls_back_to_last_verified_gain(online, monkeypatch):
