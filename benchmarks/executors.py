@@ -18,6 +18,8 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from benchmarks.harness import EpisodeTask, run_episode
 
 __all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "make_executor", "local_executor", "ray_executor"]
@@ -34,8 +36,15 @@ class WorkerPoolBroken(RuntimeError):
 
 
 def _init_worker() -> None:
-    """One BLAS/torch thread per worker process: the pool already uses every core."""
+    """One BLAS/torch thread per worker process: the pool already uses every core.
+
+    The environment variables reach the libraries loaded from now on; numpy's OpenBLAS is
+    already loaded when this runs (unpickling this function imports it), so its pool is
+    limited at run time. Measured on 2 cores, two episodes side by side with 2 BLAS threads
+    each: the online RMPC's median step 48 ms instead of 18 ms with one thread each.
+    """
     os.environ.update(_SINGLE_THREAD_ENV)
+    threadpool_limits(limits=1)
 
 
 def _crashed_record(task: EpisodeTask, error: BaseException) -> dict[str, Any]:

@@ -43,6 +43,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.linalg.lapack import dpotrs as _potrs
+from threadpoolctl import ThreadpoolController
 
 __all__ = ["SDPError", "SDPResult", "LMIProgram", "solve_lmi_program"]
 
@@ -137,6 +138,12 @@ def _cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
         raise SDPError(f"LAPACK potrs failed (info {info})", status="numerical_error")
     return x
 
+
+_BLAS = ThreadpoolController()
+"""The BLAS thread pools of this process. Solves run single-threaded: the products here are small
+(at most ~28 x 1700), and threads only help when their cores are idle. Measured on 2 cores with two
+episodes side by side: the online RMPC's median step 48 ms (max 336) with OpenBLAS's 2 threads per
+process, 18 ms (max 53) with this limit; alone, 14.9 and 14.2 ms."""
 
 _WARM_X_SHIFT = 0.01
 """``warm=``: the previous dual matrices are shifted by this times SDPT3's initial ``X`` scale ``xi``
@@ -291,8 +298,9 @@ class LMIProgram:
                     raise ValueError(f"warm.X blocks {list(g.index)} must be finite ({g.size}, {g.size})")
                 X_warm.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
             start = (np.asarray(warm.z, dtype=float) * nu, X_warm)
-        w, Xs, iterations, gap = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
-                                               step_fraction, refine, start, verbose)
+        with _BLAS.limit(limits=1, user_api="blas"):
+            w, Xs, iterations, gap = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
+                                                   step_fraction, refine, start, verbose)
         z = w / nu
         min_eigs = np.empty(len(self.sizes))
         X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
