@@ -407,8 +407,8 @@ class KothareProblem:
         """Indices of the blocks that differ from every earlier block (in ``F_bi`` and in ``F_b0``).
 
         A repeated block is the same constraint twice: e.g. the bound on a state whose row of
-        ``[A_j, B_j]`` is the same at every vertex (the vehicle's steering angle and
-        ``psi_dot_ref`` rows). The IPM solves without repeats (fewer, equally sized blocks);
+        ``[A_j, B_j]`` is the same at every vertex (the vehicle's steering angle: 4 blocks, one
+        constraint), or a vertex given twice. The IPM solves without repeats (fewer blocks);
         :meth:`verify` still checks every block. ``F_b0`` is compared at a random ``theta``.
         """
         rng = np.random.default_rng(0)
