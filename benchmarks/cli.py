@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["main", "build_parser", "DEFAULT_MU", "DEFAULT_SEEDS", "QUICK_DURATION_S", "SCENARIO_NAMES"]
+__all__ = ["DEFAULT_MU", "DEFAULT_SEEDS", "QUICK_DURATION_S", "SCENARIO_NAMES", "build_parser", "main"]
 
 DEFAULT_MU: tuple[float, ...] = (1.0, 0.5, 0.3)
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -120,39 +120,96 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run every (controller, scenario, mu, seed) episode not yet in OUT/episodes.jsonl, "
         "then write summary.md, results.csv/.json and the figures into OUT.",
     )
-    run.add_argument("--controllers", nargs="+", choices=controllers, default=None, metavar="NAME",
-                     help=f"controllers to compare (default: all available); valid: {', '.join(controllers)}")
-    run.add_argument("--scenarios", nargs="+", choices=scenarios, default=None, metavar="NAME",
-                     help=f"scenarios (default: all); valid: {', '.join(scenarios)}")
-    run.add_argument("--mu", nargs="+", type=_mu, default=None, metavar="MU",
-                     help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, DEFAULT_MU))}; --quick: 1.0)")
-    run.add_argument("--seeds", nargs="+", type=_seed, default=None, metavar="SEED",
-                     help=f"episode seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; --quick: 0)")
-    run.add_argument("--out", type=Path, default=None,
-                     help=f"results directory (default: {DEFAULT_OUT}; --quick: {QUICK_OUT})")
-    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes (default: all cores, %(default)s here)")
-    run.add_argument("--executor", choices=EXECUTOR_NAMES, default="local",
-                     help=f"where episodes run (default: local); valid: {', '.join(EXECUTOR_NAMES)}")
-    run.add_argument("--ray-address", default=None,
-                     help="address of a running Ray cluster (default: start a local instance)")
-    run.add_argument("--quick", action="store_true",
-                     help=f"smoke run: seed 0, mu 1.0, {QUICK_DURATION_S:g} s episodes, all controllers and scenarios")
-    run.add_argument("--duration", type=_positive_float, default=None,
-                     help="episode length in s (env config 'duration'; default: the env's own)")
-    run.add_argument("--fixed-scenarios", action="store_true",
-                     help="use the scenarios' default parameters for every seed (default: each seed draws "
-                     "obstacle distance, warning time and the actors' parameters from the documented ranges)")
-    run.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
-                     help="override an env config key for every episode (repeatable), e.g. --env kappa=1.5 "
-                     "--env stiffness_mode=time_varying; keys and ranges: rmpc_env.config.default_config")
-    run.add_argument("--record", action="store_true",
-                     help="write a GIF of one episode per controller and scenario into OUT/videos")
-    run.add_argument("--series", choices=SERIES_CHOICES, default="first",
-                     help="keep per-step series (for the figures) for the first seed (default), all seeds, or none")
+    run.add_argument(
+        "--controllers",
+        nargs="+",
+        choices=controllers,
+        default=None,
+        metavar="NAME",
+        help=f"controllers to compare (default: all available); valid: {', '.join(controllers)}",
+    )
+    run.add_argument(
+        "--scenarios",
+        nargs="+",
+        choices=scenarios,
+        default=None,
+        metavar="NAME",
+        help=f"scenarios (default: all); valid: {', '.join(scenarios)}",
+    )
+    run.add_argument(
+        "--mu",
+        nargs="+",
+        type=_mu,
+        default=None,
+        metavar="MU",
+        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, DEFAULT_MU))}; --quick: 1.0)",
+    )
+    run.add_argument(
+        "--seeds",
+        nargs="+",
+        type=_seed,
+        default=None,
+        metavar="SEED",
+        help=f"episode seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; --quick: 0)",
+    )
+    run.add_argument(
+        "--out", type=Path, default=None, help=f"results directory (default: {DEFAULT_OUT}; --quick: {QUICK_OUT})"
+    )
+    run.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        help="parallel episodes (default: all cores, %(default)s here)",
+    )
+    run.add_argument(
+        "--executor",
+        choices=EXECUTOR_NAMES,
+        default="local",
+        help=f"where episodes run (default: local); valid: {', '.join(EXECUTOR_NAMES)}",
+    )
+    run.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: start a local instance)")
+    run.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"smoke run: seed 0, mu 1.0, {QUICK_DURATION_S:g} s episodes, all controllers and scenarios",
+    )
+    run.add_argument(
+        "--duration",
+        type=_positive_float,
+        default=None,
+        help="episode length in s (env config 'duration'; default: the env's own)",
+    )
+    run.add_argument(
+        "--fixed-scenarios",
+        action="store_true",
+        help="use the scenarios' default parameters for every seed (default: each seed draws "
+        "obstacle distance, warning time and the actors' parameters from the documented ranges)",
+    )
+    run.add_argument(
+        "--env",
+        type=_env_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an env config key for every episode (repeatable), e.g. --env kappa=1.5 "
+        "--env stiffness_mode=time_varying; keys and ranges: rmpc_env.config.default_config",
+    )
+    run.add_argument(
+        "--record", action="store_true", help="write a GIF of one episode per controller and scenario into OUT/videos"
+    )
+    run.add_argument(
+        "--series",
+        choices=SERIES_CHOICES,
+        default="first",
+        help="keep per-step series (for the figures) for the first seed (default), all seeds, or none",
+    )
     run.add_argument("--retry-failed", action="store_true", help="run again the episodes recorded as failed")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
-    report = commands.add_parser("report", help="rebuild the report of a results directory",
-                                 description="Rebuild summary.md, results.csv/.json and the figures from DIR/episodes.jsonl.")
+    report = commands.add_parser(
+        "report",
+        help="rebuild the report of a results directory",
+        description="Rebuild summary.md, results.csv/.json and the figures from DIR/episodes.jsonl.",
+    )
     report.add_argument("dir", type=Path, metavar="DIR", help="results directory of a previous run")
     report.add_argument("--no-figures", action="store_true", help="tables only")
     return parser
@@ -193,7 +250,7 @@ def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
         if name == "rl-ppo":
             try:
                 controllers.make(name)
-            except Exception as error:  # noqa: BLE001 - any reason to skip is reported
+            except Exception as error:
                 notes.append(f"rl-ppo skipped: {type(error).__name__}: {error}")
                 continue
         kept.append(name)
@@ -227,12 +284,17 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
         video = None
         if record and seed == first_seed and mu == first_mu:
             video = str(out / "videos" / f"{controller}_{scenario}.gif")
-        tasks.append(EpisodeTask(
-            controller=controller, scenario=scenario, mu=float(mu), seed=int(seed),
-            env_config=dict(selection["env_config"]),
-            keep_series=series == "all" or (series == "first" and seed == first_seed),
-            record_path=video,
-        ))
+        tasks.append(
+            EpisodeTask(
+                controller=controller,
+                scenario=scenario,
+                mu=float(mu),
+                seed=int(seed),
+                env_config=dict(selection["env_config"]),
+                keep_series=series == "all" or (series == "first" and seed == first_seed),
+                record_path=video,
+            )
+        )
     tasks.sort(key=lambda t: -_COST.get(t.controller, 1.0))
     return tasks
 
@@ -271,8 +333,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         records = run_sweep(tasks, store, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: finished episodes are in {store.path}; run the same command again to resume",
-              file=sys.stderr)
+        print(f"\ninterrupted: finished episodes are in {store.path}; run the same command again to resume", file=sys.stderr)
         return 130
     except WorkerPoolBroken as error:
         print(f"error: {error} ({store.path})", file=sys.stderr)
@@ -299,8 +360,10 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     print(f"{len(records)} episodes run ({len(tasks) - len(records)} resumed, {failed} failed) in {wall:.1f} s")
     print("method            tracker avg/max [ms]   step avg/max [ms]")
     for row in timing_table(ResultsStore(out / RESULTS_FILE).load()):
-        print(f"{row['controller']:<16}  {row['tracker_mean_ms']:8.3f} / {row['tracker_max_ms']:8.3f}"
-              f"   {row['step_mean_ms']:8.3f} / {row['step_max_ms']:8.3f}")
+        print(
+            f"{row['controller']:<16}  {row['tracker_mean_ms']:8.3f} / {row['tracker_max_ms']:8.3f}"
+            f"   {row['step_mean_ms']:8.3f} / {row['step_max_ms']:8.3f}"
+        )
     print(f"report: {out / 'summary.md'}")
     return 0
 

@@ -71,9 +71,11 @@ def main(argv: list[str] | None = None) -> None:
             tracker.control(x)
         tracker.reset()
         if name == "online":
+
             def control_and_record(x, tracker=tracker):
                 tracker.control(x)
                 online_diagnostics.append(dict(tracker.diagnostics))
+
             rows.append((name, time_calls(control_and_record, xs)))
         else:
             rows.append((name, time_calls(tracker.control, xs)))
@@ -118,8 +120,10 @@ def main(argv: list[str] | None = None) -> None:
     iterations = [d["iterations"] for d in online_diagnostics if d["solver"] == "IPM"]
     fallbacks = sum(d["solver_fallback"] is not None for d in online_diagnostics)
     failed = sum(d["fallback"] for d in online_diagnostics)
-    print(f"online IPM iterations per step: median {statistics.median(iterations):.0f}, max {max(iterations)}; "
-          f"Clarabel fallback {fallbacks}/{len(online_diagnostics)} steps; last-gain fallback {failed}")
+    print(
+        f"online IPM iterations per step: median {statistics.median(iterations):.0f}, max {max(iterations)}; "
+        f"Clarabel fallback {fallbacks}/{len(online_diagnostics)} steps; last-gain fallback {failed}"
+    )
     for label, t in build_times.items():
         print(f"offline table build, {label}, {design.table_size} ellipsoids: {t:.2f} s")
     print(f"offline table load from cache (with re-verification): {1e3 * cached:.1f} ms")

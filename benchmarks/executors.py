@@ -22,7 +22,7 @@ from threadpoolctl import threadpool_limits
 
 from benchmarks.harness import EpisodeTask, run_episode
 
-__all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "make_executor", "local_executor", "ray_executor"]
+__all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "local_executor", "make_executor", "ray_executor"]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
 
@@ -141,7 +141,7 @@ def ray_executor(workers: int | None = None, address: str | None = None) -> Exec
                 for ref in ready:
                     try:
                         yield ray.get(ref)
-                    except Exception as error:  # noqa: BLE001 - a dead worker is a failed episode
+                    except Exception as error:
                         yield _crashed_record(refs[ref], error)
         finally:
             if started_here:

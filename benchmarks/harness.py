@@ -28,12 +28,12 @@ from benchmarks.metrics import DEFAULT_STATE_MAX, episode_metrics
 
 __all__ = [
     "ENV_ID",
+    "SERIES_QUANTA",
     "EpisodeTask",
     "ResultsStore",
-    "encode_array",
-    "SERIES_QUANTA",
     "decode_array",
     "decode_series",
+    "encode_array",
     "record_key",
     "run_episode",
     "run_sweep",
@@ -108,8 +108,12 @@ def encode_array(array: np.ndarray, quantum: float | None = None) -> dict[str, A
     if steps.size and np.max(np.abs(steps)) >= 2**30:
         raise ValueError(f"values up to {np.max(np.abs(values[~nan])):.3g} are too large for quantum {quantum}")
     deltas = np.diff(steps, axis=0, prepend=0.0) if steps.ndim and steps.shape[0] else steps
-    encoded = {"dtype": "delta_int32", "quantum": float(quantum), "shape": list(values.shape),
-               "zlib_b64": _pack(np.ascontiguousarray(deltas.astype(np.int32)).tobytes())}
+    encoded = {
+        "dtype": "delta_int32",
+        "quantum": float(quantum),
+        "shape": list(values.shape),
+        "zlib_b64": _pack(np.ascontiguousarray(deltas.astype(np.int32)).tobytes()),
+    }
     if nan.any():
         encoded["nan_mask_b64"] = _pack(np.packbits(nan.ravel()).tobytes())
     return encoded
@@ -256,8 +260,15 @@ class _EpisodeRecorder:
         self.snapshot_event = "start"
         self.snapshot = _snapshot(obs, time_s) | {"event": "start"}
 
-    def before_step(self, time_s: float, obs: Mapping[str, Any], info: Mapping[str, Any], act_time_s: float,
-                    diagnostics: Mapping[str, Any], xi: np.ndarray) -> None:
+    def before_step(
+        self,
+        time_s: float,
+        obs: Mapping[str, Any],
+        info: Mapping[str, Any],
+        act_time_s: float,
+        diagnostics: Mapping[str, Any],
+        xi: np.ndarray,
+    ) -> None:
         rows = self.rows
         rows["t"].append(time_s)
         rows["act_time_s"].append(act_time_s)
@@ -307,8 +318,9 @@ class _EpisodeRecorder:
         """The figure series in their compact form, with the road users' kinds and sizes (m)."""
         stored: dict[str, Any] = {name: encode_array(series[name], quantum) for name, quantum in SERIES_QUANTA.items()}
         stored["users_kind"] = [_user_kind(user) for user in self.users]
-        stored["users_size"] = [[float(getattr(user, "LENGTH", 0.0)), float(getattr(user, "WIDTH", 0.0))]
-                                for user in self.users]
+        stored["users_size"] = [
+            [float(getattr(user, "LENGTH", 0.0)), float(getattr(user, "WIDTH", 0.0))] for user in self.users
+        ]
         return stored
 
 
@@ -325,9 +337,18 @@ def run_episode(task: EpisodeTask) -> dict[str, Any]:
     import controllers
 
     record: dict[str, Any] = {
-        "controller": task.controller, "scenario": task.scenario, "mu": float(task.mu), "seed": int(task.seed),
-        "env_config": dict(task.env_config), "status": "ok", "error": None, "metrics": None, "series": None,
-        "snapshot": None, "xi_source": "policy", "xi_max": list(DEFAULT_STATE_MAX),
+        "controller": task.controller,
+        "scenario": task.scenario,
+        "mu": float(task.mu),
+        "seed": int(task.seed),
+        "env_config": dict(task.env_config),
+        "status": "ok",
+        "error": None,
+        "metrics": None,
+        "series": None,
+        "snapshot": None,
+        "xi_source": "policy",
+        "xi_max": list(DEFAULT_STATE_MAX),
     }
     started = time.perf_counter()
     env = None
@@ -366,9 +387,13 @@ def run_episode(task: EpisodeTask) -> dict[str, Any]:
         if task.record_path is not None and frames:
             _write_gif(frames, task.record_path, 1.0 / Ts)
             record["video"] = task.record_path
-    except Exception as error:  # noqa: BLE001 - a failing controller is a result, not a crash
-        record.update(status="failed", metrics=None, series=None,
-                      error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6))
+    except Exception as error:
+        record.update(
+            status="failed",
+            metrics=None,
+            series=None,
+            error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6),
+        )
     finally:
         if env is not None:
             env.close()

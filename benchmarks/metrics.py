@@ -15,16 +15,16 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 __all__ = [
-    "ERROR_STATE_NAMES",
     "DEFAULT_STATE_MAX",
-    "timing_stats",
-    "rms",
-    "max_abs",
+    "ERROR_STATE_NAMES",
+    "count_steps",
+    "episode_metrics",
     "error_state_stats",
     "input_vibration",
-    "count_steps",
+    "max_abs",
+    "rms",
     "state_violations",
-    "episode_metrics",
+    "timing_stats",
 ]
 
 ERROR_STATE_NAMES: tuple[str, ...] = ("e_y", "de_y", "e_psi", "de_psi")
@@ -121,7 +121,9 @@ def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX
     return int(np.count_nonzero(np.any(outside, axis=1)))
 
 
-def episode_metrics(series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX) -> dict[str, float | int | bool]:
+def episode_metrics(
+    series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX
+) -> dict[str, float | int | bool]:
     """All metrics of one episode from its per-step series.
 
     :param series: arrays with one row per control step (length T):

@@ -29,6 +29,7 @@ def _actors(scenario: str) -> list[tuple]:
     if scenario == "aggressive":
         actors.append((1, 4.7, 1.9, 0.0, lambda t: (-30.0 + 24.0 * t, 0.0, 24.0, 0.0)))
     if scenario == "unexpected":
+
         def walk(t: float) -> tuple[float, float, float, float]:
             x, y0 = SPEED * 9.5, -3.5
             if t < 7.5:
@@ -43,8 +44,9 @@ def _actors(scenario: str) -> list[tuple]:
     return actors
 
 
-def replan_times(scenario: str, road_mu: float, n_traj: int, duration_s: float = 12.0,
-                 warning_s: float = 0.75) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def replan_times(
+    scenario: str, road_mu: float, n_traj: int, duration_s: float = 12.0, warning_s: float = 0.75
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Wall-clock times (s), CPU times of this thread (s) and L-BFGS-B iterations of every replan of one episode."""
     planner = APFPlanner(n_traj=n_traj)
     x, y, chi, r, idx = 0.0, 4.0, 0.0, 0.0, 0
@@ -56,8 +58,12 @@ def replan_times(scenario: str, road_mu: float, n_traj: int, duration_s: float =
         for i, (kind, length, width, _, motion) in enumerate(visible):
             ax, ay, vx, vy = motion(t)
             rows[i] = [1.0, ax - x, ay - y, vx, vy, length, width, kind]
-        obs = {"ego": np.array([x, y, chi, 0.0, r, 0.0, SPEED]), "objects": rows, "road": ROAD,
-               "v2x": np.array([float(t >= warning_s), 0.0, max(t - warning_s, 0.0)])}
+        obs = {
+            "ego": np.array([x, y, chi, 0.0, r, 0.0, SPEED]),
+            "objects": rows,
+            "road": ROAD,
+            "v2x": np.array([float(t >= warning_s), 0.0, max(t - warning_s, 0.0)]),
+        }
         if k == 0:
             planner.reset(obs, {"road_mu": road_mu})
         cpu0 = time.thread_time()
@@ -81,9 +87,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="episodes per scenario and mu (default 3)")
     args = parser.parse_args(argv)
     replan_times("normal", 1.0, args.n_traj, duration_s=1.0)  # warm-up (imports, first calls)
-    print(f"APF planner, N_traj = {args.n_traj}, Ts = {TS} s, {args.repeats} episode(s) each; "
-          "wall-clock times, and the CPU time of the planning thread (less sensitive to other load)")
-    print(f"{'scenario':<11} {'mu':>4} {'replans':>8} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'cpu med ms':>11} {'iters med':>10}")
+    print(
+        f"APF planner, N_traj = {args.n_traj}, Ts = {TS} s, {args.repeats} episode(s) each; "
+        "wall-clock times, and the CPU time of the planning thread (less sensitive to other load)"
+    )
+    print(
+        f"{'scenario':<11} {'mu':>4} {'replans':>8} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'cpu med ms':>11} {'iters med':>10}"
+    )
     all_times, all_cpu = [], []
     for scenario in ("normal", "aggressive", "unexpected"):
         for mu in (1.0, 0.5, 0.3):
@@ -93,12 +103,18 @@ def main(argv: list[str] | None = None) -> None:
             i = np.concatenate([r[2] for r in runs])
             all_times.append(t)
             all_cpu.append(c)
-            print(f"{scenario:<11} {mu:>4.1f} {len(t):>8d} {np.median(t):>10.2f} {np.percentile(t, 95):>8.2f} "
-                  f"{t.max():>8.2f} {np.median(c):>11.2f} {np.median(i):>10.0f}")
+            print(
+                f"{scenario:<11} {mu:>4.1f} {len(t):>8d} {np.median(t):>10.2f} {np.percentile(t, 95):>8.2f} "
+                f"{t.max():>8.2f} {np.median(c):>11.2f} {np.median(i):>10.0f}"
+            )
     t, c = np.concatenate(all_times), np.concatenate(all_cpu)
     median = float(np.median(t))
-    print(f"{'all':<11} {'':>4} {len(t):>8d} {median:>10.2f} {np.percentile(t, 95):>8.2f} {t.max():>8.2f} {np.median(c):>11.2f}")
-    print(f"median / target ({TARGET_MS:.0f} ms) = {median / TARGET_MS:.2f}  ->  {'meets' if median <= TARGET_MS else 'MISSES'} the target")
+    print(
+        f"{'all':<11} {'':>4} {len(t):>8d} {median:>10.2f} {np.percentile(t, 95):>8.2f} {t.max():>8.2f} {np.median(c):>11.2f}"
+    )
+    print(
+        f"median / target ({TARGET_MS:.0f} ms) = {median / TARGET_MS:.2f}  ->  {'meets' if median <= TARGET_MS else 'MISSES'} the target"
+    )
 
 
 if __name__ == "__main__":

@@ -31,15 +31,15 @@ from rmpc_env.limits import SteeringLimits
 __all__ = [
     "RESULTS_FILE",
     "RUN_FILE",
-    "load_results",
+    "build_report",
     "episode_rows",
-    "timing_table",
+    "load_results",
     "metric_summary",
-    "plot_steering",
     "plot_errors",
     "plot_paths",
     "plot_rates_vs_mu",
-    "build_report",
+    "plot_steering",
+    "timing_table",
 ]
 
 RESULTS_FILE = "episodes.jsonl"
@@ -74,14 +74,30 @@ TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 CSV_METRICS: tuple[str, ...] = (
-    "success", "collision", "offroad", "lane_change_completed", "steps",
-    "step_time_mean_ms", "step_time_max_ms", "step_time_p99_ms",
-    "planner_time_mean_ms", "planner_time_max_ms", "planner_time_p99_ms",
-    "tracker_time_mean_ms", "tracker_time_max_ms", "tracker_time_p99_ms",
+    "success",
+    "collision",
+    "offroad",
+    "lane_change_completed",
+    "steps",
+    "step_time_mean_ms",
+    "step_time_max_ms",
+    "step_time_p99_ms",
+    "planner_time_mean_ms",
+    "planner_time_max_ms",
+    "planner_time_p99_ms",
+    "tracker_time_mean_ms",
+    "tracker_time_max_ms",
+    "tracker_time_p99_ms",
     *(f"{stat}_{name}" for name in ERROR_STATE_NAMES for stat in ("rms", "max")),
-    "max_steering_angle_rad", "max_steering_rate_radps", "input_vibration_radps",
-    "angle_limit_steps", "rate_limit_steps", "action_clipped_steps", "state_violation_steps",
-    "min_distance_m", "return",
+    "max_steering_angle_rad",
+    "max_steering_rate_radps",
+    "input_vibration_radps",
+    "angle_limit_steps",
+    "rate_limit_steps",
+    "action_clipped_steps",
+    "state_violation_steps",
+    "min_distance_m",
+    "return",
 )
 
 
@@ -244,11 +260,36 @@ def _summary_markdown(records: list[dict[str, Any]], run: Mapping[str, Any], fig
         f"measured while {run.get('workers', 'several')} episodes ran in parallel."
     )
     parts.append("")
-    header = ["method", "tracker avg [ms]", "tracker max [ms]", "planner avg [ms]", "planner max [ms]",
-              "step avg [ms]", "step max [ms]", "step p99 [ms]", "episodes"]
-    rows = [[r["controller"], *(_format_ms(r[k]) for k in ("tracker_mean_ms", "tracker_max_ms", "planner_mean_ms",
-             "planner_max_ms", "step_mean_ms", "step_max_ms", "step_p99_ms")), str(r["episodes"])]
-            for r in timing_table(records)]
+    header = [
+        "method",
+        "tracker avg [ms]",
+        "tracker max [ms]",
+        "planner avg [ms]",
+        "planner max [ms]",
+        "step avg [ms]",
+        "step max [ms]",
+        "step p99 [ms]",
+        "episodes",
+    ]
+    rows = [
+        [
+            r["controller"],
+            *(
+                _format_ms(r[k])
+                for k in (
+                    "tracker_mean_ms",
+                    "tracker_max_ms",
+                    "planner_mean_ms",
+                    "planner_max_ms",
+                    "step_mean_ms",
+                    "step_max_ms",
+                    "step_p99_ms",
+                )
+            ),
+            str(r["episodes"]),
+        ]
+        for r in timing_table(records)
+    ]
     parts += [_markdown_table(header, rows), ""]
 
     parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
@@ -279,14 +320,18 @@ def _summary_markdown(records: list[dict[str, Any]], run: Mapping[str, Any], fig
                         cells = [_format_cell(*metric_summary(episodes, key), style) for key, _, style in columns]
                         rows.append([name, str(len(episodes)), *cells])
                 parts += [_markdown_table(header, rows), ""]
-    parts.append("Cells: mean ± standard deviation over seeds; rates are fractions of episodes (a failed episode "
-                 "counts as unsuccessful).")
+    parts.append(
+        "Cells: mean ± standard deviation over seeds; rates are fractions of episodes (a failed episode "
+        "counts as unsuccessful)."
+    )
     failed = [r for r in records if r.get("status") != "ok"]
     if failed:
         parts += ["", "## Failed episodes", ""]
         for record in sorted(failed, key=record_key):
             first = (record.get("error") or "").splitlines()[0] if record.get("error") else "?"
-            parts.append(f"- {record['controller']} / {record['scenario']} / mu={record['mu']:g} / seed={record['seed']}: `{first}`")
+            parts.append(
+                f"- {record['controller']} / {record['scenario']} / mu={record['mu']:g} / seed={record['seed']}: `{first}`"
+            )
     if figures:
         parts += ["", "## Figures", ""]
         for title, paths in figures.items():
@@ -322,8 +367,9 @@ def _colors(controllers: Sequence[str]) -> dict[str, Any]:
     import matplotlib
 
     cmap = matplotlib.colormaps["tab10"]
-    return {name: cmap(CONTROLLER_ORDER.index(name) if name in CONTROLLER_ORDER else 6 + i)
-            for i, name in enumerate(controllers)}
+    return {
+        name: cmap(CONTROLLER_ORDER.index(name) if name in CONTROLLER_ORDER else 6 + i) for i, name in enumerate(controllers)
+    }
 
 
 def _series_records(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, float], tuple[Mapping[str, Any], dict]]:
@@ -350,8 +396,9 @@ def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
     if not mus:
         return False
     colors = _colors(controllers)
-    fig, axes = plt.subplots(len(rows), len(mus), figsize=(max(4.2 * len(mus), 9.0), 2.1 * len(rows) + 0.6),
-                             sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), len(mus), figsize=(max(4.2 * len(mus), 9.0), 2.1 * len(rows) + 0.6), sharex=True, squeeze=False
+    )
     for j, mu in enumerate(mus):
         for i, (label, extract, limit) in enumerate(rows):
             ax = axes[i][j]
@@ -382,8 +429,7 @@ def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
                 labels.append(label)
     height = fig.get_figheight()
     fig.suptitle(suptitle, y=1.0 - 0.08 / height, va="top", fontsize=10)
-    fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False,
-               bbox_to_anchor=(0.5, 1.0 - 0.3 / height))
+    fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False, bbox_to_anchor=(0.5, 1.0 - 0.3 / height))
     fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.5 / height))
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -398,8 +444,10 @@ def plot_steering(records: Sequence[Mapping[str, Any]], scenario: str, path: Pat
     limits = SteeringLimits()
     angle_max = float(config.get("steering_angle_max", limits.angle_max_rad))
     rate_max = float(config.get("steering_rate_max", limits.rate_max_radps))
-    rows = [("steering angle [deg]", lambda s: np.degrees(s["steering_angle"]), math.degrees(angle_max)),
-            ("steering rate [deg/s]", lambda s: np.degrees(s["steering_rate"]), math.degrees(rate_max))]
+    rows = [
+        ("steering angle [deg]", lambda s: np.degrees(s["steering_angle"]), math.degrees(angle_max)),
+        ("steering rate [deg/s]", lambda s: np.degrees(s["steering_rate"]), math.degrees(rate_max)),
+    ]
     return _plot_time_series(records, scenario, rows, path, f"Scenario {scenario}: front road-wheel angle and rate")
 
 
@@ -408,7 +456,9 @@ def plot_errors(records: Sequence[Mapping[str, Any]], scenario: str, path: Path)
     labels = ("e_y [m]", "de_y [m/s]", "e_psi [deg]", "de_psi [deg/s]")
     scale = (1.0, 1.0, 180.0 / math.pi, 180.0 / math.pi)
     rows = [(labels[j], (lambda s, j=j: s["xi"][:, j] * scale[j]), None) for j in range(4)]
-    return _plot_time_series(records, scenario, rows, path, f"Scenario {scenario}: tracking errors against the planned trajectory")
+    return _plot_time_series(
+        records, scenario, rows, path, f"Scenario {scenario}: tracking errors against the planned trajectory"
+    )
 
 
 def _potential_map(snapshot: Mapping[str, Any] | None, x_range, y_range) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -423,7 +473,7 @@ def _potential_map(snapshot: Mapping[str, Any] | None, x_range, y_range) -> tupl
     X, Y = np.meshgrid(np.linspace(*x_range, 240), np.linspace(*y_range, 60))
     try:
         values = np.asarray(potential_field(obs, (X, Y)), dtype=float).reshape(X.shape)
-    except Exception:  # noqa: BLE001 - the heat map is decoration, the paths are the content
+    except Exception:
         return None
     return X, Y, values
 
@@ -451,8 +501,11 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
         x_range = (float(np.nanmin(ego_all[:, 0])) - 10.0, float(np.nanmax(ego_all[:, 0])) + 30.0)
         road = reference_record.get("snapshot", {}) or {}
         road_obs = np.asarray(road.get("obs", {}).get("road", []), dtype=float)
-        y_range = (float(road_obs[-2]) - 2.5, float(road_obs[-1]) + 1.0) if road_obs.size >= 2 else (
-            float(np.nanmin(points[:, 1])) - 2.0, float(np.nanmax(points[:, 1])) + 2.0)
+        y_range = (
+            (float(road_obs[-2]) - 2.5, float(road_obs[-1]) + 1.0)
+            if road_obs.size >= 2
+            else (float(np.nanmin(points[:, 1])) - 2.0, float(np.nanmax(points[:, 1])) + 2.0)
+        )
         field = _potential_map(reference_record.get("snapshot"), x_range, y_range)
         if field is not None:
             X, Y, values = field
@@ -476,13 +529,23 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
                 continue
             ax.plot(track[:, 0], track[:, 1], color="tab:cyan", lw=0.9, ls=":")
             if np.isfinite(track[k_snap]).all():
-                ax.plot(track[k_snap, 0], track[k_snap, 1], markers.get(kind, "s"), color="tab:cyan", ms=7, mec="k",
-                        label=kind if kind not in ax.get_legend_handles_labels()[1] else None)
+                ax.plot(
+                    track[k_snap, 0],
+                    track[k_snap, 1],
+                    markers.get(kind, "s"),
+                    color="tab:cyan",
+                    ms=7,
+                    mec="k",
+                    label=kind if kind not in ax.get_legend_handles_labels()[1] else None,
+                )
         ax.set_xlim(*x_range)
         ax.set_ylim(*y_range)
         ax.set_ylabel("y [m]")
-        ax.set_title(f"mu = {mu:g}: ego paths; road users (dotted: their tracks in the {available[0]} episode) "
-                     f"and the APF potential at t = {reference['t'][k_snap]:.2f} s", fontsize=9)
+        ax.set_title(
+            f"mu = {mu:g}: ego paths; road users (dotted: their tracks in the {available[0]} episode) "
+            f"and the APF potential at t = {reference['t'][k_snap]:.2f} s",
+            fontsize=9,
+        )
     axes[-1][0].set_xlabel("x [m]")
     handles, labels = [], []
     for ax in axes.ravel():
@@ -513,15 +576,25 @@ def plot_rates_vs_mu(records: Sequence[Mapping[str, Any]], path: Path) -> bool:
             for offset, name in enumerate(controllers):
                 xs, ys = [], []
                 for mu in sorted(mus):
-                    group = [r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu]
+                    group = [
+                        r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu
+                    ]
                     mean, _, n = metric_summary(group, key)
                     if n:
                         xs.append(mu)
                         ys.append(mean)
                 # small x offsets and distinct markers keep coinciding lines visible
                 jitter = (offset - (len(controllers) - 1) / 2) * 0.012
-                ax.plot(np.asarray(xs) + jitter, ys, marker="osD^vP"[offset % 6], ls="-", color=colors[name],
-                        label=name, ms=5, alpha=0.85)
+                ax.plot(
+                    np.asarray(xs) + jitter,
+                    ys,
+                    marker="osD^vP"[offset % 6],
+                    ls="-",
+                    color=colors[name],
+                    label=name,
+                    ms=5,
+                    alpha=0.85,
+                )
             ax.set_ylim(-0.05, 1.05)
             ax.grid(alpha=0.3)
             if i == 0:

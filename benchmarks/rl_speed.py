@@ -48,8 +48,16 @@ def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: in
     venv.seed(seed)
     venv = VecNormalize(venv, gamma=0.99)
     n_steps = 1024 if n_steps_total >= 1024 * n_envs else max(64, n_steps_total // n_envs)
-    model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, n_epochs=10,
-                policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}}, seed=seed, device="cpu")
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=256,
+        n_epochs=10,
+        policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}},
+        seed=seed,
+        device="cpu",
+    )
     model.learn(total_timesteps=n_steps * n_envs)  # warm-up: start-up, first rollout, first update
     rates = []
     for _ in range(repeats):
@@ -71,15 +79,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--steps must be >= 64, --repeats >= 1 and every --n-envs >= 1")
 
     raw = [env_steps_per_s(2000, seed=i) for i in range(args.repeats)]
-    print(f"raw env (1 env, random actions): median {statistics.median(raw):7.0f} steps/s  "
-          f"(runs: {', '.join(f'{r:.0f}' for r in raw)})")
+    print(
+        f"raw env (1 env, random actions): median {statistics.median(raw):7.0f} steps/s  "
+        f"(runs: {', '.join(f'{r:.0f}' for r in raw)})"
+    )
     medians = {}
     for n_envs in args.n_envs:
         rates = training_steps_per_s(n_envs, args.steps, args.repeats)
         medians[n_envs] = statistics.median(rates)
-        print(f"PPO training, {n_envs} env(s): median {medians[n_envs]:7.0f} steps/s  "
-              f"(runs: {', '.join(f'{r:.0f}' for r in rates)})  "
-              f"{medians[n_envs] / TARGET_STEPS_PER_S:.2f}x the {TARGET_STEPS_PER_S:.0f} steps/s target")
+        print(
+            f"PPO training, {n_envs} env(s): median {medians[n_envs]:7.0f} steps/s  "
+            f"(runs: {', '.join(f'{r:.0f}' for r in rates)})  "
+            f"{medians[n_envs] / TARGET_STEPS_PER_S:.2f}x the {TARGET_STEPS_PER_S:.0f} steps/s target"
+        )
     if 1 in medians and len(medians) > 1:
         for n_envs, rate in medians.items():
             if n_envs != 1:

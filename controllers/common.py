@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Trajectory", "quintic_profile", "quintic_lane_change", "tracking_error", "nearest_index"]
+__all__ = ["Trajectory", "nearest_index", "quintic_lane_change", "quintic_profile", "tracking_error"]
 
 
 @dataclass(frozen=True)
@@ -123,13 +123,20 @@ def tracking_error(ego: np.ndarray, trajectory: Trajectory) -> np.ndarray:
     # project on the segment after sample i, or the one before it when the ego is behind i
     n = len(trajectory)
     k = min(i, n - 2)
-    if i > 0 and (x - trajectory.x[i]) * (trajectory.x[k + 1] - trajectory.x[k]) + (y - trajectory.y[i]) * (
-        trajectory.y[k + 1] - trajectory.y[k]
-    ) < 0.0:
+    if (
+        i > 0
+        and (x - trajectory.x[i]) * (trajectory.x[k + 1] - trajectory.x[k])
+        + (y - trajectory.y[i]) * (trajectory.y[k + 1] - trajectory.y[k])
+        < 0.0
+    ):
         k = i - 1
     seg = np.array([trajectory.x[k + 1] - trajectory.x[k], trajectory.y[k + 1] - trajectory.y[k]])
     seg_len2 = float(seg @ seg)
-    lam = 0.0 if seg_len2 == 0.0 else float(np.clip(((x - trajectory.x[k]) * seg[0] + (y - trajectory.y[k]) * seg[1]) / seg_len2, 0.0, 1.0))
+    lam = (
+        0.0
+        if seg_len2 == 0.0
+        else float(np.clip(((x - trajectory.x[k]) * seg[0] + (y - trajectory.y[k]) * seg[1]) / seg_len2, 0.0, 1.0))
+    )
     x_r = trajectory.x[k] + lam * seg[0]
     y_r = trajectory.y[k] + lam * seg[1]
     psi_r = trajectory.psi[k] + lam * (trajectory.psi[k + 1] - trajectory.psi[k])

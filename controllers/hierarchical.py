@@ -97,8 +97,9 @@ class HierarchicalPolicy:
         self.planner = planner or APFPlanner(Ts=self.Ts, **planner_options)
         if tracker is None:
             # the tracker is designed for the policy's control period and steering limits
-            tracker = make_tracker(name, **{"Ts": self.Ts, "limits": self.limits,
-                                            **dict(tracker_options or {}), **extra_tracker_options})
+            tracker = make_tracker(
+                name, **{"Ts": self.Ts, "limits": self.limits, **dict(tracker_options or {}), **extra_tracker_options}
+            )
         elif extra_tracker_options or tracker_options:
             raise ValueError(f"give either tracker= or tracker options, not both (got {sorted(extra_tracker_options)})")
         self.tracker = tracker
@@ -125,7 +126,7 @@ class HierarchicalPolicy:
         self.diagnostics = {}
         self._needs_reset = False
 
-    def clone(self) -> "HierarchicalPolicy":
+    def clone(self) -> HierarchicalPolicy:
         """An independent copy (own planner and tracker state), e.g. one per vector sub-env."""
         other = copy.deepcopy(self)
         other._batch = None
@@ -206,8 +207,11 @@ class HierarchicalPolicy:
             self._batch = [self._template.clone() for _ in singles]
             starts = np.ones(len(singles), dtype=bool)
         else:
-            starts = np.zeros(len(singles), dtype=bool) if episode_start is None else np.broadcast_to(
-                np.asarray(episode_start, dtype=bool), (len(singles),))
+            starts = (
+                np.zeros(len(singles), dtype=bool)
+                if episode_start is None
+                else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(singles),))
+            )
         actions = []
         for policy, obs, start in zip(self._batch, singles, starts):
             if start:
@@ -233,13 +237,22 @@ class PolicyBatch:
         for i, (policy, single) in enumerate(zip(self.policies, split_batch(obs))):
             policy.reset(single, _info_at(infos, i))
 
-    def predict(self, observation: Mapping[str, np.ndarray], state: Any = None,
-                episode_start: np.ndarray | None = None, deterministic: bool = True) -> tuple[np.ndarray, None]:
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
         """Actions ``(n_envs, 1)``; resets policy ``i`` where ``episode_start[i]``."""
         singles = split_batch(observation)
         if len(singles) != len(self.policies):
             raise ValueError(f"batch of {len(singles)} observations for {len(self.policies)} policies")
-        starts = np.zeros(len(singles), bool) if episode_start is None else np.broadcast_to(np.asarray(episode_start, bool), (len(singles),))
+        starts = (
+            np.zeros(len(singles), bool)
+            if episode_start is None
+            else np.broadcast_to(np.asarray(episode_start, bool), (len(singles),))
+        )
         out = []
         for policy, obs, start in zip(self.policies, singles, starts):
             if start:

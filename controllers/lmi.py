@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -46,14 +47,14 @@ import numpy as np
 from controllers.sdp import LMIProgram, SDPError, SDPResult
 
 __all__ = [
-    "LMIError",
-    "KothareSolution",
-    "KothareProblem",
-    "solve_kothare",
-    "rank_factor",
-    "SDP_SOLVERS",
     "FAST_SOLVER",
+    "SDP_SOLVERS",
     "SOLVERS",
+    "KothareProblem",
+    "KothareSolution",
+    "LMIError",
+    "rank_factor",
+    "solve_kothare",
 ]
 
 SDP_SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
@@ -168,9 +169,7 @@ def _check_vertices(vertices: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[t
     n, m = pairs[0][1].shape
     for j, (A, B) in enumerate(pairs):
         if A.shape != (n, n) or B.shape != (n, m):
-            raise ValueError(
-                f"vertex {j}: A must be ({n}, {n}) and B ({n}, {m}) like vertex 0, got A {A.shape}, B {B.shape}"
-            )
+            raise ValueError(f"vertex {j}: A must be ({n}, {n}) and B ({n}, {m}) like vertex 0, got A {A.shape}, B {B.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
             raise ValueError(f"vertex {j}: A and B must be finite")
     return pairs
@@ -388,7 +387,9 @@ class KothareProblem:
 
         def at(z: np.ndarray) -> list[np.ndarray]:
             gamma, Q, Y = self._variables(z)
-            return [np.asarray(b, dtype=float) for b in self.blocks(np.block, gamma, Q, Y, zero_x, zero_outer, zeros_u, zeros_x)]
+            return [
+                np.asarray(b, dtype=float) for b in self.blocks(np.block, gamma, Q, Y, zero_x, zero_outer, zeros_u, zeros_x)
+            ]
 
         base = at(np.zeros(p))
         coef = [np.empty((p,) + b.shape) for b in base]
@@ -414,12 +415,13 @@ class KothareProblem:
         rng = np.random.default_rng(0)
         n, m, nc = self.n, self.m, len(self.constrained_states)
         Q_outer = rng.standard_normal((n, n)) if self.nested else None
-        probe = [b.copy() for b in self._offsets(rng.standard_normal(n), Q_outer, 1.0 + rng.random(m),
-                                                 1.0 + rng.random(nc))]
+        probe = [b.copy() for b in self._offsets(rng.standard_normal(n), Q_outer, 1.0 + rng.random(m), 1.0 + rng.random(nc))]
         kept: list[int] = []
         for b in range(len(coef)):
-            if not any(coef[a].shape == coef[b].shape and np.array_equal(coef[a], coef[b])
-                       and np.array_equal(probe[a], probe[b]) for a in kept):
+            if not any(
+                coef[a].shape == coef[b].shape and np.array_equal(coef[a], coef[b]) and np.array_equal(probe[a], probe[b])
+                for a in kept
+            ):
                 kept.append(b)
         return kept
 
@@ -438,8 +440,10 @@ class KothareProblem:
             u2 = [theta[n + i].reshape(1, 1) for i in range(m)]
             x2 = [theta[n + m + k].reshape(1, 1) for k in range(nc)]
             Q_outer = theta[n + m + nc :].reshape(n, n) if self.nested else None
-            return [np.asarray(b, dtype=float) for b in
-                    self.blocks(np.block, 0.0, np.zeros((n, n)), np.zeros((m, n)), x_col, Q_outer, u2, x2)]
+            return [
+                np.asarray(b, dtype=float)
+                for b in self.blocks(np.block, 0.0, np.zeros((n, n)), np.zeros((m, n)), x_col, Q_outer, u2, x2)
+            ]
 
         base = at(np.zeros(q))
         self._offset_base = base
@@ -453,14 +457,17 @@ class KothareProblem:
                 for flat in np.flatnonzero(blk.ravel() != b0.ravel()):
                     entries[b].append((int(flat), k, float(blk.ravel()[flat] - b0.ravel()[flat])))
         self._offset_map = [
-            (b, np.array([f for f, _, _ in ent], dtype=int), np.array([k for _, k, _ in ent], dtype=int),
-             np.array([v for _, _, v in ent]))
-            for b, ent in enumerate(entries) if ent
+            (
+                b,
+                np.array([f for f, _, _ in ent], dtype=int),
+                np.array([k for _, k, _ in ent], dtype=int),
+                np.array([v for _, _, v in ent]),
+            )
+            for b, ent in enumerate(entries)
+            if ent
         ]
 
-    def _offsets(
-        self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
-    ) -> list[np.ndarray]:
+    def _offsets(self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray) -> list[np.ndarray]:
         """``F_b0`` of every block at ``x`` and the (squared) bounds, in a preallocated buffer (reused per call)."""
         parts = [x, u_max2, x_max2] + ([Q_outer.ravel()] if self.nested else [])
         theta = np.concatenate(parts)
@@ -547,15 +554,22 @@ class KothareProblem:
                 gamma, Q, Y, iterations = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2)
                 gamma, Q, Y = gamma * s2, Q * s2, Y * s2
                 min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
-                return KothareSolution(gamma=gamma, Q=Q, Y=Y, K=K, status="optimal", solver=FAST_SOLVER,
-                                       solve_time_s=time.perf_counter() - t0, min_eigs=min_eigs,
-                                       iterations=iterations)
+                return KothareSolution(
+                    gamma=gamma,
+                    Q=Q,
+                    Y=Y,
+                    K=K,
+                    status="optimal",
+                    solver=FAST_SOLVER,
+                    solve_time_s=time.perf_counter() - t0,
+                    min_eigs=min_eigs,
+                    iterations=iterations,
+                )
             except (SDPError, LMIError) as exc:
                 if self.fallback_solver is None:
                     if isinstance(exc, LMIError):
                         raise
-                    raise LMIError(f"{FAST_SOLVER} failed on the Kothare LMIs at x={x}: {exc}",
-                                   status=exc.status) from exc
+                    raise LMIError(f"{FAST_SOLVER} failed on the Kothare LMIs at x={x}: {exc}", status=exc.status) from exc
                 fallback = f"{FAST_SOLVER} {getattr(exc, 'status', None) or 'error'}: {exc}"
         sol = self._solve_cvxpy(x, Q_outer, x_s, u_max2, x_max2, Q_outer_s, s2)
         if fallback is not None:
@@ -563,8 +577,14 @@ class KothareProblem:
         return sol
 
     def _solve_cvxpy(
-        self, x: np.ndarray, Q_outer: np.ndarray | None, x_s: np.ndarray, u_max2: np.ndarray,
-        x_max2: np.ndarray, Q_outer_s: np.ndarray | None, s2: float,
+        self,
+        x: np.ndarray,
+        Q_outer: np.ndarray | None,
+        x_s: np.ndarray,
+        u_max2: np.ndarray,
+        x_max2: np.ndarray,
+        Q_outer_s: np.ndarray | None,
+        s2: float,
     ) -> KothareSolution:
         """The DPP cvxpy path on the problem scaled by ``s2 = |x|^2``; verified on the unscaled values."""
         if self.problem is None:
@@ -594,9 +614,7 @@ class KothareProblem:
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise self._infeasibility_error(x, Q_outer, status)
         if status != cp.OPTIMAL:
-            raise LMIError(
-                f"{solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status
-            )
+            raise LMIError(f"{solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status)
         gamma = float(self._gamma.value) * s2
         Q = 0.5 * (self._Q.value + self._Q.value.T) * s2
         Y = np.array(self._Y.value, dtype=float).reshape(self.m, self.n) * s2

@@ -35,21 +35,21 @@ import os
 import tempfile
 import time
 import warnings
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from controllers.lmi import KothareProblem, LMIError
 
 __all__ = [
+    "CACHE_FORMAT_VERSION",
     "OfflineTable",
     "TableLookup",
-    "geometric_states",
     "default_cache_dir",
     "design_key",
-    "CACHE_FORMAT_VERSION",
+    "geometric_states",
 ]
 
 CACHE_FORMAT_VERSION: int = 1
@@ -85,7 +85,7 @@ def geometric_states(direction: Sequence[float], start: float, stop: float, coun
     return scales[:, None] * d[None, :]
 
 
-def _hash_array(h: "hashlib._Hash", name: str, a: Any) -> None:
+def _hash_array(h: hashlib._Hash, name: str, a: Any) -> None:
     a = np.ascontiguousarray(np.asarray(a, dtype=float))
     h.update(f"{name}:{a.shape}:".encode())
     h.update(a.tobytes())
@@ -214,7 +214,7 @@ class OfflineTable:
         solver: str = "CLARABEL",
         solver_options: dict[str, Any] | None = None,
         interpolate: bool = True,
-    ) -> "OfflineTable":
+    ) -> OfflineTable:
         """Solve the N nested min-gamma problems (Steps 1-2) and check the interpolation condition.
 
         :param states: (N, n) design states, largest first; ``x_{k+1}`` must lie in ``E_k``
@@ -228,9 +228,7 @@ class OfflineTable:
             raise ValueError(f"states must have shape (N, {first.n}) with N >= 1, got {states.shape}")
         if not np.all(np.isfinite(states)):
             raise ValueError("states must be finite")
-        nested = KothareProblem(
-            vertices, Qw, Rw, u_max, x_max, nested=True, solver=solver, solver_options=solver_options
-        )
+        nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True, solver=solver, solver_options=solver_options)
         Qs, Ys, gammas = [], [], []
         for k, x in enumerate(states):
             if k:
@@ -243,17 +241,31 @@ class OfflineTable:
             try:
                 sol = first.solve(x) if k == 0 else nested.solve(x, Q_outer=Qs[-1])
             except LMIError as exc:
-                raise LMIError(f"offline table level {k} (x = {x}): {exc}", constraint=exc.constraint,
-                               violation=exc.violation, status=exc.status) from exc
+                raise LMIError(
+                    f"offline table level {k} (x = {x}): {exc}",
+                    constraint=exc.constraint,
+                    violation=exc.violation,
+                    status=exc.status,
+                ) from exc
             Qs.append(sol.Q)
             Ys.append(sol.Y)
             gammas.append(sol.gamma)
         Q, Y = np.array(Qs), np.array(Ys)
         interpolable = _interpolation_condition(first.vertices, Q, Y)
-        key = design_key(first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver,
-                         first.solver_options)
-        return cls(Q, Y, np.array(gammas), states, interpolable, first.u_max, key=key,
-                   build_time_s=time.perf_counter() - t0, interpolate=interpolate)
+        key = design_key(
+            first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver, first.solver_options
+        )
+        return cls(
+            Q,
+            Y,
+            np.array(gammas),
+            states,
+            interpolable,
+            first.u_max,
+            key=key,
+            build_time_s=time.perf_counter() - t0,
+            interpolate=interpolate,
+        )
 
     @classmethod
     def load_or_build(
@@ -270,7 +282,7 @@ class OfflineTable:
         interpolate: bool = True,
         cache_dir: str | os.PathLike | None = None,
         use_cache: bool = True,
-    ) -> "OfflineTable":
+    ) -> OfflineTable:
         """:meth:`build`, or load the cached table with the same design key.
 
         A cache file that cannot be read, holds another key or fails verification is
@@ -281,8 +293,16 @@ class OfflineTable:
         """
         problem = KothareProblem(vertices, Qw, Rw, u_max, x_max, solver=solver, solver_options=solver_options)
         states_arr = np.asarray(states, dtype=float)
-        key = design_key(problem.vertices, problem.Qw, problem.Rw, problem.u_max, problem.x_max, states_arr,
-                         problem.solver, problem.solver_options)
+        key = design_key(
+            problem.vertices,
+            problem.Qw,
+            problem.Rw,
+            problem.u_max,
+            problem.x_max,
+            states_arr,
+            problem.solver,
+            problem.solver_options,
+        )
         kwargs = dict(solver=solver, solver_options=solver_options, interpolate=interpolate)
         if not use_cache:
             return cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
@@ -294,8 +314,7 @@ class OfflineTable:
                 table.loaded_from_cache = True
                 return table
             except (OSError, ValueError, KeyError, LMIError, EOFError) as exc:
-                warnings.warn(f"offline table cache {path} is unusable ({exc}); rebuilding it", UserWarning,
-                              stacklevel=2)
+                warnings.warn(f"offline table cache {path} is unusable ({exc}); rebuilding it", UserWarning, stacklevel=2)
         table = cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
         try:
             table.save(path)
@@ -340,7 +359,7 @@ class OfflineTable:
             raise
 
     @classmethod
-    def load(cls, path: str | os.PathLike, expected_key: str | None = None, interpolate: bool = True) -> "OfflineTable":
+    def load(cls, path: str | os.PathLike, expected_key: str | None = None, interpolate: bool = True) -> OfflineTable:
         """Read a table written by :meth:`save` (``allow_pickle=False``).
 
         :raises ValueError: wrong format version, another design key, or inconsistent arrays
@@ -380,12 +399,14 @@ class OfflineTable:
                 else:
                     nested.verify(self.gamma[k], self.Q[k], self.Y[k], self.states[k], self.Q[k - 1])
             except LMIError as exc:
-                raise LMIError(f"table level {k}: {exc}", constraint=exc.constraint, violation=exc.violation,
-                               status=exc.status) from exc
+                raise LMIError(
+                    f"table level {k}: {exc}", constraint=exc.constraint, violation=exc.violation, status=exc.status
+                ) from exc
         check = _interpolation_condition(first.vertices, self.Q, self.Y)
         if np.any(self.interpolable & ~check):
-            raise LMIError("stored interpolation flags claim pairs that fail Wan & Kothare's condition",
-                           constraint="interpolation")
+            raise LMIError(
+                "stored interpolation flags claim pairs that fail Wan & Kothare's condition", constraint="interpolation"
+            )
 
     # ----------------------------------------------------------------- online
     def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
@@ -438,8 +459,11 @@ class OfflineTable:
         u_in = Kx[rows, r]
         alpha = np.ones(B)
         nxt = np.minimum(r + 1, self.size - 1)
-        pair = (region >= 0) & (region < self.size - 1) & self._use_pair[np.minimum(r, max(self.size - 2, 0))] \
-            if self.size > 1 else np.zeros(B, dtype=bool)
+        pair = (
+            (region >= 0) & (region < self.size - 1) & self._use_pair[np.minimum(r, max(self.size - 2, 0))]
+            if self.size > 1
+            else np.zeros(B, dtype=bool)
+        )
         vi, vo = v[rows, r], v[rows, nxt]
         with np.errstate(divide="ignore", invalid="ignore"):
             a = np.where(vo > vi, (vo - 1.0) / (vo - vi), 1.0)

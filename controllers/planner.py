@@ -71,10 +71,10 @@ import ctypes
 import glob
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -83,18 +83,18 @@ from controllers.common import Trajectory, quintic_lane_change, quintic_profile
 
 __all__ = [
     "GRAVITY_MPS2",
-    "PotentialParams",
-    "PlannerConfig",
     "APFPlanner",
+    "PlannerConfig",
+    "PotentialParams",
+    "lane_marks",
+    "lane_potential",
+    "obstacle_potential",
+    "potential_field",
+    "predict_objects",
+    "road_potential",
     "sigma_x",
     "sigma_y",
-    "obstacle_potential",
-    "lane_potential",
-    "road_potential",
-    "lane_marks",
-    "potential_field",
     "validate_observation",
-    "predict_objects",
 ]
 
 GRAVITY_MPS2: float = 9.81
@@ -202,8 +202,17 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if int(self.n_traj) != self.n_traj or self.n_traj < 2:
             raise ValueError(f"PlannerConfig.n_traj must be an integer >= 2, got {self.n_traj!r}")
-        for name in ("Ts", "replan_period_s", "road_mu", "lat_accel_fraction", "lat_accel_max_mps2",
-                     "ref_accel_fraction", "min_duration_s", "max_duration_s", "reinit_threshold_m"):
+        for name in (
+            "Ts",
+            "replan_period_s",
+            "road_mu",
+            "lat_accel_fraction",
+            "lat_accel_max_mps2",
+            "ref_accel_fraction",
+            "min_duration_s",
+            "max_duration_s",
+            "reinit_threshold_m",
+        ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {value!r}")
@@ -212,13 +221,21 @@ class PlannerConfig:
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"PlannerConfig.{name} must be finite and >= 0, got {value!r}")
         if self.replan_period_s > 0.1 + 1e-9:
-            raise ValueError(f"PlannerConfig.replan_period_s must be <= 0.1 s (replan at >= 10 Hz), got {self.replan_period_s!r}")
+            raise ValueError(
+                f"PlannerConfig.replan_period_s must be <= 0.1 s (replan at >= 10 Hz), got {self.replan_period_s!r}"
+            )
         if self.plan_dt_s is not None:
             ratio = self.plan_dt_s / self.Ts
             if not np.isfinite(ratio) or ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
-                raise ValueError(f"PlannerConfig.plan_dt_s must be an integer multiple of Ts={self.Ts}, got {self.plan_dt_s!r}")
-        if self.lane_change_duration_s is not None and not (np.isfinite(self.lane_change_duration_s) and self.lane_change_duration_s > 0):
-            raise ValueError(f"PlannerConfig.lane_change_duration_s must be None or finite and > 0, got {self.lane_change_duration_s!r}")
+                raise ValueError(
+                    f"PlannerConfig.plan_dt_s must be an integer multiple of Ts={self.Ts}, got {self.plan_dt_s!r}"
+                )
+        if self.lane_change_duration_s is not None and not (
+            np.isfinite(self.lane_change_duration_s) and self.lane_change_duration_s > 0
+        ):
+            raise ValueError(
+                f"PlannerConfig.lane_change_duration_s must be None or finite and > 0, got {self.lane_change_duration_s!r}"
+            )
         if self.min_duration_s > self.max_duration_s:
             raise ValueError(f"PlannerConfig.min_duration_s ({self.min_duration_s}) > max_duration_s ({self.max_duration_s})")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 0:
@@ -373,8 +390,14 @@ def predict_objects(obs: Mapping[str, np.ndarray], t: np.ndarray, params: Potent
         shift_y = np.where(ped, 0.5 * shift_y, shift_y)
         length = np.where(ped, length + np.abs(vx) * t, length)
         width = np.where(ped, width + np.abs(vy) * t, width)
-    return {"x": ego[0] + rows[:, 1][None, :] + shift_x, "y": ego[1] + rows[:, 2][None, :] + shift_y,
-            "vx": np.broadcast_to(vx, shift_x.shape), "length": length, "width": width, "kind": rows[:, 7]}
+    return {
+        "x": ego[0] + rows[:, 1][None, :] + shift_x,
+        "y": ego[1] + rows[:, 2][None, :] + shift_y,
+        "vx": np.broadcast_to(vx, shift_x.shape),
+        "length": length,
+        "width": width,
+        "kind": rows[:, 7],
+    }
 
 
 def potential_field(
@@ -451,7 +474,9 @@ def _load_scipy_blas_thread_control() -> Callable[[int], int] | None:
     try:
         import scipy
 
-        libs = sorted(glob.glob(os.path.join(os.path.dirname(os.path.dirname(scipy.__file__)), "scipy.libs", "libscipy_openblas*")))
+        libs = sorted(
+            glob.glob(os.path.join(os.path.dirname(os.path.dirname(scipy.__file__)), "scipy.libs", "libscipy_openblas*"))
+        )
         for path in libs:
             fn = getattr(ctypes.CDLL(path), "openblas_set_num_threads_local", None)
             if fn is not None:
@@ -707,8 +732,17 @@ class APFPlanner:
         road = np.asarray(obs["road"], float)
         y_min, y_max = _road_edges(road, cfg.potentials)
         return _Problem(
-            y_free=y_free, G=G, v=v, h=h, y_ref=self.reference(obs, t), x_term=dx**2 / (2.0 * sx), y_obs=y_obs,
-            sig_y=sigma_y(objs["width"]), marks=lane_marks(road), y_min=y_min, y_max=y_max,
+            y_free=y_free,
+            G=G,
+            v=v,
+            h=h,
+            y_ref=self.reference(obs, t),
+            x_term=dx**2 / (2.0 * sx),
+            y_obs=y_obs,
+            sig_y=sigma_y(objs["width"]),
+            marks=lane_marks(road),
+            y_min=y_min,
+            y_max=y_max,
             u_prev=u_prev,
         )
 
@@ -758,7 +792,7 @@ class APFPlanner:
             iterations, starts = iterations + nit, starts + 1
             if u is None:
                 failure = why
-            elif J < best_J:
+            elif best_J > J:
                 best, best_J = u, J
             if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
                 guesses += self._alternative_guesses(pb, warm is not None)
@@ -774,9 +808,16 @@ class APFPlanner:
         self._plan_time_s = self._time_s
         elapsed = time.perf_counter() - start
         self.diagnostics = {
-            "replanned": True, "reason": reason, "time_s": elapsed, "source": trajectory.source,
-            "cost": best_J, "iterations": iterations, "starts": starts, "failure": source_failure,
-            "lat_accel_max_mps2": self.lat_accel_max_mps2, "warning": self._warning,
+            "replanned": True,
+            "reason": reason,
+            "time_s": elapsed,
+            "source": trajectory.source,
+            "cost": best_J,
+            "iterations": iterations,
+            "starts": starts,
+            "failure": source_failure,
+            "lat_accel_max_mps2": self.lat_accel_max_mps2,
+            "warning": self._warning,
         }
         return trajectory
 
@@ -787,9 +828,15 @@ class APFPlanner:
         J0, _ = self._cost(u0, pb)
         try:
             with _one_blas_thread():
-                res = minimize(self._cost, u0, args=(pb,), jac=True, method="L-BFGS-B",
-                               bounds=[(-u_max, u_max)] * cfg.n_traj,
-                               options={"maxiter": cfg.max_iterations, "ftol": 1e-9, "gtol": 1e-6})
+                res = minimize(
+                    self._cost,
+                    u0,
+                    args=(pb,),
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=[(-u_max, u_max)] * cfg.n_traj,
+                    options={"maxiter": cfg.max_iterations, "ftol": 1e-9, "gtol": 1e-6},
+                )
         except (ValueError, FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - defensive
             return None, np.inf, 0, f"exception: {exc}"
         ok = bool(np.all(np.isfinite(res.x))) and np.isfinite(res.fun) and res.status in (0, 1) and res.fun <= J0 + 1e-9
@@ -854,5 +901,6 @@ class APFPlanner:
             return quintic_lane_change(float(obs["ego"][0]), self._lane_y, self._lane_y, v, 1.0, cfg.Ts, horizon_s=horizon)
         T = self._duration_for(self._target_y - self._lc_start_y)
         elapsed = float(obs["v2x"][2]) - self._lc_start_offset_s
-        return quintic_lane_change(float(obs["ego"][0]), self._lc_start_y, self._target_y, v, T, cfg.Ts,
-                                   horizon_s=horizon, t_start_s=-elapsed)
+        return quintic_lane_change(
+            float(obs["ego"][0]), self._lc_start_y, self._target_y, v, T, cfg.Ts, horizon_s=horizon, t_start_s=-elapsed
+        )

@@ -48,21 +48,21 @@ import gymnasium as gym
 import numpy as np
 
 __all__ = [
-    "ENV_ID",
-    "SCENARIOS",
-    "ROAD_MUS",
     "DEFAULT_MODEL_PATH",
-    "observation_features",
+    "ENV_ID",
+    "ROAD_MUS",
+    "SCENARIOS",
     "EpisodeSampler",
     "FeatureObservation",
     "PreWarningPenalty",
-    "make_env",
-    "save_model",
-    "TrainingResult",
-    "train",
-    "evaluate",
     "RLPolicy",
+    "TrainingResult",
+    "evaluate",
     "main",
+    "make_env",
+    "observation_features",
+    "save_model",
+    "train",
 ]
 
 ENV_ID = "RmpcLaneChange-v0"
@@ -291,19 +291,33 @@ def make_env(
     _check_choices(scenarios, road_mus)
     if not (np.isfinite(prewarning_penalty) and prewarning_penalty >= 0.0):
         raise ValueError(f"prewarning_penalty must be finite and >= 0, got {prewarning_penalty!r}")
-    return _EnvFactory(seed, tuple(scenarios), tuple(road_mus), dict(env_config or {}),
-                       _check_warning_range(warning_time_s), float(prewarning_penalty))
+    return _EnvFactory(
+        seed,
+        tuple(scenarios),
+        tuple(road_mus),
+        dict(env_config or {}),
+        _check_warning_range(warning_time_s),
+        float(prewarning_penalty),
+    )
 
 
 class _EnvFactory:
-    def __init__(self, seed: int, scenarios: tuple[str, ...], road_mus: tuple[float, ...], env_config: dict,
-                 warning_time_s: tuple[float, float] | None, prewarning_penalty: float) -> None:
+    def __init__(
+        self,
+        seed: int,
+        scenarios: tuple[str, ...],
+        road_mus: tuple[float, ...],
+        env_config: dict,
+        warning_time_s: tuple[float, float] | None,
+        prewarning_penalty: float,
+    ) -> None:
         self.seed, self.scenarios, self.road_mus, self.env_config = seed, scenarios, road_mus, env_config
         self.warning_time_s, self.prewarning_penalty = warning_time_s, prewarning_penalty
 
     def __call__(self) -> gym.Env:
-        import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
         from stable_baselines3.common.monitor import Monitor
+
+        import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 
         env = gym.make(ENV_ID, config=self.env_config) if self.env_config else gym.make(ENV_ID)
         env = EpisodeSampler(env, self.scenarios, self.road_mus, self.warning_time_s, seed=self.seed)
@@ -391,7 +405,9 @@ def _progress_bar_callback():
 
     class ProgressBar(BaseCallback):
         def _on_training_start(self) -> None:
-            self.pbar = tqdm(total=self.locals["total_timesteps"] - self.model.num_timesteps, unit="step", smoothing=0.05, mininterval=1.0)
+            self.pbar = tqdm(
+                total=self.locals["total_timesteps"] - self.model.num_timesteps, unit="step", smoothing=0.05, mininterval=1.0
+            )
 
         def _on_step(self) -> bool:
             self.pbar.update(self.training_env.num_envs)
@@ -504,12 +520,20 @@ def train(
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     scenarios, road_mus = _check_choices(scenarios, road_mus)
-    for name, value in (("total_timesteps", total_timesteps), ("n_envs", n_envs), ("n_steps", n_steps),
-                        ("batch_size", batch_size), ("n_epochs", n_epochs)):
+    for name, value in (
+        ("total_timesteps", total_timesteps),
+        ("n_envs", n_envs),
+        ("n_steps", n_steps),
+        ("batch_size", batch_size),
+        ("n_epochs", n_epochs),
+    ):
         if int(value) != value or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    for name, value in (("eval_freq", eval_freq), ("checkpoint_freq", checkpoint_freq),
-                        ("final_eval_episodes", final_eval_episodes)):
+    for name, value in (
+        ("eval_freq", eval_freq),
+        ("checkpoint_freq", checkpoint_freq),
+        ("final_eval_episodes", final_eval_episodes),
+    ):
         if int(value) != value or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     if not net_arch or any(int(h) < 1 for h in net_arch):
@@ -519,7 +543,10 @@ def train(
     torch.set_num_threads(1)  # a 2x64 MLP gains nothing from threads; envs need the cores
 
     warning_time_s = _check_warning_range(warning_time_s)
-    factories = [make_env(seed + 1000 * rank, scenarios, road_mus, env_config, warning_time_s, prewarning_penalty) for rank in range(n_envs)]
+    factories = [
+        make_env(seed + 1000 * rank, scenarios, road_mus, env_config, warning_time_s, prewarning_penalty)
+        for rank in range(n_envs)
+    ]
     venv = SubprocVecEnv(factories) if n_envs > 1 else DummyVecEnv(factories)
     venv.seed(seed)
     dict_space = venv.get_attr("dict_space", indices=0)[0]
@@ -547,7 +574,9 @@ def train(
     eval_venv = None
     if eval_freq > 0:
         EmbedStatsOnNewBest, CheckpointWithStats = _stats_callbacks(dict_space)
-        eval_venv = DummyVecEnv([make_env(seed + 10_000_000, scenarios, road_mus, env_config, warning_time_s, prewarning_penalty)])
+        eval_venv = DummyVecEnv(
+            [make_env(seed + 10_000_000, scenarios, road_mus, env_config, warning_time_s, prewarning_penalty)]
+        )
         eval_venv.seed(seed + 10_000_000)
         eval_venv = VecNormalize(eval_venv, training=False, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=gamma)
         best_dir = output_dir / "best"
@@ -566,7 +595,9 @@ def train(
     if checkpoint_freq > 0:
         _, CheckpointWithStats = _stats_callbacks(dict_space)
         callbacks.append(
-            CheckpointWithStats(save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(output_dir / "checkpoints"), name_prefix="rl_ppo")
+            CheckpointWithStats(
+                save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(output_dir / "checkpoints"), name_prefix="rl_ppo"
+            )
         )
     if progress_bar:
         callbacks.append(_progress_bar_callback())
@@ -592,9 +623,16 @@ def train(
         "warning_time_s": list(warning_time_s) if warning_time_s is not None else None,
         "prewarning_penalty": prewarning_penalty,
         "hyperparameters": {
-            "n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "learning_rate": learning_rate,
-            "gamma": gamma, "gae_lambda": gae_lambda, "clip_range": clip_range, "ent_coef": ent_coef,
-            "net_arch": list(net_arch), "vec_normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
+            "n_steps": n_steps,
+            "batch_size": batch_size,
+            "n_epochs": n_epochs,
+            "learning_rate": learning_rate,
+            "gamma": gamma,
+            "gae_lambda": gae_lambda,
+            "clip_range": clip_range,
+            "ent_coef": ent_coef,
+            "net_arch": list(net_arch),
+            "vec_normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
         },
         "training_time_s": round(training_time_s, 1),
         "steps_per_s": round(model.num_timesteps / training_time_s, 1),
@@ -603,8 +641,9 @@ def train(
     }
     if final_eval_episodes > 0:
         policy = RLPolicy(model_path)
-        metadata["evaluation"] = evaluate(policy, scenarios=SCENARIOS, road_mus=ROAD_MUS,
-                                          n_episodes=final_eval_episodes, seed=seed + 20_000_000)
+        metadata["evaluation"] = evaluate(
+            policy, scenarios=SCENARIOS, road_mus=ROAD_MUS, n_episodes=final_eval_episodes, seed=seed + 20_000_000
+        )
     (output_dir / "rl_ppo.json").write_text(json.dumps(metadata, indent=2) + "\n")
     return TrainingResult(model=model, vec_normalize=venv, path=model_path, metadata=metadata)
 
@@ -672,14 +711,20 @@ def evaluate(
                 limited_episodes += limited
                 returns.append(total)
             env.close()
-            rows.append({
-                "scenario": scenario, "road_mu": mu, "episodes": n_episodes,
-                "success_rate": successes / n_episodes, "collision_rate": collisions / n_episodes,
-                "offroad_rate": offroads / n_episodes, "input_limit_rate": limited_episodes / n_episodes,
-                "input_limit_step_rate": limited_steps / max(steps, 1),
-                "mean_return": float(np.mean(returns)),
-                "mean_prewarning_deviation_m": float(np.mean(prewarning)),
-            })
+            rows.append(
+                {
+                    "scenario": scenario,
+                    "road_mu": mu,
+                    "episodes": n_episodes,
+                    "success_rate": successes / n_episodes,
+                    "collision_rate": collisions / n_episodes,
+                    "offroad_rate": offroads / n_episodes,
+                    "input_limit_rate": limited_episodes / n_episodes,
+                    "input_limit_step_rate": limited_steps / max(steps, 1),
+                    "mean_return": float(np.mean(returns)),
+                    "mean_prewarning_deviation_m": float(np.mean(prewarning)),
+                }
+            )
     return rows
 
 
@@ -738,9 +783,7 @@ class RLPolicy:
         except zipfile.BadZipFile as error:
             raise ValueError(f"{path} is not a zip file ({error}); expected {expected}") from None
         if stats.get("features_version") != FEATURES_VERSION:
-            raise ValueError(
-                f"{path}: features_version {stats.get('features_version')!r}, this code reads {FEATURES_VERSION}"
-            )
+            raise ValueError(f"{path}: features_version {stats.get('features_version')!r}, this code reads {FEATURES_VERSION}")
         for key in ("observation_layout", "obs_mean", "obs_var", "clip_obs", "epsilon"):
             if key not in stats:
                 raise ValueError(f"{path}: {STATS_MEMBER} lacks {key!r}")
@@ -755,8 +798,12 @@ class RLPolicy:
         except Exception as error:  # SB3 raises KeyError/ValueError/RuntimeError on foreign zips
             raise ValueError(f"{path} could not be loaded as a stable-baselines3 PPO model: {error!r}") from None
         space = model.action_space
-        if not (isinstance(space, gym.spaces.Box) and space.shape == (1,)
-                and np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+        if not (
+            isinstance(space, gym.spaces.Box)
+            and space.shape == (1,)
+            and np.all(space.low == -1.0)
+            and np.all(space.high == 1.0)
+        ):
             raise ValueError(f"{path}: action space {space}, expected Box(-1.0, 1.0, (1,), float32)")
         if not (isinstance(model.observation_space, gym.spaces.Box) and len(model.observation_space.shape) == 1):
             raise ValueError(f"{path}: observation space {model.observation_space}, expected a 1-D Box of features")
@@ -767,7 +814,7 @@ class RLPolicy:
             if key not in obs:
                 raise ValueError(f"observation lacks {key!r}; the policy {self.path} expects keys {list(self._layout)}")
             got = np.shape(obs[key])
-            if got[-len(shape):] != shape:
+            if got[-len(shape) :] != shape:
                 raise ValueError(
                     f"observation[{key!r}] has shape {got}, the policy {self.path} was trained on {shape} "
                     f"(layout {self._layout}); use the env configuration it was trained with"
@@ -829,13 +876,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--output-dir", default="runs/rl-ppo", help="output directory (default %(default)s)")
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     p.add_argument("--road-mus", nargs="+", type=float, default=list(ROAD_MUS))
-    p.add_argument("--env-config", type=json.loads, default=TRAIN_ENV_CONFIG,
-                   help=f"extra env configuration as JSON (default {json.dumps(TRAIN_ENV_CONFIG)})")
-    p.add_argument("--warning-time", type=float, nargs=2, default=list(TRAIN_WARNING_TIME_S), metavar=("LOW", "HIGH"),
-                   help="range of the per-episode V2X warning time (s) (default %(default)s)")
+    p.add_argument(
+        "--env-config",
+        type=json.loads,
+        default=TRAIN_ENV_CONFIG,
+        help=f"extra env configuration as JSON (default {json.dumps(TRAIN_ENV_CONFIG)})",
+    )
+    p.add_argument(
+        "--warning-time",
+        type=float,
+        nargs=2,
+        default=list(TRAIN_WARNING_TIME_S),
+        metavar=("LOW", "HIGH"),
+        help="range of the per-episode V2X warning time (s) (default %(default)s)",
+    )
     p.add_argument("--env-warning-time", action="store_true", help="keep the env's own warning time instead")
-    p.add_argument("--prewarning-penalty", type=float, default=TRAIN_PREWARNING_PENALTY,
-                   help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)")
+    p.add_argument(
+        "--prewarning-penalty",
+        type=float,
+        default=TRAIN_PREWARNING_PENALTY,
+        help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)",
+    )
     p.add_argument("--n-steps", type=int, default=1024, help="rollout length per env (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--n-epochs", type=int, default=10)
@@ -848,7 +909,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations, 0 = off")
     p.add_argument("--eval-episodes", type=int, default=18, help="episodes per evaluation")
     p.add_argument("--checkpoint-freq", type=int, default=50_000, help="env steps between checkpoints, 0 = off")
-    p.add_argument("--final-eval-episodes", type=int, default=50, help="episodes per (scenario, mu) in the final evaluation, 0 = off")
+    p.add_argument(
+        "--final-eval-episodes", type=int, default=50, help="episodes per (scenario, mu) in the final evaluation, 0 = off"
+    )
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUTPUT_DIR/tb")
     p.add_argument("--no-progress-bar", action="store_true")
     p.add_argument("--verbose", type=int, default=0)
@@ -860,23 +923,44 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     command = shlex.join(["rmpc-train-rl"] + list(sys.argv[1:] if argv is None else argv))
     result = train(
-        total_timesteps=args.total_timesteps, n_envs=args.n_envs, seed=args.seed, output_dir=args.output_dir,
-        scenarios=args.scenarios, road_mus=args.road_mus, env_config=args.env_config,
+        total_timesteps=args.total_timesteps,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        output_dir=args.output_dir,
+        scenarios=args.scenarios,
+        road_mus=args.road_mus,
+        env_config=args.env_config,
         warning_time_s=None if args.env_warning_time else tuple(args.warning_time),
-        prewarning_penalty=args.prewarning_penalty, n_steps=args.n_steps, batch_size=args.batch_size,
-        n_epochs=args.n_epochs, learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=args.gae_lambda,
-        clip_range=args.clip_range, ent_coef=args.ent_coef, net_arch=args.net_arch, eval_freq=args.eval_freq,
-        n_eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
-        progress_bar=not args.no_progress_bar, final_eval_episodes=args.final_eval_episodes, command=command,
+        prewarning_penalty=args.prewarning_penalty,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        net_arch=args.net_arch,
+        eval_freq=args.eval_freq,
+        n_eval_episodes=args.eval_episodes,
+        checkpoint_freq=args.checkpoint_freq,
+        tensorboard=args.tensorboard,
+        progress_bar=not args.no_progress_bar,
+        final_eval_episodes=args.final_eval_episodes,
+        command=command,
         verbose=args.verbose,
     )
     path, metadata = result.path, result.metadata
-    print(f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) after {metadata['total_timesteps']} steps "
-          f"in {metadata['training_time_s']:.0f} s ({metadata['steps_per_s']:.0f} steps/s)")
+    print(
+        f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) after {metadata['total_timesteps']} steps "
+        f"in {metadata['training_time_s']:.0f} s ({metadata['steps_per_s']:.0f} steps/s)"
+    )
     for row in metadata.get("evaluation", []):
-        print(f"  {row['scenario']:<10} mu={row['road_mu']:.1f}  success {row['success_rate']:.0%}  "
-              f"collision {row['collision_rate']:.0%}  off-road {row['offroad_rate']:.0%}  "
-              f"input-limit {row['input_limit_rate']:.0%} of episodes, {row['input_limit_step_rate']:.1%} of steps")
+        print(
+            f"  {row['scenario']:<10} mu={row['road_mu']:.1f}  success {row['success_rate']:.0%}  "
+            f"collision {row['collision_rate']:.0%}  off-road {row['offroad_rate']:.0%}  "
+            f"input-limit {row['input_limit_rate']:.0%} of episodes, {row['input_limit_step_rate']:.1%} of steps"
+        )
     return 0
 
 

@@ -38,14 +38,14 @@ Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >=
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.linalg.lapack import dpotrs as _potrs
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["SDPError", "SDPResult", "LMIProgram", "solve_lmi_program"]
+__all__ = ["LMIProgram", "SDPError", "SDPResult", "solve_lmi_program"]
 
 
 class SDPError(RuntimeError):
@@ -243,8 +243,9 @@ class LMIProgram:
         """
         D, Fs, F0s = [], [], []
         for g, f0 in zip(self.groups, F0):
-            diag = np.maximum(np.abs(np.diagonal(f0, axis1=-2, axis2=-1)),
-                              np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1))  # (nb, s)
+            diag = np.maximum(
+                np.abs(np.diagonal(f0, axis1=-2, axis2=-1)), np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1)
+            )  # (nb, s)
             d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
             dd = d[:, :, None] * d[:, None, :]
             D.append(d)
@@ -289,8 +290,10 @@ class LMIProgram:
         start = None
         if warm is not None:
             if warm.z.shape != (self.p,) or len(warm.X) != len(self.sizes):
-                raise ValueError(f"warm must be a solution of this program ({self.p} variables, "
-                                 f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}")
+                raise ValueError(
+                    f"warm must be a solution of this program ({self.p} variables, "
+                    f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}"
+                )
             X_warm = []
             for g, d in zip(self.groups, D):
                 Xg = np.stack([np.asarray(warm.X[b], dtype=float) for b in g.index])
@@ -299,8 +302,9 @@ class LMIProgram:
                 X_warm.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
             start = (np.asarray(warm.z, dtype=float) * nu, X_warm)
         with _BLAS.limit(limits=1, user_api="blas"):
-            w, Xs, iterations, gap = self._iterate(self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter,
-                                                   step_fraction, refine, start, verbose)
+            w, Xs, iterations, gap = self._iterate(
+                self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter, step_fraction, refine, start, verbose
+            )
         z = w / nu
         min_eigs = np.empty(len(self.sizes))
         X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
@@ -310,13 +314,24 @@ class LMIProgram:
                 X[b] = d[k][:, None] * x[k] * d[k][None, :]
         if not np.all(min_eigs > 0):
             b = int(np.argmin(min_eigs))
-            raise SDPError(f"numerical breakdown: block {b} has eigenvalue {min_eigs[b]:.3e} at the solution",
-                           status="numerical_error", iterations=iterations)
+            raise SDPError(
+                f"numerical breakdown: block {b} has eigenvalue {min_eigs[b]:.3e} at the solution",
+                status="numerical_error",
+                iterations=iterations,
+            )
         return SDPResult(z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=X, min_eigs=min_eigs)
 
     def _iterate(
-        self, c: np.ndarray, groups: list[_Group], F0: list[np.ndarray], tol_gap: float, tol_feas: float,
-        max_iter: int, step_fraction: float, refine: int, start: tuple[np.ndarray, list[np.ndarray]] | None,
+        self,
+        c: np.ndarray,
+        groups: list[_Group],
+        F0: list[np.ndarray],
+        tol_gap: float,
+        tol_feas: float,
+        max_iter: int,
+        step_fraction: float,
+        refine: int,
+        start: tuple[np.ndarray, list[np.ndarray]] | None,
         verbose: bool,
     ) -> tuple[np.ndarray, list[np.ndarray], int, float]:
         """Mehrotra predictor-corrector iterations (HKM direction).
@@ -435,8 +450,7 @@ class LMIProgram:
             # predictor (affine scaling direction)
             dz_a, dS_a, dX_a = direction([-xs for xs in XS], 0)  # only sets sigma and a 2nd-order term
             ap, ad = steps(dX_a, dS_a)
-            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds)
-                              for x, dx, s, ds in zip(X, dX_a, S, dS_a)))
+            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds) for x, dx, s, ds in zip(X, dX_a, S, dS_a)))
             expon = max(1.0, 3.0 * min(ap, ad) ** 2)
             sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
             # corrector (centering + second-order term)
@@ -447,8 +461,9 @@ class LMIProgram:
                 print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
             for _ in range(30):  # the eigenvalue step bound is inexact near the boundary: back off
                 X_new = [x + ap * dx for x, dx in zip(X, dX)]
-                S_new = self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else \
-                    [s + ad * ds for s, ds in zip(S, dS)]  # at a full step: dual feasible, no drift
+                S_new = (
+                    self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else [s + ad * ds for s, ds in zip(S, dS)]
+                )  # at a full step: dual feasible, no drift
                 try:  # the factors of the accepted point are the next iteration's
                     chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X_new, S_new)]
                     break
@@ -462,18 +477,29 @@ class LMIProgram:
         if status == "infeasible":
             raise SDPError(
                 "the LMIs are infeasible: no z makes every block positive definite "
-                f"(Farkas certificate found after {iterations} iterations)", status=status, iterations=iterations)
+                f"(Farkas certificate found after {iterations} iterations)",
+                status=status,
+                iterations=iterations,
+            )
         if status == "unbounded":
             raise SDPError(f"the objective is unbounded below (c'z = {obj:.3e})", status=status, iterations=iterations)
         if status == "numerical_error":
-            raise SDPError(f"numerical breakdown after {iterations} iterations (a matrix lost definiteness)",
-                           status=status, iterations=iterations)
+            raise SDPError(
+                f"numerical breakdown after {iterations} iterations (a matrix lost definiteness)",
+                status=status,
+                iterations=iterations,
+            )
         if status == "stalled":
-            raise SDPError(f"stalled after {iterations} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, "
-                           f"dual residual {dinf:.2e}", status=status, iterations=iterations)
+            raise SDPError(
+                f"stalled after {iterations} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
+                status=status,
+                iterations=iterations,
+            )
         raise SDPError(
-            f"not converged in {max_iter} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, "
-            f"dual residual {dinf:.2e}", status=status, iterations=iterations)
+            f"not converged in {max_iter} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
+            status=status,
+            iterations=iterations,
+        )
 
 
 def solve_lmi_program(

@@ -63,11 +63,11 @@ from rmpc_env.model import (
 
 __all__ = [
     "TRACKER_NAMES",
-    "TrackerDesign",
-    "make_tracker",
+    "LQRTracker",
     "OfflineTracker",
     "OnlineTracker",
-    "LQRTracker",
+    "TrackerDesign",
+    "make_tracker",
     "steady_state_gain",
 ]
 
@@ -158,13 +158,13 @@ class TrackerDesign:
     # ------------------------------------------------------------- matrices
     def vertices(self, augmented: bool) -> list[tuple[np.ndarray, np.ndarray]]:
         """The polytope vertices of the augmented (6) or tracking (4) model."""
-        return polytope(self.params, self.speed_mps, self.Ts, self.kappa, augmented=augmented,
-                        yaw_ref_decay=self.yaw_ref_decay)
+        return polytope(
+            self.params, self.speed_mps, self.Ts, self.kappa, augmented=augmented, yaw_ref_decay=self.yaw_ref_decay
+        )
 
     def nominal(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(A, B)`` at the nominal stiffnesses."""
-        return polytope(self.params, self.speed_mps, self.Ts, 1.0, augmented=augmented,
-                        yaw_ref_decay=self.yaw_ref_decay)[0]
+        return polytope(self.params, self.speed_mps, self.Ts, 1.0, augmented=augmented, yaw_ref_decay=self.yaw_ref_decay)[0]
 
     def weights(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(Qw, Rw)`` for the model."""
@@ -198,9 +198,17 @@ class TrackerDesign:
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
         return OfflineTable.load_or_build(
-            self.vertices(augmented), Qw, Rw, u_max, x_max, self.table_states(augmented),
-            solver=self.solver, solver_options=self.solver_options, interpolate=self.interpolate,
-            cache_dir=self.cache_dir, use_cache=self.use_cache,
+            self.vertices(augmented),
+            Qw,
+            Rw,
+            u_max,
+            x_max,
+            self.table_states(augmented),
+            solver=self.solver,
+            solver_options=self.solver_options,
+            interpolate=self.interpolate,
+            cache_dir=self.cache_dir,
+            use_cache=self.use_cache,
         )
 
 
@@ -244,8 +252,9 @@ class OfflineTracker(_Tracker):
     :param offset: add the steady-state offset (``offset-offline``, augmented only)
     """
 
-    def __init__(self, name: str, design: TrackerDesign, augmented: bool, offset: bool = False,
-                 table: OfflineTable | None = None) -> None:
+    def __init__(
+        self, name: str, design: TrackerDesign, augmented: bool, offset: bool = False, table: OfflineTable | None = None
+    ) -> None:
         super().__init__(design, augmented)
         self.name = name
         self.table = table if table is not None else design.table(augmented)
@@ -362,8 +371,13 @@ class LQRTracker(_Tracker):
         saturated = abs(u) > self.u_max
         if saturated:
             u = math.copysign(self.u_max, u)
-        self.diagnostics = {"time_s": time.perf_counter() - t0, "status": "lqr", "saturated": saturated,
-                            "outside": False, "fallback": False}
+        self.diagnostics = {
+            "time_s": time.perf_counter() - t0,
+            "status": "lqr",
+            "saturated": saturated,
+            "outside": False,
+            "fallback": False,
+        }
         return u
 
 

@@ -14,7 +14,7 @@ from gymnasium.envs.registration import register, registry
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 
-__all__ = ["SteeringLimits", "VehicleParams", "ENV_ID", "MAX_EPISODE_STEPS"]
+__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SteeringLimits", "VehicleParams"]
 
 ENV_ID = "RmpcLaneChange-v0"
 MAX_EPISODE_STEPS = 300

@@ -14,7 +14,7 @@ from typing import Any
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.scenarios import SCENARIOS, check_scenario_overrides
 
-__all__ = ["default_config", "validate_config", "STIFFNESS_MODES", "ACTION_TYPES", "TYRES"]
+__all__ = ["ACTION_TYPES", "STIFFNESS_MODES", "TYRES", "default_config", "validate_config"]
 
 STIFFNESS_MODES = ("fixed", "episode", "time_varying")
 ACTION_TYPES = ("steering_rate", "steering_angle")
@@ -172,7 +172,9 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["stiffness_factors"] = _pair(config, "stiffness_factors", 1.0 / config["kappa"] - 1e-12, config["kappa"] + 1e-12)
     config["stiffness_variation_hz"] = _pair(config, "stiffness_variation_hz", 0.0, 5.0)
     if config["stiffness_variation_hz"][0] > config["stiffness_variation_hz"][1]:
-        raise ValueError(f"config['stiffness_variation_hz'] must be (low, high) with low <= high, got {config['stiffness_variation_hz']!r}")
+        raise ValueError(
+            f"config['stiffness_variation_hz'] must be (low, high) with low <= high, got {config['stiffness_variation_hz']!r}"
+        )
     _choice(config, "tyre", TYRES)
     config["steering_angle_max"] = _number(config, "steering_angle_max", 0.0, 1.0, lo_open=True)
     config["steering_rate_max"] = _number(config, "steering_rate_max", 0.0, 10.0, lo_open=True)

@@ -27,7 +27,7 @@ from rmpc_env.traffic import (
     make_slow_vehicle,
 )
 
-__all__ = ["RmpcLaneChangeEnv", "OBJECT_FEATURES", "EGO_FEATURES", "V2X_FEATURES"]
+__all__ = ["EGO_FEATURES", "OBJECT_FEATURES", "V2X_FEATURES", "RmpcLaneChangeEnv"]
 
 EGO_FEATURES = ("x", "y", "psi", "vy", "r", "delta", "vx")
 OBJECT_FEATURES = ("present", "dx", "dy", "vx", "vy", "length", "width", "kind")
@@ -44,7 +44,7 @@ _ROAD_BEHIND_M = 300.0  # lanes start this far behind the ego start
 class _EnvObservation:
     """Adapter so highway-env's ``AbstractEnv.reset`` / viewer find ``observation_type.observe()``."""
 
-    def __init__(self, env: "RmpcLaneChangeEnv") -> None:
+    def __init__(self, env: RmpcLaneChangeEnv) -> None:
         self.env = env
 
     def observe(self) -> dict[str, np.ndarray]:
@@ -275,7 +275,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     def _reset(self) -> None:
         cfg = self.config
         rng = self.np_random
-        self.scenario: ScenarioParams = scenario_params(cfg["scenario"], rng, cfg["randomize_scenario"], cfg["scenario_params"])
+        self.scenario: ScenarioParams = scenario_params(
+            cfg["scenario"], rng, cfg["randomize_scenario"], cfg["scenario_params"]
+        )
         self._sample_stiffness(rng)
         self._frames_per_step = cfg["simulation_frequency"] // cfg["policy_frequency"]
         self._frame_dt = 1.0 / cfg["simulation_frequency"]
@@ -426,7 +428,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
                 x = next_x_ahead
                 next_x_ahead = x + float(rng.uniform(30.0, 50.0))
                 speed = float(rng.uniform(20.0, 25.0))
-            v = vehicle_class(road, [x, lane * w], speed=speed, target_speed=speed, enable_lane_change=cfg["human_lane_changes"])
+            v = vehicle_class(
+                road, [x, lane * w], speed=speed, target_speed=speed, enable_lane_change=cfg["human_lane_changes"]
+            )
             v.randomize_behavior()
             v.check_collisions = False
             road.vehicles.append(v)
@@ -473,8 +477,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
             ("pause_s", pause_s, 0.0, 1e4),
             ("edge_offset_m", edge_offset_m, 0.0, 10.0),
         ):
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not (
-                math.isfinite(value) and lo <= value <= hi
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.floating, np.integer))
+                or not (math.isfinite(value) and lo <= value <= hi)
             ):
                 raise ValueError(f"inject_pedestrian: {name} must be a number in [{lo}, {hi}], got {value!r}")
         if after not in ("return", "stop"):

@@ -39,15 +39,15 @@ import numpy as np
 from scipy.linalg import expm
 
 __all__ = [
-    "VehicleParams",
     "DEFAULT_SPEED_MPS",
     "DEFAULT_TS_S",
     "YAW_REF_DECAY",
-    "error_dynamics",
-    "discretize",
-    "extended_model",
+    "VehicleParams",
     "augmented_model",
     "discrete_error_model",
+    "discretize",
+    "error_dynamics",
+    "extended_model",
     "polytope",
     "stiffness_vertices",
 ]
@@ -92,7 +92,7 @@ class VehicleParams:
         """``lf + lr`` (m)."""
         return self.lf + self.lr
 
-    def with_stiffness(self, Cf: float, Cr: float) -> "VehicleParams":
+    def with_stiffness(self, Cf: float, Cr: float) -> VehicleParams:
         """A copy with other cornering stiffnesses (N/rad per tyre)."""
         return replace(self, Cf=float(Cf), Cr=float(Cr))
 
@@ -155,9 +155,7 @@ def discretize(
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :]
 
 
-def extended_model(
-    Ad: np.ndarray, Bd: np.ndarray, Ed: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def extended_model(Ad: np.ndarray, Bd: np.ndarray, Ed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Extended model with state ``[xi_error, u]`` and input ``Delta u = u(t) - u(t-1)``.
 
     ``A_ext = [[Ad, Bd], [0, I]]``, ``B_ext = [[Bd], [I]]``, ``E_ext = [[Ed], [0]]``.

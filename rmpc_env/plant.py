@@ -32,7 +32,7 @@ import numpy as np
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 
-__all__ = ["GRAVITY", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force", "STEERING_MODES", "TYRE_MODELS"]
+__all__ = ["GRAVITY", "STEERING_MODES", "TYRE_MODELS", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force"]
 
 GRAVITY: float = 9.81
 """Gravitational acceleration (m/s^2)."""
@@ -264,8 +264,12 @@ class SingleTrackPlant:
                     angle_limited = True
             k1 = deriv(x, y, psi, vy, r, delta, rate)
             hh = 0.5 * h
-            k2 = deriv(x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta + hh * rate, rate)
-            k3 = deriv(x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta + hh * rate, rate)
+            k2 = deriv(
+                x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta + hh * rate, rate
+            )
+            k3 = deriv(
+                x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta + hh * rate, rate
+            )
             k4 = deriv(x + h * k3[0], y + h * k3[1], psi + h * k3[2], vy + h * k3[3], r + h * k3[4], delta + h * rate, rate)
             h6 = h / 6.0
             x += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])

@@ -43,12 +43,12 @@ from typing import Any
 import numpy as np
 
 __all__ = [
-    "SCENARIOS",
-    "ScenarioParams",
     "DEFAULTS",
     "RANDOMIZATION_RANGES",
-    "scenario_params",
+    "SCENARIOS",
+    "ScenarioParams",
     "check_scenario_overrides",
+    "scenario_params",
 ]
 
 SCENARIOS = ("normal", "aggressive", "unexpected")
@@ -167,7 +167,12 @@ def check_scenario_overrides(overrides: dict[str, Any]) -> None:
                 raise ValueError(f"scenario_params['pedestrian_after'] must be one of {PEDESTRIAN_AFTER}, got {value!r}")
         else:
             lo, hi = _FIELD_RANGES[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= hi:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or not lo <= value <= hi
+            ):
                 raise ValueError(f"scenario_params[{key!r}] must be a number in [{lo}, {hi}], got {value!r}")
 
 
@@ -194,5 +199,7 @@ def scenario_params(
         params = dataclasses.replace(params, **draws)
     if overrides:
         check_scenario_overrides(overrides)
-        params = dataclasses.replace(params, **{k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in overrides.items()})
+        params = dataclasses.replace(
+            params, **{k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in overrides.items()}
+        )
     return params

@@ -27,17 +27,17 @@ from highway_env.vehicle.objects import Landmark, Obstacle
 from rmpc_env.plant import SingleTrackPlant
 
 __all__ = [
+    "KIND_OBSTACLE",
+    "KIND_PEDESTRIAN",
+    "KIND_VEHICLE",
     "AxisAlignedLane",
-    "StraightRoadNetwork",
-    "TrafficRoad",
     "EgoVehicle",
-    "HumanVehicle",
     "HumanMobilVehicle",
+    "HumanVehicle",
     "Pedestrian",
     "StaticObstacle",
-    "KIND_VEHICLE",
-    "KIND_PEDESTRIAN",
-    "KIND_OBSTACLE",
+    "StraightRoadNetwork",
+    "TrafficRoad",
     "kind_of",
 ]
 
@@ -79,7 +79,9 @@ class StraightRoadNetwork(RoadNetwork):
                 LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
                 LineType.CONTINUOUS_LINE if i == self.lanes_count - 1 else LineType.NONE,
             ]
-            self.add_lane(*ROAD_NODES, AxisAlignedLane(i * self.lane_width, x_start, length, self.lane_width, line_types, speed_limit))
+            self.add_lane(
+                *ROAD_NODES, AxisAlignedLane(i * self.lane_width, x_start, length, self.lane_width, line_types, speed_limit)
+            )
 
     def lane_id_at(self, y: float) -> int:
         """Index of the lane whose centre is closest to ``y`` (ties go to the lower index)."""

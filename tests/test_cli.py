@@ -24,12 +24,30 @@ def no_episodes(monkeypatch):
 
 
 def _fake_episode(task: EpisodeTask) -> dict:
-    return {"controller": task.controller, "scenario": task.scenario, "mu": task.mu, "seed": task.seed,
-            "env_config": dict(task.env_config), "status": "ok", "error": None, "series": None, "snapshot": None,
-            "metrics": {"steps": 3, "success": True, "collision": False, "step_time_mean_ms": 1.0,
-                        "step_time_max_ms": 2.0, "tracker_time_mean_ms": 0.5, "tracker_time_max_ms": 0.7,
-                        "planner_time_mean_ms": 0.4, "planner_time_max_ms": 0.6, "step_time_p99_ms": 2.0},
-            "wall_time_s": 0.0}
+    return {
+        "controller": task.controller,
+        "scenario": task.scenario,
+        "mu": task.mu,
+        "seed": task.seed,
+        "env_config": dict(task.env_config),
+        "status": "ok",
+        "error": None,
+        "series": None,
+        "snapshot": None,
+        "metrics": {
+            "steps": 3,
+            "success": True,
+            "collision": False,
+            "step_time_mean_ms": 1.0,
+            "step_time_max_ms": 2.0,
+            "tracker_time_mean_ms": 0.5,
+            "tracker_time_max_ms": 0.7,
+            "planner_time_mean_ms": 0.4,
+            "planner_time_max_ms": 0.6,
+            "step_time_p99_ms": 2.0,
+        },
+        "wall_time_s": 0.0,
+    }
 
 
 def test_help_lists_the_subcommands_and_options(capsys):
@@ -37,8 +55,18 @@ def test_help_lists_the_subcommands_and_options(capsys):
     assert "run" in capsys.readouterr().out
     assert main(["run", "--help"]) == 0
     text = capsys.readouterr().out
-    for option in ("--controllers", "--scenarios", "--mu", "--seeds", "--out", "--workers", "--executor",
-                   "--ray-address", "--quick", "--record"):
+    for option in (
+        "--controllers",
+        "--scenarios",
+        "--mu",
+        "--seeds",
+        "--out",
+        "--workers",
+        "--executor",
+        "--ray-address",
+        "--quick",
+        "--record",
+    ):
         assert option in text
 
 
@@ -76,8 +104,26 @@ def test_bad_env_overrides_exit_2_naming_the_key(override, expected, tmp_path: P
 def test_env_overrides_reach_every_episode(tmp_path: Path, monkeypatch):
     seen = []
     monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or _fake_episode(task))
-    argv = ["run", "--controllers", "lqr", "--scenarios", "normal", "--mu", "1.0", "--seeds", "0", "--workers", "1",
-            "--out", str(tmp_path), "--no-progress", "--env", "kappa=1.5", "--env", "stiffness_mode=time_varying"]
+    argv = [
+        "run",
+        "--controllers",
+        "lqr",
+        "--scenarios",
+        "normal",
+        "--mu",
+        "1.0",
+        "--seeds",
+        "0",
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        "--env",
+        "kappa=1.5",
+        "--env",
+        "stiffness_mode=time_varying",
+    ]
     assert main(argv) == 0
     assert [t.env_config["kappa"] for t in seen] == [1.5]
     assert seen[0].env_config["stiffness_mode"] == "time_varying"
@@ -97,7 +143,8 @@ def test_ray_address_needs_the_ray_executor(tmp_path: Path, capsys, no_episodes)
 
 def test_results_of_another_config_are_not_mixed(tmp_path: Path, capsys, no_episodes):
     ResultsStore(tmp_path / "episodes.jsonl").append(
-        _fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0})))
+        _fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0}))
+    )
     assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--duration", "5"]) == 2
     assert "another --out" in capsys.readouterr().err
 
@@ -110,8 +157,23 @@ def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, caps
         return _fake_episode(task)
 
     monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
-    argv = ["run", "--controllers", "lqr", "offline", "--scenarios", "normal", "unexpected", "--seeds", "0", "3",
-            "--out", str(tmp_path), "--workers", "1", "--no-progress"]
+    argv = [
+        "run",
+        "--controllers",
+        "lqr",
+        "offline",
+        "--scenarios",
+        "normal",
+        "unexpected",
+        "--seeds",
+        "0",
+        "3",
+        "--out",
+        str(tmp_path),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     assert len(ran) == 2 * 2 * len(DEFAULT_MU) * 2
     assert {key[2] for key in ran} == set(DEFAULT_MU)
@@ -131,10 +193,13 @@ def test_quick_covers_every_scenario_with_one_seed_and_mu(tmp_path: Path, monkey
         return _fake_episode(task)
 
     monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
-    assert main(["run", "--quick", "--controllers", "lqr", "online", "--out", str(tmp_path), "--workers", "1",
-                 "--no-progress"]) == 0
+    assert (
+        main(["run", "--quick", "--controllers", "lqr", "online", "--out", str(tmp_path), "--workers", "1", "--no-progress"])
+        == 0
+    )
     assert sorted((t.controller, t.scenario) for t in ran) == sorted(
-        (c, s) for c in ("lqr", "online") for s in ("normal", "aggressive", "unexpected"))
+        (c, s) for c in ("lqr", "online") for s in ("normal", "aggressive", "unexpected")
+    )
     assert {(t.mu, t.seed) for t in ran} == {(1.0, 0)}
     assert all("duration" in t.env_config for t in ran)
     assert ran[0].controller == "online"  # the slowest episodes start first

@@ -34,7 +34,9 @@ def test_quintic_lane_change_delay_keeps_straight_start():
     np.testing.assert_allclose(tr.psi_dot[before], 0.0)
 
 
-@pytest.mark.parametrize("name,kwargs", [("speed_mps", {"speed_mps": 0.0}), ("duration_s", {"duration_s": -1.0}), ("Ts", {"Ts": np.nan})])
+@pytest.mark.parametrize(
+    "name,kwargs", [("speed_mps", {"speed_mps": 0.0}), ("duration_s", {"duration_s": -1.0}), ("Ts", {"Ts": np.nan})]
+)
 def test_quintic_lane_change_rejects_bad_values(name, kwargs):
     args = dict(x0=0.0, y0=0.0, y1=4.0, speed_mps=15.0, duration_s=4.0, Ts=0.05) | kwargs
     with pytest.raises(ValueError, match=name):

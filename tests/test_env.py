@@ -155,7 +155,9 @@ def test_action_mapping_clipping_and_actuator_flags():
     assert flags == [False, True, True]
 
 
-@pytest.mark.parametrize("bad", [np.array([np.nan], np.float32), np.array([np.inf], np.float32), np.zeros(2, np.float32), np.zeros((1, 1, 1))])
+@pytest.mark.parametrize(
+    "bad", [np.array([np.nan], np.float32), np.array([np.inf], np.float32), np.zeros(2, np.float32), np.zeros((1, 1, 1))]
+)
 def test_bad_actions_raise(bad):
     env = make()
     env.reset(seed=0)

@@ -19,9 +19,17 @@ TIMING_KEYS = ("time_",)
 
 
 def _fake(task: EpisodeTask) -> dict:
-    return {"controller": task.controller, "scenario": task.scenario, "mu": task.mu, "seed": task.seed,
-            "env_config": dict(task.env_config), "status": "ok", "error": None,
-            "metrics": {"success": True}, "series": None}
+    return {
+        "controller": task.controller,
+        "scenario": task.scenario,
+        "mu": task.mu,
+        "seed": task.seed,
+        "env_config": dict(task.env_config),
+        "status": "ok",
+        "error": None,
+        "metrics": {"success": True},
+        "series": None,
+    }
 
 
 def _tasks(n: int) -> list[EpisodeTask]:
@@ -97,10 +105,14 @@ class _ExplodingPolicy:
 
 def test_a_controller_that_raises_is_a_failed_episode_and_the_sweep_goes_on(tmp_path: Path, monkeypatch):
     real_make = controllers.make
-    monkeypatch.setattr(controllers, "make", lambda name, **kw: _ExplodingPolicy() if name == "offline" else real_make(name, **kw))
+    monkeypatch.setattr(
+        controllers, "make", lambda name, **kw: _ExplodingPolicy() if name == "offline" else real_make(name, **kw)
+    )
     store = ResultsStore(tmp_path / "episodes.jsonl")
-    tasks = [EpisodeTask("offline", "normal", 1.0, 0, env_config=SHORT),
-             EpisodeTask("lqr", "normal", 1.0, 0, env_config=SHORT)]
+    tasks = [
+        EpisodeTask("offline", "normal", 1.0, 0, env_config=SHORT),
+        EpisodeTask("lqr", "normal", 1.0, 0, env_config=SHORT),
+    ]
     records = run_sweep(tasks, store, local_executor(1), progress=False)
     failed, ok = records
     assert failed["status"] == "failed" and failed["metrics"] is None
@@ -126,8 +138,12 @@ def test_a_real_episode_records_metrics_and_series():
 def _without_timings(record: dict) -> dict:
     metrics = {k: v for k, v in record["metrics"].items() if not any(t in k for t in TIMING_KEYS)}
     series = {k: v for k, v in (record["series"] or {}).items() if k != "act_time_s"}
-    return {"key": (record["controller"], record["scenario"], record["mu"], record["seed"]),
-            "metrics": metrics, "series": series, "snapshot": record["snapshot"]}
+    return {
+        "key": (record["controller"], record["scenario"], record["mu"], record["seed"]),
+        "metrics": metrics,
+        "series": series,
+        "snapshot": record["snapshot"],
+    }
 
 
 def test_results_do_not_depend_on_the_number_of_workers():

@@ -11,9 +11,7 @@ from controllers.lmi import KothareProblem, LMIError, rank_factor, solve_kothare
 # Kothare, Balakrishnan & Morari (1996), Example 1: angular positioning system,
 # theta(k+1) = theta(k) + 0.1 theta_dot(k), theta_dot(k+1) = (1 - 0.1 alpha) theta_dot(k) + 0.1 kappa u(k)
 # with kappa = 0.787 and the uncertain alpha in [0.1, 10] (the two vertices below).
-KOTHARE_VERTICES = [
-    (np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)
-]
+KOTHARE_VERTICES = [(np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)]
 KOTHARE_Q = np.eye(2)
 KOTHARE_R = np.array([[2e-5]])
 KOTHARE_X0 = np.array([0.05, 0.0])

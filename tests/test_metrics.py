@@ -67,13 +67,15 @@ def test_input_vibration_sums_absolute_rate_changes():
 
 def test_counts_of_limited_steps_and_state_violations():
     assert count_steps([True, False, True, True]) == 3
-    xi = np.array([
-        [0.5, 0.0, 0.0, 0.0],  # inside
-        [1.5, 0.0, 0.0, 0.0],  # e_y out
-        [0.0, 0.0, 0.2, 0.0],  # e_psi out
-        [1.5, 3.0, 0.2, 0.0],  # several out, counted once
-        [np.nan, 0.0, 0.0, 0.0],  # unknown: not a violation
-    ])
+    xi = np.array(
+        [
+            [0.5, 0.0, 0.0, 0.0],  # inside
+            [1.5, 0.0, 0.0, 0.0],  # e_y out
+            [0.0, 0.0, 0.2, 0.0],  # e_psi out
+            [1.5, 3.0, 0.2, 0.0],  # several out, counted once
+            [np.nan, 0.0, 0.0, 0.0],  # unknown: not a violation
+        ]
+    )
     assert state_violations(xi, (1.0, 2.0, 0.15, 0.5)) == 3
     assert state_violations(xi, (1.0, np.inf, np.inf, np.inf)) == 2  # inf = unconstrained
     with pytest.raises(ValueError, match="xi_max"):

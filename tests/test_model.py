@@ -60,7 +60,7 @@ def test_error_dynamics_matches_paper_entry_by_entry(params, vx):
     A, B, E = error_dynamics(params, vx)
     A_p, B_p, E_p = paper_matrices(params, vx)
     assert A.shape == (4, 4) and B.shape == (4, 1) and E.shape == (4, 1)
-    for (i, j) in itertools.product(range(4), range(4)):
+    for i, j in itertools.product(range(4), range(4)):
         assert A[i, j] == pytest.approx(A_p[i, j], rel=1e-12, abs=1e-12), f"A[{i},{j}]"
     for i in range(4):
         assert B[i, 0] == pytest.approx(B_p[i, 0], rel=1e-12, abs=1e-12), f"B[{i}]"

@@ -102,8 +102,16 @@ def test_design_state_outside_previous_ellipsoid_is_rejected():
 
 
 def test_design_key_changes_with_every_parameter():
-    base = dict(vertices=VERTICES, Qw=QW, Rw=RW, u_max=np.array([U_MAX]), x_max=np.full(2, np.inf), states=STATES,
-                solver="CLARABEL", solver_options={"tol_feas": 1e-7})
+    base = dict(
+        vertices=VERTICES,
+        Qw=QW,
+        Rw=RW,
+        u_max=np.array([U_MAX]),
+        x_max=np.full(2, np.inf),
+        states=STATES,
+        solver="CLARABEL",
+        solver_options={"tol_feas": 1e-7},
+    )
     key = design_key(**base)
     changes = [
         dict(vertices=[(A * 1.0001, B) for A, B in VERTICES]),
@@ -148,8 +156,7 @@ def test_cache_roundtrip_corrupt_and_stale(tmp_path):
     np.testing.assert_allclose(fresh.K, first.K, rtol=1e-6)
 
     # tampered values with the right key: fails verification, rebuilt
-    tampered = OfflineTable(first.Q * 3.0, first.Y, first.gamma, first.states, first.interpolable, first.u_max,
-                            key=first.key)
+    tampered = OfflineTable(first.Q * 3.0, first.Y, first.gamma, first.states, first.interpolable, first.u_max, key=first.key)
     tampered.save(path)
     with pytest.warns(UserWarning, match="rebuilding"):
         OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)

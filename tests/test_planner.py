@@ -174,8 +174,14 @@ def test_potential_params_reject_bad_values():
 
 def test_objective_gradient_is_analytic_and_correct():
     planner = APFPlanner()
-    obs = make_obs(objects=[(25.0, -3.5, 0.0, 0.0, 4.5, 2.0, 3), (-15.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1),
-                            (28.0, -5.0, 0.0, 1.5, 0.6, 0.6, 2)], tsw=0.5)
+    obs = make_obs(
+        objects=[
+            (25.0, -3.5, 0.0, 0.0, 4.5, 2.0, 3),
+            (-15.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1),
+            (28.0, -5.0, 0.0, 1.5, 0.6, 0.6, 2),
+        ],
+        tsw=0.5,
+    )
     planner.reset(obs, {"road_mu": 0.5})
     planner.step(obs)
     rng = np.random.default_rng(0)
@@ -254,8 +260,9 @@ def test_replans_at_10_hz_and_immediately_for_a_newly_visible_pedestrian():
 
 def test_quintic_fallback_when_the_optimizer_fails(monkeypatch):
     def failing_minimize(fun, x0, **kwargs):
-        return OptimizeResult(x=np.asarray(x0), fun=np.inf, status=2, success=False, nit=0,
-                              message="ABNORMAL_TERMINATION_IN_LNSRCH")
+        return OptimizeResult(
+            x=np.asarray(x0), fun=np.inf, status=2, success=False, nit=0, message="ABNORMAL_TERMINATION_IN_LNSRCH"
+        )
 
     monkeypatch.setattr(planner_module, "minimize", failing_minimize)
     planner = APFPlanner()
@@ -264,8 +271,9 @@ def test_quintic_fallback_when_the_optimizer_fails(monkeypatch):
     tr = planner.step(obs)
     assert tr.source == "quintic"
     assert "ABNORMAL" in planner.diagnostics["failure"]
-    expected = quintic_lane_change(12.0, 4.0, 0.0, SPEED, planner.lane_change_duration_s, TS,
-                                   horizon_s=planner.config.n_traj * TS, t_start_s=-1.0)
+    expected = quintic_lane_change(
+        12.0, 4.0, 0.0, SPEED, planner.lane_change_duration_s, TS, horizon_s=planner.config.n_traj * TS, t_start_s=-1.0
+    )
     np.testing.assert_allclose(tr.y, expected.y)
     np.testing.assert_allclose(tr.psi_dot, expected.psi_dot)
 
@@ -361,8 +369,12 @@ def fly_plan(actors, mu, planner=None, duration_s=12.0, warning_s=0.75):
     idx = 0
     for k in range(int(round(duration_s / TS))):
         t = k * TS
-        rows = [(ax - x, ay - y, vx, vy, a.length, a.width, a.kind)
-                for a in actors if t >= a.visible_from_s for ax, ay, vx, vy in [a.state(t)]]
+        rows = [
+            (ax - x, ay - y, vx, vy, a.length, a.width, a.kind)
+            for a in actors
+            if t >= a.visible_from_s
+            for ax, ay, vx, vy in [a.state(t)]
+        ]
         obs = make_obs(ego_x=x, ego_y=y, objects=rows, warning=t >= warning_s, tsw=max(t - warning_s, 0.0), psi=chi, r=r)
         if k == 0:
             planner.reset(obs, {"road_mu": mu})

@@ -17,7 +17,6 @@ import pytest
 import controllers
 import rmpc_env  # noqa: F401  (registers the env)
 from controllers.hierarchical import HierarchicalPolicy, PolicyBatch
-from controllers.planner import APFPlanner
 from rmpc_env.limits import SteeringLimits
 
 ENV_ID = "RmpcLaneChange-v0"
@@ -27,8 +26,14 @@ POLICY_HZ = 20
 def make_env(scenario="normal", road_mu=1.0, duration=15.0, action_type="steering_rate", randomize=False, **config):
     return gym.make(
         ENV_ID,
-        config={"scenario": scenario, "road_mu": road_mu, "duration": duration, "action_type": action_type,
-                "randomize_scenario": randomize, **config},
+        config={
+            "scenario": scenario,
+            "road_mu": road_mu,
+            "duration": duration,
+            "action_type": action_type,
+            "randomize_scenario": randomize,
+            **config,
+        },
         max_episode_steps=int(round(duration * POLICY_HZ)),
     )
 
@@ -47,9 +52,16 @@ def run_episode(policy, scenario="normal", road_mu=1.0, seed=0, duration=15.0, r
         max_e_y = max(max_e_y, abs(policy.diagnostics["xi"][0]))
         steps += 1
     env.close()
-    return {"crashed": bool(info["crashed"]), "offroad": bool(info["offroad"]), "truncated": bool(truncated),
-            "completed": bool(info["lane_change_completed"]), "min_distance_m": float(min_distance),
-            "max_e_y_m": float(max_e_y), "final_y_m": float(obs["ego"][1]), "steps": steps}
+    return {
+        "crashed": bool(info["crashed"]),
+        "offroad": bool(info["offroad"]),
+        "truncated": bool(truncated),
+        "completed": bool(info["lane_change_completed"]),
+        "min_distance_m": float(min_distance),
+        "max_e_y_m": float(max_e_y),
+        "final_y_m": float(obs["ego"][1]),
+        "steps": steps,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +97,12 @@ class ConstantTracker:
 
 def hand_obs(delta=0.02):
     objects = np.zeros((8, 8))
-    return {"ego": np.array([0.0, 4.0, 0.0, 0.0, 0.0, delta, 15.0]), "objects": objects,
-            "road": np.array([0.0, 4.0, 8.0, -2.0, 10.0]), "v2x": np.array([0.0, 0.0, 0.0])}
+    return {
+        "ego": np.array([0.0, 4.0, 0.0, 0.0, 0.0, delta, 15.0]),
+        "objects": objects,
+        "road": np.array([0.0, 4.0, 8.0, -2.0, 10.0]),
+        "v2x": np.array([0.0, 0.0, 0.0]),
+    }
 
 
 def test_steering_increment_is_sent_as_a_normalized_rate():

@@ -19,8 +19,7 @@ def _comparable(record: dict) -> tuple:
 
 
 def test_a_small_sweep_on_local_ray_equals_the_local_executor():
-    tasks = [EpisodeTask("lqr", scenario, mu, 0, env_config=SHORT)
-             for scenario, mu in (("normal", 1.0), ("aggressive", 0.3))]
+    tasks = [EpisodeTask("lqr", scenario, mu, 0, env_config=SHORT) for scenario, mu in (("normal", 1.0), ("aggressive", 0.3))]
     on_ray = sorted(_comparable(r) for r in make_executor("ray", workers=2)(tasks))
     assert not ray.is_initialized()  # the executor shut down the instance it started
     local = sorted(_comparable(r) for r in local_executor(1)(tasks))

@@ -15,36 +15,67 @@ from benchmarks.metrics import episode_metrics
 from benchmarks.report import RESULTS_FILE, build_report, load_results, metric_summary, timing_table
 
 
-def fake_record(controller: str, scenario: str, mu: float, seed: int, step_time_s: float, steps: int = 60,
-                crashed: bool = False, keep_series: bool = True) -> dict:
+def fake_record(
+    controller: str,
+    scenario: str,
+    mu: float,
+    seed: int,
+    step_time_s: float,
+    steps: int = 60,
+    crashed: bool = False,
+    keep_series: bool = True,
+) -> dict:
     """A record with the structure run_episode writes, from a hand-made trajectory."""
     t = np.arange(steps) * 0.05
     rate = 0.3 * np.sin(2 * np.pi * t / 3.0)
     angle = np.cumsum(rate) * 0.05
     xi = np.stack([0.1 * np.sin(t), 0.1 * np.cos(t), 0.01 * np.sin(t), 0.01 * np.cos(t)], axis=1)
     ego_xy = np.stack([15.0 * t, 4.0 - 4.0 * np.clip(t / 2.5, 0, 1)], axis=1)
-    users_xy = np.stack([np.stack([np.full(steps, 100.0), np.full(steps, 4.0)], 1),
-                         np.stack([20.0 + 24.0 * t, np.zeros(steps)], 1)], axis=1)
+    users_xy = np.stack(
+        [np.stack([np.full(steps, 100.0), np.full(steps, 4.0)], 1), np.stack([20.0 + 24.0 * t, np.zeros(steps)], 1)], axis=1
+    )
     series = {
-        "act_time_s": np.full(steps, step_time_s), "planner_time_s": np.full(steps, step_time_s / 2),
-        "tracker_time_s": np.full(steps, step_time_s / 4), "xi": xi, "steering_angle": angle,
-        "steering_rate": rate, "angle_limited": np.zeros(steps, bool), "rate_limited": np.abs(rate) > 0.25,
-        "action_clipped": np.zeros(steps, bool), "crashed": np.arange(steps) == steps - 1 if crashed else np.zeros(steps, bool),
-        "offroad": np.zeros(steps, bool), "lane_change_completed": t > 2.5, "min_distance_m": 30 - t,
+        "act_time_s": np.full(steps, step_time_s),
+        "planner_time_s": np.full(steps, step_time_s / 2),
+        "tracker_time_s": np.full(steps, step_time_s / 4),
+        "xi": xi,
+        "steering_angle": angle,
+        "steering_rate": rate,
+        "angle_limited": np.zeros(steps, bool),
+        "rate_limited": np.abs(rate) > 0.25,
+        "action_clipped": np.zeros(steps, bool),
+        "crashed": np.arange(steps) == steps - 1 if crashed else np.zeros(steps, bool),
+        "offroad": np.zeros(steps, bool),
+        "lane_change_completed": t > 2.5,
+        "min_distance_m": 30 - t,
         "reward": np.full(steps, 0.1),
     }
-    record = {"controller": controller, "scenario": scenario, "mu": mu, "seed": seed, "env_config": {"duration": 3.0},
-              "status": "ok", "error": None, "metrics": episode_metrics(series), "series": None, "snapshot": None,
-              "wall_time_s": 1.0}
+    record = {
+        "controller": controller,
+        "scenario": scenario,
+        "mu": mu,
+        "seed": seed,
+        "env_config": {"duration": 3.0},
+        "status": "ok",
+        "error": None,
+        "metrics": episode_metrics(series),
+        "series": None,
+        "snapshot": None,
+        "wall_time_s": 1.0,
+    }
     if keep_series:
         stored = {"t": t, "steering_angle": angle, "steering_rate": rate, "xi": xi, "ego_xy": ego_xy, "users_xy": users_xy}
         record["series"] = {name: encode_array(value) for name, value in stored.items()}
         record["series"] |= {"users_kind": ["obstacle", "vehicle"], "users_size": [[4.5, 2.0], [5.0, 2.0]]}
-        record["snapshot"] = {"time_s": 1.0, "obs": {
-            "ego": [15.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0],
-            "objects": [[1, 85.0, 0.0, 0.0, 0.0, 4.5, 2.0, 3]] + [[0] * 8] * 7,
-            "road": [0.0, 4.0, 8.0, -2.0, 10.0],
-            "v2x": [1.0, 0.0, 0.25]}}
+        record["snapshot"] = {
+            "time_s": 1.0,
+            "obs": {
+                "ego": [15.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0],
+                "objects": [[1, 85.0, 0.0, 0.0, 0.0, 4.5, 2.0, 3]] + [[0] * 8] * 7,
+                "road": [0.0, 4.0, 8.0, -2.0, 10.0],
+                "v2x": [1.0, 0.0, 0.25],
+            },
+        }
     return record
 
 
@@ -55,11 +86,30 @@ def results_dir(tmp_path: Path) -> Path:
         for scenario in ("normal", "aggressive"):
             for mu in (1.0, 0.3):
                 for seed in (0, 1):
-                    store.append(fake_record(controller, scenario, mu, seed, step_time * (1 + seed),
-                                             crashed=(controller == "online" and mu == 0.3), keep_series=seed == 0))
-    failed = {"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 0, "env_config": {"duration": 3.0},
-              "status": "failed", "error": "RuntimeError: solver exploded\ntraceback...", "metrics": None,
-              "series": None, "snapshot": None, "wall_time_s": 0.1}
+                    store.append(
+                        fake_record(
+                            controller,
+                            scenario,
+                            mu,
+                            seed,
+                            step_time * (1 + seed),
+                            crashed=(controller == "online" and mu == 0.3),
+                            keep_series=seed == 0,
+                        )
+                    )
+    failed = {
+        "controller": "lqr",
+        "scenario": "normal",
+        "mu": 1.0,
+        "seed": 0,
+        "env_config": {"duration": 3.0},
+        "status": "failed",
+        "error": "RuntimeError: solver exploded\ntraceback...",
+        "metrics": None,
+        "series": None,
+        "snapshot": None,
+        "wall_time_s": 0.1,
+    }
     store.append(failed)
     return tmp_path
 
@@ -97,8 +147,17 @@ def test_build_report_writes_tables_and_figures(results_dir: Path):
     payload = json.loads((results_dir / "results.json").read_text())  # strict JSON: NaN became null
     assert len(payload["episodes"]) == 17 and payload["table_i"][0]["controller"] == "offline"
     pngs = sorted(Path(p).name for paths in figures.values() for p in paths)
-    assert pngs == sorted(["steering_normal.png", "steering_aggressive.png", "errors_normal.png", "errors_aggressive.png",
-                           "paths_normal.png", "paths_aggressive.png", "rates_vs_mu.png"])
+    assert pngs == sorted(
+        [
+            "steering_normal.png",
+            "steering_aggressive.png",
+            "errors_normal.png",
+            "errors_aggressive.png",
+            "paths_normal.png",
+            "paths_aggressive.png",
+            "rates_vs_mu.png",
+        ]
+    )
     for name in pngs:
         assert (results_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

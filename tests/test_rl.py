@@ -11,9 +11,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import rmpc_env  # noqa: E402,F401  (registers RmpcLaneChange-v0)
-import controllers  # noqa: E402
-from controllers import rl  # noqa: E402
+import controllers
+import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
+from controllers import rl
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
@@ -37,8 +37,9 @@ def _observations(n: int, seed: int = 3, scenario: str = "normal") -> list[dict]
 def trained(tmp_path_factory):
     """A few thousand steps of real PPO training, with evaluation and checkpoints."""
     out = tmp_path_factory.mktemp("rl")
-    result = rl.train(total_timesteps=2048, n_envs=1, seed=7, output_dir=out, eval_freq=1024,
-                      n_eval_episodes=1, checkpoint_freq=1024, **TINY)
+    result = rl.train(
+        total_timesteps=2048, n_envs=1, seed=7, output_dir=out, eval_freq=1024, n_eval_episodes=1, checkpoint_freq=1024, **TINY
+    )
     return result
 
 
@@ -132,8 +133,9 @@ def test_observation_of_another_layout_is_rejected(trained):
 
 
 def test_episode_sampler_draws_reproducibly_and_configures_the_env():
-    env = rl.EpisodeSampler(gym.make(rl.ENV_ID), scenarios=("normal", "aggressive"), road_mus=(1.0, 0.3),
-                            warning_time_s=(1.0, 2.0), seed=5)
+    env = rl.EpisodeSampler(
+        gym.make(rl.ENV_ID), scenarios=("normal", "aggressive"), road_mus=(1.0, 0.3), warning_time_s=(1.0, 2.0), seed=5
+    )
 
     def draw():
         out = []
@@ -189,9 +191,29 @@ def test_bad_arguments_raise_value_errors(tmp_path):
 
 
 def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
-    argv = ["--total-timesteps", "256", "--n-envs", "2", "--n-steps", "64", "--batch-size", "64",
-            "--n-epochs", "1", "--seed", "3", "--output-dir", str(tmp_path), "--eval-freq", "0",
-            "--checkpoint-freq", "0", "--final-eval-episodes", "0", "--no-progress-bar"]
+    argv = [
+        "--total-timesteps",
+        "256",
+        "--n-envs",
+        "2",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "64",
+        "--n-epochs",
+        "1",
+        "--seed",
+        "3",
+        "--output-dir",
+        str(tmp_path),
+        "--eval-freq",
+        "0",
+        "--checkpoint-freq",
+        "0",
+        "--final-eval-episodes",
+        "0",
+        "--no-progress-bar",
+    ]
     assert rl.main(argv) == 0
     meta = json.loads((tmp_path / "rl_ppo.json").read_text())
     assert meta["command"].startswith("rmpc-train-rl --total-timesteps 256 --n-envs 2")

@@ -61,7 +61,9 @@ def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize
     speed = core.config["speed"]
     if strategy == "wait":
         # let the fast car pass: cross the lane boundary halfway between its passing and the obstacle
-        fast = obs["objects"][(obs["objects"][:, 0] == 1) & (obs["objects"][:, 1] < 0) & (np.abs(obs["objects"][:, 2] + 4) < 1)][0]
+        fast = obs["objects"][
+            (obs["objects"][:, 0] == 1) & (obs["objects"][:, 1] < 0) & (np.abs(obs["objects"][:, 2] + 4) < 1)
+        ][0]
         t_pass = (-fast[1] + 0.5 * (fast[5] + core.vehicle.LENGTH)) / (fast[3] - speed)
         t_obstacle = (sp.obstacle_distance_m - 0.5 * (sp.obstacle_length_m + core.vehicle.LENGTH)) / speed
         driver.add(0.5 * (t_pass + t_obstacle) - LANE_CHANGE_S / 2, LANE_CHANGE_S, y_target - y_ego)

@@ -10,9 +10,7 @@ from controllers.sdp import LMIProgram, SDPError, SDPResult, solve_lmi_program
 from controllers.trackers import TrackerDesign
 
 # Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
-KOTHARE_VERTICES = [
-    (np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)
-]
+KOTHARE_VERTICES = [(np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)]
 
 
 def _sym(rng, n):
@@ -57,8 +55,7 @@ def test_max_eigenvalue_minimization_matches_clarabel():
         offsets.append(np.eye(2))
     res = LMIProgram(c, blocks).solve(offsets)
     t, y = cp.Variable(), cp.Variable(p)
-    ref = cp.Problem(cp.Minimize(t), [t * np.eye(n) - A[0] - sum(y[k] * A[k + 1] for k in range(p)) >> 0,
-                                      cp.abs(y) <= 1])
+    ref = cp.Problem(cp.Minimize(t), [t * np.eye(n) - A[0] - sum(y[k] * A[k + 1] for k in range(p)) >> 0, cp.abs(y) <= 1])
     ref.solve(solver="CLARABEL")
     assert res.objective == pytest.approx(ref.value, rel=1e-6)
     assert np.linalg.eigvalsh(A[0] + sum(res.z[k + 1] * A[k + 1] for k in range(p)))[-1] <= res.z[0]
@@ -69,8 +66,9 @@ def _lambda_max_program():
     """min lambda_max(A0 + y A1) s.t. |y| <= 1, as an LMI program in z = (t, y)."""
     rng = np.random.default_rng(2)
     A0, A1 = _sym(rng, 4), _sym(rng, 4)
-    prog = LMIProgram(np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]),
-                                            np.array([[[0.0]], [[1.0]]])])
+    prog = LMIProgram(
+        np.array([1.0, 0.0]), [np.stack([np.eye(4), -A1]), np.array([[[0.0]], [[-1.0]]]), np.array([[[0.0]], [[1.0]]])]
+    )
     return prog, A0, A1
 
 
@@ -100,8 +98,14 @@ def test_warm_start_from_another_program_raises_value_error():
     other = solve_lmi_program(np.array([1.0]), [-A0], [np.eye(4)[None]])
     with pytest.raises(ValueError, match="warm must be a solution of this program"):
         prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])], warm=other)
-    bad = SDPResult(z=first.z, objective=first.objective, gap=first.gap, iterations=1,
-                    X=[first.X[0], np.full((1, 1), np.nan), first.X[2]], min_eigs=first.min_eigs)
+    bad = SDPResult(
+        z=first.z,
+        objective=first.objective,
+        gap=first.gap,
+        iterations=1,
+        X=[first.X[0], np.full((1, 1), np.nan), first.X[2]],
+        min_eigs=first.min_eigs,
+    )
     with pytest.raises(ValueError, match="warm.X"):
         prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])], warm=bad)
 
@@ -130,8 +134,7 @@ def test_repeated_lmi_blocks_are_solved_once_and_verified_every_time():
     doubled = KOTHARE_VERTICES + KOTHARE_VERTICES[:1]
     x = np.array([0.05, 0.0])
     a = KothareProblem(doubled, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5], solver="IPM", fallback_solver=None)
-    b = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5], solver="IPM",
-                       fallback_solver=None)
+    b = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5], solver="IPM", fallback_solver=None)
     assert a.solve(x).gamma == pytest.approx(b.solve(x).gamma, rel=1e-6)
     assert len(a.ipm_blocks) == len(b.ipm_blocks) < len(a.block_names)
 
@@ -286,8 +289,7 @@ def test_ipm_on_infeasible_kothare_problem_raises_lmi_error():
 
 def test_bad_ipm_options_raise_value_error():
     with pytest.raises(ValueError, match="unknown IPM option"):
-        KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM",
-                       solver_options={"max_iters": 5})
+        KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", solver_options={"max_iters": 5})
     with pytest.raises(ValueError, match="fallback_solver"):
         KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", fallback_solver="NOPE")
 

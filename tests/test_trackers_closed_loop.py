@@ -58,8 +58,12 @@ def follow_lane_change(tracker, road_mu: float, y1: float = 4.0) -> dict:
         outside += bool(tracker.diagnostics.get("outside", False))
         e_y.append(err[0])
     e_y = np.abs(np.array(e_y))
-    return {"max_e_y": float(e_y.max()), "final_e_y": float(e_y[-20:].max()), "outside": outside,
-            "y_end": float(plant.state[1])}
+    return {
+        "max_e_y": float(e_y.max()),
+        "final_e_y": float(e_y[-20:].max()),
+        "outside": outside,
+        "y_end": float(plant.state[1]),
+    }
 
 
 CASES = [(name, mu) for name in ("offline", "offset-offline", "offline-no-am", "lqr") for mu in (1.0, 0.5, 0.3)]
@@ -68,8 +72,10 @@ ONLINE_SLOW = [("online", 1.0), ("online", 0.5)]
 
 
 def _check(result, name, mu):
-    print(f"\n{name:15s} mu={mu:.1f}  max|e_y|={result['max_e_y']:.3f} m  final|e_y|={result['final_e_y']:.4f} m  "
-          f"outside={result['outside']}")
+    print(
+        f"\n{name:15s} mu={mu:.1f}  max|e_y|={result['max_e_y']:.3f} m  final|e_y|={result['final_e_y']:.4f} m  "
+        f"outside={result['outside']}"
+    )
     assert result["max_e_y"] < MAX_LATERAL_ERROR_M
     assert result["final_e_y"] < FINAL_LATERAL_ERROR_M
     assert abs(result["y_end"] - 4.0) < FINAL_LATERAL_ERROR_M

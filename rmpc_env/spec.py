@@ -1,0 +1,120 @@
+"""Names, ids, feature indices, kinds and physical constants of rmpc-env: defined once.
+
+Every other module (the env, the controllers, the benchmark, the tests) imports these
+instead of writing the literal again. This module imports nothing heavy.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import Final
+
+__all__ = [
+    "ACTION_TYPES",
+    "EGO_FEATURES",
+    "EGO_LENGTH_M",
+    "EGO_WIDTH_M",
+    "ENTRY_POINT",
+    "ENV_ID",
+    "GRAVITY_MPS2",
+    "OBJECT_FEATURES",
+    "PEDESTRIAN_SIZE_M",
+    "REWARD_TERMS",
+    "ROAD_MUS",
+    "SCENARIOS",
+    "STIFFNESS_MODES",
+    "TYRES",
+    "V2X",
+    "V2X_FEATURES",
+    "Ego",
+    "Kind",
+    "Obj",
+]
+
+ENV_ID: Final = "RmpcLaneChange-v0"
+"""The Gymnasium id registered by ``import rmpc_env``."""
+
+ENTRY_POINT: Final = "rmpc_env.env:RmpcLaneChangeEnv"
+
+SCENARIOS: Final = ("normal", "aggressive", "unexpected")
+"""The paper's three scenarios, in the paper's order."""
+
+ROAD_MUS: Final = (1.0, 0.5, 0.3)
+"""Road adhesion levels of the benchmark and of RL training: dry, wet, snow."""
+
+ACTION_TYPES: Final = ("steering_rate", "steering_angle")
+"""What the normalized action commands: the front-wheel steering rate or angle."""
+
+STIFFNESS_MODES: Final = ("fixed", "episode", "time_varying")
+"""How the plant's cornering stiffness is drawn (see the env docstring)."""
+
+TYRES: Final = ("fiala", "linear")
+"""Tyre models of the plant."""
+
+EGO_FEATURES: Final = ("x", "y", "psi", "vy", "r", "delta", "vx")
+"""Columns of ``obs["ego"]``: m, m, rad, m/s (body lateral), rad/s, rad, m/s."""
+
+OBJECT_FEATURES: Final = ("present", "dx", "dy", "vx", "vy", "length", "width", "kind")
+"""Columns of each row of ``obs["objects"]``: 0/1, m, m, m/s, m/s, m, m, :class:`Kind`."""
+
+V2X_FEATURES: Final = ("warning", "target_lane_y", "time_since_warning")
+"""Entries of ``obs["v2x"]``: 0/1, m, s."""
+
+REWARD_TERMS: Final = ("lane", "heading", "steering", "completion", "collision", "offroad")
+"""Names of the reward terms of ``info["rewards"]``; config key of each weight: ``<term>_reward``."""
+
+
+class Ego(IntEnum):
+    """Index of each feature in ``obs["ego"]`` (same order as :data:`EGO_FEATURES`)."""
+
+    X = 0
+    Y = 1
+    PSI = 2
+    VY = 3
+    R = 4
+    DELTA = 5
+    VX = 6
+
+
+class Obj(IntEnum):
+    """Index of each feature in a row of ``obs["objects"]`` (order of :data:`OBJECT_FEATURES`)."""
+
+    PRESENT = 0
+    DX = 1
+    DY = 2
+    VX = 3
+    VY = 4
+    LENGTH = 5
+    WIDTH = 6
+    KIND = 7
+
+
+class V2X(IntEnum):
+    """Index of each entry of ``obs["v2x"]`` (order of :data:`V2X_FEATURES`)."""
+
+    WARNING = 0
+    TARGET_LANE_Y = 1
+    TIME_SINCE_WARNING = 2
+
+
+class Kind(IntEnum):
+    """Observation ``kind`` code of a road user."""
+
+    VEHICLE = 1
+    PEDESTRIAN = 2
+    OBSTACLE = 3
+
+
+assert tuple(f.name.lower() for f in Ego) == EGO_FEATURES
+assert tuple(f.name.lower() for f in Obj) == OBJECT_FEATURES
+assert tuple(f.name.lower() for f in V2X) == V2X_FEATURES
+
+GRAVITY_MPS2: Final = 9.81
+"""Gravitational acceleration (m/s^2)."""
+
+EGO_LENGTH_M: Final = 4.7
+EGO_WIDTH_M: Final = 1.9
+"""Size of the ego vehicle's rectangle (m), the shape of highway-env's collision test."""
+
+PEDESTRIAN_SIZE_M: Final = 0.8
+"""Side of a pedestrian's square footprint (m)."""
