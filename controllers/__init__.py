@@ -1,33 +1,70 @@
 """Controllers for RmpcLaneChange-v0: APF planner, LMI robust MPC trackers, policies, RL.
 
-``make(name, **options)`` returns a policy acting on the env's observation;
-``make_tracker(name, **options)`` returns a lower-layer tracker acting on an error state.
+``make(name, **options)`` returns a policy acting on the env's observation
+(:class:`controllers.base.Policy`); ``make_tracker(name, **options)`` returns a lower-layer
+tracker acting on an error state (:class:`controllers.base.Tracker`).
+
+Subpackages: :mod:`controllers.planning` (upper layer), :mod:`controllers.rmpc` (lower
+layer), :mod:`controllers.rl` (the PPO baseline); :mod:`controllers.hierarchical` joins the
+two layers into policies. ``import controllers`` is cheap: the numerical modules are imported
+on first use (``controllers.solve_kothare`` etc. are resolved lazily).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import importlib
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["POLICY_NAMES", "TRACKER_NAMES", "make", "make_tracker"]
+from controllers.base import POLICY_NAMES, TRACKER_NAMES
 
-TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
-"""Names of the lower-layer trackers (and of the hierarchical policies built on them)."""
+if TYPE_CHECKING:
+    from controllers.base import Policy, Tracker
+    from controllers.planning import APFPlanner, potential_field
+    from controllers.rmpc import KothareProblem, OfflineTable, solve_kothare
 
-POLICY_NAMES: tuple[str, ...] = TRACKER_NAMES + ("rl-ppo",)
-"""Names accepted by :func:`make`."""
+__all__ = [
+    "POLICY_NAMES",
+    "TRACKER_NAMES",
+    "APFPlanner",
+    "KothareProblem",
+    "OfflineTable",
+    "make",
+    "make_tracker",
+    "potential_field",
+    "solve_kothare",
+]
+
+_LAZY = {
+    "APFPlanner": "controllers.planning",
+    "potential_field": "controllers.planning",
+    "KothareProblem": "controllers.rmpc",
+    "OfflineTable": "controllers.rmpc",
+    "solve_kothare": "controllers.rmpc",
+}
 
 
-def make_tracker(name: str, **options: Any):
-    """Build the tracker ``name`` (one of :data:`TRACKER_NAMES`)."""
-    from controllers.trackers import make_tracker as _make_tracker
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'controllers' has no attribute {name!r}")
+
+
+def make_tracker(name: str, **options: Any) -> Tracker:
+    """Build the tracker ``name`` (one of :data:`TRACKER_NAMES`); see :func:`controllers.rmpc.make_tracker`."""
+    from controllers.rmpc.trackers import make_tracker as _make_tracker
 
     return _make_tracker(name, **options)
 
 
-def make(name: str, **options: Any):
-    """Build the policy ``name`` (one of :data:`POLICY_NAMES`) for RmpcLaneChange-v0."""
+def make(name: str, **options: Any) -> Policy:
+    """Build the policy ``name`` (one of :data:`POLICY_NAMES`) for RmpcLaneChange-v0.
+
+    :param options: ``rl-ppo``: keyword arguments of :class:`controllers.rl.RLPolicy`; the
+        others: of :class:`controllers.hierarchical.HierarchicalPolicy`
+    :raises ValueError: unknown name or option
+    """
     if name == "rl-ppo":
-        from controllers.rl import RLPolicy
+        from controllers.rl.policy import RLPolicy
 
         return RLPolicy(**options)
     if name not in TRACKER_NAMES:

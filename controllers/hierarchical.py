@@ -3,11 +3,11 @@
 ``controllers.make(name, **options)`` builds a :class:`HierarchicalPolicy` for ``offline``,
 ``offset-offline``, ``offline-no-am``, ``online`` and ``lqr``. At each control step it
 
-1. lets the :class:`~controllers.planner.APFPlanner` replan (>= 10 Hz, and at once on a V2X
+1. lets the :class:`~controllers.planning.APFPlanner` replan (>= 10 Hz, and at once on a V2X
    warning or a newly visible pedestrian),
-2. computes the Rajamani error state against the plan (:func:`controllers.common.tracking_error`)
+2. computes the Rajamani error state against the plan (:func:`controllers.planning.tracking_error`)
    and builds the tracker's state: ``[e_y, de_y, e_psi, de_psi, delta_prev, psi_dot_ref]``
-   (augmented trackers, ``delta_prev`` = ``obs["ego"][5]``) or ``[e_y, de_y, e_psi, de_psi]``
+   (augmented trackers, ``delta_prev`` = ``obs["ego"][Ego.DELTA]``) or ``[e_y, de_y, e_psi, de_psi]``
    (``offline-no-am``),
 3. turns the tracker's output into the env's normalized action: ``Delta u / Ts /
    steering_rate_max`` (``action_type="steering_rate"``) or ``delta_f / steering_angle_max``
@@ -29,13 +29,14 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from controllers.common import Trajectory, tracking_error
-from controllers.planner import APFPlanner, PlannerConfig, validate_observation
+from controllers.base import INPUT_KINDS, TRACKER_NAMES, Policy, PolicyDiagnostics, Tracker
+from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.spec import Ego
 
 __all__ = ["HierarchicalPolicy", "PolicyBatch", "split_batch"]
 
@@ -66,7 +67,7 @@ class HierarchicalPolicy:
     :param limits: steering limits; must match the env's ``steering_angle_max`` / ``steering_rate_max``
     :param Ts: control period (s), ``1 / policy_frequency`` of the env
     :param tracker_options: keyword arguments of ``make_tracker``
-    :param options: :class:`~controllers.planner.PlannerConfig` fields (e.g. ``n_traj=40``,
+    :param options: :class:`~controllers.planning.PlannerConfig` fields (e.g. ``n_traj=40``,
         ``road_mu=0.3``); any other key is passed to ``make_tracker``
     """
 
@@ -74,14 +75,14 @@ class HierarchicalPolicy:
         self,
         name: str,
         *,
-        tracker: Any = None,
+        tracker: Tracker | None = None,
         planner: APFPlanner | None = None,
         limits: SteeringLimits | None = None,
         Ts: float = 0.05,
         tracker_options: Mapping[str, Any] | None = None,
         **options: Any,
     ) -> None:
-        from controllers import TRACKER_NAMES, make_tracker
+        from controllers.rmpc.trackers import make_tracker
 
         if name not in TRACKER_NAMES:
             raise ValueError(f"unknown hierarchical policy {name!r}; valid: {', '.join(TRACKER_NAMES)}")
@@ -102,14 +103,19 @@ class HierarchicalPolicy:
             )
         elif extra_tracker_options or tracker_options:
             raise ValueError(f"give either tracker= or tracker options, not both (got {sorted(extra_tracker_options)})")
-        self.tracker = tracker
         kind = getattr(tracker, "input_kind", None)
-        if kind not in ("steering_increment", "steering_angle"):
+        if kind not in INPUT_KINDS:
             raise ValueError(f"tracker.input_kind must be 'steering_increment' or 'steering_angle', got {kind!r}")
+        if not isinstance(tracker, Tracker):
+            raise ValueError(
+                f"tracker {type(tracker).__name__} is not a controllers.base.Tracker "
+                "(needs model, input_kind, diagnostics, control(xi) and reset())"
+            )
+        self.tracker: Tracker = tracker
         self.input_kind: str = kind
         self.action_type: str = "steering_angle" if kind == "steering_angle" else "steering_rate"
         """The env config ``action_type`` this policy needs."""
-        self.diagnostics: dict[str, Any] = {}
+        self.diagnostics: PolicyDiagnostics = {}
         self._batch: list[HierarchicalPolicy] | None = None
         self._template: HierarchicalPolicy | None = None
         self._needs_reset = True
@@ -121,8 +127,7 @@ class HierarchicalPolicy:
         if obs is not None:
             validate_observation(obs)
         self.planner.reset(obs, info)
-        if hasattr(self.tracker, "reset"):
-            self.tracker.reset()
+        self.tracker.reset()
         self.diagnostics = {}
         self._needs_reset = False
 
@@ -147,7 +152,7 @@ class HierarchicalPolicy:
         if self.input_kind == "steering_angle":
             xi = error[:4].copy()
         else:
-            xi = np.array([*error[:4], float(obs["ego"][5]), error[4]])
+            xi = np.array([*error[:4], float(obs["ego"][Ego.DELTA]), error[4]])
         t1 = time.perf_counter()
         u = float(self.tracker.control(xi))
         tracker_time = time.perf_counter() - t1
@@ -160,8 +165,8 @@ class HierarchicalPolicy:
             command = u / self.Ts  # rad/s
             action = command / self.limits.rate_max_radps
         clipped = float(np.clip(action, -1.0, 1.0))
-        tracker_flags = dict(getattr(self.tracker, "diagnostics", {}) or {})
-        self.diagnostics = {
+        tracker_flags = dict(self.tracker.diagnostics or {})
+        diagnostics: dict[str, Any] = {
             "xi": xi,
             "error": error,
             "trajectory": trajectory,
@@ -175,6 +180,7 @@ class HierarchicalPolicy:
             "action_clipped": clipped != action,
             **{f"tracker_{k}": v for k, v in tracker_flags.items()},
         }
+        self.diagnostics = cast(PolicyDiagnostics, diagnostics)
         return np.array([clipped], dtype=np.float32)
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -224,10 +230,10 @@ class HierarchicalPolicy:
 class PolicyBatch:
     """One policy per sub-env of a ``gymnasium.vector`` env.
 
-    :param policies: one policy per sub-env (each with ``reset(obs, info)`` and ``act(obs)``)
+    :param policies: one :class:`controllers.base.Policy` per sub-env
     """
 
-    def __init__(self, policies: Sequence[Any]) -> None:
+    def __init__(self, policies: Sequence[Policy]) -> None:
         if not policies:
             raise ValueError("PolicyBatch needs at least one policy")
         self.policies = list(policies)

@@ -156,7 +156,7 @@ def test_results_do_not_depend_on_the_number_of_workers():
 
 def test_state_violations_are_counted_against_the_rmpc_design_constraints():
     from benchmarks.metrics import DEFAULT_STATE_MAX
-    from controllers.trackers import TrackerDesign
+    from controllers.rmpc.trackers import TrackerDesign
 
     _, x_max = TrackerDesign().bounds(augmented=False)
     assert tuple(float(b) for b in x_max) == DEFAULT_STATE_MAX

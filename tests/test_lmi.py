@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from controllers.lmi import KothareProblem, LMIError, rank_factor, solve_kothare
+from controllers.rmpc.lmi import KothareProblem, LMIError, rank_factor, solve_kothare
 
 # Kothare, Balakrishnan & Morari (1996), Example 1: angular positioning system,
 # theta(k+1) = theta(k) + 0.1 theta_dot(k), theta_dot(k+1) = (1 - 0.1 alpha) theta_dot(k) + 0.1 kappa u(k)

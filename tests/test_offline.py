@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
-from controllers.lmi import LMIError
-from controllers.offline import OfflineTable, design_key, geometric_states
+from controllers.rmpc.lmi import LMIError
+from controllers.rmpc.offline import OfflineTable, design_key, geometric_states
 
 # Kothare et al. (1996) Example 1 (2 states, 2 vertices), see tests/test_lmi.py
 VERTICES = [(np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * a]]), np.array([[0.0], [0.0787]])) for a in (0.1, 10.0)]
@@ -75,7 +75,7 @@ def test_lookup_finds_smallest_ellipsoid_and_interpolates_continuously(table):
 def test_batch_lookup_matches_single_lookup(table):
     rng = np.random.default_rng(2)
     X = rng.normal(size=(300, 2)) * [0.3, 0.5]
-    U, region, alpha, saturated = table.control_batch(X)
+    U, region, alpha, saturated = table.lookup_batch(X)
     for i, x in enumerate(X):
         res = table.lookup(x)
         assert region[i] == res.region

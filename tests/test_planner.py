@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from scipy.optimize import OptimizeResult, check_grad
 
-import controllers.planner as planner_module
-from controllers.common import quintic_lane_change
-from controllers.planner import (
+import controllers.planning.apf as planner_module
+from controllers.planning.trajectory import quintic_lane_change
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M
+from controllers.planning import (
     APFPlanner,
     PotentialParams,
     lane_marks,
@@ -28,7 +29,7 @@ from controllers.planner import (
 )
 
 ROAD = np.array([0.0, 4.0, 8.0, -2.0, 10.0])
-EGO_L, EGO_W = 4.7, 1.9
+EGO_L, EGO_W = EGO_LENGTH_M, EGO_WIDTH_M
 SPEED = 15.0
 TS = 0.05
 

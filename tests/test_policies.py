@@ -94,6 +94,9 @@ class ConstantTracker:
         self.diagnostics = {"saturated": False, "region": 3}
         return self.value
 
+    def reset(self):
+        self.diagnostics = {}
+
 
 def hand_obs(delta=0.02):
     objects = np.zeros((8, 8))

@@ -14,13 +14,15 @@ pytest.importorskip("stable_baselines3")
 import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from controllers import rl
+from controllers.rl import cli as rl_cli
+from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
 
 def _observations(n: int, seed: int = 3, scenario: str = "normal") -> list[dict]:
     """Observations of one episode under random actions (varied inputs for the policy)."""
-    env = gym.make(rl.ENV_ID, config={"scenario": scenario, "road_mu": 1.0})
+    env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": 1.0})
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     out = [obs]
@@ -49,7 +51,7 @@ def test_training_writes_model_metadata_best_and_checkpoints(trained):
     meta = json.loads((out / "rl_ppo.json").read_text())
     assert meta["seed"] == 7 and meta["total_timesteps"] == trained.model.num_timesteps
     assert meta["library_versions"]["stable-baselines3"] and meta["training_time_s"] > 0
-    assert meta["scenarios"] == list(rl.SCENARIOS) and meta["road_mus"] == list(rl.ROAD_MUS)
+    assert meta["scenarios"] == list(SCENARIOS) and meta["road_mus"] == list(ROAD_MUS)
     assert (out / "eval" / "evaluations.npz").is_file()
     checkpoints = sorted((out / "checkpoints").glob("rl_ppo_*_steps.zip"))
     assert len(checkpoints) == 2
@@ -134,7 +136,7 @@ def test_observation_of_another_layout_is_rejected(trained):
 
 def test_episode_sampler_draws_reproducibly_and_configures_the_env():
     env = rl.EpisodeSampler(
-        gym.make(rl.ENV_ID), scenarios=("normal", "aggressive"), road_mus=(1.0, 0.3), warning_time_s=(1.0, 2.0), seed=5
+        gym.make(ENV_ID), scenarios=("normal", "aggressive"), road_mus=(1.0, 0.3), warning_time_s=(1.0, 2.0), seed=5
     )
 
     def draw():
@@ -160,8 +162,8 @@ def test_episode_sampler_draws_reproducibly_and_configures_the_env():
 
 def test_prewarning_penalty_charges_leaving_the_lane_before_the_warning_only():
     config = {"scenario": "normal", "scenario_params": {"warning_time_s": 1.0}}
-    shaped = rl.PreWarningPenalty(gym.make(rl.ENV_ID, config=config), weight=5.0)
-    plain = gym.make(rl.ENV_ID, config=config)
+    shaped = rl.PreWarningPenalty(gym.make(ENV_ID, config=config), weight=5.0)
+    plain = gym.make(ENV_ID, config=config)
     obs, _ = shaped.reset(seed=0)
     plain.reset(seed=0)
     y0, width = float(obs["ego"][1]), float(obs["road"][1] - obs["road"][0])
@@ -181,9 +183,9 @@ def test_prewarning_penalty_charges_leaving_the_lane_before_the_warning_only():
 
 def test_bad_arguments_raise_value_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario 'icy'"):
-        rl.EpisodeSampler(gym.make(rl.ENV_ID), scenarios=("icy",))
+        rl.EpisodeSampler(gym.make(ENV_ID), scenarios=("icy",))
     with pytest.raises(ValueError, match="warning_time_s must satisfy"):
-        rl.EpisodeSampler(gym.make(rl.ENV_ID), warning_time_s=(2.0, 1.0))
+        rl.EpisodeSampler(gym.make(ENV_ID), warning_time_s=(2.0, 1.0))
     with pytest.raises(ValueError, match="road_mu must be in"):
         rl.make_env(0, road_mus=(0.0,))
     with pytest.raises(ValueError, match="n_envs must be an integer >= 1"):
@@ -214,7 +216,7 @@ def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
         "0",
         "--no-progress-bar",
     ]
-    assert rl.main(argv) == 0
+    assert rl_cli.main(argv) == 0
     meta = json.loads((tmp_path / "rl_ppo.json").read_text())
     assert meta["command"].startswith("rmpc-train-rl --total-timesteps 256 --n-envs 2")
     assert meta["n_envs"] == 2 and meta["seed"] == 3 and meta["total_timesteps"] == 256

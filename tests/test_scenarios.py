@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import rmpc_env  # noqa: F401
-from controllers.common import quintic_profile
+from controllers.planning.trajectory import quintic_profile
 from rmpc_env.scenarios import DEFAULTS, RANDOMIZATION_RANGES, SCENARIOS, ScenarioParams, scenario_params
 from rmpc_env.traffic import KIND_PEDESTRIAN
 

@@ -7,8 +7,8 @@ import pytest
 import scipy.linalg
 
 import controllers
-from controllers.lmi import KothareProblem, LMIError
-from controllers.trackers import TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
+from controllers.rmpc.lmi import KothareProblem, LMIError
+from controllers.rmpc.trackers import TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
 from rmpc_env.model import VehicleParams, discrete_error_model, polytope
 
 
@@ -68,7 +68,7 @@ def test_offline_monte_carlo_robust_invariance(offline):
     X = _starts_inside(rng, table.P[0], 1000)
     x0_norm = np.linalg.norm(X, axis=1)
     for _ in range(300):
-        U, region, _alpha, saturated = table.control_batch(X)
+        U, region, _alpha, saturated = table.lookup_batch(X)
         assert np.all(region >= 0), "a state left the outermost ellipsoid"
         assert not saturated.any(), "an input constraint was violated inside the table"
         w = _random_mixtures(rng, len(X), len(vertices))

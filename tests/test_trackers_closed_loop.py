@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.common import quintic_lane_change, tracking_error
-from controllers.trackers import make_tracker
+from controllers.planning.trajectory import quintic_lane_change, tracking_error
+from controllers.rmpc.trackers import make_tracker
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant
 

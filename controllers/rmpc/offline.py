@@ -2,7 +2,7 @@
 
 Design (the paper's Steps 1-2), for states ``x_1, ..., x_N`` of decreasing size:
 
-1. ``k = 1``: solve the min-gamma problem of :mod:`controllers.lmi` at ``x_1``;
+1. ``k = 1``: solve the min-gamma problem of :mod:`controllers.rmpc.lmi` at ``x_1``;
    ``k > 1``: solve it at ``x_k`` with the extra LMI ``Q_{k-1} - Q_k >= 0``, so
    ``E_k = {x : x' Q_k^-1 x <= 1}`` lies inside ``E_{k-1}``.
 2. Store ``Q_k``, ``Y_k``, ``K_k = Y_k Q_k^-1`` (and ``P_k = Q_k^-1``).
@@ -18,8 +18,8 @@ only if ``P_k - (A_j + B_j K_{k+1})' P_k (A_j + B_j K_{k+1}) > 0`` at every vert
 (their condition); it is checked per pair, and a pair that fails it switches gains
 discretely instead (still robustly stabilizing: each ``E_k`` is invariant under ``K_k``).
 
-Online (:meth:`OfflineTable.control`): one stacked quadratic form gives ``x' P_k x`` for
-all ``k`` at once; since the ellipsoids are nested these values increase with ``k`` and
+Online (:meth:`OfflineTable.lookup`, batched :meth:`OfflineTable.lookup_batch`): one stacked
+quadratic form gives ``x' P_k x`` for all ``k`` at once; since the ellipsoids are nested these values increase with ``k`` and
 the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. A state outside
 ``E_1`` gets the outermost gain with the input saturated and is flagged, never an exception.
 
@@ -41,7 +41,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controllers.lmi import KothareProblem, LMIError
+from controllers.rmpc.lmi import KothareProblem, LMIError
 
 __all__ = [
     "CACHE_FORMAT_VERSION",
@@ -443,7 +443,7 @@ class OfflineTable:
             u = np.clip(u, -self.u_max, self.u_max)
         return TableLookup(u, region, alpha, inside == 0, saturated)
 
-    def control_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def lookup_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized :meth:`lookup` for a batch of states ``X`` (B, n).
 
         :return: ``U`` (B, m) saturated inputs, ``region`` (B,) ints (-1 = outside),

@@ -25,11 +25,7 @@ nearby offsets can start from the previous solution (``warm=``, an :class:`SDPRe
 ``_WARM_S_SHIFT`` (more if ``F(z)`` is not PSD there), and ``X`` the previous dual matrices
 shifted by ``_WARM_X_SHIFT`` (``c`` and the ``F_i`` do not change, so they stay dual
 feasible). Both shifts are relative to SDPT3's initial point in the equilibrated problem.
-Measured on the vehicle's Kothare problem along a closed-loop lane change (112 states):
-mean 10.4 iterations (max 15) instead of 15.4 (max 20) from the default start; a start
-from only the dual matrices gave ~15, an interior iterate of the previous solve taken at a
-moderate gap (an earlier design) 25-50. Any start is valid for this infeasible-start
-method: only the iteration count depends on it.
+Any start is valid for this infeasible-start method: only the iteration count depends on it.
 
 A returned ``z`` is *strictly* feasible: the final ``F_b(z)`` is recomputed from ``z`` and
 Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >= 0`` with
@@ -43,7 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dpotrs as _potrs
-from threadpoolctl import ThreadpoolController
+
+from controllers._blas import single_blas_thread
 
 __all__ = ["LMIProgram", "SDPError", "SDPResult", "solve_lmi_program"]
 
@@ -139,27 +136,16 @@ def _cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-_BLAS = ThreadpoolController()
-"""The BLAS thread pools of this process. Solves run single-threaded: the products here are small
-(at most ~28 x 1700), and threads only help when their cores are idle. Measured on 2 cores with two
-episodes side by side: the online RMPC's median step 48 ms (max 336) with OpenBLAS's 2 threads per
-process, 18 ms (max 53) with this limit; alone, 14.9 and 14.2 ms."""
-
 _WARM_X_SHIFT = 0.01
 """``warm=``: the previous dual matrices are shifted by this times SDPT3's initial ``X`` scale ``xi``
-(equilibrated problem). Measured on the vehicle's Kothare problem along a lane change (mean
-iterations, with ``_WARM_S_SHIFT`` 0.05): 10.3 with 0.003, 10.4 with 0.01; 0.01 is farther from the boundary."""
+(equilibrated problem)."""
 
 _WARM_S_SHIFT = 0.05
 """``warm=``: ``S = F(z_prev) + max(_WARM_S_SHIFT * eta, -2 lambda_min F(z_prev)) I`` (``eta``: SDPT3's
-initial ``S`` scale, equilibrated problem). Measured as above (mean iterations): 10.4 with 0.05,
-10.6 with 0.1, 11.0 with 0.01, 11.5 with 0.3, 13.5 with 1.0, 13.9 with 0.001."""
+initial ``S`` scale, equilibrated problem)."""
 
 _START_SCALE = 0.1
-"""Factor on SDPT3's initial ``X = xi I, S = eta I``: measured on the vehicle's Kothare problem
-(equilibrated, optimum ~0.3), SDPT3's values start at a gap ~2e5 and need 25 iterations, a
-tenth of them 20 (with one step of iterative refinement per direction, the default: without it
-the primal residual stalls above tolerance on ~1 state in 100); 0.03 breaks a small test problem."""
+"""Factor on SDPT3's initial point ``X = xi I, S = eta I`` (equilibrated problem) of a cold start."""
 
 
 class LMIProgram:
@@ -301,7 +287,7 @@ class LMIProgram:
                     raise ValueError(f"warm.X blocks {list(g.index)} must be finite ({g.size}, {g.size})")
                 X_warm.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
             start = (np.asarray(warm.z, dtype=float) * nu, X_warm)
-        with _BLAS.limit(limits=1, user_api="blas"):
+        with single_blas_thread():  # small products: threads cost more than they give
             w, Xs, iterations, gap = self._iterate(
                 self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter, step_fraction, refine, start, verbose
             )

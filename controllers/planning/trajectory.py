@@ -1,4 +1,4 @@
-"""Pieces shared by the planner, the trackers and the policies.
+"""Reference trajectories: the quintic lane change and the tracking error against a plan.
 
 - :class:`Trajectory`: a planned path sampled at the control period.
 - :func:`quintic_lane_change`: the paper's fifth-degree lane-change reference.
@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from rmpc_env.spec import Ego
 
 __all__ = ["Trajectory", "nearest_index", "quintic_lane_change", "quintic_profile", "tracking_error"]
 
@@ -114,11 +116,11 @@ def nearest_index(trajectory: Trajectory, x: float, y: float) -> int:
 def tracking_error(ego: np.ndarray, trajectory: Trajectory) -> np.ndarray:
     """Rajamani error state of the ego against the nearest trajectory point.
 
-    :param ego: the env's ``obs["ego"]``, shape (7,): ``x, y, psi, vy, r, delta, vx``
+    :param ego: the env's ``obs["ego"]``, shape (7,), columns :class:`rmpc_env.spec.Ego`
     :param trajectory: the reference
     :return: ``[e_y, de_y, e_psi, de_psi, psi_dot_ref]`` shape (5,) (m, m/s, rad, rad/s, rad/s)
     """
-    x, y, psi, vy, r, _delta, vx = (float(v) for v in ego[:7])
+    x, y, psi, vy, r, vx = (float(ego[i]) for i in (Ego.X, Ego.Y, Ego.PSI, Ego.VY, Ego.R, Ego.VX))
     i = nearest_index(trajectory, x, y)
     # project on the segment after sample i, or the one before it when the ego is behind i
     n = len(trajectory)

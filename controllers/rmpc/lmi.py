@@ -19,9 +19,9 @@ robust invariant ellipsoid of the closed loop on which all constraints hold.
 
 The problem is built **once** with :mod:`cvxpy` parameters (DPP): a new ``x`` (and, for
 nested tables, ``Q_outer``) only updates parameter values. ``solver="IPM"`` instead uses
-the dense primal-dual interior-point method of :mod:`controllers.sdp` (about 10x faster
-on these small problems): the coefficient matrices of the LMIs in the 28-ish scalar
-variables ``(Q upper triangle, Y, gamma)`` are extracted once from :meth:`KothareProblem.blocks`,
+the dense primal-dual interior-point method of :mod:`controllers.rmpc.ipm`: the coefficient
+matrices of the LMIs in the scalar variables ``(Q upper triangle, Y, gamma)`` (28 for the
+6-state, 1-input vehicle model) are extracted once from :meth:`KothareProblem.blocks`,
 so both paths solve exactly the same LMIs (the IPM without repeated blocks, e.g. a state bound
 whose row is the same at every vertex; verification checks them all), each solve starting
 from the previous solution (``warm_start``); when the IPM fails or its result does not
@@ -44,7 +44,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from controllers.sdp import LMIProgram, SDPError, SDPResult
+from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult
 
 __all__ = [
     "FAST_SOLVER",
@@ -61,7 +61,7 @@ SDP_SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
 """cvxpy solvers that accept the semidefinite cone (those installed are usable)."""
 
 FAST_SOLVER: str = "IPM"
-"""The dense interior-point solver of :mod:`controllers.sdp` (no cvxpy)."""
+"""The dense interior-point solver of :mod:`controllers.rmpc.ipm` (no cvxpy)."""
 
 SOLVERS: tuple[str, ...] = (FAST_SOLVER,) + SDP_SOLVERS
 """Every accepted ``solver`` name."""
@@ -78,11 +78,11 @@ _CLARABEL_DEFAULTS: dict[str, Any] = {
     "tol_gap_abs": 1e-7,
     "tol_gap_rel": 1e-7,
     "tol_feas": 1e-7,
-    # measured on the vehicle tables: the default 1e-8 often ends AlmostSolved
+    # Clarabel's default 1e-8 ends AlmostSolved on the vehicle tables
     "static_regularization_constant": 1e-7,
 }
 _CLARABEL_RETRY: dict[str, Any] = {"chordal_decomposition_enable": False}
-"""Second attempt when Clarabel does not end ``optimal`` (about 2x slower, more robust)."""
+"""Second attempt when Clarabel does not end ``optimal`` (slower, more robust)."""
 _SCS_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 20000}
 
 
@@ -198,7 +198,7 @@ class KothareProblem:
         ``np.inf`` leaves a component unconstrained (no LMI is added for it); ``None`` = none
     :param nested: add the LMI ``Q_outer - Q >= 0`` (``Q_outer`` given to :meth:`solve`)
     :param solver: ``"CLARABEL"`` (default) or ``"SCS"`` through cvxpy, or ``"IPM"``, the
-        dense interior-point method of :mod:`controllers.sdp`
+        dense interior-point method of :mod:`controllers.rmpc.ipm`
     :param solver_options: options passed to the solver (defaults: tolerances 1e-7 for the
         cvxpy solvers; ``tol_gap=1e-6, tol_feas=1e-6, max_iter=60`` for ``"IPM"``)
     :param verify_tol: allowed negative smallest eigenvalue of a block, relative to its norm
@@ -209,7 +209,7 @@ class KothareProblem:
     :param fallback_options: options of the fallback solver (default: its defaults above)
     :param warm_start: ``"IPM"`` only: start each solve from the previous successful solve's
         solution (its variables and dual matrices, shifted into the interior: see
-        :mod:`controllers.sdp`; about 5 of 15 iterations fewer along a closed-loop trajectory).
+        :mod:`controllers.rmpc.ipm`).
         The result is still verified; a failed solve from this start is retried from the
         default start before the fallback solver. :meth:`forget_warm_start` drops it
     """

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from controllers.common import Trajectory, quintic_lane_change, quintic_profile, tracking_error
+from controllers.planning.trajectory import Trajectory, quintic_lane_change, quintic_profile, tracking_error
 
 
 def test_quintic_profile_boundary_conditions():

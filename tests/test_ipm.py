@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.lmi import KothareProblem, LMIError
-from controllers.sdp import LMIProgram, SDPError, SDPResult, solve_lmi_program
-from controllers.trackers import TrackerDesign
+from controllers.rmpc.lmi import KothareProblem, LMIError
+from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, solve_lmi_program
+from controllers.rmpc.trackers import TrackerDesign
 
 # Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
 KOTHARE_VERTICES = [(np.array([[1.0, 0.1], [0.0, 1.0 - 0.1 * alpha]]), np.array([[0.0], [0.0787]])) for alpha in (0.1, 10.0)]

@@ -1,9 +1,9 @@
 """Lower-layer trackers: offline / offset-offline / offline-no-am / online RMPC and LQR.
 
-``make_tracker(name, **options)`` builds one; every tracker has ``reset()``,
-``control(xi) -> float`` (one step), ``model``, ``input_kind`` and ``diagnostics`` (the
-last step: ``time_s``, ``region`` or ``status``, ``saturated``, ``outside``, ``fallback``),
-as fixed in ``docs/interfaces.md``.
+``make_tracker(name, **options)`` builds one; every tracker is a
+:class:`controllers.base.Tracker`: ``reset()``, ``control(xi) -> float`` (one step), ``model``,
+``input_kind`` and ``diagnostics`` (the last step, :class:`~controllers.base.OfflineDiagnostics`,
+:class:`~controllers.base.OnlineDiagnostics` or :class:`~controllers.base.LQRDiagnostics`).
 
 Models and inputs (``rmpc_env.model``):
 
@@ -43,14 +43,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
-from controllers.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
-from controllers.offline import OfflineTable, geometric_states
+from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, OnlineDiagnostics
+from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
+from controllers.rmpc.offline import OfflineTable, geometric_states
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
     DEFAULT_SPEED_MPS,
@@ -70,8 +72,6 @@ __all__ = [
     "make_tracker",
     "steady_state_gain",
 ]
-
-TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ class TrackerDesign:
         (``"CLARABEL"`` or ``"SCS"``)
     :param solver_options: options for that solver
     :param online_solver: solver of ``online``: ``"IPM"`` (default, the dense interior-point
-        method of :mod:`controllers.sdp`, falling back to ``solver`` when it fails or its
+        method of :mod:`controllers.rmpc.ipm`, falling back to ``solver`` when it fails or its
         result does not verify) or a cvxpy solver name
     :param min_state_norm: online only: states with a smaller 2-norm are solved at this norm
         (the min-gamma problem is degenerate at 0; a larger ellipsoid through ``xi`` is still valid)
@@ -224,7 +224,7 @@ def _check_xi(xi: Any, n: int) -> np.ndarray:
 
 
 class _Tracker:
-    """Common interface: ``control(xi) -> float``, ``reset()``, ``model``, ``input_kind``, ``diagnostics``."""
+    """Base of the trackers: a :class:`controllers.base.Tracker` on the design's model."""
 
     name: str = ""
 
@@ -235,7 +235,7 @@ class _Tracker:
         self.input_kind: str = "steering_increment" if augmented else "steering_angle"
         self.n: int = 6 if augmented else 4
         self.u_max, self.x_max = design.bounds(augmented)
-        self.diagnostics: dict[str, Any] = {}
+        self.diagnostics: Mapping[str, Any] = {}
 
     def reset(self) -> None:
         """Forget the episode's state (diagnostics, last gain of ``online``)."""
@@ -269,14 +269,14 @@ class OfflineTracker(_Tracker):
             x = x - self._xi_o * x[5]
         res = self.table.lookup(x)
         u = float(res.u[0])
-        self.diagnostics = {
-            "time_s": time.perf_counter() - t0,
-            "region": res.region,
-            "alpha": res.alpha,
-            "saturated": res.saturated,
-            "outside": res.outside,
-            "fallback": False,
-        }
+        self.diagnostics = OfflineDiagnostics(
+            time_s=time.perf_counter() - t0,
+            region=res.region,
+            alpha=res.alpha,
+            saturated=res.saturated,
+            outside=res.outside,
+            fallback=False,
+        )
         return u
 
 
@@ -336,17 +336,17 @@ class OnlineTracker(_Tracker):
         saturated = abs(u) > self.u_max * (1.0 + 1e-9)
         if saturated:
             u = float(np.clip(u, -self.u_max, self.u_max))
-        self.diagnostics = {
-            "time_s": time.perf_counter() - t0,
-            "status": status,
-            "gamma": gamma,
-            "solver": solver,
-            "iterations": iterations,
-            "solver_fallback": solver_fallback,
-            "saturated": saturated,
-            "outside": fallback,
-            "fallback": fallback,
-        }
+        self.diagnostics = OnlineDiagnostics(
+            time_s=time.perf_counter() - t0,
+            status=status,
+            gamma=gamma,
+            solver=solver,
+            iterations=iterations,
+            solver_fallback=solver_fallback,
+            saturated=saturated,
+            outside=fallback,
+            fallback=fallback,
+        )
         return u
 
 
@@ -371,13 +371,9 @@ class LQRTracker(_Tracker):
         saturated = abs(u) > self.u_max
         if saturated:
             u = math.copysign(self.u_max, u)
-        self.diagnostics = {
-            "time_s": time.perf_counter() - t0,
-            "status": "lqr",
-            "saturated": saturated,
-            "outside": False,
-            "fallback": False,
-        }
+        self.diagnostics = LQRDiagnostics(
+            time_s=time.perf_counter() - t0, status="lqr", saturated=saturated, outside=False, fallback=False
+        )
         return u
 
 

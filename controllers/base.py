@@ -1,0 +1,198 @@
+"""The interfaces between the parts: :class:`Tracker`, :class:`Policy` and their diagnostics.
+
+A *tracker* is the lower layer: it maps the error state ``xi`` against the planned trajectory
+to the steering input of one control period. A *policy* acts on the env's Dict observation
+(``RmpcLaneChange-v0``) and returns the env's normalized action; its :meth:`Policy.predict`
+has the signature of stable-baselines3's ``PolicyPredictor``, so SB3 helpers such as
+``evaluate_policy`` accept it.
+
+Both are :class:`typing.Protocol` classes (``runtime_checkable``: ``isinstance`` checks the
+members exist); the diagnostics are :class:`typing.TypedDict` classes, plain dicts at run time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal, Protocol, TypedDict, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "INPUT_KINDS",
+    "POLICY_NAMES",
+    "TRACKER_NAMES",
+    "InputKind",
+    "LQRDiagnostics",
+    "OfflineDiagnostics",
+    "OnlineDiagnostics",
+    "Policy",
+    "PolicyDiagnostics",
+    "Tracker",
+    "TrackerDiagnostics",
+]
+
+TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
+"""Names of the lower-layer trackers (and of the hierarchical policies built on them)."""
+
+POLICY_NAMES: tuple[str, ...] = (*TRACKER_NAMES, "rl-ppo")
+"""Names accepted by :func:`controllers.make`."""
+
+InputKind = Literal["steering_increment", "steering_angle"]
+"""What :meth:`Tracker.control` returns: ``Delta u`` (rad per control period) or ``delta_f`` (rad)."""
+
+INPUT_KINDS: tuple[str, ...] = ("steering_increment", "steering_angle")
+
+
+class TrackerDiagnostics(TypedDict):
+    """Keys every tracker sets after :meth:`Tracker.control` (the last step).
+
+    :param time_s: wall-clock time of the step (s)
+    :param saturated: the input was clipped to its bound
+    :param outside: the state was outside the region of the guarantee (offline: outside the
+        outermost ellipsoid; online: the solve failed)
+    :param fallback: the input comes from a fallback gain
+    """
+
+    time_s: float
+    saturated: bool
+    outside: bool
+    fallback: bool
+
+
+class OfflineDiagnostics(TrackerDiagnostics):
+    """Look-up table trackers (``offline``, ``offset-offline``, ``offline-no-am``).
+
+    :param region: index of the smallest ellipsoid holding the state (0 = outermost, -1 = outside all)
+    :param alpha: interpolation weight between ``K_region`` and ``K_region+1`` (1.0 = none)
+    """
+
+    region: int
+    alpha: float
+
+
+class OnlineDiagnostics(TrackerDiagnostics):
+    """The online LMI tracker (``online``).
+
+    :param status: ``"optimal"``, ``"zero_state"`` or ``"<status>: <error message>"`` of a failed solve
+    :param gamma: cost bound of the solve (``nan`` when none)
+    :param solver: the solver that produced the gain (``None`` when no solve succeeded)
+    :param iterations: its iterations (``None`` when unknown)
+    :param solver_fallback: why the first solver was replaced by the fallback solver, or ``None``
+    """
+
+    status: str
+    gamma: float
+    solver: str | None
+    iterations: int | None
+    solver_fallback: str | None
+
+
+class LQRDiagnostics(TrackerDiagnostics):
+    """The LQR baseline (``lqr``): ``status`` is always ``"lqr"``."""
+
+    status: str
+
+
+class PolicyDiagnostics(TypedDict, total=False):
+    """What a policy records about its last :meth:`Policy.act` (keys present depend on the policy).
+
+    Every policy of :func:`controllers.make` sets ``xi``, ``trajectory``, ``planner_time_s`` and
+    ``tracker_time_s``; the hierarchical policies add the plan and the tracker's own
+    diagnostics prefixed with ``tracker_`` (so ``tracker_time_s`` is the tracker's
+    :attr:`TrackerDiagnostics.time_s`); the RL policy adds ``raw_action``, ``saturated``,
+    ``outside``, ``fallback``. A batched ``predict`` of a hierarchical policy sets ``batch``,
+    one dict per sub-env.
+
+    :param xi: the tracker's error state (6,) or (4,), or ``None`` (no tracker)
+    :param error: the Rajamani error ``[e_y, de_y, e_psi, de_psi, psi_dot_ref]`` (5,)
+    :param trajectory: the plan tracked (:class:`~controllers.planning.Trajectory`), or ``None``
+    :param planner_time_s: wall-clock time of the planner step (s)
+    :param tracker_time_s: wall-clock time of the tracker step (s)
+    :param replanned: the planner replanned at this step
+    :param plan_source: ``"apf"`` or ``"quintic"``
+    :param plan: the planner's diagnostics
+    :param tracker_output: the tracker's output (rad per period or rad)
+    :param steering_command: the steering rate (rad/s) or angle (rad) commanded before normalization
+    :param action_clipped: the normalized action was clipped to ``[-1, 1]``
+    :param raw_action: the RL policy's action before clipping
+    """
+
+    xi: np.ndarray | None
+    error: np.ndarray
+    trajectory: Any
+    planner_time_s: float
+    tracker_time_s: float
+    replanned: bool
+    plan_source: str
+    plan: dict[str, Any]
+    tracker_output: float
+    steering_command: float
+    action_clipped: bool
+    raw_action: np.ndarray
+    saturated: bool
+    outside: bool
+    fallback: bool
+    batch: list[Any]
+
+
+@runtime_checkable
+class Tracker(Protocol):
+    """The lower layer: one steering input per control period from the error state.
+
+    :ivar model: ``"augmented"`` (6-state ``xi = [e_y, de_y, e_psi, de_psi, delta, psi_dot_ref]``)
+        or ``"tracking"`` (4-state ``xi = [e_y, de_y, e_psi, de_psi]``)
+    :ivar input_kind: ``"steering_increment"`` (returns ``Delta u``, rad per period) or
+        ``"steering_angle"`` (returns ``delta_f``, rad)
+    :ivar diagnostics: the last step's :class:`TrackerDiagnostics` (empty after :meth:`reset`)
+    """
+
+    @property
+    def model(self) -> str: ...
+
+    @property
+    def input_kind(self) -> str: ...
+
+    @property
+    def diagnostics(self) -> Mapping[str, Any]: ...
+
+    def control(self, xi: Any) -> float:
+        """The input for the error state ``xi`` (m, m/s, rad, rad/s[, rad, rad/s])."""
+        ...
+
+    def reset(self) -> None:
+        """Forget the episode (diagnostics and any internal state)."""
+        ...
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A controller of ``RmpcLaneChange-v0`` acting on its Dict observation only.
+
+    :ivar action_type: the env config ``action_type`` the policy needs
+        (``"steering_rate"`` or ``"steering_angle"``)
+    :ivar diagnostics: the last step's :class:`PolicyDiagnostics`
+    """
+
+    @property
+    def action_type(self) -> str: ...
+
+    @property
+    def diagnostics(self) -> Mapping[str, Any]: ...
+
+    def reset(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any] | None = None) -> None:
+        """Start an episode with the env's ``reset()`` output."""
+        ...
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The normalized action, float32 shape (1,) in ``[-1, 1]``, for one observation."""
+        ...
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """stable-baselines3's ``PolicyPredictor.predict``: ``(actions, state)``."""
+        ...

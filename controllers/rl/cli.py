@@ -1,0 +1,135 @@
+"""The console script ``rmpc-train-rl``: train the PPO baseline (:func:`controllers.rl.train`).
+
+Every option's default is the :class:`~controllers.rl.train.TrainConfig` default, except
+``--final-eval-episodes`` (:data:`CLI_FINAL_EVAL_EPISODES`: a command-line run evaluates the
+final policy; the library call does not unless asked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from collections.abc import Sequence
+
+from controllers.rl.train import TrainConfig, train
+from rmpc_env.spec import SCENARIOS
+
+__all__ = ["CLI_FINAL_EVAL_EPISODES", "main", "parser"]
+
+CLI_FINAL_EVAL_EPISODES = 50
+"""Default of ``--final-eval-episodes``: episodes per (scenario, mu) of the final evaluation."""
+
+
+def parser() -> argparse.ArgumentParser:
+    """The argument parser of ``rmpc-train-rl``."""
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="rmpc-train-rl", description="Train the PPO lane-change baseline on RmpcLaneChange-v0.")
+    p.add_argument(
+        "--total-timesteps", type=int, default=d.total_timesteps, help="env steps over all envs (default %(default)s)"
+    )
+    p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel envs, SubprocVecEnv if > 1 (default %(default)s)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--output-dir", default=str(d.output_dir), help="output directory (default %(default)s)")
+    p.add_argument("--scenarios", nargs="+", default=list(d.scenarios), choices=SCENARIOS)
+    p.add_argument("--road-mus", nargs="+", type=float, default=list(d.road_mus))
+    p.add_argument(
+        "--env-config",
+        type=json.loads,
+        default=d.env_config,
+        help=f"extra env configuration as JSON (default {json.dumps(d.env_config)})",
+    )
+    p.add_argument(
+        "--warning-time",
+        type=float,
+        nargs=2,
+        default=list(d.warning_time_s or ()),
+        metavar=("LOW", "HIGH"),
+        help="range of the per-episode V2X warning time (s) (default %(default)s)",
+    )
+    p.add_argument("--env-warning-time", action="store_true", help="keep the env's own warning time instead")
+    p.add_argument(
+        "--prewarning-penalty",
+        type=float,
+        default=d.prewarning_penalty,
+        help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)",
+    )
+    p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env (default %(default)s)")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--n-epochs", type=int, default=d.n_epochs)
+    p.add_argument("--learning-rate", type=float, default=d.learning_rate)
+    p.add_argument("--gamma", type=float, default=d.gamma)
+    p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
+    p.add_argument("--clip-range", type=float, default=d.clip_range)
+    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
+    p.add_argument(
+        "--net-arch", type=int, nargs="+", default=list(d.net_arch), help="hidden layer sizes (default %(default)s)"
+    )
+    p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="env steps between evaluations, 0 = off")
+    p.add_argument("--eval-episodes", type=int, default=d.n_eval_episodes, help="episodes per evaluation")
+    p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq, help="env steps between checkpoints, 0 = off")
+    p.add_argument(
+        "--final-eval-episodes",
+        type=int,
+        default=CLI_FINAL_EVAL_EPISODES,
+        help="episodes per (scenario, mu) in the final evaluation, 0 = off (default %(default)s)",
+    )
+    p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUTPUT_DIR/tb")
+    p.add_argument("--no-progress-bar", action="store_true")
+    p.add_argument("--verbose", type=int, default=d.verbose)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`TrainConfig` of parsed ``rmpc-train-rl`` arguments."""
+    return TrainConfig(
+        total_timesteps=args.total_timesteps,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        output_dir=args.output_dir,
+        scenarios=tuple(args.scenarios),
+        road_mus=tuple(args.road_mus),
+        env_config=args.env_config,
+        warning_time_s=None if args.env_warning_time else tuple(args.warning_time),
+        prewarning_penalty=args.prewarning_penalty,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        net_arch=tuple(args.net_arch),
+        eval_freq=args.eval_freq,
+        n_eval_episodes=args.eval_episodes,
+        checkpoint_freq=args.checkpoint_freq,
+        tensorboard=args.tensorboard,
+        progress_bar=not args.no_progress_bar,
+        final_eval_episodes=args.final_eval_episodes,
+        verbose=args.verbose,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``rmpc-train-rl``."""
+    args = parser().parse_args(argv)
+    command = shlex.join(["rmpc-train-rl", *(sys.argv[1:] if argv is None else argv)])
+    result = train(config_from_args(args), command=command)
+    path, metadata = result.path, result.metadata
+    print(
+        f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) after {metadata['total_timesteps']} steps "
+        f"in {metadata['training_time_s']:.0f} s ({metadata['steps_per_s']:.0f} steps/s)"
+    )
+    for row in metadata.get("evaluation", []):
+        print(
+            f"  {row['scenario']:<10} mu={row['road_mu']:.1f}  success {row['success_rate']:.0%}  "
+            f"collision {row['collision_rate']:.0%}  off-road {row['offroad_rate']:.0%}  "
+            f"input-limit {row['input_limit_rate']:.0%} of episodes, {row['input_limit_step_rate']:.1%} of steps"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,170 @@
+"""The trained PPO lane-change policy: :class:`RLPolicy` (``controllers.make("rl-ppo")``).
+
+File format: a model file is SB3's own PPO ``.zip`` with one extra member,
+:data:`STATS_MEMBER`, holding the ``VecNormalize`` observation statistics and the layout of
+the Dict observation the policy was trained on, so a single file carries everything the
+policy needs (SB3 ignores the extra member when it loads the zip). It is written by
+:func:`controllers.rl.train.save_model`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.base import PolicyDiagnostics
+from controllers.rl.features import FEATURES_VERSION, observation_features
+
+__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "RLPolicy"]
+
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_ppo.zip"
+"""The shipped policy (trained with the command recorded in ``rl_ppo.json`` next to it)."""
+
+STATS_MEMBER = "rmpc_rl.json"
+"""Name of the zip member holding the normalization statistics and observation layout."""
+
+
+class RLPolicy:
+    """A trained PPO lane-change policy acting on the env's Dict observation.
+
+    Same interface as the RMPC policies: :meth:`reset`, :meth:`act`, :meth:`predict`,
+    :attr:`diagnostics`, :attr:`action_type`.
+
+    :param path: model ``.zip`` saved by :func:`train` / :func:`save_model`; default the
+        shipped policy :data:`DEFAULT_MODEL_PATH`
+    :param deterministic: act with the mean action (``True``) or sample from the policy
+    :raises FileNotFoundError: the file does not exist
+    :raises ValueError: the file is not such a model, or was trained on another
+        observation/action space
+    """
+
+    action_type = "steering_rate"
+
+    def __init__(self, path: str | os.PathLike | None = None, deterministic: bool = True) -> None:
+        self.path = Path(path) if path is not None else DEFAULT_MODEL_PATH
+        self.deterministic = bool(deterministic)
+        self._stats = self._read_stats(self.path)
+        self.model = self._load_model(self.path)
+        n_features = int(self.model.observation_space.shape[0])
+        self._layout = {key: tuple(shape) for key, shape in self._stats["observation_layout"].items()}
+        expected = observation_features({key: np.zeros(shape) for key, shape in self._layout.items()}).shape[0]
+        mean = np.asarray(self._stats["obs_mean"], dtype=np.float64)
+        if n_features != expected or mean.shape != (expected,):
+            raise ValueError(
+                f"{self.path}: the model has {n_features} input features and {mean.shape[0]} normalization means, "
+                f"but its observation layout {self._layout} gives {expected} features"
+            )
+        self._mean = mean
+        self._std = np.sqrt(np.asarray(self._stats["obs_var"], dtype=np.float64) + self._stats["epsilon"])
+        self._clip = float(self._stats["clip_obs"])
+        self.diagnostics: PolicyDiagnostics = {}
+
+    @staticmethod
+    def _read_stats(path: Path) -> dict[str, Any]:
+        expected = "a stable-baselines3 PPO .zip saved by controllers.rl.train (rmpc-train-rl)"
+        if not path.is_file():
+            raise FileNotFoundError(f"RL policy file {path} does not exist; expected {expected}")
+        try:
+            with zipfile.ZipFile(path) as archive:
+                names = archive.namelist()
+                if STATS_MEMBER not in names:
+                    raise ValueError(
+                        f"{path} has no {STATS_MEMBER} member (observation normalization statistics); "
+                        f"expected {expected}, not a bare model.save()"
+                    )
+                stats = json.loads(archive.read(STATS_MEMBER))
+        except zipfile.BadZipFile as error:
+            raise ValueError(f"{path} is not a zip file ({error}); expected {expected}") from None
+        if stats.get("features_version") != FEATURES_VERSION:
+            raise ValueError(f"{path}: features_version {stats.get('features_version')!r}, this code reads {FEATURES_VERSION}")
+        for key in ("observation_layout", "obs_mean", "obs_var", "clip_obs", "epsilon"):
+            if key not in stats:
+                raise ValueError(f"{path}: {STATS_MEMBER} lacks {key!r}")
+        return stats
+
+    @staticmethod
+    def _load_model(path: Path):
+        from stable_baselines3 import PPO
+
+        try:
+            model = PPO.load(path, device="cpu")
+        except Exception as error:  # SB3 raises KeyError/ValueError/RuntimeError on foreign zips
+            raise ValueError(f"{path} could not be loaded as a stable-baselines3 PPO model: {error!r}") from None
+        space = model.action_space
+        if not (
+            isinstance(space, gym.spaces.Box)
+            and space.shape == (1,)
+            and np.all(space.low == -1.0)
+            and np.all(space.high == 1.0)
+        ):
+            raise ValueError(f"{path}: action space {space}, expected Box(-1.0, 1.0, (1,), float32)")
+        if not (isinstance(model.observation_space, gym.spaces.Box) and len(model.observation_space.shape) == 1):
+            raise ValueError(f"{path}: observation space {model.observation_space}, expected a 1-D Box of features")
+        return model
+
+    def _check_observation(self, obs: Mapping[str, np.ndarray]) -> None:
+        for key, shape in self._layout.items():
+            if key not in obs:
+                raise ValueError(f"observation lacks {key!r}; the policy {self.path} expects keys {list(self._layout)}")
+            got = np.shape(obs[key])
+            if got[-len(shape) :] != shape:
+                raise ValueError(
+                    f"observation[{key!r}] has shape {got}, the policy {self.path} was trained on {shape} "
+                    f"(layout {self._layout}); use the env configuration it was trained with"
+                )
+
+    def _normalize(self, features: np.ndarray) -> np.ndarray:
+        return np.clip((features - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
+
+    def reset(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any] | None = None) -> None:
+        """Start an episode (the policy is memoryless; this checks the observation layout)."""
+        self._check_observation(obs)
+        self.diagnostics = {}
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool | None = None,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3-style prediction; ``deterministic=None`` uses the constructor's choice.
+
+        :param observation: one Dict observation, or a batch (leading axis = sub-env)
+        :param state: returned unchanged (the policy is memoryless)
+        :param episode_start: unused (the policy is memoryless)
+        :return: ``(action, state)``: action float32 (..., 1) in [-1, 1], ``state`` unchanged
+        """
+        obs = observation
+        self._check_observation(obs)
+        deterministic = self.deterministic if deterministic is None else bool(deterministic)
+        start = time.perf_counter()
+        features = self._normalize(observation_features(obs))
+        raw, _ = self.model.predict(features, deterministic=deterministic)
+        raw = np.asarray(raw, dtype=np.float32)
+        action = np.clip(raw, -1.0, 1.0).astype(np.float32)
+        elapsed = time.perf_counter() - start
+        self.diagnostics = PolicyDiagnostics(
+            xi=None,
+            trajectory=None,
+            planner_time_s=0.0,
+            tracker_time_s=elapsed,
+            raw_action=raw.copy(),
+            saturated=bool(np.any(np.abs(raw) >= 1.0)),
+            outside=False,
+            fallback=False,
+        )
+        return action, state
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Normalized steering-rate command, float32 shape (1,) in [-1, 1]."""
+        action, _ = self.predict(obs)
+        return action.reshape(1)

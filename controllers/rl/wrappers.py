@@ -1,0 +1,227 @@
+"""Training-side wrappers of ``RmpcLaneChange-v0`` and the factory of one training env.
+
+- :class:`EpisodeSampler` draws the scenario, ``road_mu`` and the V2X warning time per episode
+  and reports ``info["is_success"]`` at the end of an episode;
+- :class:`PreWarningPenalty` adds the RL-side cost of leaving the ego lane before the warning;
+- :func:`make_wrapped_env` stacks them with :class:`~controllers.rl.features.FeatureObservation`;
+  :func:`make_env` returns a picklable factory of that env inside SB3's ``Monitor``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.rl.features import FeatureObservation
+from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
+
+__all__ = [
+    "MONITOR_INFO_KEYWORDS",
+    "EpisodeSampler",
+    "PreWarningPenalty",
+    "check_choices",
+    "check_warning_range",
+    "make_env",
+    "make_wrapped_env",
+]
+
+MONITOR_INFO_KEYWORDS: tuple[str, ...] = ("is_success",)
+"""Info keys SB3's ``Monitor`` records per episode."""
+
+
+def check_choices(scenarios: Sequence[str], road_mus: Sequence[float]) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    scenarios = tuple(scenarios)
+    road_mus = tuple(float(mu) for mu in road_mus)
+    if not scenarios:
+        raise ValueError(f"scenarios must not be empty; valid: {', '.join(SCENARIOS)}")
+    for scenario in scenarios:
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+    if not road_mus:
+        raise ValueError("road_mus must not be empty; give values in (0, 1.2]")
+    for mu in road_mus:
+        if not (np.isfinite(mu) and 0.0 < mu <= 1.2):
+            raise ValueError(f"road_mu must be in (0, 1.2] (the env's range), got {mu!r}")
+    return scenarios, road_mus
+
+
+def check_warning_range(warning_time_s: Sequence[float] | None) -> tuple[float, float] | None:
+    if warning_time_s is None:
+        return None
+    try:
+        low, high = (float(v) for v in warning_time_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"warning_time_s must be None or a (low, high) pair of times (s), got {warning_time_s!r}") from None
+    if not (np.isfinite(low) and np.isfinite(high) and 0.0 <= low <= high <= 600.0):
+        raise ValueError(f"warning_time_s must satisfy 0 <= low <= high <= 600 s, got {warning_time_s!r}")
+    return low, high
+
+
+class EpisodeSampler(gym.Wrapper):
+    """Draw the scenario, ``road_mu`` and (optionally) the V2X warning time of each episode.
+
+    The draw uses the wrapper's own generator, seeded by ``seed`` at construction and
+    re-seeded whenever ``reset(seed=...)`` is called, so a seeded run is reproducible.
+    The chosen values are passed to the env as ``options={"config": {...}}`` (highway-env
+    style); the warning time as ``scenario_params={"warning_time_s": ...}``. Drawing the
+    warning time over a wider range than the env's own randomization (0.5-1 s) makes the
+    policy wait for the warning instead of anticipating a fixed instant. On the last step
+    of an episode ``info["is_success"]`` is set (a lane change completed and neither a
+    collision nor leaving the road), which SB3's ``EvalCallback`` reports as the success
+    rate.
+
+    :param env: an ``RmpcLaneChange-v0`` env
+    :param scenarios: scenarios drawn uniformly (repeat a name to draw it more often)
+    :param road_mus: road adhesion values drawn uniformly
+    :param warning_time_s: ``(low, high)`` range of the uniform warning-time draw (s), or
+        ``None`` to keep the env's own
+    :param seed: seed of the draw
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        scenarios: Sequence[str] = SCENARIOS,
+        road_mus: Sequence[float] = ROAD_MUS,
+        warning_time_s: tuple[float, float] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(env)
+        self.scenarios, self.road_mus = check_choices(scenarios, road_mus)
+        self.warning_time_s = check_warning_range(warning_time_s)
+        self._rng = np.random.default_rng(seed)
+        self._completed = False
+        self._failed = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        config: dict[str, Any] = {
+            "scenario": self.scenarios[self._rng.integers(len(self.scenarios))],
+            "road_mu": self.road_mus[self._rng.integers(len(self.road_mus))],
+        }
+        if self.warning_time_s is not None:
+            config["scenario_params"] = {"warning_time_s": float(self._rng.uniform(*self.warning_time_s))}
+        options = dict(options or {})
+        options["config"] = {**config, **options.get("config", {})}
+        self._completed = self._failed = False
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._completed |= bool(info.get("lane_change_completed", False))
+        self._failed |= bool(info.get("crashed", False)) or bool(info.get("offroad", False))
+        if terminated or truncated:
+            info = dict(info)
+            info["is_success"] = self._completed and not self._failed
+        return obs, reward, terminated, truncated, info
+
+
+class PreWarningPenalty(gym.Wrapper):
+    """RL-side reward term: hold the ego lane until the V2X warning.
+
+    Subtracts ``weight * min(|y - y_0| / w, 1)`` from the reward at every step before the
+    warning, with ``y_0`` the ego's lateral position at reset (its lane centre) and ``w``
+    the lane width (from ``obs["road"]``). Why: the obstacle is inside the perception
+    range from the start, and the env's own pre-warning term (``lane_reward * (1 -
+    |y - y_ref| / w)``, 0.6 per lane width) is far smaller than what an early start earns
+    after the warning, so PPO learns to start the lane change ~0.5 s *before* the V2X
+    warning. The task is a V2X-triggered lane change, so training adds this term; the
+    evaluation uses the env's reward and metrics unchanged. The term is in
+    ``info["prewarning_penalty"]``.
+
+    :param env: an env with the ``RmpcLaneChange-v0`` Dict observation
+    :param weight: penalty per step for one lane width of deviation (>= 0)
+    """
+
+    def __init__(self, env: gym.Env, weight: float = 5.0) -> None:
+        super().__init__(env)
+        if not (np.isfinite(weight) and weight >= 0.0):
+            raise ValueError(f"prewarning penalty weight must be finite and >= 0, got {weight!r}")
+        self.weight = float(weight)
+        self._y0 = 0.0
+        self._lane_width = 1.0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._y0 = float(obs["ego"][Ego.Y])
+        road = np.asarray(obs["road"], dtype=float)
+        self._lane_width = float(road[1] - road[0]) if road.size > 3 and road[1] > road[0] else 1.0
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        penalty = 0.0
+        if obs["v2x"][V2X.WARNING] < 0.5:
+            penalty = self.weight * min(abs(float(obs["ego"][Ego.Y]) - self._y0) / self._lane_width, 1.0)
+        info = dict(info)
+        info["prewarning_penalty"] = penalty
+        return obs, float(reward) - penalty, terminated, truncated, info
+
+
+def make_wrapped_env(
+    seed: int | None = None,
+    scenarios: Sequence[str] = SCENARIOS,
+    road_mus: Sequence[float] = ROAD_MUS,
+    env_config: Mapping[str, Any] | None = None,
+    warning_time_s: tuple[float, float] | None = None,
+    prewarning_penalty: float = 0.0,
+) -> gym.Env:
+    """One training env: ``RmpcLaneChange-v0`` -> :class:`EpisodeSampler` ->
+    (:class:`PreWarningPenalty`) -> :class:`~controllers.rl.features.FeatureObservation`.
+
+    :param seed: seed of the episode draws (the env itself is seeded at its first reset)
+    :param scenarios: scenarios drawn per episode
+    :param road_mus: road adhesion values drawn per episode
+    :param env_config: extra env configuration (the scenario and ``road_mu`` are drawn)
+    :param warning_time_s: range of the warning-time draw (s), see :class:`EpisodeSampler`
+    :param prewarning_penalty: weight of :class:`PreWarningPenalty`, 0 = not applied
+    """
+    import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
+
+    scenarios, road_mus = check_choices(scenarios, road_mus)
+    if not (np.isfinite(prewarning_penalty) and prewarning_penalty >= 0.0):
+        raise ValueError(f"prewarning_penalty must be finite and >= 0, got {prewarning_penalty!r}")
+    config = dict(env_config or {})
+    env = gym.make(ENV_ID, config=config) if config else gym.make(ENV_ID)
+    env = EpisodeSampler(env, scenarios, road_mus, check_warning_range(warning_time_s), seed=seed)
+    if prewarning_penalty > 0.0:
+        env = PreWarningPenalty(env, float(prewarning_penalty))
+    return FeatureObservation(env)
+
+
+def _monitored_env(**kwargs: Any) -> gym.Env:
+    from stable_baselines3.common.monitor import Monitor
+
+    return Monitor(make_wrapped_env(**kwargs), info_keywords=MONITOR_INFO_KEYWORDS)
+
+
+def make_env(
+    seed: int,
+    scenarios: Sequence[str] = SCENARIOS,
+    road_mus: Sequence[float] = ROAD_MUS,
+    env_config: Mapping[str, Any] | None = None,
+    warning_time_s: tuple[float, float] | None = None,
+    prewarning_penalty: float = 0.0,
+) -> Callable[[], gym.Env]:
+    """Picklable factory (for ``SubprocVecEnv``) of :func:`make_wrapped_env` inside SB3's ``Monitor``.
+
+    The arguments are those of :func:`make_wrapped_env`, checked here (a bad value raises at
+    once, not in a subprocess).
+    """
+    scenarios, road_mus = check_choices(scenarios, road_mus)
+    if not (np.isfinite(prewarning_penalty) and prewarning_penalty >= 0.0):
+        raise ValueError(f"prewarning_penalty must be finite and >= 0, got {prewarning_penalty!r}")
+    return partial(
+        _monitored_env,
+        seed=seed,
+        scenarios=scenarios,
+        road_mus=road_mus,
+        env_config=dict(env_config or {}),
+        warning_time_s=check_warning_range(warning_time_s),
+        prewarning_penalty=float(prewarning_penalty),
+    )

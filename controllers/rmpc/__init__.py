@@ -1,0 +1,42 @@
+"""The lower layer: robust MPC trackers from LMIs (Kothare et al. 1996; Wan & Kothare 2003).
+
+- :mod:`~controllers.rmpc.lmi`: the min-gamma LMI problem, its solve and verification;
+- :mod:`~controllers.rmpc.ipm`: the dense interior-point SDP solver used online;
+- :mod:`~controllers.rmpc.offline`: the offline look-up table of nested ellipsoids (cached);
+- :mod:`~controllers.rmpc.trackers`: the trackers of :data:`TRACKER_NAMES` and :func:`make_tracker`.
+"""
+
+from controllers.base import TRACKER_NAMES
+from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, solve_lmi_program
+from controllers.rmpc.lmi import SOLVERS, KothareProblem, KothareSolution, LMIError, solve_kothare
+from controllers.rmpc.offline import OfflineTable, TableLookup, geometric_states
+from controllers.rmpc.trackers import (
+    LQRTracker,
+    OfflineTracker,
+    OnlineTracker,
+    TrackerDesign,
+    make_tracker,
+    steady_state_gain,
+)
+
+__all__ = [
+    "SOLVERS",
+    "TRACKER_NAMES",
+    "KothareProblem",
+    "KothareSolution",
+    "LMIError",
+    "LMIProgram",
+    "LQRTracker",
+    "OfflineTable",
+    "OfflineTracker",
+    "OnlineTracker",
+    "SDPError",
+    "SDPResult",
+    "TableLookup",
+    "TrackerDesign",
+    "geometric_states",
+    "make_tracker",
+    "solve_kothare",
+    "solve_lmi_program",
+    "steady_state_gain",
+]
