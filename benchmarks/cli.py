@@ -22,19 +22,25 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["DEFAULT_MU", "DEFAULT_SEEDS", "QUICK_DURATION_S", "SCENARIO_NAMES", "build_parser", "main"]
+from benchmarks.executors import EXECUTOR_NAMES
+from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
-DEFAULT_MU: tuple[float, ...] = (1.0, 0.5, 0.3)
+if TYPE_CHECKING:
+    from benchmarks.harness import EpisodeTask
+
+__all__ = ["DEFAULT_SEEDS", "QUICK_DURATION_S", "QUICK_MU", "QUICK_SEEDS", "build_parser", "main"]
+
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 """Seeds of the default run, chosen so that it fits in 10 min on 2 cores."""
 QUICK_DURATION_S = 8.0
 """Episode length (s) of ``--quick`` runs."""
+QUICK_MU: tuple[float, ...] = (1.0,)
+QUICK_SEEDS: tuple[int, ...] = (0,)
+"""Road adhesion and seeds of ``--quick`` runs."""
 DEFAULT_OUT = Path("runs") / "bench"
 QUICK_OUT = Path("runs") / "bench-quick"
-SCENARIO_NAMES: tuple[str, ...] = ("normal", "aggressive", "unexpected")
-EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
 SERIES_CHOICES: tuple[str, ...] = ("first", "all", "none")
 # relative cost of an episode, to start the slow ones first (longest-processing-time order)
 _COST = {"online": 10.0, "rl-ppo": 2.0}
@@ -44,14 +50,6 @@ def _controller_names() -> tuple[str, ...]:
     from controllers import POLICY_NAMES
 
     return tuple(POLICY_NAMES)
-
-
-def _scenario_names() -> tuple[str, ...]:
-    try:
-        from rmpc_env.scenarios import SCENARIOS
-    except ImportError:
-        return SCENARIO_NAMES
-    return tuple(SCENARIOS)
 
 
 def _mu(text: str) -> float:
@@ -108,7 +106,7 @@ def _env_override(text: str) -> tuple[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rmpc-bench`` (subcommands ``run`` and ``report``)."""
     controllers = _controller_names()
-    scenarios = _scenario_names()
+    scenarios = SCENARIOS
     parser = argparse.ArgumentParser(
         prog="rmpc-bench",
         description="Benchmark the lane-change controllers of rmpc-env on the paper's scenarios.",
@@ -142,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_mu,
         default=None,
         metavar="MU",
-        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, DEFAULT_MU))}; --quick: 1.0)",
+        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]:g})",
     )
     run.add_argument(
         "--seeds",
@@ -150,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_seed,
         default=None,
         metavar="SEED",
-        help=f"episode seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; --quick: 0)",
+        help=f"episode seeds (default: {' '.join(map(str, DEFAULT_SEEDS))}; --quick: {QUICK_SEEDS[0]})",
     )
     run.add_argument(
         "--out", type=Path, default=None, help=f"results directory (default: {DEFAULT_OUT}; --quick: {QUICK_OUT})"
@@ -171,7 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--quick",
         action="store_true",
-        help=f"smoke run: seed 0, mu 1.0, {QUICK_DURATION_S:g} s episodes, all controllers and scenarios",
+        help=f"smoke run: seed {QUICK_SEEDS[0]}, mu {QUICK_MU[0]:g}, {QUICK_DURATION_S:g} s episodes, "
+        "all controllers and scenarios",
     )
     run.add_argument(
         "--duration",
@@ -265,15 +264,15 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
     env_config.update(dict(args.env))
     return {
         "controllers": list(dict.fromkeys(args.controllers or _controller_names())),
-        "scenarios": list(dict.fromkeys(args.scenarios or _scenario_names())),
-        "mu": list(dict.fromkeys(args.mu or ((1.0,) if args.quick else DEFAULT_MU))),
-        "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else ((0,) if args.quick else DEFAULT_SEEDS))),
+        "scenarios": list(dict.fromkeys(args.scenarios or SCENARIOS)),
+        "mu": list(dict.fromkeys(args.mu or (QUICK_MU if args.quick else ROAD_MUS))),
+        "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else DEFAULT_SEEDS))),
         "out": args.out or (QUICK_OUT if args.quick else DEFAULT_OUT),
         "env_config": env_config,
     }
 
 
-def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> list:
+def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> list[EpisodeTask]:
     from benchmarks.harness import EpisodeTask
 
     first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
@@ -301,7 +300,8 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
 
 def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from benchmarks.executors import WorkerPoolBroken, make_executor
-    from benchmarks.harness import ResultsStore, run_sweep
+    from benchmarks.harness import run_sweep
+    from benchmarks.records import ResultsStore
     from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
 
     if args.ray_address is not None and args.executor != "ray":

@@ -16,17 +16,19 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
-from typing import Any
 
 from threadpoolctl import threadpool_limits
 
 from benchmarks.harness import EpisodeTask, run_episode
+from benchmarks.records import EpisodeRecord
 
 __all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "local_executor", "make_executor", "ray_executor"]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
+"""Names accepted by :func:`make_executor` (and ``rmpc-bench run --executor``)."""
 
-Executor = Callable[[list[EpisodeTask]], Iterator[dict[str, Any]]]
+Executor = Callable[[list[EpisodeTask]], Iterator[EpisodeRecord]]
+"""Runs a list of tasks and yields their records in completion order."""
 
 _SINGLE_THREAD_ENV = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
 
@@ -36,18 +38,19 @@ class WorkerPoolBroken(RuntimeError):
 
 
 def _init_worker() -> None:
-    """One BLAS/torch thread per worker process: the pool already uses every core.
+    """One BLAS/torch thread per worker process: the pool already uses every core, and
+    more threads per process oversubscribe them (OpenBLAS threads then spin and slow the
+    online RMPC's solves several times).
 
     The environment variables reach the libraries loaded from now on; numpy's OpenBLAS is
     already loaded when this runs (unpickling this function imports it), so its pool is
-    limited at run time. Measured on 2 cores, two episodes side by side with 2 BLAS threads
-    each: the online RMPC's median step 48 ms instead of 18 ms with one thread each.
+    limited at run time.
     """
     os.environ.update(_SINGLE_THREAD_ENV)
     threadpool_limits(limits=1)
 
 
-def _crashed_record(task: EpisodeTask, error: BaseException) -> dict[str, Any]:
+def _crashed_record(task: EpisodeTask, error: BaseException) -> EpisodeRecord:
     """Record of an episode whose task raised outside :func:`run_episode`'s own handler
     (a Ray worker that died in this episode, an unpicklable result)."""
     return {
@@ -74,7 +77,7 @@ def local_executor(workers: int | None = None) -> Executor:
     if count < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
 
-    def execute(tasks: list[EpisodeTask]) -> Iterator[dict[str, Any]]:
+    def execute(tasks: list[EpisodeTask]) -> Iterator[EpisodeRecord]:
         if not tasks:
             return
         if count == 1:
@@ -85,7 +88,7 @@ def local_executor(workers: int | None = None) -> Executor:
             max_workers=min(count, len(tasks)), mp_context=get_context("spawn"), initializer=_init_worker
         )
         try:
-            futures: dict[Future, EpisodeTask] = {pool.submit(run_episode, task): task for task in tasks}
+            futures: dict[Future[EpisodeRecord], EpisodeTask] = {pool.submit(run_episode, task): task for task in tasks}
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -117,7 +120,7 @@ def ray_executor(workers: int | None = None, address: str | None = None) -> Exec
     if count < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
 
-    def execute(tasks: list[EpisodeTask]) -> Iterator[dict[str, Any]]:
+    def execute(tasks: list[EpisodeTask]) -> Iterator[EpisodeRecord]:
         if not tasks:
             return
         try:

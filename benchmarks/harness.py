@@ -1,50 +1,40 @@
-"""Episode tasks of the benchmark and the append-only results file.
+"""Episode tasks of the benchmark: play one episode, run a resumable sweep.
 
 One task is one episode ``(controller, scenario, mu, seed)``: :func:`run_episode` plays
-it with ``controllers.make(controller)`` on ``gym.make("RmpcLaneChange-v0")`` and returns
-one JSON-serializable record (metrics, and optionally the per-step series needed for the
-figures, stored compactly). :class:`ResultsStore` appends records to a JSONL file, one
-flushed line per episode, so an interrupted sweep keeps what it finished and
-:func:`run_sweep` resumes by skipping the keys already in the file.
+it with ``controllers.make(controller)`` on ``gym.make(rmpc_env.spec.ENV_ID)`` and returns
+one :class:`~benchmarks.records.EpisodeRecord` (metrics, and optionally the per-step
+series needed for the figures, stored compactly). :func:`run_sweep` appends each record
+to a :class:`~benchmarks.records.ResultsStore` as soon as it finishes, so an interrupted
+sweep keeps what it finished and resumes by skipping the keys already in the file.
 """
 
 from __future__ import annotations
 
-import base64
-import json
-import os
 import time
 import traceback
-import zlib
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from benchmarks.metrics import DEFAULT_STATE_MAX, episode_metrics
+from benchmarks.metrics import DEFAULT_STATE_MAX, ERROR_STATE_NAMES, episode_metrics
+from benchmarks.records import SERIES_QUANTA, EpisodeRecord, RecordKey, ResultsStore, encode_array, jsonable
+from rmpc_env.spec import ENV_ID, Ego
 
-__all__ = [
-    "ENV_ID",
-    "SERIES_QUANTA",
-    "EpisodeTask",
-    "ResultsStore",
-    "decode_array",
-    "decode_series",
-    "encode_array",
-    "record_key",
-    "run_episode",
-    "run_sweep",
-]
+if TYPE_CHECKING:
+    from benchmarks.executors import Executor
 
-ENV_ID = "RmpcLaneChange-v0"
+__all__ = ["MAX_STEPS", "EpisodeTask", "run_episode", "run_sweep"]
+
 MAX_STEPS = 10_000
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
-Key = tuple[str, str, float, int]
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
+_N_ERRORS = len(ERROR_STATE_NAMES)
 
 
 @dataclass(frozen=True)
@@ -69,92 +59,9 @@ class EpisodeTask:
     record_path: str | None = None
 
     @property
-    def key(self) -> Key:
+    def key(self) -> RecordKey:
+        """The ``(controller, scenario, mu, seed)`` key of the task's record."""
         return (self.controller, self.scenario, float(self.mu), int(self.seed))
-
-
-def record_key(record: Mapping[str, Any]) -> Key:
-    """The ``(controller, scenario, mu, seed)`` key of a record."""
-    return (str(record["controller"]), str(record["scenario"]), float(record["mu"]), int(record["seed"]))
-
-
-# --------------------------------------------------------------------------- compact arrays
-
-
-def _pack(data: bytes) -> str:
-    return base64.b64encode(zlib.compress(data, 9)).decode("ascii")
-
-
-def _unpack(text: str) -> bytes:
-    return zlib.decompress(base64.b64decode(text))
-
-
-def encode_array(array: np.ndarray, quantum: float | None = None) -> dict[str, Any]:
-    """Encode an array compactly as JSON-friendly text (zlib-compressed, base64).
-
-    :param array: any shape; the first axis is time
-    :param quantum: None: store float32. Else store ``round(x / quantum)`` as int32
-        differences along the first axis (smooth per-step series then compress ~10x),
-        exact to ``quantum / 2``; NaN entries are kept in a bit mask.
-    """
-    values = np.asarray(array, dtype=float)
-    if quantum is None:
-        data = np.ascontiguousarray(values.astype(np.float32))
-        return {"dtype": "float32", "shape": list(data.shape), "zlib_b64": _pack(data.tobytes())}
-    if not (np.isfinite(quantum) and quantum > 0):
-        raise ValueError(f"quantum must be finite and > 0, got {quantum!r}")
-    nan = ~np.isfinite(values)
-    steps = np.round(np.where(nan, 0.0, values) / quantum)
-    if steps.size and np.max(np.abs(steps)) >= 2**30:
-        raise ValueError(f"values up to {np.max(np.abs(values[~nan])):.3g} are too large for quantum {quantum}")
-    deltas = np.diff(steps, axis=0, prepend=0.0) if steps.ndim and steps.shape[0] else steps
-    encoded = {
-        "dtype": "delta_int32",
-        "quantum": float(quantum),
-        "shape": list(values.shape),
-        "zlib_b64": _pack(np.ascontiguousarray(deltas.astype(np.int32)).tobytes()),
-    }
-    if nan.any():
-        encoded["nan_mask_b64"] = _pack(np.packbits(nan.ravel()).tobytes())
-    return encoded
-
-
-def decode_array(encoded: Mapping[str, Any]) -> np.ndarray:
-    """Inverse of :func:`encode_array` (returns float64)."""
-    shape = tuple(encoded["shape"])
-    if encoded["dtype"] == "float32":
-        return np.frombuffer(_unpack(encoded["zlib_b64"]), dtype=np.float32).reshape(shape).astype(float)
-    deltas = np.frombuffer(_unpack(encoded["zlib_b64"]), dtype=np.int32).reshape(shape).astype(np.int64)
-    values = (np.cumsum(deltas, axis=0) if deltas.ndim and shape[0] else deltas) * float(encoded["quantum"])
-    if "nan_mask_b64" in encoded:
-        size = int(np.prod(shape))
-        mask = np.unpackbits(np.frombuffer(_unpack(encoded["nan_mask_b64"]), dtype=np.uint8))[:size].astype(bool)
-        values = np.where(mask.reshape(shape), np.nan, values)
-    return values
-
-
-SERIES_QUANTA: dict[str, float] = {
-    "t": 1e-4,  # s
-    "steering_angle": 1e-6,  # rad
-    "steering_rate": 1e-6,  # rad/s
-    "xi": 1e-5,  # m, m/s, rad, rad/s
-    "ego_xy": 1e-3,  # m
-    "users_xy": 1e-3,  # m
-    "act_time_s": 1e-6,  # s
-    "min_distance_m": 1e-3,  # m
-}
-"""The per-step series kept in a record for the figures, with their storage resolution."""
-
-
-def decode_series(record: Mapping[str, Any]) -> dict[str, Any] | None:
-    """The per-step series of a record as numpy arrays (None if it has none)."""
-    series = record.get("series")
-    if not series:
-        return None
-    decoded: dict[str, Any] = {}
-    for name, value in series.items():
-        decoded[name] = decode_array(value) if isinstance(value, Mapping) and "zlib_b64" in value else value
-    return decoded
 
 
 # --------------------------------------------------------------------------- one episode
@@ -204,9 +111,9 @@ def _diag_time(diagnostics: Mapping[str, Any], key: str) -> float:
 
 def _diag_xi(diagnostics: Mapping[str, Any]) -> np.ndarray:
     xi = diagnostics.get("xi")
-    out = np.full(4, np.nan)
+    out = np.full(_N_ERRORS, np.nan)
     if xi is not None:
-        values = np.ravel(np.asarray(xi, dtype=float))[:4]
+        values = np.ravel(np.asarray(xi, dtype=float))[:_N_ERRORS]
         out[: values.size] = values
     return out
 
@@ -220,23 +127,24 @@ class _PassiveReference:
     """
 
     def __init__(self, obs: Mapping[str, Any], info: Mapping[str, Any], Ts: float) -> None:
-        from controllers.planner import APFPlanner
+        from controllers.planning import APFPlanner, tracking_error
 
+        self._tracking_error = tracking_error
         self._planner = APFPlanner(Ts=Ts)
         self._planner.reset(obs, info)
 
     def xi(self, obs: Mapping[str, Any]) -> np.ndarray:
-        from controllers.common import tracking_error
-
+        """The error state ``[e_y, de_y, e_psi, de_psi]`` (m, m/s, rad, rad/s) against a fresh plan."""
         trajectory = self._planner.step(obs)
-        return tracking_error(np.asarray(obs["ego"], dtype=float), trajectory)[:4]
+        return self._tracking_error(np.asarray(obs["ego"], dtype=float), trajectory)[:_N_ERRORS]
 
 
 def _snapshot(obs: Mapping[str, Any], time_s: float) -> dict[str, Any]:
     return {"time_s": float(time_s), "obs": {name: np.asarray(value, dtype=float).tolist() for name, value in obs.items()}}
 
 
-def _write_gif(frames: list[np.ndarray], path: str, fps: float) -> None:
+def _write_gif(frames: list[ArrayLike], path: str, fps: float) -> None:
+    """Write ``frames`` (each (H, W, 3 or 4) uint8) as a looping GIF at ``fps`` frames per second."""
     import imageio.v2 as imageio
 
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -275,7 +183,7 @@ class _EpisodeRecorder:
         rows["planner_time_s"].append(_diag_time(diagnostics, "planner_time_s"))
         rows["tracker_time_s"].append(_diag_time(diagnostics, "tracker_time_s"))
         rows["xi"].append(xi)
-        rows["ego_xy"].append(np.asarray(obs["ego"], dtype=float)[:2].copy())
+        rows["ego_xy"].append(np.asarray(obs["ego"], dtype=float)[[Ego.X, Ego.Y]])
         present = _road_users(self._env)
         for user in present:  # road users keep their column; late arrivals get a new one
             if id(user) not in self._user_index:
@@ -306,7 +214,7 @@ class _EpisodeRecorder:
         """All rows as arrays: ``(T,)``, ``xi (T, 4)``, ``ego_xy (T, 2)``, ``users_xy (T, M, 2)``."""
         steps = len(self.rows["t"])
         series = {name: np.asarray(values) for name, values in self.rows.items() if name != "users_xy"}
-        series["xi"] = np.asarray(self.rows["xi"], dtype=float).reshape(steps, 4)
+        series["xi"] = np.asarray(self.rows["xi"], dtype=float).reshape(steps, _N_ERRORS)
         series["ego_xy"] = np.asarray(self.rows["ego_xy"], dtype=float).reshape(steps, 2)
         users_xy = np.full((steps, len(self.users), 2), np.nan)
         for k, positions in enumerate(self.rows["users_xy"]):
@@ -324,15 +232,13 @@ class _EpisodeRecorder:
         return stored
 
 
-def run_episode(task: EpisodeTask) -> dict[str, Any]:
+def run_episode(task: EpisodeTask) -> EpisodeRecord:
     """Play one episode and return its record.
 
     A controller (or env) that raises is caught: the record then has ``status="failed"``
     and the error text, so a sweep goes on.
 
-    :return: a JSON-serializable dict with ``controller, scenario, mu, seed, env_config,
-        status, error, metrics, series, snapshot, xi_source, xi_max, wall_time_s``
-        (and ``video`` with ``record_path``)
+    :return: the episode's record, JSON-serializable (``video`` only with ``record_path``)
     """
     import controllers
 
@@ -360,7 +266,7 @@ def run_episode(task: EpisodeTask) -> dict[str, Any]:
         Ts = 1.0 / float(env.unwrapped.config["policy_frequency"])
         reference: _PassiveReference | None = None
         recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
-        frames: list[np.ndarray] = []
+        frames: list[ArrayLike] = []
         for _ in range(MAX_STEPS):
             tic = time.perf_counter()
             action = policy.act(obs)
@@ -398,69 +304,7 @@ def run_episode(task: EpisodeTask) -> dict[str, Any]:
         if env is not None:
             env.close()
     record["wall_time_s"] = time.perf_counter() - started
-    return _jsonable(record)
-
-
-def _jsonable(value: Any) -> Any:
-    """Convert numpy scalars and arrays inside ``value`` to plain Python (NaN stays NaN)."""
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value
-
-
-# --------------------------------------------------------------------------- results file
-
-
-class ResultsStore:
-    """Append-only JSONL file of episode records.
-
-    :param path: the JSONL file (created with its directory on first append)
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-
-    def load(self) -> list[dict[str, Any]]:
-        """All complete records in the file; a truncated last line (interrupted write) is skipped."""
-        if not self.path.exists():
-            return []
-        records = []
-        with self.path.open("r", encoding="utf-8") as handle:
-            for line in handle:
-                line = line.strip()
-                if not line:
-                    continue
-                try:
-                    records.append(json.loads(line))
-                except json.JSONDecodeError:
-                    continue
-        return records
-
-    def finished_keys(self, retry_failed: bool = False) -> set[Key]:
-        """Keys of the episodes already recorded (failed ones too, unless ``retry_failed``)."""
-        return {record_key(r) for r in self.load() if not (retry_failed and r.get("status") != "ok")}
-
-    def append(self, record: Mapping[str, Any]) -> None:
-        """Write one record as one line and flush it to disk."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        needs_newline = self.path.exists() and self.path.stat().st_size > 0 and not self._ends_with_newline()
-        with self.path.open("a", encoding="utf-8") as handle:
-            if needs_newline:
-                handle.write("\n")
-            handle.write(json.dumps(record, allow_nan=True) + "\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-
-    def _ends_with_newline(self) -> bool:
-        with self.path.open("rb") as handle:
-            handle.seek(-1, os.SEEK_END)
-            return handle.read(1) == b"\n"
+    return cast(EpisodeRecord, jsonable(record))
 
 
 # --------------------------------------------------------------------------- sweep
@@ -469,10 +313,10 @@ class ResultsStore:
 def run_sweep(
     tasks: Iterable[EpisodeTask],
     store: ResultsStore,
-    executor: Callable[[list[EpisodeTask]], Iterator[dict[str, Any]]],
+    executor: Executor,
     progress: bool = True,
     retry_failed: bool = False,
-) -> list[dict[str, Any]]:
+) -> list[EpisodeRecord]:
     """Run the tasks not yet in ``store`` and append each record as soon as it finishes.
 
     :param tasks: the episodes of the sweep
@@ -487,7 +331,7 @@ def run_sweep(
 
     done = store.finished_keys(retry_failed=retry_failed)
     pending = [task for task in tasks if task.key not in done]
-    records: list[dict[str, Any]] = []
+    records: list[EpisodeRecord] = []
     successes = failures = 0
     with tqdm(total=len(pending), desc="episodes", unit="ep", disable=not progress, dynamic_ncols=True) as bar:
         for record in executor(pending):

@@ -18,15 +18,17 @@ import csv
 import json
 import math
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.harness import ResultsStore, decode_series, record_key
 from benchmarks.metrics import ERROR_STATE_NAMES
+from benchmarks.records import EpisodeRecord, Metrics, RecordKey, ResultsStore, decode_series, record_key
+from controllers import POLICY_NAMES
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.spec import SCENARIOS
 
 __all__ = [
     "RESULTS_FILE",
@@ -44,9 +46,6 @@ __all__ = [
 
 RESULTS_FILE = "episodes.jsonl"
 RUN_FILE = "run.json"
-
-CONTROLLER_ORDER = ("offline", "offset-offline", "offline-no-am", "online", "lqr", "rl-ppo")
-SCENARIO_ORDER = ("normal", "aggressive", "unexpected")
 
 # (metric key, column title, format) of the two per-scenario tables
 OUTCOME_COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -104,7 +103,7 @@ CSV_METRICS: tuple[str, ...] = (
 # --------------------------------------------------------------------------- loading
 
 
-def load_results(out_dir: str | Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def load_results(out_dir: str | Path) -> tuple[list[EpisodeRecord], dict[str, Any]]:
     """Records of ``out_dir/episodes.jsonl`` (last record per key wins) and ``run.json``.
 
     :raises FileNotFoundError: if the directory has no results file
@@ -113,7 +112,7 @@ def load_results(out_dir: str | Path) -> tuple[list[dict[str, Any]], dict[str, A
     path = out / RESULTS_FILE
     if not path.exists():
         raise FileNotFoundError(f"no {RESULTS_FILE} in {out}: run `rmpc-bench run --out {out}` first")
-    latest: dict[tuple, dict[str, Any]] = {}
+    latest: dict[RecordKey, EpisodeRecord] = {}
     for record in ResultsStore(path).load():
         latest[record_key(record)] = record
     run_path = out / RUN_FILE
@@ -126,9 +125,9 @@ def _ordered(values: Sequence[str], order: Sequence[str]) -> list[str]:
     return sorted(unique, key=lambda v: (order.index(v) if v in order else len(order), v))
 
 
-def _axes_of(records: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str], list[float], list[int]]:
-    controllers = _ordered([r["controller"] for r in records], CONTROLLER_ORDER)
-    scenarios = _ordered([r["scenario"] for r in records], SCENARIO_ORDER)
+def _axes_of(records: Sequence[EpisodeRecord]) -> tuple[list[str], list[str], list[float], list[int]]:
+    controllers = _ordered([r["controller"] for r in records], POLICY_NAMES)
+    scenarios = _ordered([r["scenario"] for r in records], SCENARIOS)
     mus = sorted({float(r["mu"]) for r in records}, reverse=True)
     seeds = sorted({int(r["seed"]) for r in records})
     return controllers, scenarios, mus, seeds
@@ -137,7 +136,7 @@ def _axes_of(records: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str]
 # --------------------------------------------------------------------------- tables
 
 
-def episode_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def episode_rows(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
     """One flat row per episode: key, status, first error line, and :data:`CSV_METRICS`."""
     rows = []
     for record in sorted(records, key=record_key):
@@ -163,7 +162,7 @@ def _finite(values: Sequence[Any]) -> np.ndarray:
     return array[np.isfinite(array)]
 
 
-def timing_table(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def timing_table(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
     """The paper's Table I analogue: per-step computation time per controller.
 
     Averages pool every step of every successful episode (episode means weighted by their
@@ -177,11 +176,11 @@ def timing_table(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     controllers = _axes_of(records)[0]
     table = []
     for name in controllers:
-        episodes = [r["metrics"] for r in records if r["controller"] == name and r.get("metrics")]
+        episodes: list[Metrics] = [m for r in records if r["controller"] == name and (m := r.get("metrics"))]
         row: dict[str, Any] = {"controller": name, "episodes": len(episodes), "steps": int(sum(m["steps"] for m in episodes))}
         for part in ("tracker", "planner", "step"):
-            means = np.array([m.get(f"{part}_time_mean_ms", math.nan) for m in episodes], dtype=float)
-            steps = np.array([m["steps"] for m in episodes], dtype=float)
+            means = np.array([m.get(f"{part}_time_mean_ms", math.nan) for m in episodes], dtype=np.float64)
+            steps = np.array([m["steps"] for m in episodes], dtype=np.float64)
             ok = np.isfinite(means)
             row[f"{part}_mean_ms"] = float(np.sum(means[ok] * steps[ok]) / np.sum(steps[ok])) if ok.any() else math.nan
             maxima = _finite([m.get(f"{part}_time_max_ms") for m in episodes])
@@ -192,7 +191,7 @@ def timing_table(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return table
 
 
-def metric_summary(records: Sequence[Mapping[str, Any]], key: str) -> tuple[float, float, int]:
+def metric_summary(records: Sequence[EpisodeRecord], key: str) -> tuple[float, float, int]:
     """Mean, standard deviation (population) and count of metric ``key`` over ``records``.
 
     Failed episodes count as unsuccessful (``success`` = 0) and are otherwise ignored.
@@ -234,7 +233,7 @@ def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str
     return "\n".join(lines)
 
 
-def _summary_markdown(records: list[dict[str, Any]], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
+def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
     controllers, scenarios, mus, seeds = _axes_of(records)
     parts = ["# rmpc-bench results", ""]
     config = run.get("env_config") or (records[0].get("env_config") if records else {})
@@ -350,7 +349,7 @@ def _strict_json(value: Any) -> Any:
     return value
 
 
-def _write_tables(records: list[dict[str, Any]], out: Path) -> None:
+def _write_tables(records: list[EpisodeRecord], out: Path) -> None:
     rows = episode_rows(records)
     with (out / "results.csv").open("w", newline="", encoding="utf-8") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]) if rows else ["controller"])
@@ -367,14 +366,16 @@ def _colors(controllers: Sequence[str]) -> dict[str, Any]:
     import matplotlib
 
     cmap = matplotlib.colormaps["tab10"]
-    return {
-        name: cmap(CONTROLLER_ORDER.index(name) if name in CONTROLLER_ORDER else 6 + i) for i, name in enumerate(controllers)
-    }
+    return {name: cmap(POLICY_NAMES.index(name) if name in POLICY_NAMES else 6 + i) for i, name in enumerate(controllers)}
 
 
-def _series_records(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, float], tuple[Mapping[str, Any], dict]]:
+SeriesRow = tuple[str, Callable[[dict[str, Any]], np.ndarray], float | None]
+"""``(y-axis label, decoded series -> values of shape (T,), +- limit or None)`` of one figure row."""
+
+
+def _series_records(records: Sequence[EpisodeRecord]) -> dict[tuple[str, str, float], tuple[EpisodeRecord, dict[str, Any]]]:
     """Per (controller, scenario, mu): the record with series of the smallest seed, decoded."""
-    chosen: dict[tuple[str, str, float], tuple[Mapping[str, Any], dict]] = {}
+    chosen: dict[tuple[str, str, float], tuple[EpisodeRecord, dict[str, Any]]] = {}
     for record in sorted(records, key=lambda r: int(r["seed"])):
         key = (record["controller"], record["scenario"], float(record["mu"]))
         if key in chosen or record.get("status") != "ok":
@@ -385,7 +386,21 @@ def _series_records(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str
     return chosen
 
 
-def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
+def _legend_entries(axes: np.ndarray) -> tuple[list[Any], list[str]]:
+    """The legend handles and labels of all ``axes``, each label once, in first-seen order."""
+    handles: list[Any] = []
+    labels: list[str] = []
+    for ax in axes.ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    return handles, labels
+
+
+def _plot_time_series(
+    records: Sequence[EpisodeRecord], scenario: str, rows: Sequence[SeriesRow], path: Path, suptitle: str
+) -> bool:
     """Grid of time series: one row per ``(label, extractor, limit)``, one column per mu,
     every controller on the same axes; ``limit`` (or None) is drawn as dashed +-lines."""
     import matplotlib.pyplot as plt
@@ -421,12 +436,7 @@ def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
                 ax.set_title(f"mu = {mu:g}")
             if i == len(rows) - 1:
                 ax.set_xlabel("time [s]")
-    handles, labels = [], []
-    for ax in axes.ravel():
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            if label not in labels:
-                handles.append(handle)
-                labels.append(label)
+    handles, labels = _legend_entries(axes)
     height = fig.get_figheight()
     fig.suptitle(suptitle, y=1.0 - 0.08 / height, va="top", fontsize=10)
     fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False, bbox_to_anchor=(0.5, 1.0 - 0.3 / height))
@@ -436,7 +446,7 @@ def _plot_time_series(records, scenario, rows, path, suptitle) -> bool:
     return True
 
 
-def plot_steering(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+def plot_steering(records: Sequence[EpisodeRecord], scenario: str, path: Path) -> bool:
     """Steering angle and rate against time, all controllers (paper Figs. 3, 5, 7).
 
     Dashed lines: the actuator limits."""
@@ -451,7 +461,7 @@ def plot_steering(records: Sequence[Mapping[str, Any]], scenario: str, path: Pat
     return _plot_time_series(records, scenario, rows, path, f"Scenario {scenario}: front road-wheel angle and rate")
 
 
-def plot_errors(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+def plot_errors(records: Sequence[EpisodeRecord], scenario: str, path: Path) -> bool:
     """The four tracking-error states against time, all controllers (paper Figs. 4, 6, 8)."""
     labels = ("e_y [m]", "de_y [m/s]", "e_psi [deg]", "de_psi [deg/s]")
     scale = (1.0, 1.0, 180.0 / math.pi, 180.0 / math.pi)
@@ -461,12 +471,19 @@ def plot_errors(records: Sequence[Mapping[str, Any]], scenario: str, path: Path)
     )
 
 
-def _potential_map(snapshot: Mapping[str, Any] | None, x_range, y_range) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """APF potential on a world grid from a stored observation (None if unavailable)."""
+def _potential_map(
+    snapshot: Mapping[str, Any] | None, x_range: tuple[float, float], y_range: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """APF potential on a world grid from a stored observation (None if unavailable).
+
+    :param x_range: ``(x_min, x_max)`` of the grid (m), 240 points
+    :param y_range: ``(y_min, y_max)`` of the grid (m), 60 points
+    :return: ``X, Y, potential``, each of shape (60, 240)
+    """
     if not snapshot:
         return None
     try:
-        from controllers.planner import potential_field
+        from controllers.planning import potential_field
     except ImportError:
         return None
     obs = {name: np.asarray(value, dtype=float) for name, value in snapshot["obs"].items()}
@@ -478,7 +495,7 @@ def _potential_map(snapshot: Mapping[str, Any] | None, x_range, y_range) -> tupl
     return X, Y, values
 
 
-def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) -> bool:
+def plot_paths(records: Sequence[EpisodeRecord], scenario: str, path: Path) -> bool:
     """x-y paths of every controller with the road users, over the APF potential heat map."""
     import matplotlib.pyplot as plt
 
@@ -499,8 +516,8 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
         finite_users = users[np.isfinite(users).all(axis=-1)] if users.size else np.empty((0, 2))
         points = np.concatenate([ego_all, finite_users]) if finite_users.size else ego_all
         x_range = (float(np.nanmin(ego_all[:, 0])) - 10.0, float(np.nanmax(ego_all[:, 0])) + 30.0)
-        road = reference_record.get("snapshot", {}) or {}
-        road_obs = np.asarray(road.get("obs", {}).get("road", []), dtype=float)
+        snapshot: Mapping[str, Any] = reference_record.get("snapshot") or {}
+        road_obs = np.asarray(snapshot.get("obs", {}).get("road", []), dtype=float)
         y_range = (
             (float(road_obs[-2]) - 2.5, float(road_obs[-1]) + 1.0)
             if road_obs.size >= 2
@@ -519,7 +536,6 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
         for k, name in enumerate(available):  # thinner lines on top: coinciding paths stay visible
             ego = data[(name, scenario, mu)][1]["ego_xy"]
             ax.plot(ego[:, 0], ego[:, 1], color=colors[name], lw=3.0 - 2.0 * k / max(len(available) - 1, 1), label=name)
-        snapshot = reference_record.get("snapshot") or {}
         k_snap = int(np.argmin(np.abs(reference["t"] - float(snapshot.get("time_s", reference["t"][-1])))))
         ego_snap = reference["ego_xy"][k_snap]
         ax.plot(ego_snap[0], ego_snap[1], ">", color="white", ms=7, mec="k", label="ego (plot time)")
@@ -547,12 +563,7 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
             fontsize=9,
         )
     axes[-1][0].set_xlabel("x [m]")
-    handles, labels = [], []
-    for ax in axes.ravel():
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            if label not in labels:
-                handles.append(handle)
-                labels.append(label)
+    handles, labels = _legend_entries(axes)
     fig.suptitle(f"Scenario {scenario}: ego paths", fontsize=10)
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 8), fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
@@ -561,7 +572,7 @@ def plot_paths(records: Sequence[Mapping[str, Any]], scenario: str, path: Path) 
     return True
 
 
-def plot_rates_vs_mu(records: Sequence[Mapping[str, Any]], path: Path) -> bool:
+def plot_rates_vs_mu(records: Sequence[EpisodeRecord], path: Path) -> bool:
     """Success and collision rate against mu, per controller, one column per scenario."""
     import matplotlib.pyplot as plt
 

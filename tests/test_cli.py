@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 
 import benchmarks.executors
-from benchmarks.cli import DEFAULT_MU, main
-from benchmarks.harness import EpisodeTask, ResultsStore
+from benchmarks.cli import main
+from benchmarks.harness import EpisodeTask
+from benchmarks.records import ResultsStore
 from controllers import POLICY_NAMES
+from rmpc_env.spec import ROAD_MUS
 
 
 @pytest.fixture()
@@ -175,8 +177,8 @@ def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, caps
         "--no-progress",
     ]
     assert main(argv) == 0
-    assert len(ran) == 2 * 2 * len(DEFAULT_MU) * 2
-    assert {key[2] for key in ran} == set(DEFAULT_MU)
+    assert len(ran) == 2 * 2 * len(ROAD_MUS) * 2
+    assert {key[2] for key in ran} == set(ROAD_MUS)
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["episodes_run"] == len(ran) and run["env_config"] == {"randomize_scenario": True}
     assert (tmp_path / "summary.md").exists()

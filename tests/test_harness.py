@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
 import controllers
 from benchmarks.executors import local_executor
-from benchmarks.harness import EpisodeTask, ResultsStore, decode_array, decode_series, encode_array, run_episode, run_sweep
+from benchmarks.harness import EpisodeTask, run_episode, run_sweep
+from benchmarks.records import ResultsStore, decode_series
 
 SHORT = {"duration": 2.0}
 """A 2 s episode (40 steps): the V2X warning and the start of the lane change."""
@@ -34,14 +36,6 @@ def _fake(task: EpisodeTask) -> dict:
 
 def _tasks(n: int) -> list[EpisodeTask]:
     return [EpisodeTask("lqr", "normal", 1.0, seed) for seed in range(n)]
-
-
-def test_encode_array_round_trip_is_float32_exact():
-    array = np.random.default_rng(0).normal(size=(30, 4, 2))
-    array[3, 1, 0] = np.nan
-    decoded = decode_array(encode_array(array))
-    assert decoded.shape == array.shape
-    np.testing.assert_array_equal(decoded, array.astype(np.float32).astype(float))
 
 
 def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path: Path):
@@ -70,13 +64,6 @@ def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path
     records = run_sweep(_tasks(6), store, resumed, progress=False)
     assert received == [3, 4, 5] and len(records) == 3
     assert sorted(r["seed"] for r in store.load()) == [0, 1, 2, 3, 4, 5]
-
-
-def test_failed_episodes_are_kept_unless_retried(tmp_path: Path):
-    store = ResultsStore(tmp_path / "episodes.jsonl")
-    store.append(_fake(_tasks(1)[0]) | {"status": "failed", "error": "boom"})
-    assert store.finished_keys() == {("lqr", "normal", 1.0, 0)}
-    assert store.finished_keys(retry_failed=True) == set()
 
 
 class _ExplodingPolicy:
@@ -156,7 +143,7 @@ def test_results_do_not_depend_on_the_number_of_workers():
 
 def test_state_violations_are_counted_against_the_rmpc_design_constraints():
     from benchmarks.metrics import DEFAULT_STATE_MAX
-    from controllers.trackers import TrackerDesign
+    from controllers.rmpc import TrackerDesign
 
     _, x_max = TrackerDesign().bounds(augmented=False)
     assert tuple(float(b) for b in x_max) == DEFAULT_STATE_MAX
@@ -173,26 +160,11 @@ def test_record_writes_a_gif_of_the_episode_frames(tmp_path: Path):
     assert frames[0].ndim == 3 and frames[0].shape[2] in (3, 4) and np.ptp(frames[0]) > 0
 
 
-def test_quantized_encoding_is_exact_to_half_a_quantum_and_keeps_nan():
-    t = np.arange(300) * 0.05
-    tracks = np.stack([np.stack([15.0 * t, 4.0 - 0.5 * np.sin(t)], axis=1)] * 3, axis=1)  # (300, 3, 2)
-    tracks[:40, 2, :] = np.nan  # a road user that appears later
-    encoded = encode_array(tracks, quantum=1e-3)
-    decoded = decode_array(encoded)
-    assert decoded.shape == tracks.shape
-    np.testing.assert_array_equal(np.isnan(decoded), np.isnan(tracks))
-    finite = np.isfinite(tracks)
-    assert np.max(np.abs(decoded[finite] - tracks[finite])) <= 0.5e-3 + 1e-9
-    assert len(encoded["zlib_b64"]) < len(encode_array(tracks)["zlib_b64"]) / 3
-    with pytest.raises(ValueError, match="quantum"):
-        encode_array(tracks, quantum=0.0)
-
-
 class _PlanlessPolicy:
     """A policy without a plan of its own (like the RL baseline): drives straight ahead."""
 
     action_type = "steering_rate"
-    diagnostics = {"xi": None, "planner_time_s": 0.0, "tracker_time_s": 1e-4}  # as controllers.rl.RLPolicy
+    diagnostics: ClassVar[dict] = {"xi": None, "planner_time_s": 0.0, "tracker_time_s": 1e-4}  # as controllers.rl.RLPolicy
 
     def reset(self, obs, info):
         pass

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.harness import ResultsStore, encode_array
 from benchmarks.metrics import episode_metrics
+from benchmarks.records import ResultsStore, encode_array
 from benchmarks.report import RESULTS_FILE, build_report, load_results, metric_summary, timing_table
 
 
