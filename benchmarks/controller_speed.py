@@ -2,8 +2,8 @@
 
 ``python -m benchmarks.controller_speed [--steps N] [--online-steps M]`` prints a markdown
 table: median and max microseconds per call on the states of a closed-loop quintic lane
-change (nonlinear plant, mu = 1.0), ``online`` (dense IPM of :mod:`controllers.sdp`, the
-default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
+change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
+:mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
 problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
 build time without cache. Figures are wall-clock on this
 machine; run it on an idle machine and read the medians.
@@ -18,26 +18,39 @@ import time
 
 import numpy as np
 
-from controllers.common import quintic_lane_change, tracking_error
-from controllers.lmi import KothareProblem
-from controllers.trackers import TRACKER_NAMES, TrackerDesign, make_tracker
+from benchmarks.metrics import ERROR_STATE_NAMES
+from controllers.planning import quintic_lane_change, tracking_error
+from controllers.rmpc import TRACKER_NAMES, KothareProblem, TrackerDesign, make_tracker
+from rmpc_env.config import default_config
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant
+from rmpc_env.spec import Ego
 
-TS, SPEED = 0.05, 15.0
+_CONFIG = default_config()
+TS: float = 1.0 / _CONFIG["policy_frequency"]
+"""Control period (s): the env's default policy period."""
+SPEED: float = _CONFIG["speed"]
+"""Ego speed (m/s): the env's default."""
+LANE_WIDTH: float = _CONFIG["lane_width"]
+"""Lateral offset of the lane change (m)."""
+_N_ERRORS = len(ERROR_STATE_NAMES)
 
 
 def recorded_states(steps: int) -> np.ndarray:
-    """Augmented error states (steps, 6) of an ``offline``-tracked lane change on the nonlinear plant."""
+    """Augmented error states of an ``offline``-tracked lane change on the nonlinear plant.
+
+    :return: shape (steps, 6): ``e_y, de_y, e_psi, de_psi`` (m, m/s, rad, rad/s), the
+        steering angle ``delta`` (rad) and the reference yaw rate ``psi_dot_ref`` (rad/s)
+    """
     tracker = make_tracker("offline")
-    traj = quintic_lane_change(0.0, 0.0, 4.0, SPEED, 4.0, TS, horizon_s=8.0, t_start_s=0.5)
+    traj = quintic_lane_change(0.0, 0.0, LANE_WIDTH, SPEED, 4.0, TS, horizon_s=8.0, t_start_s=0.5)
     plant = SingleTrackPlant(VehicleParams(), speed_mps=SPEED, road_mu=1.0)
     plant.reset()
     states = []
     for _ in range(steps):
-        s = plant.state
-        err = tracking_error(np.r_[s, SPEED], traj)
-        xi = np.r_[err[:4], s[5], err[4]]
+        s = plant.state  # the first Ego.VX entries of obs["ego"]: x, y, psi, vy, r, delta
+        err = tracking_error(np.r_[s, SPEED], traj)  # error states, then psi_dot_ref
+        xi = np.r_[err[:_N_ERRORS], s[Ego.DELTA], err[_N_ERRORS]]
         states.append(xi)
         plant.step(tracker.control(xi) / TS, TS, mode="steering_rate")
     return np.array(states)

@@ -17,6 +17,10 @@ from collections.abc import Sequence
 
 import gymnasium as gym
 
+from rmpc_env.spec import ENV_ID, SCENARIOS
+
+HIGHWAY_ID = "highway-fast-v0"
+"""The highway-env reference env."""
 TARGET_STEPS_PER_S = 1000.0
 TARGET_RATIO = 10.0
 
@@ -58,24 +62,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
 
     results: dict[str, float] = {}
     cpu_results: dict[str, float] = {}
-    for scenario in ("normal", "aggressive", "unexpected"):
-        env = gym.make("RmpcLaneChange-v0", config={"scenario": scenario})
+    for scenario in SCENARIOS:
+        env = gym.make(ENV_ID, config={"scenario": scenario})
         results[scenario], cpu_results[scenario] = median_speed(env, args.steps, args.repeats)
         env.close()
-    highway = gym.make("highway-fast-v0")
-    results["highway-fast-v0"], cpu_results["highway-fast-v0"] = median_speed(highway, args.highway_steps, args.repeats)
+    highway = gym.make(HIGHWAY_ID)
+    results[HIGHWAY_ID], cpu_results[HIGHWAY_ID] = median_speed(highway, args.highway_steps, args.repeats)
     highway.close()
 
-    reference, cpu_reference = results["highway-fast-v0"], cpu_results["highway-fast-v0"]
+    reference, cpu_reference = results[HIGHWAY_ID], cpu_results[HIGHWAY_ID]
     print(f"median over {args.repeats} runs (random actions, no rendering, one process)")
     print(f"{'env':<34}{'steps/s':>10}{'x highway-fast':>16}{'steps/CPU-s':>14}{'x (CPU)':>10}")
-    for name in ("normal", "aggressive", "unexpected", "highway-fast-v0"):
-        label = name if name == "highway-fast-v0" else "RmpcLaneChange-v0 " + name
+    for name in (*SCENARIOS, HIGHWAY_ID):
+        label = name if name == HIGHWAY_ID else f"{ENV_ID} {name}"
         print(
             f"{label:<34}{results[name]:>10.0f}{results[name] / reference:>15.1f}x"
             f"{cpu_results[name]:>14.0f}{cpu_results[name] / cpu_reference:>9.1f}x"
         )
-    worst = min(results[s] for s in ("normal", "aggressive", "unexpected"))
+    worst = min(results[s] for s in SCENARIOS)
     ok_speed = worst >= TARGET_STEPS_PER_S
     ok_ratio = worst / reference >= TARGET_RATIO
     print(

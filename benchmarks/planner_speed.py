@@ -1,6 +1,6 @@
 """Time per replan of the APF planner: ``python -m benchmarks.planner_speed``.
 
-Runs :class:`controllers.planner.APFPlanner` through the three scenarios (stopped obstacle;
+Runs :class:`controllers.planning.APFPlanner` through the three scenarios (stopped obstacle;
 plus a fast car in the target lane; plus a crossing pedestrian), with the road users moving
 as in the env's default scenarios and the ego following the plan exactly (the planner
 alone is timed, not a tracker or the plant), and prints the median, 95th percentile and
@@ -12,26 +12,45 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import numpy as np
 
-from controllers.planner import APFPlanner
+from controllers.planning import APFPlanner
+from rmpc_env.config import default_config
+from rmpc_env.spec import OBJECT_FEATURES, ROAD_MUS, SCENARIOS, Ego, Kind
 
-TS = 0.05
-SPEED = 15.0
-ROAD = np.array([0.0, 4.0, 8.0, -2.0, 10.0])
+_CONFIG = default_config()
+TS: float = 1.0 / _CONFIG["policy_frequency"]
+"""Control period (s): the env's default policy period."""
+SPEED: float = _CONFIG["speed"]
+"""Ego speed (m/s): the env's default."""
+LANE_WIDTH: float = _CONFIG["lane_width"]
+EGO_Y: float = _CONFIG["ego_lane"] * LANE_WIDTH
+TARGET_Y: float = _CONFIG["target_lane"] * LANE_WIDTH
+"""Centre y of the ego lane and of the V2X target lane (m)."""
+ROAD = np.array(
+    [*(i * LANE_WIDTH for i in range(_CONFIG["lanes_count"])), -0.5 * LANE_WIDTH, (_CONFIG["lanes_count"] - 0.5) * LANE_WIDTH]
+)
+"""``obs["road"]`` of the env's default road: lane-centre y, then the road edges y_min, y_max (m)."""
+N_OBJECTS: int = _CONFIG["observation_objects"]
 TARGET_MS = 10.0
 
+Motion = Callable[[float], tuple[float, float, float, float]]
+"""Time (s) -> ``x, y`` (m), ``vx, vy`` (m/s) of a road user."""
 
-def _actors(scenario: str) -> list[tuple]:
-    """(kind, length, width, visible_from_s, motion(t) -> x, y, vx, vy)."""
-    actors = [(3, 4.5, 2.0, 0.0, lambda t: (100.0, 4.0, 0.0, 0.0))]
+
+def _actors(scenario: str) -> list[tuple[Kind, float, float, float, Motion]]:
+    """``(kind, length, width, visible_from_s, motion)`` of each road user (m, s)."""
+    actors: list[tuple[Kind, float, float, float, Motion]] = [
+        (Kind.OBSTACLE, 4.5, 2.0, 0.0, lambda t: (100.0, EGO_Y, 0.0, 0.0))
+    ]
     if scenario == "aggressive":
-        actors.append((1, 4.7, 1.9, 0.0, lambda t: (-30.0 + 24.0 * t, 0.0, 24.0, 0.0)))
+        actors.append((Kind.VEHICLE, 4.7, 1.9, 0.0, lambda t: (-30.0 + 24.0 * t, TARGET_Y, 24.0, 0.0)))
     if scenario == "unexpected":
 
         def walk(t: float) -> tuple[float, float, float, float]:
-            x, y0 = SPEED * 9.5, -3.5
+            x, y0 = SPEED * 9.5, ROAD[-2] - 1.5  # 1.5 m outside the road edge
             if t < 7.5:
                 return x, y0 + 1.5 * (t - 5.5), 0.0, 1.5
             if t < 9.5:
@@ -40,29 +59,32 @@ def _actors(scenario: str) -> list[tuple]:
                 return x, y0 + 3.0 - 1.5 * (t - 9.5), 0.0, -1.5
             return x, y0, 0.0, 0.0
 
-        actors.append((2, 0.6, 0.6, 5.5, walk))
+        actors.append((Kind.PEDESTRIAN, 0.6, 0.6, 5.5, walk))
     return actors
 
 
 def replan_times(
     scenario: str, road_mu: float, n_traj: int, duration_s: float = 12.0, warning_s: float = 0.75
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wall-clock times (s), CPU times of this thread (s) and L-BFGS-B iterations of every replan of one episode."""
+    """Wall-clock times (s), CPU times of this thread (s) and L-BFGS-B iterations of every
+    replan of one episode, each of shape (replans,)."""
     planner = APFPlanner(n_traj=n_traj)
-    x, y, chi, r, idx = 0.0, 4.0, 0.0, 0.0, 0
+    x, y, chi, r, idx = 0.0, EGO_Y, 0.0, 0.0, 0
     times, cpu_times, iterations = [], [], []
-    for k in range(int(round(duration_s / TS))):
+    for k in range(round(duration_s / TS)):
         t = k * TS
-        rows = np.zeros((8, 8))
+        rows = np.zeros((N_OBJECTS, len(OBJECT_FEATURES)))
         visible = [a for a in _actors(scenario) if t >= a[3]]
         for i, (kind, length, width, _, motion) in enumerate(visible):
             ax, ay, vx, vy = motion(t)
             rows[i] = [1.0, ax - x, ay - y, vx, vy, length, width, kind]
+        ego = np.zeros(len(Ego))
+        ego[[Ego.X, Ego.Y, Ego.PSI, Ego.R, Ego.VX]] = x, y, chi, r, SPEED
         obs = {
-            "ego": np.array([x, y, chi, 0.0, r, 0.0, SPEED]),
+            "ego": ego,
             "objects": rows,
             "road": ROAD,
-            "v2x": np.array([float(t >= warning_s), 0.0, max(t - warning_s, 0.0)]),
+            "v2x": np.array([float(t >= warning_s), TARGET_Y, max(t - warning_s, 0.0)]),
         }
         if k == 0:
             planner.reset(obs, {"road_mu": road_mu})
@@ -92,11 +114,12 @@ def main(argv: list[str] | None = None) -> None:
         "wall-clock times, and the CPU time of the planning thread (less sensitive to other load)"
     )
     print(
-        f"{'scenario':<11} {'mu':>4} {'replans':>8} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'cpu med ms':>11} {'iters med':>10}"
+        f"{'scenario':<11} {'mu':>4} {'replans':>8} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} "
+        f"{'cpu med ms':>11} {'iters med':>10}"
     )
     all_times, all_cpu = [], []
-    for scenario in ("normal", "aggressive", "unexpected"):
-        for mu in (1.0, 0.5, 0.3):
+    for scenario in SCENARIOS:
+        for mu in ROAD_MUS:
             runs = [replan_times(scenario, mu, args.n_traj) for _ in range(args.repeats)]
             t = np.concatenate([r[0] for r in runs]) * 1e3
             c = np.concatenate([r[1] for r in runs]) * 1e3
@@ -112,9 +135,8 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"{'all':<11} {'':>4} {len(t):>8d} {median:>10.2f} {np.percentile(t, 95):>8.2f} {t.max():>8.2f} {np.median(c):>11.2f}"
     )
-    print(
-        f"median / target ({TARGET_MS:.0f} ms) = {median / TARGET_MS:.2f}  ->  {'meets' if median <= TARGET_MS else 'MISSES'} the target"
-    )
+    verdict = "meets" if median <= TARGET_MS else "MISSES"
+    print(f"median / target ({TARGET_MS:.0f} ms) = {median / TARGET_MS:.2f}  ->  {verdict} the target")
 
 
 if __name__ == "__main__":

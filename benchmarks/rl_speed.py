@@ -46,11 +46,11 @@ def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: in
     factories = [make_env(seed + 1000 * rank) for rank in range(n_envs)]
     venv = SubprocVecEnv(factories) if n_envs > 1 else DummyVecEnv(factories)
     venv.seed(seed)
-    venv = VecNormalize(venv, gamma=0.99)
+    normalized = VecNormalize(venv, gamma=0.99)
     n_steps = 1024 if n_steps_total >= 1024 * n_envs else max(64, n_steps_total // n_envs)
     model = PPO(
         "MlpPolicy",
-        venv,
+        normalized,
         n_steps=n_steps,
         batch_size=256,
         n_epochs=10,
@@ -65,7 +65,7 @@ def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: in
         before = model.num_timesteps
         model.learn(total_timesteps=n_steps_total, reset_num_timesteps=False)
         rates.append((model.num_timesteps - before) / (time.perf_counter() - start))
-    venv.close()
+    normalized.close()
     return rates
 
 
