@@ -32,7 +32,7 @@ ERROR_STATE_NAMES: tuple[str, ...] = ("e_y", "de_y", "e_psi", "de_psi")
 
 DEFAULT_STATE_MAX: tuple[float, float, float, float] = (1.0, math.inf, 0.2, math.inf)
 """State-constraint bounds ``|xi| <= xi_max`` for ``e_y`` (m), ``de_y`` (m/s), ``e_psi`` (rad)
-and ``de_psi`` (rad/s): the RMPC design constraints of ``controllers.trackers.TrackerDesign``
+and ``de_psi`` (rad/s): the RMPC design constraints of ``controllers.rmpc.TrackerDesign``
 (``e_y_max``, ``e_psi_max``; the rates are unconstrained), applied to every controller."""
 
 
