@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_mu,
         default=None,
         metavar="MU",
-        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]:g})",
+        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]})",
     )
     run.add_argument(
         "--seeds",
@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--quick",
         action="store_true",
-        help=f"smoke run: seed {QUICK_SEEDS[0]}, mu {QUICK_MU[0]:g}, {QUICK_DURATION_S:g} s episodes, "
+        help=f"smoke run: seed {QUICK_SEEDS[0]}, mu {QUICK_MU[0]}, {QUICK_DURATION_S:g} s episodes, "
         "all controllers and scenarios",
     )
     run.add_argument(
