@@ -13,12 +13,12 @@ from gymnasium.envs.registration import register, registry
 
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
+from rmpc_env.spec import ENTRY_POINT, ENV_ID
 
 __all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SteeringLimits", "VehicleParams"]
 
-ENV_ID = "RmpcLaneChange-v0"
 MAX_EPISODE_STEPS = 300
 """Default ``duration`` (15 s) times ``policy_frequency`` (20 Hz)."""
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="rmpc_env.env:RmpcLaneChangeEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    register(id=ENV_ID, entry_point=ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS)

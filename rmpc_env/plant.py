@@ -31,14 +31,9 @@ import numpy as np
 
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
+from rmpc_env.spec import ACTION_TYPES, GRAVITY_MPS2, TYRES
 
-__all__ = ["GRAVITY", "STEERING_MODES", "TYRE_MODELS", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force"]
-
-GRAVITY: float = 9.81
-"""Gravitational acceleration (m/s^2)."""
-
-STEERING_MODES = ("steering_rate", "steering_angle")
-TYRE_MODELS = ("fiala", "linear")
+__all__ = ["SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force"]
 
 
 def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
@@ -69,23 +64,26 @@ def linear_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
 class SingleTrackPlant:
     """Nonlinear dynamic single-track vehicle at constant speed with a steering actuator.
 
-    :param params: vehicle parameters; ``Cf``, ``Cr`` are the nominal stiffnesses (per tyre)
+    :param params: vehicle parameters; ``Cf``, ``Cr`` are the nominal stiffnesses (per tyre);
+        ``None``: :class:`VehicleParams` defaults
     :param speed_mps: constant longitudinal (body-frame) speed ``vx`` (m/s), > 0
     :param road_mu: road adhesion coefficient ``mu`` in (0, 1.2]
-    :param limits: steering angle and rate limits
+    :param limits: steering angle and rate limits; ``None``: :class:`SteeringLimits` defaults
     :param integration_hz: RK4 rate (Hz), >= 100
-    :param tyre: ``"fiala"`` (default, saturating at ``mu Fz``) or ``"linear"``
+    :param tyre: one of :data:`rmpc_env.spec.TYRES`: ``"fiala"`` (default, saturating at ``mu Fz``) or ``"linear"``
     """
 
     def __init__(
         self,
-        params: VehicleParams = VehicleParams(),
+        params: VehicleParams | None = None,
         speed_mps: float = 15.0,
         road_mu: float = 1.0,
-        limits: SteeringLimits = SteeringLimits(),
+        limits: SteeringLimits | None = None,
         integration_hz: float = 200.0,
         tyre: str = "fiala",
     ) -> None:
+        params = VehicleParams() if params is None else params
+        limits = SteeringLimits() if limits is None else limits
         if not isinstance(params, VehicleParams):
             raise ValueError(f"params must be a VehicleParams, got {type(params).__name__}")
         if not isinstance(limits, SteeringLimits):
@@ -99,8 +97,8 @@ class SingleTrackPlant:
         integration_hz = float(integration_hz)
         if not (math.isfinite(integration_hz) and integration_hz >= 100.0):
             raise ValueError(f"integration_hz must be >= 100 Hz, got {integration_hz!r}")
-        if tyre not in TYRE_MODELS:
-            raise ValueError(f"tyre must be one of {TYRE_MODELS}, got {tyre!r}")
+        if tyre not in TYRES:
+            raise ValueError(f"tyre must be one of {TYRES}, got {tyre!r}")
         self.params = params
         self.speed_mps = speed_mps
         self.road_mu = road_mu
@@ -110,8 +108,8 @@ class SingleTrackPlant:
         self._fiala = tyre == "fiala"
         wheelbase = params.lf + params.lr
         # static load per tyre (N): half of each axle's share of the weight
-        self.Fz_front = 0.5 * params.m * GRAVITY * params.lr / wheelbase
-        self.Fz_rear = 0.5 * params.m * GRAVITY * params.lf / wheelbase
+        self.Fz_front = 0.5 * params.m * GRAVITY_MPS2 * params.lr / wheelbase
+        self.Fz_rear = 0.5 * params.m * GRAVITY_MPS2 * params.lf / wheelbase
         self.Cf = params.Cf
         self.Cr = params.Cr
         self._s = [0.0] * 6  # x, y, psi, vy, r, delta
@@ -136,6 +134,15 @@ class SingleTrackPlant:
     def state(self) -> np.ndarray:
         """``[x, y, psi, vy, r, delta]`` (6,), a copy."""
         return np.array(self._s)
+
+    @property
+    def state_tuple(self) -> tuple[float, ...]:
+        """``(x, y, psi, vy, r, delta)`` as Python floats (m, m, rad, m/s, rad/s, rad).
+
+        The same values as :attr:`state` without a numpy copy, for per-frame readers
+        (the ego vehicle, the env's observation, reward and info).
+        """
+        return tuple(self._s)
 
     def set_stiffness(self, Cf: float, Cr: float) -> None:
         """Set the true cornering stiffnesses (N/rad per tyre), both > 0."""
@@ -196,13 +203,14 @@ class SingleTrackPlant:
         :param state: ``[x, y, psi, vy, r, delta]`` (6,)
         :param steering_rate: ``d delta / dt`` (rad/s)
         """
-        s = [float(v) for v in np.asarray(state, dtype=float).reshape(6)]
-        return np.array(self._deriv(*s, float(steering_rate)))
+        x, y, psi, vy, r, delta = (float(v) for v in np.asarray(state, dtype=float).reshape(6))
+        return np.array(self._deriv(x, y, psi, vy, r, delta, float(steering_rate)))
 
     def lateral_acceleration(self) -> float:
         """Lateral acceleration ``dvy + vx r`` of the current state (m/s^2)."""
-        d = self._deriv(*self._s, 0.0)
-        return d[3] + self.speed_mps * self._s[4]
+        x, y, psi, vy, r, delta = self._s
+        d = self._deriv(x, y, psi, vy, r, delta, 0.0)
+        return d[3] + self.speed_mps * r
 
     def step(self, command: float, duration_s: float, mode: str = "steering_rate") -> dict:
         """Integrate the plant over ``duration_s`` with a held command.
@@ -226,9 +234,9 @@ class SingleTrackPlant:
             raise ValueError(f"steering command must be finite, got {command!r}")
         if not (math.isfinite(duration_s) and duration_s > 0.0):
             raise ValueError(f"duration_s must be finite and > 0 s, got {duration_s!r}")
-        if mode not in STEERING_MODES:
-            raise ValueError(f"mode must be one of {STEERING_MODES}, got {mode!r}")
-        n_sub = max(1, int(math.ceil(duration_s * self.integration_hz - 1e-9)))
+        if mode not in ACTION_TYPES:
+            raise ValueError(f"mode must be one of {ACTION_TYPES}, got {mode!r}")
+        n_sub = max(1, math.ceil(duration_s * self.integration_hz - 1e-9))
         h = duration_s / n_sub
         rate_max = self.limits.rate_max_radps
         angle_max = self.limits.angle_max_rad
@@ -245,10 +253,7 @@ class SingleTrackPlant:
         delta_start = delta
         deriv = self._deriv
         for _ in range(n_sub):
-            if mode == "steering_rate":
-                rate = command
-            else:
-                rate = (target - delta) / h
+            rate = command if mode == "steering_rate" else (target - delta) / h
             if rate > rate_max:
                 rate, rate_limited = rate_max, True
             elif rate < -rate_max:

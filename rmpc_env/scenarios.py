@@ -42,16 +42,18 @@ from typing import Any
 
 import numpy as np
 
+from rmpc_env.spec import SCENARIOS
+
 __all__ = [
     "DEFAULTS",
+    "FIELD_RANGES",
+    "PEDESTRIAN_AFTER",
     "RANDOMIZATION_RANGES",
     "SCENARIOS",
     "ScenarioParams",
     "check_scenario_overrides",
     "scenario_params",
 ]
-
-SCENARIOS = ("normal", "aggressive", "unexpected")
 
 
 @dataclass(frozen=True)
@@ -130,8 +132,7 @@ RANDOMIZATION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
 }
 """Uniform ranges drawn with ``randomize_scenario=True`` (other fields keep their values)."""
 
-# allowed range of every numeric field (validation of user overrides)
-_FIELD_RANGES: dict[str, tuple[float, float]] = {
+FIELD_RANGES: dict[str, tuple[float, float]] = {
     "obstacle_distance_m": (10.0, 1000.0),
     "obstacle_speed_mps": (0.0, 40.0),
     "obstacle_length_m": (0.5, 20.0),
@@ -146,8 +147,12 @@ _FIELD_RANGES: dict[str, tuple[float, float]] = {
     "pedestrian_pause_s": (0.0, 600.0),
     "pedestrian_edge_offset_m": (0.0, 10.0),
 }
+"""Allowed closed range of every numeric field, for user overrides and for
+:meth:`rmpc_env.env.RmpcLaneChangeEnv.inject_pedestrian` (the ``pedestrian_*`` ranges)."""
+
 _BOOL_FIELDS = ("fast_vehicle", "fast_vehicle_yields", "pedestrian")
 PEDESTRIAN_AFTER = ("return", "stop")
+"""What a pedestrian does after its pause: walk back out, or stay on the road."""
 
 
 def check_scenario_overrides(overrides: dict[str, Any]) -> None:
@@ -166,7 +171,7 @@ def check_scenario_overrides(overrides: dict[str, Any]) -> None:
             if value not in PEDESTRIAN_AFTER:
                 raise ValueError(f"scenario_params['pedestrian_after'] must be one of {PEDESTRIAN_AFTER}, got {value!r}")
         else:
-            lo, hi = _FIELD_RANGES[key]
+            lo, hi = FIELD_RANGES[key]
             if (
                 isinstance(value, bool)
                 or not isinstance(value, (int, float))
@@ -195,11 +200,10 @@ def scenario_params(
     if randomize:
         if np_random is None:
             raise ValueError("randomize=True needs np_random (the env's seeded generator)")
-        draws = {key: float(np_random.uniform(lo, hi)) for key, (lo, hi) in RANDOMIZATION_RANGES[name].items()}
+        draws: dict[str, Any] = {key: float(np_random.uniform(lo, hi)) for key, (lo, hi) in RANDOMIZATION_RANGES[name].items()}
         params = dataclasses.replace(params, **draws)
     if overrides:
         check_scenario_overrides(overrides)
-        params = dataclasses.replace(
-            params, **{k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in overrides.items()}
-        )
+        values: dict[str, Any] = {k: (v if isinstance(v, (bool, str)) else float(v)) for k, v in overrides.items()}
+        params = dataclasses.replace(params, **values)
     return params

@@ -9,7 +9,8 @@ import pytest
 
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
-from rmpc_env.plant import GRAVITY, SingleTrackPlant, fiala_tyre_force
+from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force
+from rmpc_env.spec import GRAVITY_MPS2
 
 PARAMS = VehicleParams()
 
@@ -90,8 +91,8 @@ def test_lateral_acceleration_is_bounded_by_road_adhesion(road_mu):
     for _ in range(60):
         plant.step(0.0, 0.05)
         peak = max(peak, abs(plant.lateral_acceleration()))
-    assert peak <= road_mu * GRAVITY * 1.001
-    assert peak >= 0.8 * road_mu * GRAVITY  # the tyres really saturate
+    assert peak <= road_mu * GRAVITY_MPS2 * 1.001
+    assert peak >= 0.8 * road_mu * GRAVITY_MPS2  # the tyres really saturate
 
 
 def test_rk4_converges():
