@@ -25,11 +25,9 @@ from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, Obstacle
 
 from rmpc_env.plant import SingleTrackPlant
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, PEDESTRIAN_SIZE_M, Kind
 
 __all__ = [
-    "KIND_OBSTACLE",
-    "KIND_PEDESTRIAN",
-    "KIND_VEHICLE",
     "AxisAlignedLane",
     "EgoVehicle",
     "HumanMobilVehicle",
@@ -38,12 +36,9 @@ __all__ = [
     "StaticObstacle",
     "StraightRoadNetwork",
     "TrafficRoad",
+    "clearance",
     "kind_of",
 ]
-
-KIND_VEHICLE = 1
-KIND_PEDESTRIAN = 2
-KIND_OBSTACLE = 3
 
 ROAD_NODES = ("a", "b")
 
@@ -166,9 +161,10 @@ class EgoVehicle(Vehicle):
     :param command_mode: ``"steering_rate"`` or ``"steering_angle"``
     """
 
-    LENGTH = 4.7
-    WIDTH = 1.9
+    LENGTH = EGO_LENGTH_M
+    WIDTH = EGO_WIDTH_M
     color = (50, 200, 0)
+    impact: np.ndarray | None
 
     def __init__(self, road: Road, plant: SingleTrackPlant, command_mode: str = "steering_rate") -> None:
         x, y, psi = plant.state[:3]
@@ -197,7 +193,7 @@ class EgoVehicle(Vehicle):
             self.impact = None
 
     def _sync_from_plant(self) -> None:
-        x, y, psi, _vy, _r, delta = self.plant._s
+        x, y, psi, _vy, _r, delta = self.plant.state_tuple
         self.position[0] = x
         self.position[1] = y
         self.heading = psi
@@ -210,7 +206,7 @@ class EgoVehicle(Vehicle):
     @property
     def velocity(self) -> np.ndarray:
         """World-frame velocity (m/s), (2,), including the body lateral velocity."""
-        _x, _y, psi, vy, _r, _d = self.plant._s
+        _x, _y, psi, vy, _r, _d = self.plant.state_tuple
         vx = self.plant.speed_mps
         c, s = math.cos(psi), math.sin(psi)
         return np.array([vx * c - vy * s, vx * s + vy * c])
@@ -276,8 +272,8 @@ class Pedestrian(Vehicle):
     :param time_s: env time now (s)
     """
 
-    LENGTH = 0.8
-    WIDTH = 0.8
+    LENGTH = PEDESTRIAN_SIZE_M
+    WIDTH = PEDESTRIAN_SIZE_M
     color = (200, 0, 150)
 
     def __init__(
@@ -370,10 +366,39 @@ def make_slow_vehicle(road: Road, position: Sequence[float], speed_mps: float, l
     return v
 
 
-def kind_of(road_user) -> int:
-    """Observation ``kind`` code: 1 vehicle, 2 pedestrian, 3 static obstacle."""
+def kind_of(road_user: object) -> Kind:
+    """Observation ``kind`` code of a road user: pedestrian, static obstacle, else vehicle."""
     if isinstance(road_user, Pedestrian):
-        return KIND_PEDESTRIAN
+        return Kind.PEDESTRIAN
     if isinstance(road_user, Obstacle):
-        return KIND_OBSTACLE
-    return KIND_VEHICLE
+        return Kind.OBSTACLE
+    return Kind.VEHICLE
+
+
+def clearance(road: Road, ego: Vehicle) -> float:
+    """Smallest clearance between the ego's axis-aligned bounding box and every other road user's (m).
+
+    Each road user of ``road.vehicles + road.objects`` other than ``ego`` is an
+    axis-aligned ``LENGTH x WIDTH`` box at its centre (a pedestrian walking across the
+    road, ``|sin heading| > 0.5``, has its box turned by 90 degrees); headings are
+    otherwise ignored. The clearance of two boxes is the Euclidean norm of their gaps
+    along ``x`` and ``y`` (0 when they overlap).
+
+    :return: the smallest clearance (m), ``inf`` if there is no other road user
+    """
+    ex, ey = float(ego.position[0]), float(ego.position[1])
+    half_l, half_w = 0.5 * ego.LENGTH, 0.5 * ego.WIDTH
+    best = math.inf
+    for other in road.vehicles + road.objects:
+        if other is ego:
+            continue
+        p = other.position
+        gx = abs(float(p[0]) - ex) - half_l - 0.5 * other.LENGTH
+        gy = abs(float(p[1]) - ey) - half_w - 0.5 * other.WIDTH
+        if isinstance(other, Pedestrian) and abs(math.sin(other.heading)) > 0.5:  # rotated footprint
+            gx = abs(float(p[0]) - ex) - half_l - 0.5 * other.WIDTH
+            gy = abs(float(p[1]) - ey) - half_w - 0.5 * other.LENGTH
+        d = math.hypot(max(gx, 0.0), max(gy, 0.0))
+        if d < best:
+            best = d
+    return best

@@ -14,9 +14,9 @@ from gymnasium.wrappers import FlattenObservation
 
 import rmpc_env  # noqa: F401  (registers the env)
 from rmpc_env.env import RmpcLaneChangeEnv
-from rmpc_env.traffic import KIND_OBSTACLE, KIND_PEDESTRIAN, KIND_VEHICLE, Pedestrian
+from rmpc_env.spec import SCENARIOS, Kind, Obj
+from rmpc_env.traffic import Pedestrian
 
-SCENARIOS = ("normal", "aggressive", "unexpected")
 INFO_KEYS = {
     "time_s", "plant_Cf", "plant_Cr", "road_mu", "v2x_warning", "target_lane_y", "crashed", "offroad",
     "pedestrian_visible", "steering_cmd", "steering_rate_applied", "steering_angle", "action_clipped",
@@ -117,7 +117,7 @@ def test_stiffness_sampling_modes_stay_in_the_box(mode):
     for seed in range(4):
         _, info = env.reset(seed=seed)
         for _ in range(40):
-            _, _, terminated, truncated, info = env.step(zero())
+            _, _, _terminated, _truncated, info = env.step(zero())
             assert C / kappa * (1 - 1e-12) <= info["plant_Cf"] <= C * kappa * (1 + 1e-12)
             assert C / kappa * (1 - 1e-12) <= info["plant_Cr"] <= C * kappa * (1 + 1e-12)
             values.add((round(info["plant_Cf"], 6), round(info["plant_Cr"], 6)))
@@ -244,7 +244,7 @@ def test_v2x_warning_and_observation_content():
     np.testing.assert_allclose(obs["ego"], [0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0])
     # the obstacle: 100 m ahead in the ego lane, static
     row = obs["objects"][0]
-    np.testing.assert_allclose(row, [1.0, 100.0, 0.0, 0.0, 0.0, 4.5, 2.0, KIND_OBSTACLE])
+    np.testing.assert_allclose(row, [1.0, 100.0, 0.0, 0.0, 0.0, 4.5, 2.0, Kind.OBSTACLE])
     assert np.all(obs["objects"][1:] == 0.0)
     for _ in range(15):  # warning at 0.75 s
         obs, _, _, _, info = env.step(zero())
@@ -257,10 +257,12 @@ def test_v2x_warning_and_observation_content():
 def test_aggressive_fast_vehicle_is_observed_with_its_velocity():
     env = make(scenario="aggressive", vehicles_count=0)
     obs, _ = env.reset(seed=0)
-    rows = obs["objects"][obs["objects"][:, 0] == 1.0]
-    fast = rows[rows[:, 1] < 0]
+    rows = obs["objects"][obs["objects"][:, Obj.PRESENT] == 1.0]
+    fast = rows[rows[:, Obj.DX] < 0]
     assert len(fast) == 1
-    np.testing.assert_allclose(fast[0][[1, 2, 3, 4, 7]], [-30.0, -4.0, 24.0, 0.0, KIND_VEHICLE], atol=1e-4)
+    np.testing.assert_allclose(
+        fast[0][[Obj.DX, Obj.DY, Obj.VX, Obj.VY, Obj.KIND]], [-30.0, -4.0, 24.0, 0.0, Kind.VEHICLE], atol=1e-4
+    )
 
 
 def test_hidden_pedestrian_appears_only_once_visible():
@@ -270,7 +272,7 @@ def test_hidden_pedestrian_appears_only_once_visible():
     seen = []
     for _ in range(int(ped_start * 20) + 5):
         obs, _, _, _, info = env.step(zero())
-        visible_row = bool(np.any(obs["objects"][:, 7] == KIND_PEDESTRIAN))
+        visible_row = bool(np.any(obs["objects"][:, Obj.KIND] == Kind.PEDESTRIAN))
         assert visible_row == info["pedestrian_visible"]
         seen.append((info["time_s"], visible_row))
     assert all(not v for t, v in seen if t < ped_start - 1e-9)
@@ -283,7 +285,7 @@ def test_injected_pedestrian_collides_with_the_ego():
     ped = env.unwrapped.inject_pedestrian(x=70.0, side="max", speed_mps=1.5, start_time_s=0.0, walk_m=7.5, after="stop")
     assert isinstance(ped, Pedestrian) and ped in env.unwrapped.road.vehicles
     for _ in range(100):
-        _, reward, terminated, _, info = env.step(zero())
+        _, _reward, terminated, _, info = env.step(zero())
         if terminated:
             break
     assert terminated and info["crashed"] and ped.crashed
@@ -328,10 +330,10 @@ def test_lane_change_completion_bonus_is_paid_once():
         t = k * 0.05
         # crude open-loop S manoeuvre: steer right (towards -y), then back, then straighten
         a = -0.1 if 1.0 <= t < 2.0 else (0.1 if 2.0 <= t < 3.0 else 0.0)
-        x, y, psi = env.unwrapped.plant.state[:3]
+        _x, y, psi = env.unwrapped.plant.state[:3]
         if t >= 3.0:
             a = float(np.clip(-0.5 * y - 3.0 * psi, -1, 1)) / 3.0
-        _, reward, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
+        _, _reward, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
         bonuses.append(info["rewards"]["completion"])
         completed = info["lane_change_completed"]
         if terminated or truncated:

@@ -19,7 +19,7 @@ import pytest
 import rmpc_env  # noqa: F401
 from controllers.common import quintic_profile
 from rmpc_env.scenarios import DEFAULTS, RANDOMIZATION_RANGES, SCENARIOS, ScenarioParams, scenario_params
-from rmpc_env.traffic import KIND_PEDESTRIAN
+from rmpc_env.spec import Ego, Kind, Obj
 
 WHEELBASE = 2.68
 LANE_CHANGE_S = 4.0
@@ -40,7 +40,7 @@ class QuinticDriver:
         return self.y0 + sum(dy * float(quintic_profile(np.array((t - t0) / T))[0]) for t0, T, dy in self.manoeuvres)
 
     def act(self, obs: dict, time_s: float, angle_max: float) -> np.ndarray:
-        x, y, psi, vy, r, delta, vx = (float(v) for v in obs["ego"])
+        _x, y, psi, _vy, _r, _delta, vx = (float(v) for v in obs["ego"])
         preview = vx * self.lookahead_s
         alpha = math.atan2(self.y_ref(time_s + self.lookahead_s) - y, preview) - psi
         steer = math.atan(2.0 * WHEELBASE * math.sin(alpha) / preview)
@@ -62,9 +62,11 @@ def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize
     if strategy == "wait":
         # let the fast car pass: cross the lane boundary halfway between its passing and the obstacle
         fast = obs["objects"][
-            (obs["objects"][:, 0] == 1) & (obs["objects"][:, 1] < 0) & (np.abs(obs["objects"][:, 2] + 4) < 1)
+            (obs["objects"][:, Obj.PRESENT] == 1)
+            & (obs["objects"][:, Obj.DX] < 0)
+            & (np.abs(obs["objects"][:, Obj.DY] + 4) < 1)
         ][0]
-        t_pass = (-fast[1] + 0.5 * (fast[5] + core.vehicle.LENGTH)) / (fast[3] - speed)
+        t_pass = (-fast[Obj.DX] + 0.5 * (fast[Obj.LENGTH] + core.vehicle.LENGTH)) / (fast[Obj.VX] - speed)
         t_obstacle = (sp.obstacle_distance_m - 0.5 * (sp.obstacle_length_m + core.vehicle.LENGTH)) / speed
         driver.add(0.5 * (t_pass + t_obstacle) - LANE_CHANGE_S / 2, LANE_CHANGE_S, y_target - y_ego)
     else:
@@ -73,13 +75,13 @@ def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize
     peak_ay = 0.0
     done = False
     while not done:
-        if strategy == "react" and not reacted and np.any(obs["objects"][:, 7] == KIND_PEDESTRIAN):
+        if strategy == "react" and not reacted and np.any(obs["objects"][:, Obj.KIND] == Kind.PEDESTRIAN):
             driver.add(core.time, 3.0, 1.8)  # shift 1.8 m away from the pedestrian's edge
             reacted = True
-        obs, reward, terminated, truncated, info = env.step(driver.act(obs, core.time, core.config["steering_angle_max"]))
+        obs, _reward, terminated, truncated, info = env.step(driver.act(obs, core.time, core.config["steering_angle_max"]))
         peak_ay = max(peak_ay, abs(core.plant.lateral_acceleration()))
         done = terminated or truncated
-    return {**info, "peak_ay": peak_ay, "reacted": reacted, "final_y": float(obs["ego"][1])}
+    return {**info, "peak_ay": peak_ay, "reacted": reacted, "final_y": float(obs["ego"][Ego.Y])}
 
 
 @pytest.mark.parametrize("road_mu", [1.0, 0.5, 0.3])
@@ -177,7 +179,9 @@ def test_slow_vehicle_variant_of_the_obstacle():
     env = gym.make("RmpcLaneChange-v0", config={"vehicles_count": 0, "scenario_params": {"obstacle_speed_mps": 5.0}})
     obs, _ = env.reset(seed=0)
     row = obs["objects"][0]
-    np.testing.assert_allclose(row[[0, 1, 2, 3, 4, 7]], [1.0, 100.0, 0.0, 5.0, 0.0, 1.0], atol=1e-5)
+    np.testing.assert_allclose(
+        row[[Obj.PRESENT, Obj.DX, Obj.DY, Obj.VX, Obj.VY, Obj.KIND]], [1.0, 100.0, 0.0, 5.0, 0.0, Kind.VEHICLE], atol=1e-5
+    )
     for _ in range(20):
         obs, *_ = env.step(np.zeros(1, np.float32))
-    assert obs["objects"][0][1] == pytest.approx(100.0 - 10.0 * 1.0, abs=1e-3)  # closing at 10 m/s
+    assert obs["objects"][0][Obj.DX] == pytest.approx(100.0 - 10.0 * 1.0, abs=1e-3)  # closing at 10 m/s
