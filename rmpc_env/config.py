@@ -12,13 +12,13 @@ from numbers import Integral, Real
 from typing import Any
 
 from rmpc_env.limits import SteeringLimits
-from rmpc_env.scenarios import SCENARIOS, check_scenario_overrides
+from rmpc_env.scenarios import check_scenario_overrides
+from rmpc_env.spec import ACTION_TYPES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
-__all__ = ["ACTION_TYPES", "STIFFNESS_MODES", "TYRES", "default_config", "validate_config"]
+__all__ = ["RENAMED_KEYS", "default_config", "validate_config"]
 
-STIFFNESS_MODES = ("fixed", "episode", "time_varying")
-ACTION_TYPES = ("steering_rate", "steering_angle")
-TYRES = ("fiala", "linear")
+RENAMED_KEYS: dict[str, str] = {"steering_penalty": "steering_reward"}
+"""Old config keys that are rejected with their new name (``steering_reward = -steering_penalty``)."""
 
 
 def default_config() -> dict[str, Any]:
@@ -58,10 +58,10 @@ def default_config() -> dict[str, Any]:
         # observation
         "observation_objects": 8,
         "perception_range": 150.0,  # m
-        # reward
+        # reward: weight of each term of rmpc_env.spec.REWARD_TERMS, key "<term>_reward"
         "lane_reward": 0.6,
         "heading_reward": 0.2,
-        "steering_penalty": 0.2,
+        "steering_reward": -0.2,
         "completion_reward": 1.0,
         "collision_reward": -1.0,
         "offroad_reward": -1.0,
@@ -97,7 +97,7 @@ def _integer(config: dict, key: str, lo: int, hi: int) -> int:
     value = config[key]
     if isinstance(value, bool) or not isinstance(value, Integral):
         if isinstance(value, Real) and float(value).is_integer():
-            value = int(value)
+            value = int(float(value))
         else:
             raise ValueError(f"config[{key!r}] must be an integer in [{lo}, {hi}], got {value!r}")
     value = int(value)
@@ -143,6 +143,12 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     if "action" in config:
         action = config.pop("action")
         config["action_type"] = action.get("type") if isinstance(action, dict) else action
+    for old, new in RENAMED_KEYS.items():
+        if old in config:
+            raise ValueError(
+                f"config key {old!r} was renamed {new!r} (a weight of the reward's weighted sum, "
+                f"negative for a penalty: {new} = -{old}, default {allowed[new]})"
+            )
     unknown = sorted(set(config) - set(allowed))
     if unknown:
         raise ValueError(f"unknown config key(s) {unknown}; allowed keys: {sorted(allowed)}")
@@ -198,9 +204,9 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["observation_objects"] = _integer(config, "observation_objects", 1, 64)
     config["perception_range"] = _number(config, "perception_range", 0.0, 1000.0, lo_open=True)
 
-    for key in ("lane_reward", "heading_reward", "steering_penalty", "completion_reward"):
-        config[key] = _number(config, key, 0.0, 10.0)
-    for key in ("collision_reward", "offroad_reward"):
-        config[key] = _number(config, key, -10.0, 0.0)
+    for term in REWARD_TERMS:  # bonuses >= 0, penalties <= 0
+        key = f"{term}_reward"
+        lo, hi = (-10.0, 0.0) if term in ("steering", "collision", "offroad") else (0.0, 10.0)
+        config[key] = _number(config, key, lo, hi)
     config["lane_change_tolerance_m"] = _number(config, "lane_change_tolerance_m", 0.0, 2.0, lo_open=True)
     return config

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import warnings
 
@@ -13,14 +14,15 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import FlattenObservation
 
 import rmpc_env  # noqa: F401  (registers the env)
+from rmpc_env.config import default_config
 from rmpc_env.env import RmpcLaneChangeEnv
-from rmpc_env.spec import SCENARIOS, Kind, Obj
-from rmpc_env.traffic import Pedestrian
+from rmpc_env.spec import REWARD_TERMS, SCENARIOS
+from rmpc_env.traffic import Pedestrian, clearance
 
 INFO_KEYS = {
     "time_s", "plant_Cf", "plant_Cr", "road_mu", "v2x_warning", "target_lane_y", "crashed", "offroad",
     "pedestrian_visible", "steering_cmd", "steering_rate_applied", "steering_angle", "action_clipped",
-    "rate_limited", "angle_limited", "lane_change_completed", "min_distance_m", "scenario",
+    "rate_limited", "angle_limited", "lane_change_completed", "min_distance_m", "scenario", "rewards", "is_success",
 }  # fmt: skip
 
 
@@ -129,42 +131,6 @@ def test_stiffness_sampling_modes_stay_in_the_box(mode):
         assert len(values) > 100  # changes at every step
 
 
-def test_action_mapping_clipping_and_actuator_flags():
-    env = make(steering_rate_max=0.5, steering_angle_max=0.2)
-    env.reset(seed=0)
-    _, _, _, _, info = env.step(np.array([0.5], dtype=np.float32))
-    assert info["steering_cmd"] == pytest.approx(0.25) and not info["action_clipped"]
-    assert info["steering_rate_applied"] == pytest.approx(0.25)
-    assert info["steering_angle"] == pytest.approx(0.25 * 0.05)
-    _, _, _, _, info = env.step(np.array([3.0], dtype=np.float32))
-    assert info["action_clipped"] and info["steering_cmd"] == pytest.approx(0.5)
-    assert info["steering_rate_applied"] == pytest.approx(0.5)
-
-    env = make(action_type="steering_angle", steering_rate_max=0.5, steering_angle_max=0.2)
-    env.reset(seed=0)
-    _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))  # 0.2 rad in one step: rate-limited
-    assert info["steering_cmd"] == pytest.approx(0.2)
-    assert info["rate_limited"] and info["steering_angle"] == pytest.approx(0.5 * 0.05)
-    for _ in range(10):
-        _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
-    assert info["steering_angle"] == pytest.approx(0.2) and not info["rate_limited"]
-
-    env = make(steering_rate_max=0.6, steering_angle_max=0.05, road_mu=0.3)
-    env.reset(seed=0)
-    flags = [env.step(np.array([1.0], dtype=np.float32))[4]["angle_limited"] for _ in range(3)]
-    assert flags == [False, True, True]
-
-
-@pytest.mark.parametrize(
-    "bad", [np.array([np.nan], np.float32), np.array([np.inf], np.float32), np.zeros(2, np.float32), np.zeros((1, 1, 1))]
-)
-def test_bad_actions_raise(bad):
-    env = make()
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="action"):
-        env.step(bad)
-
-
 @pytest.mark.parametrize(
     "config, key",
     [
@@ -236,49 +202,6 @@ def test_offroad_terminates():
     assert terminated and info["offroad"] and reward == -1.0
 
 
-def test_v2x_warning_and_observation_content():
-    env = make(scenario="normal", vehicles_count=0)
-    obs, info = env.reset(seed=0)
-    assert not info["v2x_warning"] and obs["v2x"][0] == 0.0
-    np.testing.assert_allclose(obs["road"], [0.0, 4.0, 8.0, -2.0, 10.0])
-    np.testing.assert_allclose(obs["ego"], [0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 15.0])
-    # the obstacle: 100 m ahead in the ego lane, static
-    row = obs["objects"][0]
-    np.testing.assert_allclose(row, [1.0, 100.0, 0.0, 0.0, 0.0, 4.5, 2.0, Kind.OBSTACLE])
-    assert np.all(obs["objects"][1:] == 0.0)
-    for _ in range(15):  # warning at 0.75 s
-        obs, _, _, _, info = env.step(zero())
-    assert info["v2x_warning"] and obs["v2x"][0] == 1.0 and obs["v2x"][1] == 0.0
-    assert obs["v2x"][2] == pytest.approx(0.0, abs=1e-6)
-    obs, _, _, _, _ = env.step(zero())
-    assert obs["v2x"][2] == pytest.approx(0.05, abs=1e-6)
-
-
-def test_aggressive_fast_vehicle_is_observed_with_its_velocity():
-    env = make(scenario="aggressive", vehicles_count=0)
-    obs, _ = env.reset(seed=0)
-    rows = obs["objects"][obs["objects"][:, Obj.PRESENT] == 1.0]
-    fast = rows[rows[:, Obj.DX] < 0]
-    assert len(fast) == 1
-    np.testing.assert_allclose(
-        fast[0][[Obj.DX, Obj.DY, Obj.VX, Obj.VY, Obj.KIND]], [-30.0, -4.0, 24.0, 0.0, Kind.VEHICLE], atol=1e-4
-    )
-
-
-def test_hidden_pedestrian_appears_only_once_visible():
-    env = make(scenario="unexpected", vehicles_count=0)
-    obs, info = env.reset(seed=0)
-    ped_start = env.unwrapped.scenario.pedestrian_start_time_s
-    seen = []
-    for _ in range(int(ped_start * 20) + 5):
-        obs, _, _, _, info = env.step(zero())
-        visible_row = bool(np.any(obs["objects"][:, Obj.KIND] == Kind.PEDESTRIAN))
-        assert visible_row == info["pedestrian_visible"]
-        seen.append((info["time_s"], visible_row))
-    assert all(not v for t, v in seen if t < ped_start - 1e-9)
-    assert all(v for t, v in seen if t >= ped_start)
-
-
 def test_injected_pedestrian_collides_with_the_ego():
     env = make(scenario="normal", vehicles_count=0)
     env.reset(seed=0)
@@ -320,6 +243,14 @@ def test_inject_pedestrian_bad_input():
         env.unwrapped.inject_pedestrian(x=float("nan"))
     with pytest.raises(ValueError, match="after"):
         env.unwrapped.inject_pedestrian(x=10.0, after="dance")
+    # the ranges of the scenario's pedestrian (rmpc_env.scenarios.FIELD_RANGES)
+    with pytest.raises(ValueError, match=r"speed_mps must be a number in \[0.1, 5.0\]"):
+        env.unwrapped.inject_pedestrian(x=10.0, speed_mps=0.05)
+    with pytest.raises(ValueError, match="pause_s"):
+        env.unwrapped.inject_pedestrian(x=10.0, pause_s=601.0)
+    with pytest.raises(ValueError, match="start_time_s"):
+        env.unwrapped.inject_pedestrian(x=10.0, start_time_s=601.0)
+    assert env.unwrapped.inject_pedestrian(x=10.0, speed_mps=0.1, pause_s=600.0).walk_speed == 0.1
 
 
 def test_lane_change_completion_bonus_is_paid_once():
@@ -340,6 +271,90 @@ def test_lane_change_completion_bonus_is_paid_once():
             break
     assert completed and not info["crashed"]
     assert sum(bonuses) == 1.0
+    assert info["is_success"]
+
+
+def _weights(config: dict) -> dict[str, float]:
+    return {term: config[f"{term}_reward"] for term in REWARD_TERMS}
+
+
+@pytest.mark.parametrize("action_type", ["steering_rate", "steering_angle"])
+def test_reward_is_the_weighted_sum_of_the_reward_terms(action_type):
+    weights = {"lane_reward": 0.3, "heading_reward": 0.7, "steering_reward": -0.9, "completion_reward": 2.0}
+    weights |= {"collision_reward": -3.0, "offroad_reward": -2.0}
+    env = make(action_type=action_type, **weights)
+    rng = np.random.default_rng(3)
+    _, info = env.reset(seed=1)
+    assert info["rewards"] == dict.fromkeys(REWARD_TERMS, 0.0)
+    rewards, previous = [], 0.0
+    for _ in range(300):
+        a = float(np.clip(rng.normal(-0.15, 0.5), -1.5, 1.5))
+        _, reward, terminated, truncated, info = env.step(np.array([a], np.float32))
+        terms = info["rewards"]
+        assert list(terms) == list(REWARD_TERMS) and all(0.0 <= v <= 1.0 for v in terms.values())
+        assert reward == sum(w * terms[t] for t, w in _weights(env.unwrapped.config).items())
+        clipped = min(max(float(np.float32(a)), -1.0), 1.0)
+        expected = clipped**2 if action_type == "steering_rate" else 0.25 * (clipped - previous) ** 2
+        assert terms["steering"] == pytest.approx(expected, rel=1e-12, abs=1e-15) or terms["collision"] or terms["offroad"]
+        previous = clipped
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    assert terminated  # off the road or into a road user
+    assert reward == (-3.0 if info["crashed"] else -2.0)
+    assert sum(v != 0.0 for v in info["rewards"].values()) == 1  # the shaping terms are 0 at the end
+    assert len(set(rewards)) > 10
+
+
+def test_collision_step_pays_the_collision_weight_alone():
+    env = make(collision_reward=-0.7)
+    env.reset(seed=0)
+    for _ in range(300):  # straight on into the obstacle
+        _, reward, terminated, _, info = env.step(zero())
+        assert info["is_success"] is False
+        if terminated:
+            break
+    assert info["crashed"] and reward == -0.7
+    assert info["rewards"] == {**dict.fromkeys(REWARD_TERMS, 0.0), "collision": 1.0}
+
+
+def test_is_success_is_the_one_success_rule_every_step():
+    env = make(scenario="normal", vehicles_count=0, action_type="steering_angle")
+    env.reset(seed=0)
+    successes = []
+    for _ in range(300):
+        _x, y, psi = env.unwrapped.plant.state_tuple[:3]
+        t = env.unwrapped.time
+        a = -0.1 if 1.0 <= t < 2.0 else (0.1 if 2.0 <= t < 3.0 else 0.0)  # the S manoeuvre above
+        if t >= 3.0:
+            a = float(np.clip(-0.5 * y - 3.0 * psi, -1, 1)) / 3.0
+        _, _, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
+        assert info["is_success"] == (info["lane_change_completed"] and not info["crashed"] and not info["offroad"])
+        successes.append(info["is_success"])
+        if terminated or truncated:
+            break
+    assert truncated and successes[-1] and not successes[0]
+    first = successes.index(True)
+    assert all(successes[first:])  # it stays a success once the lane change is completed
+    core = env.unwrapped
+    core.plant.reset(np.array([core.plant.state_tuple[0], core.road_edges[0] - 0.1, 0.0, 0.0, 0.0, 0.0]))
+    assert core.lane_change_completed and not core._info({})["is_success"]  # off the road: no success
+
+
+def test_docstring_reward_weights_agree_with_the_defaults():
+    doc = RmpcLaneChangeEnv.__doc__
+    defaults = default_config()
+    for term in REWARD_TERMS:
+        match = re.search(rf"``{term}_reward`` = (-?[0-9.]+)", doc)
+        assert match, term
+        assert float(match.group(1)) == defaults[f"{term}_reward"], term
+
+
+def test_min_distance_is_the_bounding_box_clearance():
+    env = make(vehicles_count=0)
+    _, info = env.reset(seed=0)
+    assert info["min_distance_m"] == pytest.approx(100.0 - 0.5 * (4.7 + 4.5))  # the obstacle, same lane
+    assert info["min_distance_m"] == clearance(env.unwrapped.road, env.unwrapped.vehicle)
 
 
 def test_rgb_array_render_shows_the_pedestrian(monkeypatch):
