@@ -35,7 +35,7 @@ TS = 0.05
 
 
 def make_obs(ego_x=0.0, ego_y=4.0, objects=(), warning=True, target=0.0, tsw=0.0, psi=0.0, r=0.0):
-    """An observation per docs/interfaces.md; ``objects`` rows: dx, dy, vx, vy, length, width, kind."""
+    """An observation in the env's layout (rmpc_env.spec); ``objects`` rows: dx, dy, vx, vy, length, width, kind."""
     rows = np.zeros((8, 8))
     for i, o in enumerate(objects):
         rows[i] = [1.0, *o]
