@@ -8,7 +8,8 @@ The plant is deliberately *not* the controllers' linear model (:mod:`rmpc_env.mo
 - nonlinear Fiala (brush) tyre per tyre, cornering stiffness ``C`` (N/rad per tyre, the
   paper's ``Cf``/``Cr``), peak force ``mu * Fz`` with the static axle load ``Fz``;
 - steering actuator with an angle limit and a rate limit, commanded either by the
-  steering rate or by the steering angle (a rate-limited servo);
+  steering rate (integrated, rate clipped to ``rate_max``) or by the steering angle (a
+  rate-limited first-order servo, :func:`servo_angle`);
 - classic RK4 at ``integration_hz`` (>= 100 Hz), in plain Python floats (fast).
 
 Equations (``Fyf``, ``Fyr`` axle forces = 2 x tyre force)::
@@ -17,7 +18,7 @@ Equations (``Fyf``, ``Fyr`` axle forces = 2 x tyre force)::
     dx   = vx cos psi - vy sin psi                  dy   = vx sin psi + vy cos psi
     dpsi = r
     dvy  = (Fyf cos delta + Fyr) / m - vx r         dr   = (lf Fyf cos delta - lr Fyr) / Iz
-    ddelta = steering rate (after the actuator limits)
+    ddelta = steering rate (after the actuator limits; angle mode: the servo of servo_angle)
 
 Linearized at straight driving this is exactly the Rajamani model of
 :func:`rmpc_env.model.error_dynamics` (checked in ``tests/test_model.py``).
@@ -33,7 +34,12 @@ from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 from rmpc_env.spec import ACTION_TYPES, GRAVITY_MPS2, TYRES
 
-__all__ = ["SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force"]
+__all__ = ["DEFAULT_SERVO_TIME_CONSTANT_S", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force", "servo_angle"]
+
+DEFAULT_SERVO_TIME_CONSTANT_S = 0.03
+"""Time constant ``tau`` (s) of the steering-angle servo: small-signal bandwidth
+``1 / (2 pi tau)`` = 5.3 Hz, a fast electric power steering / steer-by-wire angle loop,
+below the 10 Hz Nyquist frequency of the 20 Hz control loop."""
 
 
 def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
@@ -56,6 +62,37 @@ def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
     return cz - cz * abs(cz) / (3.0 * mu_fz) + cz * cz * cz / (27.0 * mu_fz * mu_fz)
 
 
+def servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: float) -> float:
+    """Angle of the steering servo ``t`` seconds after ``delta0``, exact solution of
+    ``d delta/dt = clip((target - delta) / tau, -rate_max, rate_max)`` with a held ``target``.
+
+    While ``|target - delta| > tau * rate_max`` the servo moves at ``rate_max`` (a straight
+    line); inside that band it is the first-order lag ``target - e exp(-t / tau)``. The
+    motion is monotone towards ``target`` and never passes it (no overshoot), so an angle
+    target inside the angle limit keeps the angle inside it. ``tau = 0`` is a pure rate
+    limiter (it reaches ``target`` at ``rate_max`` and stays there).
+
+    :param delta0: angle at ``t = 0`` (rad)
+    :param target: commanded angle (rad), held
+    :param tau: time constant (s), >= 0
+    :param rate_max: rate limit (rad/s), > 0
+    :param t: elapsed time (s), >= 0
+    """
+    e0 = target - delta0
+    band = tau * rate_max
+    magnitude = abs(e0)
+    if magnitude > band:
+        t_sat = (magnitude - band) / rate_max  # time spent at the rate limit
+        if t <= t_sat:
+            return delta0 + math.copysign(rate_max * t, e0)
+        if tau == 0.0:
+            return target
+        return target - math.copysign(band, e0) * math.exp(-(t - t_sat) / tau)
+    if tau == 0.0:
+        return target
+    return target - e0 * math.exp(-t / tau)
+
+
 def linear_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
     """Linear tyre ``C * alpha`` (N), no saturation (``mu_fz`` ignored); for tests and ablations."""
     return stiffness * alpha
@@ -71,6 +108,9 @@ class SingleTrackPlant:
     :param limits: steering angle and rate limits; ``None``: :class:`SteeringLimits` defaults
     :param integration_hz: RK4 rate (Hz), >= 100
     :param tyre: one of :data:`rmpc_env.spec.TYRES`: ``"fiala"`` (default, saturating at ``mu Fz``) or ``"linear"``
+    :param servo_time_constant_s: time constant ``tau`` (s) of the steering-angle servo
+        (:func:`servo_angle`), in ``[0, 1]``; bandwidth ``1 / (2 pi tau)``; used in
+        ``"steering_angle"`` mode only
     """
 
     def __init__(
@@ -81,6 +121,7 @@ class SingleTrackPlant:
         limits: SteeringLimits | None = None,
         integration_hz: float = 200.0,
         tyre: str = "fiala",
+        servo_time_constant_s: float = DEFAULT_SERVO_TIME_CONSTANT_S,
     ) -> None:
         params = VehicleParams() if params is None else params
         limits = SteeringLimits() if limits is None else limits
@@ -99,6 +140,10 @@ class SingleTrackPlant:
             raise ValueError(f"integration_hz must be >= 100 Hz, got {integration_hz!r}")
         if tyre not in TYRES:
             raise ValueError(f"tyre must be one of {TYRES}, got {tyre!r}")
+        servo_time_constant_s = float(servo_time_constant_s)
+        if not (0.0 <= servo_time_constant_s <= 1.0):
+            raise ValueError(f"servo_time_constant_s must be in [0, 1] s, got {servo_time_constant_s!r}")
+        self.servo_time_constant_s = servo_time_constant_s
         self.params = params
         self.speed_mps = speed_mps
         self.road_mu = road_mu
@@ -215,18 +260,24 @@ class SingleTrackPlant:
     def step(self, command: float, duration_s: float, mode: str = "steering_rate") -> dict:
         """Integrate the plant over ``duration_s`` with a held command.
 
-        The actuator applies its limits at every integration sub-step: the rate is
-        clipped to ``rate_max`` and the angle stays inside ``[-angle_max, angle_max]``
-        (the rate is reduced so that the angle reaches the limit exactly). In
-        ``"steering_angle"`` mode the actuator moves towards the clipped target angle
-        as fast as the rate limit allows. Within a sub-step the rate is constant, so the
-        steering angle is exactly piecewise linear.
+        ``"steering_rate"``: the rate is clipped to ``rate_max`` and the angle stays inside
+        ``[-angle_max, angle_max]`` (at a sub-step that would cross the limit the rate is
+        reduced so that the angle reaches it exactly); the angle is piecewise linear.
+
+        ``"steering_angle"``: the target ``clip(command, -angle_max, angle_max)`` is tracked
+        by the rate-limited first-order servo of :func:`servo_angle` (time constant
+        :attr:`servo_time_constant_s`), evaluated exactly at the RK4 stage times.
 
         :param command: steering rate (rad/s) or steering angle (rad), per ``mode``
         :param duration_s: integration time (s), > 0
         :param mode: ``"steering_rate"`` or ``"steering_angle"``
-        :return: dict with ``steering_rate_applied`` (mean rate over the step, rad/s),
-            ``rate_limited`` and ``angle_limited`` (bool: a limit was active)
+        :return: dict with ``steering_rate_applied`` (mean rate over ``duration_s``, rad/s),
+            ``servo_rate_saturated`` (the actuator moved at ``rate_max`` at some sub-step:
+            the rate clip in rate mode, the servo's rate limit in angle mode) and
+            ``servo_angle_saturated`` (the angle limit stopped the actuator at some
+            sub-step: rate mode with the command pushing outwards, or an angle command
+            beyond the limit). These are the actuator's internal saturations; what a
+            command asked for over a control period is judged by the env (its ``info``).
         """
         command = float(command)
         duration_s = float(duration_s)
@@ -238,56 +289,61 @@ class SingleTrackPlant:
             raise ValueError(f"mode must be one of {ACTION_TYPES}, got {mode!r}")
         n_sub = max(1, math.ceil(duration_s * self.integration_hz - 1e-9))
         h = duration_s / n_sub
+        hh = 0.5 * h
         rate_max = self.limits.rate_max_radps
         angle_max = self.limits.angle_max_rad
+        tau = self.servo_time_constant_s
+        band = tau * rate_max
         eps = 1e-12
-        rate_limited = False
-        angle_limited = False
-        if mode == "steering_angle":
-            target = command
-            if target > angle_max:
-                target, angle_limited = angle_max, True
-            elif target < -angle_max:
-                target, angle_limited = -angle_max, True
+        rate_saturated = False
+        angle_saturated = False
+        angle_mode = mode == "steering_angle"
+        target = 0.0
+        if angle_mode:
+            target = min(max(command, -angle_max), angle_max)
+            angle_saturated = target != command
         x, y, psi, vy, r, delta = self._s
         delta_start = delta
         deriv = self._deriv
         for _ in range(n_sub):
-            rate = command if mode == "steering_rate" else (target - delta) / h
-            if rate > rate_max:
-                rate, rate_limited = rate_max, True
-            elif rate < -rate_max:
-                rate, rate_limited = -rate_max, True
-            # keep the angle inside its limits at the end of the sub-step
-            if delta + rate * h > angle_max:
-                rate = (angle_max - delta) / h
-                if mode == "steering_rate" and command > eps:
-                    angle_limited = True
-            elif delta + rate * h < -angle_max:
-                rate = (-angle_max - delta) / h
-                if mode == "steering_rate" and command < -eps:
-                    angle_limited = True
+            if angle_mode:
+                if abs(target - delta) > band:
+                    rate_saturated = True
+                delta_half = servo_angle(delta, target, tau, rate_max, hh)
+                delta_end = servo_angle(delta, target, tau, rate_max, h)
+                rate = (delta_end - delta) / h
+            else:
+                rate = command
+                if rate > rate_max:
+                    rate, rate_saturated = rate_max, True
+                elif rate < -rate_max:
+                    rate, rate_saturated = -rate_max, True
+                # keep the angle inside its limits at the end of the sub-step
+                if delta + rate * h > angle_max:
+                    rate = (angle_max - delta) / h
+                    if command > eps:
+                        angle_saturated = True
+                elif delta + rate * h < -angle_max:
+                    rate = (-angle_max - delta) / h
+                    if command < -eps:
+                        angle_saturated = True
+                delta_half = delta + hh * rate
+                delta_end = delta + h * rate
             k1 = deriv(x, y, psi, vy, r, delta, rate)
-            hh = 0.5 * h
-            k2 = deriv(
-                x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta + hh * rate, rate
-            )
-            k3 = deriv(
-                x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta + hh * rate, rate
-            )
-            k4 = deriv(x + h * k3[0], y + h * k3[1], psi + h * k3[2], vy + h * k3[3], r + h * k3[4], delta + h * rate, rate)
+            k2 = deriv(x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta_half, rate)
+            k3 = deriv(x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta_half, rate)
+            k4 = deriv(x + h * k3[0], y + h * k3[1], psi + h * k3[2], vy + h * k3[3], r + h * k3[4], delta_end, rate)
             h6 = h / 6.0
             x += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             y += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
             psi += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
             vy += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
             r += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-            delta += h * rate
             # exact clamp against round-off
-            delta = min(max(delta, -angle_max), angle_max)
+            delta = min(max(delta_end, -angle_max), angle_max)
         self._s = [x, y, psi, vy, r, delta]
         return {
             "steering_rate_applied": (delta - delta_start) / duration_s,
-            "rate_limited": rate_limited,
-            "angle_limited": angle_limited,
+            "servo_rate_saturated": rate_saturated,
+            "servo_angle_saturated": angle_saturated,
         }

@@ -9,7 +9,7 @@ import pytest
 
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
-from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force
+from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force, servo_angle
 from rmpc_env.spec import GRAVITY_MPS2
 
 PARAMS = VehicleParams()
@@ -30,15 +30,15 @@ def test_fiala_slope_peak_and_symmetry():
     np.testing.assert_allclose(forces, -forces[::-1], atol=1e-9)  # odd
 
 
-def test_rate_command_is_rate_limited_and_reported():
+def test_rate_command_is_rate_clipped_and_reported():
     plant = SingleTrackPlant(PARAMS, limits=SteeringLimits(0.3, 0.6))
     plant.reset()
     out = plant.step(5.0, 0.05, mode="steering_rate")
-    assert out["rate_limited"] and not out["angle_limited"]
+    assert out["servo_rate_saturated"] and not out["servo_angle_saturated"]
     assert out["steering_rate_applied"] == pytest.approx(0.6)
     assert plant.state[5] == pytest.approx(0.03)
     out = plant.step(0.3, 0.05)
-    assert not out["rate_limited"] and out["steering_rate_applied"] == pytest.approx(0.3)
+    assert not out["servo_rate_saturated"] and out["steering_rate_applied"] == pytest.approx(0.3)
 
 
 def test_angle_limit_holds_and_is_reported():
@@ -48,25 +48,85 @@ def test_angle_limit_holds_and_is_reported():
     for _ in range(20):  # 0.6 rad/s for 1 s would reach 0.6 rad; the limit is 0.1 rad
         out = plant.step(0.6, 0.05)
         angles.append(plant.state[5])
-        flags.append(out["angle_limited"])
+        flags.append(out["servo_angle_saturated"])
     assert max(angles) == pytest.approx(0.1) and max(angles) <= 0.1
     assert not flags[0] and flags[-1]
     out = plant.step(-0.6, 0.05)  # moving away from the limit is free
-    assert not out["angle_limited"] and plant.state[5] == pytest.approx(0.07)
+    assert not out["servo_angle_saturated"] and plant.state[5] == pytest.approx(0.07)
 
 
-def test_angle_mode_tracks_target_at_the_rate_limit():
-    plant = SingleTrackPlant(PARAMS, limits=SteeringLimits(0.3, 0.6))
+def test_angle_mode_servo_is_rate_limited_then_first_order():
+    tau, rate_max = 0.03, 0.6
+    plant = SingleTrackPlant(PARAMS, limits=SteeringLimits(0.3, rate_max), servo_time_constant_s=tau)
     plant.reset()
-    out = plant.step(0.1, 0.05, mode="steering_angle")
-    assert out["rate_limited"] and plant.state[5] == pytest.approx(0.03)
-    for _ in range(5):
+    out = plant.step(0.1, 0.05, mode="steering_angle")  # 0.1 rad > tau * rate_max: at the rate limit
+    assert out["servo_rate_saturated"] and plant.state[5] == pytest.approx(0.03)
+    assert out["steering_rate_applied"] == pytest.approx(rate_max)
+    for _ in range(20):
         plant.step(0.1, 0.05, mode="steering_angle")
-    assert plant.state[5] == pytest.approx(0.1, abs=1e-12)
+    assert plant.state[5] == pytest.approx(0.1, abs=1e-9) and plant.state[5] <= 0.1  # no overshoot
     out = plant.step(0.1, 0.05, mode="steering_angle")
-    assert not out["rate_limited"] and out["steering_rate_applied"] == pytest.approx(0.0, abs=1e-12)
-    out = plant.step(1.0, 2.0, mode="steering_angle")  # beyond the angle limit: clipped
-    assert out["angle_limited"] and plant.state[5] == pytest.approx(0.3)
+    assert not out["servo_rate_saturated"] and out["steering_rate_applied"] == pytest.approx(0.0, abs=1e-8)
+    out = plant.step(1.0, 2.0, mode="steering_angle")  # beyond the angle limit: the target is clipped
+    assert out["servo_angle_saturated"] and plant.state[5] == pytest.approx(0.3) and plant.state[5] <= 0.3
+
+
+@pytest.mark.parametrize("tau", [0.02, 0.03, 0.05])
+def test_servo_small_step_response_has_the_documented_time_constant(tau):
+    """A step below ``tau * rate_max`` is a first-order lag: 63.2 % at ``tau``, 95 % at ``3 tau``."""
+    rate_max, step = 0.6, 0.005
+    assert step < tau * rate_max
+    plant = SingleTrackPlant(PARAMS, limits=SteeringLimits(0.3, rate_max), integration_hz=1000, servo_time_constant_s=tau)
+    plant.reset()
+    dt = 0.001
+    angles, rates = [], []
+    for _ in range(round(3 * tau / dt)):
+        out = plant.step(step, dt, mode="steering_angle")
+        assert not out["servo_rate_saturated"]
+        angles.append(plant.state[5])
+        rates.append(out["steering_rate_applied"])
+    t = dt * np.arange(1, len(angles) + 1)
+    np.testing.assert_allclose(angles, step * (1 - np.exp(-t / tau)), rtol=1e-9, atol=1e-15)
+    assert angles[round(tau / dt) - 1] / step == pytest.approx(1 - math.exp(-1), rel=1e-6)
+    assert max(rates) <= rate_max and rates[0] == pytest.approx(step / tau, rel=0.05)
+
+
+def test_servo_large_step_never_exceeds_the_rate_limit_and_reaches_the_target():
+    tau, rate_max, target = 0.03, 0.6, 0.2
+    plant = SingleTrackPlant(PARAMS, limits=SteeringLimits(0.3, rate_max), servo_time_constant_s=tau)
+    plant.reset()
+    rates, saturated, angles = [], [], []
+    for _ in range(200):
+        out = plant.step(target, 0.005, mode="steering_angle")
+        rates.append(out["steering_rate_applied"])
+        saturated.append(out["servo_rate_saturated"])
+        angles.append(plant.state[5])
+    assert max(rates) <= rate_max * (1 + 1e-12)
+    assert max(angles) <= target
+    # linear at rate_max until the error is tau * rate_max, then exponential
+    t_sat = (target - tau * rate_max) / rate_max
+    k_sat = int(t_sat / 0.005)
+    assert all(saturated[:k_sat]) and not any(saturated[k_sat + 1 :])
+    assert angles[k_sat - 1] == pytest.approx(rate_max * 0.005 * k_sat)
+    assert angles[-1] == pytest.approx(target, abs=1e-9)
+
+
+def test_servo_angle_closed_form():
+    # continuous at the end of the rate-limited phase, symmetric, and tau = 0 is a rate limiter
+    tau, rate_max = 0.04, 0.5
+    t_sat = (0.1 - tau * rate_max) / rate_max
+    assert servo_angle(0.0, 0.1, tau, rate_max, t_sat) == pytest.approx(0.1 - tau * rate_max)
+    assert servo_angle(0.0, 0.1, tau, rate_max, t_sat + tau) == pytest.approx(0.1 - tau * rate_max * math.exp(-1))
+    assert servo_angle(0.0, -0.1, tau, rate_max, 0.1) == pytest.approx(-servo_angle(0.0, 0.1, tau, rate_max, 0.1))
+    assert servo_angle(0.0, 0.1, 0.0, rate_max, 0.1) == pytest.approx(0.05)
+    assert servo_angle(0.0, 0.1, 0.0, rate_max, 0.3) == 0.1
+
+
+def test_servo_time_constant_is_validated():
+    with pytest.raises(ValueError, match="servo_time_constant_s"):
+        SingleTrackPlant(PARAMS, servo_time_constant_s=-0.01)
+    with pytest.raises(ValueError, match="servo_time_constant_s"):
+        SingleTrackPlant(PARAMS, servo_time_constant_s=float("nan"))
 
 
 def test_small_steer_steady_state_matches_linear_bicycle():
