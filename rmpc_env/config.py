@@ -12,6 +12,7 @@ from numbers import Integral, Real
 from typing import Any
 
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.plant import DEFAULT_SERVO_TIME_CONSTANT_S
 from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.spec import ACTION_TYPES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
@@ -50,6 +51,8 @@ def default_config() -> dict[str, Any]:
         "steering_angle_max": limits.angle_max_rad,  # rad
         "steering_rate_max": limits.rate_max_radps,  # rad/s
         "action_type": "steering_rate",  # steering_rate | steering_angle
+        # s, first-order steering-angle servo (steering_angle mode), bandwidth 1/(2 pi tau) = 5.3 Hz
+        "steering_servo_time_constant_s": DEFAULT_SERVO_TIME_CONSTANT_S,
         # timing
         "policy_frequency": 20,  # Hz, env steps per second
         "simulation_frequency": 20,  # Hz, traffic frames per second (multiple of policy_frequency)
@@ -185,6 +188,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["steering_angle_max"] = _number(config, "steering_angle_max", 0.0, 1.0, lo_open=True)
     config["steering_rate_max"] = _number(config, "steering_rate_max", 0.0, 10.0, lo_open=True)
     _choice(config, "action_type", ACTION_TYPES)
+    config["steering_servo_time_constant_s"] = _number(config, "steering_servo_time_constant_s", 0.0, 1.0)
 
     config["policy_frequency"] = _integer(config, "policy_frequency", 1, 1000)
     config["simulation_frequency"] = _integer(config, "simulation_frequency", 1, 1000)

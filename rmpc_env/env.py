@@ -70,11 +70,19 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | action_type | command | unit |
     |---|---|---|
     | ``"steering_rate"`` (default) | ``a * steering_rate_max`` front-wheel steering rate | rad/s |
-    | ``"steering_angle"`` | ``a * steering_angle_max`` front-wheel angle target (the actuator rate-limits it) | rad |
+    | ``"steering_angle"`` | ``a * steering_angle_max`` front-wheel angle target of the steering servo | rad |
 
     Values outside ``[-1, 1]`` are clipped (``info["action_clipped"]``); NaN/inf or a
-    shape other than ``(1,)`` (or a scalar) raises ``ValueError``. The actuator applies
-    its physical limits and ``info`` reports whether the rate or the angle limit was active.
+    shape other than ``(1,)`` (or a scalar) raises ``ValueError``. A rate command is
+    integrated (rate clipped to ``steering_rate_max``, angle held inside
+    ``steering_angle_max``). An angle command drives a rate-limited first-order servo,
+    ``d delta/dt = clip((delta_cmd - delta) / tau, -steering_rate_max, steering_rate_max)``
+    with ``tau = steering_servo_time_constant_s`` (default 0.03 s: small-signal bandwidth
+    ``1 / (2 pi tau)`` = 5.3 Hz, -3 dB; 63 % of a small step after ``tau``, 95 % after
+    ``3 tau``; steps larger than ``tau * steering_rate_max`` = 0.018 rad move at the rate
+    limit first), integrated exactly (:func:`rmpc_env.plant.servo_angle`). ``info``
+    reports what the command asked for over the control period and whether the actuator
+    saturated (below).
 
     ## Observation Space
 
@@ -152,13 +160,38 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     ``time_s``, ``plant_Cf``, ``plant_Cr`` (N/rad per tyre, true now), ``road_mu``,
     ``v2x_warning``, ``target_lane_y``, ``crashed``, ``offroad``, ``pedestrian_visible``,
-    ``steering_cmd`` (physical command after clipping the action), ``steering_rate_applied``
-    (mean over the step, rad/s), ``steering_angle`` (rad), ``action_clipped``,
-    ``rate_limited``, ``angle_limited``, ``lane_change_completed``, ``min_distance_m``
+    ``steering_cmd`` (physical command after clipping the action: rad/s or rad per
+    ``action_type``), ``action_clipped``, the actuator entries below,
+    ``lane_change_completed``, ``min_distance_m``
     (smallest axis-aligned bounding-box clearance to any other road user over the step's
     frames, m, 0 on contact, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
     completed and the ego has neither crashed nor left the road; every step).
+
+    Actuator entries, per control period ``k`` (``Ts = 1 / policy_frequency``,
+    ``delta(k)`` the steering angle at its start, ``c`` = ``steering_cmd``):
+
+    | key | ``steering_rate`` mode | ``steering_angle`` mode | unit |
+    |---|---|---|---|
+    | ``steering_rate_cmd`` | ``c`` | ``(c - delta(k)) / Ts`` | rad/s |
+    | ``steering_angle_cmd`` | ``delta(k) + c * Ts`` | ``c`` | rad |
+    | ``steering_rate_applied`` | ``(delta(k+1) - delta(k)) / Ts``, the mean applied rate | same | rad/s |
+    | ``steering_angle`` | ``delta(k+1)``, the applied angle at the end of the period | same | rad |
+    | ``rate_limited`` | ``action_clipped`` | ``abs(steering_rate_cmd) > steering_rate_max`` | bool |
+    | ``angle_limited`` | ``abs(steering_angle_cmd) > steering_angle_max`` | ``action_clipped`` | bool |
+    | ``servo_rate_saturated`` | the rate clip acted at a sub-step | the servo ran at its rate limit at a sub-step | bool |
+    | ``servo_angle_saturated`` | the angle limit stopped an outward rate at a sub-step | ``False`` | bool |
+
+    ``rate_limited`` and ``angle_limited`` say that the command asked for more than the
+    limit over the control period. In both modes (strict inequalities):
+    ``rate_limited = abs(steering_rate_cmd) > steering_rate_max or (rate mode and
+    action_clipped)`` and ``angle_limited = abs(steering_angle_cmd) > steering_angle_max
+    or (angle mode and action_clipped)``: after the action clip the commanded quantity
+    itself is inside its limit, so an action outside ``[-1, 1]`` is what asked for more.
+    ``servo_rate_saturated`` and ``servo_angle_saturated`` are the actuator's internal
+    saturation at its plant sub-steps (``plant_frequency``): in angle mode the servo runs
+    at its rate limit whenever the angle error exceeds ``tau * steering_rate_max``, also
+    for a command that the period could deliver; they are not limit violations.
 
     ## Arguments
 
@@ -167,6 +200,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``scenario``, ``road_mu``, ``kappa``, ``speed``, ``lanes_count``, ``vehicles_count``,
     ``policy_frequency``, ``simulation_frequency`` (traffic frames), ``plant_frequency``
     (RK4), ``duration``, ``steering_angle_max``, ``steering_rate_max``, ``action_type``,
+    ``steering_servo_time_constant_s``,
     ``stiffness_mode``, ``scenario_params``, ``randomize_scenario``, the reward weights
     ``<term>_reward``). Unknown keys or out-of-range values raise ``ValueError``; so does
     the old key ``steering_penalty`` (now ``steering_reward`` = ``-steering_penalty``).
@@ -303,7 +337,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self._create_road()
         self._create_vehicles()
         self._update_warning()
-        self._step_info = self._actuator_info(0.0, False, 0.0)
+        self._step_info = self._actuator_info(0.0, False, self.plant.state_tuple[5], 0.0)
         self._min_distance = clearance(self.road, self.vehicle)
         self._last_rewards = dict.fromkeys(REWARD_TERMS, 0.0)
 
@@ -332,6 +366,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
             limits=self.steering_limits,
             integration_hz=cfg["plant_frequency"],
             tyre=cfg["tyre"],
+            servo_time_constant_s=cfg["steering_servo_time_constant_s"],
         )
         plant.set_stiffness(*self.stiffness.at(0.0))
         plant.reset(np.array([0.0, y_ego, 0.0, 0.0, 0.0, 0.0]))
@@ -522,17 +557,40 @@ class RmpcLaneChangeEnv(AbstractEnv):
             self.plant.set_stiffness(*self.stiffness.at(self.time))
         self._min_distance = min_distance
         rate_applied = (self.plant.state_tuple[5] - delta_before) * self.config["policy_frequency"]
-        self._step_info = self._actuator_info(self.action_type.last_command, self.action_type.last_clipped, rate_applied)
+        self._step_info = self._actuator_info(
+            self.action_type.last_command, self.action_type.last_clipped, delta_before, rate_applied
+        )
         self._update_completion()
 
-    def _actuator_info(self, command: float, action_clipped: bool, rate_applied: float) -> dict[str, Any]:
-        ego = self.vehicle
+    def _actuator_info(self, command: float, action_clipped: bool, delta_start: float, rate_applied: float) -> dict[str, Any]:
+        """The actuator entries of ``info`` for one control period (see the class docstring, Info).
+
+        :param command: physical command after clipping the action (rad/s or rad)
+        :param action_clipped: the action was outside ``[-1, 1]``
+        :param delta_start: steering angle ``delta(k)`` at the start of the period (rad)
+        :param rate_applied: mean applied steering rate over the period (rad/s)
+        """
+        cfg, ego = self.config, self.vehicle
+        Ts = 1.0 / cfg["policy_frequency"]
+        rate_max, angle_max = cfg["steering_rate_max"], cfg["steering_angle_max"]
+        command = float(command)
+        rate_mode = cfg["action_type"] == "steering_rate"
+        if rate_mode:
+            rate_cmd, angle_cmd = command, delta_start + command * Ts
+        else:
+            rate_cmd, angle_cmd = (command - delta_start) / Ts, command
         return {
-            "steering_cmd": float(command),
+            "steering_cmd": command,
+            "steering_angle_cmd": float(angle_cmd),
+            "steering_rate_cmd": float(rate_cmd),
             "steering_rate_applied": float(rate_applied),
             "action_clipped": bool(action_clipped),
-            "rate_limited": bool(ego.rate_limited),
-            "angle_limited": bool(ego.angle_limited),
+            # what the command asked for over the period; an action beyond [-1, 1] asked for
+            # more than the limit of the commanded quantity
+            "rate_limited": abs(rate_cmd) > rate_max or (rate_mode and bool(action_clipped)),
+            "angle_limited": abs(angle_cmd) > angle_max or (not rate_mode and bool(action_clipped)),
+            "servo_rate_saturated": bool(ego.servo_rate_saturated),
+            "servo_angle_saturated": bool(ego.servo_angle_saturated),
         }
 
     def _update_warning(self) -> None:

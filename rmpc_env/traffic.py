@@ -176,17 +176,17 @@ class EgoVehicle(Vehicle):
         self.reset_actuator_log()
 
     def reset_actuator_log(self) -> None:
-        """Clear the actuator flags accumulated over the frames of one env step."""
-        self.rate_limited = False
-        self.angle_limited = False
+        """Clear the actuator's saturation flags accumulated over the frames of one env step."""
+        self.servo_rate_saturated = False
+        self.servo_angle_saturated = False
 
     def act(self, action: dict | str | None = None) -> None:
         """The ego's action is :attr:`command`, set by the env; nothing to decide here."""
 
     def step(self, dt: float) -> None:
         out = self.plant.step(self.command, dt, self.command_mode)
-        self.rate_limited |= out["rate_limited"]
-        self.angle_limited |= out["angle_limited"]
+        self.servo_rate_saturated |= out["servo_rate_saturated"]
+        self.servo_angle_saturated |= out["servo_angle_saturated"]
         self._sync_from_plant()
         if self.impact is not None:  # highway-env's "will intersect" from the last frame
             self.crashed = True

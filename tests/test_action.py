@@ -58,16 +58,22 @@ def test_action_mapping_clipping_and_actuator_flags():
     env = make(action_type="steering_angle", steering_rate_max=0.5, steering_angle_max=0.2)
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))  # 0.2 rad in one step: rate-limited
-    assert info["steering_cmd"] == pytest.approx(0.2)
-    assert info["rate_limited"] and info["steering_angle"] == pytest.approx(0.5 * 0.05)
-    for _ in range(10):
+    assert info["steering_cmd"] == info["steering_angle_cmd"] == pytest.approx(0.2)
+    assert info["steering_rate_cmd"] == pytest.approx(0.2 / 0.05)
+    assert info["rate_limited"] and info["servo_rate_saturated"] and not info["angle_limited"]
+    assert info["steering_angle"] == pytest.approx(0.5 * 0.05)
+    for _ in range(20):
         _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
-    assert info["steering_angle"] == pytest.approx(0.2) and not info["rate_limited"]
+    assert info["steering_angle"] == pytest.approx(0.2, abs=1e-6) and not info["rate_limited"]
 
     env = make(steering_rate_max=0.6, steering_angle_max=0.05, road_mu=0.3)
     env.reset(seed=0)
-    flags = [env.step(np.array([1.0], dtype=np.float32))[4]["angle_limited"] for _ in range(3)]
-    assert flags == [False, True, True]
+    infos = [env.step(np.array([1.0], dtype=np.float32))[4] for _ in range(3)]
+    # 0.03 rad after one period; the second asks for 0.06 rad > 0.05 rad
+    assert [i["angle_limited"] for i in infos] == [False, True, True]
+    assert [i["servo_angle_saturated"] for i in infos] == [False, True, True]
+    assert infos[1]["steering_angle_cmd"] == pytest.approx(0.06)
+    assert not any(i["rate_limited"] for i in infos)  # a rate of exactly steering_rate_max is allowed
 
 
 @pytest.mark.parametrize(

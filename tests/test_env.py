@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import re
 import tempfile
@@ -23,6 +25,7 @@ INFO_KEYS = {
     "time_s", "plant_Cf", "plant_Cr", "road_mu", "v2x_warning", "target_lane_y", "crashed", "offroad",
     "pedestrian_visible", "steering_cmd", "steering_rate_applied", "steering_angle", "action_clipped",
     "rate_limited", "angle_limited", "lane_change_completed", "min_distance_m", "scenario", "rewards", "is_success",
+    "steering_angle_cmd", "steering_rate_cmd", "servo_rate_saturated", "servo_angle_saturated",
 }  # fmt: skip
 
 
@@ -146,6 +149,8 @@ def test_stiffness_sampling_modes_stay_in_the_box(mode):
         ({"plant_frequency": 50}, "plant_frequency"),
         ({"duration": -1.0}, "duration"),
         ({"action_type": "throttle"}, "action_type"),
+        ({"steering_servo_time_constant_s": -0.01}, "steering_servo_time_constant_s"),
+        ({"steering_servo_time_constant_s": 2.0}, "steering_servo_time_constant_s"),
         ({"stiffness_mode": "sometimes"}, "stiffness_mode"),
         ({"target_lane": 1}, "target_lane"),
         ({"lanes_count": 1}, "lanes_count"),
@@ -415,3 +420,64 @@ def test_fast_road_helpers_equal_highway_env_generic_code():
             for lane_id in range(3):
                 index = ("a", "b", lane_id)
                 assert v.steering_control(index) == pytest.approx(ControlledVehicle.steering_control(v, index), abs=1e-12)
+
+
+def _angle_ramp(per_period_rad: float, steps: int = 8, **config) -> list[dict]:
+    """Angle commands moving ``per_period_rad`` per control period from 0."""
+    env = make(scenario="normal", vehicles_count=0, action_type="steering_angle", **config)
+    env.reset(seed=0)
+    angle_max = env.unwrapped.config["steering_angle_max"]
+    infos = []
+    for k in range(1, steps + 1):
+        infos.append(env.step(np.array([k * per_period_rad / angle_max], dtype=np.float32))[4])
+    return infos
+
+
+def test_angle_command_within_the_rate_limit_over_the_period_is_not_rate_limited():
+    """5 mrad per 50 ms period = 0.1 rad/s < 0.6 rad/s: never rate-limited (the old
+    sub-step flag fired for anything above 3 mrad per period)."""
+    infos = _angle_ramp(0.005)
+    assert not any(i["rate_limited"] or i["angle_limited"] for i in infos)
+    assert not any(i["servo_rate_saturated"] for i in infos)  # 5 mrad < tau * rate_max = 18 mrad
+    for before, i in itertools.pairwise(infos):  # delta(k) is the last step's steering_angle
+        assert i["steering_rate_cmd"] == pytest.approx((i["steering_angle_cmd"] - before["steering_angle"]) / 0.05)
+    # a first-order lag behind a staircase of 5 mrad steps: the error at the end of a period
+    # tends to 5 mrad * r / (1 - r), r = exp(-Ts / tau)
+    r = math.exp(-0.05 / 0.03)
+    assert infos[-1]["steering_angle_cmd"] - infos[-1]["steering_angle"] == pytest.approx(0.005 * r / (1 - r), rel=1e-3)
+
+
+def test_angle_command_above_the_rate_limit_over_the_period_is_rate_limited():
+    """0.05 rad per period = 1 rad/s > 0.6 rad/s: rate-limited at every step."""
+    infos = _angle_ramp(0.05, steps=5)
+    assert all(i["rate_limited"] and i["servo_rate_saturated"] for i in infos)
+    assert not any(i["angle_limited"] for i in infos)
+    assert all(abs(i["steering_rate_cmd"]) > 0.6 for i in infos)
+    assert all(i["steering_rate_applied"] <= 0.6 + 1e-12 for i in infos)
+    assert infos[0]["steering_rate_cmd"] == pytest.approx(1.0)
+    assert infos[0]["steering_rate_applied"] == pytest.approx(0.6)
+
+
+def test_servo_saturation_without_a_rate_limit_violation():
+    """A 25 mrad step (0.5 rad/s over the period) saturates the servo at its sub-steps,
+    but the command does not ask for more than 0.6 rad/s over the period."""
+    infos = _angle_ramp(0.025, steps=1)
+    assert infos[0]["servo_rate_saturated"] and not infos[0]["rate_limited"]
+    assert infos[0]["steering_rate_cmd"] == pytest.approx(0.5)
+
+
+def test_rate_mode_flags_are_per_control_period():
+    env = make(scenario="normal", vehicles_count=0, steering_rate_max=0.6, steering_angle_max=0.05)
+    env.reset(seed=0)
+    info = env.step(np.array([0.5], dtype=np.float32))[4]  # 0.3 rad/s, 0.015 rad
+    assert info["steering_rate_cmd"] == pytest.approx(0.3) and info["steering_angle_cmd"] == pytest.approx(0.015)
+    assert not (info["rate_limited"] or info["angle_limited"] or info["servo_rate_saturated"])
+    info = env.step(np.array([3.0], dtype=np.float32))[4]  # clipped to 0.6 rad/s: asked for more
+    assert info["action_clipped"] and info["rate_limited"] and not info["servo_rate_saturated"]
+    assert info["steering_rate_cmd"] == pytest.approx(0.6) and info["steering_angle_cmd"] == pytest.approx(0.045)
+    assert not info["angle_limited"]
+    info = env.step(np.array([1.0], dtype=np.float32))[4]  # 0.045 + 0.03 > 0.05 rad
+    assert info["angle_limited"] and info["servo_angle_saturated"] and not info["rate_limited"]
+    assert info["steering_angle"] == pytest.approx(0.05)
+    info = env.step(np.array([0.0], dtype=np.float32))[4]  # holding at the limit asks for nothing more
+    assert not info["angle_limited"] and info["steering_angle_cmd"] == pytest.approx(0.05)
