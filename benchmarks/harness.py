@@ -158,7 +158,15 @@ class _EpisodeRecorder:
     computation time) and the env's ``info`` after applying it.
     """
 
-    FLAGS = ("angle_limited", "rate_limited", "action_clipped", "crashed", "offroad", "lane_change_completed")
+    FLAGS = (
+        "angle_limited",
+        "rate_limited",
+        "action_clipped",
+        "servo_rate_saturated",
+        "crashed",
+        "offroad",
+        "lane_change_completed",
+    )
 
     def __init__(self, env, obs: Mapping[str, Any], time_s: float) -> None:
         self._env = env
@@ -206,6 +214,8 @@ class _EpisodeRecorder:
         rows["steering_angle"].append(float(info.get("steering_angle", np.nan)))
         rows["steering_rate"].append(float(info.get("steering_rate_applied", np.nan)))
         rows["steering_cmd"].append(float(info.get("steering_cmd", np.nan)))
+        rows["steering_angle_cmd"].append(float(info.get("steering_angle_cmd", np.nan)))
+        rows["steering_rate_cmd"].append(float(info.get("steering_rate_cmd", np.nan)))
         rows["min_distance_m"].append(float(info.get("min_distance_m", np.nan)))
         for flag in self.FLAGS:
             rows[flag].append(bool(info.get(flag, False)))
@@ -224,7 +234,12 @@ class _EpisodeRecorder:
 
     def stored_series(self, series: Mapping[str, np.ndarray]) -> dict[str, Any]:
         """The figure series in their compact form, with the road users' kinds and sizes (m)."""
-        stored: dict[str, Any] = {name: encode_array(series[name], quantum) for name, quantum in SERIES_QUANTA.items()}
+        stored: dict[str, Any] = {}
+        for name, quantum in SERIES_QUANTA.items():
+            try:
+                stored[name] = encode_array(series[name], quantum)
+            except ValueError:  # values too large for the quantum (an extreme config): float32
+                stored[name] = encode_array(series[name])
         stored["users_kind"] = [_user_kind(user) for user in self.users]
         stored["users_size"] = [
             [float(getattr(user, "LENGTH", 0.0)), float(getattr(user, "WIDTH", 0.0))] for user in self.users
@@ -263,7 +278,15 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         env = _make_env(task, policy.action_type)
         obs, info = env.reset(seed=int(task.seed))
         policy.reset(obs, info)
-        Ts = 1.0 / float(env.unwrapped.config["policy_frequency"])
+        config = env.unwrapped.config
+        Ts = 1.0 / float(config["policy_frequency"])
+        record["actuator"] = {
+            "action_type": config["action_type"],
+            "Ts": Ts,
+            "steering_rate_max": float(config["steering_rate_max"]),
+            "steering_angle_max": float(config["steering_angle_max"]),
+            "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
+        }
         reference: _PassiveReference | None = None
         recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
         frames: list[ArrayLike] = []

@@ -21,6 +21,7 @@ __all__ = [
     "episode_metrics",
     "error_state_stats",
     "input_vibration",
+    "limit_flags",
     "max_abs",
     "rms",
     "state_violations",
@@ -104,6 +105,39 @@ def count_steps(flags: Sequence[bool] | np.ndarray) -> int:
     return int(np.count_nonzero(np.asarray(flags, dtype=bool)))
 
 
+def limit_flags(
+    steering_rate_cmd: Sequence[float] | np.ndarray,
+    steering_angle_cmd: Sequence[float] | np.ndarray,
+    action_clipped: Sequence[bool] | np.ndarray,
+    action_type: str,
+    rate_max: float,
+    angle_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The env's per-control-period limit flags, recomputed from the commanded series.
+
+    ``rate_limited = |rate_cmd| > rate_max or (rate mode and action_clipped)`` and
+    ``angle_limited = |angle_cmd| > angle_max or (angle mode and action_clipped)``
+    (``RmpcLaneChangeEnv`` docstring, Info): the command asked for more than the limit
+    over the control period.
+
+    :param steering_rate_cmd: commanded rate over each period (rad/s), (T,)
+    :param steering_angle_cmd: commanded angle over each period (rad), (T,)
+    :param action_clipped: the action was outside ``[-1, 1]``, (T,)
+    :param action_type: ``"steering_rate"`` or ``"steering_angle"``
+    :param rate_max: steering-rate limit (rad/s)
+    :param angle_max: steering-angle limit (rad)
+    :return: ``(rate_limited, angle_limited)``, boolean (T,)
+    """
+    rate = _as_float_array(steering_rate_cmd, "steering_rate_cmd")
+    angle = _as_float_array(steering_angle_cmd, "steering_angle_cmd")
+    clipped = np.asarray(action_clipped, dtype=bool)
+    rate_mode = action_type == "steering_rate"
+    with np.errstate(invalid="ignore"):
+        rate_limited = (np.abs(rate) > rate_max) | (clipped & rate_mode)
+        angle_limited = (np.abs(angle) > angle_max) | (clipped & (not rate_mode))
+    return rate_limited, angle_limited
+
+
 def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX) -> int:
     """Number of steps where any error state exceeds its bound, ``|xi_j| > xi_max_j``.
 
@@ -128,11 +162,17 @@ def episode_metrics(
 
     :param series: arrays with one row per control step (length T):
         ``act_time_s``, ``planner_time_s``, ``tracker_time_s`` (s; NaN where unknown),
-        ``xi`` (T, 4), ``steering_angle`` (rad), ``steering_rate`` (rad/s),
-        ``angle_limited``, ``rate_limited``, ``action_clipped``, ``crashed``, ``offroad``,
-        ``lane_change_completed`` (bool), ``min_distance_m`` (m), ``reward``
+        ``xi`` (T, 4), ``steering_angle`` (rad), ``steering_rate`` (rad/s) (applied),
+        ``angle_limited``, ``rate_limited`` (per control period: the command asked for
+        more than the limit, see :func:`limit_flags`), ``action_clipped``, ``crashed``,
+        ``offroad``, ``lane_change_completed`` (bool), ``min_distance_m`` (m), ``reward``;
+        optional: ``steering_rate_cmd`` (rad/s, commanded), ``servo_rate_saturated`` (bool)
     :param xi_max: state-constraint bounds for :func:`state_violations`
-    :return: a flat dict of numbers (times in ms), JSON-serializable
+    :return: a flat dict of numbers (times in ms), JSON-serializable: ``rate_limit_steps``
+        and ``angle_limit_steps`` count the steps whose command asked for more than the
+        limit; ``servo_rate_saturation_steps`` the steps where the angle servo ran at its
+        rate limit at some plant sub-step (its internal saturation, not a violation);
+        ``max_steering_rate_cmd_radps`` the largest commanded rate magnitude
     """
     steps = len(np.asarray(series["steering_angle"]))
     metrics: dict[str, float | int | bool] = {"steps": steps}
@@ -145,6 +185,10 @@ def episode_metrics(
     metrics["input_vibration_radps"] = input_vibration(series["steering_rate"])
     metrics["angle_limit_steps"] = count_steps(series["angle_limited"])
     metrics["rate_limit_steps"] = count_steps(series["rate_limited"])
+    if "servo_rate_saturated" in series:
+        metrics["servo_rate_saturation_steps"] = count_steps(series["servo_rate_saturated"])
+    if "steering_rate_cmd" in series:
+        metrics["max_steering_rate_cmd_radps"] = max_abs(series["steering_rate_cmd"])
     metrics["action_clipped_steps"] = count_steps(series["action_clipped"])
     metrics["state_violation_steps"] = state_violations(series["xi"], xi_max)
     metrics["collision"] = bool(np.any(np.asarray(series["crashed"], dtype=bool)))

@@ -84,7 +84,9 @@ class EpisodeRecord(TypedDict):
 
     ``series``, when kept, maps each name of :data:`SERIES_QUANTA` to an
     :class:`EncodedArray` of one row per control step (``t``, ``steering_angle``,
-    ``steering_rate``, ``act_time_s``, ``min_distance_m``: shape (T,); ``xi`` (T, 4);
+    ``steering_rate`` (applied), ``steering_angle_cmd``, ``steering_rate_cmd``
+    (commanded), the 0/1 flags ``rate_limited``, ``angle_limited``, ``action_clipped``,
+    ``servo_rate_saturated``, ``act_time_s``, ``min_distance_m``: shape (T,); ``xi`` (T, 4);
     ``ego_xy`` (T, 2); ``users_xy`` (T, M, 2) for M road users, NaN while absent), plus
     ``users_kind`` (M strings: ``vehicle``, ``pedestrian``, ``obstacle``) and
     ``users_size`` (M ``[length, width]`` in m).
@@ -108,6 +110,10 @@ class EpisodeRecord(TypedDict):
     """Bounds ``|xi_j| <= xi_max_j`` the state violations were counted against (m, m/s, rad, rad/s)."""
     video: NotRequired[str]
     """Path of the episode's GIF, if one was recorded."""
+    actuator: NotRequired[dict[str, Any]]
+    """What the limit flags were judged against: ``action_type``, ``Ts`` (s),
+    ``steering_rate_max`` (rad/s), ``steering_angle_max`` (rad),
+    ``steering_servo_time_constant_s`` (s); see :func:`benchmarks.metrics.limit_flags`."""
 
 
 def record_key(record: Mapping[str, Any]) -> RecordKey:
@@ -173,15 +179,22 @@ def decode_array(encoded: Mapping[str, Any]) -> np.ndarray:
 
 SERIES_QUANTA: dict[str, float] = {
     "t": 1e-4,  # s
-    "steering_angle": 1e-6,  # rad
-    "steering_rate": 1e-6,  # rad/s
+    "steering_angle": 1e-6,  # rad, applied at the end of the control period
+    "steering_rate": 1e-6,  # rad/s, applied, mean over the control period
+    "steering_angle_cmd": 1e-8,  # rad, commanded over the control period
+    "steering_rate_cmd": 1e-7,  # rad/s, commanded over the control period
+    "rate_limited": 1.0,  # 0/1 flags of the env's info (per control period)
+    "angle_limited": 1.0,
+    "action_clipped": 1.0,
+    "servo_rate_saturated": 1.0,
     "xi": 1e-5,  # m, m/s, rad, rad/s
     "ego_xy": 1e-3,  # m
     "users_xy": 1e-3,  # m
     "act_time_s": 1e-6,  # s
     "min_distance_m": 1e-3,  # m
 }
-"""The per-step series kept in a record for the figures, with their storage resolution."""
+"""The per-step series kept in a record (figures, recomputing the counts), with their
+storage resolution; a series too large for its quantum is stored as float32."""
 
 
 def decode_series(record: Mapping[str, Any]) -> dict[str, Any] | None:

@@ -68,8 +68,9 @@ TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("max_steering_angle_rad", "max abs delta [rad]", ".3f"),
     ("max_steering_rate_radps", "max abs rate [rad/s]", ".3f"),
     ("input_vibration_radps", "vibration [rad/s]", ".2f"),
-    ("angle_limit_steps", "angle-limit steps", ".1f"),
-    ("rate_limit_steps", "rate-limit steps", ".1f"),
+    ("angle_limit_steps", "angle cmd > limit steps", ".1f"),
+    ("rate_limit_steps", "rate cmd > limit steps", ".1f"),
+    ("servo_rate_saturation_steps", "servo rate-sat. steps", ".1f"),
 )
 
 CSV_METRICS: tuple[str, ...] = (
@@ -91,8 +92,10 @@ CSV_METRICS: tuple[str, ...] = (
     "max_steering_angle_rad",
     "max_steering_rate_radps",
     "input_vibration_radps",
+    "max_steering_rate_cmd_radps",
     "angle_limit_steps",
     "rate_limit_steps",
+    "servo_rate_saturation_steps",
     "action_clipped_steps",
     "state_violation_steps",
     "min_distance_m",
@@ -321,7 +324,11 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
                 parts += [_markdown_table(header, rows), ""]
     parts.append(
         "Cells: mean ± standard deviation over seeds; rates are fractions of episodes (a failed episode "
-        "counts as unsuccessful)."
+        "counts as unsuccessful). 'rate cmd > limit steps' / 'angle cmd > limit steps': control steps "
+        "whose command asked for more than the actuator's rate / angle limit over the control period "
+        "(angle command: |delta_cmd - delta(k)| / Ts > rate_max; or an action outside [-1, 1] in the "
+        "commanded quantity). 'servo rate-sat. steps': steps where the steering-angle servo ran at its "
+        "rate limit at some plant sub-step (its internal saturation, not a violation)."
     )
     failed = [r for r in records if r.get("status") != "ok"]
     if failed:

@@ -12,6 +12,7 @@ import pytest
 import controllers
 from benchmarks.executors import local_executor
 from benchmarks.harness import EpisodeTask, run_episode, run_sweep
+from benchmarks.metrics import count_steps, limit_flags
 from benchmarks.records import ResultsStore, decode_series
 
 SHORT = {"duration": 2.0}
@@ -183,3 +184,39 @@ def test_errors_of_a_policy_without_a_plan_are_taken_against_the_apf_plan(monkey
     # after the warning the plan turns towards the target lane while the car drives straight on
     assert abs(xi[0, 0]) < 1e-3 and np.max(np.abs(xi[:, 0])) > 0.1
     assert record["metrics"]["max_steering_rate_radps"] == 0.0
+
+
+def test_the_stored_series_recompute_the_limit_counts_exactly():
+    """An angle-commanding controller: the commanded and applied angle and rate, and the
+    flags, are stored per step; the counts follow from them by the documented rule."""
+    record = run_episode(EpisodeTask("offline-no-am", "normal", 0.3, 0, env_config={"duration": 4.0}))
+    assert record["status"] == "ok", record["error"]
+    metrics, series, actuator = record["metrics"], decode_series(record), record["actuator"]
+    assert actuator["action_type"] == "steering_angle" and actuator["Ts"] == pytest.approx(0.05)
+    steps = metrics["steps"]
+    for name in ("steering_angle", "steering_rate", "steering_angle_cmd", "steering_rate_cmd"):
+        assert series[name].shape == (steps,) and np.all(np.isfinite(series[name])), name
+    # the commanded rate of an angle command is (delta_cmd(k) - delta(k)) / Ts, delta(k) the last applied angle
+    delta_start = np.concatenate([[0.0], series["steering_angle"][:-1]])
+    np.testing.assert_allclose(
+        series["steering_rate_cmd"], (series["steering_angle_cmd"] - delta_start) / actuator["Ts"], atol=1e-4
+    )
+    # the applied rate is the angle's change over the period, within the rate limit
+    np.testing.assert_allclose(series["steering_rate"], np.diff(series["steering_angle"], prepend=0.0) / 0.05, atol=1e-4)
+    assert np.max(np.abs(series["steering_rate"])) <= actuator["steering_rate_max"] + 1e-6
+    rate_limited, angle_limited = limit_flags(
+        series["steering_rate_cmd"],
+        series["steering_angle_cmd"],
+        series["action_clipped"],
+        actuator["action_type"],
+        actuator["steering_rate_max"],
+        actuator["steering_angle_max"],
+    )
+    np.testing.assert_array_equal(rate_limited, series["rate_limited"].astype(bool))
+    np.testing.assert_array_equal(angle_limited, series["angle_limited"].astype(bool))
+    assert metrics["rate_limit_steps"] == count_steps(rate_limited)
+    assert metrics["angle_limit_steps"] == count_steps(angle_limited)
+    assert metrics["servo_rate_saturation_steps"] == count_steps(series["servo_rate_saturated"])
+    assert metrics["action_clipped_steps"] == count_steps(series["action_clipped"])
+    # the servo saturates more often than the command asks for more than the limit
+    assert metrics["servo_rate_saturation_steps"] >= metrics["rate_limit_steps"]

@@ -12,6 +12,7 @@ from benchmarks.metrics import (
     episode_metrics,
     error_state_stats,
     input_vibration,
+    limit_flags,
     max_abs,
     rms,
     state_violations,
@@ -87,6 +88,10 @@ def _episode(steps: int = 40) -> dict[str, np.ndarray]:
     rate[10:20] = 0.6
     rate[20:30] = -0.6
     angle = np.cumsum(rate) * 0.05
+    rate_cmd = rate.copy()
+    rate_cmd[10:15] = 0.9  # asked for more than 0.6 rad/s over 5 periods; the servo gave 0.6
+    angle_cmd = np.concatenate([[0.0], angle[:-1]]) + rate_cmd * 0.05
+    rate_limited, angle_limited = limit_flags(rate_cmd, angle_cmd, np.zeros(steps, bool), "steering_angle", 0.6, 0.3)
     xi = np.zeros((steps, 4))
     xi[:, 0] = 0.2
     return {
@@ -96,8 +101,11 @@ def _episode(steps: int = 40) -> dict[str, np.ndarray]:
         "xi": xi,
         "steering_angle": angle,
         "steering_rate": rate,
-        "angle_limited": np.zeros(steps, bool),
-        "rate_limited": rate != 0.0,
+        "steering_rate_cmd": rate_cmd,
+        "steering_angle_cmd": angle_cmd,
+        "angle_limited": angle_limited,
+        "rate_limited": rate_limited,
+        "servo_rate_saturated": rate != 0.0,
         "action_clipped": np.zeros(steps, bool),
         "crashed": np.zeros(steps, bool),
         "offroad": np.zeros(steps, bool),
@@ -117,7 +125,9 @@ def test_episode_metrics_of_a_clean_lane_change():
     assert metrics["max_steering_rate_radps"] == pytest.approx(0.6)
     assert metrics["max_steering_angle_rad"] == pytest.approx(0.3)
     assert metrics["input_vibration_radps"] == pytest.approx(0.6 + 1.2 + 0.6)
-    assert metrics["rate_limit_steps"] == 20
+    assert metrics["rate_limit_steps"] == 5  # per control period, not the servo's saturation
+    assert metrics["servo_rate_saturation_steps"] == 20
+    assert metrics["max_steering_rate_cmd_radps"] == pytest.approx(0.9)
     assert metrics["angle_limit_steps"] == 0
     assert metrics["state_violation_steps"] == 0
     assert metrics["min_distance_m"] == pytest.approx(5.0)
@@ -136,3 +146,22 @@ def test_a_collision_is_not_a_success_even_after_the_lane_change():
 def test_state_violations_use_the_given_bounds():
     episode = _episode()
     assert episode_metrics(episode, xi_max=(0.1, 1.0, 1.0, 1.0))["state_violation_steps"] == 40
+
+
+def test_limit_flags_are_per_control_period():
+    Ts, rate_max, angle_max = 0.05, 0.6, 0.3
+    delta = np.array([0.0, 0.1, 0.29, 0.25, 0.3])  # angle at the start of each period
+    # angle commands: +5 mrad (0.1 rad/s), +0.05 rad (1 rad/s), to 0.31 rad (0.4 rad/s), -1 rad/s, hold
+    angle_cmd = delta + np.array([0.005, 0.05, 0.02, -0.05, 0.0])
+    rate_cmd = (angle_cmd - delta) / Ts
+    clipped = np.array([False, False, False, False, True])
+    rate_limited, angle_limited = limit_flags(rate_cmd, angle_cmd, clipped, "steering_angle", rate_max, angle_max)
+    assert rate_limited.tolist() == [False, True, False, True, False]
+    assert angle_limited.tolist() == [False, False, True, False, True]  # 0.31 rad; an action beyond [-1, 1]
+    # rate mode: the action clip is what asks for more rate; the angle is delta + rate * Ts
+    rate_cmd = np.array([0.3, 0.6, 0.6, -0.6])
+    delta = np.array([0.0, 0.0, 0.28, 0.3])
+    clipped = np.array([False, True, False, False])
+    rate_limited, angle_limited = limit_flags(rate_cmd, delta + rate_cmd * Ts, clipped, "steering_rate", rate_max, angle_max)
+    assert rate_limited.tolist() == [False, True, False, False]
+    assert angle_limited.tolist() == [False, False, True, False]

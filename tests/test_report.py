@@ -141,6 +141,9 @@ def test_build_report_writes_tables_and_figures(results_dir: Path):
     assert "Table I analogue" in summary
     assert "## Scenario `normal`, mu = 0.3" in summary and "## Scenario `aggressive`, mu = 1" in summary
     assert "solver exploded" in summary  # the failed episode is listed with its error
+    # the limit columns say what they count: commands over the control period, the servo apart
+    assert "| rate cmd > limit steps | servo rate-sat. steps |" in summary
+    assert "|delta_cmd - delta(k)| / Ts > rate_max" in summary
     rows = list(csv.DictReader((results_dir / "results.csv").open()))
     assert len(rows) == 17
     assert {r["status"] for r in rows} == {"ok", "failed"}
