@@ -155,8 +155,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``steering_cmd`` (physical command after clipping the action), ``steering_rate_applied``
     (mean over the step, rad/s), ``steering_angle`` (rad), ``action_clipped``,
     ``rate_limited``, ``angle_limited``, ``lane_change_completed``, ``min_distance_m``
-    (smallest axis-aligned bounding-box clearance to any other road user over the step's
-    frames, m, 0 on contact, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
+    (smallest distance between the ego's rotated rectangle and any other road user's, the
+    shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
+    intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
     completed and the ego has neither crashed nor left the road; every step).
 

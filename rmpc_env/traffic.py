@@ -17,12 +17,13 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import shapely
 from highway_env import utils
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import LaneIndex, Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
 from highway_env.vehicle.kinematics import Vehicle
-from highway_env.vehicle.objects import Landmark, Obstacle
+from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
 
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, PEDESTRIAN_SIZE_M, Kind
@@ -37,6 +38,7 @@ __all__ = [
     "StraightRoadNetwork",
     "TrafficRoad",
     "clearance",
+    "footprint",
     "kind_of",
 ]
 
@@ -375,30 +377,48 @@ def kind_of(road_user: object) -> Kind:
     return Kind.VEHICLE
 
 
-def clearance(road: Road, ego: Vehicle) -> float:
-    """Smallest clearance between the ego's axis-aligned bounding box and every other road user's (m).
+def footprint(road_user: RoadObject) -> list[tuple[float, float]]:
+    """Corners of the rotated ``LENGTH x WIDTH`` rectangle highway-env collides with (m).
 
-    Each road user of ``road.vehicles + road.objects`` other than ``ego`` is an
-    axis-aligned ``LENGTH x WIDTH`` box at its centre (a pedestrian walking across the
-    road, ``|sin heading| > 0.5``, has its box turned by 90 degrees); headings are
-    otherwise ignored. The clearance of two boxes is the Euclidean norm of their gaps
-    along ``x`` and ``y`` (0 when they overlap).
+    The same points, in the same order, as highway-env's ``RoadObject.polygon()`` (without
+    its repeated first point), computed in float math.
+    """
+    x, y = float(road_user.position[0]), float(road_user.position[1])
+    c, s = math.cos(road_user.heading), math.sin(road_user.heading)
+    hl, hw = 0.5 * road_user.LENGTH, 0.5 * road_user.WIDTH
+    return [(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))]
+
+
+def clearance(road: Road, ego: Vehicle) -> float:
+    """Smallest distance between the ego's shape and every other road user's shape (m).
+
+    The shapes are the rotated rectangles of highway-env's collision test
+    (:func:`footprint`, ``RoadObject.polygon()``: ``LENGTH x WIDTH`` turned by ``heading``
+    about the centre) of the road users of ``road.vehicles + road.objects`` that the ego
+    can crash into (``collidable`` and ``solid``). The distance is shapely's exact
+    Euclidean distance between the two closed polygons: 0 exactly when they intersect or
+    touch. Only road users whose centre distance minus their half diagonals (a lower
+    bound of the distance) is below the best distance so far are measured exactly.
 
     :return: the smallest clearance (m), ``inf`` if there is no other road user
     """
     ex, ey = float(ego.position[0]), float(ego.position[1])
-    half_l, half_w = 0.5 * ego.LENGTH, 0.5 * ego.WIDTH
-    best = math.inf
+    half_diagonal = 0.5 * ego.diagonal
+    others: list[RoadObject] = []
+    bounds: list[float] = []
+    upper = math.inf  # a centre distance bounds the distance from above (centres are inside)
     for other in road.vehicles + road.objects:
-        if other is ego:
+        if other is ego or not (other.collidable and other.solid):
             continue
         p = other.position
-        gx = abs(float(p[0]) - ex) - half_l - 0.5 * other.LENGTH
-        gy = abs(float(p[1]) - ey) - half_w - 0.5 * other.WIDTH
-        if isinstance(other, Pedestrian) and abs(math.sin(other.heading)) > 0.5:  # rotated footprint
-            gx = abs(float(p[0]) - ex) - half_l - 0.5 * other.WIDTH
-            gy = abs(float(p[1]) - ey) - half_w - 0.5 * other.LENGTH
-        d = math.hypot(max(gx, 0.0), max(gy, 0.0))
-        if d < best:
-            best = d
-    return best
+        centre_distance = math.hypot(float(p[0]) - ex, float(p[1]) - ey)
+        upper = min(upper, centre_distance)
+        others.append(other)
+        bounds.append(centre_distance - half_diagonal - 0.5 * other.diagonal)
+    if not others:
+        return math.inf
+    near = [other for other, bound in zip(others, bounds, strict=True) if bound <= upper]
+    rings = [footprint(ego)] + [footprint(other) for other in near]
+    coords = np.array(rings, dtype=float)
+    shapes = shapely.polygons(np.concatenate([coords, coords[:, :1]], axis=1))
+    return float(np.min(shapely.distance(shapes[0], shapes[1:])))

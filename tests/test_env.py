@@ -350,7 +350,7 @@ def test_docstring_reward_weights_agree_with_the_defaults():
         assert float(match.group(1)) == defaults[f"{term}_reward"], term
 
 
-def test_min_distance_is_the_bounding_box_clearance():
+def test_min_distance_is_the_shape_clearance():
     env = make(vehicles_count=0)
     _, info = env.reset(seed=0)
     assert info["min_distance_m"] == pytest.approx(100.0 - 0.5 * (4.7 + 4.5))  # the obstacle, same lane
