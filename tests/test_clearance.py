@@ -78,11 +78,8 @@ def test_clearance_is_shapelys_distance_to_the_nearest_user():
     for _ in range(40):
         env.step(rng.uniform(-0.3, 0.3, size=1).astype(np.float32))
         ego = shapely.Polygon(footprint(core.vehicle))
-        brute = min(
-            ego.distance(shapely.Polygon(footprint(u)))
-            for u in core.road.vehicles + core.road.objects
-            if u is not core.vehicle
-        )
+        others = [u for u in core.road.vehicles + core.road.objects if u is not core.vehicle]
+        brute = min(ego.distance(shapely.Polygon(footprint(u))) for u in others)
         assert clearance(core.road, core.vehicle) == pytest.approx(brute, abs=1e-12)
 
 
