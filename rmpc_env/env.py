@@ -371,10 +371,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
         # unexpected: the hidden pedestrian
         if sp.pedestrian:
             self.inject_pedestrian(
-                x=cfg["speed"] * (sp.pedestrian_start_time_s + sp.pedestrian_time_to_ego_s),
+                x=cfg["speed"] * (sp.pedestrian_emerges_s + sp.pedestrian_time_to_ego_s),
                 side="target",
                 speed_mps=sp.pedestrian_speed_mps,
-                start_time_s=sp.pedestrian_start_time_s,
+                start_time_s=sp.pedestrian_emerges_s,
                 walk_m=sp.pedestrian_walk_m,
                 pause_s=sp.pedestrian_pause_s,
                 after=sp.pedestrian_after,

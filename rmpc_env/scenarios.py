@@ -9,9 +9,10 @@ aggressive as normal, plus a fast human vehicle in the target lane that starts
            behind the ego and passes it during the lane change; by default it does
            not yield to the ego (it ignores the ego in its IDM car-following), so
            the ego must let it pass first
-unexpected as normal, plus a pedestrian hidden in a blind spot at the road edge on
-           the target-lane side, ahead of the obstacle; at
-           ``pedestrian_start_time_s`` it emerges (becomes observable) and walks
+unexpected as normal, plus a pedestrian hidden in a blind spot just outside the road
+           edge on the target-lane side, between the ego and the obstacle; it
+           emerges (becomes observable) ``pedestrian_delay_after_warning_s``
+           after the warning, while the ego is changing lanes, walks
            ``pedestrian_walk_m`` into the target lane, waits ``pedestrian_pause_s``
            and walks back (or stays, ``pedestrian_after="stop"``)
 ========== ====================================================================
@@ -23,8 +24,28 @@ All scenarios are solvable by steering alone at constant ego speed on roads with
 between ~2.3 s and ~4.3 s misses both the fast car and the obstacle (over the whole
 randomization range the fast car has passed the ego at least 1.3 s before the ego must
 have left the obstacle's lane); in
-``unexpected`` the pedestrian becomes visible ``pedestrian_time_to_ego_s`` = 4 s
-before the ego reaches it, and a lateral shift of ~1.5 m avoids it.
+``unexpected`` see below.
+
+``unexpected`` timing. The ego *is changing lanes* at time ``t`` when its centre is more
+than 0.5 m from its start-lane centre and more than ``lane_change_tolerance_m`` (0.5 m)
+from the target-lane centre. The pedestrian *enters the road* when its centre crosses the
+road edge. With the ``offline`` policy (APF planner + RMPC) the ego is changing lanes from
+1.15 s (``mu`` = 1, 0.5; 1.3 s at ``mu`` = 0.3) to 2.4 s (2.75 s) after the warning
+(quintic of 3.5 s, 3.96 s at ``mu`` = 0.3). Over the whole randomization range the
+pedestrian emerges 1.45-1.65 s after the warning (>= 0.15 s into the lane change) and
+enters the road ``edge_offset / speed`` = 0.28-0.42 s later, <= 2.07 s after the warning
+(>= 0.33 s before the ego would be in its target lane without replanning), so the planner
+replans in the middle of the manoeuvre (tested in ``tests/test_unexpected_timing.py``).
+It stops 1.0-2.0 m inside the road (its near side <= 2.4 m inside; the ego at the
+target-lane centre would hit it) ``pedestrian_time_to_ego_s`` = 2.5-3 s ahead of the ego.
+Avoidable by steering: at emergence the ego is ~1.9-3 m from the target-lane centre
+moving towards it at <= 2.1 m/s; it stops that lateral motion within
+``v^2 / (2 mu g)`` <= 0.23 m (``mu`` = 1) to 0.61 m (``mu`` = 0.3) plus 0.2 m for a
+0.1 s reaction, and passes the pedestrian with its centre >= 1.35 m from the target-lane
+centre (margins 0.1-0.35 m at the extremes of the range); the obstacle (120-135 m) is
+>= 35 m beyond the pedestrian (at most 84.75 m), room to finish the lane change.
+:data:`AFTER_LANE_CHANGE` restores the earlier timing (the pedestrian emerges at 5.5 s,
+4 s before the ego reaches it, after the lane change is complete).
 
 These margins are computed for the default ego speed of 15 m/s (the paper's); the
 pedestrian's position scales with the speed, the other distances do not.
@@ -45,9 +66,11 @@ import numpy as np
 from rmpc_env.spec import SCENARIOS
 
 __all__ = [
+    "AFTER_LANE_CHANGE",
     "DEFAULTS",
     "FIELD_RANGES",
     "PEDESTRIAN_AFTER",
+    "PEDESTRIAN_TIMINGS",
     "RANDOMIZATION_RANGES",
     "SCENARIOS",
     "ScenarioParams",
@@ -73,9 +96,15 @@ class ScenarioParams:
     :param fast_vehicle_speed_mps: its initial and desired speed (m/s)
     :param fast_vehicle_yields: if False, it ignores the ego in its IDM car-following
     :param pedestrian: add the hidden crossing pedestrian
-    :param pedestrian_start_time_s: when it emerges and starts walking (s)
-    :param pedestrian_time_to_ego_s: ego time-to-reach at emergence: the pedestrian stands
-        at ``x = speed * (pedestrian_start_time_s + pedestrian_time_to_ego_s)`` (s)
+    :param pedestrian_timing: when it emerges (becomes observable) and starts walking:
+        ``"after_warning"`` at ``warning_time_s + pedestrian_delay_after_warning_s``
+        (during the lane change); ``"absolute"`` at ``pedestrian_start_time_s`` (the
+        earlier timing, after the lane change: :data:`AFTER_LANE_CHANGE`)
+    :param pedestrian_delay_after_warning_s: emergence time after the warning (s), for
+        ``pedestrian_timing="after_warning"``
+    :param pedestrian_start_time_s: emergence time (s), for ``pedestrian_timing="absolute"``
+    :param pedestrian_time_to_ego_s: ego time-to-reach at emergence ``t_e``: the pedestrian
+        stands at ``x = speed * (t_e + pedestrian_time_to_ego_s)`` (s)
     :param pedestrian_speed_mps: walking speed (m/s)
     :param pedestrian_walk_m: distance walked towards the road centre (m)
     :param pedestrian_pause_s: time standing still after the walk (s)
@@ -93,21 +122,43 @@ class ScenarioParams:
     fast_vehicle_speed_mps: float = 24.0
     fast_vehicle_yields: bool = False
     pedestrian: bool = False
+    pedestrian_timing: str = "after_warning"
+    pedestrian_delay_after_warning_s: float = 1.55
     pedestrian_start_time_s: float = 5.5
-    pedestrian_time_to_ego_s: float = 4.0
+    pedestrian_time_to_ego_s: float = 2.75
     pedestrian_speed_mps: float = 1.5
-    pedestrian_walk_m: float = 3.0
+    pedestrian_walk_m: float = 2.0
     pedestrian_pause_s: float = 2.0
     pedestrian_after: str = "return"
-    pedestrian_edge_offset_m: float = 1.5
+    pedestrian_edge_offset_m: float = 0.5
+
+    @property
+    def pedestrian_emerges_s(self) -> float:
+        """Env time at which the pedestrian emerges and starts walking (s)."""
+        if self.pedestrian_timing == "after_warning":
+            return self.warning_time_s + self.pedestrian_delay_after_warning_s
+        return self.pedestrian_start_time_s
 
 
 DEFAULTS: dict[str, ScenarioParams] = {
     "normal": ScenarioParams(),
     "aggressive": ScenarioParams(fast_vehicle=True),
-    "unexpected": ScenarioParams(pedestrian=True),
+    "unexpected": ScenarioParams(pedestrian=True, obstacle_distance_m=127.5),
 }
 """Default parameters of each scenario."""
+
+AFTER_LANE_CHANGE: dict[str, Any] = {
+    "pedestrian_timing": "absolute",
+    "pedestrian_start_time_s": 5.5,
+    "pedestrian_time_to_ego_s": 4.0,
+    "pedestrian_walk_m": 3.0,
+    "pedestrian_edge_offset_m": 1.5,
+    "obstacle_distance_m": 100.0,
+}
+"""``scenario_params`` overrides for the earlier ``unexpected`` timing: the pedestrian
+emerges at 5.5 s, 4 s before the ego reaches it, 1.1-2.5 s after the lane change is
+complete (beyond the obstacle). Overrides replace random draws: with
+``randomize_scenario=True`` this timing is fixed."""
 
 _COMMON_RANGES = {
     "obstacle_distance_m": (90.0, 110.0),
@@ -122,12 +173,14 @@ RANDOMIZATION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
         "fast_vehicle_gap_m": (20.0, 35.0),
         "fast_vehicle_speed_mps": (23.0, 25.0),
     },
+    # the pedestrian emerges and enters the road during the lane change (module docstring)
     "unexpected": {
         **_COMMON_RANGES,
-        "pedestrian_start_time_s": (5.0, 6.0),
-        "pedestrian_time_to_ego_s": (3.5, 4.5),
+        "obstacle_distance_m": (120.0, 135.0),
+        "pedestrian_delay_after_warning_s": (1.45, 1.65),
+        "pedestrian_time_to_ego_s": (2.5, 3.0),
         "pedestrian_speed_mps": (1.2, 1.8),
-        "pedestrian_walk_m": (2.5, 3.5),
+        "pedestrian_walk_m": (1.5, 2.5),
     },
 }
 """Uniform ranges drawn with ``randomize_scenario=True`` (other fields keep their values)."""
@@ -140,6 +193,7 @@ FIELD_RANGES: dict[str, tuple[float, float]] = {
     "warning_time_s": (0.0, 600.0),
     "fast_vehicle_gap_m": (-200.0, 200.0),
     "fast_vehicle_speed_mps": (0.0, 40.0),
+    "pedestrian_delay_after_warning_s": (0.0, 600.0),
     "pedestrian_start_time_s": (0.0, 600.0),
     "pedestrian_time_to_ego_s": (0.0, 60.0),
     "pedestrian_speed_mps": (0.1, 5.0),
@@ -153,6 +207,8 @@ FIELD_RANGES: dict[str, tuple[float, float]] = {
 _BOOL_FIELDS = ("fast_vehicle", "fast_vehicle_yields", "pedestrian")
 PEDESTRIAN_AFTER = ("return", "stop")
 """What a pedestrian does after its pause: walk back out, or stay on the road."""
+PEDESTRIAN_TIMINGS = ("after_warning", "absolute")
+"""How the pedestrian's emergence time is given (:attr:`ScenarioParams.pedestrian_timing`)."""
 
 
 def check_scenario_overrides(overrides: dict[str, Any]) -> None:
@@ -167,6 +223,9 @@ def check_scenario_overrides(overrides: dict[str, Any]) -> None:
         if key in _BOOL_FIELDS:
             if not isinstance(value, bool):
                 raise ValueError(f"scenario_params[{key!r}] must be True or False, got {value!r}")
+        elif key == "pedestrian_timing":
+            if value not in PEDESTRIAN_TIMINGS:
+                raise ValueError(f"scenario_params['pedestrian_timing'] must be one of {PEDESTRIAN_TIMINGS}, got {value!r}")
         elif key == "pedestrian_after":
             if value not in PEDESTRIAN_AFTER:
                 raise ValueError(f"scenario_params['pedestrian_after'] must be one of {PEDESTRIAN_AFTER}, got {value!r}")

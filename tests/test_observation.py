@@ -105,7 +105,7 @@ def test_objects_are_nearest_first_within_the_perception_range():
 def test_hidden_pedestrian_appears_only_once_visible():
     env = make(scenario="unexpected", vehicles_count=0)
     obs, info = env.reset(seed=0)
-    ped_start = env.unwrapped.scenario.pedestrian_start_time_s
+    ped_start = env.unwrapped.scenario.pedestrian_emerges_s
     seen = []
     for _ in range(int(ped_start * 20) + 5):
         obs, _, _, _, info = env.step(zero())

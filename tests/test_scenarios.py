@@ -171,8 +171,8 @@ def test_env_uses_the_seeded_randomization():
     assert env.unwrapped.scenario != first
     ped = env.unwrapped.pedestrians[0]
     sp = env.unwrapped.scenario
-    assert ped.x == pytest.approx(15.0 * (sp.pedestrian_start_time_s + sp.pedestrian_time_to_ego_s))
-    assert ped.start_time_s == sp.pedestrian_start_time_s
+    assert ped.x == pytest.approx(15.0 * (sp.pedestrian_emerges_s + sp.pedestrian_time_to_ego_s))
+    assert ped.start_time_s == sp.pedestrian_emerges_s
 
 
 def test_slow_vehicle_variant_of_the_obstacle():
