@@ -163,8 +163,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``steering_cmd`` (physical command after clipping the action: rad/s or rad per
     ``action_type``), ``action_clipped``, the actuator entries below,
     ``lane_change_completed``, ``min_distance_m``
-    (smallest axis-aligned bounding-box clearance to any other road user over the step's
-    frames, m, 0 on contact, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
+    (smallest distance between the ego's rotated rectangle and any other road user's, the
+    shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
+    intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
     completed and the ego has neither crashed nor left the road; every step).
 
@@ -405,10 +406,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
         # unexpected: the hidden pedestrian
         if sp.pedestrian:
             self.inject_pedestrian(
-                x=cfg["speed"] * (sp.pedestrian_start_time_s + sp.pedestrian_time_to_ego_s),
+                x=cfg["speed"] * (sp.pedestrian_emerges_s + sp.pedestrian_time_to_ego_s),
                 side="target",
                 speed_mps=sp.pedestrian_speed_mps,
-                start_time_s=sp.pedestrian_start_time_s,
+                start_time_s=sp.pedestrian_emerges_s,
                 walk_m=sp.pedestrian_walk_m,
                 pause_s=sp.pedestrian_pause_s,
                 after=sp.pedestrian_after,
