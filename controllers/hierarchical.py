@@ -219,7 +219,7 @@ class HierarchicalPolicy:
                 else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(singles),))
             )
         actions = []
-        for policy, obs, start in zip(self._batch, singles, starts):
+        for policy, obs, start in zip(self._batch, singles, starts, strict=True):
             if start:
                 policy.reset(obs, None)
             actions.append(policy.act(obs))
@@ -240,7 +240,7 @@ class PolicyBatch:
 
     def reset(self, obs: Mapping[str, np.ndarray], infos: Mapping[str, Any] | None = None) -> None:
         """Reset every policy from the vector env's ``reset()`` output (``infos`` as gymnasium.vector gives it)."""
-        for i, (policy, single) in enumerate(zip(self.policies, split_batch(obs))):
+        for i, (policy, single) in enumerate(zip(self.policies, split_batch(obs), strict=False)):
             policy.reset(single, _info_at(infos, i))
 
     def predict(
@@ -260,7 +260,7 @@ class PolicyBatch:
             else np.broadcast_to(np.asarray(episode_start, bool), (len(singles),))
         )
         out = []
-        for policy, obs, start in zip(self.policies, singles, starts):
+        for policy, obs, start in zip(self.policies, singles, starts, strict=True):
             if start:
                 policy.reset(obs, None)
             out.append(policy.act(obs))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, solve_lmi_program
+from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.trackers import TrackerDesign
 
 # Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
@@ -106,7 +106,7 @@ def test_warm_start_from_another_program_raises_value_error():
         X=[first.X[0], np.full((1, 1), np.nan), first.X[2]],
         min_eigs=first.min_eigs,
     )
-    with pytest.raises(ValueError, match="warm.X"):
+    with pytest.raises(ValueError, match=r"warm\.X"):
         prog.solve([-A0, np.array([[1.0]]), np.array([[1.0]])], warm=bad)
 
 

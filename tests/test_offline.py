@@ -75,7 +75,7 @@ def test_lookup_finds_smallest_ellipsoid_and_interpolates_continuously(table):
 def test_batch_lookup_matches_single_lookup(table):
     rng = np.random.default_rng(2)
     X = rng.normal(size=(300, 2)) * [0.3, 0.5]
-    U, region, alpha, saturated = table.lookup_batch(X)
+    U, region, _alpha, saturated = table.lookup_batch(X)
     for i, x in enumerate(X):
         res = table.lookup(x)
         assert region[i] == res.region

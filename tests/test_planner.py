@@ -14,8 +14,6 @@ import pytest
 from scipy.optimize import OptimizeResult, check_grad
 
 import controllers.planning.apf as planner_module
-from controllers.planning.trajectory import quintic_lane_change
-from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M
 from controllers.planning import (
     APFPlanner,
     PotentialParams,
@@ -27,6 +25,8 @@ from controllers.planning import (
     sigma_x,
     sigma_y,
 )
+from controllers.planning.trajectory import quintic_lane_change
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M
 
 ROAD = np.array([0.0, 4.0, 8.0, -2.0, 10.0])
 EGO_L, EGO_W = EGO_LENGTH_M, EGO_WIDTH_M
@@ -368,7 +368,7 @@ def fly_plan(actors, mu, planner=None, duration_s=12.0, warning_s=0.75):
     x, y, chi, r = 0.0, 4.0, 0.0, 0.0
     log = []
     idx = 0
-    for k in range(int(round(duration_s / TS))):
+    for k in range(round(duration_s / TS)):
         t = k * TS
         rows = [
             (ax - x, ay - y, vx, vy, a.length, a.width, a.kind)
@@ -417,6 +417,6 @@ def test_plan_lets_a_fast_vehicle_in_the_target_lane_pass(mu):
 def test_plan_steers_around_a_crossing_pedestrian(mu):
     actors = [stopped_obstacle(), crossing_pedestrian()]
     assert fly_quintic(actors, mu) < 0.0  # the bare quintic would hit the pedestrian
-    log, planner = fly_plan(actors, mu)
+    log, _planner = fly_plan(actors, mu)
     assert log[:, 3].min() >= MARGIN_M
     assert log[:, 2].min() > -2.0 + EGO_W / 2 and log[:, 2].max() < 10.0 - EGO_W / 2

@@ -34,7 +34,7 @@ def make_env(scenario="normal", road_mu=1.0, duration=15.0, action_type="steerin
             "randomize_scenario": randomize,
             **config,
         },
-        max_episode_steps=int(round(duration * POLICY_HZ)),
+        max_episode_steps=round(duration * POLICY_HZ),
     )
 
 
@@ -194,13 +194,13 @@ def test_predict_is_sb3_style_and_matches_act():
 def test_one_policy_per_sub_env_of_a_vector_env():
     n, steps = 2, 20
     vec = gym.vector.SyncVectorEnv([lambda: make_env("normal", 1.0, duration=5.0) for _ in range(n)])
-    obs, infos = vec.reset(seed=[10, 11])
+    obs, _infos = vec.reset(seed=[10, 11])
     policy = controllers.make("lqr")
     singles = [make_env("normal", 1.0, duration=5.0) for _ in range(n)]
     references = [controllers.make("lqr") for _ in range(n)]
     single_obs = []
     for i, (env, ref) in enumerate(zip(singles, references)):
-        o, info = env.reset(seed=10 + i)
+        o, _info = env.reset(seed=10 + i)
         ref.reset(o, None)  # predict() on a batch resets its copies without info
         single_obs.append(o)
     batch = PolicyBatch([controllers.make("lqr") for _ in range(n)])

@@ -95,21 +95,21 @@ def test_stochastic_policy_samples_around_the_deterministic_one(trained):
 
 def test_missing_file_names_the_file(tmp_path):
     missing = tmp_path / "nowhere.zip"
-    with pytest.raises(FileNotFoundError, match="nowhere.zip.*stable-baselines3 PPO"):
+    with pytest.raises(FileNotFoundError, match=r"nowhere\.zip.*stable-baselines3 PPO"):
         controllers.make("rl-ppo", path=missing)
 
 
 def test_not_a_zip_is_rejected(tmp_path):
     bad = tmp_path / "model.zip"
     bad.write_text("not a model")
-    with pytest.raises(ValueError, match="model.zip is not a zip file"):
+    with pytest.raises(ValueError, match=r"model\.zip is not a zip file"):
         rl.RLPolicy(bad)
 
 
 def test_bare_sb3_save_without_statistics_is_rejected(trained, tmp_path):
     bare = tmp_path / "bare.zip"
     trained.model.save(bare)
-    with pytest.raises(ValueError, match="bare.zip has no rmpc_rl.json"):
+    with pytest.raises(ValueError, match=r"bare\.zip has no rmpc_rl\.json"):
         rl.RLPolicy(bare)
 
 

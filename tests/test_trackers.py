@@ -63,7 +63,7 @@ def test_offline_monte_carlo_robust_invariance(offline):
     vertices = design.vertices(True)
     A = np.array([a for a, _ in vertices])
     B = np.array([b for _, b in vertices])
-    u_max, x_max = design.bounds(True)
+    _u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(42)
     X = _starts_inside(rng, table.P[0], 1000)
     x0_norm = np.linalg.norm(X, axis=1)

@@ -172,7 +172,7 @@ class PlannerConfig:
     @property
     def substeps(self) -> int:
         """Output samples per optimization step (``plan_dt_s / Ts``)."""
-        return 1 if self.plan_dt_s is None else int(round(self.plan_dt_s / self.Ts))
+        return 1 if self.plan_dt_s is None else round(self.plan_dt_s / self.Ts)
 
     @property
     def step_s(self) -> float:
@@ -380,7 +380,7 @@ class APFPlanner:
         y, psi, vy, r, vx = (float(obs["ego"][i]) for i in (Ego.Y, Ego.PSI, Ego.VY, Ego.R, Ego.VX))
         chi_measured = psi + np.arctan2(vy, vx)
         if self.trajectory is not None:
-            i = int(round((self._time_s - self._plan_time_s) / self.config.Ts))
+            i = round((self._time_s - self._plan_time_s) / self.config.Ts)
             if i < len(self.trajectory) - 1:
                 tr = self.trajectory
                 y_p, chi_p, u_p = float(tr.y[i]), float(tr.psi[i]), float(tr.psi_dot[i])
@@ -459,7 +459,7 @@ class APFPlanner:
         u_max = self.lat_accel_max_mps2 / float(obs["ego"][Ego.VX])
         warm = None
         if self._u_plan is not None and shift_samples >= 0:
-            shift = int(round(shift_samples / cfg.substeps))
+            shift = round(shift_samples / cfg.substeps)
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
         best, best_J, iterations, failure, starts = None, np.inf, 0, None, 0
         guesses = [warm] if warm is not None else [self._reference_input(pb, pb.y_ref)]

@@ -91,7 +91,7 @@ def quintic_lane_change(
             raise ValueError(f"{name} must be finite and > 0, got {value!r}")
     if horizon_s is None:
         horizon_s = max(t_start_s, 0.0) + duration_s + 1.0
-    n = int(round(horizon_s / Ts)) + 1
+    n = round(horizon_s / Ts) + 1
     t = np.arange(n) * Ts
     s = (t - t_start_s) / duration_s
     p, dp, ddp = quintic_profile(s)

@@ -50,7 +50,7 @@ def observation_features(obs: Mapping[str, np.ndarray]) -> np.ndarray:
     batch = ego.shape[:-1]
     parts = [
         ego[..., Ego.X + 1 :],
-        objects.reshape(batch + (-1,)),
+        objects.reshape((*batch, -1)),
         np.asarray(obs["road"], dtype=np.float32),
         np.asarray(obs["v2x"], dtype=np.float32),
     ]

@@ -394,7 +394,7 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     model_path = save_model(model, venv, dict_space, output_dir / "rl_ppo.zip")
 
     metadata: dict[str, Any] = {
-        "command": command if command is not None else shlex.join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "command": command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]),
         "seed": cfg.seed,
         "total_timesteps": int(model.num_timesteps),
         "n_envs": cfg.n_envs,

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NoReturn, cast
 
 import numpy as np
 from scipy.linalg.lapack import dpotrs as _potrs
@@ -202,13 +203,13 @@ class LMIProgram:
     @staticmethod
     def _evaluate(groups: list[_Group], F0: list[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
         """``F_b(z)`` per group, stacks (nb, s, s)."""
-        return [f0 + g.combine(z) for f0, g in zip(F0, groups)]
+        return [f0 + g.combine(z) for f0, g in zip(F0, groups, strict=True)]
 
     def evaluate(self, offsets: Sequence[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
         """``F_b(z)`` for every block b, in the order of the blocks."""
         stacks = self._evaluate(self.groups, self._group_offsets(offsets), np.asarray(z, dtype=float))
         out: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
-        for g, f in zip(self.groups, stacks):
+        for g, f in zip(self.groups, stacks, strict=True):
             for k, b in enumerate(g.index):
                 out[b] = f[k]
         return out
@@ -216,7 +217,8 @@ class LMIProgram:
     @staticmethod
     def _trace_F(groups: list[_Group], W: list[np.ndarray]) -> np.ndarray:
         """``(sum_b tr(F_bi W_b))_i`` (p,) for symmetric ``W`` (stacks per group)."""
-        return sum(g.traces(w) for g, w in zip(groups, W))
+        # cast: sum() of a non-empty generator of arrays (there is at least one group) is an array, not 0
+        return cast(np.ndarray, sum(g.traces(w) for g, w in zip(groups, W, strict=True)))
 
     def _scaled(self, F0: list[np.ndarray]) -> tuple[list[_Group], list[np.ndarray], list[np.ndarray], np.ndarray]:
         """Equilibrate: congruence ``D_b F_b D_b`` with ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))``
@@ -228,7 +230,7 @@ class LMIProgram:
         :returns: ``(scaled groups, scaled offsets, D per group (nb, s), nu (p,))``
         """
         D, Fs, F0s = [], [], []
-        for g, f0 in zip(self.groups, F0):
+        for g, f0 in zip(self.groups, F0, strict=True):
             diag = np.maximum(
                 np.abs(np.diagonal(f0, axis1=-2, axis2=-1)), np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1)
             )  # (nb, s)
@@ -238,7 +240,7 @@ class LMIProgram:
             Fs.append(g.F * dd[:, None])
             F0s.append(f0 * dd)
         nu = np.sqrt(sum(np.sum(F * F, axis=(0, 2, 3)) for F in Fs))
-        groups = [_Group(list(g.index), F / nu[None, :, None, None]) for g, F in zip(self.groups, Fs)]
+        groups = [_Group(list(g.index), F / nu[None, :, None, None]) for g, F in zip(self.groups, Fs, strict=True)]
         return groups, F0s, D, nu
 
     # ---------------------------------------------------------------- solve
@@ -281,7 +283,7 @@ class LMIProgram:
                     f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}"
                 )
             X_warm = []
-            for g, d in zip(self.groups, D):
+            for g, d in zip(self.groups, D, strict=True):
                 Xg = np.stack([np.asarray(warm.X[b], dtype=float) for b in g.index])
                 if Xg.shape[1:] != (g.size, g.size) or not np.all(np.isfinite(Xg)):
                     raise ValueError(f"warm.X blocks {list(g.index)} must be finite ({g.size}, {g.size})")
@@ -294,7 +296,7 @@ class LMIProgram:
         z = w / nu
         min_eigs = np.empty(len(self.sizes))
         X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
-        for g, f, x, d in zip(self.groups, self._evaluate(self.groups, F0, z), Xs, D):
+        for g, f, x, d in zip(self.groups, self._evaluate(self.groups, F0, z), Xs, D, strict=True):
             min_eigs[g.index] = np.linalg.eigvalsh(f)[:, 0]
             for k, b in enumerate(g.index):
                 X[b] = d[k][:, None] * x[k] * d[k][None, :]
@@ -330,29 +332,14 @@ class LMIProgram:
         :param start: ``(z, X stacks)`` of a previous solution (equilibrated), or ``None`` for SDPT3's start
         :returns: ``(z, X stacks, iterations, gap)``
         """
-        n, p = self.dim, self.p
+        n = self.dim
         norm_c = 1.0 + float(np.linalg.norm(c))
         norm_F0 = 1.0 + float(np.sqrt(sum(np.sum(f * f) for f in F0)))
-        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
-        # on the way), scaled down by _START_SCALE
-        col_norms = np.sqrt(sum(np.sum(g.F_p * g.F_p, axis=1) for g in groups))
-        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
-        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
         eyes = [np.eye(g.size) for g in groups]
         nbs = [len(g.index) for g in groups]
-        if start is None:
-            z = np.zeros(p)
-            X = [xi * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
-            S = [eta * np.broadcast_to(e, (nb,) + e.shape).copy() for nb, e in zip(nbs, eyes)]
-        else:
-            z, X_prev = start
-            X = [x + _WARM_X_SHIFT * xi * e for x, e in zip(X_prev, eyes)]
-            Fz = self._evaluate(groups, F0, z)
-            lam = min(float(_smallest_eigenvalues(f).min()) for f in Fz)
-            shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
-            S = [f + shift * e for f, e in zip(Fz, eyes)]
+        z, X, S = self._initial_point(c, groups, F0, norm_F0, eyes, nbs, start)
         try:
-            chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X, S)]
+            chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X, S, strict=True)]
         except np.linalg.LinAlgError:
             raise SDPError("the starting point is not positive definite", status="numerical_error") from None
         gaps: list[float] = []
@@ -360,132 +347,246 @@ class LMIProgram:
         it = 0
         for it in range(max_iter + 1):
             Fz = self._evaluate(groups, F0, z)
-            Rd = [f - s for f, s in zip(Fz, S)]  # F(z) - S
+            Rd = [f - s for f, s in zip(Fz, S, strict=True)]  # F(z) - S
             rp = c - self._trace_F(groups, X)  # c - A(X)
-            gap = float(sum(np.vdot(x, s) for x, s in zip(X, S)))
+            gap = float(sum(np.vdot(x, s) for x, s in zip(X, S, strict=True)))
             obj = float(c @ z)
             dinf = float(np.sqrt(sum(np.vdot(r, r) for r in Rd))) / norm_F0
             pinf = float(np.linalg.norm(rp)) / norm_c
             if verbose:
                 print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
-            if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas:
-                if _all_positive_definite(Fz):
-                    return z, X, it, gap
-            # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
-            trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X)))
-            if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
-                status = "infeasible"
-                break
-            if obj < 0 and dinf <= tol_feas and -obj > 1e10 * norm_c * (1.0 + float(np.linalg.norm(z)) ** 0.5):
-                status = "unbounded"
-                break
-            gaps.append(gap if dinf <= tol_feas else np.inf)
-            if len(gaps) > 5 and gaps[-6] < np.inf and gap >= 0.9 * gaps[-6]:  # dual feasible, no progress
-                status = "stalled"
+            if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas and _all_positive_definite(Fz):
+                return z, X, it, gap
+            stop = _stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps)
+            if stop is not None:
+                status = stop
                 break
             if it == max_iter:
                 break
-            # [L_X; L_S] per group (from the step test), their inverses in one call per group
-            L_X = [l[:nb] for l, nb in zip(chol, nbs)]
-            L_inv = [np.linalg.inv(l) for l in chol]
-            LS_inv = [li[nb:] for li, nb in zip(L_inv, nbs)]
-            S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
-            # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
-            # (X = L_X L_X', S = L_S L_S'): one Gram matrix, symmetric PSD by construction
-            G = np.concatenate([g.congruence(li, lx) for g, li, lx in zip(groups, LS_inv, L_X)], axis=1)
-            M = G @ G.T
-            try:
-                L_M = np.linalg.cholesky(M)
-            except np.linalg.LinAlgError:
-                M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.abs(np.diag(M)).max()))
-                try:
-                    L_M = np.linalg.cholesky(M)
-                except np.linalg.LinAlgError:
-                    status = "numerical_error"
-                    break
-            XRd = [x @ rd for x, rd in zip(X, Rd)]
-
-            def direction(Rc: list[np.ndarray], refine: int):
-                """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``."""
-                # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
-                W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, XRd, S_inv)]
-                dz = _cholesky_solve(L_M, self._trace_F(groups, W) - rp)
-                for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
-                    dS = [g.combine(dz) + rd for g, rd in zip(groups, Rd)]
-                    dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, X, dS, S_inv)]
-                    if k < refine:
-                        dz = dz + _cholesky_solve(L_M, self._trace_F(groups, dX) - rp)
-                return dz, dS, dX
-
-            def scaled_directions(dX, dS) -> list[np.ndarray]:
-                """``[L_X^-1 dX L_X^-T; L_S^-1 dS L_S^-T]`` per group."""
-                return [li @ np.concatenate([dx, ds]) @ np.swapaxes(li, -1, -2) for li, dx, ds in zip(L_inv, dX, dS)]
-
-            def steps(dX, dS) -> tuple[float, float]:
-                """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD (times ``step_fraction``, <= 1)."""
-                lam_p, lam_d = np.inf, np.inf
-                for V, nb in zip(scaled_directions(dX, dS), nbs):
-                    w = _smallest_eigenvalues(V)
-                    lam_p, lam_d = min(lam_p, float(w[:nb].min())), min(lam_d, float(w[nb:].min()))
-                ap = np.inf if lam_p >= 0 else -1.0 / lam_p
-                ad = np.inf if lam_d >= 0 else -1.0 / lam_d
-                return min(1.0, step_fraction * ap), min(1.0, step_fraction * ad)
-
-            XS = [x @ s for x, s in zip(X, S)]
+            newton = _NewtonSystem.factorize(groups, nbs, chol, X, Rd, rp)
+            if newton is None:
+                status = "numerical_error"
+                break
+            XS = [x @ s for x, s in zip(X, S, strict=True)]
             mu = gap / n
             # predictor (affine scaling direction)
-            dz_a, dS_a, dX_a = direction([-xs for xs in XS], 0)  # only sets sigma and a 2nd-order term
-            ap, ad = steps(dX_a, dS_a)
-            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds) for x, dx, s, ds in zip(X, dX_a, S, dS_a)))
+            _dz_a, dS_a, dX_a = newton.direction([-xs for xs in XS], 0)  # only sets sigma and a 2nd-order term
+            ap, ad = newton.steps(dX_a, dS_a, step_fraction)
+            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds) for x, dx, s, ds in zip(X, dX_a, S, dS_a, strict=True)))
             expon = max(1.0, 3.0 * min(ap, ad) ** 2)
             sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
             # corrector (centering + second-order term)
-            Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a)]
-            dz, dS, dX = direction(Rc, refine)
-            ap, ad = steps(dX, dS)
+            Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a, strict=True)]
+            dz, dS, dX = newton.direction(Rc, refine)
+            ap, ad = newton.steps(dX, dS, step_fraction)
             if verbose:
                 print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
-            for _ in range(30):  # the eigenvalue step bound is inexact near the boundary: back off
-                X_new = [x + ap * dx for x, dx in zip(X, dX)]
-                S_new = (
-                    self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else [s + ad * ds for s, ds in zip(S, dS)]
-                )  # at a full step: dual feasible, no drift
-                try:  # the factors of the accepted point are the next iteration's
-                    chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X_new, S_new)]
-                    break
-                except np.linalg.LinAlgError:
-                    ap, ad = 0.5 * ap, 0.5 * ad
-            else:
+            accepted = self._accept_step(groups, F0, z, X, S, dz, dX, dS, ap, ad)
+            if accepted is None:
                 status = "numerical_error"
                 break
-            X, S, z = X_new, S_new, z + ad * dz
-        iterations = min(it, max_iter)
-        if status == "infeasible":
-            raise SDPError(
-                "the LMIs are infeasible: no z makes every block positive definite "
-                f"(Farkas certificate found after {iterations} iterations)",
-                status=status,
-                iterations=iterations,
-            )
-        if status == "unbounded":
-            raise SDPError(f"the objective is unbounded below (c'z = {obj:.3e})", status=status, iterations=iterations)
-        if status == "numerical_error":
-            raise SDPError(
-                f"numerical breakdown after {iterations} iterations (a matrix lost definiteness)",
-                status=status,
-                iterations=iterations,
-            )
-        if status == "stalled":
-            raise SDPError(
-                f"stalled after {iterations} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
-                status=status,
-                iterations=iterations,
-            )
+            X, S, chol = accepted
+            z = z + ad * dz
+        _raise_failure(status, min(it, max_iter), max_iter, obj, gap, pinf, dinf)
+
+    def _initial_point(
+        self,
+        c: np.ndarray,
+        groups: list[_Group],
+        F0: list[np.ndarray],
+        norm_F0: float,
+        eyes: list[np.ndarray],
+        nbs: list[int],
+        start: tuple[np.ndarray, list[np.ndarray]] | None,
+    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """``(z, X, S)`` to start from: SDPT3's initial point (cold) or ``start`` shifted into the interior (warm)."""
+        n, p = self.dim, self.p
+        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
+        # on the way), scaled down by _START_SCALE
+        col_norms = np.sqrt(sum(np.sum(g.F_p * g.F_p, axis=1) for g in groups))
+        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
+        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
+        if start is None:
+            z = np.zeros(p)
+            X = [xi * np.broadcast_to(e, (nb, *e.shape)).copy() for nb, e in zip(nbs, eyes, strict=True)]
+            S = [eta * np.broadcast_to(e, (nb, *e.shape)).copy() for nb, e in zip(nbs, eyes, strict=True)]
+        else:
+            z, X_prev = start
+            X = [x + _WARM_X_SHIFT * xi * e for x, e in zip(X_prev, eyes, strict=True)]
+            Fz = self._evaluate(groups, F0, z)
+            lam = min(float(_smallest_eigenvalues(f).min()) for f in Fz)
+            shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
+            S = [f + shift * e for f, e in zip(Fz, eyes, strict=True)]
+        return z, X, S
+
+    def _accept_step(
+        self,
+        groups: list[_Group],
+        F0: list[np.ndarray],
+        z: np.ndarray,
+        X: list[np.ndarray],
+        S: list[np.ndarray],
+        dz: np.ndarray,
+        dX: list[np.ndarray],
+        dS: list[np.ndarray],
+        ap: float,
+        ad: float,
+    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None:
+        """``(X + ap dX, S + ad dS, their Cholesky factors)``, halving both steps until ``X`` and ``S``
+        are positive definite (at most 30 times); ``None`` if they never are."""
+        for _ in range(30):  # the eigenvalue step bound is inexact near the boundary: back off
+            X_new = [x + ap * dx for x, dx in zip(X, dX, strict=True)]
+            S_new = (
+                self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else [s + ad * ds for s, ds in zip(S, dS, strict=True)]
+            )  # at a full step: dual feasible, no drift
+            try:  # the factors of the accepted point are the next iteration's
+                chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X_new, S_new, strict=True)]
+                return X_new, S_new, chol
+            except np.linalg.LinAlgError:
+                ap, ad = 0.5 * ap, 0.5 * ad
+        return None
+
+
+def _stop_status(
+    c: np.ndarray,
+    F0: list[np.ndarray],
+    X: list[np.ndarray],
+    z: np.ndarray,
+    rp: np.ndarray,
+    obj: float,
+    gap: float,
+    dinf: float,
+    norm_c: float,
+    tol_feas: float,
+    gaps: list[float],
+) -> str | None:
+    """``"infeasible"``, ``"unbounded"`` or ``"stalled"`` if the iterations should stop there, else ``None``;
+    appends this iteration's gap to ``gaps`` (the history of the stall test) unless infeasible or unbounded."""
+    # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
+    trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X, strict=True)))
+    if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
+        return "infeasible"
+    if obj < 0 and dinf <= tol_feas and -obj > 1e10 * norm_c * (1.0 + float(np.linalg.norm(z)) ** 0.5):
+        return "unbounded"
+    gaps.append(gap if dinf <= tol_feas else np.inf)
+    if len(gaps) > 5 and gaps[-6] < np.inf and gap >= 0.9 * gaps[-6]:  # dual feasible, no progress
+        return "stalled"
+    return None
+
+
+def _raise_failure(status: str, iterations: int, max_iter: int, obj: float, gap: float, pinf: float, dinf: float) -> NoReturn:
+    """Raise the :class:`SDPError` of an iteration that ended with ``status`` (not converged)."""
+    if status == "infeasible":
         raise SDPError(
-            f"not converged in {max_iter} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
+            "the LMIs are infeasible: no z makes every block positive definite "
+            f"(Farkas certificate found after {iterations} iterations)",
             status=status,
             iterations=iterations,
         )
+    if status == "unbounded":
+        raise SDPError(f"the objective is unbounded below (c'z = {obj:.3e})", status=status, iterations=iterations)
+    if status == "numerical_error":
+        raise SDPError(
+            f"numerical breakdown after {iterations} iterations (a matrix lost definiteness)",
+            status=status,
+            iterations=iterations,
+        )
+    if status == "stalled":
+        raise SDPError(
+            f"stalled after {iterations} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
+            status=status,
+            iterations=iterations,
+        )
+    raise SDPError(
+        f"not converged in {max_iter} iterations: gap {gap:.2e}, primal residual {pinf:.2e}, dual residual {dinf:.2e}",
+        status=status,
+        iterations=iterations,
+    )
+
+
+@dataclass(frozen=True)
+class _NewtonSystem:
+    """The factorized Newton equations of one iteration at ``(z, X, S)`` (HKM direction).
+
+    :param groups: the (equilibrated) block groups
+    :param nbs: blocks per group
+    :param X: the dual matrices, stacks per group
+    :param Rd: ``F(z) - S`` per group
+    :param rp: ``c - A(X)`` (p,)
+    :param L_inv: inverses of the Cholesky factors ``[L_X; L_S]`` of ``[X; S]`` per group
+    :param S_inv: ``S^-1`` per group
+    :param L_M: Cholesky factor of the Schur complement (p, p)
+    :param XRd: ``X Rd`` per group
+    """
+
+    groups: list[_Group]
+    nbs: list[int]
+    X: list[np.ndarray]
+    Rd: list[np.ndarray]
+    rp: np.ndarray
+    L_inv: list[np.ndarray]
+    S_inv: list[np.ndarray]
+    L_M: np.ndarray
+    XRd: list[np.ndarray]
+
+    @classmethod
+    def factorize(
+        cls,
+        groups: list[_Group],
+        nbs: list[int],
+        chol: list[np.ndarray],
+        X: list[np.ndarray],
+        Rd: list[np.ndarray],
+        rp: np.ndarray,
+    ) -> _NewtonSystem | None:
+        """From the Cholesky factors ``chol`` of ``[X; S]`` per group; ``None`` if the Schur complement
+        is not positive definite (even with a tiny diagonal regularization)."""
+        # [L_X; L_S] per group (from the step test), their inverses in one call per group
+        L_X = [l[:nb] for l, nb in zip(chol, nbs, strict=True)]
+        L_inv = [np.linalg.inv(l) for l in chol]
+        LS_inv = [li[nb:] for li, nb in zip(L_inv, nbs, strict=True)]
+        S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
+        # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
+        # (X = L_X L_X', S = L_S L_S'): one Gram matrix, symmetric PSD by construction
+        G = np.concatenate([g.congruence(li, lx) for g, li, lx in zip(groups, LS_inv, L_X, strict=True)], axis=1)
+        M = G @ G.T
+        try:
+            L_M = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.abs(np.diag(M)).max()))
+            try:
+                L_M = np.linalg.cholesky(M)
+            except np.linalg.LinAlgError:
+                return None
+        XRd = [x @ rd for x, rd in zip(X, Rd, strict=True)]
+        return cls(groups=groups, nbs=nbs, X=X, Rd=Rd, rp=rp, L_inv=L_inv, S_inv=S_inv, L_M=L_M, XRd=XRd)
+
+    def direction(self, Rc: list[np.ndarray], refine: int) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``."""
+        groups, rp, L_M = self.groups, self.rp, self.L_M
+        # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
+        W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, self.XRd, self.S_inv, strict=True)]
+        dz = _cholesky_solve(L_M, LMIProgram._trace_F(groups, W) - rp)
+        for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
+            dS = [g.combine(dz) + rd for g, rd in zip(groups, self.Rd, strict=True)]
+            dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, self.X, dS, self.S_inv, strict=True)]
+            if k < refine:
+                dz = dz + _cholesky_solve(L_M, LMIProgram._trace_F(groups, dX) - rp)
+        return dz, dS, dX
+
+    def scaled_directions(self, dX: list[np.ndarray], dS: list[np.ndarray]) -> list[np.ndarray]:
+        """``[L_X^-1 dX L_X^-T; L_S^-1 dS L_S^-T]`` per group."""
+        return [li @ np.concatenate([dx, ds]) @ np.swapaxes(li, -1, -2) for li, dx, ds in zip(self.L_inv, dX, dS, strict=True)]
+
+    def steps(self, dX: list[np.ndarray], dS: list[np.ndarray], step_fraction: float) -> tuple[float, float]:
+        """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD (times ``step_fraction``, <= 1)."""
+        lam_p, lam_d = np.inf, np.inf
+        for V, nb in zip(self.scaled_directions(dX, dS), self.nbs, strict=True):
+            w = _smallest_eigenvalues(V)
+            lam_p, lam_d = min(lam_p, float(w[:nb].min())), min(lam_d, float(w[nb:].min()))
+        ap = np.inf if lam_p >= 0 else -1.0 / lam_p
+        ad = np.inf if lam_d >= 0 else -1.0 / lam_d
+        return min(1.0, step_fraction * ap), min(1.0, step_fraction * ad)
 
 
 def solve_lmi_program(

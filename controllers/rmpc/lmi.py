@@ -63,7 +63,7 @@ SDP_SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
 FAST_SOLVER: str = "IPM"
 """The dense interior-point solver of :mod:`controllers.rmpc.ipm` (no cvxpy)."""
 
-SOLVERS: tuple[str, ...] = (FAST_SOLVER,) + SDP_SOLVERS
+SOLVERS: tuple[str, ...] = (FAST_SOLVER, *SDP_SOLVERS)
 """Every accepted ``solver`` name."""
 
 _IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-6, "tol_feas": 1e-6, "max_iter": 60}
@@ -392,11 +392,11 @@ class KothareProblem:
             ]
 
         base = at(np.zeros(p))
-        coef = [np.empty((p,) + b.shape) for b in base]
+        coef = [np.empty((p, *b.shape)) for b in base]
         for i in range(p):
             e = np.zeros(p)
             e[i] = 1.0
-            for b, (blk, b0) in enumerate(zip(at(e), base)):
+            for b, (blk, b0) in enumerate(zip(at(e), base, strict=True)):
                 coef[b][i] = blk - b0
         c = np.zeros(p)
         c[-1] = 1.0
@@ -453,7 +453,7 @@ class KothareProblem:
         for k in range(q):
             e = np.zeros(q)
             e[k] = 1.0
-            for b, (blk, b0) in enumerate(zip(at(e), base)):
+            for b, (blk, b0) in enumerate(zip(at(e), base, strict=True)):
                 for flat in np.flatnonzero(blk.ravel() != b0.ravel()):
                     entries[b].append((int(flat), k, float(blk.ravel()[flat] - b0.ravel()[flat])))
         self._offset_map = [

@@ -29,6 +29,7 @@ hashes every design parameter; a corrupt or stale file is rebuilt with a warning
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -352,10 +353,8 @@ class OfflineTable:
                 os.fsync(f.fileno())
             os.replace(tmp, path)
         except BaseException:
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
             raise
 
     @classmethod
