@@ -301,10 +301,16 @@ class APFPlanner:
         """Quintic lateral reference ``y_ref`` (m) at times ``t`` (s) after the observation."""
         if not self._warning:
             return np.full(np.shape(t), self._lane_y)
-        T = self._duration_for(self._target_y - self._lc_start_y)
+        start_y, target_y = self._lane_change_ends()
+        T = self._duration_for(target_y - start_y)
         elapsed = float(obs["v2x"][V2X.TIME_SINCE_WARNING]) - self._lc_start_offset_s
         p, _, _ = quintic_profile((elapsed + np.asarray(t)) / T)
-        return self._lc_start_y + (self._target_y - self._lc_start_y) * p
+        return start_y + (target_y - start_y) * p
+
+    def _lane_change_ends(self) -> tuple[float, float]:
+        """``(start y, target y)`` of the current lane change; only after the V2X warning, which sets both."""
+        assert self._lc_start_y is not None and self._target_y is not None, "no lane change before the V2X warning"
+        return self._lc_start_y, self._target_y
 
     def _update_events(self, obs: Mapping[str, np.ndarray]) -> str | None:
         """Track the V2X warning, target lane and pedestrians; return the reason to replan now."""
@@ -319,7 +325,7 @@ class APFPlanner:
                 self._lc_start_y, self._target_y = self._lane_y, target
                 self._lc_start_offset_s = 0.0
                 reason = "warning"
-            elif abs(target - self._target_y) > 1e-6:
+            elif abs(target - self._lane_change_ends()[1]) > 1e-6:
                 # a new target lane: a new quintic from the current reference point
                 self._lc_start_y = float(self.reference(obs, np.zeros(1))[0])
                 self._lc_start_offset_s = float(v2x[V2X.TIME_SINCE_WARNING])
@@ -347,6 +353,7 @@ class APFPlanner:
         else:
             self.diagnostics = {**self.diagnostics, "replanned": False, "reason": None, "time_s": 0.0}
         self._time_s += self.config.Ts
+        assert self.trajectory is not None, "the first step plans (reason 'initial')"
         return self.trajectory
 
     def plan(self, obs: Mapping[str, np.ndarray]) -> Trajectory:
@@ -575,9 +582,11 @@ class APFPlanner:
         v = float(obs["ego"][Ego.VX])
         horizon = cfg.n_traj * cfg.step_s
         if not self._warning:
+            assert self._lane_y is not None, "_update_events sets the lane before any planning"
             return quintic_lane_change(float(obs["ego"][Ego.X]), self._lane_y, self._lane_y, v, 1.0, cfg.Ts, horizon_s=horizon)
-        T = self._duration_for(self._target_y - self._lc_start_y)
+        start_y, target_y = self._lane_change_ends()
+        T = self._duration_for(target_y - start_y)
         elapsed = float(obs["v2x"][V2X.TIME_SINCE_WARNING]) - self._lc_start_offset_s
         return quintic_lane_change(
-            float(obs["ego"][Ego.X]), self._lc_start_y, self._target_y, v, T, cfg.Ts, horizon_s=horizon, t_start_s=-elapsed
+            float(obs["ego"][Ego.X]), start_y, target_y, v, T, cfg.Ts, horizon_s=horizon, t_start_s=-elapsed
         )

@@ -10,6 +10,7 @@ features' version (:data:`FEATURES_VERSION`).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
@@ -57,15 +58,21 @@ def observation_features(obs: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.concatenate(parts, axis=-1)
 
 
+def _box(space: gym.spaces.Dict, key: str) -> gym.spaces.Box:
+    """The sub-space ``key`` of the observation space: every entry of it is a ``Box``
+    (:class:`rmpc_env.observation` builds them; ``Dict.__getitem__`` is typed as any ``Space``)."""
+    return cast(gym.spaces.Box, space[key])
+
+
 def observation_layout(space: gym.spaces.Dict) -> dict[str, list[int]]:
     """Shapes of the Dict observation space, as stored with a model: ``{key: shape}``."""
-    return {key: list(space[key].shape) for key in OBS_KEYS}
+    return {key: list(_box(space, key).shape) for key in OBS_KEYS}
 
 
 def features_space(space: gym.spaces.Dict) -> gym.spaces.Box:
     """The ``Box`` of :func:`observation_features` for the Dict observation space ``space``."""
-    low = observation_features({key: space[key].low for key in OBS_KEYS})
-    high = observation_features({key: space[key].high for key in OBS_KEYS})
+    low = observation_features({key: _box(space, key).low for key in OBS_KEYS})
+    high = observation_features({key: _box(space, key).high for key in OBS_KEYS})
     return gym.spaces.Box(low=low, high=high, dtype=np.float32)
 
 

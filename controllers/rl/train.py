@@ -350,14 +350,14 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     )
 
     callbacks: list[Any] = []
-    eval_venv = None
+    eval_venv: VecNormalize | None = None
     EmbedStatsOnNewBest, CheckpointWithStats = _stats_callbacks(dict_space)
     if cfg.eval_freq > 0:
         eval_seed = cfg.seed + 10_000_000
-        eval_venv = DummyVecEnv([make_env(eval_seed, **env_kwargs)])
-        eval_venv.seed(eval_seed)
+        eval_base = DummyVecEnv([make_env(eval_seed, **env_kwargs)])
+        eval_base.seed(eval_seed)
         eval_venv = VecNormalize(
-            eval_venv, training=False, norm_obs=True, norm_reward=False, clip_obs=VEC_NORMALIZE["clip_obs"], gamma=cfg.gamma
+            eval_base, training=False, norm_obs=True, norm_reward=False, clip_obs=VEC_NORMALIZE["clip_obs"], gamma=cfg.gamma
         )
         best_dir = output_dir / "best"
         callbacks.append(

@@ -233,7 +233,8 @@ class KothareProblem:
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape
-        self.n, self.m = n, m
+        self.n: int = n
+        self.m: int = m
         Qw = np.atleast_2d(np.asarray(Qw, dtype=float))
         Rw = np.atleast_2d(np.asarray(Rw, dtype=float))
         if Qw.shape != (n, n):
@@ -347,7 +348,8 @@ class KothareProblem:
             out.append(Q_outer - Q)
         return out
 
-    def _build(self) -> None:
+    def _build(self) -> cp.Problem:
+        """Build the DPP cvxpy problem (:attr:`problem`) and return it."""
         n, m = self.n, self.m
         self._gamma = cp.Variable(name="gamma")
         self._Q = cp.Variable((n, n), symmetric=True, name="Q")
@@ -365,6 +367,7 @@ class KothareProblem:
         self.problem = cp.Problem(cp.Minimize(self._gamma), constraints)
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug, not a user error
             raise RuntimeError("the Kothare problem is not DPP: parameters would force a rebuild per solve")
+        return self.problem
 
     def _variables(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """``(gamma, Q, Y)`` from the IPM variables ``z = [Q upper triangle (row-major), Y (row-major), gamma]``."""
@@ -376,8 +379,9 @@ class KothareProblem:
         Q = Q + np.triu(Q, 1).T
         return float(z[-1]), Q, z[k : k + m * n].reshape(m, n).copy()
 
-    def _build_program(self) -> None:
-        """Extract ``F_bi`` of every block for each scalar variable (blocks are affine in ``gamma, Q, Y``)."""
+    def _build_program(self) -> LMIProgram:
+        """Extract ``F_bi`` of every block for each scalar variable (blocks are affine in ``gamma, Q, Y``);
+        sets and returns :attr:`program`."""
         n, m = self.n, self.m
         p = n * (n + 1) // 2 + m * n + 1
         zero_x = np.zeros((n, 1))
@@ -403,6 +407,7 @@ class KothareProblem:
         self._build_offset_map()
         self.ipm_blocks = self._distinct_blocks(coef)
         self.program = LMIProgram(c, [coef[b] for b in self.ipm_blocks])
+        return self.program
 
     def _distinct_blocks(self, coef: list[np.ndarray]) -> list[int]:
         """Indices of the blocks that differ from every earlier block (in ``F_bi`` and in ``F_b0``).
@@ -469,7 +474,10 @@ class KothareProblem:
 
     def _offsets(self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray) -> list[np.ndarray]:
         """``F_b0`` of every block at ``x`` and the (squared) bounds, in a preallocated buffer (reused per call)."""
-        parts = [x, u_max2, x_max2] + ([Q_outer.ravel()] if self.nested else [])
+        parts = [x, u_max2, x_max2]
+        if self.nested:
+            assert Q_outer is not None, "a nested problem takes Q_outer (checked by _check_x)"
+            parts.append(Q_outer.ravel())
         theta = np.concatenate(parts)
         for b, flat, k, coef in self._offset_map:
             buf = self._offset_buffer[b].reshape(-1)
@@ -480,18 +488,17 @@ class KothareProblem:
         self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
     ) -> tuple[float, np.ndarray, np.ndarray, int]:
         """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`."""
-        if self.program is None:
-            self._build_program()
+        program = self.program if self.program is not None else self._build_program()
         offsets = self._offsets(x, Q_outer, u_max2, x_max2)
         offsets = [offsets[b] for b in self.ipm_blocks]
         res = None
         if self.warm_start and self._last_ipm is not None:
             try:
-                res = self.program.solve(offsets, warm=self._last_ipm, **self.solver_options)
+                res = program.solve(offsets, warm=self._last_ipm, **self.solver_options)
             except SDPError:
                 self._last_ipm = None  # retried below from the default start
         if res is None:
-            res = self.program.solve(offsets, **self.solver_options)
+            res = program.solve(offsets, **self.solver_options)
         if self.warm_start:
             self._last_ipm = res
         gamma, Q, Y = self._variables(res.z)
@@ -546,7 +553,7 @@ class KothareProblem:
         x_s = x / scale
         u_max2 = (self.u_max / scale) ** 2
         x_max2 = (self.x_max[list(self.constrained_states)] / scale) ** 2
-        Q_outer_s = Q_outer / s2 if self.nested else None
+        Q_outer_s = Q_outer / s2 if Q_outer is not None else None  # not None iff nested (_check_x)
         fallback = None
         if self.solver == FAST_SOLVER:
             t0 = time.perf_counter()
@@ -587,13 +594,12 @@ class KothareProblem:
         s2: float,
     ) -> KothareSolution:
         """The DPP cvxpy path on the problem scaled by ``s2 = |x|^2``; verified on the unscaled values."""
-        if self.problem is None:
-            self._build()
+        problem = self.problem if self.problem is not None else self._build()
         solver, solver_options = self._cvx_solver, self._cvx_options
         self._x.value = x_s
         self._u_max2.value = u_max2
         self._x_max2.value = x_max2
-        if self.nested:
+        if self._Q_outer is not None:  # nested
             self._Q_outer.value = Q_outer_s
         t0 = time.perf_counter()
         attempts = [solver_options]
@@ -603,20 +609,22 @@ class KothareProblem:
             try:
                 with warnings.catch_warnings():  # an inaccurate status is raised as LMIError below
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=solver, **options)
+                    problem.solve(solver=solver, **options)
             except cp.error.SolverError as exc:
                 raise LMIError(f"{solver} failed on the Kothare LMIs at x={x}: {exc}", status="solver_error") from exc
-            if self.problem.status in (cp.OPTIMAL, cp.INFEASIBLE):
+            if problem.status in (cp.OPTIMAL, cp.INFEASIBLE):
                 break
         solve_time = time.perf_counter() - t0
-        status = self.problem.status
-        stats = self.problem.solver_stats
+        status = problem.status
+        stats = problem.solver_stats
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise self._infeasibility_error(x, Q_outer, status)
         if status != cp.OPTIMAL:
             raise LMIError(f"{solver} ended with status {status!r} at x={x} (only 'optimal' is accepted)", status=status)
-        gamma = float(self._gamma.value) * s2
-        Q = 0.5 * (self._Q.value + self._Q.value.T) * s2
+        gamma_value, Q_value = self._gamma.value, self._Q.value
+        assert gamma_value is not None and Q_value is not None, "an optimal solve sets the variables"
+        gamma = float(gamma_value) * s2
+        Q = 0.5 * (Q_value + Q_value.T) * s2
         Y = np.array(self._Y.value, dtype=float).reshape(self.m, self.n) * s2
         min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
         return KothareSolution(
@@ -706,6 +714,8 @@ class KothareProblem:
             order = np.argsort(duals)[::-1]
             total = sum(duals) or 1.0
             binding = [f"{self.block_names[k]} ({duals[k] / total:.0%})" for k in order[:3] if duals[k] > 1e-3 * total]
+            if t.value is None:  # no solution: the same TypeError as float(None)
+                raise TypeError("the relaxation has no value")
             t_val = float(t.value)
             worst = self.block_names[int(order[0])]
         except (cp.error.SolverError, TypeError, ValueError):

@@ -38,7 +38,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypedDict
 
 import numpy as np
 
@@ -66,7 +66,7 @@ def default_cache_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "rmpc-env"
 
 
-def geometric_states(direction: Sequence[float], start: float, stop: float, count: int) -> np.ndarray:
+def geometric_states(direction: Sequence[float] | np.ndarray, start: float, stop: float, count: int) -> np.ndarray:
     """States ``s_k * d`` with ``s_k`` geometric from ``start`` down to ``stop``.
 
     :param direction: ``d`` (n,), not zero (units of the state per unit of ``s``)
@@ -129,6 +129,14 @@ class TableLookup(NamedTuple):
     alpha: float
     outside: bool
     saturated: bool
+
+
+class _BuildOptions(TypedDict):
+    """Keyword arguments of :meth:`OfflineTable.build` passed on by :meth:`OfflineTable.load_or_build`."""
+
+    solver: str
+    solver_options: dict[str, Any] | None
+    interpolate: bool
 
 
 class OfflineTable:
@@ -230,7 +238,9 @@ class OfflineTable:
         if not np.all(np.isfinite(states)):
             raise ValueError("states must be finite")
         nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True, solver=solver, solver_options=solver_options)
-        Qs, Ys, gammas = [], [], []
+        Qs: list[np.ndarray] = []
+        Ys: list[np.ndarray] = []
+        gammas: list[float] = []
         for k, x in enumerate(states):
             if k:
                 v = float(x @ np.linalg.solve(Qs[-1], x))
@@ -304,7 +314,7 @@ class OfflineTable:
             problem.solver,
             problem.solver_options,
         )
-        kwargs = dict(solver=solver, solver_options=solver_options, interpolate=interpolate)
+        kwargs: _BuildOptions = {"solver": solver, "solver_options": solver_options, "interpolate": interpolate}
         if not use_cache:
             return cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
         path = cls.cache_path(key, cache_dir)

@@ -45,12 +45,12 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import scipy.linalg
 
-from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, OnlineDiagnostics
+from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, OnlineDiagnostics, Tracker
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
 from rmpc_env.limits import SteeringLimits
@@ -280,6 +280,15 @@ class OfflineTracker(_Tracker):
         return u
 
 
+class _OnlineSolverOptions(TypedDict, total=False):
+    """The solver keyword arguments of :class:`~controllers.rmpc.lmi.KothareProblem` set by :class:`OnlineTracker`."""
+
+    solver: str
+    solver_options: dict[str, Any] | None
+    fallback_solver: str | None
+    fallback_options: dict[str, Any] | None
+
+
 class OnlineTracker(_Tracker):
     """Kothare et al. (1996) LMI solved at every step on the augmented model (``online``).
 
@@ -297,10 +306,11 @@ class OnlineTracker(_Tracker):
         super().__init__(design, augmented=True)
         Qw, Rw = design.weights(True)
         online = str(design.online_solver).upper()
+        options: _OnlineSolverOptions
         if online == FAST_SOLVER:
-            options = dict(solver=FAST_SOLVER, fallback_solver=design.solver, fallback_options=design.solver_options)
+            options = {"solver": FAST_SOLVER, "fallback_solver": design.solver, "fallback_options": design.solver_options}
         else:
-            options = dict(solver=online, solver_options=design.solver_options)
+            options = {"solver": online, "solver_options": design.solver_options}
         self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max, **options)
         self._initial = self.problem.solve(design.table_states(True)[0])
         self.K = self._initial.K.copy()
@@ -397,7 +407,7 @@ def steady_state_gain(design: TrackerDesign) -> np.ndarray:
 _DESIGN_KEYS = tuple(f.name for f in fields(TrackerDesign))
 
 
-def make_tracker(name: str, **options: Any) -> _Tracker:
+def make_tracker(name: str, **options: Any) -> Tracker:
     """Build the tracker ``name`` (one of :data:`TRACKER_NAMES`).
 
     :param options: fields of :class:`TrackerDesign` (e.g. ``kappa=1.3``, ``use_cache=False``)
