@@ -172,7 +172,7 @@ class PlannerConfig:
     @property
     def substeps(self) -> int:
         """Output samples per optimization step (``plan_dt_s / Ts``)."""
-        return 1 if self.plan_dt_s is None else int(round(self.plan_dt_s / self.Ts))
+        return 1 if self.plan_dt_s is None else round(self.plan_dt_s / self.Ts)
 
     @property
     def step_s(self) -> float:
@@ -301,10 +301,16 @@ class APFPlanner:
         """Quintic lateral reference ``y_ref`` (m) at times ``t`` (s) after the observation."""
         if not self._warning:
             return np.full(np.shape(t), self._lane_y)
-        T = self._duration_for(self._target_y - self._lc_start_y)
+        start_y, target_y = self._lane_change_ends()
+        T = self._duration_for(target_y - start_y)
         elapsed = float(obs["v2x"][V2X.TIME_SINCE_WARNING]) - self._lc_start_offset_s
         p, _, _ = quintic_profile((elapsed + np.asarray(t)) / T)
-        return self._lc_start_y + (self._target_y - self._lc_start_y) * p
+        return start_y + (target_y - start_y) * p
+
+    def _lane_change_ends(self) -> tuple[float, float]:
+        """``(start y, target y)`` of the current lane change; only after the V2X warning, which sets both."""
+        assert self._lc_start_y is not None and self._target_y is not None, "no lane change before the V2X warning"
+        return self._lc_start_y, self._target_y
 
     def _update_events(self, obs: Mapping[str, np.ndarray]) -> str | None:
         """Track the V2X warning, target lane and pedestrians; return the reason to replan now."""
@@ -319,7 +325,7 @@ class APFPlanner:
                 self._lc_start_y, self._target_y = self._lane_y, target
                 self._lc_start_offset_s = 0.0
                 reason = "warning"
-            elif abs(target - self._target_y) > 1e-6:
+            elif abs(target - self._lane_change_ends()[1]) > 1e-6:
                 # a new target lane: a new quintic from the current reference point
                 self._lc_start_y = float(self.reference(obs, np.zeros(1))[0])
                 self._lc_start_offset_s = float(v2x[V2X.TIME_SINCE_WARNING])
@@ -347,6 +353,7 @@ class APFPlanner:
         else:
             self.diagnostics = {**self.diagnostics, "replanned": False, "reason": None, "time_s": 0.0}
         self._time_s += self.config.Ts
+        assert self.trajectory is not None, "the first step plans (reason 'initial')"
         return self.trajectory
 
     def plan(self, obs: Mapping[str, np.ndarray]) -> Trajectory:
@@ -380,7 +387,7 @@ class APFPlanner:
         y, psi, vy, r, vx = (float(obs["ego"][i]) for i in (Ego.Y, Ego.PSI, Ego.VY, Ego.R, Ego.VX))
         chi_measured = psi + np.arctan2(vy, vx)
         if self.trajectory is not None:
-            i = int(round((self._time_s - self._plan_time_s) / self.config.Ts))
+            i = round((self._time_s - self._plan_time_s) / self.config.Ts)
             if i < len(self.trajectory) - 1:
                 tr = self.trajectory
                 y_p, chi_p, u_p = float(tr.y[i]), float(tr.psi[i]), float(tr.psi_dot[i])
@@ -459,7 +466,7 @@ class APFPlanner:
         u_max = self.lat_accel_max_mps2 / float(obs["ego"][Ego.VX])
         warm = None
         if self._u_plan is not None and shift_samples >= 0:
-            shift = int(round(shift_samples / cfg.substeps))
+            shift = round(shift_samples / cfg.substeps)
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
         best, best_J, iterations, failure, starts = None, np.inf, 0, None, 0
         guesses = [warm] if warm is not None else [self._reference_input(pb, pb.y_ref)]
@@ -575,9 +582,11 @@ class APFPlanner:
         v = float(obs["ego"][Ego.VX])
         horizon = cfg.n_traj * cfg.step_s
         if not self._warning:
+            assert self._lane_y is not None, "_update_events sets the lane before any planning"
             return quintic_lane_change(float(obs["ego"][Ego.X]), self._lane_y, self._lane_y, v, 1.0, cfg.Ts, horizon_s=horizon)
-        T = self._duration_for(self._target_y - self._lc_start_y)
+        start_y, target_y = self._lane_change_ends()
+        T = self._duration_for(target_y - start_y)
         elapsed = float(obs["v2x"][V2X.TIME_SINCE_WARNING]) - self._lc_start_offset_s
         return quintic_lane_change(
-            float(obs["ego"][Ego.X]), self._lc_start_y, self._target_y, v, T, cfg.Ts, horizon_s=horizon, t_start_s=-elapsed
+            float(obs["ego"][Ego.X]), start_y, target_y, v, T, cfg.Ts, horizon_s=horizon, t_start_s=-elapsed
         )
