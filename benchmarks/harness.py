@@ -309,7 +309,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             if terminated or truncated:
                 break
         series = recorder.series()
-        record["metrics"] = episode_metrics(series, DEFAULT_STATE_MAX)
+        record["metrics"] = episode_metrics(series, DEFAULT_STATE_MAX, period_s=Ts)
         record["snapshot"] = recorder.snapshot
         if task.keep_series:
             record["series"] = recorder.stored_series(series)

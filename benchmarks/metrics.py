@@ -24,8 +24,11 @@ __all__ = [
     "limit_flags",
     "max_abs",
     "rms",
+    "rms_above",
+    "sign_reversals",
     "state_violations",
     "timing_stats",
+    "total_variation",
 ]
 
 ERROR_STATE_NAMES: tuple[str, ...] = ("e_y", "de_y", "e_psi", "de_psi")
@@ -100,6 +103,59 @@ def input_vibration(steering_rate_radps: Sequence[float] | np.ndarray) -> float:
     return float(np.nansum(np.abs(np.diff(rate))))
 
 
+HIGH_FREQUENCY_HZ: float = 2.0
+"""Lower edge of the band counted as steering vibration by :func:`rms_above` (Hz)."""
+
+SIGN_DEADBAND_RADPS: float = 1e-3
+"""Rates smaller than this (rad/s) have no sign for :func:`sign_reversals`."""
+
+
+def total_variation(values: Sequence[float] | np.ndarray) -> float:
+    """Total variation ``sum_k |v(k) - v(k-1)|`` of a series (its unit), 0 for fewer than 2 steps.
+
+    Applied to the commanded steering angle (rad): how far the command travels in total.
+    """
+    array = _as_float_array(values, "values")
+    return float(np.nansum(np.abs(np.diff(array)))) if array.size >= 2 else 0.0
+
+
+def rms_above(values: Sequence[float] | np.ndarray, period_s: float, cutoff_hz: float = HIGH_FREQUENCY_HZ) -> float:
+    """RMS of the part of a series above ``cutoff_hz`` (its unit), from its periodogram.
+
+    The one-sided periodogram of the mean-removed series (``scipy.signal.periodogram``,
+    boxcar window, sampled every ``period_s``) integrated over ``f > cutoff_hz`` is the
+    mean square the components above the cutoff contribute (Parseval); its square root is
+    returned. Applied to the commanded steering rate (rad/s) with the 2 Hz cutoff: the
+    steering vibration a driver would feel, independent of the episode's length. NaN
+    entries are dropped; 0 for fewer than 4 samples.
+
+    :param values: series sampled every ``period_s``, shape (T,)
+    :param period_s: sampling period (s), > 0
+    :param cutoff_hz: lower edge of the band (Hz), >= 0
+    """
+    from scipy.signal import periodogram
+
+    array = _as_float_array(values, "values")
+    array = array[np.isfinite(array)]
+    if not (period_s > 0 and cutoff_hz >= 0):
+        raise ValueError(f"period_s must be > 0 and cutoff_hz >= 0, got {period_s!r}, {cutoff_hz!r}")
+    if array.size < 4:
+        return 0.0
+    freqs, psd = periodogram(array, fs=1.0 / period_s, window="boxcar", detrend="constant", scaling="density")
+    df = freqs[1] - freqs[0]
+    return float(np.sqrt(np.sum(psd[freqs > cutoff_hz]) * df))
+
+
+def sign_reversals(values: Sequence[float] | np.ndarray, deadband: float = SIGN_DEADBAND_RADPS) -> int:
+    """Number of sign changes of a series, ignoring samples with ``|v| < deadband``.
+
+    Applied to the commanded steering rate (rad/s): how often the steering reverses.
+    """
+    array = _as_float_array(values, "values")
+    signs = np.sign(array[np.isfinite(array) & (np.abs(array) >= deadband)])
+    return int(np.count_nonzero(signs[1:] != signs[:-1])) if signs.size >= 2 else 0
+
+
 def count_steps(flags: Sequence[bool] | np.ndarray) -> int:
     """Number of steps where ``flags`` (shape (T,)) is true."""
     return int(np.count_nonzero(np.asarray(flags, dtype=bool)))
@@ -156,7 +212,7 @@ def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX
 
 
 def episode_metrics(
-    series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX
+    series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX, period_s: float = 0.05
 ) -> dict[str, float | int | bool]:
     """All metrics of one episode from its per-step series.
 
@@ -168,11 +224,17 @@ def episode_metrics(
         ``offroad``, ``lane_change_completed`` (bool), ``min_distance_m`` (m), ``reward``;
         optional: ``steering_rate_cmd`` (rad/s, commanded), ``servo_rate_saturated`` (bool)
     :param xi_max: state-constraint bounds for :func:`state_violations`
+    :param period_s: the control period (s), the sampling period of the series
     :return: a flat dict of numbers (times in ms), JSON-serializable: ``rate_limit_steps``
         and ``angle_limit_steps`` count the steps whose command asked for more than the
         limit; ``servo_rate_saturation_steps`` the steps where the angle servo ran at its
         rate limit at some plant sub-step (its internal saturation, not a violation);
-        ``max_steering_rate_cmd_radps`` the largest commanded rate magnitude
+        ``max_steering_rate_cmd_radps`` the largest commanded rate magnitude; vibration,
+        on the commanded series (the applied ones where no command is stored):
+        ``steering_angle_cmd_tv_rad`` (:func:`total_variation` of the angle),
+        ``steering_rate_cmd_rms_above_2hz_radps`` (:func:`rms_above` of the rate) and
+        ``steering_rate_cmd_reversals`` (:func:`sign_reversals` of the rate);
+        ``input_vibration_radps`` is the total variation of the applied rate
     """
     steps = len(np.asarray(series["steering_angle"]))
     metrics: dict[str, float | int | bool] = {"steps": steps}
@@ -189,6 +251,11 @@ def episode_metrics(
         metrics["servo_rate_saturation_steps"] = count_steps(series["servo_rate_saturated"])
     if "steering_rate_cmd" in series:
         metrics["max_steering_rate_cmd_radps"] = max_abs(series["steering_rate_cmd"])
+    angle_cmd = series["steering_angle_cmd"] if "steering_angle_cmd" in series else series["steering_angle"]
+    rate_cmd = series["steering_rate_cmd"] if "steering_rate_cmd" in series else series["steering_rate"]
+    metrics["steering_angle_cmd_tv_rad"] = total_variation(angle_cmd)
+    metrics["steering_rate_cmd_rms_above_2hz_radps"] = rms_above(rate_cmd, period_s)
+    metrics["steering_rate_cmd_reversals"] = sign_reversals(rate_cmd)
     metrics["action_clipped_steps"] = count_steps(series["action_clipped"])
     metrics["state_violation_steps"] = state_violations(series["xi"], xi_max)
     metrics["collision"] = bool(np.any(np.asarray(series["crashed"], dtype=bool)))

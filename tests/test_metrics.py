@@ -165,3 +165,32 @@ def test_limit_flags_are_per_control_period():
     rate_limited, angle_limited = limit_flags(rate_cmd, delta + rate_cmd * Ts, clipped, "steering_rate", rate_max, angle_max)
     assert rate_limited.tolist() == [False, True, False, False]
     assert angle_limited.tolist() == [False, False, True, False]
+
+
+def test_total_variation_of_the_commanded_angle():
+    from benchmarks.metrics import total_variation
+
+    assert total_variation([0.0, 1.0, 0.5, 0.5]) == pytest.approx(1.5)
+    assert total_variation([0.2]) == 0.0
+
+
+def test_rms_above_2hz_keeps_only_the_fast_part():
+    from benchmarks.metrics import rms_above
+
+    t = np.arange(200) * 0.05  # 10 s at 20 Hz: whole periods of both tones
+    slow, fast = 0.3 * np.sin(2 * np.pi * 0.5 * t), 0.02 * np.sin(2 * np.pi * 5.0 * t)
+    assert rms_above(slow, 0.05) == pytest.approx(0.0, abs=1e-12)
+    assert rms_above(fast, 0.05) == pytest.approx(0.02 / np.sqrt(2), rel=1e-9)
+    assert rms_above(slow + fast, 0.05) == pytest.approx(0.02 / np.sqrt(2), rel=1e-9)
+    # a 1.5 Hz tone lies below the cutoff, the same tone counts with a 1 Hz cutoff
+    mid = 0.1 * np.sin(2 * np.pi * 1.5 * t)
+    assert rms_above(mid, 0.05) == pytest.approx(0.0, abs=1e-12)
+    assert rms_above(mid, 0.05, cutoff_hz=1.0) == pytest.approx(0.1 / np.sqrt(2), rel=1e-9)
+
+
+def test_sign_reversals_ignore_the_deadband():
+    from benchmarks.metrics import sign_reversals
+
+    assert sign_reversals([0.1, -0.1, 0.0005, -0.2, 0.3]) == 2
+    assert sign_reversals([0.0, 0.0, 0.0]) == 0
+    assert sign_reversals([0.1, 0.2, 0.3]) == 0
