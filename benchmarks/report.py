@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.claims import claims_markdown
 from benchmarks.metrics import ERROR_STATE_NAMES
 from benchmarks.records import EpisodeRecord, Metrics, RecordKey, ResultsStore, decode_series, record_key
 from controllers import POLICY_NAMES
@@ -298,6 +299,8 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
         for r in timing_table(records)
     ]
     parts += [_markdown_table(header, rows), ""]
+
+    parts += ["## The paper's claims, re-derived (rules in `benchmarks/claims.py`)", "", claims_markdown(records), ""]
 
     parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
     header = ["controller", *(f"mu = {m:g}" for m in mus)]
