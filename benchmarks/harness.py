@@ -10,6 +10,7 @@ sweep keeps what it finished and resumes by skipping the keys already in the fil
 
 from __future__ import annotations
 
+import itertools
 import time
 import traceback
 from collections import defaultdict
@@ -28,9 +29,7 @@ from rmpc_env.spec import ENV_ID, Ego
 if TYPE_CHECKING:
     from benchmarks.executors import Executor
 
-__all__ = ["MAX_STEPS", "EpisodeTask", "run_episode", "run_sweep"]
-
-MAX_STEPS = 10_000
+__all__ = ["EpisodeTask", "run_episode", "run_sweep"]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -290,7 +289,13 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         reference: _PassiveReference | None = None
         recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
         frames: list[ArrayLike] = []
-        for _ in range(MAX_STEPS):
+        # the env truncates itself after its ``duration``; nothing else cuts the episode
+        max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
+        for step in itertools.count():
+            if step > max_steps:
+                raise RuntimeError(
+                    f"the env did not end the episode after {max_steps} steps (duration {config['duration']} s)"
+                )
             tic = time.perf_counter()
             action = policy.act(obs)
             act_time = time.perf_counter() - tic

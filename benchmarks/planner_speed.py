@@ -84,10 +84,10 @@ def replan_times(
             "ego": ego,
             "objects": rows,
             "road": ROAD,
-            "v2x": np.array([float(t >= warning_s), TARGET_Y, max(t - warning_s, 0.0)]),
+            "v2x": np.array([float(t >= warning_s), TARGET_Y, max(t - warning_s, 0.0), road_mu]),
         }
         if k == 0:
-            planner.reset(obs, {"road_mu": road_mu})
+            planner.reset(obs)
         cpu0 = time.thread_time()
         tr = planner.step(obs)
         cpu = time.thread_time() - cpu0

@@ -13,15 +13,16 @@
    steering_rate_max`` (``action_type="steering_rate"``) or ``delta_f / steering_angle_max``
    (``action_type="steering_angle"``, ``offline-no-am``), clipped to ``[-1, 1]``.
 
-The policy reads only the observation and, at :meth:`HierarchicalPolicy.reset`, the
-documented ``info["road_mu"]`` (the planner bounds its lateral acceleration by it).
+The policy reads only the observation, the road adhesion included
+(``obs["v2x"][V2X.ROAD_MU_ESTIMATE]``, read at every step; the planner bounds its lateral
+acceleration by it), so single and vector use agree.
 
 Vector envs: :meth:`HierarchicalPolicy.predict` accepts a batch of observations (leading
 axis = sub-env, as ``gymnasium.vector`` and SB3 deliver them). The policy then keeps one
 independent copy of itself per sub-env (:meth:`HierarchicalPolicy.clone`) and resets copy
 ``i`` whenever ``episode_start[i]`` is true (give ``episode_start`` from the ``dones`` of
-the previous step; with no ``info`` there, the copies assume the constructor's
-``road_mu``). :class:`PolicyBatch` does the same for any list of policies.
+the previous step; the copies read the adhesion from their observations).
+:class:`PolicyBatch` does the same for any list of policies.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class HierarchicalPolicy:
     :param Ts: control period (s), ``1 / policy_frequency`` of the env
     :param tracker_options: keyword arguments of ``make_tracker``
     :param options: :class:`~controllers.planning.PlannerConfig` fields (e.g. ``n_traj=40``,
-        ``road_mu=0.3``); any other key is passed to ``make_tracker``
+        ``road_mu=0.3`` overrides the observation's adhesion estimate); any other key is passed to ``make_tracker``
     """
 
     def __init__(

@@ -15,10 +15,9 @@ from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 from rmpc_env.spec import ENTRY_POINT, ENV_ID
 
-__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SteeringLimits", "VehicleParams"]
-
-MAX_EPISODE_STEPS = 300
-"""Default ``duration`` (15 s) times ``policy_frequency`` (20 Hz)."""
+__all__ = ["ENV_ID", "SteeringLimits", "VehicleParams"]
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point=ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS)
+    # no TimeLimit: the env truncates itself after its configured ``duration`` (a registered
+    # max_episode_steps would cut any longer episode, or one at a higher policy_frequency)
+    register(id=ENV_ID, entry_point=ENTRY_POINT, max_episode_steps=None)

@@ -35,6 +35,9 @@ def default_config() -> dict[str, Any]:
         "scenario_params": {},  # overrides of rmpc_env.scenarios.ScenarioParams fields
         "randomize_scenario": False,  # draw scenario parameters from the seed (documented ranges)
         "road_mu": 1.0,
+        # relative error of the adhesion estimate in obs["v2x"] (V2X.ROAD_MU_ESTIMATE): the estimate is
+        # road_mu * (1 + e), e uniform in [-err, err] drawn once per episode from the seeded np_random
+        "road_mu_estimate_error": 0.0,
         "lanes_count": 3,
         "lane_width": 4.0,  # m
         "ego_lane": 1,
@@ -162,6 +165,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     check_scenario_overrides(config["scenario_params"])
     _boolean(config, "randomize_scenario")
     config["road_mu"] = _number(config, "road_mu", 0.0, 1.2, lo_open=True)
+    config["road_mu_estimate_error"] = _number(config, "road_mu_estimate_error", 0.0, 0.5)
     config["lanes_count"] = _integer(config, "lanes_count", 2, 8)
     config["lane_width"] = _number(config, "lane_width", 2.5, 6.0)
     config["ego_lane"] = _integer(config, "ego_lane", 0, config["lanes_count"] - 1)

@@ -107,16 +107,17 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | | ``Obj.KIND`` = 7 | :class:`rmpc_env.spec.Kind`: 1 vehicle, 2 pedestrian, 3 static obstacle | - | 0 | 3 |
     | ``road`` (L + 2,) | 0 .. L-1 | ``y`` of the lane centres 0 .. L-1 (``L = lanes_count``) | m | -100 | 100 |
     | | L, L+1 | road edges ``y_min``, ``y_max`` | m | -100 | 100 |
-    | ``v2x`` (3,) | ``V2X.WARNING`` = 0 | 1 once the V2X warning is on, else 0 | - | 0 | 1 |
+    | ``v2x`` (4,) | ``V2X.WARNING`` = 0 | 1 once the V2X warning is on, else 0 | - | 0 | 1 |
     | | ``V2X.TARGET_LANE_Y`` = 1 | ``y`` of the target lane centre | m | -100 | 100 |
     | | ``V2X.TIME_SINCE_WARNING`` = 2 | time since the warning, 0 before it | s | 0 | 1000 |
+    | | ``V2X.ROAD_MU_ESTIMATE`` = 3 | road adhesion estimate: ``road_mu * (1 + e)``, ``e`` uniform in ``[-road_mu_estimate_error, road_mu_estimate_error]`` per episode (default error 0: the true ``road_mu``) | - | 0 | 2 |
 
     The N = ``observation_objects`` rows of ``objects`` are the nearest road users within
     ``perception_range`` (centre distance), nearest first, then zero rows; a pedestrian's
     length and width are both its larger side.
     A hidden pedestrian is not in ``objects`` until it is visible (it emerges from its
     blind spot when it starts walking). ``gymnasium.wrappers.FlattenObservation``
-    gives a flat ``(7 + 8N + L + 5,)`` vector for RL.
+    gives a flat ``(7 + 8N + L + 6,)`` vector for RL.
 
     ## Rewards
 
@@ -206,9 +207,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``<term>_reward``). Unknown keys or out-of-range values raise ``ValueError``; so does
     the old key ``steering_penalty`` (now ``steering_reward`` = ``-steering_penalty``).
     ``reset(options={"config": {...}})`` reconfigures. :meth:`inject_pedestrian` adds a
-    crossing pedestrian at any time. The registered ``max_episode_steps`` (300) matches
-    the default ``duration`` and ``policy_frequency``; pass ``max_episode_steps`` to
-    ``gym.make`` if you change them.
+    crossing pedestrian at any time. The env is registered without a ``TimeLimit``
+    (``max_episode_steps=None``): ``duration`` alone decides truncation, whatever the
+    ``policy_frequency``.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}  # noqa: RUF012 (gymnasium's)
@@ -337,6 +338,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self.pedestrians: list[Pedestrian] = []
         self._create_road()
         self._create_vehicles()
+        # the adhesion estimate of the V2X message, drawn only with an error (so the default
+        # episodes of a seed are those without the estimate)
+        error = cfg["road_mu_estimate_error"]
+        self.road_mu_estimate = cfg["road_mu"] * (1.0 + (float(rng.uniform(-error, error)) if error > 0.0 else 0.0))
         self._update_warning()
         self._step_info = self._actuator_info(0.0, False, self.plant.state_tuple[5], 0.0)
         self._min_distance = clearance(self.road, self.vehicle)

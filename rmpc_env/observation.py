@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 __all__ = [
     "POSITION_X_MAX_M",
     "POSITION_Y_MAX_M",
+    "ROAD_MU_ESTIMATE_MAX",
     "SPEED_MAX_MPS",
     "TIME_MAX_S",
     "YAW_RATE_MAX_RADPS",
@@ -40,12 +41,14 @@ YAW_RATE_MAX_RADPS = 10.0
 """Bound of ``ego.r`` (rad/s)."""
 TIME_MAX_S = 1000.0
 """Bound of ``v2x.time_since_warning`` (s)."""
+ROAD_MU_ESTIMATE_MAX = 2.0
+"""Upper bound of ``v2x.road_mu_estimate`` (``road_mu`` <= 1.2 times at most 1.5 with the largest estimate error)."""
 _LENGTH_MAX_M = 30.0
 _WIDTH_MAX_M = 10.0
 
 
 class LaneChangeObservation(ObservationType):
-    """``Dict`` observation: ``ego`` (7,), ``objects`` (N, 8), ``road`` (L + 2,), ``v2x`` (3,), float32.
+    """``Dict`` observation: ``ego`` (7,), ``objects`` (N, 8), ``road`` (L + 2,), ``v2x`` (4,), float32.
 
     Every value is clipped to the space's bounds. See the table of
     :class:`rmpc_env.env.RmpcLaneChangeEnv`.
@@ -91,7 +94,9 @@ class LaneChangeObservation(ObservationType):
         v2x_lo = np.zeros(len(V2X_FEATURES), dtype=f32)
         v2x_hi = np.zeros(len(V2X_FEATURES), dtype=f32)
         v2x_lo[V2X.TARGET_LANE_Y] = -POSITION_Y_MAX_M
-        v2x_hi[[V2X.WARNING, V2X.TARGET_LANE_Y, V2X.TIME_SINCE_WARNING]] = (1.0, POSITION_Y_MAX_M, TIME_MAX_S)
+        v2x_hi[[V2X.WARNING, V2X.TARGET_LANE_Y, V2X.TIME_SINCE_WARNING, V2X.ROAD_MU_ESTIMATE]] = (
+            1.0, POSITION_Y_MAX_M, TIME_MAX_S, ROAD_MU_ESTIMATE_MAX,
+        )  # fmt: skip
         road_hi = np.full(self.lanes_count + 2, POSITION_Y_MAX_M, dtype=f32)
         self.bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {
             "ego": (ego_lo, ego_hi),
@@ -139,7 +144,7 @@ class LaneChangeObservation(ObservationType):
         y_min, y_max = env.road_edges
         road = np.array([*env.lane_centres, y_min, y_max], dtype=np.float32)
         since = env.time - env.warning_started_s if env.v2x_warning and env.warning_started_s is not None else 0.0
-        v2x = np.array([1.0 if env.v2x_warning else 0.0, env.target_lane_y, since], dtype=np.float32)
+        v2x = np.array([1.0 if env.v2x_warning else 0.0, env.target_lane_y, since, env.road_mu_estimate], dtype=np.float32)
         obs = {"ego": ego, "objects": objects, "road": road, "v2x": v2x}
         for key, (lo, hi) in self.bounds.items():
             np.clip(obs[key], lo, hi, out=obs[key])

@@ -57,8 +57,8 @@ EGO_FEATURES: Final = ("x", "y", "psi", "vy", "r", "delta", "vx")
 OBJECT_FEATURES: Final = ("present", "dx", "dy", "vx", "vy", "length", "width", "kind")
 """Columns of each row of ``obs["objects"]``: 0/1, m, m, m/s, m/s, m, m, :class:`Kind`."""
 
-V2X_FEATURES: Final = ("warning", "target_lane_y", "time_since_warning")
-"""Entries of ``obs["v2x"]``: 0/1, m, s."""
+V2X_FEATURES: Final = ("warning", "target_lane_y", "time_since_warning", "road_mu_estimate")
+"""Entries of ``obs["v2x"]``: 0/1, m, s, - (the road adhesion estimate sent with the V2X message)."""
 
 REWARD_TERMS: Final = ("lane", "heading", "steering", "completion", "collision", "offroad")
 """Names of the reward terms of ``info["rewards"]``; config key of each weight: ``<term>_reward``."""
@@ -95,6 +95,7 @@ class V2X(IntEnum):
     WARNING = 0
     TARGET_LANE_Y = 1
     TIME_SINCE_WARNING = 2
+    ROAD_MU_ESTIMATE = 3
 
 
 class Kind(IntEnum):

@@ -114,3 +114,25 @@ def test_hidden_pedestrian_appears_only_once_visible():
         seen.append((info["time_s"], visible_row))
     assert all(not v for t, v in seen if t < ped_start - 1e-9)
     assert all(v for t, v in seen if t >= ped_start)
+
+
+def test_the_v2x_message_carries_the_road_adhesion_estimate():
+    space = make().observation_space["v2x"]
+    assert V2X_FEATURES[V2X.ROAD_MU_ESTIMATE] == "road_mu_estimate"
+    assert space.low[V2X.ROAD_MU_ESTIMATE] == 0.0 and space.high[V2X.ROAD_MU_ESTIMATE] == 2.0
+    env = make(road_mu=0.3)
+    obs, _ = env.reset(seed=0)
+    assert obs["v2x"][V2X.ROAD_MU_ESTIMATE] == np.float32(0.3)  # exact by default
+    obs, *_ = env.step(zero())
+    assert obs["v2x"][V2X.ROAD_MU_ESTIMATE] == np.float32(0.3)
+    # a relative estimate error, drawn per episode from the seed
+    noisy = make(road_mu=0.5, road_mu_estimate_error=0.2)
+    estimates = {float(noisy.reset(seed=s)[0]["v2x"][V2X.ROAD_MU_ESTIMATE]) for s in range(6)}
+    assert len(estimates) == 6 and all(0.4 - 1e-6 <= e <= 0.6 + 1e-6 for e in estimates)
+    assert float(noisy.reset(seed=3)[0]["v2x"][V2X.ROAD_MU_ESTIMATE]) == float(
+        noisy.reset(seed=3)[0]["v2x"][V2X.ROAD_MU_ESTIMATE]
+    )
+    assert noisy.observation_space.contains(noisy.reset(seed=1)[0])
+    for bad in (-0.1, 0.6, float("nan")):
+        with pytest.raises(ValueError, match="road_mu_estimate_error"):
+            make(road_mu_estimate_error=bad)

@@ -26,7 +26,7 @@ from controllers.planning import (
     sigma_y,
 )
 from controllers.planning.trajectory import quintic_lane_change
-from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, V2X
 
 ROAD = np.array([0.0, 4.0, 8.0, -2.0, 10.0])
 EGO_L, EGO_W = EGO_LENGTH_M, EGO_WIDTH_M
@@ -34,7 +34,7 @@ SPEED = 15.0
 TS = 0.05
 
 
-def make_obs(ego_x=0.0, ego_y=4.0, objects=(), warning=True, target=0.0, tsw=0.0, psi=0.0, r=0.0):
+def make_obs(ego_x=0.0, ego_y=4.0, objects=(), warning=True, target=0.0, tsw=0.0, psi=0.0, r=0.0, mu=1.0):
     """An observation in the env's layout (rmpc_env.spec); ``objects`` rows: dx, dy, vx, vy, length, width, kind."""
     rows = np.zeros((8, 8))
     for i, o in enumerate(objects):
@@ -43,7 +43,7 @@ def make_obs(ego_x=0.0, ego_y=4.0, objects=(), warning=True, target=0.0, tsw=0.0
         "ego": np.array([ego_x, ego_y, psi, 0.0, r, 0.0, SPEED]),
         "objects": rows,
         "road": ROAD.copy(),
-        "v2x": np.array([float(warning), target, tsw]),
+        "v2x": np.array([float(warning), target, tsw, mu]),
     }
 
 
@@ -183,7 +183,8 @@ def test_objective_gradient_is_analytic_and_correct():
         ],
         tsw=0.5,
     )
-    planner.reset(obs, {"road_mu": 0.5})
+    obs["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.5
+    planner.reset(obs)
     planner.step(obs)
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -196,7 +197,7 @@ def test_objective_gradient_is_analytic_and_correct():
 def test_trajectory_is_sampled_at_Ts_and_kinematically_consistent():
     planner = APFPlanner(n_traj=40)
     obs = make_obs(objects=[(40.0, 0.0, 0.0, 0.0, 4.5, 2.0, 3)])
-    planner.reset(obs, {"road_mu": 1.0})
+    planner.reset(obs)
     tr = planner.step(obs)
     assert tr.source == "apf" and len(tr) == 41
     np.testing.assert_allclose(np.diff(tr.t), TS)
@@ -211,7 +212,7 @@ def test_trajectory_is_sampled_at_Ts_and_kinematically_consistent():
 def test_plan_dt_multiple_of_Ts_gives_a_longer_horizon_at_Ts():
     planner = APFPlanner(n_traj=20, plan_dt_s=0.1)
     obs = make_obs()
-    planner.reset(obs, {"road_mu": 1.0})
+    planner.reset(obs)
     tr = planner.step(obs)
     assert len(tr) == 41
     np.testing.assert_allclose(np.diff(tr.t), TS)
@@ -219,18 +220,36 @@ def test_plan_dt_multiple_of_Ts_gives_a_longer_horizon_at_Ts():
 
 def test_lateral_acceleration_bound_and_duration_follow_road_mu():
     planner = APFPlanner()
-    planner.reset(None, {"road_mu": 0.3})
+    planner.reset(make_obs(mu=0.3))
     assert planner.lat_accel_max_mps2 == pytest.approx(0.6 * 0.3 * 9.81)
     T = planner.lane_change_duration_s
     assert T >= 3.5 and 5.7735 * 4.0 / T**2 <= 0.5 * 0.3 * 9.81 + 1e-9
-    planner.reset(None, {"road_mu": 1.0})
+    planner.reset(make_obs(mu=1.0))
     assert planner.lane_change_duration_s == pytest.approx(3.5)
+
+
+def test_road_mu_is_read_from_every_observation_and_never_from_info():
+    planner = APFPlanner()
+    planner.reset(None, {"road_mu": 0.3})  # info is not read
+    with pytest.raises(ValueError, match="no road adhesion yet"):
+        _ = planner.road_mu
+    planner.step(make_obs(mu=np.float32(0.3)))  # float32 in the env's observation
+    assert planner.road_mu == 0.3
+    planner.reset(make_obs(mu=0.5))
+    assert planner.road_mu == 0.5
+    planner.step(make_obs(mu=0.3))  # a new estimate during the episode is taken at once
+    assert planner.road_mu == 0.3
+    fixed = APFPlanner(road_mu=0.5)  # the documented override
+    fixed.reset(make_obs(mu=1.0))
+    assert fixed.road_mu == 0.5
+    with pytest.raises(ValueError, match="road_mu"):
+        APFPlanner(road_mu=0.0)
 
 
 def test_before_the_warning_the_plan_keeps_the_lane_and_the_warning_starts_the_manoeuvre():
     planner = APFPlanner()
     obs = make_obs(warning=False)
-    planner.reset(obs, {"road_mu": 1.0})
+    planner.reset(obs)
     tr = planner.step(obs)
     np.testing.assert_allclose(tr.y, 4.0, atol=1e-3)
     planner.step(make_obs(ego_x=SPEED * TS, warning=False))  # not due: no replan
@@ -243,7 +262,7 @@ def test_before_the_warning_the_plan_keeps_the_lane_and_the_warning_starts_the_m
 def test_replans_at_10_hz_and_immediately_for_a_newly_visible_pedestrian():
     planner = APFPlanner()
     obs = make_obs()
-    planner.reset(obs, {"road_mu": 1.0})
+    planner.reset(obs)
     replans = []
     for k in range(20):
         planner.step(make_obs(ego_x=k * SPEED * TS, tsw=k * TS))
@@ -268,7 +287,8 @@ def test_quintic_fallback_when_the_optimizer_fails(monkeypatch):
     monkeypatch.setattr(planner_module, "minimize", failing_minimize)
     planner = APFPlanner()
     obs = make_obs(ego_x=12.0, tsw=1.0)
-    planner.reset(obs, {"road_mu": 0.5})
+    obs["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.5
+    planner.reset(obs)
     tr = planner.step(obs)
     assert tr.source == "quintic"
     assert "ABNORMAL" in planner.diagnostics["failure"]
@@ -311,8 +331,9 @@ def test_bad_input_raises_clear_errors():
         APFPlanner(replan_period_s=0.2)
     with pytest.raises(ValueError, match="plan_dt_s"):
         APFPlanner(plan_dt_s=0.07)
-    with pytest.raises(ValueError, match="road_mu"):
-        planner.reset(obs, {"road_mu": 0.0})
+    bad = make_obs(mu=0.0)
+    with pytest.raises(ValueError, match="ROAD_MU_ESTIMATE"):
+        planner.step(bad)
 
 
 # --------------------------------------------------------------------------- planned scenarios
@@ -376,9 +397,11 @@ def fly_plan(actors, mu, planner=None, duration_s=12.0, warning_s=0.75):
             if t >= a.visible_from_s
             for ax, ay, vx, vy in [a.state(t)]
         ]
-        obs = make_obs(ego_x=x, ego_y=y, objects=rows, warning=t >= warning_s, tsw=max(t - warning_s, 0.0), psi=chi, r=r)
+        obs = make_obs(
+            ego_x=x, ego_y=y, objects=rows, warning=t >= warning_s, tsw=max(t - warning_s, 0.0), psi=chi, r=r, mu=mu
+        )
         if k == 0:
-            planner.reset(obs, {"road_mu": mu})
+            planner.reset(obs)
         tr = planner.step(obs)
         log.append((t, x, y, min(body_gap(x, y, a, t) for a in actors)))
         idx = 1 if planner.diagnostics["replanned"] else idx + 1

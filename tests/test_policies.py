@@ -18,6 +18,7 @@ import controllers
 import rmpc_env  # noqa: F401  (registers the env)
 from controllers.hierarchical import HierarchicalPolicy, PolicyBatch
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.spec import V2X
 
 ENV_ID = "RmpcLaneChange-v0"
 POLICY_HZ = 20
@@ -104,7 +105,7 @@ def hand_obs(delta=0.02):
         "ego": np.array([0.0, 4.0, 0.0, 0.0, 0.0, delta, 15.0]),
         "objects": objects,
         "road": np.array([0.0, 4.0, 8.0, -2.0, 10.0]),
-        "v2x": np.array([0.0, 0.0, 0.0]),
+        "v2x": np.array([0.0, 0.0, 0.0, 1.0]),
     }
 
 
@@ -242,3 +243,18 @@ def test_offline_sweep_ten_seeds(policies, scenario, road_mu):
 @pytest.mark.parametrize("name", controllers.TRACKER_NAMES)
 def test_every_policy_finishes_normal_full_episode(policies, name):
     assert_safe_lane_change(run_episode(policies[name], "normal", 1.0, seed=0))
+
+
+def test_a_batched_predict_plans_with_the_road_adhesion_of_each_observation():
+    """The vector copies are reset without ``info``: the adhesion comes from the observation."""
+    policy = controllers.make("lqr")
+    singles = [hand_obs(), hand_obs()]
+    singles[0]["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.3
+    singles[1]["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.5
+    batch = {key: np.stack([o[key] for o in singles]) for key in singles[0]}
+    actions, _ = policy.predict(batch, episode_start=np.array([True, True]))
+    assert actions.shape == (2, 1)
+    assert [copy.planner.road_mu for copy in policy._batch] == [0.3, 0.5]
+    single = controllers.make("lqr")
+    single.reset(singles[0])
+    assert single.planner.road_mu == 0.3

@@ -26,6 +26,12 @@ for the tracker:
    local solution is kept. ``R_d`` is our addition (smoothness of the yaw rate the tracker
    has to follow); ``R_d = 0`` is the paper's cost.
 
+Road adhesion: ``road_mu`` is read from the observation at every step
+(``obs["v2x"][V2X.ROAD_MU_ESTIMATE]``, the estimate sent with the V2X message), so a policy
+acts on the observation alone, the same in single and vector use. It is taken rounded to
+1e-6 (the observation is float32: 0.3 arrives as 0.30000001). ``PlannerConfig.road_mu``, when
+set, overrides it (documented override for planner studies; never a fallback).
+
 Replanning: every ``replan_period_s`` (0.1 s, 10 Hz), at once on the V2X warning, a change
 of target lane or a newly visible pedestrian; from the previous plan's state at the
 present time (a consistent reference for the tracker) unless the ego has drifted more than
@@ -86,7 +92,8 @@ class PlannerConfig:
     :param r_traj: ``R_traj``, weight of the input (yaw rate) ``u^2`` (s^2/rad^2)
     :param r_rate: ``R_d``, weight of ``(u_k - u_{k-1})^2`` (s^2/rad^2); 0 = the paper's cost
     :param s_traj: ``S_traj``, weight of ``J_syn``
-    :param road_mu: road adhesion assumed until :meth:`APFPlanner.reset` gets ``info["road_mu"]``
+    :param road_mu: ``None`` (default): the adhesion estimate of each observation
+        (``obs["v2x"][V2X.ROAD_MU_ESTIMATE]``); a number: use it instead, whatever the observation says
     :param lat_accel_fraction: lateral acceleration bound of the optimizer, fraction of ``mu g``
     :param lat_accel_max_mps2: absolute cap of that bound (m/s^2)
     :param lane_change_duration_s: duration of the quintic; ``None`` = automatic from ``mu``
@@ -114,7 +121,7 @@ class PlannerConfig:
     r_traj: float = 1.0
     r_rate: float = 20.0
     s_traj: float = 300.0
-    road_mu: float = 1.0
+    road_mu: float | None = None
     lat_accel_fraction: float = 0.6
     lat_accel_max_mps2: float = 4.0
     lane_change_duration_s: float | None = None
@@ -133,7 +140,6 @@ class PlannerConfig:
         for name in (
             "Ts",
             "replan_period_s",
-            "road_mu",
             "lat_accel_fraction",
             "lat_accel_max_mps2",
             "ref_accel_fraction",
@@ -158,6 +164,8 @@ class PlannerConfig:
                 raise ValueError(
                     f"PlannerConfig.plan_dt_s must be an integer multiple of Ts={self.Ts}, got {self.plan_dt_s!r}"
                 )
+        if self.road_mu is not None and not (np.isfinite(self.road_mu) and self.road_mu > 0):
+            raise ValueError(f"PlannerConfig.road_mu must be None or finite and > 0, got {self.road_mu!r}")
         if self.lane_change_duration_s is not None and not (
             np.isfinite(self.lane_change_duration_s) and self.lane_change_duration_s > 0
         ):
@@ -239,16 +247,18 @@ class APFPlanner:
                 raise ValueError(f"unknown planner option(s) {unknown}; valid: {', '.join(sorted(valid))}")
             config = replace(config, **options)
         self.config = config
-        self._road_mu = config.road_mu
+        self._road_mu: float | None = config.road_mu
         self.reset()
 
     # ----------------------------------------------------------------- episode state
 
     def reset(self, obs: Mapping[str, np.ndarray] | None = None, info: Mapping[str, Any] | None = None) -> None:
-        """Start an episode: forget the plan; take ``road_mu`` from ``info`` when given."""
-        self._road_mu = float(info["road_mu"]) if info is not None and "road_mu" in info else self.config.road_mu
-        if not (np.isfinite(self._road_mu) and self._road_mu > 0):
-            raise ValueError(f"info['road_mu'] must be finite and > 0, got {self._road_mu!r}")
+        """Start an episode: forget the plan; read ``road_mu`` from ``obs`` when given.
+
+        :param obs: the reset's observation (or ``None``: the adhesion is read at the first :meth:`step`)
+        :param info: unused (the policy acts on the observation only)
+        """
+        self._road_mu = self.config.road_mu
         self.trajectory: Trajectory | None = None
         self._u_plan: np.ndarray | None = None
         self._time_s = 0.0
@@ -263,16 +273,34 @@ class APFPlanner:
         if obs is not None:
             validate_observation(obs)
             self._lane_y = self._nearest_lane(obs)
+            self._read_road_mu(obs)
+
+    def _read_road_mu(self, obs: Mapping[str, np.ndarray]) -> None:
+        """Take the adhesion estimate of ``obs`` (unless ``PlannerConfig.road_mu`` overrides it)."""
+        if self.config.road_mu is not None:
+            return
+        value = float(obs["v2x"][V2X.ROAD_MU_ESTIMATE])
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"observation['v2x'][V2X.ROAD_MU_ESTIMATE] (road adhesion) must be finite and > 0, got {value!r}")
+        self._road_mu = round(value, 6)
 
     @property
     def road_mu(self) -> float:
-        """The road adhesion the planner assumes."""
+        """The road adhesion the planner assumes (the last observation's estimate, or the override).
+
+        :raises ValueError: before any observation without the ``PlannerConfig.road_mu`` override
+        """
+        if self._road_mu is None:
+            raise ValueError(
+                "the planner has no road adhesion yet: it reads obs['v2x'][V2X.ROAD_MU_ESTIMATE] at "
+                "reset(obs) / step(obs) (or set PlannerConfig.road_mu)"
+            )
         return self._road_mu
 
     @property
     def lat_accel_max_mps2(self) -> float:
         """Lateral acceleration bound of the optimized trajectory (m/s^2)."""
-        return min(self.config.lat_accel_fraction * self._road_mu * GRAVITY_MPS2, self.config.lat_accel_max_mps2)
+        return min(self.config.lat_accel_fraction * self.road_mu * GRAVITY_MPS2, self.config.lat_accel_max_mps2)
 
     @property
     def lane_change_duration_s(self) -> float:
@@ -286,7 +314,7 @@ class APFPlanner:
         cfg = self.config
         if cfg.lane_change_duration_s is not None:
             return cfg.lane_change_duration_s
-        a_ref = cfg.ref_accel_fraction * self._road_mu * GRAVITY_MPS2
+        a_ref = cfg.ref_accel_fraction * self.road_mu * GRAVITY_MPS2
         T = np.sqrt(5.7735 * abs(dy) / a_ref)
         return float(np.clip(T, cfg.min_duration_s, cfg.max_duration_s))
 
@@ -317,6 +345,7 @@ class APFPlanner:
         reason = None
         if self._lane_y is None:
             self._lane_y = self._nearest_lane(obs)
+        self._read_road_mu(obs)
         v2x = np.asarray(obs["v2x"], float)
         if v2x[V2X.WARNING] > 0.5:
             target = float(v2x[V2X.TARGET_LANE_Y])

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, Ego, Kind, Obj
+from rmpc_env.spec import EGO_FEATURES, EGO_LENGTH_M, EGO_WIDTH_M, V2X_FEATURES, Ego, Kind, Obj
 
 __all__ = [
     "PotentialParams",
@@ -279,7 +279,7 @@ def validate_observation(obs: Mapping[str, Any]) -> None:
     """Raise ``ValueError`` naming the key when ``obs`` is not a single env observation."""
     if not isinstance(obs, Mapping):
         raise ValueError(f"observation must be a dict with keys ego, objects, road, v2x; got {type(obs).__name__}")
-    shapes = {"ego": (7,), "road": None, "v2x": (3,), "objects": None}
+    shapes = {"ego": (len(EGO_FEATURES),), "road": None, "v2x": (len(V2X_FEATURES),), "objects": None}
     for key, shape in shapes.items():
         if key not in obs:
             raise ValueError(f"observation has no key {key!r}; expected keys: ego, objects, road, v2x")

@@ -26,8 +26,11 @@ __all__ = [
     "observation_layout",
 ]
 
-FEATURES_VERSION = 1
-"""Version of :func:`observation_features` stored with a model (a model of another version is refused)."""
+FEATURES_VERSION = 2
+"""Version of :func:`observation_features` stored with a model (a model of another version is refused).
+
+2: ``obs["v2x"]`` carries the road adhesion estimate (4 entries, :data:`rmpc_env.spec.V2X_FEATURES`);
+1: ``v2x`` had 3 entries."""
 
 OBS_KEYS: tuple[str, ...] = ("ego", "objects", "road", "v2x")
 """Keys of the env's Dict observation, in the order of the features."""
@@ -40,8 +43,8 @@ def observation_features(obs: Mapping[str, np.ndarray]) -> np.ndarray:
     ``objects`` row by row, ``road``, ``v2x``. Leading batch dimensions are kept.
 
     :param obs: Dict observation with keys ``ego`` (..., 7), ``objects`` (..., N, 8),
-        ``road`` (..., L + 2), ``v2x`` (..., 3)
-    :return: float32 array (..., 6 + 8 N + L + 2 + 3)
+        ``road`` (..., L + 2), ``v2x`` (..., 4)
+    :return: float32 array (..., 6 + 8 N + L + 2 + 4)
     """
     missing = [key for key in OBS_KEYS if key not in obs]
     if missing:

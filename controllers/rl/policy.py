@@ -10,6 +10,7 @@ policy needs (SB3 ignores the extra member when it loads the zip). It is written
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 import zipfile
@@ -21,7 +22,8 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
-from controllers.rl.features import FEATURES_VERSION, observation_features
+from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
+from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "RLPolicy"]
 
@@ -62,8 +64,11 @@ class RLPolicy:
                 f"{self.path}: the model has {n_features} input features and {mean.shape[0]} normalization means, "
                 f"but its observation layout {self._layout} gives {expected} features"
             )
+        var = np.asarray(self._stats["obs_var"], dtype=np.float64)
+        if var.shape != (expected,):
+            raise ValueError(f"{self.path}: {STATS_MEMBER} 'obs_var' has {var.size} entries, expected {expected}")
         self._mean = mean
-        self._std = np.sqrt(np.asarray(self._stats["obs_var"], dtype=np.float64) + self._stats["epsilon"])
+        self._std = np.sqrt(var + self._stats["epsilon"])
         self._clip = float(self._stats["clip_obs"])
         self.diagnostics: PolicyDiagnostics = {}
 
@@ -80,15 +85,69 @@ class RLPolicy:
                         f"{path} has no {STATS_MEMBER} member (observation normalization statistics); "
                         f"expected {expected}, not a bare model.save()"
                     )
-                stats = json.loads(archive.read(STATS_MEMBER))
+                raw = archive.read(STATS_MEMBER)
         except zipfile.BadZipFile as error:
             raise ValueError(f"{path} is not a zip file ({error}); expected {expected}") from None
-        if stats.get("features_version") != FEATURES_VERSION:
-            raise ValueError(f"{path}: features_version {stats.get('features_version')!r}, this code reads {FEATURES_VERSION}")
+        try:
+            stats = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise ValueError(f"{path}: {STATS_MEMBER} is not valid JSON ({error})") from None
+        if not isinstance(stats, dict):
+            raise ValueError(f"{path}: {STATS_MEMBER} must hold a JSON object, got {type(stats).__name__}")
         for key in ("observation_layout", "obs_mean", "obs_var", "clip_obs", "epsilon"):
             if key not in stats:
                 raise ValueError(f"{path}: {STATS_MEMBER} lacks {key!r}")
+        RLPolicy._check_layout(path, stats)
+        RLPolicy._check_statistics(path, stats)
         return stats
+
+    @staticmethod
+    def _check_layout(path: Path, stats: Mapping[str, Any]) -> None:
+        """The stored observation layout and features version must be this code's."""
+        layout = stats["observation_layout"]
+        if not (
+            isinstance(layout, dict)
+            and set(layout) == set(OBS_KEYS)
+            and all(
+                isinstance(shape, list) and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in shape)
+                for shape in layout.values()
+            )
+            and len(layout["objects"]) == 2
+            and len(layout["road"]) == 1
+        ):
+            raise ValueError(
+                f"{path}: {STATS_MEMBER} 'observation_layout' must map {list(OBS_KEYS)} to shapes, got {layout!r}"
+            )
+        wanted = {
+            "ego": [len(EGO_FEATURES)],
+            "objects": [layout["objects"][0], len(OBJECT_FEATURES)],
+            "road": list(layout["road"]),
+            "v2x": [len(V2X_FEATURES)],
+        }
+        version = stats.get("features_version")
+        if version != FEATURES_VERSION or {key: list(layout[key]) for key in OBS_KEYS} != wanted:
+            raise ValueError(
+                f"{path} was trained on the observation layout {layout} (features_version {version!r}); this code's "
+                f"observation has the layout {wanted} (features_version {FEATURES_VERSION}, v2x = {list(V2X_FEATURES)}): "
+                "retrain the policy on the current env (rmpc-train-rl)"
+            )
+
+    @staticmethod
+    def _check_statistics(path: Path, stats: Mapping[str, Any]) -> None:
+        """The normalization statistics must be finite numbers (variances >= 0, clip and epsilon > 0)."""
+        for key in ("obs_mean", "obs_var"):
+            try:
+                values = np.asarray(stats[key], dtype=np.float64)
+            except (TypeError, ValueError):
+                values = None
+            if values is None or values.ndim != 1 or not np.all(np.isfinite(values)):
+                raise ValueError(f"{path}: {STATS_MEMBER} {key!r} must be a list of finite numbers")
+            if key == "obs_var" and np.any(values < 0):
+                raise ValueError(f"{path}: {STATS_MEMBER} 'obs_var' has negative variances")
+        for key in ("clip_obs", "epsilon"):
+            value = stats[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{path}: {STATS_MEMBER} {key!r} must be a finite number > 0, got {value!r}")
 
     @staticmethod
     def _load_model(path: Path):
@@ -120,6 +179,12 @@ class RLPolicy:
                     f"observation[{key!r}] has shape {got}, the policy {self.path} was trained on {shape} "
                     f"(layout {self._layout}); use the env configuration it was trained with"
                 )
+            try:
+                finite = bool(np.all(np.isfinite(np.asarray(obs[key], dtype=np.float64))))
+            except (TypeError, ValueError):
+                raise ValueError(f"observation[{key!r}] must be an array of numbers") from None
+            if not finite:
+                raise ValueError(f"observation[{key!r}] contains NaN or inf values; the policy {self.path} needs finite ones")
 
     def _normalize(self, features: np.ndarray) -> np.ndarray:
         return np.clip((features - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
