@@ -110,11 +110,13 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | ``v2x`` (4,) | ``V2X.WARNING`` = 0 | 1 once the V2X warning is on, else 0 | - | 0 | 1 |
     | | ``V2X.TARGET_LANE_Y`` = 1 | ``y`` of the target lane centre | m | -100 | 100 |
     | | ``V2X.TIME_SINCE_WARNING`` = 2 | time since the warning, 0 before it | s | 0 | 1000 |
-    | | ``V2X.ROAD_MU_ESTIMATE`` = 3 | road adhesion estimate: ``road_mu * (1 + e)``, ``e`` uniform in ``[-road_mu_estimate_error, road_mu_estimate_error]`` per episode (default error 0: the true ``road_mu``) | - | 0 | 2 |
+    | | ``V2X.ROAD_MU_ESTIMATE`` = 3 | road adhesion estimate ``road_mu * (1 + e)`` (below) | - | 0 | 2 |
 
     The N = ``observation_objects`` rows of ``objects`` are the nearest road users within
     ``perception_range`` (centre distance), nearest first, then zero rows; a pedestrian's
-    length and width are both its larger side.
+    length and width are both its larger side. The adhesion estimate is sent with the V2X
+    message from the start of the episode: ``e`` is drawn once per episode, uniform in
+    ``[-road_mu_estimate_error, road_mu_estimate_error]`` (default error 0: the true ``road_mu``).
     A hidden pedestrian is not in ``objects`` until it is visible (it emerges from its
     blind spot when it starts walking). ``gymnasium.wrappers.FlattenObservation``
     gives a flat ``(7 + 8N + L + 6,)`` vector for RL.
