@@ -78,9 +78,14 @@ class SteeringAction(ActionType):
 
         :param action: shape ``(1,)`` or a scalar
         :return: ``(a, clipped)``: the action clipped to ``[-1, 1]`` (float) and whether it was outside
-        :raises ValueError: wrong shape, NaN or inf
+        :raises ValueError: not a real number (a string, a bool, a complex number), wrong shape, NaN or inf
         """
-        a = np.asarray(action, dtype=np.float64)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "fiu":
+            raise ValueError(
+                f"action must be a real number (a float array of shape (1,)), got {action!r} of dtype {raw.dtype}"
+            )
+        a = raw.astype(np.float64)
         if a.size != 1 or a.ndim > 1:
             raise ValueError(f"action must have shape (1,) (a single normalized steering command), got shape {a.shape}")
         value = float(a.reshape(-1)[0])
@@ -93,7 +98,7 @@ class SteeringAction(ActionType):
         """Validate, clip and map ``action``; set the command of the controlled (ego) vehicle.
 
         :param action: shape ``(1,)`` or a scalar in ``[-1, 1]`` (clipped if outside)
-        :raises ValueError: wrong shape, NaN or inf (nothing is changed)
+        :raises ValueError: not a real number, wrong shape, NaN or inf (nothing is changed)
         """
         a, clipped = self.normalized(action)
         self.previous_action = self.last_action

@@ -128,6 +128,8 @@ def _boolean(config: dict, key: str) -> bool:
 
 def _pair(config: dict, key: str, lo: float, hi: float) -> tuple[float, float]:
     value = config[key]
+    if isinstance(value, (str, bytes)) or any(isinstance(v, (bool, str, bytes)) for v in _items(value)):
+        raise ValueError(f"config[{key!r}] must be a pair of numbers in [{lo:.6g}, {hi:.6g}], got {value!r}")
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
@@ -135,6 +137,13 @@ def _pair(config: dict, key: str, lo: float, hi: float) -> tuple[float, float]:
     if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= hi and lo <= b <= hi):
         raise ValueError(f"config[{key!r}] must be a pair of numbers in [{lo:.6g}, {hi:.6g}], got {value!r}")
     return a, b
+
+
+def _items(value: Any) -> list:
+    try:
+        return list(value)
+    except TypeError:
+        return []
 
 
 def validate_config(config: dict[str, Any]) -> dict[str, Any]:
@@ -162,6 +171,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     _choice(config, "scenario", SCENARIOS)
     if not isinstance(config["scenario_params"], dict):
         raise ValueError(f"config['scenario_params'] must be a dict, got {config['scenario_params']!r}")
+    config["scenario_params"] = dict(config["scenario_params"])  # normalized below, the caller's dict is kept
     check_scenario_overrides(config["scenario_params"])
     _boolean(config, "randomize_scenario")
     config["road_mu"] = _number(config, "road_mu", 0.0, 1.2, lo_open=True)
@@ -217,4 +227,15 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
         lo, hi = (-10.0, 0.0) if term in ("steering", "collision", "offroad") else (0.0, 10.0)
         config[key] = _number(config, key, lo, hi)
     config["lane_change_tolerance_m"] = _number(config, "lane_change_tolerance_m", 0.0, 2.0, lo_open=True)
+
+    # highway-env viewer
+    config["screen_width"] = _integer(config, "screen_width", 16, 8192)
+    config["screen_height"] = _integer(config, "screen_height", 16, 8192)
+    config["scaling"] = _number(config, "scaling", 0.0, 1000.0, lo_open=True)  # pixels per m
+    config["centering_position"] = list(_pair(config, "centering_position", 0.0, 1.0))  # fraction of the screen
+    for key in ("show_trajectories", "render_agent", "real_time_rendering", "manual_control"):
+        _boolean(config, key)
+    _boolean(config, "neighbour_vehicles_connected_lanes")
+    if config["offscreen_rendering"] is not None:
+        _boolean(config, "offscreen_rendering")
     return config

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,26 @@ __all__ = ["RmpcLaneChangeEnv"]
 _ROAD_BEHIND_M = 300.0  # lanes start this far behind the ego start
 _COMPLETION_HEADING_RAD = 0.05  # largest |psi| of a completed lane change
 _HEADING_SCALE_RAD = 0.5  # |psi| at which the heading term reaches 0
+
+
+def _check_display() -> None:
+    """``render_mode="human"`` needs a display: raise a ``ValueError`` saying why there is none."""
+    import os
+
+    driver = os.environ.get("SDL_VIDEODRIVER", "")
+    if driver in ("offscreen", "dummy"):
+        raise ValueError(
+            f"render_mode='human' with SDL_VIDEODRIVER={driver!r} renders nowhere; "
+            "use render_mode='rgb_array' (frames) or unset SDL_VIDEODRIVER on a machine with a display"
+        )
+    if driver == "" and os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        import sys
+
+        if sys.platform != "darwin":
+            raise ValueError(
+                "render_mode='human' needs a display, but neither DISPLAY nor WAYLAND_DISPLAY is set; "
+                "use render_mode='rgb_array' for frames (for example to write a video)"
+            )
 
 
 class RmpcLaneChangeEnv(AbstractEnv):
@@ -225,7 +246,17 @@ class RmpcLaneChangeEnv(AbstractEnv):
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if render_mode == "human":
+            _check_display()
+        self._episode_started = False
+        self._episode_ended = False
         super().__init__(config=config, render_mode=render_mode)
+        self._episode_started = False  # AbstractEnv.__init__ builds a scene; the user's reset() starts the episode
+        if render_mode == "human" and self.config["offscreen_rendering"]:
+            raise ValueError(
+                "render_mode='human' with config['offscreen_rendering']=True shows nothing; "
+                "use render_mode='rgb_array' for offscreen frames"
+            )
 
     # ----------------------------------------------------------- configuration
     @classmethod
@@ -288,7 +319,30 @@ class RmpcLaneChangeEnv(AbstractEnv):
         # validated here because AbstractEnv.reset reseeds the RNG before it configures
         if options and "config" in options:
             validate_config({**self.config, **options["config"]})
-        return super().reset(seed=seed, options=options)
+        result = super().reset(seed=seed, options=options)
+        self._episode_started = True
+        self._episode_ended = False
+        self._ended_warned = False
+        return result
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """One control period (highway-env's ``AbstractEnv.step``).
+
+        A step after the episode ended (terminated or truncated) still simulates, as in
+        gymnasium, but warns once per episode (as gymnasium's ``PassiveEnvChecker`` does):
+        call ``reset()`` instead.
+        """
+        if self._episode_ended and not self._ended_warned:
+            self._ended_warned = True
+            warnings.warn(
+                "RmpcLaneChange-v0: step() called after the episode ended (terminated or truncated); "
+                "the simulation goes on but is no longer an episode of the env: call reset()",
+                stacklevel=2,
+            )
+        obs, reward, terminated, truncated, info = super().step(action)
+        if terminated or truncated:
+            self._episode_ended = True
+        return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------- scene
     @property
@@ -348,6 +402,12 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self._step_info = self._actuator_info(0.0, False, self.plant.state_tuple[5], 0.0)
         self._min_distance = clearance(self.road, self.vehicle)
         self._last_rewards = dict.fromkeys(REWARD_TERMS, 0.0)
+
+    @property
+    def _road_x_range(self) -> tuple[float, float]:
+        """``(x_start, x_end)`` of the road's lanes (m)."""
+        cfg = self.config
+        return -_ROAD_BEHIND_M, cfg["speed"] * cfg["duration"] + 1000.0
 
     def _create_road(self) -> None:
         """A straight road of ``lanes_count`` lanes along ``+x`` (highway-env ``Road``)."""
@@ -412,7 +472,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
         # unexpected: the hidden pedestrian
         if sp.pedestrian:
-            self.inject_pedestrian(
+            self._add_pedestrian(
                 x=cfg["speed"] * (sp.pedestrian_emerges_s + sp.pedestrian_time_to_ego_s),
                 side="target",
                 speed_mps=sp.pedestrian_speed_mps,
@@ -484,18 +544,37 @@ class RmpcLaneChangeEnv(AbstractEnv):
             (hidden in a blind spot until it starts walking)
         :param edge_offset_m: start distance outside the road edge (m), in [0, 10]
         :return: the pedestrian (in ``env.unwrapped.road.vehicles``)
-        :raises ValueError: no scene yet, or an argument out of its range (the ranges of
+        :raises ValueError: before the first ``reset()`` (its road would be replaced by the
+            reset's), ``x`` outside the road, or an argument out of its range (the ranges of
             :data:`rmpc_env.scenarios.FIELD_RANGES` for the scenario's pedestrian)
         """
-        if self.road is None:
-            raise ValueError("inject_pedestrian needs a scene: call reset() first")
+        if not self._episode_started:
+            raise ValueError(
+                "inject_pedestrian needs an episode: call reset() first (reset() builds a new road, "
+                "a pedestrian added before it would be dropped)"
+            )
+        return self._add_pedestrian(x, side, speed_mps, start_time_s, walk_m, pause_s, after, visible_from_s, edge_offset_m)
+
+    def _add_pedestrian(
+        self,
+        x: float,
+        side: str = "target",
+        speed_mps: float = 1.5,
+        start_time_s: float | None = None,
+        walk_m: float = 3.0,
+        pause_s: float = 2.0,
+        after: str = "return",
+        visible_from_s: float | None = None,
+        edge_offset_m: float = 1.5,
+    ) -> Pedestrian:
+        """:meth:`inject_pedestrian` without the episode check (the scenario's pedestrian, during the reset)."""
         if side == "target":
             side = "min" if self.config["target_lane"] < self.config["ego_lane"] else "max"
         if side not in ("min", "max"):
             raise ValueError(f"side must be 'min', 'max' or 'target', got {side!r}")
         start_time_s = self.time if start_time_s is None else start_time_s
         for name, value, (lo, hi) in (
-            ("x", x, (-1e5, 1e5)),
+            ("x", x, self._road_x_range),
             ("speed_mps", speed_mps, FIELD_RANGES["pedestrian_speed_mps"]),
             ("start_time_s", start_time_s, FIELD_RANGES["pedestrian_start_time_s"]),
             ("walk_m", walk_m, FIELD_RANGES["pedestrian_walk_m"]),

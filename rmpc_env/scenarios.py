@@ -59,6 +59,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from numbers import Real
 from typing import Any
 
 import numpy as np
@@ -212,7 +213,8 @@ PEDESTRIAN_TIMINGS = ("after_warning", "absolute")
 
 
 def check_scenario_overrides(overrides: dict[str, Any]) -> None:
-    """Validate user overrides of :class:`ScenarioParams` fields.
+    """Validate user overrides of :class:`ScenarioParams` fields (numbers, numpy's included,
+    are stored back as ``float``).
 
     :raises ValueError: unknown field or value out of its allowed range
     """
@@ -233,11 +235,12 @@ def check_scenario_overrides(overrides: dict[str, Any]) -> None:
             lo, hi = FIELD_RANGES[key]
             if (
                 isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or not lo <= value <= hi
+                or not isinstance(value, Real)
+                or not math.isfinite(float(value))
+                or not lo <= float(value) <= hi
             ):
                 raise ValueError(f"scenario_params[{key!r}] must be a number in [{lo}, {hi}], got {value!r}")
+            overrides[key] = float(value)
 
 
 def scenario_params(

@@ -40,7 +40,7 @@ def zero() -> np.ndarray:
 def test_registration_and_spec():
     env = gym.make("rmpc_env:RmpcLaneChange-v0")
     assert isinstance(env.unwrapped, RmpcLaneChangeEnv)
-    assert env.spec.max_episode_steps == 300
+    assert env.spec.max_episode_steps is None  # no TimeLimit: the env's duration decides
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     assert set(env.observation_space.spaces) == {"ego", "objects", "road", "v2x"}
     assert env.observation_space["objects"].shape == (8, 8)
@@ -64,7 +64,7 @@ def test_sb3_check_env_on_flattened_env_without_warnings():
         env = FlattenObservation(make(scenario="aggressive"))
         sb3_check_env(env, warn=True)
     assert [str(w.message) for w in caught] == []
-    assert env.observation_space.shape == (7 + 8 * 8 + 5 + 3,)
+    assert env.observation_space.shape == (7 + 8 * 8 + 5 + 4,)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -481,3 +481,108 @@ def test_rate_mode_flags_are_per_control_period():
     assert info["steering_angle"] == pytest.approx(0.05)
     info = env.step(np.array([0.0], dtype=np.float32))[4]  # holding at the limit asks for nothing more
     assert not info["angle_limited"] and info["steering_angle_cmd"] == pytest.approx(0.05)
+
+
+# --------------------------------------------------------------------------- episode length and hardening
+
+
+def _run_zero(env) -> tuple[int, bool, bool]:
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step(zero())
+        steps += 1
+    return steps, terminated, truncated
+
+
+@pytest.mark.parametrize(("duration", "policy_frequency"), [(30.0, 20), (15.0, 40), (30.0, 40)])
+def test_episodes_last_their_configured_duration_through_gym_make(duration, policy_frequency):
+    env = make(
+        duration=duration,
+        policy_frequency=policy_frequency,
+        simulation_frequency=policy_frequency,
+        vehicles_count=0,
+        scenario_params={"obstacle_distance_m": 1000.0},
+    )
+    env.reset(seed=0)
+    steps, terminated, truncated = _run_zero(env)
+    assert truncated and not terminated and steps == round(duration * policy_frequency)
+    assert env.unwrapped.time == pytest.approx(duration)
+
+
+def test_step_after_the_end_of_an_episode_warns_once():
+    env = make(duration=0.1, vehicles_count=0)
+    env.reset(seed=0)
+    _run_zero(env)
+    with pytest.warns(UserWarning, match=r"after the episode ended.*call reset\(\)"):
+        env.step(zero())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.step(zero())  # once per episode
+        env.reset(seed=0)
+        env.step(zero())
+
+
+def test_inject_pedestrian_before_reset_and_behind_the_road_start_are_rejected():
+    env = RmpcLaneChangeEnv()
+    with pytest.raises(ValueError, match=r"call reset\(\) first"):
+        env.inject_pedestrian(x=50.0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"x must be a number in \[-300.0, "):
+        env.inject_pedestrian(x=-301.0)
+    with pytest.raises(ValueError, match="x must be a number"):
+        env.inject_pedestrian(x=1e5)
+    assert env.inject_pedestrian(x=-299.0) in env.road.vehicles
+
+
+@pytest.mark.parametrize("action", ["0.5", True, np.array([True]), 0.5 + 0j, np.array([0.5 + 0j]), np.array(["0.5"])])
+def test_actions_that_are_not_real_numbers_are_rejected(action):
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="must be a real number"):
+        env.step(action)
+
+
+@pytest.mark.parametrize("value", ["11", "1.1", (True, 1.0), b"11"])
+def test_stiffness_factors_must_be_a_pair_of_numbers(value):
+    with pytest.raises(ValueError, match="stiffness_factors"):
+        make(stiffness_mode="fixed", stiffness_factors=value)
+
+
+def test_numpy_numbers_are_accepted_in_scenario_params():
+    env = make(scenario_params={"obstacle_distance_m": np.float32(105.0), "obstacle_speed_mps": np.int64(0)})
+    env.reset(seed=0)
+    assert env.unwrapped.scenario.obstacle_distance_m == 105.0
+    assert type(env.unwrapped.config["scenario_params"]["obstacle_distance_m"]) is float
+    with pytest.raises(ValueError, match="obstacle_distance_m"):
+        make(scenario_params={"obstacle_distance_m": np.float32("nan")})
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("scaling", 0),
+        ("scaling", -1.0),
+        ("screen_width", 0),
+        ("screen_height", -5),
+        ("screen_width", 10.5),
+        ("centering_position", [0.5]),
+        ("centering_position", [0.3, 2.0]),
+        ("show_trajectories", 1),
+        ("offscreen_rendering", "yes"),
+    ],
+)
+def test_viewer_keys_are_validated(key, value):
+    with pytest.raises(ValueError, match=key):
+        make(**{key: value})
+
+
+def test_human_rendering_without_a_display_is_refused(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+    with pytest.raises(ValueError, match="DISPLAY"):
+        gym.make("RmpcLaneChange-v0", render_mode="human")
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "offscreen")
+    with pytest.raises(ValueError, match="SDL_VIDEODRIVER"):
+        gym.make("RmpcLaneChange-v0", render_mode="human")

@@ -223,14 +223,75 @@ def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
     rl.RLPolicy(tmp_path / "rl_ppo.zip")
 
 
-def test_shipped_policy_loads_and_changes_lane_in_normal_traffic():
-    policy = controllers.make("rl-ppo")
-    assert policy.path == rl.DEFAULT_MODEL_PATH and policy.action_type == "steering_rate"
-    assert rl.DEFAULT_MODEL_PATH.stat().st_size + rl.DEFAULT_MODEL_PATH.with_suffix(".json").stat().st_size < 5_000_000
+def test_shipped_policy_is_refused_until_it_is_retrained_on_the_new_layout():
+    """The shipped policy was trained before obs['v2x'] carried the road adhesion estimate."""
+    with pytest.raises(ValueError) as error:
+        controllers.make("rl-ppo")
+    message = str(error.value)
+    assert str(rl.DEFAULT_MODEL_PATH) in message and "retrain" in message
+    assert "'v2x': [3]" in message and "'v2x': [4]" in message and "road_mu_estimate" in message
     meta = json.loads(rl.DEFAULT_MODEL_PATH.with_suffix(".json").read_text())
     assert meta["command"].startswith("rmpc-train-rl") and "seed" in meta
-    rows = rl.evaluate(policy, scenarios=("normal",), road_mus=(1.0,), n_episodes=3, seed=0)
-    assert rows[0]["success_rate"] >= 2 / 3 and rows[0]["collision_rate"] <= 1 / 3
-    diag = policy.diagnostics
-    assert diag["planner_time_s"] == 0.0 and diag["tracker_time_s"] > 0.0
-    assert {"xi", "trajectory", "saturated", "outside", "fallback"} <= diag.keys()
+
+
+def _with_stats(trained, tmp_path, edit) -> object:
+    """A copy of the trained model whose statistics member is ``edit(text)``."""
+    target = tmp_path / "edited.zip"
+    with zipfile.ZipFile(trained.path) as source, zipfile.ZipFile(target, "w") as out:
+        for item in source.infolist():
+            data = source.read(item)
+            out.writestr(item, edit(data.decode()) if item.filename == rl.STATS_MEMBER else data)
+    return target
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda text: text[: len(text) // 2], r"edited\.zip: rmpc_rl\.json is not valid JSON"),
+        (lambda text: "[1, 2]", r"edited\.zip: rmpc_rl\.json must hold a JSON object"),
+        (lambda text: text.replace('"obs_var": [', '"obs_var": [-1.0, ', 1), r"edited\.zip.*'obs_var'"),
+        (lambda text: text.replace('"obs_mean": [', '"obs_mean": ["x", ', 1), r"edited\.zip.*'obs_mean'"),
+        (lambda text: text.replace('"obs_mean": [', '"obs_mean": [NaN, ', 1), r"edited\.zip.*'obs_mean'"),
+        (lambda text: text.replace('"clip_obs": 10.0', '"clip_obs": "ten"'), r"edited\.zip.*'clip_obs'"),
+        (lambda text: text.replace('"epsilon": 1e-08', '"epsilon": -1'), r"edited\.zip.*'epsilon'"),
+        (
+            lambda text: text.replace('"observation_layout": {', '"observation_layout": {"x": 1, ', 1),
+            r"edited\.zip.*'observation_layout'",
+        ),
+    ],
+)
+def test_broken_normalization_statistics_name_the_file_and_the_key(trained, tmp_path, edit, match):
+    path = _with_stats(trained, tmp_path, edit)
+    with pytest.raises(ValueError, match=match):
+        rl.RLPolicy(path)
+
+
+def test_non_finite_observations_are_rejected_naming_the_key(trained):
+    policy = rl.RLPolicy(trained.path)
+    obs = _observations(1)[0]
+    for key, value in (("ego", np.inf), ("objects", np.nan), ("v2x", -np.inf)):
+        bad = {k: v.copy() for k, v in obs.items()}
+        bad[key].reshape(-1)[0] = value
+        with pytest.raises(ValueError, match=rf"observation\['{key}'\] contains NaN or inf"):
+            policy.act(bad)
+
+
+def test_a_training_env_runs_as_long_as_its_duration():
+    env = rl.make_env(
+        seed=0,
+        scenarios=("normal",),
+        road_mus=(1.0,),
+        env_config={
+            "duration": 30.0,
+            "policy_frequency": 40,
+            "simulation_frequency": 40,
+            "vehicles_count": 0,
+            "scenario_params": {"obstacle_distance_m": 1000.0},
+        },
+    )()
+    env.reset(seed=0)
+    steps, truncated, terminated = 0, False, False
+    while not (truncated or terminated):
+        _, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        steps += 1
+    assert truncated and not terminated and steps == 30 * 40
