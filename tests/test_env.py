@@ -489,7 +489,7 @@ def test_rate_mode_flags_are_per_control_period():
 def _run_zero(env) -> tuple[int, bool, bool]:
     steps, terminated, truncated = 0, False, False
     while not (terminated or truncated):
-        _, _, terminated, truncated, info = env.step(zero())
+        _, _, terminated, truncated, _ = env.step(zero())
         steps += 1
     return steps, terminated, truncated
 
