@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import re
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
@@ -160,6 +162,25 @@ def test_cache_roundtrip_corrupt_and_stale(tmp_path):
     tampered.save(path)
     with pytest.warns(UserWarning, match="rebuilding"):
         OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "bad_crc"])
+def test_truncated_or_bad_crc_cache_is_rebuilt_with_a_warning_naming_it(tmp_path, damage):
+    first = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path)
+    path = OfflineTable.cache_path(first.key, tmp_path)
+    data = bytearray(path.read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    else:  # flip a byte inside the first member's data: the zip directory is intact, the CRC is not
+        with zipfile.ZipFile(path) as archive:
+            info = archive.infolist()[0]
+        offset = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra) + info.compress_size // 2
+        data[offset] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match=re.escape(str(path)) + ".*rebuilding"):
+        rebuilt = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path)
+    np.testing.assert_allclose(rebuilt.K, first.K, rtol=1e-6)
+    assert OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path).loaded_from_cache
 
 
 def test_cache_dir_from_environment(tmp_path, monkeypatch):

@@ -36,6 +36,7 @@ import os
 import tempfile
 import time
 import warnings
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, TypedDict
@@ -324,7 +325,7 @@ class OfflineTable:
                 table.verify(vertices, Qw, Rw, u_max, x_max)
                 table.loaded_from_cache = True
                 return table
-            except (OSError, ValueError, KeyError, LMIError, EOFError) as exc:
+            except (OSError, ValueError, KeyError, LMIError, EOFError, zipfile.BadZipFile) as exc:  # truncated / bad CRC
                 warnings.warn(f"offline table cache {path} is unusable ({exc}); rebuilding it", UserWarning, stacklevel=2)
         table = cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
         try:
