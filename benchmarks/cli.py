@@ -14,6 +14,7 @@ records.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import itertools
 import json
 import math
@@ -26,6 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 from benchmarks.executors import EXECUTOR_NAMES
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
+
+LOCK_FILE = ".rmpc-bench.lock"
+"""Lock file of a ``--out`` directory: one ``rmpc-bench run`` at a time writes into it."""
 
 if TYPE_CHECKING:
     from benchmarks.harness import EpisodeTask
@@ -299,11 +303,6 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
 
 
 def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from benchmarks.executors import WorkerPoolBroken, make_executor
-    from benchmarks.harness import run_sweep
-    from benchmarks.records import ResultsStore
-    from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
-
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
     selection = _selection(args)
@@ -314,6 +313,49 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     problem = _check_writable(out)
     if problem is not None:
         parser.error(f"--out {out} is not writable ({problem})")
+    if args.record and importlib.util.find_spec("imageio") is None:
+        print("error: --record writes GIFs with imageio, which is not installed (pip install imageio)", file=sys.stderr)
+        return 2
+    lock = _lock_out(out)
+    if isinstance(lock, str):
+        print(f"error: {lock}", file=sys.stderr)
+        return 2
+    try:
+        return _run_locked(args, parser, selection, out)
+    finally:
+        lock.close()
+
+
+def _lock_out(out: Path) -> Any:
+    """Take the exclusive lock of ``out`` (``out/.rmpc-bench.lock``, held until closed).
+
+    :return: the open lock file, or a message naming the run that holds it
+    """
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK_FILE
+    handle = path.open("a+", encoding="utf-8")
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        return f"--out {out} is in use by another rmpc-bench run ({holder}); wait for it to finish or choose another --out"
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}\n")
+    handle.flush()
+    return handle
+
+
+def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selection: dict[str, Any], out: Path) -> int:
+    from benchmarks.executors import WorkerPoolBroken, make_executor
+    from benchmarks.harness import run_sweep
+    from benchmarks.records import ResultsStore
+    from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
+
     store = ResultsStore(out / RESULTS_FILE)
     mismatched = [r for r in store.load() if (r.get("env_config") or {}) != selection["env_config"]]
     if mismatched:
@@ -355,7 +397,15 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
-    build_report(out)
+    try:
+        build_report(out)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted while writing the report: the episodes are in {store.path}; "
+            f"rebuild the report with: rmpc-bench report {out}",
+            file=sys.stderr,
+        )
+        return 130
     failed = sum(r.get("status") != "ok" for r in records)
     print(f"{len(records)} episodes run ({len(tasks) - len(records)} resumed, {failed} failed) in {wall:.1f} s")
     print("method            tracker avg/max [ms]   step avg/max [ms]")
@@ -375,6 +425,11 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         figures = build_report(args.dir, figures=not args.no_figures)
     except FileNotFoundError as error:
         parser.error(str(error))
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: the report of {args.dir} is incomplete; run again: rmpc-bench report {args.dir}", file=sys.stderr
+        )
+        return 130
     print(f"report: {args.dir / 'summary.md'} ({sum(len(v) for v in figures.values())} figures)")
     return 0
 

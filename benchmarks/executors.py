@@ -12,6 +12,8 @@ or the number of workers (except the measured times).
 from __future__ import annotations
 
 import os
+import threading
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -37,7 +39,23 @@ class WorkerPoolBroken(RuntimeError):
     """A worker process of the local pool died; the sweep stops (and can be resumed)."""
 
 
-def _init_worker() -> None:
+PARENT_POLL_S = 1.0
+"""How often a pool worker checks that the benchmark's process is still alive (s)."""
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Exit this worker process as soon as its parent ``parent_pid`` is gone (killed, say):
+    an orphaned worker would finish its episode, lose it and then wait forever."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="rmpc-parent-watch", daemon=True).start()
+
+
+def _init_worker(parent_pid: int | None = None) -> None:
     """One BLAS/torch thread per worker process: the pool already uses every core, and
     more threads per process oversubscribe them (OpenBLAS threads then spin and slow the
     online RMPC's solves several times).
@@ -48,6 +66,8 @@ def _init_worker() -> None:
     """
     os.environ.update(_SINGLE_THREAD_ENV)
     threadpool_limits(limits=1)
+    if parent_pid is not None:
+        _watch_parent(parent_pid)
 
 
 def _crashed_record(task: EpisodeTask, error: BaseException) -> EpisodeRecord:
@@ -85,7 +105,10 @@ def local_executor(workers: int | None = None) -> Executor:
                 yield run_episode(task)
             return
         pool = ProcessPoolExecutor(
-            max_workers=min(count, len(tasks)), mp_context=get_context("spawn"), initializer=_init_worker
+            max_workers=min(count, len(tasks)),
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(),),
         )
         try:
             futures: dict[Future[EpisodeRecord], EpisodeTask] = {pool.submit(run_episode, task): task for task in tasks}

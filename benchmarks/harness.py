@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import time
 import traceback
+import warnings
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -319,8 +320,12 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         if task.keep_series:
             record["series"] = recorder.stored_series(series)
         if task.record_path is not None and frames:
-            _write_gif(frames, task.record_path, 1.0 / Ts)
-            record["video"] = task.record_path
+            try:
+                _write_gif(frames, task.record_path, 1.0 / Ts)
+                record["video"] = task.record_path
+            except (ImportError, OSError, ValueError) as error:  # the metrics are kept, the video is not
+                warnings.warn(f"episode {task.key}: video {task.record_path} not written ({error})", UserWarning, stacklevel=2)
+                record["video_error"] = f"{type(error).__name__}: {error}"
     except Exception as error:
         record.update(
             status="failed",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import warnings
 import zlib
 from collections.abc import Mapping
 from pathlib import Path
@@ -119,6 +120,18 @@ class EpisodeRecord(TypedDict):
 def record_key(record: Mapping[str, Any]) -> RecordKey:
     """The ``(controller, scenario, mu, seed)`` key of a record."""
     return (str(record["controller"]), str(record["scenario"]), float(record["mu"]), int(record["seed"]))
+
+
+def is_record(value: Any) -> bool:
+    """Whether a decoded JSON value has the shape of an episode record (its key fields and status)."""
+    if not isinstance(value, dict):
+        return False
+    try:
+        record_key(value)
+    except (KeyError, TypeError, ValueError):
+        return False
+    metrics = value.get("metrics")
+    return isinstance(value.get("status"), str) and (metrics is None or isinstance(metrics, dict))
 
 
 # --------------------------------------------------------------------------- compact arrays
@@ -249,19 +262,38 @@ class ResultsStore:
         self.path = Path(path)
 
     def load(self) -> list[EpisodeRecord]:
-        """All complete records in file order; a truncated line (interrupted write) is skipped."""
+        """All complete records in file order.
+
+        A line that is not an episode record (a truncated line of an interrupted write, a
+        corrupt line, valid JSON of another shape) is skipped with one ``UserWarning`` that
+        counts them and names their line numbers.
+        """
         if not self.path.exists():
             return []
         records = []
-        with self.path.open("r", encoding="utf-8") as handle:
-            for line in handle:
+        skipped: list[int] = []
+        with self.path.open("r", encoding="utf-8", errors="replace") as handle:
+            for number, line in enumerate(handle, start=1):
                 line = line.strip()
                 if not line:
                     continue
                 try:
-                    records.append(decode_record(line))
+                    record = decode_record(line)
                 except json.JSONDecodeError:
+                    skipped.append(number)
                     continue
+                if not is_record(record):
+                    skipped.append(number)
+                    continue
+                records.append(record)
+        if skipped:
+            shown = ", ".join(map(str, skipped[:10])) + (", ..." if len(skipped) > 10 else "")
+            warnings.warn(
+                f"{self.path}: skipped {len(skipped)} line(s) that are not episode records "
+                f"(truncated, corrupt or of another shape; line {shown}); their episodes count as not run",
+                UserWarning,
+                stacklevel=2,
+            )
         return records
 
     def finished_keys(self, retry_failed: bool = False) -> set[RecordKey]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -657,5 +658,9 @@ def build_report(out_dir: str | Path, figures: bool = True) -> dict[str, list[st
         if plot_rates_vs_mu(records, path):
             written["Success and collision rate against mu"].append(str(path))
     _write_tables(records, out)
-    (out / "summary.md").write_text(_summary_markdown(records, run, written), encoding="utf-8")
+    # atomically: an interrupted report leaves the previous summary (or none), never half of one
+    summary = out / "summary.md"
+    partial = summary.with_name(summary.name + ".tmp")
+    partial.write_text(_summary_markdown(records, run, written), encoding="utf-8")
+    os.replace(partial, summary)
     return dict(written)

@@ -205,3 +205,101 @@ def test_quick_covers_every_scenario_with_one_seed_and_mu(tmp_path: Path, monkey
     assert {(t.mu, t.seed) for t in ran} == {(1.0, 0)}
     assert all("duration" in t.env_config for t in ran)
     assert ran[0].controller == "online"  # the slowest episodes start first
+
+
+# --------------------------------------------------------------------------- hardening
+
+
+def test_a_second_run_into_the_same_out_exits_2_naming_the_first(tmp_path: Path, capsys, no_episodes):
+    from benchmarks.cli import _lock_out
+
+    held = _lock_out(tmp_path)  # the first run holds the lock
+    try:
+        assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "in use by another rmpc-bench run" in err and "pid " in err
+    finally:
+        held.close()
+
+
+def test_record_without_imageio_exits_2_before_any_episode(tmp_path: Path, monkeypatch, capsys, no_episodes):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "imageio" else real(name, *a))
+    assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--record", "--no-progress"]) == 2
+    assert "imageio" in capsys.readouterr().err
+
+
+def test_records_that_are_not_records_are_skipped_with_a_counting_warning(tmp_path: Path, monkeypatch, capsys):
+    store = ResultsStore(tmp_path / "episodes.jsonl")
+    store.append(_fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"randomize_scenario": True})))
+    with store.path.open("a") as handle:
+        handle.write('{"controller": "lqr", "scenari')  # a corrupt line in the middle
+        handle.write("\n[1, 2, 3]\n")  # valid JSON, not a record
+        handle.write('{"controller": "lqr"}\n')
+    store.append(_fake_episode(EpisodeTask("lqr", "normal", 1.0, 1, env_config={"randomize_scenario": True})))
+    with pytest.warns(UserWarning, match=r"skipped 3 line\(s\).*line 2, 3, 4"):
+        assert len(store.load()) == 2
+    monkeypatch.setattr(benchmarks.executors, "run_episode", _fake_episode)
+    with pytest.warns(UserWarning, match="skipped 3"):
+        assert main(["report", str(tmp_path), "--no-figures"]) == 0
+
+
+def test_the_harness_runs_an_episode_as_long_as_its_duration():
+    from benchmarks.harness import run_episode
+
+    config = {"duration": 30.0, "policy_frequency": 40, "simulation_frequency": 40, "plant_frequency": 200}
+    record = run_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config=config))
+    assert record["status"] == "ok", record["error"]
+    assert record["metrics"]["steps"] == 30 * 40
+
+
+def test_pool_workers_exit_when_the_parent_is_gone():
+    import multiprocessing
+
+    process = multiprocessing.get_context("spawn").Process(target=_orphan_worker)
+    process.start()
+    process.join(timeout=60)
+    assert process.exitcode == 1  # the watcher's exit, long before the 600 s sleep ends
+
+
+def _orphan_worker() -> None:
+    import time
+
+    from benchmarks.executors import _init_worker
+
+    _init_worker(parent_pid=-1)  # a parent that is not this process's: gone
+    time.sleep(600)
+
+
+def test_sigint_during_the_report_says_how_to_rebuild_it(tmp_path: Path, monkeypatch, capsys):
+    import benchmarks.report
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(benchmarks.executors, "run_episode", _fake_episode)
+    monkeypatch.setattr(benchmarks.report, "build_report", interrupted)
+    assert (
+        main(
+            [
+                "run",
+                "--controllers",
+                "lqr",
+                "--scenarios",
+                "normal",
+                "--seeds",
+                "0",
+                "--out",
+                str(tmp_path),
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 130
+    )
+    assert f"rmpc-bench report {tmp_path}" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 130
+    assert f"rmpc-bench report {tmp_path}" in capsys.readouterr().err
