@@ -10,8 +10,10 @@ sweep keeps what it finished and resumes by skipping the keys already in the fil
 
 from __future__ import annotations
 
+import itertools
 import time
 import traceback
+import warnings
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -28,9 +30,7 @@ from rmpc_env.spec import ENV_ID, Ego
 if TYPE_CHECKING:
     from benchmarks.executors import Executor
 
-__all__ = ["MAX_STEPS", "EpisodeTask", "run_episode", "run_sweep"]
-
-MAX_STEPS = 10_000
+__all__ = ["EpisodeTask", "run_episode", "run_sweep"]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -290,7 +290,13 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         reference: _PassiveReference | None = None
         recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
         frames: list[ArrayLike] = []
-        for _ in range(MAX_STEPS):
+        # the env truncates itself after its ``duration``; nothing else cuts the episode
+        max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
+        for step in itertools.count():
+            if step > max_steps:
+                raise RuntimeError(
+                    f"the env did not end the episode after {max_steps} steps (duration {config['duration']} s)"
+                )
             tic = time.perf_counter()
             action = policy.act(obs)
             act_time = time.perf_counter() - tic
@@ -314,8 +320,12 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         if task.keep_series:
             record["series"] = recorder.stored_series(series)
         if task.record_path is not None and frames:
-            _write_gif(frames, task.record_path, 1.0 / Ts)
-            record["video"] = task.record_path
+            try:
+                _write_gif(frames, task.record_path, 1.0 / Ts)
+                record["video"] = task.record_path
+            except (ImportError, OSError, ValueError) as error:  # the metrics are kept, the video is not
+                warnings.warn(f"episode {task.key}: video {task.record_path} not written ({error})", UserWarning, stacklevel=2)
+                record["video_error"] = f"{type(error).__name__}: {error}"
     except Exception as error:
         record.update(
             status="failed",
