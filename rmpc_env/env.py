@@ -17,7 +17,7 @@ from rmpc_env.model import VehicleParams
 from rmpc_env.observation import LaneChangeObservation
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, ScenarioParams, scenario_params
-from rmpc_env.spec import REWARD_TERMS
+from rmpc_env.spec import CONTROL_INFO_KEY, CONTROL_SETTINGS, REWARD_TERMS
 from rmpc_env.stiffness import StiffnessSchedule
 from rmpc_env.traffic import (
     EgoVehicle,
@@ -31,7 +31,7 @@ from rmpc_env.traffic import (
     make_slow_vehicle,
 )
 
-__all__ = ["RmpcLaneChangeEnv"]
+__all__ = ["RmpcLaneChangeEnv", "control_settings"]
 
 _ROAD_BEHIND_M = 300.0  # lanes start this far behind the ego start
 _COMPLETION_HEADING_RAD = 0.05  # largest |psi| of a completed lane change
@@ -167,7 +167,25 @@ class RmpcLaneChangeEnv(AbstractEnv):
     shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
     intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
-    completed and the ego has neither crashed nor left the road; every step).
+    completed and the ego has neither crashed nor left the road; every step),
+    ``control`` (below).
+
+    ``info["control"]`` (key :data:`rmpc_env.spec.CONTROL_INFO_KEY`, at ``reset`` and every
+    step, a fresh dict; names :data:`rmpc_env.spec.CONTROL_SETTINGS`) holds the settings a
+    controller must be designed for, read by the policies at ``reset(obs, info)``
+    (:func:`control_settings` computes it from a configuration):
+
+    | key | value | unit |
+    |---|---|---|
+    | ``control_period_s`` | ``1 / policy_frequency`` | s |
+    | ``steering_angle_max_rad`` | ``steering_angle_max`` | rad |
+    | ``steering_rate_max_radps`` | ``steering_rate_max`` | rad/s |
+    | ``action_type`` | ``"steering_rate"`` or ``"steering_angle"`` | - |
+    | ``speed_mps`` | ``speed``, the ego's constant longitudinal speed | m/s |
+    | ``lane_width_m`` | ``lane_width`` | m |
+    | ``lanes_count`` | ``lanes_count`` | - |
+    | ``steering_servo_time_constant_s`` | ``steering_servo_time_constant_s`` | s |
+    | ``road_mu`` | ``road_mu`` | - |
 
     Actuator entries, per control period ``k`` (``Ts = 1 / policy_frequency``,
     ``delta(k)`` the steering angle at its start, ``c`` = ``steering_cmd``):
@@ -677,5 +695,23 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "scenario": self.config["scenario"],
             "rewards": dict(self._last_rewards),
             "is_success": self._is_success(),
+            CONTROL_INFO_KEY: control_settings(self.config),
         }
         return info
+
+
+def control_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """``info["control"]`` for the env configuration ``config`` (see the env's Info section)."""
+    settings = {
+        "control_period_s": 1.0 / float(config["policy_frequency"]),
+        "steering_angle_max_rad": float(config["steering_angle_max"]),
+        "steering_rate_max_radps": float(config["steering_rate_max"]),
+        "action_type": str(config["action_type"]),
+        "speed_mps": float(config["speed"]),
+        "lane_width_m": float(config["lane_width"]),
+        "lanes_count": int(config["lanes_count"]),
+        "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
+        "road_mu": float(config["road_mu"]),
+    }
+    assert tuple(settings) == CONTROL_SETTINGS
+    return settings

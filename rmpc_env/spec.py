@@ -11,6 +11,8 @@ from typing import Final
 
 __all__ = [
     "ACTION_TYPES",
+    "CONTROL_INFO_KEY",
+    "CONTROL_SETTINGS",
     "EGO_FEATURES",
     "EGO_LENGTH_M",
     "EGO_WIDTH_M",
@@ -44,6 +46,25 @@ ROAD_MUS: Final = (1.0, 0.5, 0.3)
 
 ACTION_TYPES: Final = ("steering_rate", "steering_angle")
 """What the normalized action commands: the front-wheel steering rate or angle."""
+
+CONTROL_INFO_KEY: Final = "control"
+"""``info[CONTROL_INFO_KEY]``: the settings a controller is designed for (reset and every step)."""
+
+CONTROL_SETTINGS: Final = (
+    "control_period_s",
+    "steering_angle_max_rad",
+    "steering_rate_max_radps",
+    "action_type",
+    "speed_mps",
+    "lane_width_m",
+    "lanes_count",
+    "steering_servo_time_constant_s",
+    "road_mu",
+)
+"""Keys of ``info["control"]``: control period ``1 / policy_frequency`` (s), steering angle
+limit (rad), steering rate limit (rad/s), ``action_type`` (one of :data:`ACTION_TYPES`), ego
+speed (m/s), lane width (m), number of lanes, steering servo time constant (s), road
+adhesion ``mu`` (-)."""
 
 STIFFNESS_MODES: Final = ("fixed", "episode", "time_varying")
 """How the plant's cornering stiffness is drawn (see the env docstring)."""
