@@ -19,6 +19,7 @@ import numpy as np
 
 __all__ = [
     "INPUT_KINDS",
+    "POLICY_ACTION_TYPES",
     "POLICY_NAMES",
     "TRACKER_NAMES",
     "InputKind",
@@ -36,6 +37,13 @@ TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", 
 
 POLICY_NAMES: tuple[str, ...] = (*TRACKER_NAMES, "rl-ppo")
 """Names accepted by :func:`controllers.make`."""
+
+POLICY_ACTION_TYPES: dict[str, str] = {
+    **dict.fromkeys(TRACKER_NAMES, "steering_rate"),
+    "offline-no-am": "steering_angle",
+    "rl-ppo": "steering_rate",
+}
+"""The env ``action_type`` each policy commands (the only one its ``reset`` accepts)."""
 
 InputKind = Literal["steering_increment", "steering_angle"]
 """What :meth:`Tracker.control` returns: ``Delta u`` (rad per control period) or ``delta_f`` (rad)."""

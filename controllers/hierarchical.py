@@ -13,15 +13,39 @@
    steering_rate_max`` (``action_type="steering_rate"``) or ``delta_f / steering_angle_max``
    (``action_type="steering_angle"``, ``offline-no-am``), clipped to ``[-1, 1]``.
 
-The policy reads only the observation and, at :meth:`HierarchicalPolicy.reset`, the
-documented ``info["road_mu"]`` (the planner bounds its lateral acceleration by it).
+The policy reads the observation and, at :meth:`HierarchicalPolicy.reset`, the env's
+documented ``info["road_mu"]`` (the planner bounds its lateral acceleration by it) and
+``info["control"]`` (:data:`rmpc_env.spec.CONTROL_SETTINGS`, the env docstring's Info
+section). It is designed for those settings: the tracker for the control period
+``control_period_s``, the steering limits and the speed ``speed_mps``
+(:class:`~controllers.rmpc.trackers.TrackerDesign`; one tracker per design is built and kept
+in this process, the offline tables are also cached on disk), the planner for the control
+period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
+``ValueError`` naming the setting and what is supported when the policy cannot serve it:
 
-Vector envs: :meth:`HierarchicalPolicy.predict` accepts a batch of observations (leading
-axis = sub-env, as ``gymnasium.vector`` and SB3 deliver them). The policy then keeps one
-independent copy of itself per sub-env (:meth:`HierarchicalPolicy.clone`) and resets copy
-``i`` whenever ``episode_start[i]`` is true (give ``episode_start`` from the ``dones`` of
-the previous step; with no ``info`` there, the copies assume the constructor's
-``road_mu``). :class:`PolicyBatch` does the same for any list of policies.
+- no ``info["control"]`` (an old caller, or ``info=None``): nothing to design for;
+- ``action_type``: the augmented trackers command the steering rate, ``offline-no-am`` the
+  angle (:attr:`HierarchicalPolicy.action_type`);
+- ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range validated on the benchmark
+  scenarios (README, "Speed range");
+- a setting that contradicts a design fixed at construction (``Ts=``, ``limits=``, a
+  ``speed_mps`` tracker option, a ready ``tracker=`` or ``planner=``).
+
+:meth:`HierarchicalPolicy.act` before any ``reset`` raises ``RuntimeError``; so does an
+observation of an episode's first step (the ego at ``x = 0`` with zero heading, lateral
+velocity, yaw rate and steering, and no V2X warning: :func:`is_first_step`) after the policy
+has acted in an episode, since it needs the new episode's ``reset(obs, info)``.
+
+Vector envs: :meth:`HierarchicalPolicy.reset` also takes a batch (the vector env's
+``reset()`` output, ``infos`` as ``gymnasium.vector`` gives them) and then keeps one
+independent copy of itself per sub-env (:meth:`HierarchicalPolicy.clone`), each reset with
+its sub-env's info; :meth:`HierarchicalPolicy.predict` acts on a batch of observations
+(leading axis = sub-env). A copy restarts (with its sub-env's last reset info: an autoreset
+keeps the sub-env's configuration) when the observation is an episode's first step, so the
+actions are those of a correctly reset single env under both of gymnasium's autoreset modes
+(``NEXT_STEP``, the default, where the step after the end returns the reset observation, and
+``SAME_STEP``); ``episode_start`` flags (SB3 passes them) also restart the copies they mark.
+:class:`PolicyBatch` does the same for any list of policies.
 """
 
 from __future__ import annotations
@@ -29,6 +53,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any, cast
 
 import numpy as np
@@ -36,9 +61,54 @@ import numpy as np
 from controllers.base import INPUT_KINDS, TRACKER_NAMES, Policy, PolicyDiagnostics, Tracker
 from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
 from rmpc_env.limits import SteeringLimits
-from rmpc_env.spec import Ego
+from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, V2X, Ego
 
-__all__ = ["HierarchicalPolicy", "PolicyBatch", "split_batch"]
+__all__ = ["SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
+
+SPEED_RANGE_MPS: tuple[float, float] = (10.0, 30.0)
+"""Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range")."""
+
+_DEFAULT_HORIZON_S = 40 * 0.05  # PlannerConfig's n_traj * Ts
+_TRACKERS: dict[tuple[str, str], Tracker] = {}
+"""One tracker per ``(name, design)`` built in this process; policies take deep copies."""
+
+
+def _cached_tracker(name: str, options: Mapping[str, Any]) -> Tracker:
+    """A fresh copy of the tracker ``name`` for the design ``options`` (built once per process)."""
+    from controllers.rmpc.trackers import make_tracker
+
+    key = (name, repr(sorted(options.items())))
+    if key not in _TRACKERS:
+        _TRACKERS[key] = make_tracker(name, **options)
+    return copy.deepcopy(_TRACKERS[key])
+
+
+def is_first_step(obs: Mapping[str, np.ndarray]) -> bool:
+    """Whether ``obs`` is the first observation of an episode of RmpcLaneChange-v0.
+
+    The env starts every episode with the ego at ``x = 0``, heading 0, at rest laterally
+    (``vy = r = 0``), steering 0 and no V2X warning; at a constant speed > 0 the ego is past
+    ``x = 0`` from the first step on.
+    """
+    ego, v2x = np.asarray(obs["ego"]), np.asarray(obs["v2x"])
+    at_start = ego[[Ego.X, Ego.PSI, Ego.VY, Ego.R, Ego.DELTA]]
+    return bool(np.all(at_start == 0.0) and v2x[V2X.WARNING] == 0.0 and v2x[V2X.TIME_SINCE_WARNING] == 0.0)
+
+
+def control_settings_of(info: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``info["control"]`` checked for its keys; ``ValueError`` when it is missing."""
+    settings = None if info is None else info.get(CONTROL_INFO_KEY)
+    if not isinstance(settings, Mapping):
+        raise ValueError(
+            f"reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] (the control period, "
+            "steering limits, action type and speed the controller is designed for; RmpcLaneChange-v0 sets it), "
+            f"got info={None if info is None else sorted(info)}"
+        )
+    missing = [key for key in CONTROL_SETTINGS if key not in settings]
+    if missing:
+        raise ValueError(f"info[{CONTROL_INFO_KEY!r}] lacks {missing}; expected keys: {', '.join(CONTROL_SETTINGS)}")
+    return dict(settings)
+
 
 _PLANNER_KEYS = frozenset(PlannerConfig.__dataclass_fields__)
 
@@ -61,11 +131,20 @@ def _is_batch(obs: Mapping[str, np.ndarray]) -> bool:
 class HierarchicalPolicy:
     """APF planner + the tracker ``name`` acting on RmpcLaneChange-v0 (see the module docstring).
 
+    The constructor builds the tracker for the default design (``Ts`` = 0.05 s, the default
+    steering limits, 15 m/s) or the one given; :meth:`reset` rebuilds it for the env's
+    ``info["control"]`` when they differ.
+
     :param name: tracker name, one of ``controllers.TRACKER_NAMES``
-    :param tracker: a ready tracker to use instead of ``controllers.make_tracker(name, ...)``
-    :param planner: a ready :class:`APFPlanner` (default: built from the planner options)
-    :param limits: steering limits; must match the env's ``steering_angle_max`` / ``steering_rate_max``
-    :param Ts: control period (s), ``1 / policy_frequency`` of the env
+    :param tracker: a ready tracker to use instead of ``controllers.make_tracker(name, ...)``;
+        it is declared designed for ``Ts`` and ``limits`` (and for its ``design``, if it has one)
+        and a reset on an env with other settings raises ``ValueError``
+    :param planner: a ready :class:`APFPlanner` (default: built from the planner options); a
+        reset on an env with another control period raises ``ValueError``
+    :param limits: steering limits of the design; given, the env's ``steering_angle_max`` /
+        ``steering_rate_max`` must equal them (default: the env's)
+    :param Ts: control period of the design (s); given, the env's ``1 / policy_frequency`` must
+        equal it (default: the env's)
     :param tracker_options: keyword arguments of ``make_tracker``
     :param options: :class:`~controllers.planning.PlannerConfig` fields (e.g. ``n_traj=40``,
         ``road_mu=0.3``); any other key is passed to ``make_tracker``
@@ -78,31 +157,37 @@ class HierarchicalPolicy:
         tracker: Tracker | None = None,
         planner: APFPlanner | None = None,
         limits: SteeringLimits | None = None,
-        Ts: float = 0.05,
+        Ts: float | None = None,
         tracker_options: Mapping[str, Any] | None = None,
         **options: Any,
     ) -> None:
-        from controllers.rmpc.trackers import make_tracker
-
         if name not in TRACKER_NAMES:
             raise ValueError(f"unknown hierarchical policy {name!r}; valid: {', '.join(TRACKER_NAMES)}")
-        if not (np.isfinite(Ts) and Ts > 0):
+        if Ts is not None and not (np.isfinite(Ts) and Ts > 0):
             raise ValueError(f"Ts must be finite and > 0 s, got {Ts!r}")
         self.name = name
-        self.Ts = float(Ts)
+        self.Ts = 0.05 if Ts is None else float(Ts)
         self.limits = limits or SteeringLimits()
         planner_options = {k: v for k, v in options.items() if k in _PLANNER_KEYS}
         extra_tracker_options = {k: v for k, v in options.items() if k not in _PLANNER_KEYS}
         if planner is not None and planner_options:
             raise ValueError(f"give either planner= or planner options, not both (got {sorted(planner_options)})")
+        # what the caller fixed; the rest follows the env at reset
+        self._pinned_ts = Ts is not None or planner is not None or tracker is not None
+        self._pinned_limits = limits is not None or tracker is not None
+        self._planner_given = planner is not None
+        self._planner_options = planner_options
+        self._tracker_given = tracker is not None
         self.planner = planner or APFPlanner(Ts=self.Ts, **planner_options)
         if tracker is None:
-            # the tracker is designed for the policy's control period and steering limits
-            tracker = make_tracker(
-                name, **{"Ts": self.Ts, "limits": self.limits, **dict(tracker_options or {}), **extra_tracker_options}
-            )
+            self._tracker_options: dict[str, Any] = {**dict(tracker_options or {}), **extra_tracker_options}
+            self._pinned_speed = "speed_mps" in self._tracker_options
+            tracker = _cached_tracker(name, self._design_options(self.Ts, self.limits, None))
         elif extra_tracker_options or tracker_options:
             raise ValueError(f"give either tracker= or tracker options, not both (got {sorted(extra_tracker_options)})")
+        else:
+            self._tracker_options = {}
+            self._pinned_speed = False
         kind = getattr(tracker, "input_kind", None)
         if kind not in INPUT_KINDS:
             raise ValueError(f"tracker.input_kind must be 'steering_increment' or 'steering_angle', got {kind!r}")
@@ -114,37 +199,132 @@ class HierarchicalPolicy:
         self.tracker: Tracker = tracker
         self.input_kind: str = kind
         self.action_type: str = "steering_angle" if kind == "steering_angle" else "steering_rate"
-        """The env config ``action_type`` this policy needs."""
+        """The env config ``action_type`` this policy commands (the only one it accepts)."""
+        self.settings: dict[str, Any] | None = None
+        """The env's ``info["control"]`` of the last :meth:`reset` (``None`` before)."""
         self.diagnostics: PolicyDiagnostics = {}
+        self._info: dict[str, Any] | None = None
         self._batch: list[HierarchicalPolicy] | None = None
-        self._template: HierarchicalPolicy | None = None
-        self._needs_reset = True
+        self._steps = 0
+
+    # ------------------------------------------------------------------ design
+
+    def _design_options(self, Ts: float, limits: SteeringLimits, speed_mps: float | None) -> dict[str, Any]:
+        options = {"Ts": Ts, "limits": limits, **self._tracker_options}
+        if speed_mps is not None and not self._pinned_speed:
+            options["speed_mps"] = speed_mps
+        return options
+
+    def _fit(self, settings: Mapping[str, Any]) -> None:
+        """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""
+        action_type = settings["action_type"]
+        if action_type != self.action_type:
+            supported = self.action_type
+            raise ValueError(
+                f"action_type={action_type!r} is not supported by {self.name!r}: it commands the "
+                f"{'steering angle' if supported == 'steering_angle' else 'steering rate'}; supported: "
+                f"action_type={supported!r} (valid env values: {', '.join(ACTION_TYPES)})"
+            )
+        speed = float(settings["speed_mps"])
+        lo, hi = SPEED_RANGE_MPS
+        if not (lo <= speed <= hi):
+            raise ValueError(
+                f"speed={speed:g} m/s is outside the range {self.name!r} is validated for: {lo:g}-{hi:g} m/s "
+                "(controllers.hierarchical.SPEED_RANGE_MPS)"
+            )
+        Ts = float(settings["control_period_s"])
+        limits = SteeringLimits(float(settings["steering_angle_max_rad"]), float(settings["steering_rate_max_radps"]))
+        if self._pinned_ts and not np.isclose(Ts, self.Ts, rtol=0, atol=1e-12):
+            raise ValueError(
+                f"control period {Ts:g} s (policy_frequency={1 / Ts:g}) differs from the {self.Ts:g} s this "
+                f"{self.name!r} policy was built for (Ts=, tracker= or planner=); supported: policy_frequency={1 / self.Ts:g}"
+            )
+        if self._pinned_limits and limits != self.limits:
+            raise ValueError(
+                f"steering limits steering_angle_max={limits.angle_max_rad:g}, steering_rate_max={limits.rate_max_radps:g} "
+                f"differ from the design of this {self.name!r} policy (limits= or tracker=); supported: "
+                f"steering_angle_max={self.limits.angle_max_rad:g}, steering_rate_max={self.limits.rate_max_radps:g}"
+            )
+        design = getattr(self.tracker, "design", None)
+        if self._tracker_given and design is not None:
+            wanted = {"Ts": Ts, "limits": limits, "speed_mps": speed}
+            have = {key: getattr(design, key, None) for key in wanted}
+            if have != wanted:
+                raise ValueError(f"the given tracker's design {have} does not match the env's settings {wanted}")
+        if self._pinned_speed and float(self._tracker_options["speed_mps"]) != speed:
+            raise ValueError(
+                f"speed={speed:g} m/s differs from the tracker option speed_mps={self._tracker_options['speed_mps']:g} "
+                f"of this {self.name!r} policy; supported: speed={self._tracker_options['speed_mps']:g}"
+            )
+        if not self._tracker_given:
+            options = self._design_options(Ts, limits, speed)
+            current = getattr(self.tracker, "design", None)
+            if current is None or any(getattr(current, key) != value for key, value in options.items()):
+                self.tracker = _cached_tracker(self.name, options)
+        if not self._planner_given and not np.isclose(self.planner.config.Ts, Ts, rtol=0, atol=1e-12):
+            n_traj = self._planner_options.get("n_traj", max(2, round(_DEFAULT_HORIZON_S / Ts)))
+            self.planner = APFPlanner(replace(self.planner.config, Ts=Ts, n_traj=n_traj))
+        self.Ts, self.limits = Ts, limits
 
     # ------------------------------------------------------------------ episode
 
     def reset(self, obs: Mapping[str, np.ndarray] | None = None, info: Mapping[str, Any] | None = None) -> None:
-        """Start an episode (call with the env's ``reset()`` output)."""
+        """Start an episode: call with the env's ``reset()`` output (a vector env's: a batch).
+
+        :raises ValueError: no ``info["control"]``, or a setting this policy cannot serve
+            (module docstring)
+        """
+        if obs is not None and _is_batch(obs):
+            singles = split_batch(obs)
+            batch = []
+            for i, single in enumerate(singles):
+                copy_i = self._blank_clone()
+                copy_i.reset(single, _info_at(info, i))
+                batch.append(copy_i)
+            self._batch = batch
+            return
+        settings = control_settings_of(info)
         if obs is not None:
             validate_observation(obs)
+        self._fit(settings)
         self.planner.reset(obs, info)
         self.tracker.reset()
+        self.settings = settings
+        self._info = dict(info or {})
         self.diagnostics = {}
-        self._needs_reset = False
+        self._steps = 0
+
+    def _blank_clone(self) -> HierarchicalPolicy:
+        batch, self._batch = self._batch, None
+        try:
+            return self.clone()
+        finally:
+            self._batch = batch
 
     def clone(self) -> HierarchicalPolicy:
         """An independent copy (own planner and tracker state), e.g. one per vector sub-env."""
         other = copy.deepcopy(self)
         other._batch = None
-        other._template = None
         return other
 
     # ------------------------------------------------------------------ acting
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        """The normalized action ``(1,) float32`` in ``[-1, 1]`` for one observation."""
+        """The normalized action ``(1,) float32`` in ``[-1, 1]`` for one observation.
+
+        :raises RuntimeError: before :meth:`reset`, or on the first observation of a new
+            episode the policy was not reset for
+        """
         validate_observation(obs)
-        if self._needs_reset:
-            self.reset(obs, None)
+        if self.settings is None:
+            raise RuntimeError(f"{self.name!r} policy: call reset(obs, info) with the env's reset() output before act()")
+        if self._steps > 0 and is_first_step(obs):
+            raise RuntimeError(
+                f"{self.name!r} policy: the observation is the first step of a new episode (ego at x = 0, at rest "
+                f"laterally) but the policy has acted {self._steps} steps since its reset; call reset(obs, info) "
+                "with the env's reset() output"
+            )
+        self._steps += 1
         t0 = time.perf_counter()
         trajectory: Trajectory = self.planner.step(obs)
         planner_time = time.perf_counter() - t0
@@ -195,40 +375,53 @@ class HierarchicalPolicy:
     ) -> tuple[np.ndarray, None]:
         """stable-baselines3-style prediction: ``(action, None)``.
 
+        A batch needs a batched :meth:`reset` first (the vector env's ``reset()`` output); a
+        copy restarts, with its sub-env's last reset info, on the first observation of an
+        episode (:func:`is_first_step`) and where ``episode_start`` is true.
+
         :param observation: one observation, or a batch (leading axis = sub-env)
         :param state: unused (the policy's memory is internal), kept for the SB3 signature
-        :param episode_start: per sub-env flags (or one flag) marking the first step of an
-            episode; the corresponding copies are reset before acting
+        :param episode_start: per sub-env flags (or one flag); the marked copies restart before
+            acting. Not needed: the observation tells an episode's first step
         :param deterministic: unused (the policy is deterministic)
         :return: action ``(1,)`` or ``(n_envs, 1)``, and ``None``
+        :raises RuntimeError: no (batched) reset before
         """
         if not _is_batch(observation):
-            if episode_start is not None and bool(np.any(episode_start)):
-                self.reset(observation, None)
+            restart = episode_start is not None and bool(np.any(episode_start))
+            if self.settings is not None and (restart or (self._steps > 0 and is_first_step(observation))):
+                self.reset(observation, self._info)
             return self.act(observation), None
         singles = split_batch(observation)
         if self._batch is None or len(self._batch) != len(singles):
-            if self._template is None:
-                self._template = self.clone()
-            self._batch = [self._template.clone() for _ in singles]
-            starts = np.ones(len(singles), dtype=bool)
-        else:
-            starts = (
-                np.zeros(len(singles), dtype=bool)
-                if episode_start is None
-                else np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(singles),))
+            raise RuntimeError(
+                f"{self.name!r} policy: a batch of {len(singles)} observations needs reset(obs, infos) with the "
+                "vector env's reset() output first"
+                + ("" if self._batch is None else f" (the last batched reset had {len(self._batch)} sub-envs)")
             )
+        starts = _starts(episode_start, len(singles))
         actions = []
         for policy, obs, start in zip(self._batch, singles, starts, strict=True):
-            if start:
-                policy.reset(obs, None)
+            if start or (policy._steps > 0 and is_first_step(obs)):
+                policy.reset(obs, policy._info)
             actions.append(policy.act(obs))
         self.diagnostics = {"batch": [p.diagnostics for p in self._batch]}
         return np.stack(actions), None
 
 
+def _starts(episode_start: np.ndarray | bool | None, n: int) -> np.ndarray:
+    if episode_start is None:
+        return np.zeros(n, dtype=bool)
+    return np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
+
+
 class PolicyBatch:
     """One policy per sub-env of a ``gymnasium.vector`` env.
+
+    :meth:`reset` with the vector env's ``reset()`` output; :meth:`predict` then restarts
+    policy ``i`` (with sub-env ``i``'s last reset info) on the first observation of an
+    episode (:func:`is_first_step`) or where ``episode_start[i]``: right under both
+    autoreset modes of ``gymnasium.vector``.
 
     :param policies: one :class:`controllers.base.Policy` per sub-env
     """
@@ -237,11 +430,18 @@ class PolicyBatch:
         if not policies:
             raise ValueError("PolicyBatch needs at least one policy")
         self.policies = list(policies)
+        self._infos: list[dict[str, Any] | None] | None = None
+        self._steps = [0] * len(self.policies)
 
     def reset(self, obs: Mapping[str, np.ndarray], infos: Mapping[str, Any] | None = None) -> None:
         """Reset every policy from the vector env's ``reset()`` output (``infos`` as gymnasium.vector gives it)."""
-        for i, (policy, single) in enumerate(zip(self.policies, split_batch(obs), strict=False)):
-            policy.reset(single, _info_at(infos, i))
+        singles = split_batch(obs)
+        if len(singles) != len(self.policies):
+            raise ValueError(f"batch of {len(singles)} observations for {len(self.policies)} policies")
+        self._infos = [_info_at(infos, i) for i in range(len(singles))]
+        for policy, single, info in zip(self.policies, singles, self._infos, strict=True):
+            policy.reset(single, info)
+        self._steps = [0] * len(self.policies)
 
     def predict(
         self,
@@ -250,20 +450,20 @@ class PolicyBatch:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
-        """Actions ``(n_envs, 1)``; resets policy ``i`` where ``episode_start[i]``."""
+        """Actions ``(n_envs, 1)``; restarts policy ``i`` on an episode's first observation or where ``episode_start[i]``."""
         singles = split_batch(observation)
         if len(singles) != len(self.policies):
             raise ValueError(f"batch of {len(singles)} observations for {len(self.policies)} policies")
-        starts = (
-            np.zeros(len(singles), bool)
-            if episode_start is None
-            else np.broadcast_to(np.asarray(episode_start, bool), (len(singles),))
-        )
+        if self._infos is None:
+            raise RuntimeError("PolicyBatch: call reset(obs, infos) with the vector env's reset() output first")
+        starts = _starts(episode_start, len(singles))
         out = []
-        for policy, obs, start in zip(self.policies, singles, starts, strict=True):
-            if start:
-                policy.reset(obs, None)
+        for i, (policy, obs, start) in enumerate(zip(self.policies, singles, starts, strict=True)):
+            if start or (self._steps[i] > 0 and is_first_step(obs)):
+                policy.reset(obs, self._infos[i])
+                self._steps[i] = 0
             out.append(policy.act(obs))
+            self._steps[i] += 1
         return np.stack(out), None
 
 
@@ -271,15 +471,19 @@ def _info_at(infos: Mapping[str, Any] | None, i: int) -> dict[str, Any] | None:
     """Sub-env ``i``'s info from gymnasium.vector's dict-of-arrays infos (keys masked by ``_key``)."""
     if not infos:
         return None
-    out = {}
+    out: dict[str, Any] = {}
     for key, value in infos.items():
         if key.startswith("_"):
             continue
         mask = infos.get(f"_{key}")
         if mask is not None and not bool(np.asarray(mask)[i]):
             continue
+        if isinstance(value, Mapping):  # a nested info dict (info["control"]): its own masks
+            out[key] = _info_at(value, i) or {}
+            continue
         try:
-            out[key] = np.asarray(value)[i].item() if np.ndim(value) else value
+            item = np.asarray(value)[i] if np.ndim(value) else value
+            out[key] = item.item() if isinstance(item, np.generic) else item
         except (IndexError, ValueError):
             out[key] = value
     return out

@@ -98,6 +98,14 @@ class ConstantTracker:
         self.diagnostics = {}
 
 
+def hand_info(action_type="steering_rate"):
+    """The reset info of a default env (``info["control"]``) with the given action type."""
+    from rmpc_env.config import default_config
+    from rmpc_env.env import control_settings
+
+    return {"road_mu": 1.0, "control": control_settings({**default_config(), "action_type": action_type})}
+
+
 def hand_obs(delta=0.02):
     objects = np.zeros((8, 8))
     return {
@@ -113,7 +121,7 @@ def test_steering_increment_is_sent_as_a_normalized_rate():
     policy = HierarchicalPolicy("offline", tracker=tracker)
     assert policy.action_type == "steering_rate"
     obs = hand_obs(delta=0.02)
-    policy.reset(obs, {"road_mu": 1.0})
+    policy.reset(obs, hand_info())
     action = policy.act(obs)
     assert action == pytest.approx([0.01 / 0.05 / 0.6])
     xi = tracker.seen[-1]
@@ -129,14 +137,14 @@ def test_steering_angle_tracker_gets_the_4_state_error_and_is_normalized_by_the_
     tracker = ConstantTracker(0.15, "steering_angle")
     policy = HierarchicalPolicy("offline-no-am", tracker=tracker, limits=SteeringLimits(angle_max_rad=0.3))
     assert policy.action_type == "steering_angle"
-    policy.reset(hand_obs(), None)
+    policy.reset(hand_obs(), hand_info("steering_angle"))
     assert policy.act(hand_obs()) == pytest.approx([0.5])
     assert tracker.seen[-1].shape == (4,)
 
 
 def test_action_is_clipped_to_the_action_space():
     policy = HierarchicalPolicy("lqr", tracker=ConstantTracker(-1.0, "steering_increment"))
-    policy.reset(hand_obs(), None)
+    policy.reset(hand_obs(), hand_info())
     assert policy.act(hand_obs()) == pytest.approx([-1.0])
     assert policy.diagnostics["action_clipped"]
 
@@ -192,31 +200,31 @@ def test_predict_is_sb3_style_and_matches_act():
 
 
 def test_one_policy_per_sub_env_of_a_vector_env():
+    # the autoreset cases: tests/test_policy_fit.py
     n, steps = 2, 20
     vec = gym.vector.SyncVectorEnv([lambda: make_env("normal", 1.0, duration=5.0) for _ in range(n)])
-    obs, _infos = vec.reset(seed=[10, 11])
+    obs, infos = vec.reset(seed=[10, 11])
     policy = controllers.make("lqr")
+    policy.reset(obs, infos)
     singles = [make_env("normal", 1.0, duration=5.0) for _ in range(n)]
     references = [controllers.make("lqr") for _ in range(n)]
     single_obs = []
     for i, (env, ref) in enumerate(zip(singles, references)):
-        o, _info = env.reset(seed=10 + i)
-        ref.reset(o, None)  # predict() on a batch resets its copies without info
+        o, info = env.reset(seed=10 + i)
+        ref.reset(o, info)
         single_obs.append(o)
     batch = PolicyBatch([controllers.make("lqr") for _ in range(n)])
-    batch.reset(obs, None)
-    episode_start = np.ones(n, dtype=bool)
+    batch.reset(obs, infos)
     for _ in range(steps):
-        actions, _ = policy.predict(obs, episode_start=episode_start)
+        actions, _ = policy.predict(obs)
         batch_actions, _ = batch.predict(obs)
         assert actions.shape == (n, 1)
         for i in range(n):
             expected = references[i].act(single_obs[i])
-            np.testing.assert_allclose(actions[i], expected, atol=1e-6)
-            np.testing.assert_allclose(batch_actions[i], expected, atol=1e-6)
+            np.testing.assert_array_equal(actions[i], expected)
+            np.testing.assert_array_equal(batch_actions[i], expected)
             single_obs[i], *_ = singles[i].step(expected)
-        obs, _, terminated, truncated, _ = vec.step(actions)
-        episode_start = terminated | truncated
+        obs, *_ = vec.step(actions)
     assert len(policy.diagnostics["batch"]) == n
     assert len({id(p.planner) for p in policy._batch}) == n  # independent planner state
 
