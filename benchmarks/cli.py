@@ -240,6 +240,37 @@ def _invalid_env_config(overrides: dict[str, Any]) -> str | None:
     return None
 
 
+def _unserved_env_config(names: Sequence[str], env_config: dict[str, Any]) -> str | None:
+    """None if every controller in ``names`` can drive the env of ``env_config``, else why not.
+
+    Builds a probe env per controller (its action type unless ``env_config`` sets one),
+    resets it and resets the controller with the env's reset info, before any episode.
+    """
+    import gymnasium as gym
+
+    import controllers
+    import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
+    from controllers.base import POLICY_ACTION_TYPES
+    from rmpc_env.spec import ENV_ID
+
+    overrides = {k: v for k, v in env_config.items() if k not in ("randomize_scenario", "duration")}
+    problems = []
+    for name in names:
+        config = {"action_type": POLICY_ACTION_TYPES.get(name, "steering_rate"), **env_config}
+        env = gym.make(ENV_ID, config=config, disable_env_checker=True)
+        try:
+            obs, info = env.reset(seed=0)
+            controllers.make(name).reset(obs, info)
+        except ValueError as error:
+            problems.append(f"{name!r} cannot drive it: {error}")
+        finally:
+            env.close()
+    if not problems:
+        return None
+    given = " ".join(f"{k}={v}" for k, v in overrides.items()) or "(none)"
+    return f"--env {given}: " + "; ".join(problems) + " (choose --controllers that can, or drop the override)"
+
+
 def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
     """Drop the controllers that cannot be built here (the RL policy without its model)."""
     import controllers
@@ -327,6 +358,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if not controllers:
         parser.error("no controller left to run: " + "; ".join(notes))
     selection["controllers"] = controllers
+    problem = _unserved_env_config(controllers, selection["env_config"])
+    if problem is not None:
+        parser.error(problem)
     tasks = _tasks(selection, args.series, args.record, out.resolve())
     executor = make_executor(args.executor, args.workers, args.ray_address)
     started = time.perf_counter()

@@ -1,7 +1,10 @@
 """Episode tasks of the benchmark: play one episode, run a resumable sweep.
 
-One task is one episode ``(controller, scenario, mu, seed)``: :func:`run_episode` plays
-it with ``controllers.make(controller)`` on ``gym.make(rmpc_env.spec.ENV_ID)`` and returns
+One task is one episode ``(controller, scenario, mu, seed)``: :func:`run_episode` builds
+``gym.make(rmpc_env.spec.ENV_ID)`` (with the controller's action type,
+``controllers.base.POLICY_ACTION_TYPES``, unless the task's env config sets one), resets it,
+then builds ``controllers.make(controller)`` and resets it with the env's reset info, so the
+controller is designed for the env's settings (``info["control"]``) or refuses; it returns
 one :class:`~benchmarks.records.EpisodeRecord` (metrics, and optionally the per-step
 series needed for the figures, stored compactly). :func:`run_sweep` appends each record
 to a :class:`~benchmarks.records.ResultsStore` as soon as it finishes, so an interrupted
@@ -67,11 +70,13 @@ class EpisodeTask:
 # --------------------------------------------------------------------------- one episode
 
 
-def _make_env(task: EpisodeTask, action_type: str):
+def _make_env(task: EpisodeTask):
     import gymnasium as gym
 
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
+    from controllers.base import POLICY_ACTION_TYPES
 
+    action_type = POLICY_ACTION_TYPES.get(task.controller, "steering_rate")
     config = {"scenario": task.scenario, "road_mu": float(task.mu), "action_type": action_type}
     config.update(dict(task.env_config))
     kwargs: dict[str, Any] = {}
@@ -274,10 +279,10 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     started = time.perf_counter()
     env = None
     try:
-        policy = controllers.make(task.controller)
-        env = _make_env(task, policy.action_type)
+        env = _make_env(task)
         obs, info = env.reset(seed=int(task.seed))
-        policy.reset(obs, info)
+        policy = controllers.make(task.controller)
+        policy.reset(obs, info)  # designs the controller for info["control"], or raises ValueError
         config = env.unwrapped.config
         Ts = 1.0 / float(config["policy_frequency"])
         record["actuator"] = {
