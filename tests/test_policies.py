@@ -254,15 +254,20 @@ def test_every_policy_finishes_normal_full_episode(policies, name):
 
 
 def test_a_batched_predict_plans_with_the_road_adhesion_of_each_observation():
-    """The vector copies are reset without ``info``: the adhesion comes from the observation."""
-    policy = controllers.make("lqr")
-    singles = [hand_obs(), hand_obs()]
-    singles[0]["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.3
-    singles[1]["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.5
-    batch = {key: np.stack([o[key] for o in singles]) for key in singles[0]}
-    actions, _ = policy.predict(batch, episode_start=np.array([True, True]))
-    assert actions.shape == (2, 1)
-    assert [copy.planner.road_mu for copy in policy._batch] == [0.3, 0.5]
+    """Each vector copy plans with the adhesion of its own sub-env's observation."""
+    envs = gym.vector.SyncVectorEnv([lambda mu=mu: gym.make("RmpcLaneChange-v0", config={"road_mu": mu}) for mu in (0.3, 0.5)])
+    try:
+        obs, infos = envs.reset(seed=[0, 1])
+        assert obs["v2x"][:, V2X.ROAD_MU_ESTIMATE].tolist() == pytest.approx([0.3, 0.5])
+        policy = controllers.make("lqr")
+        policy.reset(obs, infos)
+        actions, _ = policy.predict(obs)
+        assert actions.shape == (2, 1)
+        assert [copy.planner.road_mu for copy in policy._batch] == [0.3, 0.5]
+    finally:
+        envs.close()
     single = controllers.make("lqr")
-    single.reset(singles[0])
+    obs0 = hand_obs()
+    obs0["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.3
+    single.reset(obs0, hand_info())
     assert single.planner.road_mu == 0.3
