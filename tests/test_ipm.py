@@ -122,14 +122,16 @@ def test_kothare_warm_start_gives_the_cold_start_gamma():
 
 def test_repeated_lmi_blocks_are_solved_once_and_verified_every_time():
     """The vehicle's steering-angle row is the same at every vertex: its four state-constraint
-    blocks are one constraint. The IPM solves 15 distinct blocks; verification checks all 18."""
+    blocks are one constraint. The IPM solves 15 distinct blocks; the certificate checks all 18
+    properties (one per block: ``cost[j]`` is certified as ``decrease[j]``)."""
     d = TrackerDesign(use_cache=False)
     problem = KothareProblem(d.vertices(True), *d.weights(True), *d.bounds(True), solver="IPM", fallback_solver=None)
     sol = problem.solve(d.table_states(True)[0])
     solved = [problem.block_names[b] for b in problem.ipm_blocks]
     assert len(problem.block_names) == 18 and len(solved) == 15
     assert "state[0,4]" in solved and not {"state[1,4]", "state[2,4]", "state[3,4]"} & set(solved)
-    assert set(sol.min_eigs) == set(problem.block_names)
+    assert set(sol.margins) == {name.replace("cost", "decrease") for name in problem.block_names}
+    assert min(sol.margins.values()) >= 0.0  # the IPM's solution is strictly feasible
     # a vertex given twice: the same problem, the same optimum
     doubled = KOTHARE_VERTICES + KOTHARE_VERTICES[:1]
     x = np.array([0.05, 0.0])
@@ -183,8 +185,9 @@ def test_kothare_textbook_example_ipm_matches_clarabel():
     ref = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0)
     a, b = fast.solve(x), ref.solve(x)
     assert a.solver == "IPM" and a.fallback is None and a.iterations > 0
-    assert a.gamma == pytest.approx(b.gamma, rel=1e-5)
-    assert min(a.min_eigs.values()) > -1e-9  # verified by the same block eigenvalue check
+    # Clarabel solves with the 1e-5 back-off: strictly feasible, a little above the IPM's optimum
+    assert a.gamma <= b.gamma <= a.gamma * (1 + 1e-3)
+    assert a.worst_margin[1] >= 0.0 and b.worst_margin[1] >= 0.0  # both certify, without tolerance
     assert x @ a.P @ x <= 1 + 1e-9
 
 
@@ -199,10 +202,11 @@ def vehicle():
     args = (d.vertices(True), Qw, Rw, u_max, x_max)
     fast = KothareProblem(*args, solver="IPM", fallback_solver=None)
     default = KothareProblem(*args)
-    # Clarabel at its default 1e-7 tolerances returns gammas up to ~1e-3 (relative) *below* the
-    # optimum, its LMI blocks having eigenvalues down to -7e-7: the precise reference is a
-    # tight solve (which sometimes ends optimal_inaccurate; then only the default is compared)
-    tight = KothareProblem(*args, solver_options=TIGHT_CLARABEL, verify_tol=1e-9)
+    # Clarabel at its default 1e-7 tolerances stops slightly outside the feasible set; with the
+    # 1e-5 back-off its gammas are a little *above* the optimum: the precise reference is a tight
+    # solve without back-off (which sometimes ends optimal_inaccurate; then only the default is compared)
+    # the reference of the optimum: no back-off, so a certificate within its 1e-10 tolerances
+    tight = KothareProblem(*args, solver_options=TIGHT_CLARABEL, backoff=0.0, verify_tol=1e-7)
     P0 = default.solve(d.table_states(True)[0]).P
     return fast, default, tight, P0
 
@@ -229,10 +233,9 @@ def _compare_gamma(vehicle, count, seed):
             assert np.linalg.eigvalsh(Phi.T @ a.P @ Phi - a.P).max() < 0
     assert len(rel_tight) >= count // 2  # tight Clarabel ends optimal_inaccurate on ~1 state in 4
     assert max(rel_tight) < 1e-5, f"worst relative gamma difference to tight Clarabel {max(rel_tight):.2e}"
-    # default Clarabel is slightly infeasible (block eigenvalues down to -7e-7), hence up to 1.2e-3
-    # lower on 200 states (tighter Clarabel solves of those states agree with the IPM to 1e-7);
-    # it is never noticeably above the IPM's strictly feasible optimum
-    assert -1e-6 < min(rel_default) and max(rel_default) < 5e-3
+    # default Clarabel solves with the 1e-5 back-off (its plain solutions are slightly infeasible):
+    # feasible, so never below the IPM's optimum, and up to ~0.8% above it on these states
+    assert max(rel_default) < 1e-6 and -2e-2 < min(rel_default)
 
 
 def test_vehicle_ipm_gamma_matches_clarabel(vehicle):
@@ -270,7 +273,7 @@ def test_unverified_ipm_result_is_never_accepted(monkeypatch):
     monkeypatch.setattr(problem, "_solve_ipm", tampered)
     sol = problem.solve(x)
     assert sol.solver == "CLARABEL" and "verification failed" in sol.fallback
-    assert sol.gamma == pytest.approx(good.gamma, rel=1e-4)
+    assert good.gamma <= sol.gamma <= good.gamma * (1 + 1e-3)  # Clarabel with back-off: slightly above
     strict = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", fallback_solver=None)
     monkeypatch.setattr(strict, "_solve_ipm", tampered)
     with pytest.raises(LMIError, match="verification failed"):
@@ -301,5 +304,5 @@ def test_ipm_solves_the_nested_problem_like_clarabel():
     x = np.array([0.02, 0.01])
     fast = KothareProblem(*args, nested=True, solver="IPM", fallback_solver=None).solve(x, outer.Q)
     ref = KothareProblem(*args, nested=True).solve(x, outer.Q)
-    assert fast.gamma == pytest.approx(ref.gamma, rel=1e-4)
+    assert fast.gamma <= ref.gamma <= fast.gamma * (1 + 1e-3)  # Clarabel with back-off: slightly above
     assert np.linalg.eigvalsh(outer.Q - fast.Q).min() > -1e-9

@@ -22,9 +22,9 @@ def test_textbook_example_is_solved_and_verified():
     assert sol.status == "optimal"
     assert sol.gamma > 0 and np.all(np.linalg.eigvalsh(sol.Q) > 0)
     np.testing.assert_allclose(sol.K, sol.Y @ np.linalg.inv(sol.Q), rtol=1e-9, atol=1e-12)
-    # every block reported and PSD up to the tolerance
-    assert set(sol.min_eigs) == {"ellipsoid", "cost[0]", "cost[1]", "input[0]"}
-    assert min(sol.min_eigs.values()) > -1e-6
+    # every certified property reported, and it holds (Clarabel solves with a back-off: no tolerance needed)
+    assert set(sol.margins) == {"ellipsoid", "decrease[0]", "decrease[1]", "input[0]"}
+    assert sol.worst_margin[1] >= 0.0
     # x inside its ellipsoid; the input bound holds on the whole ellipsoid
     assert KOTHARE_X0 @ sol.P @ KOTHARE_X0 <= 1 + 1e-6
     assert np.sqrt(sol.K @ sol.Q @ sol.K.T)[0, 0] <= 2.0 * (1 + 1e-6)
@@ -57,7 +57,7 @@ def test_single_vertex_unconstrained_gamma_equals_lqr_cost():
     A, B = KOTHARE_VERTICES[0]
     Qw, Rw = np.diag([1.0, 0.5]), np.array([[0.1]])
     x = np.array([0.3, -0.2])
-    sol = solve_kothare([(A, B)], x, Qw, Rw, u_max=1e3)
+    sol = solve_kothare([(A, B)], x, Qw, Rw, u_max=1e3, solver="IPM")  # no back-off: the optimum itself
     P = scipy.linalg.solve_discrete_are(A, B, Qw, Rw)
     K_lqr = -np.linalg.solve(Rw + B.T @ P @ B, B.T @ P @ A)
     np.testing.assert_allclose(sol.gamma, x @ P @ x, rtol=1e-4)
@@ -110,8 +110,52 @@ def test_verification_rejects_a_tampered_solution():
     sol = problem.solve(KOTHARE_X0)
     with pytest.raises(LMIError) as err:
         problem.verify(sol.gamma, sol.Q, sol.Y * 3.0, KOTHARE_X0)
-    assert err.value.constraint is not None and err.value.violation > 0
-    assert err.value.constraint in str(err.value)
+    assert err.value.constraint is not None and err.value.violation < 0  # the margin
+    assert err.value.constraint in str(err.value) and err.value.status == "verification_failed"
+    assert "input[0]" in err.value.failures
+
+
+@pytest.fixture(scope="module")
+def certified():
+    problem = KothareProblem(KOTHARE_VERTICES, KOTHARE_Q, KOTHARE_R, u_max=2.0, solver="IPM", fallback_solver=None)
+    return problem, problem.solve(KOTHARE_X0)
+
+
+def test_certificate_margins_match_the_properties_they_name(certified):
+    """The scale-free margins against the properties in P = gamma Q^-1 form, computed directly."""
+    problem, sol = certified
+    P = sol.gamma * np.linalg.inv(sol.Q)
+    for j, (A, B) in enumerate(KOTHARE_VERTICES):
+        Phi = A + B @ sol.K
+        D = Phi.T @ P @ Phi - P + KOTHARE_Q + sol.K.T @ KOTHARE_R @ sol.K
+        assert np.linalg.eigvalsh(D).max() <= 1e-9 * np.abs(P).max()  # the decrease holds
+        # the margin is -lambda_max(Q^1/2 D Q^1/2) / gamma: same sign as -lambda_max(D)
+        Qh = scipy.linalg.sqrtm(sol.Q).real
+        assert sol.margins[f"decrease[{j}]"] == pytest.approx(-np.linalg.eigvalsh(Qh @ D @ Qh).max() / sol.gamma, abs=1e-9)
+    assert sol.margins["input[0]"] == pytest.approx(1 - np.sqrt(sol.K @ sol.Q @ sol.K.T)[0, 0] / 2.0, abs=1e-12)
+    assert sol.margins["ellipsoid"] == pytest.approx(1 - KOTHARE_X0 @ np.linalg.solve(sol.Q, KOTHARE_X0), abs=1e-12)
+    assert sol.worst_margin[1] >= 0.0
+
+
+@pytest.mark.parametrize(
+    "tamper, failing",
+    [
+        (lambda g, Q, Y: (0.5 * g, Q, Y), {"decrease[0]", "decrease[1]"}),  # cost bound too small
+        (lambda g, Q, Y: (g, 0.9 * Q, 0.9 * Y), {"ellipsoid"}),  # same K, x outside E(Q)
+        (lambda g, Q, Y: (g, Q, 3.0 * Y), {"decrease[0]", "decrease[1]", "input[0]"}),  # gain three times too large
+        (lambda g, Q, Y: (g, Q, Y + 1e-4 * np.abs(Y).max() * np.array([[1.0, -1.0]])), {"decrease[0]", "decrease[1]"}),
+    ],
+    ids=["gamma-halved", "Q-shrunk", "K-tripled", "K-perturbed"],
+)
+def test_perturbed_solution_is_rejected_naming_the_condition(certified, tamper, failing):
+    problem, sol = certified
+    gamma, Q, Y = tamper(sol.gamma, sol.Q, sol.Y)
+    with pytest.raises(LMIError) as err:
+        problem.verify(gamma, Q, Y, KOTHARE_X0)
+    assert err.value.constraint in failing and err.value.violation < -1e-9
+    assert set(err.value.failures) == failing and err.value.constraint in str(err.value)
+    if err.value.constraint.startswith("decrease"):
+        assert f"at vertex {err.value.constraint[9]}" in str(err.value)
 
 
 def test_infeasible_constraints_raise_naming_the_constraint():

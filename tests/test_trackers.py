@@ -40,21 +40,32 @@ def _starts_inside(rng, P, count):
     return d * np.sqrt(level / v)[:, None]
 
 
-def test_interface_of_every_tracker(cache_dir):
+def test_interface_of_every_tracker(cache_dir, online):
+    inputs = {}
     for name in TRACKER_NAMES:
-        tr = controllers.make_tracker(name, cache_dir=cache_dir) if name != "online" else None
-        if tr is None:
-            continue
+        tr = online if name == "online" else controllers.make_tracker(name, cache_dir=cache_dir)
+        assert tr.name == name
         n = 4 if name == "offline-no-am" else 6
         assert tr.model == ("tracking" if n == 4 else "augmented")
         assert tr.input_kind == ("steering_angle" if n == 4 else "steering_increment")
-        u = tr.control(np.r_[0.2, np.zeros(n - 1)])
+        xi = np.r_[0.2, np.zeros(n - 1)]
+        if n == 6:
+            xi[5] = 0.05  # cornering: the offset of offset-offline matters
+        u = tr.control(xi)
         assert isinstance(u, float) and np.isfinite(u)
         assert u < 0  # positive lateral error -> steer back (negative)
+        assert abs(u) <= tr.u_max
         for key in ("time_s", "saturated", "outside", "fallback"):
             assert key in tr.diagnostics
+        assert not tr.diagnostics["fallback"] and not tr.diagnostics["outside"]
+        assert tr.control(-xi) == pytest.approx(-u, rel=1e-6)  # linear in xi inside the table / ellipsoid
         tr.reset()
         assert tr.diagnostics == {}
+        inputs[name] = u
+    # the same error state, different designs: every tracker is its own controller (a wiring
+    # error that gave two names the same controller fails here)
+    values = sorted(inputs.values())
+    assert all(b - a > 1e-4 * abs(a) for a, b in zip(values, values[1:])), inputs
 
 
 def test_offline_monte_carlo_robust_invariance(offline):
@@ -186,14 +197,12 @@ def test_paper_psi_dot_ref_model_is_infeasible_leak_is_feasible_and_stabilizing(
     paper = polytope(VehicleParams(), kappa=1.2, yaw_ref_decay=1.0)
     for A, B in paper:
         assert np.linalg.matrix_rank(np.hstack([A - np.eye(6), B])) == 5
-    problem = KothareProblem(paper, Qw, Rw, u_max, x_max)
-    with pytest.raises(LMIError):
-        problem.solve(x_curve)
-    try:  # at psi_dot_ref = 0 a solver may return a gain: it cannot be stabilizing
-        sol = problem.solve(x_straight)
-        assert max(np.abs(np.linalg.eigvals(A + B @ sol.K)).max() for A, B in paper) >= 1 - 1e-9
-    except LMIError:
-        pass
+    for solver in ("CLARABEL", "IPM"):
+        problem = KothareProblem(paper, Qw, Rw, u_max, x_max, solver=solver)
+        for x in (x_curve, x_straight):  # no certificate exists; whatever a solver returns is rejected
+            with pytest.raises(LMIError) as err:
+                problem.solve(x)
+            assert err.value.status in ("infeasible", "verification_failed", "optimal_inaccurate"), err.value
 
     # lambda = 0.95 (our default): feasible and robustly stabilizing at all 4 vertices
     leak = design.vertices(True)
@@ -204,6 +213,36 @@ def test_paper_psi_dot_ref_model_is_infeasible_leak_is_feasible_and_stabilizing(
             Phi = A + B @ sol.K
             assert np.abs(np.linalg.eigvals(Phi)).max() < 1
             assert np.linalg.eigvalsh(Phi.T @ sol.P @ Phi - sol.P).max() < 0
+
+
+PD_WEIGHT = np.diag([1.0, 0.1, 1.0, 0.1, 0.01, 0.01])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"solver": "CLARABEL"}, {"solver": "CLARABEL", "backoff": 0.0}, {"solver": "IPM"}, {"solver": "IPM", "fallback_solver": None}],
+    ids=["clarabel", "clarabel-no-backoff", "ipm+clarabel", "ipm-only"],
+)
+def test_paper_model_with_positive_definite_weight_is_rejected(options):
+    """lambda = 1 with a PD weight: a solver returns an "optimal" (gamma, Q, Y) (Clarabel, before the
+    certificate: gamma 86, block eigenvalues above -1e-7 of their norm), but the decrease in P form fails
+    at every vertex. The certificate rejects it, naming the decrease; the IPM alone finds no solution."""
+    design = TrackerDesign(use_cache=False)
+    _Qw, Rw = design.weights(True)
+    u_max, x_max = design.bounds(True)
+    paper = polytope(VehicleParams(), kappa=1.2, yaw_ref_decay=1.0)
+    problem = KothareProblem(paper, PD_WEIGHT, Rw, u_max, x_max, **options)
+    with pytest.raises(LMIError) as err:
+        problem.solve(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.1]))
+    if options.get("fallback_solver", "CLARABEL") is None:
+        assert err.value.status == "infeasible"  # the interior-point method's own infeasibility test
+        return
+    assert err.value.status == "verification_failed"
+    decrease = {k: v for k, v in err.value.failures.items() if k.startswith("decrease[")}
+    assert len(decrease) == 4 and max(decrease.values()) < -1e-5, err.value.failures  # every vertex, >1e4 x the tolerance
+    assert all(k in str(err.value) for k in decrease)
+    if options.get("backoff") == 0.0:  # the plain LMIs: the decrease is the worst condition
+        assert err.value.constraint.startswith("decrease[") and err.value.violation < -1e-4
 
 
 def test_half_metre_lateral_error_is_inside_the_outermost_ellipsoid(offline):
@@ -225,15 +264,55 @@ def test_offset_steady_state_satisfies_the_condition():
 
 
 def test_offset_tracker_holds_a_steady_curve_without_offset(cache_dir):
-    """Nominal linear model, constant psi_dot_ref: offset-offline converges to e_y = 0."""
-    tr = make_tracker("offset-offline", cache_dir=cache_dir)
-    A, B = tr.design.nominal(True)
-    A = A.copy()
-    A[5, 5] = 1.0  # the real reference yaw rate stays constant on a circle
-    x = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.05])
-    for _ in range(600):
-        x = A @ x + B[:, 0] * tr.control(x)
-    assert abs(x[0]) < 1e-3
+    """Nominal linear model, constant psi_dot_ref: offset-offline converges to e_y = 0 exactly,
+    offline (the leak model's feed-forward only) keeps a small offset."""
+    final = {}
+    for name in ("offset-offline", "offline"):
+        tr = make_tracker(name, cache_dir=cache_dir)
+        A, B = tr.design.nominal(True)
+        A = A.copy()
+        A[5, 5] = 1.0  # the real reference yaw rate stays constant on a circle
+        x = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.05])
+        for _ in range(600):
+            x = A @ x + B[:, 0] * tr.control(x)
+        final[name] = abs(x[0])
+    assert final["offset-offline"] < 1e-9, final
+    assert final["offline"] > 1e3 * max(final["offset-offline"], 1e-12), final  # the offset is what removes it
+
+
+# constant reference yaw rate: 0.15 rad/s at 15 m/s is a 100 m radius, 2.25 m/s^2 lateral acceleration
+CONSTANT_YAW_RATE = 0.15
+STEADY_BOUND_M = {"offline": 0.03, "offset-offline": 0.01, "online": 0.01, "lqr": 0.015}
+
+
+@pytest.mark.parametrize("name", sorted(STEADY_BOUND_M))
+def test_constant_psi_dot_ref_on_the_lpv_model(cache_dir, online, name):
+    """psi_dot_ref constant (not the leak's decay): a random vertex mixture at every step, 400 steps
+    (20 s) from e_y = 0.3 m. The error shrinks, stays in its bounds and its steady value is below
+    the tracker's bound (a tracker without feed-forward, or with a wrong sign, misses it by far)."""
+    tr = online if name == "online" else make_tracker(name, cache_dir=cache_dir)
+    tr.reset()
+    design = tr.design
+    vertices = design.vertices(True)
+    _u_max, x_max = design.bounds(True)
+    rng = np.random.default_rng(5)
+    x = np.array([0.3, 0.0, 0.0, 0.0, 0.0, CONSTANT_YAW_RATE])
+    e_y = []
+    for _ in range(400):
+        u = tr.control(x)
+        assert not tr.diagnostics["fallback"]
+        w = _random_mixtures(rng, 1, len(vertices))[0]
+        A = sum(wj * a for wj, (a, _) in zip(w, vertices)).copy()
+        A[5, 5] = 1.0
+        B = sum(wj * b for wj, (_, b) in zip(w, vertices))
+        x = A @ x + B[:, 0] * u
+        assert np.all(np.abs(x[:5]) <= x_max[:5]), x  # |e_y| <= 1 m, |e_psi| <= 0.2 rad, |delta| <= angle_max
+        e_y.append(abs(x[0]))
+    assert x[5] == CONSTANT_YAW_RATE
+    assert max(e_y) <= 0.3
+    steady = max(e_y[-100:])
+    print(f"\n{name:15s} constant psi_dot_ref {CONSTANT_YAW_RATE} rad/s: steady max|e_y| = {steady:.4f} m")
+    assert steady < STEADY_BOUND_M[name]
 
 
 def test_lqr_matches_the_riccati_solution():

@@ -26,11 +26,26 @@ so both paths solve exactly the same LMIs (the IPM without repeated blocks, e.g.
 whose row is the same at every vertex; verification checks them all), each solve starting
 from the previous solution (``warm_start``); when the IPM fails or its result does not
 verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
-solution says so (``KothareSolution.fallback``). Every solution is verified
-independently of the solver: the smallest eigenvalue of every LMI block, recomputed in
-numpy from ``gamma, Q, Y``, must be ``>= -tol`` (relative to the block's norm), and
-``Q`` must be well conditioned. Anything else raises :class:`LMIError`, whose message
-names the failing constraint and by how much it fails.
+solution says so (``KothareSolution.fallback``).
+
+Every solution is **certified** independently of the solver (:mod:`controllers.rmpc.certificate`):
+from ``gamma, Q, Y`` in float64, the properties the theorems use (Lyapunov decrease in
+``P = gamma Q^-1`` form at every vertex, input and state bounds on the ellipsoid,
+``x' Q^-1 x <= 1``, the nesting ``Q <= Q_outer``) must hold with margin ``>= -verify_tol``
+(default :data:`~controllers.rmpc.certificate.CERTIFICATE_TOL`, 1e-9: round-off only), and ``Q``
+must be well conditioned; the margins are in ``KothareSolution.margins``. A failure raises
+:class:`LMIError` naming the condition (``constraint``, e.g. ``"decrease[2]"``: vertex 2) and its
+margin (``violation``). The smallest eigenvalue of every LMI block is only a diagnostic
+(:meth:`KothareProblem.block_min_eigs`, not computed per solve): a block eigenvalue slightly
+below 0 is not a certificate (a -1e-7 relative block tolerance accepted the paper's infeasible
+model, whose decrease fails by 5e-4 of ``P``), so it decides nothing.
+
+The interior-point iterates are strictly feasible, so the IPM's solutions certify with
+margins ``>= 0``. Clarabel and SCS stop slightly *outside* the feasible set (block eigenvalues
+down to about -1e-7 at their 1e-7 tolerances, certificate margins down to -1e-5): the cvxpy path
+therefore solves every block with a back-off, ``block >= backoff I`` (``backoff`` = 1e-5 on the
+problem scaled to ``|x| = 1``), whose solutions certify with margins of about +1e-5 at the price
+of a gamma 1e-4 to 1e-2 (relative) above the optimum: the IPM is the solver, Clarabel the fallback.
 """
 
 from __future__ import annotations
@@ -44,6 +59,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from controllers.rmpc.certificate import CERTIFICATE_TOL, Certificate, CertificateError, kothare_margins, nesting_margin
 from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult
 
 __all__ = [
@@ -68,8 +84,12 @@ SOLVERS: tuple[str, ...] = (FAST_SOLVER, *SDP_SOLVERS)
 
 _IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-6, "tol_feas": 1e-6, "max_iter": 60}
 
-DEFAULT_VERIFY_TOL: float = 1e-7
-"""Allowed relative negative eigenvalue of an LMI block after a solve."""
+DEFAULT_VERIFY_TOL: float = CERTIFICATE_TOL
+"""Allowed relative violation of a certified property after a solve (round-off only)."""
+
+CVXPY_BACKOFF: float = 1e-5
+"""cvxpy path: every LMI block is solved as ``block >= backoff I`` (scaled problem, ``|x| = 1``),
+so that a solution returned within the solver's tolerances still satisfies the LMIs strictly."""
 
 MAX_Q_CONDITION: float = 1e12
 """Largest accepted condition number of ``Q`` (else ``K = Y Q^-1`` is meaningless)."""
@@ -89,20 +109,31 @@ _SCS_DEFAULTS: dict[str, Any] = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 
 class LMIError(RuntimeError):
     """An LMI problem is infeasible, was solved inaccurately, or its solution failed verification.
 
-    :param message: what failed, naming the constraint and the violation
-    :param constraint: name of the (first) failing LMI block, e.g. ``"cost[2]"``, if known
-    :param violation: how much it fails (negative smallest eigenvalue, or the uniform
-        relaxation needed to make the problem feasible), if known
-    :param status: the solver's status string
+    :param message: what failed, naming the condition (and vertex) and the margin
+    :param constraint: a certificate failure (status ``"verification_failed"``): the worst
+        failing condition, e.g. ``"decrease[2]"`` (vertex 2), ``"input[0]"``, ``"nesting"``;
+        an infeasible problem: the most binding LMI block, e.g. ``"cost[2]"``; if known
+    :param violation: a certificate failure: the condition's margin (< 0, dimensionless, see
+        :mod:`controllers.rmpc.certificate`); an infeasible problem: the uniform relaxation
+        ``t > 0`` of all blocks needed to make it feasible; if known
+    :param status: the solver's status string, or ``"verification_failed"``
+    :param failures: a certificate failure: every failing condition and its margin
     """
 
     def __init__(
-        self, message: str, *, constraint: str | None = None, violation: float | None = None, status: str | None = None
+        self,
+        message: str,
+        *,
+        constraint: str | None = None,
+        violation: float | None = None,
+        status: str | None = None,
+        failures: dict[str, float] | None = None,
     ) -> None:
         super().__init__(message)
         self.constraint = constraint
         self.violation = violation
         self.status = status
+        self.failures = dict(failures or {})
 
 
 @dataclass(frozen=True)
@@ -116,7 +147,8 @@ class KothareSolution:
     :param status: the solver's status (``"optimal"``)
     :param solver: which solver produced it
     :param solve_time_s: wall-clock time of the solver call (s)
-    :param min_eigs: smallest eigenvalue of every LMI block, by block name
+    :param margins: the certificate's margins by condition (dimensionless, all ``>= -tol``;
+        see :mod:`controllers.rmpc.certificate`)
     :param iterations: solver iterations, if reported
     :param fallback: why the primary solver (``"IPM"``) was not used, when this solution
         comes from the fallback solver; ``None`` otherwise
@@ -129,9 +161,15 @@ class KothareSolution:
     status: str
     solver: str
     solve_time_s: float
-    min_eigs: dict[str, float] = field(default_factory=dict)
+    margins: dict[str, float] = field(default_factory=dict)
     iterations: int | None = None
     fallback: str | None = None
+
+    @property
+    def worst_margin(self) -> tuple[str, float]:
+        """``(condition, margin)`` of the smallest certificate margin."""
+        name = min(self.margins, key=self.margins.__getitem__)
+        return name, self.margins[name]
 
     @property
     def P(self) -> np.ndarray:
@@ -201,7 +239,11 @@ class KothareProblem:
         dense interior-point method of :mod:`controllers.rmpc.ipm`
     :param solver_options: options passed to the solver (defaults: tolerances 1e-7 for the
         cvxpy solvers; ``tol_gap=1e-6, tol_feas=1e-6, max_iter=60`` for ``"IPM"``)
-    :param verify_tol: allowed negative smallest eigenvalue of a block, relative to its norm
+    :param verify_tol: allowed violation of a certified property, relative (a margin must be
+        ``>= -verify_tol``; default 1e-9, float64 round-off)
+    :param backoff: cvxpy path only: solve every block as ``block >= backoff I`` on the
+        problem scaled to ``|x| = 1`` (default :data:`CVXPY_BACKOFF`; 0 = the plain LMIs, whose
+        solutions the solvers return slightly infeasible)
     :param retry: Clarabel only: if a solve does not end ``optimal``, retry once without
         chordal decomposition before failing (an inaccurate result is never accepted)
     :param fallback_solver: ``"IPM"`` only: the cvxpy solver used when the IPM fails or its
@@ -226,6 +268,7 @@ class KothareProblem:
         solver: str = "CLARABEL",
         solver_options: dict[str, Any] | None = None,
         verify_tol: float = DEFAULT_VERIFY_TOL,
+        backoff: float = CVXPY_BACKOFF,
         retry: bool = True,
         fallback_solver: str | None = "CLARABEL",
         fallback_options: dict[str, Any] | None = None,
@@ -275,6 +318,9 @@ class KothareProblem:
         if not (np.isfinite(verify_tol) and verify_tol > 0):
             raise ValueError(f"verify_tol must be finite and > 0, got {verify_tol!r}")
         self.verify_tol = float(verify_tol)
+        if not (np.isfinite(backoff) and backoff >= 0):
+            raise ValueError(f"backoff must be finite and >= 0, got {backoff!r}")
+        self.backoff = float(backoff)
         self.retry = bool(retry)
         self.block_names = self._block_names()
         self.problem: cp.Problem | None = None  # built on the first solve (verification needs no cvxpy)
@@ -363,7 +409,7 @@ class KothareProblem:
         u2 = [cp.reshape(self._u_max2[i], (1, 1), order="F") for i in range(m)]
         x2 = [cp.reshape(self._x_max2[k], (1, 1), order="F") for k in range(len(self.constrained_states))]
         lmis = self.blocks(cp.bmat, self._gamma, self._Q, self._Y, x_col, self._Q_outer, u2, x2)
-        constraints = [0.5 * (M + M.T) >> 0 for M in lmis]
+        constraints = [0.5 * (M + M.T) - self.backoff * np.eye(M.shape[0]) >> 0 for M in lmis]
         self.problem = cp.Problem(cp.Minimize(self._gamma), constraints)
         if not self.problem.is_dpp():  # pragma: no cover - a formulation bug, not a user error
             raise RuntimeError("the Kothare problem is not DPP: parameters would force a rebuild per solve")
@@ -560,7 +606,7 @@ class KothareProblem:
             try:
                 gamma, Q, Y, iterations = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2)
                 gamma, Q, Y = gamma * s2, Q * s2, Y * s2
-                min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
+                margins, K = self.verify(gamma, Q, Y, x, Q_outer)
                 return KothareSolution(
                     gamma=gamma,
                     Q=Q,
@@ -569,7 +615,7 @@ class KothareProblem:
                     status="optimal",
                     solver=FAST_SOLVER,
                     solve_time_s=time.perf_counter() - t0,
-                    min_eigs=min_eigs,
+                    margins=margins,
                     iterations=iterations,
                 )
             except (SDPError, LMIError) as exc:
@@ -626,7 +672,7 @@ class KothareProblem:
         gamma = float(gamma_value) * s2
         Q = 0.5 * (Q_value + Q_value.T) * s2
         Y = np.array(self._Y.value, dtype=float).reshape(self.m, self.n) * s2
-        min_eigs, K = self.verify(gamma, Q, Y, x, Q_outer)
+        margins, K = self.verify(gamma, Q, Y, x, Q_outer)
         return KothareSolution(
             gamma=gamma,
             Q=Q,
@@ -635,14 +681,16 @@ class KothareProblem:
             status=status,
             solver=solver,
             solve_time_s=solve_time,
-            min_eigs=min_eigs,
+            margins=margins,
             iterations=getattr(stats, "num_iters", None),
         )
 
     def block_min_eigs(
         self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray, Q_outer: np.ndarray | None = None
     ) -> dict[str, tuple[float, float]]:
-        """``{block name: (smallest eigenvalue, spectral norm)}`` of every LMI block at ``(gamma, Q, Y)``."""
+        """``{block name: (smallest eigenvalue, spectral norm)}`` of every LMI block at ``(gamma, Q, Y)``.
+
+        A diagnostic: the decision is the certificate (:meth:`verify`)."""
         blocks = self.blocks(np.block, gamma, Q, Y, np.asarray(x, dtype=float).reshape(-1, 1), Q_outer)
         by_size: dict[int, list[int]] = {}
         for b, M in enumerate(blocks):
@@ -655,42 +703,56 @@ class KothareProblem:
             norm[index] = np.maximum(np.abs(w[:, 0]), np.abs(w[:, -1]))
         return {name: (float(lam[b]), float(norm[b])) for b, name in enumerate(self.block_names)}
 
-    def verify(
-        self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray, Q_outer: np.ndarray | None = None
-    ) -> tuple[dict[str, float], np.ndarray]:
-        """Check every LMI block of a candidate solution; return ``(min eigenvalues, K)``.
+    def margins(
+        self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray | None, Q_outer: np.ndarray | None = None
+    ) -> dict[str, float]:
+        """The certificate's margins of ``(gamma, Q, Y)`` at ``x`` (see :mod:`controllers.rmpc.certificate`).
 
-        :raises LMIError: a block has an eigenvalue below ``-verify_tol * ||block||``,
+        ``decrease[j]``, ``state[j,i]``, ``input[i]``, ``ellipsoid`` (if ``x`` is given) and, with
+        ``Q_outer``, ``nesting``; never raises on a negative margin.
+
+        :raises CertificateError: ``gamma`` is not finite and > 0 or ``Q`` is not positive definite
+        """
+        margins = kothare_margins(self.vertices, self.Qw, self.Rw, gamma, Q, Y, x, self.u_max, self.x_max).margins
+        if Q_outer is not None:
+            margins["nesting"] = nesting_margin(Q_outer, Q)
+        return margins
+
+    def verify(
+        self, gamma: float, Q: np.ndarray, Y: np.ndarray, x: np.ndarray | None, Q_outer: np.ndarray | None = None
+    ) -> tuple[dict[str, float], np.ndarray]:
+        """Certify a candidate solution in float64; return ``(margins, K)``.
+
+        :param x: the state (n,) the solution is for (``None``: skip ``ellipsoid``)
+        :param Q_outer: the outer ellipsoid of a nested problem (adds ``nesting``)
+        :raises LMIError: a property has a margin below ``-verify_tol`` (``constraint`` names the
+            worst, e.g. ``"decrease[2]"``; ``violation`` is its margin; ``failures`` all of them),
             a value is not finite, or ``Q`` is not positive definite / is ill conditioned
         """
         if not (np.isfinite(gamma) and np.all(np.isfinite(Q)) and np.all(np.isfinite(Y))):
-            raise LMIError("the solver returned non-finite values", status="nan")
-        eigs = self.block_min_eigs(gamma, Q, Y, x, Q_outer)
-        worst_name, worst = None, 0.0
-        for name, (lam, norm) in eigs.items():
-            rel = lam / norm if norm > 0 else 0.0
-            if rel < -self.verify_tol and rel < worst:
-                worst_name, worst = name, rel
-        if worst_name is not None:
-            lam = eigs[worst_name][0]
-            raise LMIError(
-                f"verification failed: LMI block {worst_name!r} has smallest eigenvalue {lam:.3e} "
-                f"({worst:.2e} relative to its norm, tolerance {self.verify_tol:.0e})",
-                constraint=worst_name,
-                violation=-lam,
-                status="verification_failed",
-            )
-        wq = np.linalg.eigvalsh(Q)
+            raise LMIError("verification failed: the solver returned non-finite values", status="nan")
+        wq = np.linalg.eigvalsh(0.5 * (Q + Q.T))
         if wq[0] <= 0 or wq[-1] / wq[0] > MAX_Q_CONDITION:
             raise LMIError(
                 f"verification failed: Q is singular or ill conditioned (eigenvalues {wq[0]:.3e} .. {wq[-1]:.3e}); "
                 "is x (nearly) zero? The gain K = Y Q^-1 is then undefined.",
                 constraint="Q>0",
-                violation=float(-wq[0]),
+                violation=float(wq[0] / wq[-1]) if wq[-1] > 0 else float(wq[0]),
                 status="verification_failed",
             )
+        try:
+            margins = self.margins(gamma, Q, Y, x, Q_outer)
+            Certificate(margins).check(self.verify_tol)
+        except CertificateError as exc:
+            raise LMIError(
+                f"verification failed: {exc}",
+                constraint=exc.condition,
+                violation=exc.margin,
+                status="verification_failed",
+                failures=exc.failures,
+            ) from None
         K = np.linalg.solve(Q, Y.T).T
-        return {name: lam for name, (lam, _norm) in eigs.items()}, K
+        return margins, K
 
     def _infeasibility_error(self, x: np.ndarray, Q_outer: np.ndarray | None, status: str) -> LMIError:
         """Diagnose an infeasible problem: the smallest uniform relaxation ``t`` of all blocks.

@@ -18,6 +18,13 @@ only if ``P_k - (A_j + B_j K_{k+1})' P_k (A_j + B_j K_{k+1}) > 0`` at every vert
 (their condition); it is checked per pair, and a pair that fails it switches gains
 discretely instead (still robustly stabilizing: each ``E_k`` is invariant under ``K_k``).
 
+Every table is **certified** (:mod:`controllers.rmpc.certificate`) after a build and after
+every cache load: each level with its design state (decrease at every vertex, input and state
+bounds, ``x_k`` in ``E_k``), the nesting of consecutive levels and Wan & Kothare's condition,
+with a strictly positive margin, for every pair whose gains are interpolated.
+:attr:`OfflineTable.margins` holds the margins. Tables are built with the interior-point
+solver (its solutions are strictly feasible) and Clarabel as its fallback.
+
 Online (:meth:`OfflineTable.lookup`, batched :meth:`OfflineTable.lookup_batch`): one stacked
 quadratic form gives ``x' P_k x`` for all ``k`` at once; since the ellipsoids are nested these values increase with ``k`` and
 the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. A state outside
@@ -42,7 +49,8 @@ from typing import Any, NamedTuple, TypedDict
 
 import numpy as np
 
-from controllers.rmpc.lmi import KothareProblem, LMIError
+from controllers.rmpc.certificate import CERTIFICATE_TOL, Certificate, CertificateError, interpolation_margins
+from controllers.rmpc.lmi import FAST_SOLVER, KothareProblem, LMIError
 
 __all__ = [
     "CACHE_FORMAT_VERSION",
@@ -53,11 +61,13 @@ __all__ = [
     "geometric_states",
 ]
 
-CACHE_FORMAT_VERSION: int = 1
-"""Bumped whenever the table format or the design algorithm changes (invalidates caches)."""
+CACHE_FORMAT_VERSION: int = 2
+"""Bumped whenever the table format or the design algorithm changes (invalidates caches).
+2: tables built with the IPM (Clarabel's tables were not certificates) and certified."""
 
-INTERPOLATION_MARGIN: float = 1e-9
-"""Smallest eigenvalue (relative) of Wan & Kothare's condition accepted for interpolation."""
+INTERPOLATION_MARGIN: float = CERTIFICATE_TOL
+"""Smallest margin of Wan & Kothare's condition accepted for interpolation: the condition is a
+strict inequality, so a margin within round-off of 0 does not count."""
 
 
 def default_cache_dir() -> Path:
@@ -136,6 +146,8 @@ class _BuildOptions(TypedDict):
 
     solver: str
     solver_options: dict[str, Any] | None
+    fallback_solver: str | None
+    fallback_options: dict[str, Any] | None
     interpolate: bool
 
 
@@ -153,6 +165,9 @@ class OfflineTable:
     :ivar interpolable: (N-1,) Wan & Kothare's condition holds for the pair ``(k, k+1)``
     :ivar u_max: (m,) input bounds
     :ivar key: the design key (:func:`design_key`)
+    :ivar margins: the certificate's margins (dimensionless, all ``>= -tol``; interpolation
+        ``> tol``), ``{"level[k].decrease[j]": ..., "level[k].nesting": ..., "pair[k].interpolation[j]": ...}``;
+        set by :meth:`verify` (empty until then)
     """
 
     def __init__(
@@ -186,6 +201,7 @@ class OfflineTable:
         self.build_time_s = float(build_time_s)
         self.interpolate = bool(interpolate)
         self.loaded_from_cache = False
+        self.margins: dict[str, float] = {}
         # flat copies for the online step: x' P_k x for all k = P_flat @ vec(x x')
         self._P_flat = np.ascontiguousarray(self.P.reshape(N, n * n))
         self._K_flat = np.ascontiguousarray(self.K.reshape(N * m, n))
@@ -220,24 +236,31 @@ class OfflineTable:
         x_max: np.ndarray | float | None,
         states: np.ndarray,
         *,
-        solver: str = "CLARABEL",
+        solver: str = FAST_SOLVER,
         solver_options: dict[str, Any] | None = None,
+        fallback_solver: str | None = "CLARABEL",
+        fallback_options: dict[str, Any] | None = None,
         interpolate: bool = True,
     ) -> OfflineTable:
-        """Solve the N nested min-gamma problems (Steps 1-2) and check the interpolation condition.
+        """Solve the N nested min-gamma problems (Steps 1-2), check the interpolation condition, certify.
 
         :param states: (N, n) design states, largest first; ``x_{k+1}`` must lie in ``E_k``
-        :raises LMIError: a level is infeasible / fails verification (the message names it)
+        :param solver: ``"IPM"`` (default) or a cvxpy solver (:class:`~controllers.rmpc.lmi.KothareProblem`)
+        :param fallback_solver: ``"IPM"`` only: the cvxpy solver of a level the IPM fails (its
+            result is certified too), ``None`` to raise instead
+        :raises LMIError: a level is infeasible / fails its certificate (the message names the level
+            and the condition), or the table's certificate fails
         :raises ValueError: bad shapes, or a state outside the previous ellipsoid
         """
         t0 = time.perf_counter()
-        first = KothareProblem(vertices, Qw, Rw, u_max, x_max, solver=solver, solver_options=solver_options)
+        options = _problem_options(solver, solver_options, fallback_solver, fallback_options)
+        first = KothareProblem(vertices, Qw, Rw, u_max, x_max, **options)
         states = np.asarray(states, dtype=float)
         if states.ndim != 2 or states.shape[1] != first.n or states.shape[0] < 1:
             raise ValueError(f"states must have shape (N, {first.n}) with N >= 1, got {states.shape}")
         if not np.all(np.isfinite(states)):
             raise ValueError("states must be finite")
-        nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True, solver=solver, solver_options=solver_options)
+        nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True, **options)
         Qs: list[np.ndarray] = []
         Ys: list[np.ndarray] = []
         gammas: list[float] = []
@@ -257,6 +280,7 @@ class OfflineTable:
                     constraint=exc.constraint,
                     violation=exc.violation,
                     status=exc.status,
+                    failures=exc.failures,
                 ) from exc
             Qs.append(sol.Q)
             Ys.append(sol.Y)
@@ -264,9 +288,9 @@ class OfflineTable:
         Q, Y = np.array(Qs), np.array(Ys)
         interpolable = _interpolation_condition(first.vertices, Q, Y)
         key = design_key(
-            first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver, first.solver_options
+            first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver, _key_options(first)
         )
-        return cls(
+        table = cls(
             Q,
             Y,
             np.array(gammas),
@@ -277,6 +301,8 @@ class OfflineTable:
             build_time_s=time.perf_counter() - t0,
             interpolate=interpolate,
         )
+        table.verify(vertices, Qw, Rw, u_max, x_max)
+        return table
 
     @classmethod
     def load_or_build(
@@ -288,21 +314,25 @@ class OfflineTable:
         x_max: np.ndarray | float | None,
         states: np.ndarray,
         *,
-        solver: str = "CLARABEL",
+        solver: str = FAST_SOLVER,
         solver_options: dict[str, Any] | None = None,
+        fallback_solver: str | None = "CLARABEL",
+        fallback_options: dict[str, Any] | None = None,
         interpolate: bool = True,
         cache_dir: str | os.PathLike | None = None,
         use_cache: bool = True,
     ) -> OfflineTable:
         """:meth:`build`, or load the cached table with the same design key.
 
-        A cache file that cannot be read, holds another key or fails verification is
-        rebuilt (with a ``UserWarning``) and overwritten atomically.
+        A loaded table is certified again (:meth:`verify`). A cache file that cannot be read,
+        holds another key or fails its certificate is rebuilt (with a ``UserWarning`` naming
+        the path and the failing condition) and overwritten atomically.
 
         :param cache_dir: directory of the cache (default :func:`default_cache_dir`)
         :param use_cache: ``False``: always build, never touch the disk
         """
-        problem = KothareProblem(vertices, Qw, Rw, u_max, x_max, solver=solver, solver_options=solver_options)
+        options = _problem_options(solver, solver_options, fallback_solver, fallback_options)
+        problem = KothareProblem(vertices, Qw, Rw, u_max, x_max, **options)
         states_arr = np.asarray(states, dtype=float)
         key = design_key(
             problem.vertices,
@@ -312,9 +342,15 @@ class OfflineTable:
             problem.x_max,
             states_arr,
             problem.solver,
-            problem.solver_options,
+            _key_options(problem),
         )
-        kwargs: _BuildOptions = {"solver": solver, "solver_options": solver_options, "interpolate": interpolate}
+        kwargs: _BuildOptions = {
+            "solver": solver,
+            "solver_options": solver_options,
+            "fallback_solver": fallback_solver,
+            "fallback_options": fallback_options,
+            "interpolate": interpolate,
+        }
         if not use_cache:
             return cls.build(vertices, Qw, Rw, u_max, x_max, states_arr, **kwargs)
         path = cls.cache_path(key, cache_dir)
@@ -394,28 +430,52 @@ class OfflineTable:
         Rw: np.ndarray | float,
         u_max: np.ndarray | float,
         x_max: np.ndarray | float | None,
-    ) -> None:
-        """Re-check every level's LMI blocks (and the nesting) for this design in numpy.
+        tol: float = CERTIFICATE_TOL,
+    ) -> dict[str, float]:
+        """Certify the table for this design in float64; set and return :attr:`margins`.
 
-        :raises LMIError: a level fails, naming it and the block
+        Every level with its design state (``level[k].decrease[j]``, ``.input[i]``, ``.state[j,i]``,
+        ``.ellipsoid``), ``level[k].nesting`` (``E_k`` inside ``E_{k-1}``) and, for every pair flagged
+        :attr:`interpolable`, ``pair[k].interpolation[j]`` (Wan & Kothare, strictly: ``> tol``).
+
+        :param tol: accepted relative violation (round-off)
+        :raises LMIError: a condition fails; ``constraint`` is e.g. ``"level[3].decrease[2]"``,
+            ``violation`` its margin
         """
-        first = KothareProblem(vertices, Qw, Rw, u_max, x_max)
-        nested = KothareProblem(vertices, Qw, Rw, u_max, x_max, nested=True)
-        for k in range(self.size):
-            try:
-                if k == 0:
-                    first.verify(self.gamma[0], self.Q[0], self.Y[0], self.states[0])
-                else:
-                    nested.verify(self.gamma[k], self.Q[k], self.Y[k], self.states[k], self.Q[k - 1])
-            except LMIError as exc:
-                raise LMIError(
-                    f"table level {k}: {exc}", constraint=exc.constraint, violation=exc.violation, status=exc.status
-                ) from exc
-        check = _interpolation_condition(first.vertices, self.Q, self.Y)
-        if np.any(self.interpolable & ~check):
+        problem = KothareProblem(vertices, Qw, Rw, u_max, x_max)
+        if problem.n != self.n or problem.m != self.m:
+            raise LMIError(f"the table is for n={self.n}, m={self.m}, the design for n={problem.n}, m={problem.m}")
+        margins: dict[str, float] = {}
+        try:
+            for k in range(self.size):
+                level = problem.margins(
+                    float(self.gamma[k]), self.Q[k], self.Y[k], self.states[k], self.Q[k - 1] if k else None
+                )
+                margins.update({f"level[{k}].{name}": v for name, v in level.items()})
+            for k in np.flatnonzero(self.interpolable):
+                pair = interpolation_margins(problem.vertices, self.Q[k], self.K[k + 1])
+                margins.update({f"pair[{k}].{name}": v for name, v in pair.items()})
+            Certificate(margins).check(tol)
+            strict = {name: v for name, v in margins.items() if name.startswith("pair[") and not v > tol}
+            if strict:
+                name = min(strict, key=strict.__getitem__)
+                raise CertificateError(
+                    f"certificate fails: {name} has margin {strict[name]:.3e} (Wan & Kothare's condition is strict: "
+                    f"must be > {tol:.0e})",
+                    condition=name,
+                    margin=strict[name],
+                    failures=strict,
+                )
+        except CertificateError as exc:
             raise LMIError(
-                "stored interpolation flags claim pairs that fail Wan & Kothare's condition", constraint="interpolation"
-            )
+                f"offline table verification failed: {exc}",
+                constraint=exc.condition,
+                violation=exc.margin,
+                status="verification_failed",
+                failures=exc.failures,
+            ) from None
+        self.margins = margins
+        return margins
 
     # ----------------------------------------------------------------- online
     def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
@@ -486,21 +546,36 @@ class OfflineTable:
 def _interpolation_condition(vertices: Sequence[tuple[np.ndarray, np.ndarray]], Q: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """Wan & Kothare's condition per pair: ``P_k - Phi' P_k Phi > 0`` with ``Phi = A_j + B_j K_{k+1}``, all j.
 
+    A pair qualifies when the smallest margin over the vertices (:func:`interpolation_margins`)
+    exceeds :data:`INTERPOLATION_MARGIN`.
+
     :return: (N-1,) bool
     """
     N = Q.shape[0]
     ok = np.zeros(max(N - 1, 0), dtype=bool)
     for k in range(N - 1):
-        P = np.linalg.inv(Q[k])
-        P = 0.5 * (P + P.T)
         K = np.linalg.solve(Q[k + 1], Y[k + 1].T).T
-        good = True
-        for A, B in vertices:
-            Phi = A + B @ K
-            M = P - Phi.T @ P @ Phi
-            w = np.linalg.eigvalsh(0.5 * (M + M.T))
-            if w[0] <= INTERPOLATION_MARGIN * np.abs(w).max():
-                good = False
-                break
-        ok[k] = good
+        ok[k] = min(interpolation_margins(vertices, Q[k], K).values()) > INTERPOLATION_MARGIN
     return ok
+
+
+def _problem_options(
+    solver: str, solver_options: dict[str, Any] | None, fallback_solver: str | None, fallback_options: dict[str, Any] | None
+) -> dict[str, Any]:
+    """The solver keyword arguments of :class:`~controllers.rmpc.lmi.KothareProblem` for a table build."""
+    options: dict[str, Any] = {"solver": solver, "solver_options": solver_options}
+    if str(solver).upper() == FAST_SOLVER:
+        options.update(fallback_solver=fallback_solver, fallback_options=fallback_options)
+    return options
+
+
+def _key_options(problem: KothareProblem) -> dict[str, Any]:
+    """The solver options that enter the design key (with the IPM's fallback solver and its options)."""
+    if problem.solver != FAST_SOLVER:
+        return {**problem.solver_options, "backoff": problem.backoff}
+    return {
+        **problem.solver_options,
+        "fallback": problem.fallback_solver,
+        "fallback_options": problem._cvx_options,
+        "backoff": problem.backoff,
+    }

@@ -95,9 +95,12 @@ class TrackerDesign:
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
-    :param solver: cvxpy SDP solver of the offline tables and of the ``online`` fallback
+    :param solver: cvxpy SDP solver of the fallbacks of the offline tables and of ``online``
         (``"CLARABEL"`` or ``"SCS"``)
     :param solver_options: options for that solver
+    :param table_solver: solver of the offline tables: ``"IPM"`` (default; its solutions are
+        strictly feasible, so the tables certify; ``solver`` is its fallback) or a cvxpy solver
+        name (solved with a back-off, see :mod:`controllers.rmpc.lmi`)
     :param online_solver: solver of ``online``: ``"IPM"`` (default, the dense interior-point
         method of :mod:`controllers.rmpc.ipm`, falling back to ``solver`` when it fails or its
         result does not verify) or a cvxpy solver name
@@ -123,6 +126,7 @@ class TrackerDesign:
     cache_dir: str | None = None
     solver: str = "CLARABEL"
     solver_options: dict[str, Any] | None = None
+    table_solver: str = FAST_SOLVER
     online_solver: str = FAST_SOLVER
     min_state_norm: float = 1e-3
 
@@ -142,8 +146,9 @@ class TrackerDesign:
                 f"yaw_ref_decay must be in (0, 1), got {self.yaw_ref_decay!r} "
                 "(1.0, the paper's model, makes the RMPC LMIs infeasible)"
             )
-        if str(self.online_solver).upper() not in SOLVERS:
-            raise ValueError(f"online_solver must be one of {SOLVERS}, got {self.online_solver!r}")
+        for name in ("online_solver", "table_solver"):
+            if str(getattr(self, name)).upper() not in SOLVERS:
+                raise ValueError(f"{name} must be one of {SOLVERS}, got {getattr(self, name)!r}")
         if int(self.table_size) != self.table_size or self.table_size < 2:
             raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
         if self.table_stop_m >= self.table_start_m:
@@ -197,6 +202,7 @@ class TrackerDesign:
         """The (cached) offline table of this design."""
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
+        ipm = str(self.table_solver).upper() == FAST_SOLVER
         return OfflineTable.load_or_build(
             self.vertices(augmented),
             Qw,
@@ -204,8 +210,10 @@ class TrackerDesign:
             u_max,
             x_max,
             self.table_states(augmented),
-            solver=self.solver,
-            solver_options=self.solver_options,
+            solver=self.table_solver,
+            solver_options=None if ipm else self.solver_options,
+            fallback_solver=self.solver,
+            fallback_options=self.solver_options if ipm else None,
             interpolate=self.interpolate,
             cache_dir=self.cache_dir,
             use_cache=self.use_cache,
