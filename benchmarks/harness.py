@@ -48,6 +48,9 @@ class EpisodeTask:
     :param env_config: extra env config entries (for example ``{"duration": 8.0}``)
     :param keep_series: store the per-step series in the record (for the figures)
     :param record_path: write a GIF of the episode's ``rgb_array`` frames there (None: no video)
+    :param controller_options: keyword arguments of ``controllers.make(controller, **options)``
+        (for example ``{"yaw_ref_decay": 0.99}``); not part of :attr:`key`, so a sweep over
+        options needs its own results store
     """
 
     controller: str
@@ -57,6 +60,7 @@ class EpisodeTask:
     env_config: Mapping[str, Any] = field(default_factory=dict)
     keep_series: bool = True
     record_path: str | None = None
+    controller_options: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def key(self) -> RecordKey:
@@ -274,7 +278,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     started = time.perf_counter()
     env = None
     try:
-        policy = controllers.make(task.controller)
+        policy = controllers.make(task.controller, **dict(task.controller_options))
         env = _make_env(task, policy.action_type)
         obs, info = env.reset(seed=int(task.seed))
         policy.reset(obs, info)

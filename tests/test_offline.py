@@ -170,3 +170,53 @@ def test_cache_dir_from_environment(tmp_path, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES[:3]).loaded_from_cache
+
+
+def test_table_is_certified_level_by_level(table):
+    """Every level with its design state, the nesting and Wan & Kothare's condition (strict) for
+    every interpolated pair; margins >= 0 (the IPM's solutions are strictly feasible)."""
+    margins = table.verify(VERTICES, QW, RW, U_MAX, None)
+    assert margins == table.margins
+    for k in range(table.size):
+        assert {f"level[{k}].decrease[0]", f"level[{k}].decrease[1]", f"level[{k}].input[0]", f"level[{k}].ellipsoid"} <= set(
+            margins
+        )
+        assert (f"level[{k}].nesting" in margins) == (k > 0)
+    pairs = {int(name[5 : name.index("]")]) for name in margins if name.startswith("pair[")}
+    assert pairs == set(np.flatnonzero(table.interpolable))
+    assert min(v for k, v in margins.items() if k.startswith("pair[")) > 1e-9
+    assert min(margins.values()) >= 0.0
+
+
+@pytest.mark.parametrize(
+    "tamper, condition",
+    [
+        (lambda Q, Y, g: (Q * (1 - 1e-6), Y * (1 - 1e-6), g), "ellipsoid"),  # same gains, a hair too small
+        (lambda Q, Y, g: (Q, Y, g * (1 - 1e-3)), "decrease"),  # cost bounds 0.1% too small
+    ],
+    ids=["Q-shrunk", "gamma-low"],
+)
+def test_a_table_that_is_not_a_certificate_is_rejected_and_rebuilt(table, tmp_path, tamper, condition):
+    Q, Y, gamma = tamper(table.Q, table.Y, table.gamma)
+    bad = OfflineTable(Q, Y, gamma, table.states, table.interpolable, table.u_max, key=table.key)
+    with pytest.raises(LMIError, match=r"level\[\d+\]\." + condition) as err:
+        bad.verify(VERTICES, QW, RW, U_MAX, None)
+    assert err.value.constraint.split(".")[-1].startswith(condition) and err.value.violation < -1e-9
+    # the same table in the cache, under its own key: rebuilt with a warning naming the path
+    path = OfflineTable.cache_path(table.key, tmp_path)
+    bad.save(path)
+    with pytest.warns(UserWarning, match=str(path)) as record:
+        rebuilt = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path)
+    assert condition in str(record[0].message)
+    assert not rebuilt.loaded_from_cache and min(rebuilt.margins.values()) >= 0.0
+
+
+def test_interpolation_flag_on_a_pair_that_fails_wan_kothare_is_rejected(table):
+    vertices = [(A * 1.0, B * 3.0) for A, B in VERTICES]  # another plant: the stored flags no longer hold
+    with pytest.raises(LMIError):
+        table.verify(vertices, QW, RW, U_MAX, None)
+    claimed = np.ones_like(table.interpolable)
+    forged = OfflineTable(table.Q, table.Y, table.gamma, table.states, claimed, table.u_max, key=table.key)
+    if not table.interpolable.all():
+        with pytest.raises(LMIError, match="interpolation"):
+            forged.verify(VERTICES, QW, RW, U_MAX, None)
