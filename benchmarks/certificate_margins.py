@@ -21,6 +21,7 @@ import argparse
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 
@@ -60,7 +61,9 @@ def table_margins() -> dict[str, dict[str, tuple[str, float]]]:
     out = {}
     for label, augmented in (("augmented (offline, offset-offline)", True), ("tracking (offline-no-am)", False)):
         table = design.table(augmented)
-        margins = table.margins or table.verify(design.vertices(augmented), *design.weights(augmented), *design.bounds(augmented))
+        margins = table.margins or table.verify(
+            design.vertices(augmented), *design.weights(augmented), *design.bounds(augmented)
+        )
         out[label] = worst_by_condition(margins)
         out[label]["interpolated pairs"] = (f"{int(table.interpolable.sum())}/{table.size - 1}", float("nan"))
     return out
@@ -75,8 +78,8 @@ def online_margins(solves: int = 1000, seed: int = 0) -> OnlineMargins:
     all_margins: dict[str, float] = {}
     solve_times: list[float] = []
     policy = controllers.make("online")
-    tracker = policy.tracker
-    problem = tracker.problem  # type: ignore[attr-defined]
+    tracker = cast(Any, policy).tracker  # the HierarchicalPolicy's OnlineTracker
+    problem = tracker.problem
     verify_s = 0.0
     for scenario, mu in EPISODES * 10:
         if result.solves >= solves:
@@ -95,7 +98,7 @@ def online_margins(solves: int = 1000, seed: int = 0) -> OnlineMargins:
                     result.gain_fallbacks += 1
                     result.failures.append(str(d.get("status")))
                 elif d.get("status") == "optimal":
-                    sol = tracker.last_solution  # type: ignore[attr-defined]
+                    sol = tracker.last_solution
                     result.solves += 1
                     result.solver_fallbacks += d.get("solver_fallback") is not None
                     solve_times.append(float(d["time_s"]))

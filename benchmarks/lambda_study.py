@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -29,13 +30,13 @@ SCENARIOS = ("normal", "aggressive", "unexpected")
 MUS = (1.0, 0.3)
 
 
-def design_row(lam: float) -> dict[str, object]:
+def design_row(lam: float) -> dict[str, Any]:
     """gamma (default and PD weights), K_psi and the table's smallest margin for ``lambda``."""
     from controllers.rmpc.certificate import worst_by_condition
     from controllers.rmpc.lmi import KothareProblem
     from controllers.rmpc.trackers import TrackerDesign
 
-    row: dict[str, object] = {"lambda": lam}
+    row: dict[str, Any] = {"lambda": lam}
     for label, weights in (("default", None), ("pd", PD_WEIGHTS)):
         design = TrackerDesign(yaw_ref_decay=lam, state_weights=weights)
         Qw, Rw = design.weights(True)

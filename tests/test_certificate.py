@@ -52,8 +52,7 @@ def test_1000_online_solves_along_env_trajectories_certify():
     res = online_margins(1000)
     print(
         f"\nonline: {res.solves} solves, {res.episodes} episodes, {res.solver_fallbacks} IPM->Clarabel, "
-        f"{res.gain_fallbacks} on the last gain; "
-        + ", ".join(f"{kind} {m:.2e} ({n})" for kind, (n, m) in res.worst.items())
+        f"{res.gain_fallbacks} on the last gain; " + ", ".join(f"{kind} {m:.2e} ({n})" for kind, (n, m) in res.worst.items())
     )
     assert res.solves == 1000 and res.gain_fallbacks == 0, res.failures[:3]
     assert set(res.worst) == {"decrease", "state", "input", "ellipsoid"}

@@ -123,7 +123,7 @@ def certified():
 
 def test_certificate_margins_match_the_properties_they_name(certified):
     """The scale-free margins against the properties in P = gamma Q^-1 form, computed directly."""
-    problem, sol = certified
+    _problem, sol = certified
     P = sol.gamma * np.linalg.inv(sol.Q)
     for j, (A, B) in enumerate(KOTHARE_VERTICES):
         Phi = A + B @ sol.K

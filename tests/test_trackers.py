@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -65,7 +67,7 @@ def test_interface_of_every_tracker(cache_dir, online):
     # the same error state, different designs: every tracker is its own controller (a wiring
     # error that gave two names the same controller fails here)
     values = sorted(inputs.values())
-    assert all(b - a > 1e-4 * abs(a) for a, b in zip(values, values[1:])), inputs
+    assert all(b - a > 1e-4 * abs(a) for a, b in itertools.pairwise(values)), inputs
 
 
 def test_offline_monte_carlo_robust_invariance(offline):
@@ -220,7 +222,12 @@ PD_WEIGHT = np.diag([1.0, 0.1, 1.0, 0.1, 0.01, 0.01])
 
 @pytest.mark.parametrize(
     "options",
-    [{"solver": "CLARABEL"}, {"solver": "CLARABEL", "backoff": 0.0}, {"solver": "IPM"}, {"solver": "IPM", "fallback_solver": None}],
+    [
+        {"solver": "CLARABEL"},
+        {"solver": "CLARABEL", "backoff": 0.0},
+        {"solver": "IPM"},
+        {"solver": "IPM", "fallback_solver": None},
+    ],
     ids=["clarabel", "clarabel-no-backoff", "ipm+clarabel", "ipm-only"],
 )
 def test_paper_model_with_positive_definite_weight_is_rejected(options):

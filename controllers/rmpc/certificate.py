@@ -134,7 +134,9 @@ def _sqrt_pd(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise CertificateError("Q is not finite", condition="Q>0", margin=-np.inf)
     q, V = np.linalg.eigh(0.5 * (Q + Q.T))
     if not q[0] > 0.0:
-        raise CertificateError(f"Q is not positive definite (smallest eigenvalue {q[0]:.3e})", condition="Q>0", margin=float(q[0]))
+        raise CertificateError(
+            f"Q is not positive definite (smallest eigenvalue {q[0]:.3e})", condition="Q>0", margin=float(q[0])
+        )
     s = np.sqrt(q)
     return (V * s) @ V.T, (V / s) @ V.T
 
@@ -183,8 +185,8 @@ def kothare_margins(
         margins[f"decrease[{j}]"] = -float(np.linalg.eigvalsh(0.5 * (D + D.T))[-1])
         PhiQh = Phi @ Qh
         reach = np.sqrt(np.einsum("ik,ik->i", PhiQh, PhiQh))  # sqrt((Phi Q Phi')_ii)
-        for i in constrained:
-            margins[f"state[{j},{i}]"] = 1.0 - float(reach[i]) / float(x_max[i])
+        for c in constrained:
+            margins[f"state[{j},{c}]"] = 1.0 - float(reach[c]) / float(x_max[c])
     reach_u = np.sqrt(np.einsum("mi,mi->m", KQh, KQh))  # sqrt(K_i Q K_i')
     for i, bound in enumerate(np.atleast_1d(np.asarray(u_max, dtype=np.float64))):
         margins[f"input[{i}]"] = 1.0 - float(reach_u[i]) / float(bound)

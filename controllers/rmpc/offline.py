@@ -452,9 +452,9 @@ class OfflineTable:
                     float(self.gamma[k]), self.Q[k], self.Y[k], self.states[k], self.Q[k - 1] if k else None
                 )
                 margins.update({f"level[{k}].{name}": v for name, v in level.items()})
-            for k in np.flatnonzero(self.interpolable):
-                pair = interpolation_margins(problem.vertices, self.Q[k], self.K[k + 1])
-                margins.update({f"pair[{k}].{name}": v for name, v in pair.items()})
+            for p in np.flatnonzero(self.interpolable):
+                pair = interpolation_margins(problem.vertices, self.Q[p], self.K[p + 1])
+                margins.update({f"pair[{p}].{name}": v for name, v in pair.items()})
             Certificate(margins).check(tol)
             strict = {name: v for name, v in margins.items() if name.startswith("pair[") and not v > tol}
             if strict:
