@@ -121,7 +121,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"| {r['lambda']} | {r['gamma_default']:.4f} | {r['gamma_pd']:.4f} | {r['k_psi_default']:.4f} "
             f"| {r['table_margin']:.1e} ({r['table_condition']}) | {track} |"
         )
-    print(f"\nx_ref = {tuple(X_REF)}; episodes: {SCENARIOS} x mu {MUS} x seeds {tuple(args.seeds)}, randomize_scenario")
+    print(
+        f"\nx_ref = {tuple(float(v) for v in X_REF)}; episodes: {SCENARIOS} x mu {MUS} "
+        f"x seeds {tuple(args.seeds)}, randomize_scenario"
+    )
 
 
 if __name__ == "__main__":

@@ -187,6 +187,38 @@ def test_online_falls_back_to_last_verified_gain(online, monkeypatch):
     np.testing.assert_allclose(u, float((K_good @ x)[0]))
 
 
+def test_online_falls_back_when_a_solve_fails_its_certificate(online, monkeypatch):
+    """An IPM result that is not a certificate goes to Clarabel; when Clarabel's fails too, the
+    step keeps the last certified gain and the status names the failing condition."""
+    online.reset()
+    x = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.05])
+    online.control(x)
+    problem = online.problem
+    real_ipm, real_margins = problem._solve_ipm, problem.margins
+
+    def tampered_ipm(*args, **kwargs):  # a gain 3x too large: input and decrease fail
+        gamma, Q, Y, it = real_ipm(*args, **kwargs)
+        return gamma, Q, 3.0 * Y, it
+
+    monkeypatch.setattr(problem, "_solve_ipm", tampered_ipm)
+    online.control(0.9 * x)
+    d = online.diagnostics
+    assert not d["fallback"] and d["solver"] == "CLARABEL" and "verification failed" in d["solver_fallback"]
+    assert online.last_solution.worst_margin[1] >= 0.0  # Clarabel's solution certifies
+
+    def failing_margins(*args, **kwargs):  # every solver's result: the decrease fails at vertex 1
+        return {**real_margins(*args, **kwargs), "decrease[1]": -1e-3}
+
+    online.control(x)
+    K_last = online.K.copy()
+    monkeypatch.setattr(problem, "margins", failing_margins)
+    u = online.control(0.8 * x)
+    d = online.diagnostics
+    assert d["fallback"] and "decrease[1]" in d["status"] and "vertex 1" in d["status"]
+    np.testing.assert_allclose(u, float((K_last @ (0.8 * x))[0]))
+    assert np.any(K_last != 0)  # a real gain
+
+
 def test_paper_psi_dot_ref_model_is_infeasible_leak_is_feasible_and_stabilizing():
     design = TrackerDesign(use_cache=False)
     Qw, Rw = design.weights(True)
