@@ -25,8 +25,8 @@ Departure from the paper: the paper's augmented model holds
 reaches it, so no feedback gain can make a quadratic Lyapunov function decrease along it
 and the RMPC LMIs are infeasible for any ``Q_bar > 0``. We model the reference yaw rate
 as a slowly decaying signal ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)`` with
-``lambda = YAW_REF_DECAY = 0.95`` (a time constant of ``Ts / (1 - lambda)`` = 1 s at
-20 Hz, longer than a lane-change half-period); ``lambda = 1`` gives the paper's model
+``lambda = YAW_REF_DECAY = 0.99`` (a time constant of ``Ts / (1 - lambda)`` = 5 s at
+20 Hz, longer than a lane change; chosen by ``python -m benchmarks.lambda_study``, see the README); ``lambda = 1`` gives the paper's model
 exactly. The controller still measures ``psi_dot_ref`` at every step, so the decay only
 shapes the feed-forward part of the gain.
 """
@@ -58,7 +58,7 @@ DEFAULT_SPEED_MPS: float = 15.0
 DEFAULT_TS_S: float = 0.05
 """Control period (s), 20 Hz."""
 
-YAW_REF_DECAY: float = 0.95
+YAW_REF_DECAY: float = 0.99
 """Default ``lambda`` of ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)`` (paper: 1.0)."""
 
 
