@@ -222,6 +222,45 @@ def metric_summary(records: Sequence[EpisodeRecord], key: str) -> tuple[float, f
     return float(np.mean(finite)), float(np.std(finite)), int(finite.size)
 
 
+POOLED_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("collision", "collision", "rate", "mean"),
+    ("offroad", "off-road", "rate", "mean"),
+    ("rms_e_y", "RMS e_y [m]", ".3f", "mean"),
+    ("max_e_y", "max e_y [m]", ".3f", "max"),
+    ("steering_angle_cmd_tv_rad", "TV angle cmd [rad]", ".3f", "mean"),
+    ("steering_rate_cmd_rms_above_2hz_radps", "rate cmd RMS > 2 Hz [rad/s]", ".4f", "mean"),
+    ("steering_rate_cmd_reversals", "rate reversals", ".1f", "mean"),
+    ("rate_limit_steps", "rate cmd > limit steps", ".2f", "mean"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+)
+"""Columns of the per-scenario table with every ``mu`` and seed pooled: (metric, title, format,
+statistic over the episodes: ``mean``, ``max`` or ``min``)."""
+
+
+def pooled_scenario_table(records: Sequence[EpisodeRecord]) -> str:
+    """Markdown table per controller and scenario, every ``mu`` and seed pooled (:data:`POOLED_COLUMNS`)."""
+    controllers, scenarios, _mus, _seeds = _axes_of(records)
+    header = ["controller", "scenario", "n", *(title for _, title, _, _ in POOLED_COLUMNS)]
+    rows = []
+    for scenario in scenarios:
+        for name in controllers:
+            group = [r for r in records if r["controller"] == name and r["scenario"] == scenario]
+            if not group:
+                continue
+            cells = [name, scenario, str(len(group))]
+            for key, _title, style, stat in POOLED_COLUMNS:
+                if stat == "mean":
+                    mean, _std, count = metric_summary(group, key)
+                    cells.append(_format_cell(mean, 0.0, min(count, 1), style))
+                    continue
+                values = _finite([m.get(key) for r in group if (m := r.get("metrics"))])
+                value = float(np.max(values) if stat == "max" else np.min(values)) if values.size else math.nan
+                cells.append(format(value, style) if math.isfinite(value) else "n/a")
+            rows.append(cells)
+    return _markdown_table(header, rows)
+
+
 def _format_ms(value: float) -> str:
     if not math.isfinite(value):
         return "n/a"
@@ -302,6 +341,14 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
     parts += [_markdown_table(header, rows), ""]
 
     parts += ["## The paper's claims, re-derived (rules in `benchmarks/claims.py`)", "", claims_markdown(records), ""]
+
+    parts += ["## Per scenario, every mu and seed pooled", ""]
+    parts.append(
+        "Means over episodes, except max e_y (largest over the episodes) and min clearance (smallest); "
+        "clearance = distance between the true (rotated) shapes; the steering columns are on the commanded "
+        "series; rate cmd > limit = steps whose command asked for more than the rate limit over the control period."
+    )
+    parts += ["", pooled_scenario_table(records), ""]
 
     parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
     header = ["controller", *(f"mu = {m:g}" for m in mus)]

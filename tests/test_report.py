@@ -189,3 +189,18 @@ def test_last_record_of_a_key_wins_and_a_truncated_line_is_skipped(results_dir: 
 def test_report_of_a_directory_without_results_exits_2(tmp_path: Path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "no episodes.jsonl" in capsys.readouterr().err
+
+
+def test_pooled_scenario_table_takes_means_maxima_and_minima_over_the_episodes():
+    from benchmarks.report import pooled_scenario_table
+
+    def record(seed, rms, max_e_y, clearance, success):
+        metrics = {"success": success, "collision": not success, "offroad": False, "rms_e_y": rms, "max_e_y": max_e_y,
+                   "min_distance_m": clearance, "rate_limit_steps": seed}  # fmt: skip
+        return {"controller": "offline", "scenario": "normal", "mu": 1.0, "seed": seed, "status": "ok", "metrics": metrics}
+
+    table = pooled_scenario_table([record(0, 0.01, 0.10, 2.0, True), record(1, 0.03, 0.30, 0.5, False)])
+    row = table.splitlines()[2].split(" | ")
+    assert row[:3] == ["| offline", "normal", "2"]
+    assert row[3:8] == ["50%", "50%", "0%", "0.020", "0.300"]  # success, collision, off-road, mean RMS, max max_e_y
+    assert row[11] == "0.50" and row[12].startswith("0.50")  # mean rate-limit steps, smallest clearance
