@@ -102,12 +102,10 @@ def _road_users(env) -> list[Any]:
 
 
 def _user_kind(user: Any) -> str:
-    name = type(user).__name__.lower()
-    if "pedestrian" in name:
-        return "pedestrian"
-    if "obstacle" in name or "landmark" in name:
-        return "obstacle"
-    return "vehicle"
+    """``"vehicle"``, ``"pedestrian"`` or ``"obstacle"``: the name of :func:`rmpc_env.traffic.kind_of`."""
+    from rmpc_env.traffic import kind_of
+
+    return kind_of(user).name.lower()
 
 
 def _diag_time(diagnostics: Mapping[str, Any], key: str) -> float:
