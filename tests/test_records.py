@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -151,8 +152,11 @@ def test_an_append_after_a_truncated_line_starts_a_new_line(tmp_path: Path):
     assert [r["seed"] for r in store.load()] == [0, 1]
 
 
-@pytest.mark.parametrize(("folder", "count"), [("results", 270), ("results-stress", 180)])
-def test_the_committed_results_files_still_load(folder: str, count: int):
+@pytest.mark.parametrize("folder", ["results", "results-stress"])
+def test_the_committed_results_files_still_load(folder: str):
+    """Every episode of the committed run (its run.json: controllers x scenarios x mu x seeds) loads, once."""
+    run = json.loads((RESULTS / folder / "run.json").read_text())
+    count = len(run["controllers"]) * len(run["scenarios"]) * len(run["mu"]) * len(run["seeds"])
     records = ResultsStore(RESULTS / folder / "episodes.jsonl").load()
     assert len(records) == count and len({record_key(r) for r in records}) == count
     with_series = [r for r in records if r["series"]]
