@@ -66,7 +66,7 @@ from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, V2X,
 
 __all__ = ["SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
 
-SPEED_RANGE_MPS: tuple[float, float] = (10.0, 25.0)
+SPEED_RANGE_MPS: tuple[float, float] = (10.0, 20.0)
 """Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range")."""
 
 _DEFAULT_HORIZON_S = 40 * 0.05  # PlannerConfig's n_traj * Ts
