@@ -64,10 +64,14 @@ from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, V2X, Ego
 
-__all__ = ["SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
+__all__ = ["SERVO_TIME_CONSTANT_MAX_S", "SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
 
 SPEED_RANGE_MPS: tuple[float, float] = (10.0, 20.0)
 """Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range")."""
+
+SERVO_TIME_CONSTANT_MAX_S: float = 0.03
+"""Largest steering-servo time constant (s) the angle-commanding ``offline-no-am`` is validated for: the
+env's default; its design treats the commanded angle as applied within the control period."""
 
 _DEFAULT_HORIZON_S = 40 * 0.05  # PlannerConfig's n_traj * Ts
 _TRACKERS: dict[tuple[str, str], Tracker] = {}
@@ -225,6 +229,13 @@ class HierarchicalPolicy:
                 f"action_type={action_type!r} is not supported by {self.name!r}: it commands the "
                 f"{'steering angle' if supported == 'steering_angle' else 'steering rate'}; supported: "
                 f"action_type={supported!r} (valid env values: {', '.join(ACTION_TYPES)})"
+            )
+        servo_tau = float(settings["steering_servo_time_constant_s"])
+        if action_type == "steering_angle" and servo_tau > SERVO_TIME_CONSTANT_MAX_S:
+            raise ValueError(
+                f"steering_servo_time_constant_s={servo_tau:g} s is not supported by {self.name!r}: its design takes "
+                f"the commanded angle as applied within the control period; supported: <= {SERVO_TIME_CONSTANT_MAX_S:g} s "
+                "(controllers.hierarchical.SERVO_TIME_CONSTANT_MAX_S, the validated default)"
             )
         speed = float(settings["speed_mps"])
         lo, hi = SPEED_RANGE_MPS

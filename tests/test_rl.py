@@ -69,7 +69,7 @@ def test_reloaded_policy_acts_exactly_like_the_trained_model(trained):
     vec_normalize = trained.vec_normalize
     assert not np.allclose(vec_normalize.obs_rms.var, 1.0)  # statistics were learned
     observations = _observations(40)
-    policy.reset(observations[0], {})
+    policy.reset(observations[0], _default_info())
     for obs in observations:
         features = vec_normalize.normalize_obs(rl.observation_features(obs)[None])
         expected, _ = trained.model.predict(features, deterministic=True)
@@ -122,6 +122,34 @@ def test_model_with_another_action_space_is_rejected(trained, tmp_path):
         target.writestr(rl.STATS_MEMBER, archive.read(rl.STATS_MEMBER))
     with pytest.raises(ValueError, match=r"pendulum.zip: action space .* expected Box\(-1.0, 1.0"):
         rl.RLPolicy(other)
+
+
+def _default_info(**config):
+    from rmpc_env.config import default_config, validate_config
+    from rmpc_env.env import control_settings
+
+    return {"control": control_settings(validate_config({**default_config(), **config}))}
+
+
+@pytest.mark.parametrize(
+    ("config", "message"),
+    [
+        ({"action_type": "steering_angle"}, r"action_type='steering_angle' is not supported by the RL policy"),
+        ({"policy_frequency": 10}, r"control_period_s=0.1 is not supported"),
+        ({"speed": 20.0}, r"speed_mps=20.0 is not supported"),
+        ({"steering_rate_max": 0.3}, r"steering_rate_max_radps=0.3 is not supported"),
+    ],
+)
+def test_an_env_the_policy_was_not_trained_for_is_refused_at_reset(trained, config, message):
+    policy = rl.RLPolicy(trained.path)
+    obs = _observations(1)[0]
+    policy.reset(obs, _default_info())  # the training settings are accepted
+    with pytest.raises(ValueError, match=message):
+        policy.reset(obs, _default_info(**config))
+    with pytest.raises(ValueError, match=r"needs the env's reset info"):
+        policy.reset(obs, {})
+    # a model trained on other settings says so
+    rl.RLPolicy(trained.path, control={**rl.TRAINED_CONTROL, "speed_mps": 20.0}).reset(obs, _default_info(speed=20.0))
 
 
 def test_observation_of_another_layout_is_rejected(trained):

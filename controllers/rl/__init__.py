@@ -13,7 +13,7 @@ stable-baselines3 and torch are imported only when a model is trained or loaded.
 
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, FeatureObservation, observation_features, observation_layout
-from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, RLPolicy
+from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, TRAINED_CONTROL, RLPolicy
 from controllers.rl.train import (
     TRAIN_ENV_CONFIG,
     TRAIN_PREWARNING_PENALTY,
@@ -29,6 +29,7 @@ __all__ = [
     "DEFAULT_MODEL_PATH",
     "FEATURES_VERSION",
     "STATS_MEMBER",
+    "TRAINED_CONTROL",
     "TRAIN_ENV_CONFIG",
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_WARNING_TIME_S",

@@ -23,9 +23,19 @@ import numpy as np
 
 from controllers.base import PolicyDiagnostics
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
-from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
+from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
-__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "RLPolicy"]
+__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_CONTROL", "RLPolicy"]
+
+TRAINED_CONTROL: dict[str, Any] = {
+    "action_type": "steering_rate",
+    "control_period_s": 0.05,
+    "steering_angle_max_rad": 0.30,
+    "steering_rate_max_radps": 0.60,
+    "speed_mps": 15.0,
+}
+"""The ``info["control"]`` settings ``rmpc-train-rl`` trains with (the default env's): the ones an RL policy
+is refused without (pass ``control=`` for a model trained on other settings)."""
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_ppo.zip"
 """The shipped policy (trained with the command recorded in ``rl_ppo.json`` next to it)."""
@@ -42,6 +52,8 @@ class RLPolicy:
 
     :param path: model ``.zip`` saved by :func:`train` / :func:`save_model`; default the
         shipped policy :data:`DEFAULT_MODEL_PATH`
+    :param control: the ``info["control"]`` settings the model was trained for (keys of
+        :data:`TRAINED_CONTROL`; default: the default env's); :meth:`reset` refuses an env with others
     :param deterministic: act with the mean action (``True``) or sample from the policy
     :raises FileNotFoundError: the file does not exist
     :raises ValueError: the file is not such a model, or was trained on another
@@ -50,9 +62,15 @@ class RLPolicy:
 
     action_type = "steering_rate"
 
-    def __init__(self, path: str | os.PathLike | None = None, deterministic: bool = True) -> None:
+    def __init__(
+        self, path: str | os.PathLike | None = None, deterministic: bool = True, control: Mapping[str, Any] | None = None
+    ) -> None:
         self.path = Path(path) if path is not None else DEFAULT_MODEL_PATH
         self.deterministic = bool(deterministic)
+        self.control: dict[str, Any] = dict(TRAINED_CONTROL if control is None else control)
+        unknown = sorted(set(self.control) - set(TRAINED_CONTROL))
+        if unknown:
+            raise ValueError(f"control has unknown key(s) {unknown}; allowed: {sorted(TRAINED_CONTROL)}")
         self._stats = self._read_stats(self.path)
         self.model = self._load_model(self.path)
         n_features = int(self.model.observation_space.shape[0])
@@ -190,8 +208,31 @@ class RLPolicy:
         return np.clip((features - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
 
     def reset(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any] | None = None) -> None:
-        """Start an episode (the policy is memoryless; this checks the observation layout)."""
+        """Start an episode: check the observation layout and that the env is the one the policy was trained for.
+
+        The policy's action is a normalized steering *rate* learned at one control period,
+        steering limits and speed: ``info["control"]`` (the env's reset info) must match
+        :data:`TRAINED_CONTROL` (the default env's settings, or ``control=`` of the constructor).
+
+        :raises ValueError: no ``info["control"]``, or a setting that differs, naming it
+        """
         self._check_observation(obs)
+        settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
+        if not isinstance(settings, Mapping):
+            raise ValueError(
+                f"RLPolicy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] "
+                f"(the settings {self.path} was trained for: {self.control}), got info={info!r:.80}"
+            )
+        if isinstance(settings.get("action_type"), np.ndarray):  # a vector env's batched info
+            settings = {key: np.asarray(value).reshape(-1)[0] for key, value in settings.items() if not key.startswith("_")}
+        for key, trained in self.control.items():
+            value = settings.get(key)
+            same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
+            if not same:
+                raise ValueError(
+                    f"{key}={value!r} is not supported by the RL policy {self.path}: it was trained with "
+                    f"{key}={trained!r}; supported: {self.control}"
+                )
         self.diagnostics = {}
 
     def predict(
