@@ -78,8 +78,7 @@ def test_offline_monte_carlo_robust_invariance(offline):
     B = np.array([b for _, b in vertices])
     _u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(42)
-    X = _starts_inside(rng, table.P[0], 1000)
-    x0_norm = np.linalg.norm(X, axis=1)
+    X = X0 = _starts_inside(rng, table.P[0], 1000)
     for _ in range(300):
         U, region, _alpha, saturated = table.lookup_batch(X)
         assert np.all(region >= 0), "a state left the outermost ellipsoid"
@@ -88,15 +87,29 @@ def test_offline_monte_carlo_robust_invariance(offline):
         X = np.einsum("bj,jkl,bl->bk", w, A, X) + np.einsum("bj,jkl,bl->bk", w, B, U)
         assert np.all(np.abs(X) <= x_max * (1 + 1e-6)), "a state constraint was violated"
         assert np.all(np.einsum("bi,ij,bj->b", X, table.P[0], X) <= 1 + 1e-6)
-    assert np.all(np.linalg.norm(X, axis=1) < 1e-3 * x0_norm), "not converged"
+    _assert_converged(X, X0, design.yaw_ref_decay, 300)
 
 
-def _online_monte_carlo(tracker, n_traj, n_steps, seed, converge_to=None):
+def _assert_converged(X: np.ndarray, X0: np.ndarray, decay: float, steps: int) -> None:
+    """The controlled states (the first five) have converged to the neighbourhood the exogenous
+    ``psi_dot_ref`` still holds them in; ``psi_dot_ref`` itself decays as ``decay**steps`` (no
+    input reaches it, at every vertex).
+
+    :param X: final states (B, 6); :param X0: initial states (B, 6)
+    """
+    X, X0 = np.atleast_2d(X), np.atleast_2d(X0)
+    np.testing.assert_allclose(X[:, 5], decay**steps * X0[:, 5], rtol=1e-9, atol=1e-15)
+    controlled = np.linalg.norm(X[:, :5], axis=1)
+    bound = 1e-3 * np.linalg.norm(X0, axis=1) + np.abs(X[:, 5])
+    assert np.all(controlled < bound), f"not converged: worst ratio {np.max(controlled / bound):.3g}"
+
+
+def _online_monte_carlo(tracker, n_traj, n_steps, seed, check_convergence=False):
     """``n_traj`` LPV trajectories of ``n_steps`` under ``online`` from inside its outermost ellipsoid.
 
     Every step: no fallback, no saturation, the next state inside the step's ellipsoid E(k), the
-    state constraints hold, the cost bound gamma does not increase; with ``converge_to``, the final
-    state norm is below that fraction of the initial one.
+    state constraints hold, the cost bound gamma does not increase; with ``check_convergence``, the final
+    state has converged (:func:`_assert_converged`).
     """
     design = tracker.design
     vertices = design.vertices(True)
@@ -106,7 +119,7 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed, converge_to=None):
     solves, solver_fallbacks = 0, 0
     for x in _starts_inside(rng, P0, n_traj):
         tracker.reset()
-        x0_norm = np.linalg.norm(x)
+        x0 = x.copy()
         gammas, as_is = [], []
         for _ in range(n_steps):
             as_is.append(np.linalg.norm(x) >= design.min_state_norm)  # else solved at a rescaled state
@@ -129,8 +142,8 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed, converge_to=None):
         # next while the state is solved as is (below min_state_norm it is solved rescaled)
         both = np.array(as_is[:-1]) & np.array(as_is[1:])
         assert np.all(np.diff(gammas)[both] <= 1e-4 * gammas[0]), "the cost bound increased"
-        if converge_to is not None:
-            assert np.linalg.norm(x) < converge_to * x0_norm, "not converged"
+        if check_convergence:
+            _assert_converged(x, x0, design.yaw_ref_decay, n_steps)
     # the dense IPM solves (nearly) every step; Clarabel only rescues its rare failures
     assert solver_fallbacks <= 0.05 * solves, f"{solver_fallbacks}/{solves} solves fell back to Clarabel"
 
@@ -149,12 +162,12 @@ def test_online_monte_carlo_robust_invariance_1000(online):
 
 def test_online_monte_carlo_converges(online):
     """10 trajectories x 150 steps: the same checks, and the state norm falls below 1e-3 of its start."""
-    _online_monte_carlo(online, n_traj=10, n_steps=150, seed=9, converge_to=1e-3)
+    _online_monte_carlo(online, n_traj=10, n_steps=150, seed=9, check_convergence=True)
 
 
 @pytest.mark.slow
 def test_online_monte_carlo_converges_100(online):
-    _online_monte_carlo(online, n_traj=100, n_steps=150, seed=10, converge_to=1e-3)
+    _online_monte_carlo(online, n_traj=100, n_steps=150, seed=10, check_convergence=True)
 
 
 def test_online_episode_does_not_depend_on_earlier_episodes(online):
