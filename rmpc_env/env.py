@@ -338,7 +338,6 @@ class RmpcLaneChangeEnv(AbstractEnv):
         if options and "config" in options:
             validate_config({**self.config, **options["config"]})
         result = super().reset(seed=seed, options=options)
-        self._episode_started = True
         self._episode_ended = False
         self._ended_warned = False
         return result
@@ -387,6 +386,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     def _reset(self) -> None:
         """Draw the scenario and the stiffness schedule, build the road and its users."""
+        self._episode_started = True  # the scene exists from here on (inject_pedestrian may add to it)
         cfg = self.config
         rng = self.np_random
         self.scenario: ScenarioParams = scenario_params(
@@ -490,7 +490,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
         # unexpected: the hidden pedestrian
         if sp.pedestrian:
-            self._add_pedestrian(
+            self.inject_pedestrian(
                 x=cfg["speed"] * (sp.pedestrian_emerges_s + sp.pedestrian_time_to_ego_s),
                 side="target",
                 speed_mps=sp.pedestrian_speed_mps,
@@ -571,21 +571,6 @@ class RmpcLaneChangeEnv(AbstractEnv):
                 "inject_pedestrian needs an episode: call reset() first (reset() builds a new road, "
                 "a pedestrian added before it would be dropped)"
             )
-        return self._add_pedestrian(x, side, speed_mps, start_time_s, walk_m, pause_s, after, visible_from_s, edge_offset_m)
-
-    def _add_pedestrian(
-        self,
-        x: float,
-        side: str = "target",
-        speed_mps: float = 1.5,
-        start_time_s: float | None = None,
-        walk_m: float = 3.0,
-        pause_s: float = 2.0,
-        after: str = "return",
-        visible_from_s: float | None = None,
-        edge_offset_m: float = 1.5,
-    ) -> Pedestrian:
-        """:meth:`inject_pedestrian` without the episode check (the scenario's pedestrian, during the reset)."""
         if side == "target":
             side = "min" if self.config["target_lane"] < self.config["ego_lane"] else "max"
         if side not in ("min", "max"):
