@@ -135,6 +135,17 @@ class LMIError(RuntimeError):
         self.status = status
         self.failures = dict(failures or {})
 
+    @classmethod
+    def from_certificate(cls, error: CertificateError, what: str) -> LMIError:
+        """The error of a failed certificate: ``"<what> failed: ..."`` with its condition, margin and failures."""
+        return cls(
+            f"{what} failed: {error}",
+            constraint=error.condition,
+            violation=error.margin,
+            status="verification_failed",
+            failures=error.failures,
+        )
+
 
 @dataclass(frozen=True)
 class KothareSolution:
@@ -744,13 +755,7 @@ class KothareProblem:
             margins = self.margins(gamma, Q, Y, x, Q_outer)
             Certificate(margins).check(self.verify_tol)
         except CertificateError as exc:
-            raise LMIError(
-                f"verification failed: {exc}",
-                constraint=exc.condition,
-                violation=exc.margin,
-                status="verification_failed",
-                failures=exc.failures,
-            ) from None
+            raise LMIError.from_certificate(exc, "verification") from None
         K = np.linalg.solve(Q, Y.T).T
         return margins, K
 

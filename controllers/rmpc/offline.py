@@ -468,13 +468,7 @@ class OfflineTable:
                     failures=strict,
                 )
         except CertificateError as exc:
-            raise LMIError(
-                f"offline table verification failed: {exc}",
-                constraint=exc.condition,
-                violation=exc.margin,
-                status="verification_failed",
-                failures=exc.failures,
-            ) from None
+            raise LMIError.from_certificate(exc, "offline table verification") from None
         self.margins = margins
         return margins
 
