@@ -25,7 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from benchmarks.executors import EXECUTOR_NAMES
+from benchmarks.executors import EXECUTOR_NAMES, RAY_PURPOSE
+from rmpc_env._optional import missing
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 LOCK_FILE = ".rmpc-bench.lock"
@@ -336,6 +337,10 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
 def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
+    missing_ray = missing("ray", "ray", RAY_PURPOSE) if args.executor == "ray" else None
+    if missing_ray is not None:
+        print(f"error: {missing_ray}", file=sys.stderr)
+        return 2
     selection = _selection(args)
     problem = _invalid_env_config(selection["env_config"])
     if problem is not None:

@@ -23,11 +23,15 @@ from threadpoolctl import threadpool_limits
 
 from benchmarks.harness import EpisodeTask, run_episode
 from benchmarks.records import EpisodeRecord
+from rmpc_env._optional import check_installed, require
 
 __all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "local_executor", "make_executor", "ray_executor"]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
 """Names accepted by :func:`make_executor` (and ``rmpc-bench run --executor``)."""
+
+RAY_PURPOSE = "the ray executor (rmpc-bench run --executor ray)"
+"""What needs Ray, in the message of a missing ``ray`` extra."""
 
 Executor = Callable[[list[EpisodeTask]], Iterator[EpisodeRecord]]
 """Runs a list of tasks and yields their records in completion order."""
@@ -138,7 +142,10 @@ def ray_executor(workers: int | None = None, address: str | None = None) -> Exec
         (default: all cores); each episode task takes one CPU
     :param address: address of a running Ray cluster (``ray.init(address=...)``), or None
         to start a local instance for the sweep (shut down at the end)
+    :raises MissingExtraError: Ray is not installed (the ``ray`` extra)
+    :raises ValueError: ``workers`` is negative
     """
+    check_installed("ray", "ray", RAY_PURPOSE)
     count = workers or os.cpu_count() or 1
     if count < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -146,10 +153,7 @@ def ray_executor(workers: int | None = None, address: str | None = None) -> Exec
     def execute(tasks: list[EpisodeTask]) -> Iterator[EpisodeRecord]:
         if not tasks:
             return
-        try:
-            import ray
-        except ImportError as error:  # pragma: no cover - depends on the install
-            raise RuntimeError("the ray executor needs Ray: pip install 'rmpc-env[ray]'") from error
+        ray = require("ray", "ray", RAY_PURPOSE)
         started_here = False
         if not ray.is_initialized():
             runtime_env = {"env_vars": dict(_SINGLE_THREAD_ENV)}

@@ -19,6 +19,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rmpc_env._optional import require
+
 TARGET_STEPS_PER_S = 500.0
 
 
@@ -36,6 +38,8 @@ def env_steps_per_s(n_steps: int, seed: int = 0) -> float:
 
 def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: int = 0) -> list[float]:
     """PPO training throughput with ``n_envs`` envs, one figure per repeat (steps/s)."""
+    require("torch", "rl", "the PPO training throughput (benchmarks.rl_speed)")
+    require("stable_baselines3", "rl", "the PPO training throughput (benchmarks.rl_speed)")
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from controllers.rl.train import TrainConfig, train
+from rmpc_env._optional import MissingExtraError
 from rmpc_env.spec import SCENARIOS
 
 __all__ = ["CLI_FINAL_EVAL_EPISODES", "main", "parser"]
@@ -116,7 +117,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc-train-rl``."""
     args = parser().parse_args(argv)
     command = shlex.join(["rmpc-train-rl", *(sys.argv[1:] if argv is None else argv)])
-    result = train(config_from_args(args), command=command)
+    try:
+        result = train(config_from_args(args), command=command)
+    except MissingExtraError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     path, metadata = result.path, result.metadata
     print(
         f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) after {metadata['total_timesteps']} steps "

@@ -23,6 +23,7 @@ import numpy as np
 
 from controllers.base import PolicyDiagnostics
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
+from rmpc_env._optional import require
 from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_CONTROL", "RLPolicy"]
@@ -55,6 +56,7 @@ class RLPolicy:
     :param control: the ``info["control"]`` settings the model was trained for (keys of
         :data:`TRAINED_CONTROL`; default: the default env's); :meth:`reset` refuses an env with others
     :param deterministic: act with the mean action (``True``) or sample from the policy
+    :raises MissingExtraError: stable-baselines3 is not installed (the ``rl`` extra)
     :raises FileNotFoundError: the file does not exist
     :raises ValueError: the file is not such a model, or was trained on another
         observation/action space
@@ -65,6 +67,7 @@ class RLPolicy:
     def __init__(
         self, path: str | os.PathLike | None = None, deterministic: bool = True, control: Mapping[str, Any] | None = None
     ) -> None:
+        require("stable_baselines3", "rl", "the PPO policy (controllers.make('rl-ppo'))")
         self.path = Path(path) if path is not None else DEFAULT_MODEL_PATH
         self.deterministic = bool(deterministic)
         self.control: dict[str, Any] = dict(TRAINED_CONTROL if control is None else control)

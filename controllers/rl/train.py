@@ -42,6 +42,7 @@ from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
 from controllers.rl.policy import STATS_MEMBER, RLPolicy
 from controllers.rl.wrappers import MONITOR_INFO_KEYWORDS, check_choices, check_warning_range, make_env, make_wrapped_env
+from rmpc_env._optional import require
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 __all__ = [
@@ -305,8 +306,12 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     :param config: the options (default :class:`TrainConfig`)
     :param command: command line to record (default: this process's ``sys.argv``)
     :param options: :class:`TrainConfig` fields overriding ``config`` (e.g. ``total_timesteps=10_000``)
+    :raises MissingExtraError: torch, stable-baselines3 (or, with ``tensorboard``, tensorboard) is not
+        installed (the ``rl`` extra)
     :raises ValueError: an unknown option or a value out of range
     """
+    require("torch", "rl", "training the PPO baseline")
+    require("stable_baselines3", "rl", "training the PPO baseline")
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
@@ -321,6 +326,8 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
             raise ValueError(f"unknown training option(s) {unknown}; valid: {', '.join(sorted(valid))}")
         config = dataclasses.replace(config, **options)
     cfg = config
+    if cfg.tensorboard:
+        require("tensorboard", "rl", "TensorBoard logging (tensorboard=True, --tensorboard)")
     output_dir = Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # a 2x64 MLP gains nothing from threads; envs need the cores

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.rl.features import FeatureObservation
+from rmpc_env._optional import require
 from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
 
 __all__ = [
@@ -195,6 +196,7 @@ def make_wrapped_env(
 
 
 def _monitored_env(**kwargs: Any) -> gym.Env:
+    require("stable_baselines3", "rl", "the PPO training env (controllers.rl.make_env)")
     from stable_baselines3.common.monitor import Monitor
 
     return Monitor(make_wrapped_env(**kwargs), info_keywords=MONITOR_INFO_KEYWORDS)
