@@ -54,11 +54,11 @@ INPUT_KINDS: tuple[str, ...] = ("steering_increment", "steering_angle")
 class TrackerDiagnostics(TypedDict):
     """Keys every tracker sets after :meth:`Tracker.control` (the last step).
 
-    :param time_s: wall-clock time of the step (s)
-    :param saturated: the input was clipped to its bound
-    :param outside: the state was outside the region of the guarantee (offline: outside the
+    :ivar time_s: wall-clock time of the step (s)
+    :ivar saturated: the input was clipped to its bound
+    :ivar outside: the state was outside the region of the guarantee (offline: outside the
         outermost ellipsoid; online: the solve failed)
-    :param fallback: the input comes from a fallback gain
+    :ivar fallback: the input comes from a fallback gain
     """
 
     time_s: float
@@ -70,8 +70,8 @@ class TrackerDiagnostics(TypedDict):
 class OfflineDiagnostics(TrackerDiagnostics):
     """Look-up table trackers (``offline``, ``offset-offline``, ``offline-no-am``).
 
-    :param region: index of the smallest ellipsoid holding the state (0 = outermost, -1 = outside all)
-    :param alpha: interpolation weight between ``K_region`` and ``K_region+1`` (1.0 = none)
+    :ivar region: index of the smallest ellipsoid holding the state (0 = outermost, -1 = outside all)
+    :ivar alpha: interpolation weight between ``K_region`` and ``K_region+1`` (1.0 = none)
     """
 
     region: int
@@ -81,11 +81,11 @@ class OfflineDiagnostics(TrackerDiagnostics):
 class OnlineDiagnostics(TrackerDiagnostics):
     """The online LMI tracker (``online``).
 
-    :param status: ``"optimal"``, ``"zero_state"`` or ``"<status>: <error message>"`` of a failed solve
-    :param gamma: cost bound of the solve (``nan`` when none)
-    :param solver: the solver that produced the gain (``None`` when no solve succeeded)
-    :param iterations: its iterations (``None`` when unknown)
-    :param solver_fallback: why the first solver was replaced by the fallback solver, or ``None``
+    :ivar status: ``"optimal"``, ``"zero_state"`` or ``"<status>: <error message>"`` of a failed solve
+    :ivar gamma: cost bound of the solve (``nan`` when none)
+    :ivar solver: the solver that produced the gain (``None`` when no solve succeeded)
+    :ivar iterations: its iterations (``None`` when unknown)
+    :ivar solver_fallback: why the first solver was replaced by the fallback solver, or ``None``
     """
 
     status: str
@@ -111,18 +111,18 @@ class PolicyDiagnostics(TypedDict, total=False):
     ``outside``, ``fallback``. A batched ``predict`` of a hierarchical policy sets ``batch``,
     one dict per sub-env.
 
-    :param xi: the tracker's error state (6,) or (4,), or ``None`` (no tracker)
-    :param error: the Rajamani error ``[e_y, de_y, e_psi, de_psi, psi_dot_ref]`` (5,)
-    :param trajectory: the plan tracked (:class:`~controllers.planning.Trajectory`), or ``None``
-    :param planner_time_s: wall-clock time of the planner step (s)
-    :param tracker_time_s: wall-clock time of the tracker step (s)
-    :param replanned: the planner replanned at this step
-    :param plan_source: ``"apf"`` or ``"quintic"``
-    :param plan: the planner's diagnostics
-    :param tracker_output: the tracker's output (rad per period or rad)
-    :param steering_command: the steering rate (rad/s) or angle (rad) commanded before normalization
-    :param action_clipped: the normalized action was clipped to ``[-1, 1]``
-    :param raw_action: the RL policy's action before clipping
+    :ivar xi: the tracker's error state (6,) or (4,), or ``None`` (no tracker)
+    :ivar error: the Rajamani error ``[e_y, de_y, e_psi, de_psi, psi_dot_ref]`` (5,)
+    :ivar trajectory: the plan tracked (:class:`~controllers.planning.Trajectory`), or ``None``
+    :ivar planner_time_s: wall-clock time of the planner step (s)
+    :ivar tracker_time_s: wall-clock time of the tracker step (s)
+    :ivar replanned: the planner replanned at this step
+    :ivar plan_source: ``"apf"`` or ``"quintic"``
+    :ivar plan: the planner's diagnostics
+    :ivar tracker_output: the tracker's output (rad per period or rad)
+    :ivar steering_command: the steering rate (rad/s) or angle (rad) commanded before normalization
+    :ivar action_clipped: the normalized action was clipped to ``[-1, 1]``
+    :ivar raw_action: the RL policy's action before clipping
     """
 
     xi: np.ndarray | None

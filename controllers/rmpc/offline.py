@@ -128,11 +128,11 @@ def design_key(
 class TableLookup(NamedTuple):
     """Result of one table step (a named tuple: built at every control step, cheaply).
 
-    :param u: input (m,), saturated to ``u_max``
-    :param region: index of the smallest ellipsoid holding ``x`` (0 = outermost), ``-1`` outside all
-    :param alpha: interpolation weight of ``K_region`` against ``K_region+1`` (1.0 = no interpolation)
-    :param outside: ``x`` is outside the outermost ellipsoid
-    :param saturated: the input had to be clipped to ``u_max``
+    :ivar u: input (m,), saturated to ``u_max``
+    :ivar region: index of the smallest ellipsoid holding ``x`` (0 = outermost), ``-1`` outside all
+    :ivar alpha: interpolation weight of ``K_region`` against ``K_region+1`` (1.0 = no interpolation)
+    :ivar outside: ``x`` is outside the outermost ellipsoid
+    :ivar saturated: the input had to be clipped to ``u_max``
     """
 
     u: np.ndarray
