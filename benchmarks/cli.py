@@ -2,7 +2,7 @@
 
     rmpc-bench run [--controllers ...] [--scenarios ...] [--mu ...] [--seeds ...]
                    [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
-                   [--quick] [--env KEY=VALUE ...] [--record]
+                   [--quick] [--env KEY=VALUE ...] [--record [--video-format mp4|gif]]
     rmpc-bench report DIR
 
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
@@ -14,7 +14,6 @@ records.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import itertools
 import json
 import math
@@ -26,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from benchmarks.executors import EXECUTOR_NAMES
+from benchmarks.video import MEDIA_INSTALL, VIDEO_FORMATS, missing_video_modules
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 LOCK_FILE = ".rmpc-bench.lock"
@@ -198,7 +198,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--env stiffness_mode=time_varying; keys and ranges: rmpc_env.config.default_config",
     )
     run.add_argument(
-        "--record", action="store_true", help="write a GIF of one episode per controller and scenario into OUT/videos"
+        "--record",
+        action="store_true",
+        help="write a video of one episode (first seed, first mu) per controller and scenario into "
+        "OUT/videos/CONTROLLER_SCENARIO.EXT, captioned with controller, scenario, mu and time",
+    )
+    run.add_argument(
+        "--video-format",
+        choices=VIDEO_FORMATS,
+        default=None,
+        help=f"format of the --record videos (default: {VIDEO_FORMATS[0]}); valid: {', '.join(VIDEO_FORMATS)}",
     )
     run.add_argument(
         "--series",
@@ -307,7 +316,9 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> list[EpisodeTask]:
+def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out: Path) -> list[EpisodeTask]:
+    """The episodes of the run; with a ``video_format`` the first seed and mu of each controller
+    and scenario record ``out/videos/{controller}_{scenario}.{video_format}``."""
     from benchmarks.harness import EpisodeTask
 
     first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
@@ -316,8 +327,8 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
         selection["controllers"], selection["scenarios"], selection["mu"], selection["seeds"]
     ):
         video = None
-        if record and seed == first_seed and mu == first_mu:
-            video = str(out / "videos" / f"{controller}_{scenario}.gif")
+        if video_format is not None and seed == first_seed and mu == first_mu:
+            video = str(out / "videos" / f"{controller}_{scenario}.{video_format}")
         tasks.append(
             EpisodeTask(
                 controller=controller,
@@ -344,9 +355,18 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     problem = _check_writable(out)
     if problem is not None:
         parser.error(f"--out {out} is not writable ({problem})")
-    if args.record and importlib.util.find_spec("imageio") is None:
-        print("error: --record writes GIFs with imageio, which is not installed (pip install imageio)", file=sys.stderr)
-        return 2
+    if args.video_format is not None and not args.record:
+        parser.error("--video-format needs --record")
+    if args.record:
+        args.video_format = args.video_format or VIDEO_FORMATS[0]
+        missing = missing_video_modules(args.video_format)
+        if missing:
+            print(
+                f"error: --record writes {args.video_format.upper()} videos with {', '.join(missing)}, "
+                f"which is not installed: {MEDIA_INSTALL}",
+                file=sys.stderr,
+            )
+            return 2
     lock = _lock_out(out)
     if isinstance(lock, str):
         print(f"error: {lock}", file=sys.stderr)
@@ -403,7 +423,7 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     problem = _unserved_env_config(controllers, selection["env_config"])
     if problem is not None:
         parser.error(problem)
-    tasks = _tasks(selection, args.series, args.record, out.resolve())
+    tasks = _tasks(selection, args.series, args.video_format if args.record else None, out.resolve())
     executor = make_executor(args.executor, args.workers, args.ray_address)
     started = time.perf_counter()
     try:

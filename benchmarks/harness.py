@@ -20,14 +20,13 @@ import warnings
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from benchmarks.metrics import DEFAULT_STATE_MAX, ERROR_STATE_NAMES, episode_metrics
 from benchmarks.records import SERIES_QUANTA, EpisodeRecord, RecordKey, ResultsStore, encode_array, jsonable
+from benchmarks.video import caption_lines, write_video
 from rmpc_env.spec import ENV_ID, Ego
 
 if TYPE_CHECKING:
@@ -50,7 +49,9 @@ class EpisodeTask:
     :param seed: seed of ``env.reset`` (traffic, plant stiffness)
     :param env_config: extra env config entries (for example ``{"duration": 8.0}``)
     :param keep_series: store the per-step series in the record (for the figures)
-    :param record_path: write a GIF of the episode's ``rgb_array`` frames there (None: no video)
+    :param record_path: write a video of the episode's ``rgb_array`` frames there, MP4 or GIF
+        after its suffix, each frame captioned with controller, scenario, mu and its env time
+        (:func:`benchmarks.video.write_video`; None: no video)
     :param controller_options: keyword arguments of ``controllers.make(controller, **options)``
         (for example ``{"yaw_ref_decay": 0.99}``); not part of :attr:`key`, so a sweep over
         options needs its own results store
@@ -148,14 +149,6 @@ class _PassiveReference:
 
 def _snapshot(obs: Mapping[str, Any], time_s: float) -> dict[str, Any]:
     return {"time_s": float(time_s), "obs": {name: np.asarray(value, dtype=float).tolist() for name, value in obs.items()}}
-
-
-def _write_gif(frames: list[ArrayLike], path: str, fps: float) -> None:
-    """Write ``frames`` (each (H, W, 3 or 4) uint8) as a looping GIF at ``fps`` frames per second."""
-    import imageio.v2 as imageio
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
 
 
 class _EpisodeRecorder:
@@ -296,7 +289,8 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         }
         reference: _PassiveReference | None = None
         recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
-        frames: list[ArrayLike] = []
+        frames: list[np.ndarray] = []
+        frame_times: list[float] = []  # env time (s) of each frame
         # the env truncates itself after its ``duration``; nothing else cuts the episode
         max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
         for step in itertools.count():
@@ -319,6 +313,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
                 frame = env.render()
                 if frame is not None:
                     frames.append(np.asarray(frame))
+                    frame_times.append(float(info.get("time_s", env.unwrapped.time)))
             if terminated or truncated:
                 break
         series = recorder.series()
@@ -328,9 +323,10 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             record["series"] = recorder.stored_series(series)
         if task.record_path is not None and frames:
             try:
-                _write_gif(frames, task.record_path, 1.0 / Ts)
+                captions = [caption_lines(task.controller, task.scenario, task.mu, t) for t in frame_times]
+                write_video(frames, task.record_path, 1.0 / Ts, captions=captions)
                 record["video"] = task.record_path
-            except (ImportError, OSError, ValueError) as error:  # the metrics are kept, the video is not
+            except (ImportError, OSError, ValueError, RuntimeError) as error:  # the metrics are kept, the video is not
                 warnings.warn(f"episode {task.key}: video {task.record_path} not written ({error})", UserWarning, stacklevel=2)
                 record["video_error"] = f"{type(error).__name__}: {error}"
     except Exception as error:
