@@ -23,7 +23,7 @@ __all__ = ["EXTRAS", "MissingExtraError", "check_installed", "install_command", 
 EXTRAS: dict[str, tuple[str, ...]] = {
     "rl": ("stable_baselines3", "torch", "tensorboard"),
     "ray": ("ray",),
-    "media": ("imageio", "imageio_ffmpeg", "PIL"),
+    "media": ("imageio", "imageio_ffmpeg", "PIL", "moviepy"),
     "zoo": ("rl_zoo3",),
     "docs": ("mkdocs", "mkdocstrings"),
     "dev": ("pytest", "hypothesis", "ruff", "mypy"),
@@ -39,7 +39,7 @@ _DISTRIBUTIONS = {
 """Top-level module -> the distribution pip installs it from, where the names differ."""
 
 _HINTS = {
-    "rl": " (install the CPU build of torch first: pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu)",
+    "rl": " (install torch first, a CPU build, so that pip does not pull a multi-GB CUDA build: see the README's Install)",
 }
 """What else an extra's install needs (the README's Install section says why)."""
 
