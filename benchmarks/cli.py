@@ -33,6 +33,8 @@ LOCK_FILE = ".rmpc-bench.lock"
 
 if TYPE_CHECKING:
     from benchmarks.harness import EpisodeTask
+    from controllers.agents import AgentSpec
+    from controllers.base import Policy
 
 __all__ = ["DEFAULT_SEEDS", "QUICK_DURATION_S", "QUICK_MU", "QUICK_SEEDS", "build_parser", "main"]
 
@@ -107,6 +109,16 @@ def _env_override(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+def _label_path(text: str) -> tuple[str, str]:
+    """``LABEL=PATH`` of ``--vecnormalize``."""
+    label, sep, path = text.partition("=")
+    if not sep or not label or not path:
+        raise argparse.ArgumentTypeError(
+            f"invalid --vecnormalize {text!r}: expected LABEL=PATH, e.g. zoo-ppo=vecnormalize.pkl"
+        )
+    return label, path
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``rmpc-bench`` (subcommands ``run`` and ``report``)."""
     controllers = _controller_names()
@@ -125,10 +137,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--controllers",
         nargs="+",
-        choices=controllers,
         default=None,
-        metavar="NAME",
-        help=f"controllers to compare (default: all available); valid: {', '.join(controllers)}",
+        metavar="[LABEL=]AGENT",
+        help=f"controllers to compare (default: all available built-in ones): a built-in name ({', '.join(controllers)}), "
+        "the path of a stable-baselines3 model .zip (PPO, SAC, TD3, A2C; Dict or flattened observation) or "
+        "module:callable returning a policy (controllers.base.Policy); LABEL= names its rows in the report "
+        "(default: the file stem or the callable's name)",
+    )
+    run.add_argument(
+        "--vecnormalize",
+        type=_label_path,
+        action="append",
+        default=[],
+        metavar="LABEL=PATH",
+        help="VecNormalize statistics (VecNormalize.save, e.g. the zoo's vecnormalize.pkl) of the SB3 agent LABEL "
+        "(repeatable)",
     )
     run.add_argument(
         "--scenarios",
@@ -244,35 +267,84 @@ def _invalid_env_config(overrides: dict[str, Any]) -> str | None:
     return None
 
 
-def _unserved_env_config(names: Sequence[str], env_config: dict[str, Any]) -> str | None:
-    """None if every controller in ``names`` can drive the env of ``env_config``, else why not.
+def _unserved_env_config(specs: Sequence[AgentSpec], env_config: dict[str, Any], loaded: dict[str, Policy]) -> str | None:
+    """None if every agent in ``specs`` can drive the env of ``env_config``, else why not.
 
-    Builds a probe env per controller (its action type unless ``env_config`` sets one),
-    resets it and resets the controller with the env's reset info, before any episode.
+    Builds a probe env per agent (its action type unless ``env_config`` sets one), checks
+    the agent's spaces against it (when the policy has ``check_spaces``), resets it and
+    resets the agent with the env's reset info, before any episode.
+
+    :param loaded: policies already built, by label (the others are made by name)
     """
     import gymnasium as gym
 
     import controllers
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
-    from controllers.base import POLICY_ACTION_TYPES
     from rmpc_env.spec import ENV_ID
 
     overrides = {k: v for k, v in env_config.items() if k not in ("randomize_scenario", "duration")}
     problems = []
-    for name in names:
-        config = {"action_type": POLICY_ACTION_TYPES.get(name, "steering_rate"), **env_config}
+    for spec in specs:
+        config = {"action_type": spec.action_type, **env_config}
         env = gym.make(ENV_ID, config=config, disable_env_checker=True)
         try:
             obs, info = env.reset(seed=0)
-            controllers.make(name).reset(obs, info)
+            policy = loaded.get(spec.label) or controllers.make(spec.source)
+            check_spaces = getattr(policy, "check_spaces", None)
+            if callable(check_spaces):
+                check_spaces(env.observation_space, env.action_space)
+            policy.reset(obs, info)
         except ValueError as error:
-            problems.append(f"{name!r} cannot drive it: {error}")
+            problems.append(f"{spec.label!r} cannot drive it: {error}")
         finally:
             env.close()
     if not problems:
         return None
     given = " ".join(f"{k}={v}" for k, v in overrides.items()) or "(none)"
     return f"--env {given}: " + "; ".join(problems) + " (choose --controllers that can, or drop the override)"
+
+
+def _parse_agents(texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]]) -> list[AgentSpec]:
+    """The agents of ``--controllers`` with their ``--vecnormalize`` files (not loaded yet).
+
+    :raises ValueError: a bad source or label, a label used twice, a ``--vecnormalize`` of no SB3 agent
+    """
+    from controllers.agents import check_labels, check_vecnormalize_labels, parse_agent
+
+    normalizers = dict(vecnormalize)
+    if len(normalizers) != len(vecnormalize):
+        raise ValueError("--vecnormalize names a label more than once")
+    specs = []
+    for text in texts:
+        spec = parse_agent(text)
+        if spec.label in normalizers:
+            spec = parse_agent(text, normalizers[spec.label])
+        specs.append(spec)
+    check_labels(specs)
+    check_vecnormalize_labels(normalizers, specs)
+    return specs
+
+
+def _load_agents(specs: Sequence[AgentSpec]) -> tuple[list[AgentSpec], dict[str, Policy]]:
+    """Load every agent that is not a plain built-in name, once, in this process (before any episode).
+
+    :return: the specs (with the action type of each loaded policy) and the loaded policies by label
+    :raises ValueError: an agent that cannot be loaded, naming it
+    """
+    from controllers.agents import load_agent, with_action_type
+
+    specs = list(specs)
+    loaded: dict[str, Policy] = {}
+    for index, spec in enumerate(specs):
+        if spec.kind == "builtin" and spec.label == spec.source:
+            continue  # built in: made (and skipped if unavailable) as before
+        try:
+            policy = load_agent(spec)
+        except (FileNotFoundError, ValueError) as error:
+            raise ValueError(f"--controllers {spec.label}={spec.source}: {error}") from None
+        specs[index] = with_action_type(spec, policy)
+        loaded[spec.label] = policy
+    return specs, loaded
 
 
 def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -311,6 +383,7 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
     from benchmarks.harness import EpisodeTask
 
     first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
+    agents = {spec.label: spec for spec in selection["agents"] if spec.kind != "builtin" or spec.label != spec.source}
     tasks = []
     for controller, scenario, mu, seed in itertools.product(
         selection["controllers"], selection["scenarios"], selection["mu"], selection["seeds"]
@@ -327,9 +400,10 @@ def _tasks(selection: dict[str, Any], series: str, record: bool, out: Path) -> l
                 env_config=dict(selection["env_config"]),
                 keep_series=series == "all" or (series == "first" and seed == first_seed),
                 record_path=video,
+                agent=agents.get(controller),
             )
         )
-    tasks.sort(key=lambda t: -_COST.get(t.controller, 1.0))
+    tasks.sort(key=lambda t: -_COST.get(t.controller, _COST["rl-ppo"] if t.agent is not None else 1.0))
     return tasks
 
 
@@ -337,6 +411,10 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.ray_address is not None and args.executor != "ray":
         parser.error("--ray-address needs --executor ray")
     selection = _selection(args)
+    try:
+        selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize)
+    except ValueError as error:
+        parser.error(str(error))
     problem = _invalid_env_config(selection["env_config"])
     if problem is not None:
         parser.error(f"--env: {problem}")
@@ -394,15 +472,25 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
             f"--out {out} holds episodes run with env config {json.dumps(mismatched[0].get('env_config') or {})}, "
             f"this run uses {json.dumps(selection['env_config'])}; choose another --out to keep results comparable"
         )
-    controllers, notes = _available_controllers(selection["controllers"])
+    from controllers.agents import describe_agent
+
+    try:
+        specs, loaded = _load_agents(selection["agents"])
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+    builtin = [spec.label for spec in specs if spec.label not in loaded]
+    available, notes = _available_controllers(builtin)
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
-    if not controllers:
+    specs = [spec for spec in specs if spec.label in loaded or spec.label in available]
+    if not specs:
         parser.error("no controller left to run: " + "; ".join(notes))
-    selection["controllers"] = controllers
-    problem = _unserved_env_config(controllers, selection["env_config"])
+    controllers = [spec.label for spec in specs]
+    selection["controllers"], selection["agents"] = controllers, specs
+    problem = _unserved_env_config(specs, selection["env_config"], loaded)
     if problem is not None:
         parser.error(problem)
+    agents_info = {label: describe_agent(spec, loaded[label]) for spec in specs if (label := spec.label) in loaded}
     tasks = _tasks(selection, args.series, args.record, out.resolve())
     executor = make_executor(args.executor, args.workers, args.ray_address)
     started = time.perf_counter()
@@ -417,6 +505,7 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     wall = time.perf_counter() - started
     run_info = {
         "controllers": controllers,
+        "agents": agents_info,
         "scenarios": selection["scenarios"],
         "mu": selection["mu"],
         "seeds": selection["seeds"],

@@ -32,8 +32,10 @@ from rmpc_env.spec import ENV_ID, Ego
 
 if TYPE_CHECKING:
     from benchmarks.executors import Executor
+    from controllers.agents import AgentSpec
+    from controllers.base import Policy
 
-__all__ = ["EpisodeTask", "run_episode", "run_sweep"]
+__all__ = ["EpisodeTask", "make_policy", "run_episode", "run_sweep"]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -44,7 +46,7 @@ _N_ERRORS = len(ERROR_STATE_NAMES)
 class EpisodeTask:
     """One benchmark episode.
 
-    :param controller: a name of ``controllers.POLICY_NAMES``
+    :param controller: a name of ``controllers.POLICY_NAMES``, or the label of ``agent``
     :param scenario: an env scenario (``normal``, ``aggressive``, ``unexpected``)
     :param mu: road adhesion coefficient (-)
     :param seed: seed of ``env.reset`` (traffic, plant stiffness)
@@ -54,6 +56,8 @@ class EpisodeTask:
     :param controller_options: keyword arguments of ``controllers.make(controller, **options)``
         (for example ``{"yaw_ref_decay": 0.99}``); not part of :attr:`key`, so a sweep over
         options needs its own results store
+    :param agent: the agent to load in the worker (:func:`controllers.agents.load_agent`) when
+        it is not the built-in ``controller``; its label must be ``controller``
     """
 
     controller: str
@@ -64,6 +68,11 @@ class EpisodeTask:
     keep_series: bool = True
     record_path: str | None = None
     controller_options: Mapping[str, Any] = field(default_factory=dict)
+    agent: AgentSpec | None = None
+
+    def __post_init__(self) -> None:
+        if self.agent is not None and self.agent.label != self.controller:
+            raise ValueError(f"EpisodeTask: controller {self.controller!r} must be the agent's label {self.agent.label!r}")
 
     @property
     def key(self) -> RecordKey:
@@ -80,7 +89,10 @@ def _make_env(task: EpisodeTask):
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
     from controllers.base import POLICY_ACTION_TYPES
 
-    action_type = POLICY_ACTION_TYPES.get(task.controller, "steering_rate")
+    if task.agent is not None:
+        action_type = task.agent.action_type
+    else:
+        action_type = POLICY_ACTION_TYPES.get(task.controller, "steering_rate")
     config = {"scenario": task.scenario, "road_mu": float(task.mu), "action_type": action_type}
     config.update(dict(task.env_config))
     kwargs: dict[str, Any] = {}
@@ -254,6 +266,17 @@ class _EpisodeRecorder:
         return stored
 
 
+def make_policy(task: EpisodeTask) -> Policy:
+    """The task's policy: ``controllers.make(controller)``, or its agent loaded by :func:`controllers.agents.load_agent`."""
+    import controllers
+
+    if task.agent is not None:
+        from controllers.agents import load_agent
+
+        return load_agent(task.agent, **dict(task.controller_options))
+    return controllers.make(task.controller, **dict(task.controller_options))
+
+
 def run_episode(task: EpisodeTask) -> EpisodeRecord:
     """Play one episode and return its record.
 
@@ -262,8 +285,6 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
 
     :return: the episode's record, JSON-serializable (``video`` only with ``record_path``)
     """
-    import controllers
-
     record: dict[str, Any] = {
         "controller": task.controller,
         "scenario": task.scenario,
@@ -283,7 +304,10 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     try:
         env = _make_env(task)
         obs, info = env.reset(seed=int(task.seed))
-        policy = controllers.make(task.controller, **dict(task.controller_options))
+        policy = make_policy(task)
+        check_spaces = getattr(policy, "check_spaces", None)
+        if callable(check_spaces):  # an external model refuses spaces it was not trained on
+            check_spaces(env.observation_space, env.action_space)
         policy.reset(obs, info)  # designs the controller for info["control"], or raises ValueError
         config = env.unwrapped.config
         Ts = 1.0 / float(config["policy_frequency"])

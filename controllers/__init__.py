@@ -1,7 +1,8 @@
 """Controllers for RmpcLaneChange-v0: APF planner, LMI robust MPC trackers, policies, RL.
 
 ``make(name, **options)`` returns a policy acting on the env's observation
-(:class:`controllers.base.Policy`); ``make_tracker(name, **options)`` returns a lower-layer
+(:class:`controllers.base.Policy`); ``load_policy(source)`` also takes a stable-baselines3
+model file or ``module:callable`` (:mod:`controllers.agents`); ``make_tracker(name, **options)`` returns a lower-layer
 tracker acting on an error state (:class:`controllers.base.Tracker`).
 
 Subpackages: :mod:`controllers.planning` (upper layer), :mod:`controllers.rmpc` (lower
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from controllers.base import POLICY_NAMES, TRACKER_NAMES
 
 if TYPE_CHECKING:
+    from controllers.agents import load_policy
     from controllers.base import Policy, Tracker
     from controllers.planning import APFPlanner, potential_field
     from controllers.rmpc import KothareProblem, OfflineTable, solve_kothare
@@ -28,6 +30,7 @@ __all__ = [
     "APFPlanner",
     "KothareProblem",
     "OfflineTable",
+    "load_policy",
     "make",
     "make_tracker",
     "potential_field",
@@ -40,6 +43,7 @@ _LAZY = {
     "KothareProblem": "controllers.rmpc",
     "OfflineTable": "controllers.rmpc",
     "solve_kothare": "controllers.rmpc",
+    "load_policy": "controllers.agents",
 }
 
 

@@ -5,4 +5,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m pip install --quiet "torch==2.13.0"
-python -m pip install --quiet -e ".[rl,ray,media,dev]"
+python -m pip install --quiet -e ".[rl,ray,media,zoo,dev]"

@@ -1,0 +1,262 @@
+"""Any agent as a policy of RmpcLaneChange-v0: a built-in name, an SB3 model file or ``module:callable``.
+
+:func:`load_policy` takes one *source*:
+
+- a built-in controller name (:data:`controllers.POLICY_NAMES`): ``controllers.make(name)``;
+- the path of a stable-baselines3 model ``.zip`` (PPO, SAC, TD3, A2C, DDPG; continuous action,
+  on the env's Dict observation or on its flattened form):
+  :class:`controllers.rl.external.SB3Policy`, with optional ``VecNormalize`` statistics;
+- ``package.module:callable``: the callable is imported and called with the options; it must
+  return an object with the interface of :class:`controllers.base.Policy` (``action_type``,
+  ``diagnostics``, ``reset``, ``act``, ``predict``).
+
+:class:`AgentSpec` is that source with the label it is reported under (``label=source`` on
+the ``rmpc-bench`` command line, :func:`parse_agent`): plain strings, so benchmark tasks
+carry it to worker processes, which load the policy again with :func:`load_agent`. A policy
+may define ``check_spaces(observation_space, action_space)``: the benchmark calls it with
+the env's spaces before ``reset`` (:class:`~controllers.rl.external.SB3Policy` refuses spaces
+it was not trained on).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import os
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from controllers.base import POLICY_ACTION_TYPES, POLICY_NAMES, Policy
+from rmpc_env.spec import ACTION_TYPES
+
+__all__ = [
+    "AGENT_KINDS",
+    "LABEL_PATTERN",
+    "AgentSpec",
+    "agent_kind",
+    "check_labels",
+    "check_vecnormalize_labels",
+    "describe_agent",
+    "load_agent",
+    "load_policy",
+    "parse_agent",
+    "with_action_type",
+]
+
+AGENT_KINDS: tuple[str, ...] = ("builtin", "sb3", "callable")
+"""What a source names: a built-in controller, an SB3 model file, a ``module:callable``."""
+
+LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
+"""A report label: letters, digits, ``. _ + -`` (it names files, e.g. videos), at most 64 characters."""
+
+_CALLABLE = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*")
+_SOURCES = "a built-in controller name ({names}), the path of a stable-baselines3 model .zip, or module:callable"
+
+
+def _sources_text() -> str:
+    return _SOURCES.format(names=", ".join(POLICY_NAMES))
+
+
+def agent_kind(source: str) -> str:
+    """The kind (one of :data:`AGENT_KINDS`) of ``source``.
+
+    :raises ValueError: ``source`` is none of them
+    """
+    if source in POLICY_NAMES:
+        return "builtin"
+    if source.lower().endswith(".zip") or Path(source).is_file():
+        return "sb3"
+    if _CALLABLE.fullmatch(source):
+        return "callable"
+    raise ValueError(f"agent {source!r} is not {_sources_text()}")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """An agent to benchmark, as plain strings.
+
+    :param label: the name of its records and report rows (:data:`LABEL_PATTERN`)
+    :param source: see :func:`load_policy`
+    :param vecnormalize: path of the ``VecNormalize`` statistics of an SB3 model, or ``None``
+    :param action_type: the env ``action_type`` the agent commands (one of ``rmpc_env.spec.ACTION_TYPES``)
+    """
+
+    label: str
+    source: str
+    vecnormalize: str | None = None
+    action_type: str = "steering_rate"
+
+    @property
+    def kind(self) -> str:
+        """One of :data:`AGENT_KINDS`."""
+        return agent_kind(self.source)
+
+
+def _check_label(label: str, source: str) -> str:
+    if not LABEL_PATTERN.fullmatch(label):
+        raise ValueError(
+            f"label {label!r} of agent {source!r} is not valid: use 1 to 64 letters, digits, '.', '_', '+', '-' "
+            "(not starting with a punctuation mark)"
+        )
+    if label in POLICY_NAMES and label != source:
+        raise ValueError(
+            f"label {label!r} of agent {source!r} is a built-in controller name; choose another one with LABEL={source}"
+        )
+    return label
+
+
+def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None) -> AgentSpec:
+    """The :class:`AgentSpec` of ``[LABEL=]SOURCE`` (the default label: the name itself, the file stem, the callable's name).
+
+    The text before the first ``=`` is the label unless it holds ``/`` or ``:`` (then the whole
+    text is the source). A file path is made absolute (worker processes may run elsewhere).
+
+    :raises ValueError: an invalid label or source (naming it)
+    """
+    label, sep, source = text.partition("=")
+    if not sep or any(mark in label for mark in ("/", os.sep, ":")):  # no label: a path or callable holding "="
+        label, source = "", text
+    kind = agent_kind(source)
+    if kind == "sb3":
+        source = str(Path(source).expanduser().resolve())
+        default = Path(source).stem
+    elif kind == "callable":
+        default = source.rpartition(":")[2].rpartition(".")[2]
+    else:
+        default = source
+    label = _check_label(label or default, source)
+    if vecnormalize is not None and kind != "sb3":
+        raise ValueError(f"agent {label!r} ({source}) is not a stable-baselines3 model: it takes no VecNormalize statistics")
+    action_type = POLICY_ACTION_TYPES[source] if kind == "builtin" else "steering_rate"
+    normalizer = str(Path(vecnormalize).expanduser().resolve()) if vecnormalize is not None else None
+    return AgentSpec(label=label, source=source, vecnormalize=normalizer, action_type=action_type)
+
+
+def _import_callable(source: str) -> Any:
+    module_name, _, attribute = source.partition(":")
+    try:
+        target: Any = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ValueError(f"agent {source!r}: module {module_name!r} cannot be imported ({error})") from None
+    for part in attribute.split("."):
+        if not hasattr(target, part):
+            raise ValueError(f"agent {source!r}: {module_name!r} has no attribute {attribute!r}")
+        target = getattr(target, part)
+    if not callable(target):
+        raise ValueError(f"agent {source!r}: {attribute!r} is a {type(target).__name__}, not a callable")
+    return target
+
+
+def _checked_policy(source: str, policy: Any) -> Policy:
+    """``policy`` if it has the interface of :class:`controllers.base.Policy`, else a ValueError naming ``source``."""
+    missing = [name for name in ("action_type", "diagnostics", "reset", "act", "predict") if not hasattr(policy, name)]
+    not_callable = [
+        name for name in ("reset", "act", "predict") if name not in missing and not callable(getattr(policy, name))
+    ]
+    if missing or not_callable or not isinstance(policy, Policy):
+        problems = ([f"lacks {missing}"] if missing else []) + ([f"{not_callable} not callable"] if not_callable else [])
+        raise ValueError(
+            f"agent {source!r} returned a {type(policy).__name__}, not a policy ({'; '.join(problems)}): it must have "
+            "action_type, diagnostics, reset(obs, info), act(obs) and predict(obs, ...) (controllers.base.Policy)"
+        )
+    if policy.action_type not in ACTION_TYPES:
+        raise ValueError(
+            f"agent {source!r}: action_type {policy.action_type!r} is not one of the env's {', '.join(ACTION_TYPES)}"
+        )
+    return policy
+
+
+def load_policy(source: str, vecnormalize: str | os.PathLike | None = None, **options: Any) -> Policy:
+    """Build the policy ``source`` names (see the module docstring).
+
+    :param source: a built-in name, an SB3 model ``.zip`` path or ``module:callable``
+    :param vecnormalize: ``VecNormalize`` statistics file of an SB3 model (``VecNormalize.save``)
+    :param options: keyword arguments of ``controllers.make`` / :class:`~controllers.rl.external.SB3Policy`
+        (``action_type``, ``control``, ``deterministic``) / the callable
+    :raises FileNotFoundError: a file does not exist
+    :raises ValueError: the source is not a usable agent, naming it and why
+    """
+    kind = agent_kind(source)
+    if vecnormalize is not None and kind != "sb3":
+        raise ValueError(f"agent {source!r} is not a stable-baselines3 model: it takes no VecNormalize statistics")
+    if kind == "builtin":
+        from controllers import make
+
+        return make(source, **options)
+    if kind == "sb3":
+        from controllers.rl.external import SB3Policy
+
+        return SB3Policy(source, vecnormalize=vecnormalize, **options)
+    factory = _import_callable(source)
+    try:
+        policy = factory(**options)
+    except Exception as error:
+        raise ValueError(f"agent {source!r} raised {error!r} when called") from None
+    return _checked_policy(source, policy)
+
+
+def load_agent(spec: AgentSpec, **options: Any) -> Policy:
+    """:func:`load_policy` of ``spec``; an SB3 model is given ``spec.action_type``.
+
+    :raises ValueError: as :func:`load_policy`, or the policy commands another action type than ``spec``'s
+    """
+    if spec.kind == "sb3":
+        options = {"action_type": spec.action_type, **options}
+    policy = load_policy(spec.source, spec.vecnormalize, **options)
+    if policy.action_type != spec.action_type:
+        raise ValueError(f"agent {spec.label!r} commands {policy.action_type!r}, its spec says {spec.action_type!r}")
+    return policy
+
+
+def _sha256(path: str) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def describe_agent(spec: AgentSpec, policy: Policy | None = None) -> dict[str, Any]:
+    """Provenance of an agent for ``run.json``: source, kind, action type, files and their SHA-256.
+
+    :param policy: the loaded policy (adds an SB3 model's algorithm and observation form)
+    """
+    info: dict[str, Any] = dataclasses.asdict(spec) | {"kind": spec.kind}
+    if spec.kind == "sb3":
+        info["sha256"] = _sha256(spec.source)
+        info["algorithm"] = getattr(policy, "algorithm", None)
+        info["observation"] = getattr(policy, "observation", None)
+    if spec.vecnormalize is not None:
+        info["vecnormalize_sha256"] = _sha256(spec.vecnormalize)
+    return info
+
+
+def with_action_type(spec: AgentSpec, policy: Policy) -> AgentSpec:
+    """``spec`` with the action type ``policy`` commands (known only once a callable's policy is built)."""
+    return dataclasses.replace(spec, action_type=str(policy.action_type))
+
+
+def check_labels(specs: Iterable[AgentSpec]) -> None:
+    """Raise a ValueError naming the first label used twice."""
+    seen: dict[str, str] = {}
+    for spec in specs:
+        if spec.label in seen:
+            raise ValueError(
+                f"label {spec.label!r} is used by {seen[spec.label]!r} and {spec.source!r}; name them apart with LABEL=SOURCE"
+            )
+        seen[spec.label] = spec.source
+
+
+def check_vecnormalize_labels(items: Mapping[str, str], specs: Iterable[AgentSpec]) -> None:
+    """Raise a ValueError if a ``--vecnormalize LABEL=PATH`` names no SB3 agent."""
+    sb3 = {spec.label for spec in specs if spec.kind == "sb3"}
+    for label in items:
+        if label not in sb3:
+            raise ValueError(
+                f"--vecnormalize {label}=...: no stable-baselines3 agent has the label {label!r}; "
+                f"the SB3 agents are {sorted(sb3) or '(none)'}"
+            )

@@ -1,0 +1,315 @@
+"""Any stable-baselines3 model as a policy of RmpcLaneChange-v0: :class:`SB3Policy`.
+
+A model saved by ``model.save(...)`` (PPO, SAC, TD3, A2C or DDPG; also what rl-baselines3-zoo
+writes) with a continuous one-dimensional action, trained on the env's Dict observation or on
+its flattened form (``gymnasium.wrappers.FlattenObservation``). The observation form is read
+from the model's own observation space. Observation statistics of ``VecNormalize`` are not
+part of an SB3 model: pass the file ``VecNormalize.save`` wrote (``vecnormalize=``).
+
+What is checked, since an SB3 zip carries no env settings:
+
+- at load: the file is an SB3 model of a supported algorithm, its action space is
+  ``Box(-1, 1, (1,))``, its observation space is a Dict or a 1-D Box, a ``VecNormalize`` file
+  holds statistics of that observation space;
+- :meth:`SB3Policy.check_spaces` (called by the benchmark before an episode): the model's
+  observation space equals the env's Dict space or its flattened form (so an env in another
+  ``observation_mode`` or with another number of objects, whose bounds or shapes differ, is
+  refused), and the action spaces are equal;
+- :meth:`SB3Policy.reset`: ``info["control"]["action_type"]`` is the action type the model was
+  trained for (``action_type=``, default ``"steering_rate"``), ``info["control"]`` matches every
+  setting given in ``control=`` and the observation has the model's keys and shapes.
+
+The control period, steering limits and speed the model was trained with are not in the
+zip: pass them as ``control=`` to have them checked too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import time
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.base import PolicyDiagnostics
+from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS
+
+__all__ = ["SB3_ALGORITHMS", "SB3Policy", "detect_algorithm"]
+
+SB3_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC", "TD3", "A2C", "DDPG")
+"""The stable-baselines3 algorithms :class:`SB3Policy` loads (continuous actions)."""
+
+# module of the saved policy class -> algorithm (PPO and A2C share ActorCriticPolicy; DDPG uses TD3Policy)
+_POLICY_MODULES = {
+    "stable_baselines3.common.policies": "PPO",
+    "stable_baselines3.ppo.policies": "PPO",
+    "stable_baselines3.a2c.policies": "A2C",
+    "stable_baselines3.sac.policies": "SAC",
+    "stable_baselines3.td3.policies": "TD3",
+    "stable_baselines3.ddpg.policies": "DDPG",
+}
+_EXPECTED = f"a stable-baselines3 model .zip saved by model.save() ({', '.join(SB3_ALGORITHMS)})"
+
+
+def _read_data(path: Path) -> dict[str, Any]:
+    """The JSON ``data`` member of an SB3 zip (class names, spaces, hyperparameters)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist; expected {_EXPECTED}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            if "data" not in archive.namelist() or "policy.pth" not in archive.namelist():
+                raise ValueError(
+                    f"{path} is a zip file but not a stable-baselines3 model (no 'data' and 'policy.pth' members; "
+                    f"it has {archive.namelist()[:6]}); expected {_EXPECTED}"
+                )
+            raw = archive.read("data")
+    except zipfile.BadZipFile:
+        raise ValueError(f"{path} is not a zip file; expected {_EXPECTED}") from None
+    try:
+        data = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: its 'data' member is not SB3's JSON ({error}); expected {_EXPECTED}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("policy_class"), dict):
+        raise ValueError(f"{path}: its 'data' member has no 'policy_class'; expected {_EXPECTED}")
+    return data
+
+
+def detect_algorithm(path: str | os.PathLike) -> str:
+    """The algorithm (one of :data:`SB3_ALGORITHMS`) of the SB3 model file ``path``.
+
+    Read from the module of the saved policy class (``data`` member of the zip); PPO and A2C
+    share a policy class and are told apart by PPO's ``clip_range``, DDPG models load as TD3
+    (same policy class, same prediction).
+
+    :raises FileNotFoundError: no such file
+    :raises ValueError: not an SB3 model, or an algorithm not supported (naming it)
+    """
+    path = Path(path)
+    data = _read_data(path)
+    module = str(data["policy_class"].get("__module__", "?"))
+    algorithm = _POLICY_MODULES.get(module)
+    if algorithm == "PPO" and "clip_range" not in data:
+        algorithm = "A2C"
+    if algorithm is None:
+        raise ValueError(
+            f"{path}: policy class from {module!r} is not one of a supported algorithm; supported: {', '.join(SB3_ALGORITHMS)}"
+        )
+    return algorithm
+
+
+def _space_text(space: gym.Space) -> str:
+    if isinstance(space, gym.spaces.Dict):
+        return "Dict(" + ", ".join(f"{key}: {_space_text(sub)}" for key, sub in space.spaces.items()) + ")"
+    if isinstance(space, gym.spaces.Box):
+        low, high = np.unique(space.low), np.unique(space.high)
+        bounds = f"{low[0]:g}, {high[0]:g}" if low.size == 1 and high.size == 1 else "bounds per entry"
+        return f"Box({bounds}, {space.shape}, {space.dtype})"
+    return str(space)
+
+
+class SB3Policy:
+    """A stable-baselines3 model acting on RmpcLaneChange-v0 (interface of :class:`controllers.base.Policy`).
+
+    :param path: the model ``.zip`` (``model.save``; the zoo's ``<env>.zip`` or ``best_model.zip``)
+    :param vecnormalize: the ``VecNormalize`` statistics the model was trained with (the
+        ``vecnormalize.pkl`` of ``VecNormalize.save``), or ``None`` (raw observations)
+    :param action_type: the env ``action_type`` the model was trained with (one of
+        ``rmpc_env.spec.ACTION_TYPES``)
+    :param control: further ``info["control"]`` settings the model was trained with (keys of
+        ``rmpc_env.spec.CONTROL_SETTINGS``), checked at :meth:`reset`
+    :param deterministic: act with the mean action (``True``) or sample
+    :raises FileNotFoundError: a file does not exist
+    :raises ValueError: a file is not such a model / statistics, or an option is invalid (naming it)
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        vecnormalize: str | os.PathLike | None = None,
+        action_type: str = "steering_rate",
+        control: Mapping[str, Any] | None = None,
+        deterministic: bool = True,
+    ) -> None:
+        if action_type not in ACTION_TYPES:
+            raise ValueError(f"action_type={action_type!r} is not valid; valid: {', '.join(ACTION_TYPES)}")
+        self.path = Path(path)
+        self.action_type = action_type
+        self.control: dict[str, Any] = dict(control or {})
+        unknown = sorted(set(self.control) - set(CONTROL_SETTINGS))
+        if unknown:
+            raise ValueError(f"control has unknown key(s) {unknown}; allowed: {list(CONTROL_SETTINGS)}")
+        self.control["action_type"] = action_type
+        self.deterministic = bool(deterministic)
+        self.algorithm = detect_algorithm(self.path)
+        self.model = self._load_model()
+        space = self.model.observation_space
+        if isinstance(space, gym.spaces.Dict):
+            self.observation = "dict"
+        elif isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+            self.observation = "flattened"
+        else:
+            raise ValueError(
+                f"{self.path}: observation space {_space_text(space)} is neither the env's Dict observation nor a "
+                "flattened (1-D Box) one"
+            )
+        self.vecnormalize = Path(vecnormalize) if vecnormalize is not None else None
+        self._normalizer = self._load_normalizer(self.vecnormalize) if self.vecnormalize is not None else None
+        self.diagnostics: PolicyDiagnostics = {}
+
+    def _load_model(self) -> Any:
+        import stable_baselines3
+
+        cls = getattr(stable_baselines3, self.algorithm)
+        try:
+            model = cls.load(self.path, device="cpu")
+        except Exception as error:  # SB3/torch raise many kinds on a damaged or foreign file
+            raise ValueError(
+                f"{self.path} could not be loaded as a stable-baselines3 {self.algorithm} model: {error!r}"
+            ) from None
+        space = model.action_space
+        if not (
+            isinstance(space, gym.spaces.Box)
+            and space.shape == (1,)
+            and np.all(space.low == -1.0)
+            and np.all(space.high == 1.0)
+        ):
+            raise ValueError(
+                f"{self.path}: action space {space} is not the env's continuous normalized action "
+                "Box(-1.0, 1.0, (1,), float32) (a discrete or multi-dimensional action cannot drive RmpcLaneChange-v0)"
+            )
+        return model
+
+    def _load_normalizer(self, path: Path) -> Any:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        what = "the pickled VecNormalize statistics written by VecNormalize.save (e.g. the zoo's vecnormalize.pkl)"
+        if not path.is_file():
+            raise FileNotFoundError(f"VecNormalize file {path} does not exist; expected {what}")
+        try:
+            with path.open("rb") as handle:
+                normalizer = pickle.load(handle)
+        except Exception as error:  # pickle raises many kinds on a foreign file
+            raise ValueError(f"{path} is not {what}: {error!r}") from None
+        if not isinstance(normalizer, VecNormalize):
+            raise ValueError(f"{path} holds a {type(normalizer).__name__}, not {what}")
+        if normalizer.observation_space != self.model.observation_space:
+            raise ValueError(
+                f"{path}: its statistics are of the observation space {_space_text(normalizer.observation_space)}, "
+                f"the model {self.path} has {_space_text(self.model.observation_space)}"
+            )
+        return normalizer
+
+    def check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        """Refuse an env whose spaces the model was not trained on.
+
+        :param observation_space: the env's (Dict) observation space
+        :param action_space: the env's action space
+        :raises ValueError: the model's observation space is neither ``observation_space`` nor
+            its flattened form, or the action spaces differ; the message names both
+        """
+        if self.model.action_space != action_space:
+            raise ValueError(f"{self.path}: action space {self.model.action_space}, the env's is {action_space}")
+        wanted = observation_space if self.observation == "dict" else gym.spaces.flatten_space(observation_space)
+        if self.model.observation_space != wanted:
+            raise ValueError(
+                f"{self.path} was trained on the observation space {_space_text(self.model.observation_space)}; "
+                f"this env's is {_space_text(observation_space)} (flattened: {_space_text(wanted)}): "
+                "use the env configuration the model was trained with (observation_mode, objects)"
+            )
+        self._env_space = observation_space
+
+    def _check_observation(self, obs: Mapping[str, np.ndarray]) -> None:
+        space = self.model.observation_space
+        if self.observation == "dict":
+            for key, sub in space.spaces.items():
+                if key not in obs or np.shape(obs[key]) != sub.shape:
+                    got = np.shape(obs[key]) if key in obs else "missing"
+                    raise ValueError(
+                        f"observation[{key!r}] is {got}, the model {self.path} was trained on {sub.shape} "
+                        f"(keys {list(space.spaces)}); use the env configuration it was trained with"
+                    )
+        else:
+            size = sum(int(np.size(value)) for value in obs.values())
+            if size != space.shape[0]:
+                raise ValueError(
+                    f"the observation flattens to {size} values, the model {self.path} was trained on {space.shape[0]}; "
+                    "use the env configuration it was trained with"
+                )
+
+    def reset(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any] | None = None) -> None:
+        """Start an episode: the env's ``info["control"]`` must hold the model's settings.
+
+        :raises ValueError: no ``info["control"]``, a setting that differs (naming it), or an
+            observation of other keys or shapes than the model's
+        """
+        self._check_observation(obs)
+        settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
+        if not isinstance(settings, Mapping):
+            raise ValueError(
+                f"SB3Policy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}], got info={info!r:.80}"
+            )
+        for key, trained in self.control.items():
+            value = settings.get(key)
+            same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
+            if not same:
+                raise ValueError(
+                    f"{key}={value!r} is not supported by the model {self.path}: it was trained with {key}={trained!r} "
+                    f"(the settings it serves: {self.control})"
+                )
+        self.diagnostics = {}
+
+    def _model_input(self, obs: Mapping[str, np.ndarray]) -> Any:
+        space = self.model.observation_space
+        if self.observation == "dict":
+            model_obs: Any = {key: np.asarray(obs[key], dtype=sub.dtype) for key, sub in space.spaces.items()}
+        else:
+            dict_space = getattr(self, "_env_space", None)
+            if dict_space is not None:
+                model_obs = gym.spaces.flatten(dict_space, dict(obs))
+            else:  # the flattening of gymnasium: the Dict's keys in sorted order, each raveled
+                model_obs = np.concatenate([np.ravel(obs[key]) for key in sorted(obs)])
+            model_obs = np.asarray(model_obs, dtype=space.dtype)
+        if self._normalizer is not None:
+            model_obs = self._normalizer.normalize_obs(model_obs)
+        return model_obs
+
+    def predict(
+        self,
+        observation: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool | None = None,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3-style prediction for one Dict observation; ``deterministic=None`` uses the constructor's choice.
+
+        :return: ``(action, state)``: action float32 (1,) in [-1, 1], ``state`` unchanged
+        """
+        self._check_observation(observation)
+        deterministic = self.deterministic if deterministic is None else bool(deterministic)
+        start = time.perf_counter()
+        raw, _ = self.model.predict(self._model_input(observation), deterministic=deterministic)
+        raw = np.asarray(raw, dtype=np.float32).reshape(1)
+        action = np.clip(raw, -1.0, 1.0).astype(np.float32)
+        elapsed = time.perf_counter() - start
+        self.diagnostics = PolicyDiagnostics(
+            xi=None,
+            trajectory=None,
+            planner_time_s=0.0,
+            tracker_time_s=elapsed,
+            raw_action=raw.copy(),
+            saturated=bool(np.any(np.abs(raw) >= 1.0)),
+            outside=False,
+            fallback=False,
+        )
+        return action, state
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The normalized action, float32 shape (1,) in [-1, 1]."""
+        action, _ = self.predict(obs)
+        return action
