@@ -1,6 +1,7 @@
 """``rmpc-bench``: compare every controller on every scenario and write the report.
 
-    rmpc-bench run [--controllers ...] [--scenarios ...] [--mu ...] [--seeds ...]
+    rmpc-bench run [--controllers [LABEL=]AGENT ...] [--vecnormalize LABEL=PATH]
+                   [--scenarios ...] [--mu ...] [--seeds ...]
                    [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
                    [--quick] [--env KEY=VALUE ...] [--record]
     rmpc-bench report DIR
@@ -8,7 +9,9 @@
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
 again with the same ``--out`` resumes), then writes ``summary.md``, ``results.csv``,
 ``results.json`` and the PNG figures into ``DIR``. ``report`` rebuilds them from the saved
-records.
+records. An AGENT is a built-in controller name, a stable-baselines3 model zip or
+``module:callable`` (:mod:`controllers.agents`); every agent is loaded and probed against
+the env before any episode, and a bad one exits 2 naming it.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ import pytest
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from benchmarks.cli import main
 from benchmarks.records import ResultsStore
@@ -116,6 +117,8 @@ def test_sb3_policy_refuses_settings_it_was_not_trained_for(models):
     obs, info = env.reset(seed=0)
     with pytest.raises(ValueError, match="action_type='steering_angle' is not supported"):
         policy.reset(obs, info)
+    with pytest.raises(ValueError, match=r"controllers.load_policy\(path"):  # the project's own format points here
+        controllers.make("rl-ppo", path=models["tiny_sac"])
     with pytest.raises(ValueError, match="statistics are of the observation space"):
         load_policy(str(models["tiny_sac"]), vecnormalize=models["vecnormalize"])
 
@@ -205,9 +208,9 @@ def test_zoo_trains_with_the_shipped_hyperparameters_then_benchmarks(tmp_path):
     run = tmp_path / "zoo" / "ppo" / f"{ENV_ID}_1"
     model, stats = run / f"{ENV_ID}.zip", run / ENV_ID / "vecnormalize.pkl"
     out = tmp_path / "bench"
-    argv = ["run", "--controllers", "lqr", f"zoo-ppo={model}", "--vecnormalize", f"zoo-ppo={stats}", *QUICK, "--out", str(out)]
+    argv = ["run", "--controllers", f"zoo-ppo={model}", "--vecnormalize", f"zoo-ppo={stats}", *QUICK, "--out", str(out)]
     assert main(argv) == 0
     records = ResultsStore(out / RESULTS_FILE).load()
-    assert {r["controller"] for r in records} == {"lqr", "zoo-ppo"} and all(r["status"] == "ok" for r in records)
+    assert [r["controller"] for r in records] == ["zoo-ppo"] and records[0]["status"] == "ok", records[0]["error"]
     agent = json.loads((out / RUN_FILE).read_text())["agents"]["zoo-ppo"]
     assert (agent["algorithm"], agent["observation"]) == ("PPO", "dict")

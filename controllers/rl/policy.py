@@ -101,7 +101,8 @@ class RLPolicy:
                 if STATS_MEMBER not in names:
                     raise ValueError(
                         f"{path} has no {STATS_MEMBER} member (observation normalization statistics); "
-                        f"expected {expected}, not a bare model.save()"
+                        f"expected {expected}, not a bare model.save() (load one of those with "
+                        "controllers.load_policy(path, vecnormalize=...))"
                     )
                 raw = archive.read(STATS_MEMBER)
         except zipfile.BadZipFile as error:
