@@ -129,4 +129,4 @@ def test_the_extras_are_the_pyproject_ones():
     import tomllib
 
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
-    assert set(EXTRAS) - {"zoo"} <= set(extras)  # zoo: the rl-zoo3 extra, added with the zoo loader
+    assert set(EXTRAS) == set(extras)
