@@ -146,6 +146,18 @@ class _PassiveReference:
         return self._tracking_error(np.asarray(obs["ego"], dtype=float), trajectory)[:_N_ERRORS]
 
 
+def _physical_observation(env, obs: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The physical observation of the env's scene: ``obs`` itself, or the env's with ``observation_mode="normalized"``.
+
+    The metrics, the figures' series and the passive reference are physical quantities,
+    whatever observation the policy acts on.
+    """
+    base = env.unwrapped
+    if base.config["observation_mode"] == "physical":
+        return obs
+    return base.physical_observation()
+
+
 def _snapshot(obs: Mapping[str, Any], time_s: float) -> dict[str, Any]:
     return {"time_s": float(time_s), "obs": {name: np.asarray(value, dtype=float).tolist() for name, value in obs.items()}}
 
@@ -295,7 +307,8 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
         }
         reference: _PassiveReference | None = None
-        recorder = _EpisodeRecorder(env, obs, float(info.get("time_s", 0.0)))
+        physical = _physical_observation(env, obs)
+        recorder = _EpisodeRecorder(env, physical, float(info.get("time_s", 0.0)))
         frames: list[ArrayLike] = []
         # the env truncates itself after its ``duration``; nothing else cuts the episode
         max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
@@ -309,11 +322,12 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             act_time = time.perf_counter() - tic
             diagnostics = getattr(policy, "diagnostics", None) or {}
             if reference is None and diagnostics.get("xi") is None:
-                reference = _PassiveReference(obs, info, Ts)  # first step: obs, info are the reset's
+                reference = _PassiveReference(physical, info, Ts)  # first step: obs, info are the reset's
                 record["xi_source"] = "passive APF planner (the policy has no plan of its own)"
-            xi = reference.xi(obs) if reference is not None else _diag_xi(diagnostics)
-            recorder.before_step(float(info.get("time_s", 0.0)), obs, info, act_time, diagnostics, xi)
+            xi = reference.xi(physical) if reference is not None else _diag_xi(diagnostics)
+            recorder.before_step(float(info.get("time_s", 0.0)), physical, info, act_time, diagnostics, xi)
             obs, reward, terminated, truncated, info = env.step(action)
+            physical = _physical_observation(env, obs)
             recorder.after_step(reward, info)
             if task.record_path is not None:
                 frame = env.render()

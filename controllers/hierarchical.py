@@ -25,6 +25,7 @@ period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 ``ValueError`` naming the setting and what is supported when the policy cannot serve it:
 
 - no ``info["control"]`` (an old caller, or ``info=None``): nothing to design for;
+- ``observation_mode`` other than ``"physical"``: the planner and tracker read SI units;
 - ``action_type``: the augmented trackers command the steering rate, ``offline-no-am`` the
   angle (:attr:`HierarchicalPolicy.action_type`);
 - ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range validated on the benchmark
@@ -62,7 +63,7 @@ import numpy as np
 from controllers.base import INPUT_KINDS, TRACKER_NAMES, Policy, PolicyDiagnostics, Tracker
 from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
 from rmpc_env.limits import SteeringLimits
-from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, V2X, Ego
+from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, OBSERVATION_MODES, V2X, Ego
 
 __all__ = ["SERVO_TIME_CONSTANT_MAX_S", "SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
 
@@ -296,6 +297,13 @@ class HierarchicalPolicy:
             self._batch = batch
             return
         settings = control_settings_of(info)
+        observation_mode = settings["observation_mode"]
+        if observation_mode != "physical":
+            raise ValueError(
+                f"observation_mode={observation_mode!r} is not supported by {self.name!r}: its planner and tracker "
+                f"read the physical observation (SI units, world frame); supported: observation_mode='physical' "
+                f"(valid env values: {', '.join(OBSERVATION_MODES)})"
+            )
         if obs is not None:
             validate_observation(obs)
         self._fit(settings)

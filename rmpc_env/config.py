@@ -14,7 +14,7 @@ from typing import Any
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.plant import DEFAULT_SERVO_TIME_CONSTANT_S
 from rmpc_env.scenarios import check_scenario_overrides
-from rmpc_env.spec import ACTION_TYPES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
+from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
 __all__ = ["RENAMED_KEYS", "default_config", "validate_config"]
 
@@ -62,6 +62,7 @@ def default_config() -> dict[str, Any]:
         "plant_frequency": 200,  # Hz, RK4 rate of the ego plant (multiple of simulation_frequency)
         "duration": 15.0,  # s, episode truncation
         # observation
+        "observation_mode": "physical",  # physical (SI units) | normalized (ego-relative, in [-1, 1])
         "observation_objects": 8,
         "perception_range": 150.0,  # m
         # reward: weight of each term of rmpc_env.spec.REWARD_TERMS, key "<term>_reward"
@@ -219,6 +220,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
         )
     config["duration"] = _number(config, "duration", 0.0, 600.0, lo_open=True)
 
+    _choice(config, "observation_mode", OBSERVATION_MODES)
     config["observation_objects"] = _integer(config, "observation_objects", 1, 64)
     config["perception_range"] = _number(config, "perception_range", 0.0, 1000.0, lo_open=True)
 

@@ -15,7 +15,7 @@ from rmpc_env.config import default_config as _default_config
 from rmpc_env.config import validate_config
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
-from rmpc_env.observation import LaneChangeObservation
+from rmpc_env.observation import LaneChangeObservation, NormalizedLaneChangeObservation
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, ScenarioParams, scenario_params
 from rmpc_env.spec import CONTROL_INFO_KEY, CONTROL_SETTINGS, REWARD_TERMS
@@ -107,8 +107,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     ## Observation Space
 
-    A ``Dict`` of ``float32`` boxes with finite bounds, SI units, values clipped to the
-    bounds (:class:`rmpc_env.observation.LaneChangeObservation`; the feature indices are
+    With ``observation_mode="physical"`` (default), a ``Dict`` of ``float32`` boxes with finite
+    bounds, SI units, values clipped to the bounds
+    (:class:`rmpc_env.observation.LaneChangeObservation`; the feature indices are
     :class:`rmpc_env.spec.Ego`, :class:`~rmpc_env.spec.Obj`, :class:`~rmpc_env.spec.V2X`):
 
     | key, shape | index | feature | unit | min | max |
@@ -141,6 +142,48 @@ class RmpcLaneChangeEnv(AbstractEnv):
     A hidden pedestrian is not in ``objects`` until it is visible (it emerges from its
     blind spot when it starts walking). ``gymnasium.wrappers.FlattenObservation``
     gives a flat ``(7 + 8N + L + 6,)`` vector for RL.
+
+    ``observation_mode="normalized"`` (:class:`rmpc_env.observation.NormalizedLaneChangeObservation`,
+    for RL without a normalization wrapper) observes the same scene ego-relative and scaled:
+    a ``Dict`` of 1-D ``float32`` boxes, every value the formula below of the physical
+    observation above (same time step), clipped to the bounds, all within ``[-1, 1]``.
+    ``objects`` is flattened row by row (row ``i`` is ``objects[8 i : 8 i + 8]``, in the order of
+    :class:`rmpc_env.spec.Obj`); ``road`` and ``v2x`` keep their indices; ``ego`` drops ``x`` and
+    has the indices :class:`rmpc_env.spec.EgoNormalized`. With ``w`` = ``lane_width``, ``W`` =
+    ``lanes_count * w`` (the road width), ``y`` the ego's ``y`` and the scales of
+    :mod:`rmpc_env.observation` (``HEADING_SCALE_RAD`` = 0.5, ``LATERAL_SPEED_SCALE_MPS`` = 5,
+    ``YAW_RATE_SCALE_RADPS`` = 1, ``SPEED_MAX_MPS`` = 60, ``RELATIVE_SPEED_SCALE_MPS`` = 30,
+    ``LENGTH_MAX_M`` = 30, ``WIDTH_MAX_M`` = 10, ``WARNING_TIME_SCALE_S`` = 10,
+    ``ROAD_MU_ESTIMATE_MAX`` = 2):
+
+    | key, shape | index | value (then clipped to [min, max]) | min | max |
+    |---|---|---|---|---|
+    | ``ego`` (7,) | ``EgoNormalized.REFERENCE_LANE_OFFSET`` = 0 | ``(y - y_ref) / w`` | -1 | 1 |
+    | | ``EgoNormalized.LANE_OFFSET`` = 1 | ``(y - y_lane) / (w / 2)`` | -1 | 1 |
+    | | ``EgoNormalized.PSI`` = 2 | ``psi / 0.5`` (wrapped ``psi``) | -1 | 1 |
+    | | ``EgoNormalized.VY`` = 3 | ``vy / 5`` | -1 | 1 |
+    | | ``EgoNormalized.R`` = 4 | ``r / 1`` | -1 | 1 |
+    | | ``EgoNormalized.DELTA`` = 5 | ``delta / steering_angle_max`` | -1 | 1 |
+    | | ``EgoNormalized.VX`` = 6 | ``vx / 60`` | 0 | 1 |
+    | ``objects`` (8N,), per row | ``Obj.PRESENT`` = 0 | ``present`` | 0 | 1 |
+    | | ``Obj.DX`` = 1 | ``dx / perception_range`` | -1 | 1 |
+    | | ``Obj.DY`` = 2 | ``dy / W`` | -1 | 1 |
+    | | ``Obj.VX``, ``Obj.VY`` = 3, 4 | ``present * (v - v_ego) / 30``, velocity relative to the ego's | -1 | 1 |
+    | | ``Obj.LENGTH``, ``Obj.WIDTH`` = 5, 6 | ``length / 30``, ``width / 10`` | 0 | 1 |
+    | | ``Obj.KIND`` = 7 | ``kind / 3`` (0 for a padding row) | 0 | 1 |
+    | ``road`` (L + 2,) | 0 .. L+1 | ``(road[i] - y) / W``: lane centres and road edges relative to the ego | -1 | 1 |
+    | ``v2x`` (4,) | ``V2X.WARNING`` = 0 | ``warning`` | 0 | 1 |
+    | | ``V2X.TARGET_LANE_Y`` = 1 | ``(target_lane_y - y) / W`` | -1 | 1 |
+    | | ``V2X.TIME_SINCE_WARNING`` = 2 | ``time_since_warning / 10`` | 0 | 1 |
+    | | ``V2X.ROAD_MU_ESTIMATE`` = 3 | ``road_mu_estimate / 2`` | 0 | 1 |
+
+    ``y_ref`` is the reward's reference: the ego-lane centre before the warning, the target-lane
+    centre after it; ``y_lane`` the nearest lane centre; ``v_ego = vx (cos psi, sin psi) + vy
+    (-sin psi, cos psi)`` the ego's world velocity (``v`` of a row is a world velocity). Beyond
+    a scale a value saturates (a heading beyond 0.5 rad, a road user further to the side than
+    the road is wide). ``env.unwrapped.physical_observation()`` returns the physical observation in either mode
+    (the benchmark computes its metrics from it). Controllers that read SI units (the
+    hierarchical RMPC/LQR policies, the shipped RL policy) refuse ``"normalized"`` at ``reset``.
 
     ## Rewards
 
@@ -210,6 +253,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | ``lanes_count`` | ``lanes_count`` | - |
     | ``steering_servo_time_constant_s`` | ``steering_servo_time_constant_s`` | s |
     | ``road_mu`` | ``road_mu`` | - |
+    | ``observation_mode`` | ``"physical"`` or ``"normalized"`` | - |
 
     Actuator entries, per control period ``k`` (``Ts = 1 / policy_frequency``,
     ``delta(k)`` the steering angle at its start, ``c`` = ``steering_cmd``):
@@ -243,7 +287,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``scenario``, ``road_mu``, ``kappa``, ``speed``, ``lanes_count``, ``vehicles_count``,
     ``policy_frequency``, ``simulation_frequency`` (traffic frames), ``plant_frequency``
     (RK4), ``duration``, ``steering_angle_max``, ``steering_rate_max``, ``action_type``,
-    ``steering_servo_time_constant_s``,
+    ``steering_servo_time_constant_s``, ``observation_mode``,
     ``stiffness_mode``, ``scenario_params``, ``randomize_scenario``, the reward weights
     ``<term>_reward``). Unknown keys or out-of-range values raise ``ValueError``; so does
     the old key ``steering_penalty`` (now ``steering_reward`` = ``-steering_penalty``).
@@ -309,13 +353,18 @@ class RmpcLaneChangeEnv(AbstractEnv):
         equal to the current one is kept (the same object across resets).
         """
         cfg = self.config
-        self.observation_type = LaneChangeObservation(
-            self,
-            objects_count=cfg["observation_objects"],
-            perception_range_m=cfg["perception_range"],
-            lanes_count=cfg["lanes_count"],
-            steering_angle_max_rad=cfg["steering_angle_max"],
-        )
+        physical = {
+            "objects_count": cfg["observation_objects"],
+            "perception_range_m": cfg["perception_range"],
+            "lanes_count": cfg["lanes_count"],
+            "steering_angle_max_rad": cfg["steering_angle_max"],
+        }
+        if cfg["observation_mode"] == "normalized":
+            self.observation_type = NormalizedLaneChangeObservation(
+                self, lane_width_m=cfg["lane_width"], ego_lane_y_m=cfg["ego_lane"] * cfg["lane_width"], **physical
+            )
+        else:
+            self.observation_type = LaneChangeObservation(self, **physical)
         self.action_type = SteeringAction(
             self, command=cfg["action_type"], angle_max_rad=cfg["steering_angle_max"], rate_max_radps=cfg["steering_rate_max"]
         )
@@ -362,6 +411,15 @@ class RmpcLaneChangeEnv(AbstractEnv):
         return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------- scene
+    def physical_observation(self) -> dict[str, np.ndarray]:
+        """The physical observation of the current scene, whatever ``observation_mode``.
+
+        The ``"physical"`` table of the class docstring (fresh float32 arrays): what the env
+        returns with ``observation_mode="physical"``, for measurements (the benchmark's
+        metrics) and components that read SI units next to a policy acting on the normalized one.
+        """
+        return self.observation_type.physical()
+
     @property
     def steering_limits(self) -> SteeringLimits:
         """The actuator limits of the current configuration."""
@@ -783,6 +841,7 @@ def control_settings(config: dict[str, Any]) -> dict[str, Any]:
         "lanes_count": int(config["lanes_count"]),
         "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
         "road_mu": float(config["road_mu"]),
+        "observation_mode": str(config["observation_mode"]),
     }
     assert tuple(settings) == CONTROL_SETTINGS
     return settings

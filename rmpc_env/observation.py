@@ -1,9 +1,16 @@
 """The observation of ``RmpcLaneChange-v0``: a ``Dict`` of the ego, nearby road users, the road and V2X.
 
-A highway-env :class:`~highway_env.envs.common.observation.ObservationType`. Feature
-order and meaning are :data:`rmpc_env.spec.EGO_FEATURES`, :data:`~rmpc_env.spec.OBJECT_FEATURES`
-and :data:`~rmpc_env.spec.V2X_FEATURES` (indices :class:`~rmpc_env.spec.Ego`,
-:class:`~rmpc_env.spec.Obj`, :class:`~rmpc_env.spec.V2X`).
+Two highway-env :class:`~highway_env.envs.common.observation.ObservationType` s, chosen by the
+config key ``observation_mode`` (:data:`rmpc_env.spec.OBSERVATION_MODES`):
+
+- :class:`LaneChangeObservation` (``"physical"``, default): SI units, world frame. Feature
+  order and meaning are :data:`rmpc_env.spec.EGO_FEATURES`, :data:`~rmpc_env.spec.OBJECT_FEATURES`
+  and :data:`~rmpc_env.spec.V2X_FEATURES` (indices :class:`~rmpc_env.spec.Ego`,
+  :class:`~rmpc_env.spec.Obj`, :class:`~rmpc_env.spec.V2X`).
+- :class:`NormalizedLaneChangeObservation` (``"normalized"``): the same scene, computed from
+  the physical observation, ego-relative and divided by the scales below, clipped to
+  ``[-1, 1]``; 1-D boxes only (``objects`` flattened row by row), for an off-the-shelf
+  ``MlpPolicy`` on ``FlattenObservation`` without ``VecNormalize``.
 """
 
 from __future__ import annotations
@@ -15,20 +22,38 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.observation import ObservationType
 
-from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X, V2X_FEATURES, Ego, Kind, Obj
+from rmpc_env.spec import (
+    EGO_FEATURES,
+    NORMALIZED_EGO_FEATURES,
+    OBJECT_FEATURES,
+    V2X,
+    V2X_FEATURES,
+    Ego,
+    EgoNormalized,
+    Kind,
+    Obj,
+)
 from rmpc_env.traffic import Pedestrian, kind_of
 
 if TYPE_CHECKING:
     from rmpc_env.env import RmpcLaneChangeEnv
 
 __all__ = [
+    "HEADING_SCALE_RAD",
+    "LATERAL_SPEED_SCALE_MPS",
+    "LENGTH_MAX_M",
     "POSITION_X_MAX_M",
     "POSITION_Y_MAX_M",
+    "RELATIVE_SPEED_SCALE_MPS",
     "ROAD_MU_ESTIMATE_MAX",
     "SPEED_MAX_MPS",
     "TIME_MAX_S",
+    "WARNING_TIME_SCALE_S",
+    "WIDTH_MAX_M",
     "YAW_RATE_MAX_RADPS",
+    "YAW_RATE_SCALE_RADPS",
     "LaneChangeObservation",
+    "NormalizedLaneChangeObservation",
 ]
 
 POSITION_X_MAX_M = 1.0e5
@@ -43,8 +68,22 @@ TIME_MAX_S = 1000.0
 """Bound of ``v2x.time_since_warning`` (s)."""
 ROAD_MU_ESTIMATE_MAX = 2.0
 """Upper bound of ``v2x.road_mu_estimate`` (``road_mu`` <= 1.2 times at most 1.5 with the largest estimate error)."""
-_LENGTH_MAX_M = 30.0
-_WIDTH_MAX_M = 10.0
+LENGTH_MAX_M = 30.0
+"""Bound of ``objects.length`` (m), and its scale in the normalized observation."""
+WIDTH_MAX_M = 10.0
+"""Bound of ``objects.width`` (m), and its scale in the normalized observation."""
+
+# scales of the normalized observation (the lateral ones follow the road: lane width w, road width L * w)
+HEADING_SCALE_RAD = 0.5
+"""Scale of ``psi`` in the normalized observation (rad): a heading beyond it is no lane change any more."""
+LATERAL_SPEED_SCALE_MPS = 5.0
+"""Scale of the body lateral velocity ``vy`` in the normalized observation (m/s)."""
+YAW_RATE_SCALE_RADPS = 1.0
+"""Scale of the yaw rate ``r`` in the normalized observation (rad/s)."""
+RELATIVE_SPEED_SCALE_MPS = 30.0
+"""Scale of a road user's velocity relative to the ego's in the normalized observation (m/s)."""
+WARNING_TIME_SCALE_S = 10.0
+"""Scale of the time since the V2X warning in the normalized observation (s)."""
 
 
 class LaneChangeObservation(ObservationType):
@@ -87,7 +126,7 @@ class LaneChangeObservation(ObservationType):
         obj_hi = np.zeros(len(OBJECT_FEATURES), dtype=f32)
         obj_lo = np.zeros(len(OBJECT_FEATURES), dtype=f32)
         obj_hi[[Obj.PRESENT, Obj.DX, Obj.DY, Obj.VX, Obj.VY, Obj.LENGTH, Obj.WIDTH, Obj.KIND]] = (
-            1.0, rng, rng, SPEED_MAX_MPS, SPEED_MAX_MPS, _LENGTH_MAX_M, _WIDTH_MAX_M, max(Kind),
+            1.0, rng, rng, SPEED_MAX_MPS, SPEED_MAX_MPS, LENGTH_MAX_M, WIDTH_MAX_M, max(Kind),
         )  # fmt: skip
         obj_lo[[Obj.DX, Obj.DY, Obj.VX, Obj.VY]] = (-rng, -rng, -SPEED_MAX_MPS, -SPEED_MAX_MPS)
         n = self.objects_count
@@ -111,7 +150,11 @@ class LaneChangeObservation(ObservationType):
         return spaces.Dict({key: spaces.Box(lo, hi, dtype=np.float32) for key, (lo, hi) in self.bounds.items()})
 
     def observe(self) -> dict[str, np.ndarray]:
-        """The observation of the current scene (fresh float32 arrays)."""
+        """The observation of the current scene (fresh float32 arrays): :meth:`physical`."""
+        return self.physical()
+
+    def physical(self) -> dict[str, np.ndarray]:
+        """The physical observation of the current scene (fresh float32 arrays, clipped to :attr:`bounds`)."""
         env = self.env
         x, y, psi, vy, r, delta = env.plant.state_tuple
         vx = env.plant.speed_mps
@@ -149,3 +192,92 @@ class LaneChangeObservation(ObservationType):
         for key, (lo, hi) in self.bounds.items():
             np.clip(obs[key], lo, hi, out=obs[key])
         return obs
+
+
+class NormalizedLaneChangeObservation(LaneChangeObservation):
+    """``Dict`` observation, ego-relative and scaled: ``ego`` (7,), ``objects`` (8N,), ``road`` (L + 2,), ``v2x`` (4,).
+
+    Computed from :meth:`physical` (:meth:`normalize`), every value clipped to the space's
+    bounds, all within ``[-1, 1]``. See the table of :class:`rmpc_env.env.RmpcLaneChangeEnv`.
+
+    :param env: the env
+    :param lane_width_m: ``w``, the lane width (m)
+    :param ego_lane_y_m: centre ``y`` of the ego's start lane, the reference lane before the warning (m)
+    :param kwargs: the arguments of :class:`LaneChangeObservation`
+    """
+
+    def __init__(self, env: RmpcLaneChangeEnv, lane_width_m: float = 4.0, ego_lane_y_m: float = 4.0, **kwargs: Any) -> None:
+        super().__init__(env, **kwargs)
+        self.lane_width_m = float(lane_width_m)
+        self.road_width_m = self.lanes_count * self.lane_width_m
+        self.ego_lane_y_m = float(ego_lane_y_m)
+        self.steering_angle_max_rad = float(self.bounds["ego"][1][Ego.DELTA])
+        f32 = np.float32
+        ego_lo = np.full(len(NORMALIZED_EGO_FEATURES), -1.0, dtype=f32)
+        ego_lo[EgoNormalized.VX] = 0.0
+        obj_lo = np.full(len(OBJECT_FEATURES), -1.0, dtype=f32)
+        obj_lo[[Obj.PRESENT, Obj.LENGTH, Obj.WIDTH, Obj.KIND]] = 0.0
+        v2x_lo = np.zeros(len(V2X_FEATURES), dtype=f32)
+        v2x_lo[V2X.TARGET_LANE_Y] = -1.0
+        road_lo = np.full(self.lanes_count + 2, -1.0, dtype=f32)
+        lows = {"ego": ego_lo, "objects": np.tile(obj_lo, self.objects_count), "road": road_lo, "v2x": v2x_lo}
+        self.normalized_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {
+            key: (lo, np.ones_like(lo)) for key, lo in lows.items()
+        }
+        """``(low, high)`` of each key of the normalized observation (float32 arrays, within [-1, 1])."""
+
+    def space(self) -> spaces.Dict:
+        """The ``Dict`` of 1-D float32 boxes with the bounds :attr:`normalized_bounds`."""
+        return spaces.Dict({key: spaces.Box(lo, hi, dtype=np.float32) for key, (lo, hi) in self.normalized_bounds.items()})
+
+    def observe(self) -> dict[str, np.ndarray]:
+        """The normalized observation of the current scene: :meth:`normalize` of :meth:`physical`."""
+        return self.normalize(self.physical())
+
+    def normalize(self, physical: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The normalized observation of a physical one (the formulas of the env docstring).
+
+        :param physical: an observation of :meth:`physical` (the env's configuration)
+        :return: fresh float32 arrays, clipped to :attr:`normalized_bounds`
+        """
+        ego_p = physical["ego"].astype(np.float64)
+        y, psi, vy, vx = ego_p[Ego.Y], ego_p[Ego.PSI], ego_p[Ego.VY], ego_p[Ego.VX]
+        w, width = self.lane_width_m, self.road_width_m
+        v2x_p = physical["v2x"].astype(np.float64)
+        warning, target_y = v2x_p[V2X.WARNING], v2x_p[V2X.TARGET_LANE_Y]
+        reference_y = target_y if warning > 0.0 else self.ego_lane_y_m
+        lane_centres = physical["road"][: self.lanes_count].astype(np.float64)
+        nearest_y = lane_centres[np.argmin(np.abs(lane_centres - y))]
+        ego = np.array(
+            [
+                (y - reference_y) / w,
+                (y - nearest_y) / (0.5 * w),
+                psi / HEADING_SCALE_RAD,
+                vy / LATERAL_SPEED_SCALE_MPS,
+                ego_p[Ego.R] / YAW_RATE_SCALE_RADPS,
+                ego_p[Ego.DELTA] / self.steering_angle_max_rad,
+                vx / SPEED_MAX_MPS,
+            ]
+        )
+        # the ego's world velocity (the velocity of the objects' rows is a world velocity)
+        c, s = math.cos(psi), math.sin(psi)
+        ego_velocity = np.array([vx * c - vy * s, vx * s + vy * c])
+        rows = physical["objects"].astype(np.float64)
+        present = rows[:, [Obj.PRESENT]]
+        objects = np.column_stack(
+            [
+                rows[:, Obj.PRESENT],
+                rows[:, Obj.DX] / self.perception_range_m,
+                rows[:, Obj.DY] / width,
+                (rows[:, [Obj.VX, Obj.VY]] - ego_velocity) * present / RELATIVE_SPEED_SCALE_MPS,
+                rows[:, Obj.LENGTH] / LENGTH_MAX_M,
+                rows[:, Obj.WIDTH] / WIDTH_MAX_M,
+                rows[:, Obj.KIND] / max(Kind),
+            ]
+        )
+        road = (physical["road"].astype(np.float64) - y) / width
+        since = v2x_p[V2X.TIME_SINCE_WARNING]
+        mu_estimate = v2x_p[V2X.ROAD_MU_ESTIMATE]
+        v2x = np.array([warning, (target_y - y) / width, since / WARNING_TIME_SCALE_S, mu_estimate / ROAD_MU_ESTIMATE_MAX])
+        obs = {"ego": ego, "objects": objects.reshape(-1), "road": road, "v2x": v2x}
+        return {key: np.clip(obs[key], lo, hi).astype(np.float32) for key, (lo, hi) in self.normalized_bounds.items()}

@@ -19,7 +19,9 @@ __all__ = [
     "ENTRY_POINT",
     "ENV_ID",
     "GRAVITY_MPS2",
+    "NORMALIZED_EGO_FEATURES",
     "OBJECT_FEATURES",
+    "OBSERVATION_MODES",
     "PEDESTRIAN_SIZE_M",
     "REWARD_TERMS",
     "ROAD_MUS",
@@ -29,6 +31,7 @@ __all__ = [
     "V2X",
     "V2X_FEATURES",
     "Ego",
+    "EgoNormalized",
     "Kind",
     "Obj",
 ]
@@ -60,11 +63,16 @@ CONTROL_SETTINGS: Final = (
     "lanes_count",
     "steering_servo_time_constant_s",
     "road_mu",
+    "observation_mode",
 )
 """Keys of ``info["control"]``: control period ``1 / policy_frequency`` (s), steering angle
 limit (rad), steering rate limit (rad/s), ``action_type`` (one of :data:`ACTION_TYPES`), ego
 speed (m/s), lane width (m), number of lanes, steering servo time constant (s), road
-adhesion ``mu`` (-)."""
+adhesion ``mu`` (-), ``observation_mode`` (one of :data:`OBSERVATION_MODES`)."""
+
+OBSERVATION_MODES: Final = ("physical", "normalized")
+"""What the env observes: the ``Dict`` in SI units (``"physical"``, default) or the ego-relative
+``Dict`` of 1-D boxes scaled to ``[-1, 1]`` (``"normalized"``, for RL); see the env docstring."""
 
 STIFFNESS_MODES: Final = ("fixed", "episode", "time_varying")
 """How the plant's cornering stiffness is drawn (see the env docstring)."""
@@ -74,6 +82,10 @@ TYRES: Final = ("fiala", "linear")
 
 EGO_FEATURES: Final = ("x", "y", "psi", "vy", "r", "delta", "vx")
 """Columns of ``obs["ego"]``: m, m, rad, m/s (body lateral), rad/s, rad, m/s."""
+
+NORMALIZED_EGO_FEATURES: Final = ("reference_lane_offset", "lane_offset", "psi", "vy", "r", "delta", "vx")
+"""Entries of ``obs["ego"]`` with ``observation_mode="normalized"`` (each scaled, see the env docstring): offset from
+the reference lane centre, offset from the nearest lane centre, then ``psi`` .. ``vx`` at their :class:`Ego` indices."""
 
 OBJECT_FEATURES: Final = ("present", "dx", "dy", "vx", "vy", "length", "width", "kind")
 """Columns of each row of ``obs["objects"]``: 0/1, m, m, m/s, m/s, m, m, :class:`Kind`."""
@@ -90,6 +102,18 @@ class Ego(IntEnum):
 
     X = 0
     Y = 1
+    PSI = 2
+    VY = 3
+    R = 4
+    DELTA = 5
+    VX = 6
+
+
+class EgoNormalized(IntEnum):
+    """Index of each entry of ``obs["ego"]`` with ``observation_mode="normalized"`` (:data:`NORMALIZED_EGO_FEATURES`)."""
+
+    REFERENCE_LANE_OFFSET = 0
+    LANE_OFFSET = 1
     PSI = 2
     VY = 3
     R = 4
@@ -128,6 +152,8 @@ class Kind(IntEnum):
 
 
 assert tuple(f.name.lower() for f in Ego) == EGO_FEATURES
+assert tuple(f.name.lower() for f in EgoNormalized) == NORMALIZED_EGO_FEATURES
+assert all(EgoNormalized[f.name] == f for f in Ego if f not in (Ego.X, Ego.Y))
 assert tuple(f.name.lower() for f in Obj) == OBJECT_FEATURES
 assert tuple(f.name.lower() for f in V2X) == V2X_FEATURES
 

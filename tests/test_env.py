@@ -68,6 +68,23 @@ def test_sb3_check_env_on_flattened_env_without_warnings():
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
+def test_checkers_run_without_warnings_on_the_normalized_observation(scenario):
+    """gymnasium's check_env, and SB3's on the Dict env and on its FlattenObservation."""
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    config = {"observation_mode": "normalized", "scenario": scenario, "stiffness_mode": "time_varying"}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(make(**config, randomize_scenario=True).unwrapped, skip_render_check=True)
+        sb3_check_env(make(**config), warn=True)
+        flat = FlattenObservation(make(**config))
+        sb3_check_env(flat, warn=True)
+    assert [str(w.message) for w in caught] == []
+    assert flat.observation_space.shape == (7 + 8 * 8 + 5 + 4,)
+    assert np.all(flat.observation_space.low >= -1.0) and np.all(flat.observation_space.high <= 1.0)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
 def test_info_keys_and_observation_bounds(scenario):
     env = make(scenario=scenario)
     obs, info = env.reset(seed=3)

@@ -220,3 +220,38 @@ def test_the_stored_series_recompute_the_limit_counts_exactly():
     assert metrics["action_clipped_steps"] == count_steps(series["action_clipped"])
     # the servo saturates more often than the command asks for more than the limit
     assert metrics["servo_rate_saturation_steps"] >= metrics["rate_limit_steps"]
+
+
+class _ObservationRecorder(_PlanlessPolicy):
+    """Steers by a fixed schedule whatever it observes, and keeps the shape of what it saw."""
+
+    def __init__(self) -> None:
+        self.objects_shapes: set[tuple[int, ...]] = set()
+        self.steps = 0
+
+    def act(self, obs):
+        self.objects_shapes.add(np.shape(obs["objects"]))
+        self.steps += 1
+        return np.array([-0.3 if 15 <= self.steps < 25 else (0.3 if self.steps < 35 else 0.0)], dtype=np.float32)
+
+
+def test_metrics_are_physical_whatever_observation_the_policy_acts_on(monkeypatch):
+    """observation_mode="normalized": the policy gets the normalized observation, the record is
+    the one of the physical mode (metrics, series and snapshot from the physical quantities)."""
+    records, seen = {}, {}
+    for mode in ("physical", "normalized"):
+        policy = _ObservationRecorder()
+        monkeypatch.setattr(controllers, "make", lambda name, _p=policy, **kw: _p)
+        task = EpisodeTask("rl-ppo", "unexpected", 0.5, 1, env_config={"duration": 3.0, "observation_mode": mode})
+        records[mode] = run_episode(task)
+        assert records[mode]["status"] == "ok", records[mode]["error"]
+        seen[mode] = policy.objects_shapes
+    assert seen == {"physical": {(8, 8)}, "normalized": {(64,)}}
+    physical, normalized = records["physical"], records["normalized"]
+    untimed = [key for key in physical["metrics"] if "time" not in key]
+    assert {key: normalized["metrics"][key] for key in untimed} == {key: physical["metrics"][key] for key in untimed}
+    series_p, series_n = decode_series(physical), decode_series(normalized)
+    for name in ("ego_xy", "xi", "users_xy", "steering_angle", "min_distance_m"):
+        np.testing.assert_array_equal(series_n[name], series_p[name], err_msg=name)
+    assert normalized["snapshot"] == physical["snapshot"]
+    assert np.ptp(series_p["ego_xy"][:, 1]) > 0.3  # it steered: the positions are those of a moving ego

@@ -11,7 +11,7 @@ from highway_env.envs.common.observation import ObservationType
 
 import rmpc_env  # noqa: F401  (registers the env)
 from rmpc_env.observation import LaneChangeObservation
-from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X, V2X_FEATURES, Ego, Kind, Obj
+from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X, V2X_FEATURES, Ego, EgoNormalized, Kind, Obj
 
 
 def make(**config) -> gym.Env:
@@ -136,3 +136,147 @@ def test_the_v2x_message_carries_the_road_adhesion_estimate():
     for bad in (-0.1, 0.6, float("nan")):
         with pytest.raises(ValueError, match="road_mu_estimate_error"):
             make(road_mu_estimate_error=bad)
+
+
+# ------------------------------------------------------------------ observation_mode="normalized"
+
+NORMALIZED = {"observation_mode": "normalized"}
+
+
+def documented_normalized(physical: dict, config: dict) -> dict:
+    """The normalized observation by the formulas of the env docstring's table, entry by entry."""
+    w = config["lane_width"]
+    W = config["lanes_count"] * w
+    L = config["lanes_count"]
+    _x, y, psi, vy, r, delta, vx = (float(v) for v in physical["ego"])
+    warning, target_y, since, mu = (float(v) for v in physical["v2x"])
+    y_ref = target_y if warning == 1.0 else config["ego_lane"] * w
+    centres = [float(c) for c in physical["road"][:L]]
+    y_lane = min(centres, key=lambda c: abs(c - y))
+    ego = [(y - y_ref) / w, (y - y_lane) / (w / 2), psi / 0.5, vy / 5.0, r / 1.0, delta / config["steering_angle_max"]]
+    ego.append(vx / 60.0)
+    ego_v = (vx * math.cos(psi) - vy * math.sin(psi), vx * math.sin(psi) + vy * math.cos(psi))
+    objects = []
+    for row in physical["objects"]:
+        present, dx, dy, ovx, ovy, length, width, kind = (float(v) for v in row)
+        objects += [
+            present,
+            dx / config["perception_range"],
+            dy / W,
+            present * (ovx - ego_v[0]) / 30.0,
+            present * (ovy - ego_v[1]) / 30.0,
+            length / 30.0,
+            width / 10.0,
+            kind / 3.0,
+        ]
+    road = [(float(v) - y) / W for v in physical["road"]]
+    v2x = [warning, (target_y - y) / W, since / 10.0, mu / 2.0]
+    lows = {"ego": [-1, -1, -1, -1, -1, -1, 0], "objects": [0, -1, -1, -1, -1, 0, 0, 0] * len(physical["objects"])}
+    lows |= {"road": [-1] * (L + 2), "v2x": [0, -1, 0, 0]}
+    values = {"ego": ego, "objects": objects, "road": road, "v2x": v2x}
+    return {key: np.clip(np.array(values[key]), lows[key], 1.0) for key in values}
+
+
+def assert_documented(obs: dict, env: gym.Env) -> None:
+    expected = documented_normalized(env.unwrapped.physical_observation(), env.unwrapped.config)
+    for key, value in expected.items():
+        np.testing.assert_allclose(obs[key], value, rtol=1e-6, atol=2e-7, err_msg=key)
+
+
+def test_normalized_space_is_a_dict_of_1d_boxes_within_unit_bounds():
+    from rmpc_env.observation import NormalizedLaneChangeObservation
+    from rmpc_env.spec import NORMALIZED_EGO_FEATURES
+
+    env = make(**NORMALIZED, observation_objects=5, lanes_count=4)
+    obs, info = env.reset(seed=0)
+    assert isinstance(env.unwrapped.observation_type, NormalizedLaneChangeObservation)
+    assert info["control"]["observation_mode"] == "normalized"
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Dict) and list(space.spaces) == ["ego", "objects", "road", "v2x"]
+    shapes = {"ego": (len(NORMALIZED_EGO_FEATURES),), "objects": (5 * len(OBJECT_FEATURES),), "road": (6,), "v2x": (4,)}
+    for key, box in space.spaces.items():
+        assert box.shape == shapes[key] and box.dtype == np.float32, key
+        assert np.all(box.low >= -1.0) and np.all(box.high <= 1.0) and np.all(box.low < box.high), key
+    assert space.contains(obs)
+    flat = gym.wrappers.FlattenObservation(env)
+    assert flat.observation_space.shape == (7 + 8 * 5 + 6 + 4,)
+    assert np.all(flat.observation_space.low >= -1.0) and np.all(flat.observation_space.high <= 1.0)
+    # the physical observation: unchanged, and its mode is the default
+    assert make().unwrapped.config["observation_mode"] == "physical"
+
+
+def test_normalized_values_are_the_documented_formulas_of_the_physical_observation():
+    env = make(**NORMALIZED, scenario="aggressive", road_mu=0.5, road_mu_estimate_error=0.2)
+    obs, _ = env.reset(seed=2)
+    # at the start: in the ego lane's centre, straight, the target lane one lane (4 m of a 12 m road) to the right
+    np.testing.assert_allclose(obs["ego"], [0, 0, 0, 0, 0, 0, 0.25], atol=1e-7)
+    np.testing.assert_allclose(obs["road"], np.array([-4.0, 0.0, 4.0, -6.0, 6.0]) / 12.0, atol=1e-7)
+    np.testing.assert_allclose(obs["v2x"][V2X.TARGET_LANE_Y], -4.0 / 12.0, atol=1e-7)
+    assert_documented(obs, env)
+    rng = np.random.default_rng(1)
+    # the warning, a lane change with noise, the fast vehicle passing (it does not yield: a crash ends it)
+    plan = [0.0] * 15 + [-0.3] * 10 + [0.3] * 20 + [-0.3] * 10 + [0.0] * 25
+    for step, a in enumerate(plan):
+        obs, _, terminated, truncated, _ = env.step(np.array([a + rng.uniform(-0.1, 0.1)], np.float32))
+        assert_documented(obs, env)
+        if terminated or truncated:
+            break
+    assert step >= 50 and obs["v2x"][V2X.WARNING] == 1.0
+    core = env.unwrapped
+    # a state beyond every scale: the values saturate at the bounds, with their signs
+    core.plant.reset(np.array([50.0, 9.5, -1.0, 8.0, -3.0, 0.3]))
+    obs = core.observation_type.observe()
+    assert_documented(obs, env)
+    ego = obs["ego"]
+    assert ego[EgoNormalized.PSI] == -1.0 and ego[EgoNormalized.VY] == 1.0 and ego[EgoNormalized.R] == -1.0
+    assert ego[EgoNormalized.DELTA] == 1.0 and ego[EgoNormalized.REFERENCE_LANE_OFFSET] == 1.0
+
+
+def test_normalized_mode_observes_the_same_episode_as_the_physical_mode():
+    """The mode changes what is observed, not the episode: same seed and actions, same physics and rewards."""
+    actions = np.random.default_rng(3).uniform(-1, 1, size=(120, 1)).astype(np.float32)
+    physical, normalized = make(scenario="unexpected"), make(scenario="unexpected", **NORMALIZED)
+    obs_p, info_p = physical.reset(seed=5)
+    obs_n, info_n = normalized.reset(seed=5)
+    for action in actions:
+        assert all(obs_p[k].tobytes() == v.tobytes() for k, v in normalized.unwrapped.physical_observation().items())
+        assert_documented(obs_n, normalized)
+        obs_p, reward_p, term_p, trunc_p, info_p = physical.step(action)
+        obs_n, reward_n, term_n, trunc_n, info_n = normalized.step(action)
+        assert (reward_p, term_p, trunc_p) == (reward_n, term_n, trunc_n)
+        assert {**info_p["control"], "observation_mode": "normalized"} == info_n["control"]
+        if term_p or trunc_p:
+            break
+
+
+@pytest.mark.parametrize("scenario", ["normal", "aggressive", "unexpected"])
+def test_normalized_values_stay_within_unit_bounds_over_real_episodes(scenario):
+    env = make(**NORMALIZED, scenario=scenario, stiffness_mode="time_varying", randomize_scenario=True, road_mu=0.3)
+    rng = np.random.default_rng(0)
+    seen_pedestrian = False
+    for episode, policy in enumerate(("random", "zero", "random")):
+        obs, _ = env.reset(seed=10 + episode)
+        done = False
+        while not done:
+            for key, value in obs.items():
+                assert value.dtype == np.float32 and value.ndim == 1, key
+                assert np.all(np.abs(value) <= 1.0), (key, value)
+            assert env.observation_space.contains(obs)
+            action = rng.uniform(-1, 1, size=1).astype(np.float32) if policy == "random" else zero()
+            obs, _, terminated, truncated, info = env.step(action)
+            seen_pedestrian |= bool(info["pedestrian_visible"])
+            done = terminated or truncated
+    assert seen_pedestrian == (scenario == "unexpected")
+
+
+def test_observation_mode_is_validated():
+    for bad in ("Normalized", "scaled", None, 1):
+        with pytest.raises(ValueError, match=r"observation_mode.*\('physical', 'normalized'\)"):
+            make(observation_mode=bad)
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="observation_mode"):
+        env.reset(options={"config": {"observation_mode": "raw"}})
+    obs, info = env.reset(seed=0, options={"config": NORMALIZED})  # reconfigured: the normalized space
+    assert obs["objects"].shape == (64,) and info["control"]["observation_mode"] == "normalized"
+    assert env.unwrapped.observation_space.contains(obs)

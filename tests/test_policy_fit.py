@@ -74,6 +74,27 @@ def test_reset_refuses_settings_the_controller_cannot_serve(name, config, match)
         controllers.make(name).reset(obs, info)
 
 
+@pytest.mark.parametrize("name", ["lqr", "offline", "offline-no-am"])
+def test_controllers_that_read_the_physical_observation_refuse_the_normalized_one(name):
+    config = {"observation_mode": "normalized"}
+    if name == "offline-no-am":
+        config["action_type"] = "steering_angle"
+    env = make_env(**config)
+    obs, info = env.reset(seed=0)
+    assert info[CONTROL_INFO_KEY]["observation_mode"] == "normalized"
+    message = rf"observation_mode='normalized' is not supported by '{name}'.*observation_mode='physical'"
+    with pytest.raises(ValueError, match=message):
+        controllers.make(name).reset(obs, info)
+
+
+def test_the_planner_refuses_a_normalized_observation_naming_the_mode():
+    from controllers.planning import APFPlanner
+
+    obs, _ = make_env(observation_mode="normalized").reset(seed=0)
+    with pytest.raises(ValueError, match=r"observation_mode='normalized'\) is not supported.*observation_mode='physical'"):
+        APFPlanner().reset(obs)
+
+
 def test_reset_without_control_info_and_pinned_designs_refuse():
     env = make_env(policy_frequency=10)
     obs, info = env.reset(seed=0)

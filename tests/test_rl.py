@@ -138,6 +138,7 @@ def _default_info(**config):
         ({"policy_frequency": 10}, r"control_period_s=0.1 is not supported"),
         ({"speed": 20.0}, r"speed_mps=20.0 is not supported"),
         ({"steering_rate_max": 0.3}, r"steering_rate_max_radps=0.3 is not supported"),
+        ({"observation_mode": "normalized"}, r"observation_mode='normalized' is not supported by the RL policy"),
     ],
 )
 def test_an_env_the_policy_was_not_trained_for_is_refused_at_reset(trained, config, message):
@@ -150,6 +151,14 @@ def test_an_env_the_policy_was_not_trained_for_is_refused_at_reset(trained, conf
         policy.reset(obs, {})
     # a model trained on other settings says so
     rl.RLPolicy(trained.path, control={**rl.TRAINED_CONTROL, "speed_mps": 20.0}).reset(obs, _default_info(speed=20.0))
+
+
+def test_the_normalized_observation_is_refused_naming_the_mode(trained):
+    """Its layout differs too, but the refusal names the setting to change."""
+    env = gym.make(ENV_ID, config={"observation_mode": "normalized"})
+    obs, info = env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"observation_mode='normalized' is not supported.*'observation_mode': 'physical'"):
+        rl.RLPolicy(trained.path).reset(obs, info)
 
 
 def test_observation_of_another_layout_is_rejected(trained):

@@ -289,6 +289,12 @@ def validate_observation(obs: Mapping[str, Any]) -> None:
         if not np.all(np.isfinite(value)):
             raise ValueError(f"observation[{key!r}] contains non-finite values")
     objects = np.asarray(obs["objects"])
+    if objects.ndim == 1:
+        raise ValueError(
+            f"observation['objects'] must have shape (N, 8), got {objects.shape}: the normalized observation "
+            "(observation_mode='normalized') is not supported, the planner reads the physical one "
+            "(observation_mode='physical')"
+        )
     if objects.ndim != 2 or objects.shape[1] != 8:
         raise ValueError(f"observation['objects'] must have shape (N, 8), got {objects.shape}")
     road = np.asarray(obs["road"])

@@ -4,13 +4,14 @@ input-limit rates (the RL training's final evaluation; works for any :class:`con
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 from controllers.base import Policy
 from controllers.rl.wrappers import check_choices
+from rmpc_env.env import RmpcLaneChangeEnv
 from rmpc_env.spec import ENV_ID, V2X, Ego
 
 __all__ = ["evaluate"]
@@ -55,7 +56,9 @@ def evaluate(
                 obs, info = env.reset(seed=seed + i)
                 policy.reset(obs, info)
                 completed = crashed = offroad = limited = False
-                total, done, y0, early = 0.0, False, float(obs["ego"][Ego.Y]), 0.0
+                # the deviation is measured on the physical observation (the policy may act on the normalized one)
+                physical = cast(RmpcLaneChangeEnv, env.unwrapped).physical_observation
+                total, done, y0, early = 0.0, False, float(physical()["ego"][Ego.Y]), 0.0
                 while not done:
                     obs, reward, terminated, truncated, info = env.step(policy.act(obs))
                     total += float(reward)
@@ -67,7 +70,7 @@ def evaluate(
                     crashed |= bool(info.get("crashed"))
                     offroad |= bool(info.get("offroad"))
                     if obs["v2x"][V2X.WARNING] < 0.5:
-                        early = max(early, abs(float(obs["ego"][Ego.Y]) - y0))
+                        early = max(early, abs(float(physical()["ego"][Ego.Y]) - y0))
                     done = terminated or truncated
                 prewarning.append(early)
                 successes += completed and not crashed and not offroad

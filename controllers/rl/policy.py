@@ -33,6 +33,7 @@ TRAINED_CONTROL: dict[str, Any] = {
     "steering_angle_max_rad": 0.30,
     "steering_rate_max_radps": 0.60,
     "speed_mps": 15.0,
+    "observation_mode": "physical",
 }
 """The ``info["control"]`` settings ``rmpc-train-rl`` trains with (the default env's): the ones an RL policy
 is refused without (pass ``control=`` for a model trained on other settings)."""
@@ -216,24 +217,30 @@ class RLPolicy:
 
         :raises ValueError: no ``info["control"]``, or a setting that differs, naming it
         """
-        self._check_observation(obs)
         settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
+        if isinstance(settings, Mapping) and isinstance(settings.get("action_type"), np.ndarray):  # a vector env's
+            settings = {key: np.asarray(value).reshape(-1)[0] for key, value in settings.items() if not key.startswith("_")}
+        if isinstance(settings, Mapping) and "observation_mode" in self.control:
+            self._check_setting(settings, "observation_mode")  # before the layout check, which would not name it
+        self._check_observation(obs)
         if not isinstance(settings, Mapping):
             raise ValueError(
                 f"RLPolicy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] "
                 f"(the settings {self.path} was trained for: {self.control}), got info={info!r:.80}"
             )
-        if isinstance(settings.get("action_type"), np.ndarray):  # a vector env's batched info
-            settings = {key: np.asarray(value).reshape(-1)[0] for key, value in settings.items() if not key.startswith("_")}
-        for key, trained in self.control.items():
-            value = settings.get(key)
-            same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
-            if not same:
-                raise ValueError(
-                    f"{key}={value!r} is not supported by the RL policy {self.path}: it was trained with "
-                    f"{key}={trained!r}; supported: {self.control}"
-                )
+        for key in self.control:
+            self._check_setting(settings, key)
         self.diagnostics = {}
+
+    def _check_setting(self, settings: Mapping[str, Any], key: str) -> None:
+        """Raise ``ValueError`` naming ``key`` when ``settings[key]`` differs from the trained :attr:`control`."""
+        value, trained = settings.get(key), self.control[key]
+        same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
+        if not same:
+            raise ValueError(
+                f"{key}={value!r} is not supported by the RL policy {self.path}: it was trained with "
+                f"{key}={trained!r}; supported: {self.control}"
+            )
 
     def predict(
         self,
