@@ -213,7 +213,8 @@ class RLPolicy:
 
         The policy's action is a normalized steering *rate* learned at one control period,
         steering limits and speed: ``info["control"]`` (the env's reset info) must match
-        :data:`TRAINED_CONTROL` (the default env's settings, or ``control=`` of the constructor).
+        :data:`TRAINED_CONTROL` (the default env's settings, or ``control=`` of the constructor),
+        ``observation_mode`` included (checked first: the normalized observation has another layout).
 
         :raises ValueError: no ``info["control"]``, or a setting that differs, naming it
         """
