@@ -39,7 +39,7 @@ _DISTRIBUTIONS = {
 """Top-level module -> the distribution pip installs it from, where the names differ."""
 
 _HINTS = {
-    "rl": " (install torch first, a CPU build, so that pip does not pull a multi-GB CUDA build: see the README's Install)",
+    "rl": " (install torch first, a CPU build: pip install torch==2.13.0 from PyTorch's CPU wheels, see the README's Install)",
 }
 """What else an extra's install needs (the README's Install section says why)."""
 

@@ -219,7 +219,8 @@ class SB3Policy:
         if self.model.observation_space != wanted:
             raise ValueError(
                 f"{self.path} was trained on the observation space {_space_text(self.model.observation_space)}; "
-                f"this env's is {_space_text(observation_space)} (flattened: {_space_text(wanted)}): "
+                f"this env's is {_space_text(observation_space)} "
+                f"(flattened: {_space_text(gym.spaces.flatten_space(observation_space))}): "
                 "use the env configuration the model was trained with (observation_mode, objects)"
             )
         self._env_space = observation_space
