@@ -353,7 +353,7 @@ def _load_agents(specs: Sequence[AgentSpec]) -> tuple[list[AgentSpec], dict[str,
             continue  # built in: made (and skipped if unavailable) as before
         try:
             policy = load_agent(spec)
-        except (FileNotFoundError, ValueError) as error:
+        except (FileNotFoundError, ValueError, ImportError) as error:  # ImportError: a missing extra, named
             raise ValueError(f"--controllers {spec.label}={spec.source}: {error}") from None
         specs[index] = with_action_type(spec, policy)
         loaded[spec.label] = policy
@@ -449,7 +449,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         if absent:
             print(
                 f"error: --record writes {args.video_format.upper()} videos with {', '.join(absent)}, "
-                f"which is not installed: {MEDIA_INSTALL}",
+                f"not installed: {MEDIA_INSTALL}",
                 file=sys.stderr,
             )
             return 2

@@ -81,6 +81,24 @@ def test_bench_executor_ray_without_ray_exits_2_before_any_episode(monkeypatch, 
     assert not any(tmp_path.iterdir())
 
 
+def test_bench_with_an_sb3_zip_without_stable_baselines3_exits_2_naming_the_rl_extra(monkeypatch, tmp_path: Path, capsys):
+    import json
+    import zipfile
+
+    from benchmarks.cli import main
+
+    model = tmp_path / "sac.zip"  # the members SB3 writes; the algorithm is read from them before SB3 is imported
+    with zipfile.ZipFile(model, "w") as archive:
+        archive.writestr("data", json.dumps({"policy_class": {"__module__": "stable_baselines3.sac.policies"}}))
+        archive.writestr("policy.pth", b"")
+    _absent(monkeypatch, "stable_baselines3")
+    status = main(["run", "--controllers", f"mine={model}", "--quick", "--out", str(tmp_path / "out"), "--no-progress"])
+    assert status == 2
+    error = capsys.readouterr().err
+    assert "--controllers mine=" in error and "needs stable-baselines3" in error and "rmpc-env[rl]" in error
+    assert not (tmp_path / "out" / "episodes.jsonl").exists()
+
+
 def test_bench_skips_rl_ppo_without_stable_baselines3_with_a_note_naming_the_extra(monkeypatch):
     _absent(monkeypatch, "stable_baselines3")
     kept, notes = _available_controllers(["lqr", "rl-ppo"])

@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import time
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -38,6 +37,7 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
+from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
 from rmpc_env._optional import require
 from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS
 
@@ -250,19 +250,13 @@ class SB3Policy:
             observation of other keys or shapes than the model's
         """
         self._check_observation(obs)
-        settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
-        if not isinstance(settings, Mapping):
+        settings = control_settings_of_info(info)
+        if settings is None:
             raise ValueError(
                 f"SB3Policy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}], got info={info!r:.80}"
             )
-        for key, trained in self.control.items():
-            value = settings.get(key)
-            same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
-            if not same:
-                raise ValueError(
-                    f"{key}={value!r} is not supported by the model {self.path}: it was trained with {key}={trained!r} "
-                    f"(the settings it serves: {self.control})"
-                )
+        for key in self.control:
+            check_trained_setting(settings, self.control, key, f"the model {self.path}")
         self.diagnostics = {}
 
     def _model_input(self, obs: Mapping[str, np.ndarray]) -> Any:
@@ -293,21 +287,8 @@ class SB3Policy:
         """
         self._check_observation(observation)
         deterministic = self.deterministic if deterministic is None else bool(deterministic)
-        start = time.perf_counter()
-        raw, _ = self.model.predict(self._model_input(observation), deterministic=deterministic)
-        raw = np.asarray(raw, dtype=np.float32).reshape(1)
-        action = np.clip(raw, -1.0, 1.0).astype(np.float32)
-        elapsed = time.perf_counter() - start
-        self.diagnostics = PolicyDiagnostics(
-            xi=None,
-            trajectory=None,
-            planner_time_s=0.0,
-            tracker_time_s=elapsed,
-            raw_action=raw.copy(),
-            saturated=bool(np.any(np.abs(raw) >= 1.0)),
-            outside=False,
-            fallback=False,
-        )
+        action, self.diagnostics = timed_prediction(self.model, self._model_input(observation), deterministic)
+        action = action.reshape(1)
         return action, state
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
+from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
 from rmpc_env._optional import require
 from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
@@ -222,30 +222,20 @@ class RLPolicy:
 
         :raises ValueError: no ``info["control"]``, or a setting that differs, naming it
         """
-        settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
-        if isinstance(settings, Mapping) and isinstance(settings.get("action_type"), np.ndarray):  # a vector env's
-            settings = {key: np.asarray(value).reshape(-1)[0] for key, value in settings.items() if not key.startswith("_")}
-        if isinstance(settings, Mapping) and "observation_mode" in self.control:
-            self._check_setting(settings, "observation_mode")  # before the layout check, which would not name it
+        settings = control_settings_of_info(info)
+        owner = f"the RL policy {self.path}"
+        if settings is not None and "observation_mode" in self.control:
+            # before the layout check, which would not name it
+            check_trained_setting(settings, self.control, "observation_mode", owner)
         self._check_observation(obs)
-        if not isinstance(settings, Mapping):
+        if settings is None:
             raise ValueError(
                 f"RLPolicy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] "
                 f"(the settings {self.path} was trained for: {self.control}), got info={info!r:.80}"
             )
         for key in self.control:
-            self._check_setting(settings, key)
+            check_trained_setting(settings, self.control, key, owner)
         self.diagnostics = {}
-
-    def _check_setting(self, settings: Mapping[str, Any], key: str) -> None:
-        """Raise ``ValueError`` naming ``key`` when ``settings[key]`` differs from the trained :attr:`control`."""
-        value, trained = settings.get(key), self.control[key]
-        same = value == trained if isinstance(trained, str) else value is not None and np.isclose(float(value), trained)
-        if not same:
-            raise ValueError(
-                f"{key}={value!r} is not supported by the RL policy {self.path}: it was trained with "
-                f"{key}={trained!r}; supported: {self.control}"
-            )
 
     def predict(
         self,
@@ -264,22 +254,8 @@ class RLPolicy:
         obs = observation
         self._check_observation(obs)
         deterministic = self.deterministic if deterministic is None else bool(deterministic)
-        start = time.perf_counter()
         features = self._normalize(observation_features(obs))
-        raw, _ = self.model.predict(features, deterministic=deterministic)
-        raw = np.asarray(raw, dtype=np.float32)
-        action = np.clip(raw, -1.0, 1.0).astype(np.float32)
-        elapsed = time.perf_counter() - start
-        self.diagnostics = PolicyDiagnostics(
-            xi=None,
-            trajectory=None,
-            planner_time_s=0.0,
-            tracker_time_s=elapsed,
-            raw_action=raw.copy(),
-            saturated=bool(np.any(np.abs(raw) >= 1.0)),
-            outside=False,
-            fallback=False,
-        )
+        action, self.diagnostics = timed_prediction(self.model, features, deterministic)
         return action, state
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
