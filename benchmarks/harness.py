@@ -5,8 +5,8 @@ One task is one episode ``(controller, scenario, mu, seed)``: :func:`run_episode
 ``controllers.base.POLICY_ACTION_TYPES``, unless the task's env config sets one), resets it,
 then builds ``controllers.make(controller)`` and resets it with the env's reset info, so the
 controller is designed for the env's settings (``info["control"]``) or refuses; it returns
-one :class:`~benchmarks.records.EpisodeRecord` (metrics, and optionally the per-step
-series needed for the figures, stored compactly). :func:`run_sweep` appends each record
+one :class:`~benchmarks.records.EpisodeRecord` (metrics, every step's computation times,
+and optionally the per-step series needed for the figures, all stored compactly). :func:`run_sweep` appends each record
 to a :class:`~benchmarks.records.ResultsStore` as soon as it finishes, so an interrupted
 sweep keeps what it finished and resumes by skipping the keys already in the file.
 """
@@ -25,9 +25,17 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from benchmarks.metrics import DEFAULT_STATE_MAX, ERROR_STATE_NAMES, episode_metrics
-from benchmarks.records import SERIES_QUANTA, EpisodeRecord, RecordKey, ResultsStore, encode_array, jsonable
+from benchmarks.records import (
+    SERIES_QUANTA,
+    TIMING_SERIES,
+    EpisodeRecord,
+    RecordKey,
+    ResultsStore,
+    encode_array,
+    jsonable,
+)
 from benchmarks.video import caption_lines, write_video
-from rmpc_env.spec import ENV_ID, Ego
+from rmpc_env.spec import ENV_ID, V2X, Ego
 
 if TYPE_CHECKING:
     from benchmarks.executors import Executor
@@ -50,7 +58,8 @@ class EpisodeTask:
     :param mu: road adhesion coefficient (-)
     :param seed: seed of ``env.reset`` (traffic, plant stiffness)
     :param env_config: extra env config entries (for example ``{"duration": 8.0}``)
-    :param keep_series: store the per-step series in the record (for the figures)
+    :param keep_series: store the per-step series in the record (for the figures); the
+        per-step computation times (``timings``) are stored in every record
     :param record_path: write a video of the episode's ``rgb_array`` frames there, MP4 or GIF
         after its suffix, each frame captioned with controller, scenario, mu and its env time
         (:func:`benchmarks.video.write_video`; None: no video)
@@ -179,7 +188,9 @@ class _EpisodeRecorder:
     """Collects the per-step rows of one episode and turns them into series and a snapshot.
 
     Row ``k`` holds the state observed at ``t[k]``, the action computed from it (and its
-    computation time) and the env's ``info`` after applying it.
+    computation time) and the env's ``info`` after applying it: ``time_end_s`` (its
+    ``time_s``), ``lateral_acceleration_mps2``, and ``warning_onset_s`` (``time_end_s`` minus
+    the physical observation's ``v2x[TIME_SINCE_WARNING]``, NaN while no warning is on).
     """
 
     FLAGS = (
@@ -232,8 +243,13 @@ class _EpisodeRecorder:
             self.snapshot_event = event
             self.snapshot = _snapshot(obs, time_s) | {"event": event}
 
-    def after_step(self, reward: float, info: Mapping[str, Any]) -> None:
+    def after_step(self, reward: float, info: Mapping[str, Any], obs: Mapping[str, Any]) -> None:
         rows = self.rows
+        time_end = float(info.get("time_s", np.nan))
+        v2x = np.asarray(obs["v2x"], dtype=float)
+        rows["time_end_s"].append(time_end)
+        rows["warning_onset_s"].append(time_end - v2x[V2X.TIME_SINCE_WARNING] if v2x[V2X.WARNING] > 0.5 else np.nan)
+        rows["lateral_acceleration_mps2"].append(float(info.get("lateral_acceleration_mps2", np.nan)))
         rows["reward"].append(float(reward))
         rows["steering_angle"].append(float(info.get("steering_angle", np.nan)))
         rows["steering_rate"].append(float(info.get("steering_rate_applied", np.nan)))
@@ -346,7 +362,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             recorder.before_step(float(info.get("time_s", 0.0)), physical, info, act_time, diagnostics, xi)
             obs, reward, terminated, truncated, info = env.step(action)
             physical = _physical_observation(env, obs)
-            recorder.after_step(reward, info)
+            recorder.after_step(reward, info, physical)
             if task.record_path is not None:
                 frame = env.render()
                 if frame is not None:
@@ -357,6 +373,8 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         series = recorder.series()
         record["metrics"] = episode_metrics(series, DEFAULT_STATE_MAX, period_s=Ts)
         record["snapshot"] = recorder.snapshot
+        # every step's times of every episode, float32 (exact pooled percentiles in the report)
+        record["timings"] = {name: encode_array(series[name]) for name in TIMING_SERIES}
         if task.keep_series:
             record["series"] = recorder.stored_series(series)
         if task.record_path is not None and frames:
@@ -368,6 +386,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
                 warnings.warn(f"episode {task.key}: video {task.record_path} not written ({error})", UserWarning, stacklevel=2)
                 record["video_error"] = f"{type(error).__name__}: {error}"
     except Exception as error:
+        record.pop("timings", None)
         record.update(
             status="failed",
             metrics=None,

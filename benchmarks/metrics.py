@@ -18,15 +18,18 @@ __all__ = [
     "DEFAULT_STATE_MAX",
     "ERROR_STATE_NAMES",
     "count_steps",
+    "deadline_misses",
     "episode_metrics",
     "error_state_stats",
     "input_vibration",
+    "lateral_jerk",
     "limit_flags",
     "max_abs",
     "rms",
     "rms_above",
     "sign_reversals",
     "state_violations",
+    "time_to_complete",
     "timing_stats",
     "total_variation",
 ]
@@ -156,6 +159,65 @@ def sign_reversals(values: Sequence[float] | np.ndarray, deadband: float = SIGN_
     return int(np.count_nonzero(signs[1:] != signs[:-1])) if signs.size >= 2 else 0
 
 
+def deadline_misses(times_s: Sequence[float] | np.ndarray, period_s: float) -> int:
+    """Number of steps whose computation time exceeded the control period, ``time > period_s``.
+
+    Applied to the timed ``policy.act`` call (``act_time_s``) with the env's control period
+    (``info["control"]["control_period_s"]``): the steps whose command would have come late on
+    a real-time loop. NaN entries never count.
+
+    :param times_s: per-step times (s), shape (T,)
+    :param period_s: the control period (s), finite and > 0
+    """
+    times = _as_float_array(times_s, "times_s")
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be finite and > 0 s, got {period_s!r}")
+    with np.errstate(invalid="ignore"):
+        return int(np.count_nonzero(times > period_s))
+
+
+def time_to_complete(
+    time_s: Sequence[float] | np.ndarray,
+    warning_onset_s: Sequence[float] | np.ndarray,
+    completed: Sequence[bool] | np.ndarray,
+) -> float:
+    """Seconds from the V2X warning onset to the first step at which the lane change is complete.
+
+    :param time_s: env time at the end of each step (s), shape (T,)
+    :param warning_onset_s: the warning's onset as known at the end of each step (s; NaN
+        while no warning is on), shape (T,): ``time_s - v2x[TIME_SINCE_WARNING]`` of the
+        physical observation
+    :param completed: the env's ``lane_change_completed`` after each step, shape (T,)
+    :return: ``time_s[k] - onset`` for the first completed step ``k`` and the first known
+        onset; NaN if the lane change never completed (or no warning was seen)
+    """
+    times = _as_float_array(time_s, "time_s")
+    onsets = _as_float_array(warning_onset_s, "warning_onset_s")
+    done = np.asarray(completed, dtype=bool)
+    if not (times.shape == onsets.shape == done.shape):
+        raise ValueError(
+            f"time_s, warning_onset_s and completed must have one shape, got {times.shape}, {onsets.shape}, {done.shape}"
+        )
+    known = np.flatnonzero(np.isfinite(onsets))
+    finished = np.flatnonzero(done)
+    if known.size == 0 or finished.size == 0:
+        return float("nan")
+    return float(times[finished[0]] - onsets[known[0]])
+
+
+def lateral_jerk(lateral_acceleration_mps2: Sequence[float] | np.ndarray, period_s: float) -> np.ndarray:
+    """Lateral jerk (m/s^3): the finite difference ``(a_y(k) - a_y(k-1)) / period_s`` of the
+    lateral acceleration sampled once per control period, shape (T - 1,) (empty for T < 2).
+
+    :param lateral_acceleration_mps2: ``a_y`` at the end of each step (m/s^2), shape (T,)
+    :param period_s: the control period (s), finite and > 0
+    """
+    a_y = _as_float_array(lateral_acceleration_mps2, "lateral_acceleration_mps2")
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be finite and > 0 s, got {period_s!r}")
+    return np.diff(a_y) / period_s
+
+
 def count_steps(flags: Sequence[bool] | np.ndarray) -> int:
     """Number of steps where ``flags`` (shape (T,)) is true."""
     return int(np.count_nonzero(np.asarray(flags, dtype=bool)))
@@ -222,9 +284,13 @@ def episode_metrics(
         ``angle_limited``, ``rate_limited`` (per control period: the command asked for
         more than the limit, see :func:`limit_flags`), ``action_clipped``, ``crashed``,
         ``offroad``, ``lane_change_completed`` (bool), ``min_distance_m`` (m), ``reward``;
-        optional: ``steering_rate_cmd`` (rad/s, commanded), ``servo_rate_saturated`` (bool)
+        optional: ``steering_rate_cmd`` (rad/s, commanded), ``servo_rate_saturated`` (bool),
+        ``lateral_acceleration_mps2`` (the plant's ``a_y = dvy/dt + vx r`` at the end of each
+        step, m/s^2), ``time_end_s`` (env time at the end of each step, s) with
+        ``warning_onset_s`` (s, NaN while no warning is on, see :func:`time_to_complete`)
     :param xi_max: state-constraint bounds for :func:`state_violations`
-    :param period_s: the control period (s), the sampling period of the series
+    :param period_s: the control period (s), the sampling period of the series and the
+        deadline of :func:`deadline_misses`
     :return: a flat dict of numbers (times in ms), JSON-serializable: ``rate_limit_steps``
         and ``angle_limit_steps`` count the steps whose command asked for more than the
         limit; ``servo_rate_saturation_steps`` the steps where the angle servo ran at its
@@ -234,7 +300,13 @@ def episode_metrics(
         ``steering_angle_cmd_tv_rad`` (:func:`total_variation` of the angle),
         ``steering_rate_cmd_rms_above_2hz_radps`` (:func:`rms_above` of the rate) and
         ``steering_rate_cmd_reversals`` (:func:`sign_reversals` of the rate);
-        ``input_vibration_radps`` is the total variation of the applied rate
+        ``input_vibration_radps`` is the total variation of the applied rate;
+        ``deadline_misses`` counts the steps whose ``act_time_s`` exceeded ``period_s``;
+        steering effort ``rms_steering_angle_rad`` and ``rms_steering_rate_radps`` are the
+        RMS of the applied angle and rate; with the optional series, comfort
+        ``max_lateral_acceleration_mps2`` (largest ``|a_y|``) and ``max_lateral_jerk_mps3``
+        (largest ``|`` :func:`lateral_jerk` ``|``, a finite difference over the control period),
+        and ``time_to_complete_s`` (:func:`time_to_complete`, NaN if not completed)
     """
     steps = len(np.asarray(series["steering_angle"]))
     metrics: dict[str, float | int | bool] = {"steps": steps}
@@ -266,5 +338,16 @@ def episode_metrics(
     completed = np.asarray(series["lane_change_completed"], dtype=bool)
     metrics["lane_change_completed"] = bool(np.any(completed))
     metrics["return"] = float(np.nansum(np.asarray(series["reward"], dtype=float)))
+    metrics["deadline_misses"] = deadline_misses(series["act_time_s"], period_s)
+    metrics["rms_steering_angle_rad"] = rms(series["steering_angle"])
+    metrics["rms_steering_rate_radps"] = rms(series["steering_rate"])
+    if "lateral_acceleration_mps2" in series:
+        a_y = series["lateral_acceleration_mps2"]
+        metrics["max_lateral_acceleration_mps2"] = max_abs(a_y)
+        metrics["max_lateral_jerk_mps3"] = max_abs(lateral_jerk(a_y, period_s))
+    if "time_end_s" in series and "warning_onset_s" in series:
+        metrics["time_to_complete_s"] = time_to_complete(
+            series["time_end_s"], series["warning_onset_s"], series["lane_change_completed"]
+        )
     metrics["success"] = bool(metrics["lane_change_completed"] and not metrics["collision"] and not metrics["offroad"])
     return metrics

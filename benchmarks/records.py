@@ -26,6 +26,7 @@ import numpy as np
 
 __all__ = [
     "SERIES_QUANTA",
+    "TIMING_SERIES",
     "EncodedArray",
     "EpisodeRecord",
     "Metrics",
@@ -35,6 +36,7 @@ __all__ = [
     "decode_array",
     "decode_record",
     "decode_series",
+    "decode_timings",
     "encode_array",
     "encode_record",
     "jsonable",
@@ -87,7 +89,8 @@ class EpisodeRecord(TypedDict):
     :class:`EncodedArray` of one row per control step (``t``, ``steering_angle``,
     ``steering_rate`` (applied), ``steering_angle_cmd``, ``steering_rate_cmd``
     (commanded), the 0/1 flags ``rate_limited``, ``angle_limited``, ``action_clipped``,
-    ``servo_rate_saturated``, ``act_time_s``, ``min_distance_m``: shape (T,); ``xi`` (T, 4);
+    ``servo_rate_saturated``, ``act_time_s``, ``min_distance_m``, ``lateral_acceleration_mps2``
+    (absent in older records): shape (T,); ``xi`` (T, 4);
     ``ego_xy`` (T, 2); ``users_xy`` (T, M, 2) for M road users, NaN while absent), plus
     ``users_kind`` (M strings: ``vehicle``, ``pedestrian``, ``obstacle``) and
     ``users_size`` (M ``[length, width]`` in m).
@@ -111,6 +114,11 @@ class EpisodeRecord(TypedDict):
     """Bounds ``|xi_j| <= xi_max_j`` the state violations were counted against (m, m/s, rad, rad/s)."""
     video: NotRequired[str]
     """Path of the episode's GIF, if one was recorded."""
+    timings: NotRequired[dict[str, EncodedArray]]
+    """The per-step computation times of every episode (also without ``series``): each name of
+    :data:`TIMING_SERIES` -> a float32 :class:`EncodedArray` of shape (T,) (s, NaN where
+    unknown), so the report's percentiles pool every step exactly; absent in records made
+    before they were stored (:func:`decode_timings` then returns None)."""
     actuator: NotRequired[dict[str, Any]]
     """What the limit flags were judged against: ``action_type``, ``Ts`` (s),
     ``steering_rate_max`` (rad/s), ``steering_angle_max`` (rad),
@@ -205,6 +213,7 @@ SERIES_QUANTA: dict[str, float] = {
     "users_xy": 1e-3,  # m
     "act_time_s": 1e-6,  # s
     "min_distance_m": 1e-3,  # m
+    "lateral_acceleration_mps2": 1e-5,  # m/s^2, the plant's a_y at the end of the period
 }
 """The per-step series kept in a record (figures, recomputing the counts), with their
 storage resolution; a series too large for its quantum is stored as float32."""
@@ -220,6 +229,20 @@ def decode_series(record: Mapping[str, Any]) -> dict[str, Any] | None:
     for name, value in series.items():
         decoded[name] = decode_array(value) if isinstance(value, Mapping) and "zlib_b64" in value else value
     return decoded
+
+
+TIMING_SERIES: tuple[str, ...] = ("act_time_s", "planner_time_s", "tracker_time_s")
+"""The per-step times (s) kept in every record's ``timings``: the timed ``policy.act`` call
+(the whole step), and the planner's and the tracker's share as the policy reports them."""
+
+
+def decode_timings(record: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+    """The per-step times of a record (:data:`TIMING_SERIES` -> float arrays (T,), s), or
+    None if the record has none (a failed episode, or a record made before they were stored)."""
+    timings = record.get("timings")
+    if not timings:
+        return None
+    return {name: decode_array(timings[name]) for name in TIMING_SERIES if name in timings}
 
 
 # --------------------------------------------------------------------------- JSON lines

@@ -233,6 +233,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     (smallest distance between the ego's rotated rectangle and any other road user's, the
     shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
     intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
+    ``lateral_acceleration_mps2`` (the ego's body-frame lateral acceleration
+    ``a_y = dvy/dt + vx r`` of the plant's state at the end of the step, from the plant's
+    derivative, m/s^2, :meth:`rmpc_env.plant.SingleTrackPlant.lateral_acceleration`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
     completed and the ego has neither crashed nor left the road; every step),
     ``control`` (below).
@@ -821,6 +824,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "steering_angle": float(self.plant.state_tuple[5]),
             "lane_change_completed": bool(self.lane_change_completed),
             "min_distance_m": float(self._min_distance),
+            "lateral_acceleration_mps2": float(self.plant.lateral_acceleration()),
             "scenario": self.config["scenario"],
             "rewards": dict(self._last_rewards),
             "is_success": self._is_success(),

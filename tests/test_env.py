@@ -26,6 +26,7 @@ INFO_KEYS = {
     "pedestrian_visible", "steering_cmd", "steering_rate_applied", "steering_angle", "action_clipped",
     "rate_limited", "angle_limited", "lane_change_completed", "min_distance_m", "scenario", "rewards", "is_success",
     "steering_angle_cmd", "steering_rate_cmd", "servo_rate_saturated", "servo_angle_saturated",
+    "lateral_acceleration_mps2",
 }  # fmt: skip
 
 
@@ -603,3 +604,24 @@ def test_human_rendering_without_a_display_is_refused(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "offscreen")
     with pytest.raises(ValueError, match="SDL_VIDEODRIVER"):
         gym.make("RmpcLaneChange-v0", render_mode="human")
+
+
+def test_lateral_acceleration_info_is_the_plants_derivative_at_the_end_of_the_step():
+    """``a_y = dvy/dt + vx r`` of the plant state after the step; vx r in a steady turn."""
+    env = make(action_type="steering_angle", vehicles_count=0)
+    obs, info = env.reset(seed=0)
+    plant = env.unwrapped.plant
+    assert info["lateral_acceleration_mps2"] == 0.0  # straight, at rest laterally
+    action = np.array([0.004 / 0.3], dtype=np.float32)  # hold delta = 4 mrad: a gentle left turn
+    for step in range(40):
+        obs, _, terminated, truncated, info = env.step(action)
+        assert not (terminated or truncated)
+        derivative = plant.derivatives(plant.state, 0.0)
+        vx, r = plant.speed_mps, plant.state[4]
+        assert info["lateral_acceleration_mps2"] == pytest.approx(derivative[3] + vx * r, rel=1e-12, abs=1e-12)
+        if step == 0:
+            assert info["lateral_acceleration_mps2"] > 0.0  # turning left
+    # after 2 s the turn is steady: dvy/dt ~ 0, a_y ~ vx r ~ vx^2 / R
+    ego = obs["ego"]
+    assert abs(plant.derivatives(plant.state, 0.0)[3]) < 1e-3 * info["lateral_acceleration_mps2"]
+    assert info["lateral_acceleration_mps2"] == pytest.approx(float(ego[6]) * float(ego[4]), rel=1e-3)

@@ -13,12 +13,12 @@ import controllers
 from benchmarks.executors import local_executor
 from benchmarks.harness import EpisodeTask, run_episode, run_sweep
 from benchmarks.metrics import count_steps, limit_flags
-from benchmarks.records import ResultsStore, decode_series
+from benchmarks.records import TIMING_SERIES, ResultsStore, decode_series, decode_timings
 
 SHORT = {"duration": 2.0}
 """A 2 s episode (40 steps): the V2X warning and the start of the lane change."""
 
-TIMING_KEYS = ("time_",)
+TIMING_KEYS = ("time_", "deadline_misses")  # wall-clock dependent
 
 
 def _fake(task: EpisodeTask) -> dict:
@@ -121,6 +121,41 @@ def test_a_real_episode_records_metrics_and_series():
     assert series["users_xy"].shape[0] == 40 and series["users_xy"].shape[1] == len(series["users_kind"]) >= 2
     assert np.all(np.diff(series["t"]) > 0)
     assert record["snapshot"]["obs"]["ego"]
+    # the fair-comparison metrics: all finite; 2 s is too short to complete the lane change
+    for key in ("max_lateral_acceleration_mps2", "max_lateral_jerk_mps3", "rms_steering_angle_rad", "rms_steering_rate_radps"):
+        assert math.isfinite(metrics[key]) and metrics[key] > 0, key
+    assert not metrics["lane_change_completed"] and math.isnan(metrics["time_to_complete_s"])
+    assert metrics["max_lateral_acceleration_mps2"] <= 0.5 * 9.81 * 1.01  # bounded by the road adhesion
+    assert metrics["max_lateral_acceleration_mps2"] == pytest.approx(
+        np.max(np.abs(series["lateral_acceleration_mps2"])), abs=1e-5
+    )
+    assert metrics["rms_steering_rate_radps"] == pytest.approx(np.sqrt(np.mean(series["steering_rate"] ** 2)), abs=1e-6)
+    # every step's times are kept (not only with the series), and count the deadline misses
+    timings = decode_timings(record)
+    assert timings is not None and set(timings) == set(TIMING_SERIES)
+    assert all(values.shape == (40,) for values in timings.values())
+    np.testing.assert_allclose(timings["act_time_s"], series["act_time_s"], atol=1e-6)
+    assert metrics["deadline_misses"] == int(np.count_nonzero(timings["act_time_s"] > record["actuator"]["Ts"]))
+    assert (
+        decode_timings(run_episode(EpisodeTask("lqr", "aggressive", 0.5, 1, env_config=SHORT, keep_series=False))) is not None
+    )
+
+
+def test_time_to_complete_is_measured_from_the_warning_onset():
+    """A randomized warning time (between two control steps) is read exactly from the observation."""
+    import gymnasium as gym
+
+    config = {"duration": 6.0, "randomize_scenario": True}
+    record = run_episode(EpisodeTask("lqr", "normal", 1.0, 2, env_config=config, keep_series=False))
+    assert record["status"] == "ok", record["error"]
+    metrics = record["metrics"]
+    assert metrics["lane_change_completed"] and 0.5 < metrics["time_to_complete_s"] < 6.0
+    env = gym.make("RmpcLaneChange-v0", config={**config, "scenario": "normal"})
+    env.reset(seed=2)
+    warning_s = env.unwrapped.scenario.warning_time_s
+    assert abs(warning_s / 0.05 - round(warning_s / 0.05)) > 0.01  # not on a step boundary
+    completed_at = warning_s + metrics["time_to_complete_s"]  # the end of a control step
+    assert completed_at / 0.05 == pytest.approx(round(completed_at / 0.05), abs=1e-4)
 
 
 def _without_timings(record: dict) -> dict:

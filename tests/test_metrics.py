@@ -9,13 +9,16 @@ import pytest
 
 from benchmarks.metrics import (
     count_steps,
+    deadline_misses,
     episode_metrics,
     error_state_stats,
     input_vibration,
+    lateral_jerk,
     limit_flags,
     max_abs,
     rms,
     state_violations,
+    time_to_complete,
     timing_stats,
 )
 
@@ -194,3 +197,57 @@ def test_sign_reversals_ignore_the_deadband():
     assert sign_reversals([0.1, -0.1, 0.0005, -0.2, 0.3]) == 2
     assert sign_reversals([0.0, 0.0, 0.0]) == 0
     assert sign_reversals([0.1, 0.2, 0.3]) == 0
+
+
+def test_deadline_misses_count_the_steps_slower_than_the_control_period():
+    assert deadline_misses([0.01, 0.06, 0.051], 0.05) == 2
+    assert deadline_misses([0.05, math.nan, 0.049], 0.05) == 0  # strictly slower; NaN is no miss
+    with pytest.raises(ValueError, match="period_s"):
+        deadline_misses([0.01], 0.0)
+
+
+def test_time_to_complete_from_the_warning_onset_to_the_first_completed_step():
+    t = np.arange(1, 81) * 0.05  # end of each step, 0.05 .. 4.0 s
+    onset = np.where(t >= 1.0, 1.0, np.nan)  # the warning came on at t = 1 s
+    completed = t >= 3.5 - 1e-9
+    assert time_to_complete(t, onset, completed) == pytest.approx(2.5)
+    # an onset between two steps is known exactly from the time since the warning
+    assert time_to_complete(t, np.where(t >= 1.03, 1.03, np.nan), completed) == pytest.approx(2.47)
+    assert math.isnan(time_to_complete(t, onset, np.zeros_like(completed)))  # never completed
+    with pytest.raises(ValueError, match="one shape"):
+        time_to_complete(t, onset[:-1], completed)
+
+
+def test_lateral_acceleration_of_a_steady_turn_and_the_jerk_of_a_step():
+    vx, radius, Ts = 15.0, 50.0, 0.05
+    r = vx / radius  # steady turn: dvy/dt = 0, so a_y = vx * r = vx^2 / R = 4.5 m/s^2
+    a_y = np.concatenate([np.zeros(10), np.full(30, vx * r)])  # a step from straight driving
+    jerk = lateral_jerk(a_y, Ts)
+    assert jerk.shape == (39,)
+    assert max_abs(a_y) == pytest.approx(vx**2 / radius)
+    assert max_abs(jerk) == pytest.approx(4.5 / Ts)  # 90 m/s^3: the whole step in one control period
+    assert np.count_nonzero(jerk) == 1
+    ramp = np.linspace(0.0, 2.0, 21)  # 2 m/s^2 over 20 periods = 1 s: 2 m/s^3 throughout
+    np.testing.assert_allclose(lateral_jerk(ramp, Ts), 2.0)
+    assert lateral_jerk([1.0], Ts).size == 0
+
+
+def test_episode_metrics_comfort_effort_deadlines_and_time_to_complete():
+    episode = _episode()  # 40 steps of 0.05 s; completed from step 35 on
+    steps = 40
+    episode["act_time_s"] = np.where(np.arange(steps) % 10 == 0, 0.08, 0.002)  # 4 steps over the 50 ms period
+    episode["time_end_s"] = np.arange(1, steps + 1) * 0.05
+    episode["warning_onset_s"] = np.where(episode["time_end_s"] >= 0.5, 0.5, np.nan)
+    episode["lateral_acceleration_mps2"] = np.concatenate([np.zeros(20), np.full(20, -3.0)])
+    metrics = episode_metrics(episode, period_s=0.05)
+    assert metrics["deadline_misses"] == 4
+    assert metrics["time_to_complete_s"] == pytest.approx(36 * 0.05 - 0.5)
+    assert metrics["max_lateral_acceleration_mps2"] == pytest.approx(3.0)
+    assert metrics["max_lateral_jerk_mps3"] == pytest.approx(60.0)
+    assert metrics["rms_steering_rate_radps"] == pytest.approx(0.6 * math.sqrt(20 / 40))
+    assert metrics["rms_steering_angle_rad"] == pytest.approx(rms(episode["steering_angle"]))
+    assert 0.0 < metrics["rms_steering_angle_rad"] < 0.3
+    # without the optional series the comfort and completion-time metrics are absent, not invented
+    bare = episode_metrics(_episode())
+    assert "max_lateral_acceleration_mps2" not in bare and "time_to_complete_s" not in bare
+    assert bare["deadline_misses"] == 0

@@ -12,10 +12,12 @@ import pytest
 
 from benchmarks.records import (
     SERIES_QUANTA,
+    TIMING_SERIES,
     ResultsStore,
     decode_array,
     decode_record,
     decode_series,
+    decode_timings,
     encode_array,
     encode_record,
     jsonable,
@@ -57,6 +59,9 @@ def _series(steps: int = 120) -> dict[str, np.ndarray]:
         "users_xy": users_xy,
         "act_time_s": rng.uniform(1e-4, 2e-2, size=steps),
         "min_distance_m": np.linspace(30.0, 2.0, steps),
+        "lateral_acceleration_mps2": 3.0 * np.sin(t),
+        "planner_time_s": rng.uniform(1e-4, 2e-2, size=steps),
+        "tracker_time_s": np.full(steps, np.nan),  # a policy that reports no tracker time
     }
 
 
@@ -79,6 +84,7 @@ def _record(series: dict[str, np.ndarray]) -> dict[str, Any]:
             "success": np.bool_(True),
         },
         "series": stored,
+        "timings": {name: encode_array(series[name]) for name in TIMING_SERIES},
         "snapshot": {"event": "pedestrian", "time_s": 5.55, "obs": {"ego": np.arange(7.0), "v2x": [1.0, 0.0, 4.8]}},
         "xi_source": "policy",
         "xi_max": [1.0, math.inf, 0.2, math.inf],
@@ -134,6 +140,12 @@ def test_a_record_survives_the_jsonl_round_trip(tmp_path: Path):
         assert np.max(np.abs(decoded[name][finite] - series[name][finite])) <= quantum / 2 * (1 + 1e-6), name
     assert decoded["users_kind"] == ["obstacle", "vehicle", "pedestrian"] and decoded["users_size"][2] == [0.8, 0.8]
     assert decode_series(second | {"series": None}) is None
+    # every step's times come back float32-exact, NaN kept; a record without them (older) gives None
+    timings = decode_timings(first)
+    assert timings is not None and set(timings) == set(TIMING_SERIES)
+    for name in TIMING_SERIES:
+        np.testing.assert_array_equal(timings[name], series[name].astype(np.float32).astype(float), err_msg=name)
+    assert decode_timings({k: v for k, v in first.items() if k != "timings"}) is None
 
 
 def test_failed_episodes_are_kept_unless_retried(tmp_path: Path):
