@@ -559,14 +559,20 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         return 130
     failed = sum(r.get("status") != "ok" for r in records)
     print(f"{len(records)} episodes run ({len(tasks) - len(records)} resumed, {failed} failed) in {wall:.1f} s")
-    print("method            tracker avg/max [ms]   step avg/max [ms]")
+    print(f"{'method':<16}  {'tracker avg / p99 / max [ms]':<30}   {'step avg / p99 / max [ms]':<30}   deadline misses")
     for row in timing_table(ResultsStore(out / RESULTS_FILE).load()):
-        print(
-            f"{row['controller']:<16}  {row['tracker_mean_ms']:8.3f} / {row['tracker_max_ms']:8.3f}"
-            f"   {row['step_mean_ms']:8.3f} / {row['step_max_ms']:8.3f}"
-        )
+        tracker = " / ".join(_ms(row[f"tracker_{stat}_ms"]) for stat in ("mean", "p99", "max"))
+        step = " / ".join(_ms(row[f"step_{stat}_ms"]) for stat in ("mean", "p99", "max"))
+        misses = row["deadline_misses"]
+        misses_text = f"{misses:.0f} of {row['steps']}" if math.isfinite(misses) else "n/a"
+        print(f"{row['controller']:<16}  {tracker}   {step}   {misses_text}")
     print(f"report: {out / 'summary.md'}")
     return 0
+
+
+def _ms(value: float) -> str:
+    """A time (ms) in the printed Table I: 8 characters, ``n/a`` if not finite."""
+    return f"{value:8.3f}" if math.isfinite(value) else f"{'n/a':>8}"
 
 
 def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:

@@ -3,9 +3,12 @@
 :func:`build_report` reads ``episodes.jsonl`` (and ``run.json`` if present) in a results
 directory and writes
 
-- ``summary.md``: the paper's Table I analogue (average and maximum computation time per
-  control step and method), success/collision rates against ``mu``, and per scenario and
-  ``mu`` a table of the metrics per controller (mean over seeds, with the spread);
+- ``summary.md``: the paper's Table I analogue (average, 99th percentile and maximum
+  computation time per control step and method over all steps pooled, and the deadline
+  misses), the fair comparison of every controller per scenario (outcome, time to complete,
+  comfort, steering effort, deadline misses), success/collision rates against ``mu``, and
+  per scenario and ``mu`` tables of the metrics per controller (mean over seeds, with the
+  spread); metrics that a record predates show as ``n/a``;
 - ``results.csv`` and ``results.json``: one row per episode (metrics, no series);
 - PNG figures: steering angle and rate against time per scenario (paper Figs. 3, 5, 7),
   the four error states against time per scenario (Figs. 4, 6, 8), x-y paths with the
@@ -27,7 +30,15 @@ import numpy as np
 
 from benchmarks.claims import claims_markdown
 from benchmarks.metrics import ERROR_STATE_NAMES
-from benchmarks.records import EpisodeRecord, Metrics, RecordKey, ResultsStore, decode_series, record_key
+from benchmarks.records import (
+    EpisodeRecord,
+    Metrics,
+    RecordKey,
+    ResultsStore,
+    decode_series,
+    decode_timings,
+    record_key,
+)
 from controllers import POLICY_NAMES
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import SCENARIOS
@@ -36,6 +47,7 @@ __all__ = [
     "RESULTS_FILE",
     "RUN_FILE",
     "build_report",
+    "comparison_table",
     "episode_rows",
     "load_results",
     "metric_summary",
@@ -58,8 +70,10 @@ OUTCOME_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("min_distance_m", "min dist [m]", ".2f"),
     ("state_violation_steps", "state viol. steps", ".1f"),
     ("return", "return", ".1f"),
+    ("time_to_complete_s", "LC time [s]", ".2f"),
     ("tracker_time_mean_ms", "tracker avg [ms]", ".2f"),
     ("step_time_mean_ms", "step avg [ms]", ".1f"),
+    ("deadline_misses", "deadline misses", ".1f"),
 )
 TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("rms_e_y", "RMS e_y [m]", ".3f"),
@@ -75,6 +89,12 @@ TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("angle_limit_steps", "angle cmd > limit steps", ".1f"),
     ("rate_limit_steps", "rate cmd > limit steps", ".1f"),
     ("servo_rate_saturation_steps", "servo rate-sat. steps", ".1f"),
+)
+COMFORT_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("max_lateral_acceleration_mps2", "peak abs a_y [m/s^2]", ".2f"),
+    ("max_lateral_jerk_mps3", "peak abs jerk [m/s^3]", ".1f"),
+    ("rms_steering_angle_rad", "RMS delta [rad]", ".4f"),
+    ("rms_steering_rate_radps", "RMS rate [rad/s]", ".4f"),
 )
 
 CSV_METRICS: tuple[str, ...] = (
@@ -107,6 +127,12 @@ CSV_METRICS: tuple[str, ...] = (
     "state_violation_steps",
     "min_distance_m",
     "return",
+    "time_to_complete_s",
+    "max_lateral_acceleration_mps2",
+    "max_lateral_jerk_mps3",
+    "rms_steering_angle_rad",
+    "rms_steering_rate_radps",
+    "deadline_misses",
 )
 
 
@@ -160,6 +186,7 @@ def episode_rows(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
             "status": record.get("status", "ok"),
             "error": error.splitlines()[0] if error else "",
             "wall_time_s": record.get("wall_time_s"),
+            "xi_source": record.get("xi_source"),
         }
         for name in CSV_METRICS:
             row[name] = metrics.get(name)
@@ -172,31 +199,57 @@ def _finite(values: Sequence[Any]) -> np.ndarray:
     return array[np.isfinite(array)]
 
 
+TIMING_PARTS: tuple[tuple[str, str], ...] = (
+    ("tracker", "tracker_time_s"),
+    ("planner", "planner_time_s"),
+    ("step", "act_time_s"),
+)
+"""The parts of a control step in the Table I analogue: (name, its per-step time series of
+:data:`benchmarks.records.TIMING_SERIES`)."""
+
+
+def _sum_if_all(episodes: Sequence[Metrics], key: str) -> float:
+    """Sum of metric ``key`` over ``episodes``; NaN if any episode lacks it (an older record)."""
+    values = [m.get(key) for m in episodes]
+    if not values or any(v is None for v in values):
+        return math.nan
+    return float(sum(float(v) for v in values if v is not None))
+
+
 def timing_table(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
     """The paper's Table I analogue: per-step computation time per controller.
 
-    Averages pool every step of every successful episode (episode means weighted by their
-    step counts); maxima are over all steps; ``step_p99_ms`` is the median over episodes
-    of the per-episode 99th percentile.
+    Every step of every successful episode of a controller is pooled: averages are over
+    all steps (episode means weighted by their step counts), maxima over all steps, and
+    the 99th percentiles ``{part}_p99_ms`` of all steps pooled, from every record's
+    per-step ``timings`` (exact; NaN if any episode of the controller lacks them, a record
+    made before they were stored). ``deadline_misses`` is the number of steps whose
+    ``policy.act`` time exceeded the control period (NaN if any episode lacks the count).
 
-    :return: one dict per controller with ``controller, episodes, steps,
-        tracker_mean_ms, tracker_max_ms, planner_mean_ms, planner_max_ms,
-        step_mean_ms, step_max_ms, step_p99_ms``
+    :return: one dict per controller with ``controller, episodes, steps, deadline_misses``
+        and, for each part ``tracker``, ``planner``, ``step``: ``{part}_mean_ms``,
+        ``{part}_p99_ms``, ``{part}_max_ms``
     """
     controllers = _axes_of(records)[0]
     table = []
     for name in controllers:
-        episodes: list[Metrics] = [m for r in records if r["controller"] == name and (m := r.get("metrics"))]
+        ok_records = [r for r in records if r["controller"] == name and r.get("metrics")]
+        episodes: list[Metrics] = [m for r in ok_records if (m := r.get("metrics"))]
         row: dict[str, Any] = {"controller": name, "episodes": len(episodes), "steps": int(sum(m["steps"] for m in episodes))}
-        for part in ("tracker", "planner", "step"):
+        timings = [decode_timings(r) for r in ok_records]
+        for part, series_name in TIMING_PARTS:
             means = np.array([m.get(f"{part}_time_mean_ms", math.nan) for m in episodes], dtype=np.float64)
             steps = np.array([m["steps"] for m in episodes], dtype=np.float64)
             ok = np.isfinite(means)
             row[f"{part}_mean_ms"] = float(np.sum(means[ok] * steps[ok]) / np.sum(steps[ok])) if ok.any() else math.nan
             maxima = _finite([m.get(f"{part}_time_max_ms") for m in episodes])
             row[f"{part}_max_ms"] = float(np.max(maxima)) if maxima.size else math.nan
-        p99 = _finite([m.get("step_time_p99_ms") for m in episodes])
-        row["step_p99_ms"] = float(np.median(p99)) if p99.size else math.nan
+            row[f"{part}_p99_ms"] = math.nan
+            if episodes and all(t is not None and series_name in t for t in timings):
+                pooled = np.concatenate([t[series_name] for t in timings if t is not None])
+                pooled = pooled[np.isfinite(pooled)]
+                row[f"{part}_p99_ms"] = float(np.percentile(pooled, 99) * 1e3) if pooled.size else math.nan
+        row["deadline_misses"] = _sum_if_all(episodes, "deadline_misses")
         table.append(row)
     return table
 
@@ -235,13 +288,80 @@ POOLED_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
     ("min_distance_m", "min clearance [m]", ".2f", "min"),
 )
 """Columns of the per-scenario table with every ``mu`` and seed pooled: (metric, title, format,
-statistic over the episodes: ``mean``, ``max`` or ``min``)."""
+statistic over the episodes: ``mean``, ``max``, ``min`` or ``sum``)."""
+
+COMPARISON_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("collision", "collision", "rate", "mean"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+    ("time_to_complete_s", "LC time [s]", ".2f", "mean"),
+    ("max_lateral_acceleration_mps2", "peak abs a_y [m/s^2]", ".2f", "mean"),
+    ("max_lateral_jerk_mps3", "peak abs jerk [m/s^3]", ".1f", "mean"),
+    ("rms_steering_angle_rad", "RMS delta [rad]", ".4f", "mean"),
+    ("rms_steering_rate_radps", "RMS rate [rad/s]", ".4f", "mean"),
+    ("deadline_misses", "deadline misses", ".0f", "sum"),
+    ("steps", "steps", ".0f", "sum"),
+)
+"""Columns of the fair comparison (issue 16): the metrics that mean the same for every
+controller, RL policies included (no plan needed), in the form of :data:`POOLED_COLUMNS`."""
+
+NEW_METRICS: frozenset[str] = frozenset(
+    {
+        "time_to_complete_s",
+        "max_lateral_acceleration_mps2",
+        "max_lateral_jerk_mps3",
+        "rms_steering_angle_rad",
+        "rms_steering_rate_radps",
+        "deadline_misses",
+    }
+)
+"""Metrics that records made before them lack: a group with such a record shows ``n/a``
+(not a mean over the newer records alone)."""
 
 
-def pooled_scenario_table(records: Sequence[EpisodeRecord]) -> str:
-    """Markdown table per controller and scenario, every ``mu`` and seed pooled (:data:`POOLED_COLUMNS`)."""
+def _predates(group: Sequence[EpisodeRecord], key: str) -> bool:
+    """Whether metric ``key`` is one of :data:`NEW_METRICS` and a finished record of ``group`` lacks it."""
+    return key in NEW_METRICS and any(key not in m for r in group if (m := r.get("metrics")))
+
+
+def _pooled_cell(group: Sequence[EpisodeRecord], key: str, style: str, stat: str) -> str:
+    """One cell of a pooled table: ``stat`` of metric ``key`` over the episodes of ``group``."""
+    episodes = [m for r in group if (m := r.get("metrics"))]
+    if _predates(group, key):
+        return "n/a"
+    if stat == "mean":
+        mean, _std, count = metric_summary(group, key)
+        return _format_cell(mean, 0.0, min(count, 1), style)
+    if stat == "sum":
+        value = _sum_if_all(episodes, key)
+    else:
+        values = _finite([m.get(key) for m in episodes])
+        value = float(np.max(values) if stat == "max" else np.min(values)) if values.size else math.nan
+    return format(value, style) if math.isfinite(value) else "n/a"
+
+
+def _xi_source_cell(group: Sequence[EpisodeRecord]) -> str:
+    """What the group's tracking errors were measured against: its own plan or the passive APF plan."""
+    sources = {r.get("xi_source") for r in group if r.get("metrics")}
+    labels = sorted({"n/a" if s is None else ("own plan" if s == "policy" else "passive APF plan") for s in sources})
+    return " / ".join(labels) if labels else "n/a"
+
+
+def pooled_scenario_table(
+    records: Sequence[EpisodeRecord],
+    columns: Sequence[tuple[str, str, str, str]] = POOLED_COLUMNS,
+    with_source: bool = True,
+) -> str:
+    """Markdown table per controller and scenario, every ``mu`` and seed pooled.
+
+    :param columns: (metric, title, format, statistic) per column, :data:`POOLED_COLUMNS` or
+        :data:`COMPARISON_COLUMNS`
+    :param with_source: add a last column saying what ``e_y`` was measured against (the
+        records' ``xi_source``: the policy's own plan, or the passive APF plan)
+    """
     controllers, scenarios, _mus, _seeds = _axes_of(records)
-    header = ["controller", "scenario", "n", *(title for _, title, _, _ in POOLED_COLUMNS)]
+    header = ["controller", "scenario", "n", *(title for _, title, _, _ in columns)]
+    header += ["e_y measured against"] if with_source else []
     rows = []
     for scenario in scenarios:
         for name in controllers:
@@ -249,16 +369,22 @@ def pooled_scenario_table(records: Sequence[EpisodeRecord]) -> str:
             if not group:
                 continue
             cells = [name, scenario, str(len(group))]
-            for key, _title, style, stat in POOLED_COLUMNS:
-                if stat == "mean":
-                    mean, _std, count = metric_summary(group, key)
-                    cells.append(_format_cell(mean, 0.0, min(count, 1), style))
-                    continue
-                values = _finite([m.get(key) for r in group if (m := r.get("metrics"))])
-                value = float(np.max(values) if stat == "max" else np.min(values)) if values.size else math.nan
-                cells.append(format(value, style) if math.isfinite(value) else "n/a")
+            cells += [_pooled_cell(group, key, style, stat) for key, _title, style, stat in columns]
+            cells += [_xi_source_cell(group)] if with_source else []
             rows.append(cells)
     return _markdown_table(header, rows)
+
+
+def comparison_table(records: Sequence[EpisodeRecord]) -> str:
+    """The fair comparison of every controller per scenario (:data:`COMPARISON_COLUMNS`), markdown."""
+    return pooled_scenario_table(records, COMPARISON_COLUMNS, with_source=False)
+
+
+def _scenario_cell(episodes: Sequence[EpisodeRecord], key: str, style: str) -> str:
+    """Mean ± std of metric ``key`` over ``episodes``; n/a if a record predates a metric of :data:`NEW_METRICS`."""
+    if _predates(episodes, key):
+        return "n/a"
+    return _format_cell(*metric_summary(episodes, key), style)
 
 
 def _format_ms(value: float) -> str:
@@ -282,6 +408,34 @@ def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str
     return "\n".join(lines)
 
 
+def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -> str:
+    """The Table I analogue of summary.md: its note and the :func:`timing_table` rows."""
+    parts: list[str] = []
+    parts.append(
+        "Tracker = the RMPC/LQR law (the paper's Table I); planner = APF upper layer; step = the whole "
+        "`policy.act` call measured by the harness. avg, p99 and max over all steps of all episodes of a "
+        "method pooled (p99 = 99th percentile of the pooled per-step times; n/a where a record was made "
+        "before every episode stored its per-step times). Deadline misses = steps whose step time exceeded "
+        "the control period Ts (n/a where a record predates the count). Wall-clock times of this machine, "
+        f"measured while {run.get('workers', 'several')} episodes ran in parallel."
+    )
+    parts.append("")
+    header = ["method"]
+    for part in ("tracker", "planner", "step"):
+        header += [f"{part} avg [ms]", f"{part} p99 [ms]", f"{part} max [ms]"]
+    header += ["deadline misses", "steps", "episodes"]
+    rows = []
+    for r in timing_table(records):
+        cells = [r["controller"]]
+        for part in ("tracker", "planner", "step"):
+            cells += [_format_ms(r[f"{part}_{stat}_ms"]) for stat in ("mean", "p99", "max")]
+        misses = r["deadline_misses"]
+        cells += [f"{misses:.0f}" if math.isfinite(misses) else "n/a", str(r["steps"]), str(r["episodes"])]
+        rows.append(cells)
+    parts.append(_markdown_table(header, rows))
+    return "\n".join(parts)
+
+
 def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
     controllers, scenarios, mus, seeds = _axes_of(records)
     parts = ["# rmpc-bench results", ""]
@@ -301,44 +455,7 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
     for note in run.get("notes", []):
         parts.append(f"\nNote: {note}")
     parts += ["", "## Table I analogue: computation time per control step", ""]
-    parts.append(
-        "Tracker = the RMPC/LQR law (the paper's Table I); planner = APF upper layer; step = the whole "
-        "`policy.act` call measured by the harness. Averages over all steps, maxima over all steps, "
-        "p99 = median over episodes of the per-episode 99th percentile. Wall-clock times of this machine, "
-        f"measured while {run.get('workers', 'several')} episodes ran in parallel."
-    )
-    parts.append("")
-    header = [
-        "method",
-        "tracker avg [ms]",
-        "tracker max [ms]",
-        "planner avg [ms]",
-        "planner max [ms]",
-        "step avg [ms]",
-        "step max [ms]",
-        "step p99 [ms]",
-        "episodes",
-    ]
-    rows = [
-        [
-            r["controller"],
-            *(
-                _format_ms(r[k])
-                for k in (
-                    "tracker_mean_ms",
-                    "tracker_max_ms",
-                    "planner_mean_ms",
-                    "planner_max_ms",
-                    "step_mean_ms",
-                    "step_max_ms",
-                    "step_p99_ms",
-                )
-            ),
-            str(r["episodes"]),
-        ]
-        for r in timing_table(records)
-    ]
-    parts += [_markdown_table(header, rows), ""]
+    parts += [_timing_markdown(records, run), ""]
 
     parts += ["## The paper's claims, re-derived (rules in `benchmarks/claims.py`)", "", claims_markdown(records), ""]
 
@@ -349,6 +466,25 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
         "series; rate cmd > limit = steps whose command asked for more than the rate limit over the control period."
     )
     parts += ["", pooled_scenario_table(records), ""]
+    parts.append(
+        "e_y measured against: the tracking errors (RMS/max e_y and the state violations) are taken "
+        "against the policy's own plan, or, for a policy without one (an RL policy), against a passive APF "
+        "plan computed on the same observations that the policy does not follow (`xi_source` of the record)."
+    )
+
+    parts += ["", "## Fair comparison: every controller, RL policies included (every mu and seed pooled)", ""]
+    parts.append(
+        "Metrics that need no plan, so they mean the same for every controller. Means over episodes, except "
+        "min clearance (smallest) and the deadline misses and steps (sums). LC time = seconds from the V2X "
+        "warning onset to the step at which the env reports the lane change completed (mean over the "
+        "episodes that completed it). Peak abs a_y = the largest body-frame lateral acceleration "
+        "a_y = dvy/dt + vx r of the plant at the end of a control period; peak abs jerk = the largest "
+        "finite difference of a_y over the control period; RMS delta / RMS rate = RMS of the applied "
+        "steering angle / rate over the episode (steering effort); deadline misses = steps whose "
+        "`policy.act` time exceeded the control period. n/a: a record of the group was made before the "
+        "metric existed (or no episode has a finite value)."
+    )
+    parts += ["", comparison_table(records), ""]
 
     parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
     header = ["controller", *(f"mu = {m:g}" for m in mus)]
@@ -369,13 +505,13 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
             if not group:
                 continue
             parts += [f"## Scenario `{scenario}`, mu = {mu:g}", ""]
-            for columns in (OUTCOME_COLUMNS, TRACKING_COLUMNS):
+            for columns in (OUTCOME_COLUMNS, TRACKING_COLUMNS, COMFORT_COLUMNS):
                 header = ["controller", "n", *(title for _, title, _ in columns)]
                 rows = []
                 for name in controllers:
                     episodes = [r for r in group if r["controller"] == name]
                     if episodes:
-                        cells = [_format_cell(*metric_summary(episodes, key), style) for key, _, style in columns]
+                        cells = [_scenario_cell(episodes, key, style) for key, _, style in columns]
                         rows.append([name, str(len(episodes)), *cells])
                 parts += [_markdown_table(header, rows), ""]
     parts.append(
@@ -384,7 +520,9 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
         "whose command asked for more than the actuator's rate / angle limit over the control period "
         "(angle command: |delta_cmd - delta(k)| / Ts > rate_max; or an action outside [-1, 1] in the "
         "commanded quantity). 'servo rate-sat. steps': steps where the steering-angle servo ran at its "
-        "rate limit at some plant sub-step (its internal saturation, not a violation)."
+        "rate limit at some plant sub-step (its internal saturation, not a violation). 'LC time', "
+        "'deadline misses', peak a_y / jerk and RMS delta / rate: as in the fair comparison above "
+        "(n/a where a record predates them)."
     )
     failed = [r for r in records if r.get("status") != "ok"]
     if failed:

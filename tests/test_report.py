@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,8 @@ import pytest
 
 from benchmarks.cli import main
 from benchmarks.metrics import episode_metrics
-from benchmarks.records import ResultsStore, encode_array
-from benchmarks.report import RESULTS_FILE, build_report, load_results, metric_summary, timing_table
+from benchmarks.records import TIMING_SERIES, ResultsStore, encode_array
+from benchmarks.report import NEW_METRICS, RESULTS_FILE, build_report, load_results, metric_summary, timing_table
 
 
 def fake_record(
@@ -49,6 +50,9 @@ def fake_record(
         "lane_change_completed": t > 2.5,
         "min_distance_m": 30 - t,
         "reward": np.full(steps, 0.1),
+        "time_end_s": t + 0.05,
+        "warning_onset_s": np.where(t + 0.05 >= 1.0, 1.0, np.nan),
+        "lateral_acceleration_mps2": 15.0 * np.cumsum(rate) * 0.05 * 0.5,
     }
     record = {
         "controller": controller,
@@ -59,6 +63,8 @@ def fake_record(
         "status": "ok",
         "error": None,
         "metrics": episode_metrics(series),
+        "timings": {name: encode_array(series[name]) for name in TIMING_SERIES},
+        "xi_source": "policy",
         "series": None,
         "snapshot": None,
         "wall_time_s": 1.0,
@@ -204,3 +210,117 @@ def test_pooled_scenario_table_takes_means_maxima_and_minima_over_the_episodes()
     assert row[:3] == ["| offline", "normal", "2"]
     assert row[3:8] == ["50%", "50%", "0%", "0.020", "0.300"]  # success, collision, off-road, mean RMS, max max_e_y
     assert row[11] == "0.50" and row[12].startswith("0.50")  # mean rate-limit steps, smallest clearance
+
+
+def _timed_record(controller: str, seed: int, times: dict[str, np.ndarray], period_s: float = 0.05) -> dict:
+    """A finished record whose metrics and per-step timings come from the given times (s)."""
+    steps = len(times["act_time_s"])
+    series = {
+        "act_time_s": times["act_time_s"],
+        "planner_time_s": times["planner_time_s"],
+        "tracker_time_s": times["tracker_time_s"],
+        "xi": np.zeros((steps, 4)),
+        "steering_angle": np.zeros(steps),
+        "steering_rate": np.zeros(steps),
+        "angle_limited": np.zeros(steps, bool),
+        "rate_limited": np.zeros(steps, bool),
+        "action_clipped": np.zeros(steps, bool),
+        "crashed": np.zeros(steps, bool),
+        "offroad": np.zeros(steps, bool),
+        "lane_change_completed": np.zeros(steps, bool),
+        "min_distance_m": np.full(steps, 10.0),
+        "reward": np.zeros(steps),
+    }
+    return {
+        "controller": controller, "scenario": "normal", "mu": 1.0, "seed": seed, "status": "ok",
+        "metrics": episode_metrics(series, period_s=period_s),
+        "timings": {name: encode_array(series[name]) for name in TIMING_SERIES},
+    }  # fmt: skip
+
+
+def test_table_i_p99_pools_every_step_of_every_episode_exactly():
+    rng = np.random.default_rng(3)
+    # float32-exact times, so the stored arrays hold exactly these values
+    episodes = []
+    for seed, (scale, steps) in enumerate([(0.002, 300), (0.02, 120), (0.004, 57)]):
+        step = rng.lognormal(np.log(scale), 0.6, steps).astype(np.float32).astype(float)
+        tracker = (step * 0.1).astype(np.float32).astype(float)
+        planner = np.full(steps, np.nan) if seed == 1 else (step * 0.8).astype(np.float32).astype(float)
+        episodes.append({"act_time_s": step, "tracker_time_s": tracker, "planner_time_s": planner})
+    records = [_timed_record("offline", seed, times) for seed, times in enumerate(episodes)]
+    row = timing_table(records)[0]
+    pooled_step = np.concatenate([e["act_time_s"] for e in episodes])
+    pooled_tracker = np.concatenate([e["tracker_time_s"] for e in episodes])
+    pooled_planner = np.concatenate([e["planner_time_s"] for e in episodes])
+    assert row["steps"] == pooled_step.size == 477
+    assert row["step_p99_ms"] == pytest.approx(np.percentile(pooled_step, 99) * 1e3, rel=1e-12)
+    assert row["tracker_p99_ms"] == pytest.approx(np.percentile(pooled_tracker, 99) * 1e3, rel=1e-12)
+    assert row["planner_p99_ms"] == pytest.approx(np.nanpercentile(pooled_planner, 99) * 1e3, rel=1e-12)
+    assert row["step_mean_ms"] == pytest.approx(np.mean(pooled_step) * 1e3, rel=1e-9)
+    assert row["step_max_ms"] == pytest.approx(np.max(pooled_step) * 1e3)
+    # not the median (nor the mean) of the per-episode 99th percentiles
+    per_episode = [np.percentile(e["act_time_s"], 99) * 1e3 for e in episodes]
+    assert row["step_p99_ms"] != pytest.approx(np.median(per_episode), rel=1e-3)
+    assert row["deadline_misses"] == int(np.count_nonzero(pooled_step > 0.05)) > 0
+    # one record of the controller without per-step times: no pooled p99 (n/a), the mean stays
+    old = {k: v for k, v in records[0].items() if k != "timings"}
+    partial = timing_table([old, *records[1:]])[0]
+    assert math.isnan(partial["step_p99_ms"]) and math.isfinite(partial["step_mean_ms"])
+
+
+def test_deadline_misses_per_controller_and_scenario_in_the_summary(tmp_path: Path):
+    store = ResultsStore(tmp_path / RESULTS_FILE)
+    slow = {
+        "act_time_s": np.array([0.01, 0.06, 0.051]),
+        "planner_time_s": np.full(3, 0.001),
+        "tracker_time_s": np.full(3, 0.001),
+    }
+    fast = {name: np.full(3, 0.001) for name in TIMING_SERIES}
+    for seed, times in enumerate([slow, slow, fast]):
+        store.append(_timed_record("online", seed, times) | {"env_config": {}, "error": None, "wall_time_s": 1.0})
+    build_report(tmp_path, figures=False)
+    summary = (tmp_path / "summary.md").read_text()
+    table_i = next(line for line in summary.splitlines() if line.startswith("| online |"))
+    assert table_i.split(" | ")[-3:] == ["4", "9", "3 |"]  # deadline misses, steps, episodes
+    comparison = summary.split("## Fair comparison")[1].split("\n## ")[0]
+    row = next(line for line in comparison.splitlines() if line.startswith("| online | normal |"))
+    assert row.split(" | ")[-2:] == ["4", "9 |"]  # misses and steps of (online, normal)
+
+
+def test_report_of_records_made_before_the_new_metrics_shows_n_a(tmp_path: Path, capsys):
+    """An old record (no timings, none of NEW_METRICS) reports n/a for them, never 0, and the report runs."""
+    store = ResultsStore(tmp_path / RESULTS_FILE)
+    for seed in (0, 1):
+        record = fake_record("offline", "normal", 1.0, seed, 0.002, keep_series=seed == 0)
+        record["metrics"] = {k: v for k, v in record["metrics"].items() if k not in NEW_METRICS}
+        del record["timings"], record["xi_source"]
+        store.append(record)
+    assert main(["report", str(tmp_path), "--no-figures"]) == 0
+    summary = (tmp_path / "summary.md").read_text()
+    table_i = next(line for line in summary.splitlines() if line.startswith("| offline |"))
+    cells = table_i.strip("| ").split(" | ")
+    assert cells[1] != "n/a" and cells[2] == "n/a" and cells[3] != "n/a"  # tracker avg, p99 (pooled), max
+    assert cells[-3] == "n/a"  # deadline misses
+    comparison = summary.split("## Fair comparison")[1].split("\n## ")[0]
+    row = next(line for line in comparison.splitlines() if line.startswith("| offline | normal |"))
+    assert row.strip("| ").split(" | ")[3:] == ["100%", "0%", "27.05", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", "120"]
+    assert "a record of the group was made before the metric existed" in comparison
+    csv_row = next(csv.DictReader((tmp_path / "results.csv").open()))
+    assert csv_row["deadline_misses"] == "" and csv_row["max_lateral_jerk_mps3"] == ""  # missing, not 0
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert payload["table_i"][0]["step_p99_ms"] is None and payload["episodes"][0]["time_to_complete_s"] is None
+
+
+def test_new_metrics_appear_in_the_tables_of_new_records(results_dir: Path):
+    build_report(results_dir, figures=False)
+    summary = (results_dir / "summary.md").read_text()
+    comparison = summary.split("## Fair comparison")[1].split("\n## ")[0]
+    row = next(line for line in comparison.splitlines() if line.startswith("| offline | normal |"))
+    cells = row.strip("| ").split(" | ")
+    assert cells[6] == "1.60"  # LC time: first completed at the step 2.55 -> 2.60 s, warning at 1.0 s
+    assert all(cell != "n/a" for cell in cells)
+    assert "| peak abs a_y [m/s^2] | peak abs jerk [m/s^3] | RMS delta [rad] | RMS rate [rad/s] |" in summary
+    assert "| own plan |" in summary  # what e_y was measured against
+    rows = list(csv.DictReader((results_dir / "results.csv").open()))
+    ok = [r for r in rows if r["status"] == "ok"]
+    assert all(float(r["max_lateral_acceleration_mps2"]) > 0 and r["xi_source"] == "policy" for r in ok)
