@@ -97,6 +97,17 @@ COMFORT_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("rms_steering_rate_radps", "RMS rate [rad/s]", ".4f"),
 )
 
+NEW_METRICS: tuple[str, ...] = (
+    "time_to_complete_s",
+    "max_lateral_acceleration_mps2",
+    "max_lateral_jerk_mps3",
+    "rms_steering_angle_rad",
+    "rms_steering_rate_radps",
+    "deadline_misses",
+)
+"""Metrics that records made before them lack: a group with such a record shows ``n/a``
+(not a mean over the newer records alone)."""
+
 CSV_METRICS: tuple[str, ...] = (
     "success",
     "collision",
@@ -127,12 +138,7 @@ CSV_METRICS: tuple[str, ...] = (
     "state_violation_steps",
     "min_distance_m",
     "return",
-    "time_to_complete_s",
-    "max_lateral_acceleration_mps2",
-    "max_lateral_jerk_mps3",
-    "rms_steering_angle_rad",
-    "rms_steering_rate_radps",
-    "deadline_misses",
+    *NEW_METRICS,
 )
 
 
@@ -304,19 +310,6 @@ COMPARISON_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
 )
 """Columns of the fair comparison (issue 16): the metrics that mean the same for every
 controller, RL policies included (no plan needed), in the form of :data:`POOLED_COLUMNS`."""
-
-NEW_METRICS: frozenset[str] = frozenset(
-    {
-        "time_to_complete_s",
-        "max_lateral_acceleration_mps2",
-        "max_lateral_jerk_mps3",
-        "rms_steering_angle_rad",
-        "rms_steering_rate_radps",
-        "deadline_misses",
-    }
-)
-"""Metrics that records made before them lack: a group with such a record shows ``n/a``
-(not a mean over the newer records alone)."""
 
 
 def _predates(group: Sequence[EpisodeRecord], key: str) -> bool:
