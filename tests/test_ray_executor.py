@@ -13,7 +13,7 @@ SHORT = {"duration": 1.5}
 
 
 def _comparable(record: dict) -> tuple:
-    metrics = {k: v for k, v in record["metrics"].items() if "time_" not in k}
+    metrics = {k: v for k, v in record["metrics"].items() if "time_" not in k and k != "deadline_misses"}  # wall clock
     series = {k: v for k, v in (record["series"] or {}).items() if k != "act_time_s"}
     return (record["controller"], record["scenario"], record["mu"], record["seed"]), metrics, series
 

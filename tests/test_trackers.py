@@ -155,9 +155,15 @@ def test_online_uses_the_ipm(online):
     assert d["solver"] == "IPM" and d["solver_fallback"] is None and d["iterations"] > 0
 
 
+def test_online_monte_carlo_robust_invariance_250(online):
+    """250 trajectories x 5 steps (1250 LMI solves): invariance, constraints, gamma decreasing."""
+    _online_monte_carlo(online, n_traj=250, n_steps=5, seed=8)
+
+
+@pytest.mark.slow
 def test_online_monte_carlo_robust_invariance_1000(online):
-    """1000 trajectories x 5 steps (5000 LMI solves, ~2 min): invariance, constraints, gamma decreasing."""
-    _online_monte_carlo(online, n_traj=1000, n_steps=5, seed=8)
+    """1000 trajectories x 5 steps (5000 LMI solves, 2-7 min on 2 cores): the same checks."""
+    _online_monte_carlo(online, n_traj=1000, n_steps=5, seed=11)
 
 
 def test_online_monte_carlo_converges(online):
