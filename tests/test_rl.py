@@ -260,15 +260,36 @@ def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
     rl.RLPolicy(tmp_path / "rl_ppo.zip")
 
 
-def test_shipped_policy_is_refused_until_it_is_retrained_on_the_new_layout():
-    """The shipped policy was trained before obs['v2x'] carried the road adhesion estimate."""
+def test_a_policy_trained_on_an_older_observation_layout_is_refused(trained, tmp_path):
+    """A model of features version 1 (obs['v2x'] without the road adhesion estimate) must be retrained."""
+
+    def older(text: str) -> str:
+        stats = json.loads(text)
+        stats["observation_layout"]["v2x"] = [3]
+        stats["features_version"] = 1
+        return json.dumps(stats)
+
     with pytest.raises(ValueError) as error:
-        controllers.make("rl-ppo")
+        rl.RLPolicy(_with_stats(trained, tmp_path, older))
     message = str(error.value)
-    assert str(rl.DEFAULT_MODEL_PATH) in message and "retrain" in message
+    assert "edited.zip" in message and "retrain" in message
     assert "'v2x': [3]" in message and "'v2x': [4]" in message and "road_mu_estimate" in message
+
+
+@pytest.mark.parametrize(("scenario", "mu", "seed"), [("aggressive", 0.5, 7), ("unexpected", 0.3, 8)])
+def test_the_shipped_policy_completes_randomized_lane_changes(scenario, mu, seed):
+    """The shipped policy loads on the current observation and drives a randomized episode to success."""
     meta = json.loads(rl.DEFAULT_MODEL_PATH.with_suffix(".json").read_text())
-    assert meta["command"].startswith("rmpc-train-rl") and "seed" in meta
+    assert meta["command"].startswith("rmpc-train-rl") and meta["seed"] == 2
+    policy = controllers.make("rl-ppo")
+    env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": mu, "randomize_scenario": True})
+    obs, info = env.reset(seed=seed)
+    policy.reset(obs, info)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        done = terminated or truncated
+    assert info["is_success"] and not info["crashed"] and info["min_distance_m"] > 0.3
 
 
 def _with_stats(trained, tmp_path, edit) -> object:
