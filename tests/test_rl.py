@@ -260,6 +260,25 @@ def test_cli_trains_with_two_subprocess_envs_and_records_the_command(tmp_path):
     rl.RLPolicy(tmp_path / "rl_ppo.zip")
 
 
+def test_the_final_evaluation_runs_on_the_training_scenario_distribution(tmp_path, monkeypatch):
+    """The final evaluation uses the training env_config (randomized scenarios), not the env's fixed defaults."""
+    import importlib
+
+    train_module = importlib.import_module("controllers.rl.train")  # controllers.rl.train is also the function
+    calls = []
+
+    def recording_evaluate(policy, **kwargs):
+        calls.append(kwargs)
+        return [{"scenario": "normal", "road_mu": 1.0, "success_rate": 1.0}]
+
+    monkeypatch.setattr(train_module, "evaluate", recording_evaluate)
+    options = {**TINY, "final_eval_episodes": 3}
+    rl.train(total_timesteps=256, n_envs=1, seed=4, output_dir=tmp_path, eval_freq=0, checkpoint_freq=0, **options)
+    assert len(calls) == 1 and calls[0]["env_config"] == {"randomize_scenario": True} and calls[0]["n_episodes"] == 3
+    meta = json.loads((tmp_path / "rl_ppo.json").read_text())
+    assert meta["evaluation_env_config"] == {"randomize_scenario": True}
+
+
 def test_a_policy_trained_on_an_older_observation_layout_is_refused(trained, tmp_path):
     """A model of features version 1 (obs['v2x'] without the road adhesion estimate) must be retrained."""
 

@@ -79,7 +79,8 @@ class TrainConfig:
     :param scenarios: scenarios drawn per episode
     :param road_mus: road adhesion values drawn per episode
     :param env_config: extra env configuration of the training and evaluation envs
-        (default :data:`TRAIN_ENV_CONFIG`); the final evaluation uses the env's defaults
+        (default :data:`TRAIN_ENV_CONFIG`: scenario parameters drawn per episode); the final
+        evaluation uses it too (stored as ``evaluation_env_config``)
     :param warning_time_s: range of the per-episode warning-time draw (s), ``None`` keeps
         the env's (default :data:`TRAIN_WARNING_TIME_S`)
     :param prewarning_penalty: weight of :class:`~controllers.rl.wrappers.PreWarningPenalty`
@@ -99,7 +100,7 @@ class TrainConfig:
     :param tensorboard: write TensorBoard logs in ``output_dir/tb``
     :param progress_bar: show a tqdm progress bar
     :param final_eval_episodes: if > 0, evaluate the final policy on that many episodes of
-        every (scenario, mu) pair and store the rates in ``rl_ppo.json``
+        every (scenario, mu) pair, with ``env_config``, and store the rates in ``rl_ppo.json``
     :param verbose: SB3 verbosity (0, 1, 2)
     :raises ValueError: a value out of range (naming the option)
     """
@@ -418,8 +419,14 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     }
     if cfg.final_eval_episodes > 0:
         policy = RLPolicy(model_path)
+        metadata["evaluation_env_config"] = dict(cfg.env_config or {})
         metadata["evaluation"] = evaluate(
-            policy, scenarios=SCENARIOS, road_mus=ROAD_MUS, n_episodes=cfg.final_eval_episodes, seed=cfg.seed + 20_000_000
+            policy,
+            scenarios=SCENARIOS,
+            road_mus=ROAD_MUS,
+            n_episodes=cfg.final_eval_episodes,
+            seed=cfg.seed + 20_000_000,
+            env_config=metadata["evaluation_env_config"],
         )
     (output_dir / "rl_ppo.json").write_text(json.dumps(metadata, indent=2) + "\n")
     return TrainingResult(model=model, vec_normalize=venv, path=model_path, metadata=metadata)
