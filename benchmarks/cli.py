@@ -349,7 +349,7 @@ def _load_agents(specs: Sequence[AgentSpec]) -> tuple[list[AgentSpec], dict[str,
     specs = list(specs)
     loaded: dict[str, Policy] = {}
     for index, spec in enumerate(specs):
-        if spec.kind == "builtin" and spec.label == spec.source:
+        if spec.is_plain_builtin:
             continue  # built in: made (and skipped if unavailable) as before
         try:
             policy = load_agent(spec)
@@ -398,7 +398,7 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
     from benchmarks.harness import EpisodeTask
 
     first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
-    agents = {spec.label: spec for spec in selection["agents"] if spec.kind != "builtin" or spec.label != spec.source}
+    agents = {spec.label: spec for spec in selection["agents"] if not spec.is_plain_builtin}
     tasks = []
     for controller, scenario, mu, seed in itertools.product(
         selection["controllers"], selection["scenarios"], selection["mu"], selection["seeds"]

@@ -159,6 +159,13 @@ def sign_reversals(values: Sequence[float] | np.ndarray, deadband: float = SIGN_
     return int(np.count_nonzero(signs[1:] != signs[:-1])) if signs.size >= 2 else 0
 
 
+def _checked_period(period_s: float) -> float:
+    """``period_s`` if it is a finite number > 0 (s), else a ValueError naming it."""
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be finite and > 0 s, got {period_s!r}")
+    return period_s
+
+
 def deadline_misses(times_s: Sequence[float] | np.ndarray, period_s: float) -> int:
     """Number of steps whose computation time exceeded the control period, ``time > period_s``.
 
@@ -170,8 +177,7 @@ def deadline_misses(times_s: Sequence[float] | np.ndarray, period_s: float) -> i
     :param period_s: the control period (s), finite and > 0
     """
     times = _as_float_array(times_s, "times_s")
-    if not (math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"period_s must be finite and > 0 s, got {period_s!r}")
+    period_s = _checked_period(period_s)
     with np.errstate(invalid="ignore"):
         return int(np.count_nonzero(times > period_s))
 
@@ -213,9 +219,7 @@ def lateral_jerk(lateral_acceleration_mps2: Sequence[float] | np.ndarray, period
     :param period_s: the control period (s), finite and > 0
     """
     a_y = _as_float_array(lateral_acceleration_mps2, "lateral_acceleration_mps2")
-    if not (math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"period_s must be finite and > 0 s, got {period_s!r}")
-    return np.diff(a_y) / period_s
+    return np.diff(a_y) / _checked_period(period_s)
 
 
 def count_steps(flags: Sequence[bool] | np.ndarray) -> int:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.claims import claims_markdown
-from benchmarks.metrics import ERROR_STATE_NAMES
+from benchmarks.metrics import ERROR_STATE_NAMES, timing_stats
 from benchmarks.records import (
     EpisodeRecord,
     Metrics,
@@ -253,8 +253,7 @@ def timing_table(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
             row[f"{part}_p99_ms"] = math.nan
             if episodes and all(t is not None and series_name in t for t in timings):
                 pooled = np.concatenate([t[series_name] for t in timings if t is not None])
-                pooled = pooled[np.isfinite(pooled)]
-                row[f"{part}_p99_ms"] = float(np.percentile(pooled, 99) * 1e3) if pooled.size else math.nan
+                row[f"{part}_p99_ms"] = timing_stats(pooled)["p99_ms"]
         row["deadline_misses"] = _sum_if_all(episodes, "deadline_misses")
         table.append(row)
     return table

@@ -95,6 +95,11 @@ class AgentSpec:
         """One of :data:`AGENT_KINDS`."""
         return agent_kind(self.source)
 
+    @property
+    def is_plain_builtin(self) -> bool:
+        """A built-in controller under its own name (made by ``controllers.make`` as before, nothing to load)."""
+        return self.kind == "builtin" and self.label == self.source
+
 
 def _check_label(label: str, source: str) -> str:
     if not LABEL_PATTERN.fullmatch(label):

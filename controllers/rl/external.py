@@ -159,6 +159,8 @@ class SB3Policy:
                 f"{self.path}: observation space {_space_text(space)} is neither the env's Dict observation nor a "
                 "flattened (1-D Box) one"
             )
+        self._env_space: gym.Space | None = None
+        """The env's Dict observation space, once :meth:`check_spaces` accepted it (flattening follows it)."""
         self.vecnormalize = Path(vecnormalize) if vecnormalize is not None else None
         self._normalizer = self._load_normalizer(self.vecnormalize) if self.vecnormalize is not None else None
         self.diagnostics: PolicyDiagnostics = {}
@@ -264,9 +266,8 @@ class SB3Policy:
         if self.observation == "dict":
             model_obs: Any = {key: np.asarray(obs[key], dtype=sub.dtype) for key, sub in space.spaces.items()}
         else:
-            dict_space = getattr(self, "_env_space", None)
-            if dict_space is not None:
-                model_obs = gym.spaces.flatten(dict_space, dict(obs))
+            if self._env_space is not None:
+                model_obs = gym.spaces.flatten(self._env_space, dict(obs))
             else:  # the flattening of gymnasium: the Dict's keys in sorted order, each raveled
                 model_obs = np.concatenate([np.ravel(obs[key]) for key in sorted(obs)])
             model_obs = np.asarray(model_obs, dtype=space.dtype)
