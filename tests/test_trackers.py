@@ -255,7 +255,9 @@ def test_paper_psi_dot_ref_model_is_infeasible_leak_is_feasible_and_stabilizing(
         for x in (x_curve, x_straight):  # no certificate exists; whatever a solver returns is rejected
             with pytest.raises(LMIError) as err:
                 problem.solve(x)
-            assert err.value.status in ("infeasible", "verification_failed", "optimal_inaccurate"), err.value
+            # Clarabel 0.11 (cvxpy 1.9) stops with a solver error on x_straight where 0.10 reported
+            # infeasible or inaccurate: each is a refusal, never a certificate
+            assert err.value.status in ("infeasible", "verification_failed", "optimal_inaccurate", "solver_error"), err.value
 
     # lambda = 0.99 (our default): feasible and robustly stabilizing at all 4 vertices
     leak = design.vertices(True)
