@@ -40,6 +40,7 @@ from typing import NoReturn, cast
 
 import numpy as np
 from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtri as _trtri
 
 from controllers._blas import single_blas_thread
 
@@ -92,14 +93,12 @@ class _Group:
         self.nb = nb
         # F_p[i] = all blocks' F_bi flattened: sum_i z_i F_bi = (z @ F_p), <F_bi, W_b> summed = F_p @ W.ravel()
         self.F_p = np.ascontiguousarray(F.transpose(1, 0, 2, 3).reshape(p, nb * s * s))
-        self.F_rows = F.reshape(nb, p * s, s)  # rows of all F_bi of block b stacked
 
     def congruence(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``A_b F_bi B_b`` for stacks ``A, B`` (nb, s, s), flattened to (p, nb * s * s)."""
-        nb, s, p = self.nb, self.size, self.F_p.shape[0]
-        FB = (self.F_rows @ B).reshape(nb, p, s, s)  # F_bi B_b, one GEMM per block
-        AFB = A @ FB.transpose(0, 2, 1, 3).reshape(nb, s, p * s)  # A_b [F_b1 B_b, ..., F_bp B_b]
-        return AFB.reshape(nb, s, p, s).transpose(2, 0, 1, 3).reshape(p, -1)
+        # broadcast matmuls over (block, variable): no transposed copy of the (nb, p, s, s) stack in
+        # between (measured 8% of an online solve faster than one GEMM per block with two transposes)
+        return ((A[:, None] @ self.F) @ B[:, None]).transpose(1, 0, 2, 3).reshape(self.F_p.shape[0], -1)
 
     def combine(self, z: np.ndarray) -> np.ndarray:
         """``sum_i z_i F_bi`` (nb, s, s)."""
@@ -129,6 +128,17 @@ def _smallest_eigenvalues(V: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(V)[:, 0]
 
 
+def _triangular_inverses(L: np.ndarray) -> np.ndarray:
+    """Inverses of a stack ``L`` (k, s, s) of lower-triangular matrices with zero upper triangles
+    (Cholesky factors): one LAPACK ``trtri`` each (a quarter of ``np.linalg.inv``'s time on 17 x 17)."""
+    out = np.empty_like(L)
+    for k, lk in enumerate(L):
+        out[k], info = _trtri(lk, lower=1)
+        if info != 0:  # pragma: no cover - a Cholesky factor has a positive diagonal
+            raise SDPError(f"LAPACK trtri failed (info {info})", status="numerical_error")
+    return out
+
+
 def _cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(L L')^-1 b`` for a lower Cholesky factor ``L`` (p, p) and ``b`` (p,): one LAPACK ``potrs``."""
     x, info = _potrs(L, b, lower=1)
@@ -144,6 +154,10 @@ _WARM_X_SHIFT = 0.01
 _WARM_S_SHIFT = 0.05
 """``warm=``: ``S = F(z_prev) + max(_WARM_S_SHIFT * eta, -2 lambda_min F(z_prev)) I`` (``eta``: SDPT3's
 initial ``S`` scale, equilibrated problem)."""
+
+_REFINE_FRACTION = 0.01
+"""The corrector's direction is refined only while its residual ``|A(dX) - rp|`` exceeds this fraction
+of ``max(|rp|, tol_feas * (1 + |c|))`` (the primal residual, or its tolerance)."""
 
 _START_SCALE = 0.1
 """Factor on SDPT3's initial point ``X = xi I, S = eta I`` (equilibrated problem) of a cold start."""
@@ -185,6 +199,10 @@ class LMIProgram:
         for b, s in enumerate(self.sizes):
             by_size.setdefault(s, []).append(b)
         self.groups = [_Group(idx, np.stack([blocks[b] for b in idx])) for idx in by_size.values()]
+        # max_i |(F_bi)_kk| per group (nb, s): the coefficients' part of the equilibration
+        self._diag_F = [np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1) for g in self.groups]
+        # (D, equilibrated groups, nu) of the last solve: reused while the scaling D does not change
+        self._scaled_cache: tuple[list[np.ndarray], list[_Group], np.ndarray] | None = None
 
     # -------------------------------------------------------------- helpers
     def _group_offsets(self, offsets: Sequence[np.ndarray]) -> list[np.ndarray]:
@@ -229,18 +247,19 @@ class LMIProgram:
 
         :returns: ``(scaled groups, scaled offsets, D per group (nb, s), nu (p,))``
         """
-        D, Fs, F0s = [], [], []
-        for g, f0 in zip(self.groups, F0, strict=True):
-            diag = np.maximum(
-                np.abs(np.diagonal(f0, axis1=-2, axis2=-1)), np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1)
-            )  # (nb, s)
+        D, F0s = [], []
+        for f0, diag_F in zip(F0, self._diag_F, strict=True):
+            diag = np.maximum(np.abs(np.diagonal(f0, axis1=-2, axis2=-1)), diag_F)  # (nb, s)
             d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
-            dd = d[:, :, None] * d[:, None, :]
             D.append(d)
-            Fs.append(g.F * dd[:, None])
-            F0s.append(f0 * dd)
+            F0s.append(f0 * (d[:, :, None] * d[:, None, :]))
+        cached = self._scaled_cache
+        if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], D, strict=True)):
+            return cached[1], F0s, D, cached[2]  # the same scaling as the previous solve (only F_0 changed)
+        Fs = [g.F * (d[:, :, None] * d[:, None, :])[:, None] for g, d in zip(self.groups, D, strict=True)]
         nu = np.sqrt(sum(np.sum(F * F, axis=(0, 2, 3)) for F in Fs))
         groups = [_Group(list(g.index), F / nu[None, :, None, None]) for g, F in zip(self.groups, Fs, strict=True)]
+        self._scaled_cache = (D, groups, nu)
         return groups, F0s, D, nu
 
     # ---------------------------------------------------------------- solve
@@ -263,9 +282,12 @@ class LMIProgram:
             ``1 + ||c||`` / ``1 + ||F_0||`` are below this
         :param max_iter: iteration limit
         :param step_fraction: fraction of the step to the boundary of the PD cone
-        :param refine: iterative-refinement steps of the corrector's Newton direction (1 by default:
-            the Schur complement is ill-conditioned near the optimum); the predictor direction, which
-            only sets the centering parameter and a second-order term, is not refined
+        :param refine: at most this many iterative-refinement steps of the corrector's Newton direction
+            (1 by default: the Schur complement is ill-conditioned near the optimum), each only while the
+            direction's residual ``|A(dX) - rp|`` exceeds ``_REFINE_FRACTION`` times the larger of
+            ``|rp|`` and ``tol_feas * (1 + |c|)`` (below, a full step still cuts the primal residual
+            100-fold, or the error is far below the tolerance); the predictor direction, which only
+            sets the centering parameter and a second-order term, is not refined
         :param warm: a previous solution of this program (for other offsets): start from its
             ``z`` and dual matrices ``X``, shifted into the interior (see the module docstring)
             instead of SDPT3's default point; it need not be feasible for the new offsets
@@ -377,7 +399,7 @@ class LMIProgram:
             sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
             # corrector (centering + second-order term)
             Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a, strict=True)]
-            dz, dS, dX = newton.direction(Rc, refine)
+            dz, dS, dX = newton.direction(Rc, refine, _REFINE_FRACTION * max(float(np.linalg.norm(rp)), tol_feas * norm_c))
             ap, ad = newton.steps(dX, dS, step_fraction)
             if verbose:
                 print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
@@ -543,7 +565,7 @@ class _NewtonSystem:
         is not positive definite (even with a tiny diagonal regularization)."""
         # [L_X; L_S] per group (from the step test), their inverses in one call per group
         L_X = [l[:nb] for l, nb in zip(chol, nbs, strict=True)]
-        L_inv = [np.linalg.inv(l) for l in chol]
+        L_inv = [_triangular_inverses(l) for l in chol]
         LS_inv = [li[nb:] for li, nb in zip(L_inv, nbs, strict=True)]
         S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
         # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
@@ -561,8 +583,14 @@ class _NewtonSystem:
         XRd = [x @ rd for x, rd in zip(X, Rd, strict=True)]
         return cls(groups=groups, nbs=nbs, X=X, Rd=Rd, rp=rp, L_inv=L_inv, S_inv=S_inv, L_M=L_M, XRd=XRd)
 
-    def direction(self, Rc: list[np.ndarray], refine: int) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
-        """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``."""
+    def direction(
+        self, Rc: list[np.ndarray], refine: int, refine_tol: float = 0.0
+    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``.
+
+        :param refine: at most this many iterative-refinement steps of ``dz``
+        :param refine_tol: refine only while ``|A(dX) - rp| > refine_tol``
+        """
         groups, rp, L_M = self.groups, self.rp, self.L_M
         # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
         W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, self.XRd, self.S_inv, strict=True)]
@@ -571,7 +599,10 @@ class _NewtonSystem:
             dS = [g.combine(dz) + rd for g, rd in zip(groups, self.Rd, strict=True)]
             dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, self.X, dS, self.S_inv, strict=True)]
             if k < refine:
-                dz = dz + _cholesky_solve(L_M, LMIProgram._trace_F(groups, dX) - rp)
+                residual = LMIProgram._trace_F(groups, dX) - rp
+                if float(np.linalg.norm(residual)) <= refine_tol:
+                    break
+                dz = dz + _cholesky_solve(L_M, residual)
         return dz, dS, dX
 
     def scaled_directions(self, dX: list[np.ndarray], dS: list[np.ndarray]) -> list[np.ndarray]:
