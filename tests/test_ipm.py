@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, solve_lmi_program
-from controllers.rmpc.lmi import KothareProblem, LMIError
+from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, _Group, _triangular_inverses, solve_lmi_program
+from controllers.rmpc.lmi import SCREEN_MARGIN, KothareProblem, LMIError
 from controllers.rmpc.trackers import TrackerDesign
 
 # Kothare, Balakrishnan & Morari (1996), Example 1 (as in tests/test_lmi.py)
@@ -256,7 +256,9 @@ def test_ipm_failure_falls_back_to_clarabel_and_says_so(monkeypatch):
     def broken(*args, **kwargs):
         raise SDPError("forced", status="max_iterations")
 
-    monkeypatch.setattr(problem.program, "solve", broken)
+    # every program: the next solve is screened (a smaller program than problem.program), and a
+    # failed screened solve is re-solved with every block before the fallback
+    monkeypatch.setattr(LMIProgram, "solve", broken)
     sol = problem.solve(x)
     assert sol.solver == "CLARABEL" and "max_iterations" in sol.fallback
 
@@ -306,3 +308,72 @@ def test_ipm_solves_the_nested_problem_like_clarabel():
     ref = KothareProblem(*args, nested=True).solve(x, outer.Q)
     assert fast.gamma <= ref.gamma <= fast.gamma * (1 + 1e-3)  # Clarabel with back-off: slightly above
     assert np.linalg.eigvalsh(outer.Q - fast.Q).min() > -1e-9
+
+
+def test_group_congruence_equals_the_per_block_products():
+    """``A_b F_bi B_b`` of every block and variable, laid out as the Gram factor of the Schur complement."""
+    rng = np.random.default_rng(3)
+    nb, p, s = 3, 5, 4
+    F = rng.normal(size=(nb, p, s, s))
+    A, B = rng.normal(size=(nb, s, s)), rng.normal(size=(nb, s, s))
+    G = _Group(list(range(nb)), F).congruence(A, B)
+    expected = np.stack([np.concatenate([(A[b] @ F[b, i] @ B[b]).ravel() for b in range(nb)]) for i in range(p)])
+    np.testing.assert_allclose(G, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_triangular_inverses_match_numpy():
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(6, 7, 7))
+    L = np.linalg.cholesky(a @ np.swapaxes(a, -1, -2) + np.eye(7))
+    inv = _triangular_inverses(L)
+    np.testing.assert_allclose(inv, np.linalg.inv(L), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(inv @ L, np.broadcast_to(np.eye(7), L.shape), atol=1e-12)
+    assert np.all(np.triu(inv, 1) == 0.0)
+
+
+def _toy_sequence():
+    """States along which the input bound of the textbook example goes from slack to binding."""
+    return [np.array([0.02, 0.0]), np.array([0.05, 0.0]), np.array([0.06, 0.0]), np.array([0.2, 0.0]), np.array([0.19, 0.01])]
+
+
+def test_screened_solves_reach_the_full_optimum_and_certify_what_they_left_out():
+    """After the first solve, blocks with margins above SCREEN_MARGIN are left out; the solution is
+    the same optimum (gamma within the solver's tolerance) and the conditions left out hold strictly.
+    When a condition left out would fail (the input bound binds at x = 0.2), the problem is
+    re-solved with every block."""
+    args = (KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5])
+    screened = KothareProblem(*args, solver="IPM", fallback_solver=None)
+    full = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=False)
+    outs = []
+    for x in _toy_sequence():
+        a, b = screened.solve(x), full.solve(x)
+        assert b.screened_out == ()
+        assert a.gamma == pytest.approx(b.gamma, rel=1e-5)
+        np.testing.assert_allclose(a.K, b.K, rtol=1e-3, atol=1e-6 * np.abs(b.K).max())
+        assert all(a.margins[name] > 0.0 for name in a.screened_out)
+        assert min(a.margins.values()) >= 0.0
+        outs.append(a.screened_out)
+    assert outs[0] == ()  # no margins yet: every block
+    assert "input[0]" in outs[1] and "decrease[0]" not in outs[1] and "ellipsoid" not in outs[1]
+    # at x = 0.2 the input bound binds: the screened solve (input left out) fails it, re-solved in full
+    assert outs[3] == () and screened.screen_retries >= 1 and full.screen_retries == 0
+    screened.forget_warm_start()
+    assert screened.solve(_toy_sequence()[1]).screened_out == ()  # a new episode starts in full
+
+
+def test_vehicle_screening_leaves_out_the_slack_bounds():
+    """On the vehicle (15 distinct blocks) the state and input bounds are far from binding: the
+    screened solves keep the four cost blocks and the ellipsoid, and reach the full optimum."""
+    d = TrackerDesign(use_cache=False)
+    args = (d.vertices(True), *d.weights(True), *d.bounds(True))
+    screened = KothareProblem(*args, solver="IPM", fallback_solver=None)
+    full = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=False)
+    x0 = d.table_states(True)[0]
+    for k in range(4):
+        x = 0.1 * x0 * (1.0 - 0.1 * k)  # well inside the outermost ellipsoid, where bounds bind
+        a, b = screened.solve(x), full.solve(x)
+        assert a.gamma == pytest.approx(b.gamma, rel=1e-5)
+        assert min(a.margins.values()) >= 0.0
+    kept = {screened._condition(blk) for blk in screened.ipm_blocks} - set(a.screened_out)
+    assert kept == {"ellipsoid", "decrease[0]", "decrease[1]", "decrease[2]", "decrease[3]"}
+    assert all(b.margins[name] > SCREEN_MARGIN for name in a.screened_out)

@@ -28,6 +28,16 @@ from the previous solution (``warm_start``); when the IPM fails or its result do
 verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
 solution says so (``KothareSolution.fallback``).
 
+**Screening** (``screen=True``, IPM only): most LMIs are far from binding (on the vehicle's
+closed-loop states the state and input bounds keep margins above 0.6; only the four cost
+blocks and the ellipsoid bind). After a solve, the blocks whose certificate margin exceeds
+:data:`SCREEN_MARGIN` are left out of the next solve (5 of 15 blocks remain, 75 of 145 rows);
+the full certificate is checked as always, and the conditions left out must hold strictly
+(margin ``> 0``), else the problem is re-solved with every block. Such a solution is feasible
+for the full problem, and it is optimal within the same duality gap: the reduced problem's
+optimum is at most the full one's, and its dual matrices, padded with ``X_b = 0`` for the blocks
+left out, are dual feasible for the full problem. ``KothareSolution.screened_out`` names them.
+
 Every solution is **certified** independently of the solver (:mod:`controllers.rmpc.certificate`):
 from ``gamma, Q, Y`` in float64, the properties the theorems use (Lyapunov decrease in
 ``P = gamma Q^-1`` form at every vertex, input and state bounds on the ellipsoid,
@@ -90,6 +100,10 @@ DEFAULT_VERIFY_TOL: float = CERTIFICATE_TOL
 CVXPY_BACKOFF: float = 1e-5
 """cvxpy path: every LMI block is solved as ``block >= backoff I`` (scaled problem, ``|x| = 1``),
 so that a solution returned within the solver's tolerances still satisfies the LMIs strictly."""
+
+SCREEN_MARGIN: float = 0.1
+"""``screen=True``: a block whose certificate margin at the previous solve exceeds this is left out
+of the next IPM solve (and checked by the certificate afterwards)."""
 
 MAX_Q_CONDITION: float = 1e12
 """Largest accepted condition number of ``Q`` (else ``K = Y Q^-1`` is meaningless)."""
@@ -163,6 +177,8 @@ class KothareSolution:
     :param iterations: solver iterations, if reported
     :param fallback: why the primary solver (``"IPM"``) was not used, when this solution
         comes from the fallback solver; ``None`` otherwise
+    :param screened_out: the certificate conditions whose LMI blocks the IPM left out of this
+        solve (``screen=True``); each held strictly afterwards
     """
 
     gamma: float
@@ -175,6 +191,7 @@ class KothareSolution:
     margins: dict[str, float] = field(default_factory=dict)
     iterations: int | None = None
     fallback: str | None = None
+    screened_out: tuple[str, ...] = ()
 
     @property
     def worst_margin(self) -> tuple[str, float]:
@@ -265,6 +282,10 @@ class KothareProblem:
         :mod:`controllers.rmpc.ipm`).
         The result is still verified; a failed solve from this start is retried from the
         default start before the fallback solver. :meth:`forget_warm_start` drops it
+    :param screen: ``"IPM"`` only: leave out of each solve the LMI blocks whose certificate
+        margin at the previous solve exceeded :data:`SCREEN_MARGIN`; the full certificate is
+        checked after the solve, and if a condition left out does not hold strictly the problem
+        is re-solved with every block (see the module docstring; counted in :attr:`screen_retries`)
     """
 
     def __init__(
@@ -284,6 +305,7 @@ class KothareProblem:
         fallback_solver: str | None = "CLARABEL",
         fallback_options: dict[str, Any] | None = None,
         warm_start: bool = True,
+        screen: bool = True,
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape
@@ -339,6 +361,12 @@ class KothareProblem:
         self.ipm_blocks: list[int] = []  # indices (into block_names) of the blocks the IPM solves: no repeats
         self.warm_start = bool(warm_start)
         self._last_ipm: SDPResult | None = None  # the last successful IPM solve (of the scaled problem)
+        self._last_ipm_blocks: tuple[int, ...] = ()  # the blocks _last_ipm was solved with
+        self.screen = bool(screen)
+        self.screen_retries = 0  # screened solves re-solved with every block
+        self._screen_margins: dict[str, float] | None = None  # certificate margins of the last IPM solution
+        self._programs: dict[tuple[int, ...], LMIProgram] = {}  # the IPM's programs by the blocks they hold
+        self._coef: list[np.ndarray] = []  # F_bi of every block (p, s_b, s_b)
 
     @staticmethod
     def _defaults(solver: str) -> dict[str, Any]:
@@ -459,12 +487,33 @@ class KothareProblem:
             e[i] = 1.0
             for b, (blk, b0) in enumerate(zip(at(e), base, strict=True)):
                 coef[b][i] = blk - b0
-        c = np.zeros(p)
-        c[-1] = 1.0
         self._build_offset_map()
+        self._coef = coef
         self.ipm_blocks = self._distinct_blocks(coef)
-        self.program = LMIProgram(c, [coef[b] for b in self.ipm_blocks])
+        self.program = self._program(tuple(self.ipm_blocks))
         return self.program
+
+    def _program(self, blocks: tuple[int, ...]) -> LMIProgram:
+        """The IPM's program of the blocks ``blocks`` (indices into :attr:`block_names`), built once."""
+        program = self._programs.get(blocks)
+        if program is None:
+            c = np.zeros(self._coef[0].shape[0])
+            c[-1] = 1.0  # minimize gamma
+            program = self._programs[blocks] = LMIProgram(c, [self._coef[b] for b in blocks])
+        return program
+
+    def _condition(self, block: int) -> str:
+        """The certificate condition of block ``block`` (``cost[j]`` is certified as ``decrease[j]``)."""
+        return self.block_names[block].replace("cost", "decrease", 1)
+
+    def _screened_blocks(self) -> tuple[int, ...] | None:
+        """The blocks of the next screened solve, or ``None`` for every block (no margins yet, nothing to
+        leave out, or ``screen=False``)."""
+        margins = self._screen_margins
+        if not self.screen or margins is None:
+            return None
+        kept = tuple(b for b in self.ipm_blocks if not margins[self._condition(b)] > SCREEN_MARGIN)
+        return kept if len(kept) < len(self.ipm_blocks) else None
 
     def _distinct_blocks(self, coef: list[np.ndarray]) -> list[int]:
         """Indices of the blocks that differ from every earlier block (in ``F_bi`` and in ``F_b0``).
@@ -542,29 +591,91 @@ class KothareProblem:
         return self._offset_buffer
 
     def _solve_ipm(
-        self, x: np.ndarray, Q_outer: np.ndarray | None, u_max2: np.ndarray, x_max2: np.ndarray
+        self,
+        x: np.ndarray,
+        Q_outer: np.ndarray | None,
+        u_max2: np.ndarray,
+        x_max2: np.ndarray,
+        blocks: tuple[int, ...] | None = None,
     ) -> tuple[float, np.ndarray, np.ndarray, int]:
-        """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`."""
-        program = self.program if self.program is not None else self._build_program()
+        """IPM solve of the (scaled) problem: ``(gamma, Q, Y, iterations)``; raises :class:`SDPError`.
+
+        :param blocks: the blocks to solve with (indices into :attr:`block_names`); ``None``: every
+            distinct block (:attr:`ipm_blocks`)
+        """
+        if self.program is None:
+            self._build_program()
+        blocks = tuple(self.ipm_blocks) if blocks is None else blocks
+        program = self._program(blocks)
         offsets = self._offsets(x, Q_outer, u_max2, x_max2)
-        offsets = [offsets[b] for b in self.ipm_blocks]
+        offsets = [offsets[b] for b in blocks]
         res = None
         if self.warm_start and self._last_ipm is not None:
             try:
-                res = program.solve(offsets, warm=self._last_ipm, **self.solver_options)
+                res = program.solve(offsets, warm=self._warm_for(blocks), **self.solver_options)
             except SDPError:
                 self._last_ipm = None  # retried below from the default start
         if res is None:
             res = program.solve(offsets, **self.solver_options)
         if self.warm_start:
-            self._last_ipm = res
+            self._last_ipm, self._last_ipm_blocks = res, blocks
         gamma, Q, Y = self._variables(res.z)
         return gamma, Q, Y, res.iterations
 
+    def _warm_for(self, blocks: tuple[int, ...]) -> SDPResult:
+        """The last IPM solution as a start for the program of ``blocks``: its dual matrix for every
+        block it had, ``X_b = 0`` for the others (the solver shifts every ``X_b`` into the interior)."""
+        last = self._last_ipm
+        assert last is not None, "called only with a previous solution"
+        if blocks == self._last_ipm_blocks:
+            return last
+        where = {b: k for k, b in enumerate(self._last_ipm_blocks)}
+        X = [last.X[where[b]] if b in where else np.zeros(self._coef[b].shape[1:]) for b in blocks]
+        min_eigs = np.array([last.min_eigs[where[b]] if b in where else np.nan for b in blocks])
+        return replace(last, X=X, min_eigs=min_eigs)
+
+    def _solve_ipm_verified(
+        self,
+        x: np.ndarray,
+        Q_outer: np.ndarray | None,
+        x_s: np.ndarray,
+        Q_outer_s: np.ndarray | None,
+        u_max2: np.ndarray,
+        x_max2: np.ndarray,
+        s2: float,
+    ) -> tuple[float, np.ndarray, np.ndarray, int, dict[str, float], np.ndarray, tuple[str, ...]]:
+        """IPM solve (screened if possible, see the module docstring) and the certificate:
+        ``(gamma, Q, Y, iterations, margins, K, screened_out)``, unscaled.
+
+        :raises SDPError: the IPM failed on the full problem
+        :raises LMIError: the full problem's solution does not verify
+        """
+        iterations = 0
+        screened = self._screened_blocks()
+        if screened is not None:
+            out = set(self.ipm_blocks) - set(screened)
+            screened_out = tuple(self._condition(b) for b in self.ipm_blocks if b in out)
+            try:
+                gamma, Q, Y, iterations = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2, screened)
+                gamma, Q, Y = gamma * s2, Q * s2, Y * s2
+                margins, K = self.verify(gamma, Q, Y, x, Q_outer)
+                if all(margins[name] > 0.0 for name in screened_out):
+                    self._screen_margins = margins
+                    return gamma, Q, Y, iterations, margins, K, screened_out
+            except (SDPError, LMIError):
+                pass  # re-solved below with every block
+            self.screen_retries += 1
+        gamma, Q, Y, its = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2)
+        gamma, Q, Y = gamma * s2, Q * s2, Y * s2
+        margins, K = self.verify(gamma, Q, Y, x, Q_outer)
+        self._screen_margins = margins
+        return gamma, Q, Y, iterations + its, margins, K, ()
+
     def forget_warm_start(self) -> None:
         """Start the next IPM solve from the default point (e.g. at the start of an episode, so
-        that its solutions do not depend on earlier episodes)."""
+        that its solutions do not depend on earlier episodes), with every block (no screening)."""
         self._last_ipm = None
+        self._screen_margins = None
 
     # ------------------------------------------------------------------ solve
     def _check_x(self, x: np.ndarray, Q_outer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -615,9 +726,9 @@ class KothareProblem:
         if self.solver == FAST_SOLVER:
             t0 = time.perf_counter()
             try:
-                gamma, Q, Y, iterations = self._solve_ipm(x_s, Q_outer_s, u_max2, x_max2)
-                gamma, Q, Y = gamma * s2, Q * s2, Y * s2
-                margins, K = self.verify(gamma, Q, Y, x, Q_outer)
+                gamma, Q, Y, iterations, margins, K, screened_out = self._solve_ipm_verified(
+                    x, Q_outer, x_s, Q_outer_s, u_max2, x_max2, s2
+                )
                 return KothareSolution(
                     gamma=gamma,
                     Q=Q,
@@ -628,6 +739,7 @@ class KothareProblem:
                     solve_time_s=time.perf_counter() - t0,
                     margins=margins,
                     iterations=iterations,
+                    screened_out=screened_out,
                 )
             except (SDPError, LMIError) as exc:
                 if self.fallback_solver is None:
