@@ -249,7 +249,7 @@ def test_vehicle_ipm_gamma_matches_clarabel_200(vehicle):
 
 
 def test_ipm_failure_falls_back_to_clarabel_and_says_so(monkeypatch):
-    problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM")
+    problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", screen=True)
     x = np.array([0.05, 0.0])
     problem.solve(x)
 
@@ -342,8 +342,8 @@ def test_screened_solves_reach_the_full_optimum_and_certify_what_they_left_out()
     When a condition left out would fail (the input bound binds at x = 0.2), the problem is
     re-solved with every block."""
     args = (KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, [0.5, 0.5])
-    screened = KothareProblem(*args, solver="IPM", fallback_solver=None)
-    full = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=False)
+    screened = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=True)
+    full = KothareProblem(*args, solver="IPM", fallback_solver=None)  # screen=False by default
     outs = []
     for x in _toy_sequence():
         a, b = screened.solve(x), full.solve(x)
@@ -366,8 +366,8 @@ def test_vehicle_screening_leaves_out_the_slack_bounds():
     screened solves keep the four cost blocks and the ellipsoid, and reach the full optimum."""
     d = TrackerDesign(use_cache=False)
     args = (d.vertices(True), *d.weights(True), *d.bounds(True))
-    screened = KothareProblem(*args, solver="IPM", fallback_solver=None)
-    full = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=False)
+    screened = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=True)
+    full = KothareProblem(*args, solver="IPM", fallback_solver=None)
     x0 = d.table_states(True)[0]
     for k in range(4):
         x = 0.1 * x0 * (1.0 - 0.1 * k)  # well inside the outermost ellipsoid, where bounds bind

@@ -155,6 +155,26 @@ def test_online_uses_the_ipm(online):
     assert d["solver"] == "IPM" and d["solver_fallback"] is None and d["iterations"] > 0
 
 
+def test_online_screens_slack_blocks_and_still_certifies_every_condition(online):
+    """After the first step of an episode the IPM leaves the slack state and input bounds out;
+    every condition is certified, and the gain is the unscreened problem's (same optimum)."""
+    design = online.design
+    full = KothareProblem(design.vertices(True), *design.weights(True), online.u_max, online.x_max, solver="IPM")
+    online.reset()
+    xs = [np.array([0.03, 0.0, 0.0, 0.0, 0.0, 0.005]) * (1.0 - 0.1 * k) for k in range(4)]
+    for k, x in enumerate(xs):
+        u = online.control(x)
+        sol = online.last_solution
+        assert online.diagnostics["solver"] == "IPM"
+        assert (sol.screened_out == ()) == (k == 0)  # the first step of an episode solves every block
+        assert set(sol.margins) == {name.replace("cost", "decrease") for name in online.problem.block_names}
+        assert min(sol.margins.values()) >= 0.0 and all(sol.margins[c] > 0.0 for c in sol.screened_out)
+        ref = full.solve(x)
+        assert sol.gamma == pytest.approx(ref.gamma, rel=1e-5)
+        assert u == pytest.approx(float((ref.K @ x)[0]), rel=1e-3, abs=1e-9)
+    assert "input[0]" in sol.screened_out and "decrease[0]" not in sol.screened_out
+
+
 def test_online_monte_carlo_robust_invariance_250(online):
     """250 trajectories x 5 steps (1250 LMI solves): invariance, constraints, gamma decreasing."""
     _online_monte_carlo(online, n_traj=250, n_steps=5, seed=8)

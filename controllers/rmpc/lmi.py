@@ -28,7 +28,7 @@ from the previous solution (``warm_start``); when the IPM fails or its result do
 verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
 solution says so (``KothareSolution.fallback``).
 
-**Screening** (``screen=True``, IPM only): most LMIs are far from binding (on the vehicle's
+**Screening** (``screen=True``, IPM only; the online tracker's setting): most LMIs are far from binding (on the vehicle's
 closed-loop states the state and input bounds keep margins above 0.6; only the four cost
 blocks and the ellipsoid bind). After a solve, the blocks whose certificate margin exceeds
 :data:`SCREEN_MARGIN` are left out of the next solve (5 of 15 blocks remain, 75 of 145 rows);
@@ -282,10 +282,11 @@ class KothareProblem:
         :mod:`controllers.rmpc.ipm`).
         The result is still verified; a failed solve from this start is retried from the
         default start before the fallback solver. :meth:`forget_warm_start` drops it
-    :param screen: ``"IPM"`` only: leave out of each solve the LMI blocks whose certificate
-        margin at the previous solve exceeded :data:`SCREEN_MARGIN`; the full certificate is
-        checked after the solve, and if a condition left out does not hold strictly the problem
-        is re-solved with every block (see the module docstring; counted in :attr:`screen_retries`)
+    :param screen: ``"IPM"`` only (the online tracker sets it): leave out of each solve the LMI
+        blocks whose certificate margin at the previous solve exceeded :data:`SCREEN_MARGIN`; the
+        full certificate is checked after the solve, and if a condition left out does not hold
+        strictly the problem is re-solved with every block (see the module docstring; counted in
+        :attr:`screen_retries`)
     """
 
     def __init__(
@@ -305,7 +306,7 @@ class KothareProblem:
         fallback_solver: str | None = "CLARABEL",
         fallback_options: dict[str, Any] | None = None,
         warm_start: bool = True,
-        screen: bool = True,
+        screen: bool = False,
     ) -> None:
         self.vertices = _check_vertices(vertices)
         n, m = self.vertices[0][1].shape

@@ -297,6 +297,7 @@ class _OnlineSolverOptions(TypedDict, total=False):
     solver_options: dict[str, Any] | None
     fallback_solver: str | None
     fallback_options: dict[str, Any] | None
+    screen: bool
 
 
 class OnlineTracker(_Tracker):
@@ -304,10 +305,12 @@ class OnlineTracker(_Tracker):
 
     A failed solve falls back to the last verified gain (flag ``fallback``); before the
     first successful solve the fallback is the gain solved at construction for the
-    outermost table design state. With ``online_solver="IPM"`` a failed or unverified IPM
-    solve is first re-solved with ``design.solver`` (Clarabel): diagnostics ``solver`` (which
-    solver produced the gain), ``iterations`` and ``solver_fallback`` (the IPM failure, or
-    ``None``).
+    outermost table design state. With ``online_solver="IPM"`` each solve leaves out the LMI
+    blocks that were slack at the previous step (``KothareProblem(screen=True)``; every
+    condition is still certified, and the first step after :meth:`reset` solves them all),
+    and a failed or unverified IPM solve is first re-solved with ``design.solver`` (Clarabel):
+    diagnostics ``solver`` (which solver produced the gain), ``iterations`` and
+    ``solver_fallback`` (the IPM failure, or ``None``).
     """
 
     name = "online"
@@ -318,7 +321,12 @@ class OnlineTracker(_Tracker):
         online = str(design.online_solver).upper()
         options: _OnlineSolverOptions
         if online == FAST_SOLVER:
-            options = {"solver": FAST_SOLVER, "fallback_solver": design.solver, "fallback_options": design.solver_options}
+            options = {
+                "solver": FAST_SOLVER,
+                "fallback_solver": design.solver,
+                "fallback_options": design.solver_options,
+                "screen": True,  # leave the slack LMI blocks out, certify all (KothareProblem)
+            }
         else:
             options = {"solver": online, "solver_options": design.solver_options}
         self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max, **options)
