@@ -5,7 +5,8 @@ table: median and max microseconds per call on the states of a closed-loop quint
 change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
 :mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
 problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
-build time without cache. Figures are wall-clock on this
+build time without cache, and the online targets of the real-time issue (median <= 5 ms and
+>= 18x faster than the DPP peer, both measured in this run). Figures are wall-clock on this
 machine; run it on an idle machine and read the medians.
 """
 
@@ -21,6 +22,7 @@ import numpy as np
 from benchmarks.metrics import ERROR_STATE_NAMES
 from controllers.planning import quintic_lane_change, tracking_error
 from controllers.rmpc import TRACKER_NAMES, KothareProblem, TrackerDesign, make_tracker
+from controllers.rmpc.trackers import OnlineTracker
 from rmpc_env.config import default_config
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant
@@ -34,6 +36,10 @@ SPEED: float = _CONFIG["speed"]
 LANE_WIDTH: float = _CONFIG["lane_width"]
 """Lateral offset of the lane change (m)."""
 _N_ERRORS = len(ERROR_STATE_NAMES)
+ONLINE_TARGET_MS: float = 5.0
+"""Target median of the online tracker's step (ms)."""
+ONLINE_TARGET_RATIO: float = 18.0
+"""Target ratio of the cvxpy + Clarabel (DPP) peer's median to the online tracker's, same run."""
 
 
 def recorded_states(steps: int) -> np.ndarray:
@@ -75,6 +81,8 @@ def main(argv: list[str] | None = None) -> None:
     moving = states[np.linalg.norm(states, axis=1) > 1e-3][: args.online_steps]
     rows = []
     online_diagnostics = []
+    online_screened: list[tuple[str, ...]] = []  # the conditions each online solve left out
+    online_retries = [0]
     for name in TRACKER_NAMES:
         tracker = make_tracker(name)
         xs = moving if name == "online" else states
@@ -84,12 +92,16 @@ def main(argv: list[str] | None = None) -> None:
             tracker.control(x)
         tracker.reset()
         if name == "online":
+            assert isinstance(tracker, OnlineTracker)
 
             def control_and_record(x, tracker=tracker):
                 tracker.control(x)
                 online_diagnostics.append(dict(tracker.diagnostics))
+                online_screened.append(tracker.last_solution.screened_out)
 
+            retries = tracker.problem.screen_retries
             rows.append((name, time_calls(control_and_record, xs)))
+            online_retries[0] = tracker.problem.screen_retries - retries
         else:
             rows.append((name, time_calls(tracker.control, xs)))
     clarabel = make_tracker("online", online_solver="CLARABEL")
@@ -129,13 +141,25 @@ def main(argv: list[str] | None = None) -> None:
     ratio = medians["online (rebuild each step)"] / medians["online"]
     print()
     print(f"online vs rebuild: {ratio:.2f}x faster (median)")
-    print(f"online vs cvxpy + Clarabel (DPP): {medians['online (cvxpy + Clarabel, DPP)'] / medians['online']:.2f}x faster")
+    dpp_ratio = medians["online (cvxpy + Clarabel, DPP)"] / medians["online"]
+    print(f"online vs cvxpy + Clarabel (DPP): {dpp_ratio:.2f}x faster")
+    online_ms = 1e3 * medians["online"]
+    print(
+        f"online target: median {online_ms:.2f} ms (target <= {ONLINE_TARGET_MS:g} ms: "
+        f"{'met' if online_ms <= ONLINE_TARGET_MS else 'NOT met'}), {dpp_ratio:.2f}x the DPP peer "
+        f"(target >= {ONLINE_TARGET_RATIO:g}x: {'met' if dpp_ratio >= ONLINE_TARGET_RATIO else 'NOT met'})"
+    )
     iterations = [d["iterations"] for d in online_diagnostics if d["solver"] == "IPM"]
     fallbacks = sum(d["solver_fallback"] is not None for d in online_diagnostics)
     failed = sum(d["fallback"] for d in online_diagnostics)
     print(
         f"online IPM iterations per step: median {statistics.median(iterations):.0f}, max {max(iterations)}; "
         f"Clarabel fallback {fallbacks}/{len(online_diagnostics)} steps; last-gain fallback {failed}"
+    )
+    screened = sum(bool(out) for out in online_screened)
+    print(
+        f"online screening: {screened}/{len(online_screened)} steps solved without the slack LMI blocks "
+        f"(each certified in full), {online_retries[0]} re-solved with every block"
     )
     for label, t in build_times.items():
         print(f"offline table build, {label}, {design.table_size} ellipsoids: {t:.2f} s")
