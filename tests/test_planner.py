@@ -443,3 +443,57 @@ def test_plan_steers_around_a_crossing_pedestrian(mu):
     log, _planner = fly_plan(actors, mu)
     assert log[:, 3].min() >= MARGIN_M
     assert log[:, 2].min() > -2.0 + EGO_W / 2 and log[:, 2].max() < 10.0 - EGO_W / 2
+
+
+# --------------------------------------------------------------------------- iteration budget
+
+
+class _Recorder(APFPlanner):
+    """An APFPlanner that keeps the diagnostics of every replan."""
+
+    def _plan(self, obs, reason):
+        tr = super()._plan(obs, reason)
+        self.replans = [*getattr(self, "replans", []), dict(self.diagnostics)]
+        return tr
+
+
+def test_a_one_iteration_budget_still_plans_safely_and_says_it_did_not_converge():
+    # one L-BFGS-B iteration per replan: the plan is the previous plan improved by one step
+    # (never a costlier one), the warm starts carry the optimization over the replans
+    actors = [stopped_obstacle(), fast_vehicle()]
+    planner = _Recorder(road_mu=1.0, iteration_budget=1)
+    log, planner = fly_plan(actors, 1.0, planner=planner)
+    assert log[:, 3].min() >= MARGIN_M
+    assert abs(log[-1, 2]) < 0.3  # the lane change is completed
+    replans = planner.replans
+    assert all(d["iterations"] <= 1 and d["source"] == "apf" for d in replans)
+    assert any(not d["converged"] and d["budget_exhausted"] for d in replans)
+    warning = next(d for d in replans if d["reason"] == "warning")
+    assert warning["starts"] == 1 and warning["budget_exhausted"]  # no iteration left for the other starts
+
+
+def test_the_budget_is_shared_by_the_starts_of_an_event_and_bounds_the_replan():
+    # the V2X warning with the fast car alongside: a multi-start event replan
+    cars = [(-25.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1), (60.0, 0.0, 0.0, 0.0, 4.5, 2.0, 0)]
+    obs = make_obs(ego_x=0.0, objects=cars, warning=True, tsw=0.0)
+    full = APFPlanner(iteration_budget=1000)
+    full.reset(obs)
+    full.step(obs)
+    small = APFPlanner(iteration_budget=12)
+    small.reset(obs)
+    small.step(obs)
+    d_full, d_small = full.diagnostics, small.diagnostics
+    assert d_full["reason"] == d_small["reason"] == "warning"
+    assert d_full["converged"] and d_full["starts"] >= 3
+    assert d_small["iterations"] <= 12 and d_small["starts"] >= 3  # every start got a share
+    assert d_small["cost"] >= d_full["cost"] - 1e-9  # less work, never a better optimum
+    assert np.isfinite(d_small["cost"]) and small.trajectory.source == "apf"
+
+
+def test_budget_and_tolerance_are_validated():
+    with pytest.raises(ValueError, match="iteration_budget"):
+        APFPlanner(iteration_budget=0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        APFPlanner(max_iterations=0)
+    with pytest.raises(ValueError, match="ftol"):
+        APFPlanner(ftol=0.0)

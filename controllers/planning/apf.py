@@ -19,7 +19,7 @@ for the tracker:
    exactly for piecewise-constant ``u``. The lateral acceleration ``v |u|`` is bounded by
    ``lat_accel_fraction * road_mu * g`` (box bounds on ``u``). ``y`` is linear in ``u``
    (``y = y_free + G u``), so the gradient of ``J_traj`` is analytic
-   (``G^T dJ/dy + ...``, both products by cumulative sums); it is solved with scipy's
+   (``G^T dJ/dy + ...``, products by the dense lower-triangular ``G``); it is solved with scipy's
    L-BFGS-B, warm-started from the previous plan. The potentials are not convex: on events
    and whenever the warm-started solution still meets an object, it is also started from
    the reference's own input and from a pass on either side of the conflict, and the best
@@ -60,13 +60,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 from controllers._blas import single_blas_thread
 from controllers.planning.potentials import (
     PotentialParams,
     lane_marks,
-    lane_potential,
     predict_objects,
     road_edges,
     road_potential,
@@ -102,7 +101,14 @@ class PlannerConfig:
     :param ref_accel_fraction: fraction of ``mu g`` for the automatic quintic duration
     :param min_duration_s: shortest automatic lane-change duration (s)
     :param max_duration_s: longest automatic lane-change duration (s)
-    :param max_iterations: L-BFGS-B iteration limit per solve
+    :param max_iterations: L-BFGS-B iteration limit per start
+    :param iteration_budget: L-BFGS-B iterations per replan over all starts (>= 1): the first
+        start may use all of it; the other starts share what is left equally, and the best of
+        them, if its share stopped it, is continued with the rest. When the budget stops the
+        optimizer the plan is the lowest-cost iterate found (never costlier than its start,
+        the previous plan or the reference's input), reported as ``diagnostics["converged"] = False``
+    :param ftol: L-BFGS-B's relative cost-decrease tolerance (stop when
+        ``(J_k - J_{k+1}) / max(|J_k|, |J_{k+1}|, 1) <= ftol``)
     :param reinit_threshold_m: replan from the measured state instead of the previous plan
         when the ego is farther than this from it (m)
     :param multi_start: on events (warning, new pedestrian) and whenever the warm-started
@@ -129,6 +135,8 @@ class PlannerConfig:
     min_duration_s: float = 3.5
     max_duration_s: float = 6.0
     max_iterations: int = 100
+    iteration_budget: int = 50
+    ftol: float = 1e-7
     reinit_threshold_m: float = 0.5
     multi_start: bool = True
     conflict_level: float = 0.05
@@ -174,8 +182,12 @@ class PlannerConfig:
             )
         if self.min_duration_s > self.max_duration_s:
             raise ValueError(f"PlannerConfig.min_duration_s ({self.min_duration_s}) > max_duration_s ({self.max_duration_s})")
-        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 0:
-            raise ValueError(f"PlannerConfig.max_iterations must be an integer >= 0, got {self.max_iterations!r}")
+        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
+            raise ValueError(f"PlannerConfig.max_iterations must be an integer >= 1, got {self.max_iterations!r}")
+        if int(self.iteration_budget) != self.iteration_budget or self.iteration_budget < 1:
+            raise ValueError(f"PlannerConfig.iteration_budget must be an integer >= 1, got {self.iteration_budget!r}")
+        if not (np.isfinite(self.ftol) and 0 < self.ftol < 1):
+            raise ValueError(f"PlannerConfig.ftol must be in (0, 1), got {self.ftol!r}")
 
     @property
     def substeps(self) -> int:
@@ -188,42 +200,29 @@ class PlannerConfig:
         return self.Ts * self.substeps
 
 
-def _apply_G(u: np.ndarray, v: float, h: float) -> np.ndarray:
-    """``G u``: the lateral displacement ``y_k - y_free,k`` (k = 1..N) caused by the yaw rates ``u``.
-
-    ``chi_k = h sum_{j<k} u_j``, ``y_k = y_{k-1} + v h chi_{k-1} + v h^2 u_{k-1} / 2``, i.e.
-    ``G_kj = v h^2 (k - j - 1/2)`` for ``j < k``; computed by cumulative sums (O(N), no BLAS:
-    tiny multithreaded BLAS calls are slow on a loaded machine).
-    """
-    chi = h * np.concatenate(([0.0], np.cumsum(u[:-1])))
-    return np.cumsum(v * h * chi + 0.5 * v * h**2 * u)
-
-
-def _apply_GT(g: np.ndarray, v: float, h: float) -> np.ndarray:
-    """``G^T g``: ``(G^T g)_j = v h^2 sum_{k>j} (k - j - 1/2) g_k`` by reverse cumulative sums."""
-    k = np.arange(1, len(g) + 1)
-    s1 = np.cumsum(g[::-1])[::-1]  # sum_{k >= j+1} g_k, index j
-    s2 = np.cumsum((k * g)[::-1])[::-1]
-    j = np.arange(len(g))
-    return v * h**2 * (s2 - (j + 0.5) * s1)
-
-
 @dataclass
 class _Problem:
     """Everything one solve needs, precomputed (all arrays over the N optimization steps)."""
 
     y_free: np.ndarray  # (N,) y_k with u = 0
-    G: np.ndarray  # (N, N) dy_k / du_j (dense, for the least-squares starts; the cost uses _apply_G)
+    G: np.ndarray  # (N, N) dy_k / du_j, lower triangular (y = y_free + G u)
+    GT: np.ndarray  # (N, N) G^T, C-contiguous (the gradient's G^T g)
+    D: np.ndarray  # (N, N) first differences: (D u)_k = u_k - u_{k-1} (u_{-1} = 0)
     v: float  # speed (m/s)
     h: float  # optimization step (s)
     y_ref: np.ndarray  # (N,)
     x_term: np.ndarray  # (N, M) (x_k - x_obs,k)^2 / (2 sigma_x)
     y_obs: np.ndarray  # (N, M)
     sig_y: np.ndarray  # (N, M)
-    marks: np.ndarray
+    marks: np.ndarray  # (1, K) lane-mark positions (m)
     y_min: float
     y_max: float
     u_prev: float
+    road_guard_m: float  # J_road is the paper's formula on [y_min + guard, y_max - guard]
+    inv_sig_y: np.ndarray = field(init=False)  # (N, M) 1 / sigma_y
+
+    def __post_init__(self) -> None:
+        self.inv_sig_y = 1.0 / self.sig_y
 
 
 class APFPlanner:
@@ -437,6 +436,7 @@ class APFPlanner:
         j = np.arange(N)
         lag = k[:, None] - j[None, :] - 0.5
         G = np.where(lag > 0, v * h**2 * lag, 0.0)
+        D = np.eye(N) - np.eye(N, k=-1)
         objs = predict_objects(obs, t, cfg.potentials)
         x_obs, y_obs = objs["x"], objs["y"]
         ego_vx_world = v * np.cos(ego[Ego.PSI]) - ego[Ego.VY] * np.sin(ego[Ego.PSI])
@@ -447,44 +447,66 @@ class APFPlanner:
         return _Problem(
             y_free=y_free,
             G=G,
+            GT=np.ascontiguousarray(G.T),
+            D=D,
             v=v,
             h=h,
             y_ref=self.reference(obs, t),
             x_term=dx**2 / (2.0 * sx),
             y_obs=y_obs,
             sig_y=sigma_y(objs["width"]),
-            marks=lane_marks(road),
+            marks=lane_marks(road)[None, :],
             y_min=y_min,
             y_max=y_max,
             u_prev=u_prev,
+            road_guard_m=cfg.potentials.road_guard_m,
         )
 
     def _cost(self, u: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
-        """``J_traj(u)`` and its analytic gradient."""
+        """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``)."""
         cfg = self.config
-        y = pb.y_free + _apply_G(u, pb.v, pb.h)
+        y = pb.y_free + pb.G @ u
         err = y - pb.y_ref
         J_syn, dsyn = self._syn(y, pb)
-        du = np.diff(u, prepend=pb.u_prev)
-        J = cfg.q_traj * err @ err + cfg.r_traj * u @ u + cfg.r_rate * du @ du + cfg.s_traj * J_syn.sum()
-        g_y = 2.0 * cfg.q_traj * err + cfg.s_traj * dsyn
-        g_du = 2.0 * cfg.r_rate * du
-        grad = _apply_GT(g_y, pb.v, pb.h) + 2.0 * cfg.r_traj * u + g_du - np.append(g_du[1:], 0.0)
+        du = pb.D @ u
+        du[0] -= pb.u_prev
+        J = cfg.q_traj * (err @ err) + cfg.r_traj * (u @ u) + cfg.r_rate * (du @ du) + cfg.s_traj * J_syn
+        g_y = (2.0 * cfg.q_traj) * err + cfg.s_traj * dsyn
+        grad = pb.GT @ g_y + (2.0 * cfg.r_traj) * u + (2.0 * cfg.r_rate) * (du @ pb.D)
         return float(J), grad
 
-    def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[np.ndarray, np.ndarray]:
+    def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
+        """``sum_k J_syn(y_k)`` over the horizon and its derivative with respect to each ``y_k`` (1/m), shape (N,).
+
+        The same potentials as :mod:`controllers.planning.potentials` (``obstacle_potential``,
+        ``lane_potential``, ``road_potential``, whose tests pin the formulas), fused for the
+        optimizer's inner loop: ``lane_potential`` inlined, ``B^c`` as ``B^(c-1) B``, and ``road_potential``'s quadratic
+        continuation only when some ``y_k`` is within ``road_guard_m`` of an edge.
+        """
         pp = self.config.potentials
+        diff = y[:, None] - pb.marks  # lane_potential, inlined
+        e = pp.A_lane * np.exp(diff * diff * (-1.0 / pp.d_lane_m**2))
+        total = float(e.sum())
+        dJ = (diff * e).sum(1) * (-2.0 / pp.d_lane_m**2)
+        lo, hi = pb.y_min + pb.road_guard_m, pb.y_max - pb.road_guard_m
+        if lo <= y.min() and y.max() <= hi:
+            ia, ib = 1.0 / (y - pb.y_max), 1.0 / (y - pb.y_min)
+            f = ia - ib
+            total += 0.5 * pp.eta * float(f @ f)
+            dJ += pp.eta * f * (ib * ib - ia * ia)
+        else:
+            J_road, dJ_road = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
+            total += float(J_road.sum())
+            dJ += dJ_road
         if pb.y_obs.shape[1]:
             dy = y[:, None] - pb.y_obs
-            B = pb.x_term + dy**2 / (2.0 * pb.sig_y)
-            Jo = pp.A_obs * np.exp(-(B**pp.c))
-            dJo = -Jo * pp.c * np.maximum(B, 1e-12) ** (pp.c - 1.0) * dy / pb.sig_y
-            J_obs, dJ_obs = Jo.sum(1), dJo.sum(1)
-        else:
-            J_obs = dJ_obs = np.zeros_like(y)
-        J_lane, dJ_lane = lane_potential(y, pb.marks, pp.A_lane, pp.d_lane_m)
-        J_road, dJ_road = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
-        return J_obs + J_lane + J_road, dJ_obs + dJ_lane + dJ_road
+            dy_s = dy * pb.inv_sig_y
+            B = np.maximum(pb.x_term + 0.5 * dy * dy_s, 1e-12)
+            Bc1 = B ** (pp.c - 1.0)
+            Jo = pp.A_obs * np.exp(-(Bc1 * B))
+            total += float(Jo.sum())
+            dJ -= pp.c * (Jo * Bc1 * dy_s).sum(1)
+        return total, dJ
 
     def _plan(self, obs: Mapping[str, np.ndarray], reason: str) -> Trajectory:
         start = time.perf_counter()
@@ -497,18 +519,35 @@ class APFPlanner:
         if self._u_plan is not None and shift_samples >= 0:
             shift = round(shift_samples / cfg.substeps)
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
-        best, best_J, iterations, failure, starts = None, np.inf, 0, None, 0
-        guesses = [warm] if warm is not None else [self._reference_input(pb, pb.y_ref)]
+        first = warm if warm is not None else self._reference_input(pb, pb.y_ref)
         event = reason in ("warning", "pedestrian", "target", "initial")
-        while guesses:
-            u, J, nit, why = self._solve(guesses.pop(0), pb, u_max)
-            iterations, starts = iterations + nit, starts + 1
+        # on events all starts are known at once and share the budget; otherwise the first
+        # start may use all of it and the others (only if it still meets an object) share the rest
+        guesses = [first] + (self._alternative_guesses(pb, warm is not None) if cfg.multi_start and event else [])
+        best, best_J, best_converged, iterations, failure, starts = None, np.inf, True, 0, None, 0
+        left, continued = cfg.iteration_budget, False
+        while True:
+            if guesses:
+                u0, cap = guesses.pop(0), left // (len(guesses) + 1)  # a fair share of what is left
+                if starts == 0:
+                    cap = max(cap, 1)  # the first start always runs (iteration_budget >= 1)
+            elif best is not None and not best_converged and not continued and left > 0:
+                u0, cap, continued = best, left, True  # continue the best start where its share stopped it
+            else:
+                break
+            cap = min(cap, cfg.max_iterations)
+            if cap < 1:
+                break
+            u, J, nit, why = self._solve(u0, pb, u_max, cap)
+            iterations, starts, left = iterations + nit, starts + 1, left - nit
             if u is None:
                 failure = why
             elif best_J > J:
-                best, best_J = u, J
-            if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
-                guesses += self._alternative_guesses(pb, warm is not None)
+                best, best_J, best_converged = u, J, nit < cap
+            elif continued:
+                best_converged = True  # the continuation found nothing lower: the best is kept as it is
+            if starts == 1 and cfg.multi_start and not event and (best is None or self._in_conflict(best, pb)):
+                guesses = self._alternative_guesses(pb, warm is not None)
         if best is None:
             trajectory = self._fallback(obs)
             self._u_plan = None
@@ -528,14 +567,20 @@ class APFPlanner:
             "cost": best_J,
             "iterations": iterations,
             "starts": starts,
+            "budget_exhausted": left <= 0 or guesses != [],
+            "converged": best is not None and best_converged,
             "failure": source_failure,
             "lat_accel_max_mps2": self.lat_accel_max_mps2,
             "warning": self._warning,
         }
         return trajectory
 
-    def _solve(self, u0: np.ndarray, pb: _Problem, u_max: float) -> tuple[np.ndarray | None, float, int, str | None]:
-        """One L-BFGS-B run from ``u0``: ``(u, J, iterations, None)`` or ``(None, inf, iterations, why)``."""
+    def _solve(
+        self, u0: np.ndarray, pb: _Problem, u_max: float, max_iterations: int
+    ) -> tuple[np.ndarray | None, float, int, str | None]:
+        """One L-BFGS-B run from ``u0`` of at most ``max_iterations`` iterations (>= 1):
+        ``(u, J, iterations, None)`` or ``(None, inf, iterations, why)``; ``u`` is the last
+        iterate, ``J(u) <= J(u0)``, also when the iteration limit stopped the run."""
         cfg = self.config
         u0 = np.clip(u0, -u_max, u_max)
         J0, _ = self._cost(u0, pb)
@@ -547,8 +592,8 @@ class APFPlanner:
                     args=(pb,),
                     jac=True,
                     method="L-BFGS-B",
-                    bounds=[(-u_max, u_max)] * cfg.n_traj,
-                    options={"maxiter": cfg.max_iterations, "ftol": 1e-9, "gtol": 1e-6},
+                    bounds=Bounds(np.full(cfg.n_traj, -u_max), np.full(cfg.n_traj, u_max)),
+                    options={"maxiter": max_iterations, "ftol": cfg.ftol, "gtol": 1e-6},
                 )
         except (ValueError, FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - defensive
             return None, np.inf, 0, f"exception: {exc}"
@@ -567,7 +612,7 @@ class APFPlanner:
         """Whether the solution still runs into an object's potential (worth other starts)."""
         if not pb.y_obs.shape[1]:
             return False
-        return bool(self._obstacle_terms(pb.y_free + _apply_G(u, pb.v, pb.h), pb).max() > self.config.conflict_level)
+        return bool(self._obstacle_terms(pb.y_free + pb.G @ u, pb).max() > self.config.conflict_level)
 
     def _reference_input(self, pb: _Problem, y_target: np.ndarray) -> np.ndarray:
         """Smoothed least-squares yaw-rate sequence that makes the model follow ``y_target``."""
