@@ -472,22 +472,32 @@ def test_a_one_iteration_budget_still_plans_safely_and_says_it_did_not_converge(
     assert warning["starts"] == 1 and warning["budget_exhausted"]  # no iteration left for the other starts
 
 
-def test_the_budget_is_shared_by_the_starts_of_an_event_and_bounds_the_replan():
-    # the V2X warning with the fast car alongside: a multi-start event replan
+def _warning_replan(**options):
+    """The diagnostics of the V2X warning's replan (a multi-start event) with the fast car alongside."""
     cars = [(-25.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1), (60.0, 0.0, 0.0, 0.0, 4.5, 2.0, 0)]
     obs = make_obs(ego_x=0.0, objects=cars, warning=True, tsw=0.0)
-    full = APFPlanner(iteration_budget=1000)
-    full.reset(obs)
-    full.step(obs)
-    small = APFPlanner(iteration_budget=12)
-    small.reset(obs)
-    small.step(obs)
-    d_full, d_small = full.diagnostics, small.diagnostics
-    assert d_full["reason"] == d_small["reason"] == "warning"
-    assert d_full["converged"] and d_full["starts"] >= 3
-    assert d_small["iterations"] <= 12 and d_small["starts"] >= 3  # every start got a share
-    assert d_small["cost"] >= d_full["cost"] - 1e-9  # less work, never a better optimum
-    assert np.isfinite(d_small["cost"]) and small.trajectory.source == "apf"
+    planner = APFPlanner(**options)
+    planner.reset(obs)
+    planner.step(obs)
+    assert planner.diagnostics["reason"] == "warning"
+    return planner.diagnostics
+
+
+def test_the_first_start_may_use_the_whole_budget_and_the_others_share_the_rest():
+    full = _warning_replan(iteration_budget=10**6)
+    alone = _warning_replan(iteration_budget=10**6, multi_start=False)  # the first start only
+    assert full["converged"] and full["starts"] >= 3 and alone["starts"] == 1
+    n_first = alone["iterations"]
+    # a budget below the first start's need: it stops there, nothing is left for the others
+    small = _warning_replan(iteration_budget=n_first // 2)
+    assert small["starts"] == 1 and small["iterations"] == n_first // 2
+    assert small["budget_exhausted"] and not small["converged"]
+    assert small["cost"] >= alone["cost"] - 1e-9  # less work, never a lower cost
+    assert np.isfinite(small["cost"]) and small["source"] == "apf"
+    # the first start converges; the other starts share the 6 iterations left
+    shared = _warning_replan(iteration_budget=n_first + 6)
+    assert shared["starts"] == full["starts"] and shared["iterations"] <= n_first + 6
+    assert shared["cost"] <= alone["cost"] + 1e-9  # the first start's solution, or a lower one
 
 
 def test_budget_and_tolerance_are_validated():

@@ -26,6 +26,17 @@ for the tracker:
    local solution is kept. ``R_d`` is our addition (smoothness of the yaw rate the tracker
    has to follow); ``R_d = 0`` is the paper's cost.
 
+Iteration budget (bounded replan time): a replan runs at most ``iteration_budget`` L-BFGS-B
+iterations over all its starts (default 80; ``max_iterations`` caps each start). The first
+start (the warm start, or the reference's input) may use all of it; the other starts (on
+events, or when the first solution still meets an object) share what is left equally. The best start, if its share
+stopped it, is continued with the rest. When the budget stops the optimizer, the plan is
+the lowest-cost iterate found: each L-BFGS-B run only decreases ``J_traj``, so it is never
+costlier than its start (the previous plan continued, or the reference's input), and the
+next replan, warm-started from it, carries the optimization on. ``diagnostics["converged"]``
+is ``False`` then, ``diagnostics["budget_exhausted"]`` says whether iterations or starts were
+left out. The budget counts iterations, not seconds, so plans do not depend on the machine's speed.
+
 Road adhesion: ``road_mu`` is read from the observation at every step
 (``obs["v2x"][V2X.ROAD_MU_ESTIMATE]``, the estimate sent with the V2X message), so a policy
 acts on the observation alone, the same in single and vector use. It is taken rounded to
@@ -135,8 +146,8 @@ class PlannerConfig:
     min_duration_s: float = 3.5
     max_duration_s: float = 6.0
     max_iterations: int = 100
-    iteration_budget: int = 50
-    ftol: float = 1e-7
+    iteration_budget: int = 80
+    ftol: float = 1e-9
     reinit_threshold_m: float = 0.5
     multi_start: bool = True
     conflict_level: float = 0.05
@@ -521,16 +532,14 @@ class APFPlanner:
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
         first = warm if warm is not None else self._reference_input(pb, pb.y_ref)
         event = reason in ("warning", "pedestrian", "target", "initial")
-        # on events all starts are known at once and share the budget; otherwise the first
-        # start may use all of it and the others (only if it still meets an object) share the rest
-        guesses = [first] + (self._alternative_guesses(pb, warm is not None) if cfg.multi_start and event else [])
+        # the first start may use all of the budget; the others (on events, or when it still
+        # meets an object) share what is left
+        guesses = [first]
         best, best_J, best_converged, iterations, failure, starts = None, np.inf, True, 0, None, 0
         left, continued = cfg.iteration_budget, False
         while True:
             if guesses:
                 u0, cap = guesses.pop(0), left // (len(guesses) + 1)  # a fair share of what is left
-                if starts == 0:
-                    cap = max(cap, 1)  # the first start always runs (iteration_budget >= 1)
             elif best is not None and not best_converged and not continued and left > 0:
                 u0, cap, continued = best, left, True  # continue the best start where its share stopped it
             else:
@@ -546,7 +555,7 @@ class APFPlanner:
                 best, best_J, best_converged = u, J, nit < cap
             elif continued:
                 best_converged = True  # the continuation found nothing lower: the best is kept as it is
-            if starts == 1 and cfg.multi_start and not event and (best is None or self._in_conflict(best, pb)):
+            if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
                 guesses = self._alternative_guesses(pb, warm is not None)
         if best is None:
             trajectory = self._fallback(obs)
