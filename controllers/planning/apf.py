@@ -114,8 +114,8 @@ class PlannerConfig:
     :param max_duration_s: longest automatic lane-change duration (s)
     :param max_iterations: L-BFGS-B iteration limit per start
     :param iteration_budget: L-BFGS-B iterations per replan over all starts (>= 1): the first
-        start may use all of it; the other starts share what is left equally, and the best of
-        them, if its share stopped it, is continued with the rest. When the budget stops the
+        start may use all of it; the other starts share what is left equally, and the best
+        start, if its share stopped it, is continued with the rest. When the budget stops the
         optimizer the plan is the lowest-cost iterate found (never costlier than its start,
         the previous plan or the reference's input), reported as ``diagnostics["converged"] = False``
     :param ftol: L-BFGS-B's relative cost-decrease tolerance (stop when
