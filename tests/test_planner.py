@@ -443,3 +443,67 @@ def test_plan_steers_around_a_crossing_pedestrian(mu):
     log, _planner = fly_plan(actors, mu)
     assert log[:, 3].min() >= MARGIN_M
     assert log[:, 2].min() > -2.0 + EGO_W / 2 and log[:, 2].max() < 10.0 - EGO_W / 2
+
+
+# --------------------------------------------------------------------------- iteration budget
+
+
+class _Recorder(APFPlanner):
+    """An APFPlanner that keeps the diagnostics of every replan."""
+
+    def _plan(self, obs, reason):
+        tr = super()._plan(obs, reason)
+        self.replans = [*getattr(self, "replans", []), dict(self.diagnostics)]
+        return tr
+
+
+def test_a_one_iteration_budget_still_plans_safely_and_says_it_did_not_converge():
+    # one L-BFGS-B iteration per replan: the plan is the previous plan improved by one step
+    # (never a costlier one), the warm starts carry the optimization over the replans
+    actors = [stopped_obstacle(), fast_vehicle()]
+    planner = _Recorder(road_mu=1.0, iteration_budget=1)
+    log, planner = fly_plan(actors, 1.0, planner=planner)
+    assert log[:, 3].min() >= MARGIN_M
+    assert abs(log[-1, 2]) < 0.3  # the lane change is completed
+    replans = planner.replans
+    assert all(d["iterations"] <= 1 and d["source"] == "apf" for d in replans)
+    assert any(not d["converged"] and d["budget_exhausted"] for d in replans)
+    warning = next(d for d in replans if d["reason"] == "warning")
+    assert warning["starts"] == 1 and warning["budget_exhausted"]  # no iteration left for the other starts
+
+
+def _warning_replan(**options):
+    """The diagnostics of the V2X warning's replan (a multi-start event) with the fast car alongside."""
+    cars = [(-25.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1), (60.0, 0.0, 0.0, 0.0, 4.5, 2.0, 0)]
+    obs = make_obs(ego_x=0.0, objects=cars, warning=True, tsw=0.0)
+    planner = APFPlanner(**options)
+    planner.reset(obs)
+    planner.step(obs)
+    assert planner.diagnostics["reason"] == "warning"
+    return planner.diagnostics
+
+
+def test_the_first_start_may_use_the_whole_budget_and_the_others_share_the_rest():
+    full = _warning_replan(iteration_budget=10**6)
+    alone = _warning_replan(iteration_budget=10**6, multi_start=False)  # the first start only
+    assert full["converged"] and full["starts"] >= 3 and alone["starts"] == 1
+    n_first = alone["iterations"]
+    # a budget below the first start's need: it stops there, nothing is left for the others
+    small = _warning_replan(iteration_budget=n_first // 2)
+    assert small["starts"] == 1 and small["iterations"] == n_first // 2
+    assert small["budget_exhausted"] and not small["converged"]
+    assert small["cost"] >= alone["cost"] - 1e-9  # less work, never a lower cost
+    assert np.isfinite(small["cost"]) and small["source"] == "apf"
+    # the first start converges; the other starts share the 6 iterations left
+    shared = _warning_replan(iteration_budget=n_first + 6)
+    assert shared["starts"] == full["starts"] and shared["iterations"] <= n_first + 6
+    assert shared["cost"] <= alone["cost"] + 1e-9  # the first start's solution, or a lower one
+
+
+def test_budget_and_tolerance_are_validated():
+    with pytest.raises(ValueError, match="iteration_budget"):
+        APFPlanner(iteration_budget=0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        APFPlanner(max_iterations=0)
+    with pytest.raises(ValueError, match="ftol"):
+        APFPlanner(ftol=0.0)
