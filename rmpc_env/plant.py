@@ -204,43 +204,54 @@ class SingleTrackPlant:
         self.road_mu = road_mu
 
     # -------------------------------------------------------------- dynamics
-    def _deriv(self, x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
-        # plain floats and inlined tyres: this runs 40 times per env step
+    def _dynamics(self):
+        """The derivative function ``f(x, y, psi, vy, r, delta, rate) -> 6 floats`` at the
+        current stiffness, adhesion and speed (constants bound once, plain floats: it runs
+        40 times per env step). The tyre is :func:`fiala_tyre_force` (or the linear tyre)
+        inlined, with the same floating-point operations in the same order (tested equal)."""
         p = self.params
         vx = self.speed_mps
-        lf, lr = p.lf, p.lr
+        lf, lr, m, Iz = p.lf, p.lr, p.m, p.Iz
+        Cf, Cr = self.Cf, self.Cr
         fz_f = self.road_mu * self.Fz_front
         fz_r = self.road_mu * self.Fz_rear
-        alpha_f = delta - math.atan2(vy + lf * r, vx)
-        alpha_r = -math.atan2(vy - lr * r, vx)
-        if self._fiala:  # fiala_tyre_force, inlined for speed (tested equal)
-            cz = self.Cf * math.tan(alpha_f)
-            if cz >= 3.0 * fz_f:
-                fyf = 2.0 * fz_f
-            elif cz <= -3.0 * fz_f:
-                fyf = -2.0 * fz_f
+        # the sub-expressions of the Fiala force that do not depend on the state
+        slide_f, slide_r = 3.0 * fz_f, 3.0 * fz_r
+        peak_f, peak_r = 2.0 * fz_f, 2.0 * fz_r
+        cube_f, cube_r = 27.0 * fz_f * fz_f, 27.0 * fz_r * fz_r
+        atan2, tan, cos, sin = math.atan2, math.tan, math.cos, math.sin
+
+        if not self._fiala:
+
+            def linear(x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
+                fyf = 2.0 * Cf * (delta - atan2(vy + lf * r, vx))
+                fyr = 2.0 * Cr * -atan2(vy - lr * r, vx)
+                c, s = cos(psi), sin(psi)
+                fyf_c = fyf * cos(delta)
+                return (vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz, rate)
+
+            return linear
+
+        def fiala(x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
+            cz = Cf * tan(delta - atan2(vy + lf * r, vx))
+            if cz >= slide_f:
+                fyf = peak_f
+            elif cz <= -slide_f:
+                fyf = -peak_f
             else:
-                fyf = 2.0 * (cz - cz * abs(cz) / (3.0 * fz_f) + cz * cz * cz / (27.0 * fz_f * fz_f))
-            cz = self.Cr * math.tan(alpha_r)
-            if cz >= 3.0 * fz_r:
-                fyr = 2.0 * fz_r
-            elif cz <= -3.0 * fz_r:
-                fyr = -2.0 * fz_r
+                fyf = 2.0 * (cz - cz * abs(cz) / slide_f + cz * cz * cz / cube_f)
+            cz = Cr * tan(-atan2(vy - lr * r, vx))
+            if cz >= slide_r:
+                fyr = peak_r
+            elif cz <= -slide_r:
+                fyr = -peak_r
             else:
-                fyr = 2.0 * (cz - cz * abs(cz) / (3.0 * fz_r) + cz * cz * cz / (27.0 * fz_r * fz_r))
-        else:
-            fyf = 2.0 * self.Cf * alpha_f
-            fyr = 2.0 * self.Cr * alpha_r
-        c, s = math.cos(psi), math.sin(psi)
-        fyf_c = fyf * math.cos(delta)
-        return (
-            vx * c - vy * s,
-            vx * s + vy * c,
-            r,
-            (fyf_c + fyr) / p.m - vx * r,
-            (lf * fyf_c - lr * fyr) / p.Iz,
-            rate,
-        )
+                fyr = 2.0 * (cz - cz * abs(cz) / slide_r + cz * cz * cz / cube_r)
+            c, s = cos(psi), sin(psi)
+            fyf_c = fyf * cos(delta)
+            return (vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz, rate)
+
+        return fiala
 
     def derivatives(self, state: np.ndarray, steering_rate: float) -> np.ndarray:
         """Time derivative of the state (6,) for a given steering rate (rad/s), no limits applied.
@@ -249,12 +260,12 @@ class SingleTrackPlant:
         :param steering_rate: ``d delta / dt`` (rad/s)
         """
         x, y, psi, vy, r, delta = (float(v) for v in np.asarray(state, dtype=float).reshape(6))
-        return np.array(self._deriv(x, y, psi, vy, r, delta, float(steering_rate)))
+        return np.array(self._dynamics()(x, y, psi, vy, r, delta, float(steering_rate)))
 
     def lateral_acceleration(self) -> float:
         """Lateral acceleration ``dvy + vx r`` of the current state (m/s^2)."""
         x, y, psi, vy, r, delta = self._s
-        d = self._deriv(x, y, psi, vy, r, delta, 0.0)
+        d = self._dynamics()(x, y, psi, vy, r, delta, 0.0)
         return d[3] + self.speed_mps * r
 
     def step(self, command: float, duration_s: float, mode: str = "steering_rate") -> dict:
@@ -304,7 +315,8 @@ class SingleTrackPlant:
             angle_saturated = target != command
         x, y, psi, vy, r, delta = self._s
         delta_start = delta
-        deriv = self._deriv
+        deriv = self._dynamics()
+        h6 = h / 6.0
         for _ in range(n_sub):
             if angle_mode:
                 if abs(target - delta) > band:
@@ -329,16 +341,17 @@ class SingleTrackPlant:
                         angle_saturated = True
                 delta_half = delta + hh * rate
                 delta_end = delta + h * rate
-            k1 = deriv(x, y, psi, vy, r, delta, rate)
-            k2 = deriv(x + hh * k1[0], y + hh * k1[1], psi + hh * k1[2], vy + hh * k1[3], r + hh * k1[4], delta_half, rate)
-            k3 = deriv(x + hh * k2[0], y + hh * k2[1], psi + hh * k2[2], vy + hh * k2[3], r + hh * k2[4], delta_half, rate)
-            k4 = deriv(x + h * k3[0], y + h * k3[1], psi + h * k3[2], vy + h * k3[3], r + h * k3[4], delta_end, rate)
-            h6 = h / 6.0
-            x += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            y += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            psi += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-            vy += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-            r += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            # classic RK4; the stages unpacked into floats (the delta stage is the exact
+            # actuator angle above, not integrated)
+            a0, a1, a2, a3, a4, _ = deriv(x, y, psi, vy, r, delta, rate)
+            b0, b1, b2, b3, b4, _ = deriv(x + hh * a0, y + hh * a1, psi + hh * a2, vy + hh * a3, r + hh * a4, delta_half, rate)
+            c0, c1, c2, c3, c4, _ = deriv(x + hh * b0, y + hh * b1, psi + hh * b2, vy + hh * b3, r + hh * b4, delta_half, rate)
+            d0, d1, d2, d3, d4, _ = deriv(x + h * c0, y + h * c1, psi + h * c2, vy + h * c3, r + h * c4, delta_end, rate)
+            x += h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            y += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            psi += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            vy += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            r += h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
             # exact clamp against round-off
             delta = min(max(delta_end, -angle_max), angle_max)
         self._s = [x, y, psi, vy, r, delta]

@@ -40,6 +40,7 @@ __all__ = [
     "clearance",
     "footprint",
     "kind_of",
+    "planar_velocity",
 ]
 
 ROAD_NODES = ("a", "b")
@@ -208,10 +209,23 @@ class EgoVehicle(Vehicle):
     @property
     def velocity(self) -> np.ndarray:
         """World-frame velocity (m/s), (2,), including the body lateral velocity."""
+        return np.array(self.velocity_xy())
+
+    def velocity_xy(self) -> tuple[float, float]:
+        """World-frame velocity ``(vx, vy)`` (m/s) as floats, the values of :attr:`velocity`."""
         _x, _y, psi, vy, _r, _d = self.plant.state_tuple
         vx = self.plant.speed_mps
         c, s = math.cos(psi), math.sin(psi)
-        return np.array([vx * c - vy * s, vx * s + vy * c])
+        return vx * c - vy * s, vx * s + vy * c
+
+
+def planar_velocity(road_user: RoadObject) -> tuple[float, float]:
+    """World-frame velocity ``(vx, vy)`` (m/s) of a road user as floats: the values of its
+    ``velocity`` (highway-env's ``speed * (cos heading, sin heading)``, the ego's plant velocity)."""
+    if isinstance(road_user, EgoVehicle):
+        return road_user.velocity_xy()
+    speed, heading = road_user.speed, road_user.heading
+    return speed * math.cos(heading), speed * math.sin(heading)
 
 
 class HumanVehicle(IDMVehicle):
@@ -222,6 +236,73 @@ class HumanVehicle(IDMVehicle):
     """
 
     ignored: tuple = ()
+
+    def act(self, action: dict | str | None = None) -> None:
+        """highway-env's ``IDMVehicle.act`` (same decisions, same formulas) in float math:
+        the clips of its ``np.clip`` calls are ``min``/``max`` of the same values."""
+        if self.crashed:
+            return
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        steering_max = self.MAX_STEERING_ANGLE
+        steering = min(max(self.steering_control(self.target_lane_index), -steering_max), steering_max)
+        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
+        acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+        if self.lane_index != self.target_lane_index:  # changing lane: both the current and the target lane
+            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
+            target_acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+            acceleration = min(acceleration, target_acceleration)
+        self.action = {"steering": steering, "acceleration": min(max(acceleration, -self.ACC_MAX), self.ACC_MAX)}
+
+    def acceleration(self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, rear_vehicle: Vehicle | None = None) -> float:
+        """highway-env's ``IDMVehicle.acceleration`` (the IDM, m/s^2) in float math
+        (``x ** y`` is the C ``pow`` that ``np.power`` calls)."""
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
+        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
+            ego_target_speed = min(max(ego_target_speed, 0), ego_vehicle.lane.speed_limit)
+        ratio = max(ego_vehicle.speed, 0) / abs(utils.not_zero(ego_target_speed))
+        acceleration = self.COMFORT_ACC_MAX * (1 - ratio**self.DELTA)
+        if front_vehicle:
+            d = ego_vehicle.lane_distance_to(front_vehicle)
+            acceleration -= self.COMFORT_ACC_MAX * (self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d)) ** 2
+        return acceleration
+
+    def desired_gap(self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, projected: bool = True) -> float:
+        """highway-env's ``IDMVehicle.desired_gap`` (m) in float math: the projected speed
+        difference is the two-term dot product of ``np.dot``."""
+        d0 = self.DISTANCE_WANTED
+        tau = self.TIME_WANTED
+        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        if projected:
+            ego_vx, ego_vy = planar_velocity(ego_vehicle)
+            front_vx, front_vy = planar_velocity(front_vehicle)
+            heading = ego_vehicle.heading
+            dv = (ego_vx - front_vx) * math.cos(heading) + (ego_vy - front_vy) * math.sin(heading)
+        else:
+            dv = ego_vehicle.speed - front_vehicle.speed
+        return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * math.sqrt(ab))
+
+    def step(self, dt: float) -> None:
+        """highway-env's ``IDMVehicle.step`` (its timer, then the kinematic bicycle of
+        ``Vehicle.step``: same formulas, same order of operations) in float math."""
+        self.timer += dt
+        self.clip_actions()
+        beta = math.atan(1 / 2 * math.tan(self.action["steering"]))
+        speed = self.speed
+        heading_beta = self.heading + beta
+        position = self.position
+        position[0] += speed * math.cos(heading_beta) * dt
+        position[1] += speed * math.sin(heading_beta) * dt
+        if self.impact is not None:
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed += self.action["acceleration"] * dt
+        self.on_state_update()
 
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """highway-env's ``ControlledVehicle.steering_control`` (same formulas) in float math."""
