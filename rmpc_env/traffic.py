@@ -236,6 +236,8 @@ class HumanVehicle(IDMVehicle):
     """
 
     ignored: tuple = ()
+    impact: np.ndarray | None
+    crashed: bool
 
     def act(self, action: dict | str | None = None) -> None:
         """highway-env's ``IDMVehicle.act`` (same decisions, same formulas) in float math:
@@ -255,7 +257,9 @@ class HumanVehicle(IDMVehicle):
             acceleration = min(acceleration, target_acceleration)
         self.action = {"steering": steering, "acceleration": min(max(acceleration, -self.ACC_MAX), self.ACC_MAX)}
 
-    def acceleration(self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, rear_vehicle: Vehicle | None = None) -> float:
+    def acceleration(
+        self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, rear_vehicle: Vehicle | None = None
+    ) -> float:
         """highway-env's ``IDMVehicle.acceleration`` (the IDM, m/s^2) in float math
         (``x ** y`` is the C ``pow`` that ``np.power`` calls)."""
         if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
@@ -276,6 +280,8 @@ class HumanVehicle(IDMVehicle):
         d0 = self.DISTANCE_WANTED
         tau = self.TIME_WANTED
         ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        if front_vehicle is None:
+            raise ValueError("desired_gap needs a front vehicle, got None")
         if projected:
             ego_vx, ego_vy = planar_velocity(ego_vehicle)
             front_vx, front_vy = planar_velocity(front_vehicle)
@@ -500,6 +506,5 @@ def clearance(road: Road, ego: Vehicle) -> float:
         return math.inf
     near = [other for other, bound in zip(others, bounds, strict=True) if bound <= upper]
     rings = [footprint(ego)] + [footprint(other) for other in near]
-    coords = np.array(rings, dtype=float)
-    shapes = shapely.polygons(np.concatenate([coords, coords[:, :1]], axis=1))
+    shapes = shapely.polygons(np.array(rings, dtype=float))  # shapely closes each ring with its first corner
     return float(np.min(shapely.distance(shapes[0], shapes[1:])))
