@@ -38,6 +38,7 @@ __all__ = [
     "StraightRoadNetwork",
     "TrafficRoad",
     "clearance",
+    "clearly_separated",
     "footprint",
     "kind_of",
     "planar_velocity",
@@ -127,7 +128,8 @@ class TrafficRoad(Road):
         return v_front, v_rear
 
     def step(self, dt: float) -> None:
-        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats."""
+        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats, and
+        the pairs that :func:`clearly_separated` proves apart left out of its polygon test."""
         vehicles = self.vehicles
         for vehicle in vehicles:
             vehicle.step(dt)
@@ -142,6 +144,8 @@ class TrafficRoad(Road):
                 reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
                 if dx * dx + dy * dy > reach * reach:
                     continue  # highway-env would return "no collision" here too
+                if clearly_separated(vehicle, other, dt):
+                    continue  # and here (its separating-axis test finds the same axes apart)
                 vehicle.handle_collisions(other, dt)
 
 
@@ -474,6 +478,53 @@ def footprint(road_user: RoadObject) -> list[tuple[float, float]]:
     c, s = math.cos(road_user.heading), math.sin(road_user.heading)
     hl, hw = 0.5 * road_user.LENGTH, 0.5 * road_user.WIDTH
     return [(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))]
+
+
+SEPARATION_MARGIN_M = 1e-6
+"""Gap (m) by which :func:`clearly_separated` wants the shapes apart: far above the round-off
+of the projections (~1e-11 m for coordinates up to 1e5 m), so highway-env's own arithmetic
+finds the same gaps positive."""
+
+
+def clearly_separated(road_user: RoadObject, other: RoadObject, dt: float) -> bool:
+    """Whether highway-env's ``handle_collisions(other, dt)`` of ``road_user`` would surely do nothing.
+
+    highway-env's ``utils.are_polygons_intersecting`` projects both rectangles
+    (:func:`footprint`) on their edge normals (each shape's heading and its normal) and
+    reports "intersecting" unless one axis separates them, and "will intersect" (which sets
+    an ``impact``) unless one axis separates them after extending ``road_user``'s interval
+    by the relative displacement ``(v_user - v_other) dt``. This is the same test in float
+    math, true only when both gaps exceed :data:`SEPARATION_MARGIN_M`: then highway-env's
+    test finds both "no" too and changes nothing; otherwise the caller runs highway-env's.
+
+    :param road_user: the road user whose ``handle_collisions`` would run
+    :param other: the other road user
+    :param dt: the frame's time step (s)
+    """
+    corners_a = footprint(road_user)
+    corners_b = footprint(other)
+    vax, vay = planar_velocity(road_user)
+    vbx, vby = planar_velocity(other)
+    dx, dy = (vax - vbx) * dt, (vay - vby) * dt
+    margin = SEPARATION_MARGIN_M
+    apart = apart_later = False
+    for heading in (road_user.heading, other.heading):
+        c, s = math.cos(heading), math.sin(heading)
+        for nx, ny in ((c, s), (-s, c)):
+            projected_a = [x * nx + y * ny for x, y in corners_a]
+            projected_b = [x * nx + y * ny for x, y in corners_b]
+            min_a, max_a = min(projected_a), max(projected_a)
+            min_b, max_b = min(projected_b), max(projected_b)
+            apart = apart or min_b - max_a > margin or min_a - max_b > margin
+            shift = dx * nx + dy * ny
+            if shift < 0.0:
+                min_a += shift
+            else:
+                max_a += shift
+            apart_later = apart_later or min_b - max_a > margin or min_a - max_b > margin
+            if apart and apart_later:
+                return True
+    return False
 
 
 def clearance(road: Road, ego: Vehicle) -> float:

@@ -8,9 +8,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import shapely
+from highway_env.vehicle.kinematics import Vehicle
 
 import rmpc_env  # noqa: F401  (registers the env)
-from rmpc_env.traffic import StaticObstacle, clearance, footprint
+from rmpc_env.traffic import StaticObstacle, clearance, clearly_separated, footprint
 
 HL, HW = 0.5 * 4.7, 0.5 * 1.9  # ego half length / width
 OL, OW = 0.5 * 4.5, 0.5 * 2.0  # obstacle half length / width
@@ -110,3 +111,32 @@ def test_crashed_and_zero_clearance_never_disagree():
                 assert reached_zero == info["crashed"], (scenario, seed, info["time_s"])
             crashes += info["crashed"]
     assert crashes >= 3  # the check saw collisions
+
+
+def test_clearly_separated_only_where_highway_env_finds_no_collision_now_or_next():
+    """Random nearby pairs of moving rectangles: ``clearly_separated`` is true only where
+    highway-env's separating-axis test says "not intersecting" and "will not intersect"
+    (so skipping it changes nothing), and it is true for most pairs that are apart."""
+    rng = np.random.default_rng(5)
+    road = None  # no lanes needed
+    said_apart = hwe_apart = 0
+    for _ in range(3000):
+        a = Vehicle(road, rng.uniform(-3, 3, 2), heading=rng.uniform(-0.6, 0.6), speed=rng.uniform(0, 30))
+        b = Vehicle(
+            road,
+            rng.uniform(-3, 3, 2) + np.array([rng.uniform(-6, 6), 0.0]),
+            heading=rng.uniform(-3.2, 3.2),
+            speed=rng.uniform(0, 30),
+        )
+        a.LENGTH, a.WIDTH = rng.uniform(0.5, 6.0), rng.uniform(0.5, 2.5)
+        b.LENGTH, b.WIDTH = rng.uniform(0.5, 6.0), rng.uniform(0.5, 2.5)
+        a.diagonal, b.diagonal = math.hypot(a.LENGTH, a.WIDTH), math.hypot(b.LENGTH, b.WIDTH)
+        dt = float(rng.choice([0.0, 0.05, 0.2]))
+        intersecting, will_intersect, _ = a._is_colliding(b, dt)
+        apart = clearly_separated(a, b, dt)
+        if apart:
+            assert not intersecting and not will_intersect, (a.position, a.heading, b.position, b.heading, dt)
+        said_apart += apart
+        hwe_apart += not intersecting and not will_intersect
+    assert hwe_apart > 500
+    assert said_apart >= 0.99 * hwe_apart
