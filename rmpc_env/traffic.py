@@ -38,8 +38,10 @@ __all__ = [
     "StraightRoadNetwork",
     "TrafficRoad",
     "clearance",
+    "clearly_separated",
     "footprint",
     "kind_of",
+    "planar_velocity",
 ]
 
 ROAD_NODES = ("a", "b")
@@ -126,7 +128,8 @@ class TrafficRoad(Road):
         return v_front, v_rear
 
     def step(self, dt: float) -> None:
-        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats."""
+        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats, and
+        the pairs that :func:`clearly_separated` proves apart left out of its polygon test."""
         vehicles = self.vehicles
         for vehicle in vehicles:
             vehicle.step(dt)
@@ -141,6 +144,8 @@ class TrafficRoad(Road):
                 reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
                 if dx * dx + dy * dy > reach * reach:
                     continue  # highway-env would return "no collision" here too
+                if clearly_separated(vehicle, other, dt):
+                    continue  # and here (its separating-axis test finds the same axes apart)
                 vehicle.handle_collisions(other, dt)
 
 
@@ -208,10 +213,23 @@ class EgoVehicle(Vehicle):
     @property
     def velocity(self) -> np.ndarray:
         """World-frame velocity (m/s), (2,), including the body lateral velocity."""
+        return np.array(self.velocity_xy())
+
+    def velocity_xy(self) -> tuple[float, float]:
+        """World-frame velocity ``(vx, vy)`` (m/s) as floats, the values of :attr:`velocity`."""
         _x, _y, psi, vy, _r, _d = self.plant.state_tuple
         vx = self.plant.speed_mps
         c, s = math.cos(psi), math.sin(psi)
-        return np.array([vx * c - vy * s, vx * s + vy * c])
+        return vx * c - vy * s, vx * s + vy * c
+
+
+def planar_velocity(road_user: RoadObject) -> tuple[float, float]:
+    """World-frame velocity ``(vx, vy)`` (m/s) of a road user as floats: the values of its
+    ``velocity`` (highway-env's ``speed * (cos heading, sin heading)``, the ego's plant velocity)."""
+    if isinstance(road_user, EgoVehicle):
+        return road_user.velocity_xy()
+    speed, heading = road_user.speed, road_user.heading
+    return speed * math.cos(heading), speed * math.sin(heading)
 
 
 class HumanVehicle(IDMVehicle):
@@ -222,6 +240,79 @@ class HumanVehicle(IDMVehicle):
     """
 
     ignored: tuple = ()
+    impact: np.ndarray | None
+    crashed: bool
+
+    def act(self, action: dict | str | None = None) -> None:
+        """highway-env's ``IDMVehicle.act`` (same decisions, same formulas) in float math:
+        the clips of its ``np.clip`` calls are ``min``/``max`` of the same values."""
+        if self.crashed:
+            return
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        steering_max = self.MAX_STEERING_ANGLE
+        steering = min(max(self.steering_control(self.target_lane_index), -steering_max), steering_max)
+        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
+        acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+        if self.lane_index != self.target_lane_index:  # changing lane: both the current and the target lane
+            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
+            target_acceleration = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+            acceleration = min(acceleration, target_acceleration)
+        self.action = {"steering": steering, "acceleration": min(max(acceleration, -self.ACC_MAX), self.ACC_MAX)}
+
+    def acceleration(
+        self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, rear_vehicle: Vehicle | None = None
+    ) -> float:
+        """highway-env's ``IDMVehicle.acceleration`` (the IDM, m/s^2) in float math
+        (``x ** y`` is the C ``pow`` that ``np.power`` calls)."""
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
+        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
+            ego_target_speed = min(max(ego_target_speed, 0), ego_vehicle.lane.speed_limit)
+        ratio = max(ego_vehicle.speed, 0) / abs(utils.not_zero(ego_target_speed))
+        acceleration = self.COMFORT_ACC_MAX * (1 - ratio**self.DELTA)
+        if front_vehicle:
+            d = ego_vehicle.lane_distance_to(front_vehicle)
+            acceleration -= self.COMFORT_ACC_MAX * (self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d)) ** 2
+        return acceleration
+
+    def desired_gap(self, ego_vehicle: Vehicle, front_vehicle: Vehicle | None = None, projected: bool = True) -> float:
+        """highway-env's ``IDMVehicle.desired_gap`` (m) in float math: the projected speed
+        difference is the two-term dot product of ``np.dot``."""
+        d0 = self.DISTANCE_WANTED
+        tau = self.TIME_WANTED
+        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        if front_vehicle is None:
+            raise ValueError("desired_gap needs a front vehicle, got None")
+        if projected:
+            ego_vx, ego_vy = planar_velocity(ego_vehicle)
+            front_vx, front_vy = planar_velocity(front_vehicle)
+            heading = ego_vehicle.heading
+            dv = (ego_vx - front_vx) * math.cos(heading) + (ego_vy - front_vy) * math.sin(heading)
+        else:
+            dv = ego_vehicle.speed - front_vehicle.speed
+        return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * math.sqrt(ab))
+
+    def step(self, dt: float) -> None:
+        """highway-env's ``IDMVehicle.step`` (its timer, then the kinematic bicycle of
+        ``Vehicle.step``: same formulas, same order of operations) in float math."""
+        self.timer += dt
+        self.clip_actions()
+        beta = math.atan(1 / 2 * math.tan(self.action["steering"]))
+        speed = self.speed
+        heading_beta = self.heading + beta
+        position = self.position
+        position[0] += speed * math.cos(heading_beta) * dt
+        position[1] += speed * math.sin(heading_beta) * dt
+        if self.impact is not None:
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed += self.action["acceleration"] * dt
+        self.on_state_update()
 
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """highway-env's ``ControlledVehicle.steering_control`` (same formulas) in float math."""
@@ -389,6 +480,53 @@ def footprint(road_user: RoadObject) -> list[tuple[float, float]]:
     return [(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))]
 
 
+SEPARATION_MARGIN_M = 1e-6
+"""Gap (m) by which :func:`clearly_separated` wants the shapes apart: far above the round-off
+of the projections (~1e-11 m for coordinates up to 1e5 m), so highway-env's own arithmetic
+finds the same gaps positive."""
+
+
+def clearly_separated(road_user: RoadObject, other: RoadObject, dt: float) -> bool:
+    """Whether highway-env's ``handle_collisions(other, dt)`` of ``road_user`` would surely do nothing.
+
+    highway-env's ``utils.are_polygons_intersecting`` projects both rectangles
+    (:func:`footprint`) on their edge normals (each shape's heading and its normal) and
+    reports "intersecting" unless one axis separates them, and "will intersect" (which sets
+    an ``impact``) unless one axis separates them after extending ``road_user``'s interval
+    by the relative displacement ``(v_user - v_other) dt``. This is the same test in float
+    math, true only when both gaps exceed :data:`SEPARATION_MARGIN_M`: then highway-env's
+    test finds both "no" too and changes nothing; otherwise the caller runs highway-env's.
+
+    :param road_user: the road user whose ``handle_collisions`` would run
+    :param other: the other road user
+    :param dt: the frame's time step (s)
+    """
+    corners_a = footprint(road_user)
+    corners_b = footprint(other)
+    vax, vay = planar_velocity(road_user)
+    vbx, vby = planar_velocity(other)
+    dx, dy = (vax - vbx) * dt, (vay - vby) * dt
+    margin = SEPARATION_MARGIN_M
+    apart = apart_later = False
+    for heading in (road_user.heading, other.heading):
+        c, s = math.cos(heading), math.sin(heading)
+        for nx, ny in ((c, s), (-s, c)):
+            projected_a = [x * nx + y * ny for x, y in corners_a]
+            projected_b = [x * nx + y * ny for x, y in corners_b]
+            min_a, max_a = min(projected_a), max(projected_a)
+            min_b, max_b = min(projected_b), max(projected_b)
+            apart = apart or min_b - max_a > margin or min_a - max_b > margin
+            shift = dx * nx + dy * ny
+            if shift < 0.0:
+                min_a += shift
+            else:
+                max_a += shift
+            apart_later = apart_later or min_b - max_a > margin or min_a - max_b > margin
+            if apart and apart_later:
+                return True
+    return False
+
+
 def clearance(road: Road, ego: Vehicle) -> float:
     """Smallest distance between the ego's shape and every other road user's shape (m).
 
@@ -419,6 +557,5 @@ def clearance(road: Road, ego: Vehicle) -> float:
         return math.inf
     near = [other for other, bound in zip(others, bounds, strict=True) if bound <= upper]
     rings = [footprint(ego)] + [footprint(other) for other in near]
-    coords = np.array(rings, dtype=float)
-    shapes = shapely.polygons(np.concatenate([coords, coords[:, :1]], axis=1))
+    shapes = shapely.polygons(np.array(rings, dtype=float))  # shapely closes each ring with its first corner
     return float(np.min(shapely.distance(shapes[0], shapes[1:])))
