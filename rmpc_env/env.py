@@ -17,7 +17,7 @@ from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 from rmpc_env.observation import LaneChangeObservation, NormalizedLaneChangeObservation
 from rmpc_env.plant import SingleTrackPlant
-from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, ScenarioParams, scenario_params
+from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, SCENARIO_SPEED_MPS, ScenarioParams, scenario_params
 from rmpc_env.spec import CONTROL_INFO_KEY, CONTROL_SETTINGS, REWARD_TERMS
 from rmpc_env.stiffness import StiffnessSchedule
 from rmpc_env.traffic import (
@@ -35,6 +35,7 @@ from rmpc_env.traffic import (
 __all__ = ["RmpcLaneChangeEnv", "control_settings"]
 
 _ROAD_BEHIND_M = 300.0  # lanes start this far behind the ego start
+_SPEED_LIMIT_MPS = 30.0  # lanes' speed limit at the scenarios' 15 m/s (highway-env's IDM clips target speeds to it)
 _COMPLETION_HEADING_RAD = 0.05  # largest |psi| of a completed lane change
 _HEADING_SCALE_RAD = 0.5  # |psi| at which the heading term reaches 0
 
@@ -451,7 +452,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
         cfg = self.config
         rng = self.np_random
         self.scenario: ScenarioParams = scenario_params(
-            cfg["scenario"], rng, cfg["randomize_scenario"], cfg["scenario_params"]
+            cfg["scenario"], rng, cfg["randomize_scenario"], cfg["scenario_params"], speed_mps=cfg["speed"]
         )
         self.nominal_params = VehicleParams()
         self.stiffness = StiffnessSchedule.sample(
@@ -492,7 +493,12 @@ class RmpcLaneChangeEnv(AbstractEnv):
         """A straight road of ``lanes_count`` lanes along ``+x`` (highway-env ``Road``)."""
         cfg = self.config
         length = _ROAD_BEHIND_M + cfg["speed"] * cfg["duration"] + 1000.0
-        network = StraightRoadNetwork(cfg["lanes_count"], cfg["lane_width"], x_start=-_ROAD_BEHIND_M, length=length)
+        # the lanes' speed limit (IDM target speeds are clipped to it): 30 m/s at the scenarios' 15 m/s,
+        # keeping its difference to the ego's speed as the traffic's speeds do (rmpc_env.scenarios, "Speed")
+        speed_limit = _SPEED_LIMIT_MPS + (cfg["speed"] - SCENARIO_SPEED_MPS)
+        network = StraightRoadNetwork(
+            cfg["lanes_count"], cfg["lane_width"], x_start=-_ROAD_BEHIND_M, length=length, speed_limit=speed_limit
+        )
         self.road = TrafficRoad(
             network=network,
             np_random=self.np_random,
@@ -566,8 +572,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     def _create_background_traffic(self, rng: np.random.Generator, ego: EgoVehicle) -> None:
         """``vehicles_count`` IDM vehicles: alternately in the other lanes near the ego, and
-        in the target lane ahead of the scene (faster than the ego, driving away)."""
+        in the target lane ahead of the scene (faster than the ego, driving away). Their speeds
+        are written for 15 m/s and keep their difference to the ego's speed (``dv``)."""
         cfg, sp, road = self.config, self.scenario, self.road
+        dv = cfg["speed"] - SCENARIO_SPEED_MPS
         w = cfg["lane_width"]
         other_lanes = [i for i in range(cfg["lanes_count"]) if i not in (cfg["ego_lane"], cfg["target_lane"])]
         vehicle_class = HumanMobilVehicle if cfg["human_lane_changes"] else HumanVehicle
@@ -579,7 +587,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
                 lane = other_lanes[(k // 2) % len(other_lanes)]
                 x = next_x_side[lane]
                 next_x_side[lane] = x + float(rng.uniform(25.0, 40.0))
-                speed = float(rng.uniform(14.0, 18.0))
+                speed = float(rng.uniform(14.0 + dv, 18.0 + dv))
             elif k % 2 == 0:  # two-lane road: follow the ego in its lane
                 lane = cfg["ego_lane"]
                 x = next_x_behind
@@ -589,7 +597,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
                 lane = cfg["target_lane"]
                 x = next_x_ahead
                 next_x_ahead = x + float(rng.uniform(30.0, 50.0))
-                speed = float(rng.uniform(20.0, 25.0))
+                speed = float(rng.uniform(20.0 + dv, 25.0 + dv))
             v = vehicle_class(
                 road, [x, lane * w], speed=speed, target_speed=speed, enable_lane_change=cfg["human_lane_changes"]
             )

@@ -47,8 +47,19 @@ centre (margins 0.1-0.35 m at the extremes of the range); the obstacle (120-135 
 :data:`AFTER_LANE_CHANGE` restores the earlier timing (the pedestrian emerges at 5.5 s,
 4 s before the ego reaches it, after the lane change is complete).
 
-These margins are computed for the default ego speed of 15 m/s (the paper's); the
-pedestrian's position scales with the speed, the other distances do not.
+Speed. The defaults and ranges above are written for the paper's ego speed of 15 m/s
+(:data:`SCENARIO_SPEED_MPS`). At another ego speed ``v`` (the env's ``speed``) the scenario
+keeps its timing in seconds: :func:`scenario_params` scales the obstacle distance by
+``v / 15`` (:data:`DISTANCE_FIELDS`: the same time to reach the obstacle) and shifts the
+fast car's speed by ``v - 15`` (:data:`RELATIVE_SPEED_FIELDS`: the same closing speed, so
+with the unchanged gap it passes the ego at the same time); the pedestrian stands at the
+ego's time-to-reach already (``x = v * (t_e + pedestrian_time_to_ego_s)``) and the warning,
+emergence and walk are times. So every margin above, in seconds, holds at every speed; the
+lateral motions of a lane change of a given duration, and their lateral acceleration, do not
+depend on ``v``. Overrides are taken as given (metres, m/s), not scaled. The env's speed
+range is 1-40 m/s; the scenarios are checked for solvability at 10-30 m/s
+(``tests/test_scenarios.py``); above 31 m/s the fast car's upper speed exceeds
+highway-env's 40 m/s limit.
 
 With ``randomize_scenario=True`` the env draws the fields listed in
 :data:`RANDOMIZATION_RANGES` uniformly from their ranges with its seeded ``np_random``.
@@ -64,17 +75,22 @@ from typing import Any
 
 import numpy as np
 
+from rmpc_env.model import DEFAULT_SPEED_MPS
 from rmpc_env.spec import SCENARIOS
 
 __all__ = [
     "AFTER_LANE_CHANGE",
     "DEFAULTS",
+    "DISTANCE_FIELDS",
     "FIELD_RANGES",
     "PEDESTRIAN_AFTER",
     "PEDESTRIAN_TIMINGS",
     "RANDOMIZATION_RANGES",
+    "RELATIVE_SPEED_FIELDS",
     "SCENARIOS",
+    "SCENARIO_SPEED_MPS",
     "ScenarioParams",
+    "at_speed",
     "check_scenario_overrides",
     "scenario_params",
 ]
@@ -205,6 +221,15 @@ FIELD_RANGES: dict[str, tuple[float, float]] = {
 """Allowed closed range of every numeric field, for user overrides and for
 :meth:`rmpc_env.env.RmpcLaneChangeEnv.inject_pedestrian` (the ``pedestrian_*`` ranges)."""
 
+SCENARIO_SPEED_MPS: float = DEFAULT_SPEED_MPS
+"""Ego speed (m/s) the defaults and randomization ranges are written for (the paper's 15 m/s)."""
+
+DISTANCE_FIELDS: tuple[str, ...] = ("obstacle_distance_m",)
+"""Fields (m) scaled by ``speed / SCENARIO_SPEED_MPS``: distances the ego covers at its own speed."""
+
+RELATIVE_SPEED_FIELDS: tuple[str, ...] = ("fast_vehicle_speed_mps",)
+"""Fields (m/s) shifted by ``speed - SCENARIO_SPEED_MPS``: speeds that keep their difference to the ego's."""
+
 _BOOL_FIELDS = ("fast_vehicle", "fast_vehicle_yields", "pedestrian")
 PEDESTRIAN_AFTER = ("return", "stop")
 """What a pedestrian does after its pause: walk back out, or stay on the road."""
@@ -243,26 +268,53 @@ def check_scenario_overrides(overrides: dict[str, Any]) -> None:
             overrides[key] = float(value)
 
 
+def at_speed(field: str, value: float, speed_mps: float) -> float:
+    """``value`` of ``field`` (written for :data:`SCENARIO_SPEED_MPS`) at the ego speed ``speed_mps``.
+
+    Scaled (:data:`DISTANCE_FIELDS`), shifted (:data:`RELATIVE_SPEED_FIELDS`) or unchanged
+    (every other field); exactly ``value`` at 15 m/s.
+
+    :param speed_mps: ego speed (m/s), > 0
+    """
+    if field in DISTANCE_FIELDS:
+        return value * (speed_mps / SCENARIO_SPEED_MPS)
+    if field in RELATIVE_SPEED_FIELDS:
+        return value + (speed_mps - SCENARIO_SPEED_MPS)
+    return value
+
+
 def scenario_params(
     name: str,
     np_random: np.random.Generator | None = None,
     randomize: bool = False,
     overrides: dict[str, Any] | None = None,
+    speed_mps: float = SCENARIO_SPEED_MPS,
 ) -> ScenarioParams:
-    """Parameters of scenario ``name``: defaults, optionally randomized, then overridden.
+    """Parameters of scenario ``name``: defaults at the ego speed, optionally randomized, then overridden.
 
     :param name: one of :data:`SCENARIOS`
     :param np_random: the env's seeded generator (required when ``randomize``)
-    :param randomize: draw the fields of :data:`RANDOMIZATION_RANGES` uniformly
-    :param overrides: field values that replace the defaults (and the random draws)
+    :param randomize: draw the fields of :data:`RANDOMIZATION_RANGES` uniformly (their ranges
+        at ``speed_mps``)
+    :param overrides: field values that replace the defaults (and the random draws), not scaled
+    :param speed_mps: the ego speed (m/s), > 0: defaults and ranges keep their timing in seconds
+        (:func:`at_speed`, module docstring)
     """
     if name not in SCENARIOS:
         raise ValueError(f"scenario must be one of {SCENARIOS}, got {name!r}")
+    v = float(speed_mps)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"speed_mps must be finite and > 0 m/s, got {speed_mps!r}")
     params = DEFAULTS[name]
+    scaled: dict[str, Any] = {f: at_speed(f, getattr(params, f), v) for f in (*DISTANCE_FIELDS, *RELATIVE_SPEED_FIELDS)}
+    params = dataclasses.replace(params, **scaled)
     if randomize:
         if np_random is None:
             raise ValueError("randomize=True needs np_random (the env's seeded generator)")
-        draws: dict[str, Any] = {key: float(np_random.uniform(lo, hi)) for key, (lo, hi) in RANDOMIZATION_RANGES[name].items()}
+        draws: dict[str, Any] = {
+            key: float(np_random.uniform(at_speed(key, lo, v), at_speed(key, hi, v)))
+            for key, (lo, hi) in RANDOMIZATION_RANGES[name].items()
+        }
         params = dataclasses.replace(params, **draws)
     if overrides:
         check_scenario_overrides(overrides)

@@ -18,7 +18,16 @@ import pytest
 
 import rmpc_env  # noqa: F401
 from controllers.planning.trajectory import quintic_profile
-from rmpc_env.scenarios import DEFAULTS, RANDOMIZATION_RANGES, SCENARIOS, ScenarioParams, scenario_params
+from rmpc_env.scenarios import (
+    DEFAULTS,
+    DISTANCE_FIELDS,
+    RANDOMIZATION_RANGES,
+    RELATIVE_SPEED_FIELDS,
+    SCENARIOS,
+    ScenarioParams,
+    at_speed,
+    scenario_params,
+)
 from rmpc_env.spec import Ego, Kind, Obj
 
 WHEELBASE = 2.68
@@ -26,12 +35,15 @@ LANE_CHANGE_S = 4.0
 
 
 class QuinticDriver:
-    """Pure pursuit (preview ``lookahead_s``) on a sum of quintic lateral manoeuvres ``y(t)``."""
+    """Pure pursuit on a sum of quintic lateral manoeuvres ``y(t)``, preview ``lookahead_s`` but
+    at most ``preview_max_m`` ahead (12 m = 0.8 s at 15 m/s; a longer preview lags the reference
+    at 30 m/s)."""
 
-    def __init__(self, y0: float, lookahead_s: float = 0.8) -> None:
+    def __init__(self, y0: float, lookahead_s: float = 0.8, preview_max_m: float = 12.0) -> None:
         self.y0 = y0
         self.manoeuvres: list[tuple[float, float, float]] = []  # (t0, duration, dy)
         self.lookahead_s = lookahead_s
+        self.preview_max_m = preview_max_m
 
     def add(self, t0: float, duration: float, dy: float) -> None:
         self.manoeuvres.append((t0, duration, dy))
@@ -41,17 +53,24 @@ class QuinticDriver:
 
     def act(self, obs: dict, time_s: float, angle_max: float) -> np.ndarray:
         _x, y, psi, _vy, _r, _delta, vx = (float(v) for v in obs["ego"])
-        preview = vx * self.lookahead_s
-        alpha = math.atan2(self.y_ref(time_s + self.lookahead_s) - y, preview) - psi
+        lookahead = min(self.lookahead_s, self.preview_max_m / vx)
+        preview = vx * lookahead
+        alpha = math.atan2(self.y_ref(time_s + lookahead) - y, preview) - psi
         steer = math.atan(2.0 * WHEELBASE * math.sin(alpha) / preview)
         return np.array([np.clip(steer / angle_max, -1.0, 1.0)], dtype=np.float32)
 
 
-def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize: bool = False) -> dict:
+def drive(scenario: str, road_mu: float, strategy: str, seed: int = 0, randomize: bool = False, speed: float = 15.0) -> dict:
     """Run one episode; ``strategy``: naive | wait (aggressive) | react (unexpected)."""
     env = gym.make(
         "RmpcLaneChange-v0",
-        config={"scenario": scenario, "road_mu": road_mu, "action_type": "steering_angle", "randomize_scenario": randomize},
+        config={
+            "scenario": scenario,
+            "road_mu": road_mu,
+            "action_type": "steering_angle",
+            "randomize_scenario": randomize,
+            "speed": speed,
+        },
     )
     obs, info = env.reset(seed=seed)
     core = env.unwrapped
@@ -117,11 +136,72 @@ def test_randomized_scenarios_stay_solvable(scenario, strategy):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("speed", [10.0, 15.0, 30.0])
 @pytest.mark.parametrize("scenario, strategy", [("normal", "naive"), ("aggressive", "wait"), ("unexpected", "react")])
-def test_randomized_scenarios_stay_solvable_many_seeds(scenario, strategy):
+def test_randomized_scenarios_stay_solvable_many_seeds(scenario, strategy, speed):
     for seed in range(40):
-        result = drive(scenario, 0.3, strategy, seed=seed, randomize=True)
+        result = drive(scenario, 0.3, strategy, seed=seed, randomize=True, speed=speed)
         assert not result["crashed"] and not result["offroad"], f"seed {seed}"
+
+
+@pytest.mark.parametrize("speed", [10.0, 30.0])
+@pytest.mark.parametrize("road_mu", [1.0, 0.3])
+def test_scenarios_keep_their_difficulty_at_other_speeds(speed, road_mu):
+    """Over 10-30 m/s the naive lane change still crashes where it did at 15 m/s, and the same
+    steering-only strategies still get through (the scenarios keep their timing in seconds)."""
+    normal = drive("normal", road_mu, "naive", speed=speed)
+    assert not normal["crashed"] and not normal["offroad"] and normal["lane_change_completed"]
+    assert drive("aggressive", road_mu, "naive", speed=speed)["crashed"]
+    patient = drive("aggressive", road_mu, "wait", speed=speed)
+    assert not patient["crashed"] and not patient["offroad"] and patient["lane_change_completed"]
+    assert drive("unexpected", road_mu, "naive", speed=speed)["crashed"]
+    reactive = drive("unexpected", road_mu, "react", speed=speed)
+    assert reactive["reacted"] and not reactive["crashed"] and not reactive["offroad"]
+
+
+@pytest.mark.parametrize("speed", [10.0, 30.0])
+@pytest.mark.parametrize("scenario, strategy", [("normal", "naive"), ("aggressive", "wait"), ("unexpected", "react")])
+def test_randomized_scenarios_stay_solvable_at_other_speeds(scenario, strategy, speed):
+    for seed in range(2):
+        result = drive(scenario, 0.3, strategy, seed=seed, randomize=True, speed=speed)
+        assert not result["crashed"] and not result["offroad"], f"seed {seed}"
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenarios_scale_with_speed_in_seconds(name):
+    base = scenario_params(name)
+    assert base == DEFAULTS[name] and scenario_params(name, speed_mps=15.0) == base  # exactly today's at 15 m/s
+    for speed in (10.0, 22.5, 30.0):
+        p = scenario_params(name, speed_mps=speed)
+        assert p.obstacle_distance_m / speed == pytest.approx(base.obstacle_distance_m / 15.0)  # time to the obstacle
+        assert p.fast_vehicle_speed_mps - speed == pytest.approx(base.fast_vehicle_speed_mps - 15.0)  # closing speed
+        assert p.fast_vehicle_gap_m == base.fast_vehicle_gap_m and p.warning_time_s == base.warning_time_s
+        draws = [scenario_params(name, np.random.default_rng(seed), randomize=True, speed_mps=speed) for seed in range(20)]
+        for field, (lo, hi) in RANDOMIZATION_RANGES[name].items():
+            lo_v, hi_v = at_speed(field, lo, speed), at_speed(field, hi, speed)
+            assert all(lo_v <= getattr(d, field) <= hi_v for d in draws), field
+        # the same seed draws the same scenario, only moved to the speed
+        same = scenario_params(name, np.random.default_rng(3), randomize=True, speed_mps=speed)
+        ref = scenario_params(name, np.random.default_rng(3), randomize=True)
+        assert same.warning_time_s == ref.warning_time_s
+        assert same.obstacle_distance_m == pytest.approx(ref.obstacle_distance_m * speed / 15.0)
+    assert scenario_params(name, speed_mps=30.0, overrides={"obstacle_distance_m": 100.0}).obstacle_distance_m == 100.0
+    assert set(DISTANCE_FIELDS) | set(RELATIVE_SPEED_FIELDS) <= {f.name for f in dataclasses.fields(ScenarioParams)}
+    with pytest.raises(ValueError, match="speed_mps must be finite and > 0"):
+        scenario_params(name, speed_mps=0.0)
+
+
+def test_env_traffic_keeps_its_speeds_relative_to_the_ego():
+    for speed in (15.0, 30.0):
+        env = gym.make("RmpcLaneChange-v0", config={"scenario": "aggressive", "speed": speed})
+        env.reset(seed=0)
+        core = env.unwrapped
+        others = [v for v in core.road.vehicles if v is not core.vehicle]
+        assert core.fast_vehicle.speed == pytest.approx(24.0 + speed - 15.0)
+        assert all(v.lane.speed_limit == pytest.approx(speed + 15.0) for v in others)
+        for _ in range(40):  # 2 s: the fast car is not held back by the lanes' speed limit
+            env.step(np.zeros(1, np.float32))
+        assert core.fast_vehicle.speed > speed + 8.0
 
 
 def test_defaults_and_presets():
