@@ -5,13 +5,17 @@ table: median and max microseconds per call on the states of a closed-loop quint
 change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
 :mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
 problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
-build time without cache. Figures are wall-clock on this
+build time without cache. ``offline (speed cell ...)`` is the table the policies use at the
+env's speed (robust over its speed cell, :mod:`controllers.rmpc.speed_schedule`); its build
+time includes the certificate on the cell's check speeds. ``--cells`` also builds the tables
+of every cell of the schedule and prints each build time. Figures are wall-clock on this
 machine; run it on an idle machine and read the medians.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import tempfile
 import time
@@ -21,6 +25,7 @@ import numpy as np
 from benchmarks.metrics import ERROR_STATE_NAMES
 from controllers.planning import quintic_lane_change, tracking_error
 from controllers.rmpc import TRACKER_NAMES, KothareProblem, TrackerDesign, make_tracker
+from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
 from rmpc_env.config import default_config
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant
@@ -69,7 +74,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=140, help="closed-loop states per tracker (default 140)")
     parser.add_argument("--online-steps", type=int, default=40, help="states timed for online (default 40)")
+    parser.add_argument("--cells", action="store_true", help="also time the table build of every speed cell")
     args = parser.parse_args(argv)
+    cell = speed_cell(SPEED)
     states = recorded_states(args.steps)
     # online: states during the manoeuvre (at exactly 0 the LMI problem is degenerate)
     moving = states[np.linalg.norm(states, axis=1) > 1e-3][: args.online_steps]
@@ -92,6 +99,10 @@ def main(argv: list[str] | None = None) -> None:
             rows.append((name, time_calls(control_and_record, xs)))
         else:
             rows.append((name, time_calls(tracker.control, xs)))
+    scheduled = make_tracker("offline", speed_cell_mps=cell)
+    for x in states[:5]:
+        scheduled.control(x)
+    rows.append((f"offline (speed cell {cell[0]:g}-{cell[1]:g} m/s)", time_calls(scheduled.control, states)))
     clarabel = make_tracker("online", online_solver="CLARABEL")
     for x in moving[:3]:
         clarabel.control(x)
@@ -114,6 +125,14 @@ def main(argv: list[str] | None = None) -> None:
             t0 = time.perf_counter()
             TrackerDesign(cache_dir=tmp).table(augmented)
             build_times["augmented (6 states)" if augmented else "tracking (4 states)"] = time.perf_counter() - t0
+    cells = list(itertools.pairwise(SPEED_GRID_MPS)) if args.cells else [cell]
+    for lo, hi in cells:
+        for augmented in (True, False):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                TrackerDesign(speed_mps=lo, speed_cell_mps=(lo, hi), cache_dir=tmp).table(augmented)
+                label = "augmented (6 states)" if augmented else "tracking (4 states)"
+                build_times[f"{label}, speed cell {lo:g}-{hi:g} m/s"] = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         TrackerDesign(cache_dir=tmp).table(True)
         t0 = time.perf_counter()
@@ -139,6 +158,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     for label, t in build_times.items():
         print(f"offline table build, {label}, {design.table_size} ellipsoids: {t:.2f} s")
+    if len(build_times) > 2:
+        cell_times = [t for label, t in build_times.items() if "speed cell" in label]
+        print(f"speed-cell table builds: median {statistics.median(cell_times):.2f} s, max {max(cell_times):.2f} s")
     print(f"offline table load from cache (with re-verification): {1e3 * cached:.1f} ms")
 
 

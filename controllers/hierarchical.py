@@ -20,7 +20,9 @@ the env's documented ``info["control"]`` (:data:`rmpc_env.spec.CONTROL_SETTINGS`
 section). It is designed for those settings: the tracker for the control period
 ``control_period_s``, the steering limits and the speed ``speed_mps``
 (:class:`~controllers.rmpc.trackers.TrackerDesign`; one tracker per design is built and kept
-in this process, the offline tables are also cached on disk), the planner for the control
+in this process, the offline tables are also cached on disk; the table policies
+:data:`SCHEDULED_TRACKERS` take the table of the speed cell holding ``speed_mps``,
+:mod:`controllers.rmpc.speed_schedule`), the planner for the control
 period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 ``ValueError`` naming the setting and what is supported when the policy cannot serve it:
 
@@ -62,13 +64,28 @@ import numpy as np
 
 from controllers.base import INPUT_KINDS, TRACKER_NAMES, Policy, PolicyDiagnostics, Tracker
 from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
+from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.model import DEFAULT_SPEED_MPS
 from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, OBSERVATION_MODES, V2X, Ego
 
-__all__ = ["SERVO_TIME_CONSTANT_MAX_S", "SPEED_RANGE_MPS", "HierarchicalPolicy", "PolicyBatch", "is_first_step", "split_batch"]
+__all__ = [
+    "SCHEDULED_TRACKERS",
+    "SERVO_TIME_CONSTANT_MAX_S",
+    "SPEED_RANGE_MPS",
+    "HierarchicalPolicy",
+    "PolicyBatch",
+    "is_first_step",
+    "split_batch",
+]
 
-SPEED_RANGE_MPS: tuple[float, float] = (10.0, 20.0)
-"""Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range")."""
+SPEED_RANGE_MPS: tuple[float, float] = (SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1])
+"""Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range"):
+the range of the offline tables' speed schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`)."""
+
+SCHEDULED_TRACKERS: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am")
+"""The policies whose offline table is designed for the speed cell of the env's speed
+(:func:`~controllers.rmpc.speed_schedule.speed_cell`), unless a ``speed_cell_mps`` tracker option is given."""
 
 SERVO_TIME_CONSTANT_MAX_S: float = 0.03
 """Largest steering-servo time constant (s) the angle-commanding ``offline-no-am`` is validated for: the
@@ -216,9 +233,18 @@ class HierarchicalPolicy:
     # ------------------------------------------------------------------ design
 
     def _design_options(self, Ts: float, limits: SteeringLimits, speed_mps: float | None) -> dict[str, Any]:
+        """The tracker options of the design for these settings (``speed_mps=None``: the default speed).
+
+        A table policy (:data:`SCHEDULED_TRACKERS`) gets the speed cell of its design speed when
+        that speed is in the schedule's range (``speed_cell_mps``, unless given as an option).
+        """
         options = {"Ts": Ts, "limits": limits, **self._tracker_options}
         if speed_mps is not None and not self._pinned_speed:
             options["speed_mps"] = speed_mps
+        speed = float(options.get("speed_mps", DEFAULT_SPEED_MPS))
+        lo, hi = SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1]
+        if self.name in SCHEDULED_TRACKERS and "speed_cell_mps" not in options and lo <= speed <= hi:
+            options["speed_cell_mps"] = speed_cell(speed)
         return options
 
     def _fit(self, settings: Mapping[str, Any]) -> None:

@@ -20,6 +20,10 @@ model                     state                                          input
 ``augmented_model``       ``[xi_error, delta_f, psi_dot_ref]`` (6)       ``Delta u``
 ========================  =============================================  ==========
 
+and the LPV polytopes of the robust designs: :func:`polytope` over the stiffness box at
+one speed, :func:`speed_polytope` over the stiffness box at several speeds (the vertices
+of a design that serves a speed interval, ``controllers.rmpc.speed_schedule``).
+
 Departure from the paper: the paper's augmented model holds
 ``psi_dot_ref(k+1) = psi_dot_ref(k)``. That mode has eigenvalue exactly 1 and no input
 reaches it, so no feedback gain can make a quadratic Lyapunov function decrease along it
@@ -34,6 +38,7 @@ the gain.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -50,6 +55,7 @@ __all__ = [
     "error_dynamics",
     "extended_model",
     "polytope",
+    "speed_polytope",
     "stiffness_vertices",
 ]
 
@@ -237,3 +243,30 @@ def polytope(
         else:
             vertices.append((Ad, Bd))
     return vertices
+
+
+def speed_polytope(
+    params: VehicleParams,
+    speeds: Sequence[float],
+    Ts: float = DEFAULT_TS_S,
+    kappa: float = 1.2,
+    augmented: bool = True,
+    yaw_ref_decay: float = YAW_REF_DECAY,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`polytope` at each speed of ``speeds``, concatenated: ``4 * len(speeds)`` vertices.
+
+    Vertex ``4 i + j`` is stiffness corner ``j`` (:func:`stiffness_vertices`) at ``speeds[i]``.
+    The discrete matrices are not affine in ``vx`` (``1/vx`` and ``vx`` enter ``A``, ``E``, and
+    the matrix exponential follows), so the hull of the end speeds' vertices is not proven to
+    hold the models between them: a design on these vertices is certified on a fine speed grid
+    (``controllers.rmpc.speed_schedule``).
+
+    :param speeds: longitudinal speeds (m/s), each > 0, at least one
+    :return: the ``(A, B)`` pairs, speed-major
+    """
+    speeds = [_check_speed(v) for v in speeds]
+    if not speeds:
+        raise ValueError("speed_polytope needs at least one speed")
+    return [
+        vertex for vx in speeds for vertex in polytope(params, vx, Ts, kappa, augmented=augmented, yaw_ref_decay=yaw_ref_decay)
+    ]

@@ -30,7 +30,10 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
 - weights ``Qw = diag(1, 0.1, 1, 0.1[, 0, 0])`` (PSD: no weight on the steering angle and
   the exogenous ``psi_dot_ref``), ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
-- offline tables: 30 states ``x_k = s_k e_y`` with ``s_k`` geometric from 0.6 m to 0.01 m.
+- offline tables: 30 states ``x_k = s_k e_y`` with ``s_k`` geometric from 0.6 m to 0.01 m;
+- speed: the model at ``speed_mps`` (15 m/s), or, for a table with ``speed_cell_mps``, robust
+  over a speed cell and certified on a 0.25 m/s grid in it (:mod:`controllers.rmpc.speed_schedule`;
+  the policies design their tables so, for the cell of the env's speed).
 
 ``offset-offline`` adds the paper's steady-state offset: for the measured
 ``psi_dot_ref = r`` the nominal model's steady state ``xi_o(r)`` (constant cornering with
@@ -44,8 +47,9 @@ region being looked up for ``xi - xi_o``.
 from __future__ import annotations
 
 import math
+import re
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, TypedDict
 
@@ -55,6 +59,7 @@ import scipy.linalg
 from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, OnlineDiagnostics, Tracker
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
+from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
     DEFAULT_SPEED_MPS,
@@ -63,6 +68,7 @@ from rmpc_env.model import (
     VehicleParams,
     discrete_error_model,
     polytope,
+    speed_polytope,
 )
 
 __all__ = [
@@ -81,7 +87,12 @@ class TrackerDesign:
     """Every design option of the trackers (``make_tracker(name, **options)`` keys).
 
     :param params: vehicle parameters (nominal stiffnesses)
-    :param speed_mps: design speed ``vx`` (m/s)
+    :param speed_mps: design speed ``vx`` (m/s): of the model of ``online``, ``lqr`` and the
+        steady-state offset, and of the tables unless ``speed_cell_mps`` is given
+    :param speed_cell_mps: ``(lo, hi)`` (m/s) holding ``speed_mps``: the polytope is the stiffness
+        box at both end speeds (8 vertices, :func:`rmpc_env.model.speed_polytope`) and an offline
+        table is also certified every 0.25 m/s of the cell
+        (:mod:`controllers.rmpc.speed_schedule`); ``None`` = at ``speed_mps`` only
     :param Ts: control period (s)
     :param kappa: stiffness uncertainty ``[C/kappa, kappa C]``, >= 1
     :param yaw_ref_decay: ``lambda`` of the augmented ``psi_dot_ref`` state, in (0, 1)
@@ -112,6 +123,7 @@ class TrackerDesign:
 
     params: VehicleParams = field(default_factory=VehicleParams)
     speed_mps: float = DEFAULT_SPEED_MPS
+    speed_cell_mps: tuple[float, float] | None = None
     Ts: float = DEFAULT_TS_S
     kappa: float = 1.2
     yaw_ref_decay: float = YAW_REF_DECAY
@@ -141,6 +153,8 @@ class TrackerDesign:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.speed_cell_mps is not None:
+            _check_speed_cell(self.speed_cell_mps, self.speed_mps)
         if not (isinstance(self.kappa, (int, float)) and math.isfinite(self.kappa) and self.kappa >= 1.0):
             raise ValueError(f"kappa must be a finite number >= 1 (stiffness box [C/kappa, kappa*C]), got {self.kappa!r}")
         if not (0.0 < self.yaw_ref_decay < 1.0):
@@ -163,11 +177,15 @@ class TrackerDesign:
                 raise ValueError(f"state_weights must be 4 or 6 finite numbers >= 0, got {self.state_weights!r}")
 
     # ------------------------------------------------------------- matrices
-    def vertices(self, augmented: bool) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The polytope vertices of the augmented (6) or tracking (4) model."""
-        return polytope(
-            self.params, self.speed_mps, self.Ts, self.kappa, augmented=augmented, yaw_ref_decay=self.yaw_ref_decay
-        )
+    def vertices(self, augmented: bool, speeds: Sequence[float] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The polytope vertices of the augmented (6) or tracking (4) model.
+
+        :param speeds: the speeds (m/s) of the vertices; ``None``: both ends of
+            ``speed_cell_mps`` (8 vertices) if set, else ``speed_mps`` (4 vertices)
+        """
+        if speeds is None:
+            speeds = self.speed_cell_mps if self.speed_cell_mps is not None else (self.speed_mps,)
+        return speed_polytope(self.params, speeds, self.Ts, self.kappa, augmented=augmented, yaw_ref_decay=self.yaw_ref_decay)
 
     def nominal(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(A, B)`` at the nominal stiffnesses."""
@@ -201,11 +219,16 @@ class TrackerDesign:
         return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
 
     def table(self, augmented: bool) -> OfflineTable:
-        """The (cached) offline table of this design."""
+        """The (cached) offline table of this design, certified at its vertices and, with
+        ``speed_cell_mps``, at every speed of :func:`~controllers.rmpc.speed_schedule.check_speeds`.
+
+        :raises LMIError: a build fails, or the table fails its certificate at a speed of the cell
+            (the message names the speed and the condition)
+        """
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
         ipm = str(self.table_solver).upper() == FAST_SOLVER
-        return OfflineTable.load_or_build(
+        table = OfflineTable.load_or_build(
             self.vertices(augmented),
             Qw,
             Rw,
@@ -220,6 +243,35 @@ class TrackerDesign:
             cache_dir=self.cache_dir,
             use_cache=self.use_cache,
         )
+        if self.speed_cell_mps is not None:
+            speeds = check_speeds(self.speed_cell_mps)
+            try:
+                table.verify(self.vertices(augmented, speeds.tolist()), Qw, Rw, u_max, x_max)
+            except LMIError as exc:
+                vertex = re.search(r"(?:decrease|state|interpolation)\[(\d+)", exc.constraint or "")
+                where = f" at {speeds[int(vertex.group(1)) // 4]:g} m/s" if vertex else ""
+                raise LMIError(
+                    f"the offline table of the speed cell {self.speed_cell_mps} m/s fails its certificate{where} "
+                    f"(checked every {CHECK_STEP_MPS:g} m/s): {exc}",
+                    constraint=exc.constraint,
+                    violation=exc.violation,
+                    status=exc.status,
+                    failures=exc.failures,
+                ) from exc
+        return table
+
+
+def _check_speed_cell(cell: Any, speed_mps: float) -> None:
+    """Raise ``ValueError`` unless ``cell`` is a tuple ``(lo, hi)``, ``0 < lo < hi`` (m/s), holding ``speed_mps``."""
+    if (
+        not isinstance(cell, tuple)
+        or len(cell) != 2
+        or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in cell)
+        or not 0 < cell[0] < cell[1]
+    ):
+        raise ValueError(f"speed_cell_mps must be a tuple (lo, hi) with 0 < lo < hi (m/s), got {cell!r}")
+    if not cell[0] <= speed_mps <= cell[1]:
+        raise ValueError(f"speed_mps={speed_mps!r} is outside speed_cell_mps={cell!r}")
 
 
 def _check_xi(xi: Any, n: int) -> np.ndarray:
@@ -428,8 +480,9 @@ def make_tracker(name: str, **options: Any) -> Tracker:
     unknown = sorted(set(options) - set(_DESIGN_KEYS))
     if unknown:
         raise ValueError(f"unknown tracker option(s) {unknown}; valid: {', '.join(_DESIGN_KEYS)}")
-    if isinstance(options.get("state_weights"), (list, np.ndarray)):
-        options["state_weights"] = tuple(float(v) for v in options["state_weights"])
+    for key in ("state_weights", "speed_cell_mps"):
+        if isinstance(options.get(key), (list, np.ndarray)):
+            options[key] = tuple(float(v) for v in options[key])
     design = TrackerDesign(**options)
     if name == "offline":
         return OfflineTracker(name, design, augmented=True)
