@@ -189,3 +189,24 @@ def test_the_table_policies_take_the_cell_of_the_env_speed(speed, cell, cache_di
     lqr.reset(obs, info)
     assert lqr.tracker.design.speed_mps == speed and lqr.tracker.design.speed_cell_mps is None
     assert policy.act(obs).shape == (1,)
+
+
+def test_a_policy_with_a_given_speed_cell_serves_its_speeds_and_refuses_others(cache_dir):
+    import gymnasium as gym
+
+    import rmpc_env  # noqa: F401
+
+    policy = controllers.make("offline", speed_cell_mps=CELL, cache_dir=cache_dir)  # built before any reset
+    assert policy.tracker.design.speed_cell_mps == CELL
+    env = gym.make("RmpcLaneChange-v0", config={"speed": 11.0, "duration": 1.0})
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    assert policy.tracker.design.speed_mps == 11.0 and policy.tracker.design.speed_cell_mps == CELL
+    env = gym.make("RmpcLaneChange-v0", config={"speed": 20.0, "duration": 1.0})
+    obs, info = env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"speed_mps=20\.0 is outside speed_cell_mps=\(10\.0, 12\.5\)"):
+        policy.reset(obs, info)
+    # speed_cell_mps=None: the table designed at the env's speed only
+    point = controllers.make("offline", speed_cell_mps=None, cache_dir=cache_dir)
+    point.reset(obs, info)
+    assert point.tracker.design.speed_cell_mps is None and len(point.tracker.design.vertices(True)) == 4
