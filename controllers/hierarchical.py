@@ -30,8 +30,8 @@ period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 - ``observation_mode`` other than ``"physical"``: the planner and tracker read SI units;
 - ``action_type``: the augmented trackers command the steering rate, ``offline-no-am`` the
   angle (:attr:`HierarchicalPolicy.action_type`);
-- ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range validated on the benchmark
-  scenarios (README, "Speed range");
+- ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range the offline tables are scheduled
+  over (README, "Speed range", gives the benchmark's success per speed);
 - a setting that contradicts a design fixed at construction (``Ts=``, ``limits=``, a
   ``speed_mps`` tracker option, a ready ``tracker=`` or ``planner=``).
 
@@ -80,8 +80,9 @@ __all__ = [
 ]
 
 SPEED_RANGE_MPS: tuple[float, float] = (SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1])
-"""Ego speeds (m/s, inclusive) the hierarchical policies are validated for (README, "Speed range"):
-the range of the offline tables' speed schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`)."""
+"""Ego speeds (m/s, inclusive) the hierarchical policies accept: the range of the offline tables' speed
+schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`); README, "Speed range", gives the
+benchmark's success per speed (not every episode above 15 m/s on ``mu`` 0.5)."""
 
 SCHEDULED_TRACKERS: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am")
 """The policies whose offline table is designed for the speed cell of the env's speed
