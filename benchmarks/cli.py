@@ -1,6 +1,6 @@
 """``rmpc-bench``: compare every controller on every scenario and write the report.
 
-    rmpc-bench run [--controllers [LABEL=]AGENT ...] [--vecnormalize LABEL=PATH]
+    rmpc-bench run [--preset NAME] [--controllers [LABEL=]AGENT ...] [--vecnormalize LABEL=PATH]
                    [--scenarios ...] [--mu ...] [--seeds ...]
                    [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
                    [--quick] [--env KEY=VALUE ...] [--record [--video-format mp4|gif]]
@@ -12,6 +12,11 @@ again with the same ``--out`` resumes), then writes ``summary.md``, ``results.cs
 records. An AGENT is a built-in controller name, a stable-baselines3 model zip or
 ``module:callable`` (:mod:`controllers.agents`); every agent is loaded and probed against
 the env before any episode, and a bad one exits 2 naming it.
+
+A ``--preset`` names a documented sweep (:data:`PRESETS`): ``--preset stress`` is the stress
+sweep outside the trackers' design box. Flags given with a preset override its value for that
+flag (``--env KEY=VALUE`` overrides the preset's ``KEY`` only); ``--quick`` is refused with a
+preset. ``run.json`` records the preset and the flags that overrode it.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +46,7 @@ if TYPE_CHECKING:
     from controllers.agents import AgentSpec
     from controllers.base import Policy
 
-__all__ = ["DEFAULT_SEEDS", "QUICK_DURATION_S", "QUICK_MU", "QUICK_SEEDS", "build_parser", "main"]
+__all__ = ["DEFAULT_SEEDS", "PRESETS", "QUICK_DURATION_S", "QUICK_MU", "QUICK_SEEDS", "Preset", "build_parser", "main"]
 
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 """Seeds of the default run, chosen so that it fits in 10 min on 2 cores."""
@@ -52,6 +58,49 @@ QUICK_SEEDS: tuple[int, ...] = (0,)
 DEFAULT_OUT = Path("runs") / "bench"
 QUICK_OUT = Path("runs") / "bench-quick"
 SERIES_CHOICES: tuple[str, ...] = ("first", "all", "none")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named sweep of ``rmpc-bench run``: the values it gives the flags it sets.
+
+    :param description: one line for ``--help`` and the README
+    :param mu: road adhesion values (``--mu``)
+    :param seeds: episode seeds (``--seeds``)
+    :param env: env config overrides (``--env KEY=VALUE`` each)
+    :param series: ``--series``
+    :param out: results directory (``--out``)
+    """
+
+    description: str
+    mu: tuple[float, ...]
+    seeds: tuple[int, ...]
+    env: Mapping[str, Any] = field(default_factory=dict)
+    series: str = "first"
+    out: Path = DEFAULT_OUT
+
+    def command(self) -> str:
+        """The equivalent flags, e.g. ``--mu 0.5 0.3 --seeds 0 ... --env kappa=1.8 ...``."""
+        env = " ".join(f"--env {k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in self.env.items())
+        return (
+            f"--mu {' '.join(map(str, self.mu))} --seeds {' '.join(map(str, self.seeds))} {env} "
+            f"--series {self.series} --out {self.out}"
+        )
+
+
+PRESETS: dict[str, Preset] = {
+    "stress": Preset(
+        description="the stress sweep outside the trackers' design box (kappa 1.2): plant stiffness varying in "
+        "time over [C/1.8, 1.8 C], mu 0.5 and 0.3, every scenario, 10 seeds",
+        mu=(0.5, 0.3),
+        seeds=tuple(range(10)),
+        env={"kappa": 1.8, "stiffness_mode": "time_varying"},
+        series="none",
+        out=Path("runs") / "bench-stress",
+    ),
+}
+"""The named sweeps of ``--preset``."""
+
 # relative cost of an episode, to start the slow ones first (longest-processing-time order)
 _COST = {"online": 10.0, "rl-ppo": 2.0}
 
@@ -137,6 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the comparison (resumes from --out) and write the report",
         description="Run every (controller, scenario, mu, seed) episode not yet in OUT/episodes.jsonl, "
         "then write summary.md, results.csv/.json and the figures into OUT.",
+    )
+    run.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="a named sweep; "
+        + "; ".join(f"{name}: {p.description} (= {p.command()})" for name, p in PRESETS.items())
+        + ". Flags given with it override the preset's value (--env KEY=VALUE: that key only); not with --quick",
     )
     run.add_argument(
         "--controllers",
@@ -239,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--series",
         choices=SERIES_CHOICES,
-        default="first",
+        default=None,
         help="keep per-step series (for the figures) for the first seed (default), all seeds, or none",
     )
     run.add_argument("--retry-failed", action="store_true", help="run again the episodes recorded as failed")
@@ -376,19 +433,44 @@ def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
     return kept, notes
 
 
+def _preset_overrides(args: argparse.Namespace, preset: Preset) -> list[str]:
+    """The flags given with ``--preset`` that change its sweep (for ``run.json``; ``--out`` does not)."""
+    given = [f"--{name}" for name in ("mu", "seeds", "scenarios", "series") if getattr(args, name) is not None]
+    given += [f"--env {key}" for key, _ in args.env if key in preset.env]
+    return given
+
+
 def _selection(args: argparse.Namespace) -> dict[str, Any]:
+    """What to run: the flags, else the preset's values (``--preset``), else the defaults.
+
+    :raises ValueError: ``--quick`` with ``--preset``
+    """
+    preset = PRESETS[args.preset] if args.preset is not None else None
+    if preset is not None and args.quick:
+        raise ValueError(f"--quick cannot be combined with --preset {args.preset} (a preset is a full sweep)")
     env_config: dict[str, Any] = {"randomize_scenario": not args.fixed_scenarios}
     duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else None)
     if duration is not None:
         env_config["duration"] = float(duration)
+    if preset is not None:
+        env_config.update(preset.env)
     env_config.update(dict(args.env))
+    if preset is not None:
+        mu, seeds, series, out = preset.mu, preset.seeds, preset.series, preset.out
+    elif args.quick:
+        mu, seeds, series, out = QUICK_MU, QUICK_SEEDS, "first", QUICK_OUT
+    else:
+        mu, seeds, series, out = ROAD_MUS, DEFAULT_SEEDS, "first", DEFAULT_OUT
     return {
         "controllers": list(dict.fromkeys(args.controllers or _controller_names())),
         "scenarios": list(dict.fromkeys(args.scenarios or SCENARIOS)),
-        "mu": list(dict.fromkeys(args.mu or (QUICK_MU if args.quick else ROAD_MUS))),
-        "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else DEFAULT_SEEDS))),
-        "out": args.out or (QUICK_OUT if args.quick else DEFAULT_OUT),
+        "mu": list(dict.fromkeys(args.mu or mu)),
+        "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else seeds)),
+        "series": args.series or series,
+        "out": args.out or out,
         "env_config": env_config,
+        "preset": args.preset,
+        "preset_overrides": _preset_overrides(args, preset) if preset is not None else [],
     }
 
 
@@ -429,7 +511,10 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if missing_ray is not None:
         print(f"error: {missing_ray}", file=sys.stderr)
         return 2
-    selection = _selection(args)
+    try:
+        selection = _selection(args)
+    except ValueError as error:
+        parser.error(str(error))
     try:
         selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize)
     except ValueError as error:
@@ -519,7 +604,7 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     if problem is not None:
         parser.error(problem)
     agents_info = {label: describe_agent(spec, loaded[label]) for spec in specs if (label := spec.label) in loaded}
-    tasks = _tasks(selection, args.series, args.video_format if args.record else None, out.resolve())
+    tasks = _tasks(selection, selection["series"], args.video_format if args.record else None, out.resolve())
     executor = make_executor(args.executor, args.workers, args.ray_address)
     started = time.perf_counter()
     try:
@@ -539,6 +624,9 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         "seeds": selection["seeds"],
         "env_config": selection["env_config"],
         "quick": bool(args.quick),
+        "preset": selection["preset"],
+        "preset_overrides": selection["preset_overrides"],
+        "series": selection["series"],
         "executor": args.executor,
         "workers": args.workers,
         "episodes_run": len(records),

@@ -444,6 +444,12 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
             f"(executor {run.get('executor', '?')}, {run.get('workers', '?')} workers, "
             f"{run.get('episodes_run', '?')} episodes run in it)."
         )
+    if run.get("preset"):
+        overrides = run.get("preset_overrides") or []
+        parts.append(
+            f"Preset: `--preset {run['preset']}`"
+            + (f", overridden by {', '.join(f'`{o}`' for o in overrides)}." if overrides else " (no flag overrode it).")
+        )
     for note in run.get("notes", []):
         parts.append(f"\nNote: {note}")
     parts += ["", "## Table I analogue: computation time per control step", ""]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import benchmarks.executors
-from benchmarks.cli import main
+from benchmarks.cli import PRESETS, main
 from benchmarks.harness import EpisodeTask
 from benchmarks.records import ResultsStore
 from controllers import POLICY_NAMES
@@ -303,3 +303,72 @@ def test_sigint_during_the_report_says_how_to_rebuild_it(tmp_path: Path, monkeyp
     assert f"rmpc-bench report {tmp_path}" in capsys.readouterr().err
     assert main(["report", str(tmp_path)]) == 130
     assert f"rmpc-bench report {tmp_path}" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- presets
+
+
+def _run_preset(tmp_path: Path, monkeypatch, *extra: str) -> tuple[list[EpisodeTask], dict]:
+    """Run ``--preset stress`` with ``extra`` flags on fake episodes; the tasks and run.json."""
+    ran: list[EpisodeTask] = []
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: ran.append(task) or _fake_episode(task))
+    argv = ["run", "--preset", "stress", "--controllers", "lqr", "--workers", "1", "--no-progress", *extra]
+    if "--out" not in extra:
+        argv += ["--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = Path(argv[argv.index("--out") + 1])
+    return ran, json.loads((out / "run.json").read_text(encoding="utf-8"))
+
+
+def test_the_stress_preset_expands_to_its_documented_sweep(tmp_path: Path, monkeypatch):
+    preset = PRESETS["stress"]
+    assert preset.mu == (0.5, 0.3) and len(preset.seeds) >= 10
+    assert preset.env == {"kappa": 1.8, "stiffness_mode": "time_varying"} and preset.series == "none"
+    ran, run = _run_preset(tmp_path, monkeypatch)
+    assert {(t.scenario, t.mu, t.seed) for t in ran} == {
+        (s, m, seed) for s in ("normal", "aggressive", "unexpected") for m in (0.5, 0.3) for seed in preset.seeds
+    }
+    assert all(t.env_config == {"randomize_scenario": True, "kappa": 1.8, "stiffness_mode": "time_varying"} for t in ran)
+    assert not any(t.keep_series for t in ran)  # --series none
+    assert run["preset"] == "stress" and run["preset_overrides"] == [] and run["series"] == "none"
+    assert run["mu"] == [0.5, 0.3] and run["seeds"] == list(preset.seeds)
+    assert "Preset: `--preset stress` (no flag overrode it)" in (tmp_path / "summary.md").read_text(encoding="utf-8")
+
+
+def test_the_preset_is_the_same_run_as_its_flags(tmp_path: Path, monkeypatch):
+    """``--preset stress`` and the flags of :meth:`Preset.command` give the same episodes."""
+    by_preset, _ = _run_preset(tmp_path / "preset", monkeypatch)
+    flags: list[EpisodeTask] = []
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: flags.append(task) or _fake_episode(task))
+    command = PRESETS["stress"].command().split()
+    command[command.index("--out") + 1] = str(tmp_path / "flags")
+    assert main(["run", "--controllers", "lqr", "--workers", "1", "--no-progress", *command]) == 0
+    assert sorted(t.key for t in by_preset) == sorted(t.key for t in flags)
+    assert {json.dumps(t.env_config, sort_keys=True) for t in flags} == {
+        json.dumps(t.env_config, sort_keys=True) for t in by_preset
+    }
+
+
+def test_flags_given_with_a_preset_override_it_and_are_recorded(tmp_path: Path, monkeypatch):
+    ran, run = _run_preset(
+        tmp_path, monkeypatch, "--mu", "0.3", "--seeds", "7", "--scenarios", "normal", "--env", "kappa=1.5", "--series", "all"
+    )
+    assert {(t.scenario, t.mu, t.seed) for t in ran} == {("normal", 0.3, 7)}
+    assert ran[0].env_config == {"randomize_scenario": True, "kappa": 1.5, "stiffness_mode": "time_varying"}
+    assert ran[0].keep_series
+    assert run["preset_overrides"] == ["--mu", "--seeds", "--scenarios", "--series", "--env kappa"]
+    assert "overridden by `--mu`, `--seeds`, `--scenarios`, `--series`, `--env kappa`" in (tmp_path / "summary.md").read_text(
+        encoding="utf-8"
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--preset", "stress", "--quick"], "--quick cannot be combined with --preset stress"),
+        (["--preset", "strees"], "invalid choice: 'strees' (choose from 'stress')"),
+    ],
+)
+def test_a_preset_that_cannot_be_served_exits_2(argv, expected, tmp_path: Path, capsys, no_episodes):
+    assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), *argv]) == 2
+    assert expected in capsys.readouterr().err
