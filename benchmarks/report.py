@@ -428,6 +428,15 @@ def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -
     return "\n".join(parts)
 
 
+def _preset_lines(run: Mapping[str, Any]) -> list[str]:
+    """The summary's line naming the run's ``--preset`` and the flags that overrode it (none without a preset)."""
+    if not run.get("preset"):
+        return []
+    overrides = run.get("preset_overrides") or []
+    given = f", overridden by {', '.join(f'`{o}`' for o in overrides)}." if overrides else " (no flag overrode it)."
+    return [f"Preset: `--preset {run['preset']}`{given}"]
+
+
 def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
     controllers, scenarios, mus, seeds = _axes_of(records)
     parts = ["# rmpc-bench results", ""]
@@ -444,12 +453,7 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
             f"(executor {run.get('executor', '?')}, {run.get('workers', '?')} workers, "
             f"{run.get('episodes_run', '?')} episodes run in it)."
         )
-    if run.get("preset"):
-        overrides = run.get("preset_overrides") or []
-        parts.append(
-            f"Preset: `--preset {run['preset']}`"
-            + (f", overridden by {', '.join(f'`{o}`' for o in overrides)}." if overrides else " (no flag overrode it).")
-        )
+    parts += _preset_lines(run)
     for note in run.get("notes", []):
         parts.append(f"\nNote: {note}")
     parts += ["", "## Table I analogue: computation time per control step", ""]

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 import controllers
+from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
 from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.trackers import TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
 from rmpc_env.model import VehicleParams, discrete_error_model, polytope
@@ -32,14 +33,6 @@ def online():
 def _random_mixtures(rng, batch, n_vertices):
     """Random convex weights (batch, n_vertices), uniform on the simplex."""
     return rng.dirichlet(np.ones(n_vertices), size=batch)
-
-
-def _starts_inside(rng, P, count):
-    """``count`` random states with ``x' P x`` uniform in [0.05, 1] (inside the ellipsoid of P)."""
-    d = rng.normal(size=(count, P.shape[0]))
-    v = np.einsum("bi,ij,bj->b", d, P, d)
-    level = rng.uniform(0.05, 1.0, size=count)
-    return d * np.sqrt(level / v)[:, None]
 
 
 def test_interface_of_every_tracker(cache_dir, online):
@@ -70,24 +63,49 @@ def test_interface_of_every_tracker(cache_dir, online):
     assert all(b - a > 1e-4 * abs(a) for a, b in itertools.pairwise(values)), inputs
 
 
-def test_offline_monte_carlo_robust_invariance(offline):
-    """1000 trajectories, a random vertex mixture at every step, from inside the outermost ellipsoid."""
+@pytest.mark.parametrize("n_traj", [1000, pytest.param(10_000, marks=pytest.mark.slow)])
+def test_offline_monte_carlo_robust_invariance(offline, n_traj):
+    """``n_traj`` trajectories x 300 steps, a random vertex mixture at every step, from inside the
+    outermost ellipsoid: none leaves it, no input or state bound is violated, all converge."""
     table, design = offline.table, offline.design
-    vertices = design.vertices(True)
-    A = np.array([a for a, _ in vertices])
-    B = np.array([b for _, b in vertices])
     _u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(42)
-    X = X0 = _starts_inside(rng, table.P[0], 1000)
-    for _ in range(300):
-        U, region, _alpha, saturated = table.lookup_batch(X)
-        assert np.all(region >= 0), "a state left the outermost ellipsoid"
-        assert not saturated.any(), "an input constraint was violated inside the table"
-        w = _random_mixtures(rng, len(X), len(vertices))
-        X = np.einsum("bj,jkl,bl->bk", w, A, X) + np.einsum("bj,jkl,bl->bk", w, B, U)
-        assert np.all(np.abs(X) <= x_max * (1 + 1e-6)), "a state constraint was violated"
-        assert np.all(np.einsum("bi,ij,bj->b", X, table.P[0], X) <= 1 + 1e-6)
-    _assert_converged(X, X0, design.yaw_ref_decay, 300)
+    X0 = starts_inside(rng, table.P[0], n_traj)
+    result = lpv_monte_carlo(table, design.vertices(True), x_max, X0, 300, rng)
+    assert (result.escapes, result.input_violations, result.state_violations) == (0, 0, 0), result
+    _assert_converged(result.final, X0, design.yaw_ref_decay, 300)
+
+
+def _constant_yaw_rate_run(offline, yaw_rate: float, n_traj: int, seed: int):
+    """The table on the LPV model with ``psi_dot_ref`` held at ``yaw_rate`` (``lambda = 1``, outside
+    the design's model), from random starts in the outermost ellipsoid with that ``psi_dot_ref``."""
+    table, design = offline.table, offline.design
+    _u_max, x_max = design.bounds(True)
+    vertices = polytope(design.params, design.speed_mps, design.Ts, design.kappa, augmented=True, yaw_ref_decay=1.0)
+    rng = np.random.default_rng(seed)
+    X0 = starts_with_yaw_rate(rng, table.P[0], n_traj, yaw_rate)
+    return lpv_monte_carlo(table, vertices, x_max, X0, 300, rng), X0
+
+
+@pytest.mark.parametrize("yaw_rate", [0.2, -0.2])
+def test_offline_table_holds_a_constant_yaw_rate_of_0_2(offline, yaw_rate):
+    """Beyond the model (``psi_dot_ref`` constant, not decaying): a curve of 0.2 rad/s, the evasive
+    replan's yaw rate, keeps every trajectory in the table (``benchmarks.table_invariance`` finds the limit)."""
+    result, X0 = _constant_yaw_rate_run(offline, yaw_rate, 1000, seed=5)
+    assert np.all(X0[:, 5] == yaw_rate) and np.all(np.einsum("bi,ij,bj->b", X0, offline.table.P[0], X0) <= 1.0)
+    assert (result.escapes, result.input_violations, result.state_violations) == (0, 0, 0), result
+    np.testing.assert_allclose(result.final[:, 5], yaw_rate, rtol=1e-12)  # held, not decayed
+
+
+def test_the_monte_carlo_finds_escapes_outside_the_polytope(offline):
+    """The same run with the plant's stiffness box far wider than the design's (kappa 4 for 1.2):
+    trajectories leave the table, so a 0 above is a measurement, not a tautology."""
+    table, design = offline.table, offline.design
+    _u_max, x_max = design.bounds(True)
+    wide = polytope(design.params, design.speed_mps, design.Ts, 4.0, augmented=True, yaw_ref_decay=design.yaw_ref_decay)
+    rng = np.random.default_rng(3)
+    result = lpv_monte_carlo(table, wide, x_max, starts_inside(rng, table.P[0], 300), 300, rng)
+    assert result.escapes > 0 and not result.holds
 
 
 def _assert_converged(X: np.ndarray, X0: np.ndarray, decay: float, steps: int) -> None:
@@ -117,7 +135,7 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed, check_convergence=False)
     rng = np.random.default_rng(seed)
     P0 = tracker.problem.solve(design.table_states(True)[0]).P
     solves, solver_fallbacks = 0, 0
-    for x in _starts_inside(rng, P0, n_traj):
+    for x in starts_inside(rng, P0, n_traj):
         tracker.reset()
         x0 = x.copy()
         gammas, as_is = [], []
