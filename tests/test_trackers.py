@@ -11,7 +11,8 @@ import scipy.linalg
 import controllers
 from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
 from controllers.rmpc.lmi import KothareProblem, LMIError
-from controllers.rmpc.trackers import TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
+from controllers.rmpc.offline import geometric_states
+from controllers.rmpc.trackers import TABLE_CORNERING, TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
 from rmpc_env.model import VehicleParams, discrete_error_model, polytope
 
 
@@ -413,12 +414,34 @@ def test_lqr_matches_the_riccati_solution():
         ("offline", {"Ts": -0.05}, "Ts"),
         ("offline", {"state_weights": (1.0, -1.0, 0.0, 0.0)}, "state_weights"),
         ("offline", {"table_start_m": 0.01, "table_stop_m": 0.1}, "table_stop_m"),
+        ("offline", {"table_cornering": -1.0}, "table_cornering"),
+        ("offline", {"table_cornering": float("inf")}, "table_cornering"),
         ("online", {"online_solver": "NOPE"}, "online_solver"),
     ],
 )
 def test_bad_options_raise_value_error(name, options, match):
     with pytest.raises(ValueError, match=match):
         make_tracker(name, use_cache=False, **options)
+
+
+def test_table_design_states_lie_in_a_curve(offline, cache_dir):
+    """``x_k = s_k (e_y + c xi_o)``: lateral error ``s_k`` at the steady state of a curve of
+    ``psi_dot_ref = c s_k``; the 4-state table and ``table_cornering=0`` (the paper's) along ``e_y``."""
+    design = offline.design
+    assert design.table_cornering == TABLE_CORNERING > 0
+    states = design.table_states(True)
+    s = geometric_states([1.0], design.table_start_m, design.table_stop_m, design.table_size)[:, 0]
+    xi_o = steady_state_gain(design)
+    np.testing.assert_allclose(states, s[:, None] * (np.eye(6)[0] + TABLE_CORNERING * xi_o), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(states[:, 5], TABLE_CORNERING * s)  # psi_dot_ref grows with the lateral error
+    assert states[0, 4] > 0  # the steady-state steering angle of the curve
+    paper = TrackerDesign(table_cornering=0.0)
+    np.testing.assert_array_equal(paper.table_states(True), s[:, None] * np.eye(6)[0])
+    np.testing.assert_array_equal(design.table_states(False), s[:, None] * np.eye(4)[0])
+    # in a curve, the new table serves a state from a smaller (higher-gain) ellipsoid than the paper's
+    old = make_tracker("offline", table_cornering=0.0, cache_dir=cache_dir).table
+    x = 0.05 * (np.eye(6)[0] + 3.0 * xi_o)  # 5 cm off the plan in a 0.15 rad/s curve
+    assert offline.table.lookup(x).region > old.lookup(x).region >= 0
 
 
 def test_constraints_that_make_the_design_infeasible_raise_lmi_error():

@@ -66,6 +66,7 @@ from rmpc_env.model import (
 )
 
 __all__ = [
+    "TABLE_CORNERING",
     "TRACKER_NAMES",
     "LQRTracker",
     "OfflineTracker",
@@ -74,6 +75,10 @@ __all__ = [
     "make_tracker",
     "steady_state_gain",
 ]
+
+TABLE_CORNERING: float = 2.0
+"""Default :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
+design states sit in a curve; README "The offline table's design states" compares the designs."""
 
 
 @dataclass(frozen=True)
@@ -94,10 +99,11 @@ class TrackerDesign:
     :param table_size: number of ellipsoids of an offline table, >= 2
     :param table_start_m: lateral error of the outermost design state (m)
     :param table_stop_m: lateral error of the innermost design state (m)
-    :param table_direction: direction ``d`` of the offline design states ``x_k = s_k d``, 6
-        entries ``(e_y, de_y, e_psi, de_psi, delta, psi_dot_ref)`` per metre of ``s_k``, with
-        ``d_0 = 1`` (``s_k`` is the design state's lateral error); the 4-state model uses the
-        first 4. Default ``e_y`` only (the paper's)
+    :param table_cornering: ``c`` (rad/s per m, >= 0): the augmented table's design states are
+        ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k`` in a curve of ``psi_dot_ref = c s_k``
+        at its nominal steady state (``xi_o`` of :func:`steady_state_gain`: ``e_psi``, ``delta``
+        and ``psi_dot_ref`` per unit ``psi_dot_ref``); 0: along ``e_y`` only (the paper's). The
+        4-state table (no ``psi_dot_ref`` state) is always along ``e_y``
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
@@ -127,7 +133,7 @@ class TrackerDesign:
     table_size: int = 30
     table_start_m: float = 0.6
     table_stop_m: float = 0.01
-    table_direction: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    table_cornering: float = TABLE_CORNERING
     interpolate: bool = True
     use_cache: bool = True
     cache_dir: str | None = None
@@ -160,12 +166,9 @@ class TrackerDesign:
             raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
         if self.table_stop_m >= self.table_start_m:
             raise ValueError(f"table_stop_m ({self.table_stop_m}) must be < table_start_m ({self.table_start_m})")
-        d = np.asarray(self.table_direction, dtype=float)
-        if d.shape != (6,) or not np.all(np.isfinite(d)) or d[0] != 1.0:
-            raise ValueError(
-                f"table_direction must be 6 finite numbers (e_y, de_y, e_psi, de_psi, delta, psi_dot_ref) "
-                f"with e_y = 1, got {self.table_direction!r}"
-            )
+        c = self.table_cornering
+        if not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
+            raise ValueError(f"table_cornering must be a finite number >= 0 (rad/s per m), got {c!r}")
         if self.input_weight is not None and not (math.isfinite(self.input_weight) and self.input_weight > 0):
             raise ValueError(f"input_weight must be finite and > 0, got {self.input_weight!r}")
         if self.state_weights is not None:
@@ -206,8 +209,12 @@ class TrackerDesign:
         return u_max, x_max
 
     def table_states(self, augmented: bool) -> np.ndarray:
-        """The offline design states (N, n): ``s_k d`` (``d`` = :attr:`table_direction`), ``s_k`` geometric."""
-        d = np.asarray(self.table_direction, dtype=float)[: 6 if augmented else 4]
+        """The offline design states (N, n): ``s_k d``, ``s_k`` geometric, ``d = e_y + c xi_o`` (augmented,
+        ``c`` = :attr:`table_cornering`) or ``e_y`` (4 states)."""
+        d = np.zeros(6 if augmented else 4)
+        d[0] = 1.0
+        if augmented and self.table_cornering:
+            d = d + float(self.table_cornering) * steady_state_gain(self)
         return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
 
     def table(self, augmented: bool) -> OfflineTable:
@@ -438,9 +445,8 @@ def make_tracker(name: str, **options: Any) -> Tracker:
     unknown = sorted(set(options) - set(_DESIGN_KEYS))
     if unknown:
         raise ValueError(f"unknown tracker option(s) {unknown}; valid: {', '.join(_DESIGN_KEYS)}")
-    for key in ("state_weights", "table_direction"):
-        if isinstance(options.get(key), (list, np.ndarray)):
-            options[key] = tuple(float(v) for v in options[key])
+    if isinstance(options.get("state_weights"), (list, np.ndarray)):
+        options["state_weights"] = tuple(float(v) for v in options["state_weights"])
     design = TrackerDesign(**options)
     if name == "offline":
         return OfflineTracker(name, design, augmented=True)
