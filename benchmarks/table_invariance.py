@@ -2,7 +2,7 @@
 
 The table is designed on the augmented model where ``psi_dot_ref`` decays (``lambda`` =
 ``TrackerDesign.yaw_ref_decay`` < 1); in the closed loop a curve holds it constant.
-``python -m benchmarks.table_invariance [--trajectories N] [--steps S] [--direction D ...]``
+``python -m benchmarks.table_invariance [--trajectories N] [--steps S] [--cornering C]``
 runs :func:`controllers.rmpc.invariance.lpv_monte_carlo` on the LPV model with
 ``lambda = 1`` (``psi_dot_ref`` held), a random vertex mixture at every step, from random
 starts in the outermost ellipsoid with ``psi_dot_ref = r``, for ``r`` on a grid, and prints
@@ -20,6 +20,7 @@ import numpy as np
 
 from controllers.rmpc import TrackerDesign
 from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
+from controllers.rmpc.trackers import TABLE_CORNERING
 from rmpc_env.model import polytope
 
 
@@ -29,20 +30,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=300, help="steps per trajectory (default 300 = 15 s)")
     parser.add_argument("--step", type=float, default=0.025, help="grid step of |psi_dot_ref| in rad/s (default 0.025)")
     parser.add_argument(
-        "--direction",
+        "--cornering",
         type=float,
-        nargs=6,
-        default=None,
-        metavar="D",
-        help="TrackerDesign.table_direction of the table (default: the default design's)",
+        default=TABLE_CORNERING,
+        help=f"TrackerDesign.table_cornering of the table in rad/s per m (default {TABLE_CORNERING}; 0: the paper's)",
     )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    design = TrackerDesign() if args.direction is None else TrackerDesign(table_direction=tuple(args.direction))
+    design = TrackerDesign(table_cornering=args.cornering)
     table = design.table(True)
     _u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(args.seed)
-    print(f"table_direction {design.table_direction}, {table.size} ellipsoids, lambda = {design.yaw_ref_decay}")
+    print(f"table_cornering {design.table_cornering} rad/s per m, {table.size} ellipsoids, lambda = {design.yaw_ref_decay}")
 
     t0 = time.perf_counter()
     X0 = starts_inside(rng, table.P[0], args.trajectories)

@@ -30,7 +30,11 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
 - weights ``Qw = diag(1, 0.1, 1, 0.1[, 0, 0])`` (PSD: no weight on the steering angle and
   the exogenous ``psi_dot_ref``), ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
-- offline tables: 30 states ``x_k = s_k e_y`` with ``s_k`` geometric from 0.6 m to 0.01 m.
+- offline tables: 30 states ``x_k = s_k (e_y + c xi_o)`` with ``s_k`` geometric from 0.6 m to
+  0.01 m, each a lateral error ``s_k`` at the steady state ``xi_o`` of a curve of
+  ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering`` = 2 rad/s per m; the paper's ``x_k = s_k
+  e_y`` is ``c = 0``, and the 4-state table's); the closed loop meets cornering states, which
+  an ``e_y``-only table serves from its outer, low-gain ellipsoids.
 
 ``offset-offline`` adds the paper's steady-state offset: for the measured
 ``psi_dot_ref = r`` the nominal model's steady state ``xi_o(r)`` (constant cornering with
