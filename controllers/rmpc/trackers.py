@@ -30,10 +30,13 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
 - weights ``Qw = diag(1, 0.1, 1, 0.1[, 0, 0])`` (PSD: no weight on the steering angle and
   the exogenous ``psi_dot_ref``), ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
-- offline tables: 30 states ``x_k = s_k e_y`` with ``s_k`` geometric from 0.6 m to 0.01 m;
+- offline tables: 30 states ``x_k = s_k (e_y + c xi_o)`` with ``s_k`` geometric from 0.6 m to
+  0.01 m, each a lateral error ``s_k`` at the steady state ``xi_o`` of a curve of
+  ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering`` = 2 rad/s per m; the paper's ``x_k = s_k
+  e_y`` is ``c = 0``, and the 4-state table's); the closed loop meets cornering states, which
+  an ``e_y``-only table serves from its outer, low-gain ellipsoids;
 - speed: the model at ``speed_mps`` (15 m/s), or, for a table with ``speed_cell_mps``, robust
-  over a speed cell and certified on a 0.25 m/s grid in it (:mod:`controllers.rmpc.speed_schedule`;
-  the policies design their tables so, for the cell of the env's speed).
+  over a speed cell and certified on a 0.25 m/s grid in it (:mod:`controllers.rmpc.speed_schedule`).
 
 ``offset-offline`` adds the paper's steady-state offset: for the measured
 ``psi_dot_ref = r`` the nominal model's steady state ``xi_o(r)`` (constant cornering with
@@ -72,6 +75,7 @@ from rmpc_env.model import (
 )
 
 __all__ = [
+    "TABLE_CORNERING",
     "TRACKER_NAMES",
     "LQRTracker",
     "OfflineTracker",
@@ -80,6 +84,10 @@ __all__ = [
     "make_tracker",
     "steady_state_gain",
 ]
+
+TABLE_CORNERING: float = 2.0
+"""Default :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
+design states sit in a curve; README "The offline table's design states" compares the designs."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +113,11 @@ class TrackerDesign:
     :param table_size: number of ellipsoids of an offline table, >= 2
     :param table_start_m: lateral error of the outermost design state (m)
     :param table_stop_m: lateral error of the innermost design state (m)
+    :param table_cornering: ``c`` (rad/s per m, >= 0): the augmented table's design states are
+        ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k`` in a curve of ``psi_dot_ref = c s_k``
+        at its nominal steady state (``xi_o`` of :func:`steady_state_gain`: ``e_psi``, ``delta``
+        and ``psi_dot_ref`` per unit ``psi_dot_ref``); 0: along ``e_y`` only (the paper's). The
+        4-state table (no ``psi_dot_ref`` state) is always along ``e_y``
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
@@ -135,6 +148,7 @@ class TrackerDesign:
     table_size: int = 30
     table_start_m: float = 0.6
     table_stop_m: float = 0.01
+    table_cornering: float = TABLE_CORNERING
     interpolate: bool = True
     use_cache: bool = True
     cache_dir: str | None = None
@@ -169,6 +183,9 @@ class TrackerDesign:
             raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
         if self.table_stop_m >= self.table_start_m:
             raise ValueError(f"table_stop_m ({self.table_stop_m}) must be < table_start_m ({self.table_start_m})")
+        c = self.table_cornering
+        if not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
+            raise ValueError(f"table_cornering must be a finite number >= 0 (rad/s per m), got {c!r}")
         if self.input_weight is not None and not (math.isfinite(self.input_weight) and self.input_weight > 0):
             raise ValueError(f"input_weight must be finite and > 0, got {self.input_weight!r}")
         if self.state_weights is not None:
@@ -213,9 +230,12 @@ class TrackerDesign:
         return u_max, x_max
 
     def table_states(self, augmented: bool) -> np.ndarray:
-        """The offline design states (N, n): ``s_k e_y``, ``s_k`` geometric."""
+        """The offline design states (N, n): ``s_k d``, ``s_k`` geometric, ``d = e_y + c xi_o`` (augmented,
+        ``c`` = :attr:`table_cornering`) or ``e_y`` (4 states)."""
         d = np.zeros(6 if augmented else 4)
         d[0] = 1.0
+        if augmented and self.table_cornering:
+            d = d + float(self.table_cornering) * steady_state_gain(self)
         return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
 
     def table(self, augmented: bool) -> OfflineTable:
