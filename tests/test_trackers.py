@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,7 +13,14 @@ import controllers
 from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
 from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.offline import geometric_states
-from controllers.rmpc.trackers import TABLE_CORNERING, TRACKER_NAMES, TrackerDesign, make_tracker, steady_state_gain
+from controllers.rmpc.trackers import (
+    TABLE_CORNERING,
+    TABLE_CORNERING_LADDER,
+    TRACKER_NAMES,
+    TrackerDesign,
+    make_tracker,
+    steady_state_gain,
+)
 from rmpc_env.model import VehicleParams, discrete_error_model, polytope
 
 
@@ -134,7 +142,7 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed, check_convergence=False)
     vertices = design.vertices(True)
     u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(seed)
-    P0 = tracker.problem.solve(design.table_states(True)[0]).P
+    P0 = tracker.problem.solve(replace(design, table_cornering=0.0).table_states(True)[0]).P
     solves, solver_fallbacks = 0, 0
     for x in starts_inside(rng, P0, n_traj):
         tracker.reset()
@@ -464,6 +472,22 @@ def test_table_design_states_lie_in_a_curve(offline, cache_dir):
     old = make_tracker("offline", table_cornering=0.0, cache_dir=cache_dir).table
     x = 0.05 * (np.eye(6)[0] + 3.0 * xi_o)  # 5 cm off the plan in a 0.15 rad/s curve
     assert offline.table.lookup(x).region > old.lookup(x).region >= 0
+
+
+def test_the_default_table_takes_the_largest_cornering_of_the_ladder_that_certifies(cache_dir):
+    """``table_cornering=None``: ``c = 2`` at 15 m/s; at 10 m/s its outermost state admits no
+    certificate (refused when asked for explicitly), and the ladder's next ``c`` (1) is taken."""
+    assert TABLE_CORNERING_LADDER[0] == TABLE_CORNERING and TABLE_CORNERING_LADDER[-1] == 0.0
+    assert TrackerDesign().table_cornering is None
+    assert make_tracker("offline", cache_dir=cache_dir).design.table_cornering == TABLE_CORNERING
+    with pytest.raises(LMIError, match="level 0"):
+        make_tracker("offline", speed_mps=10.0, table_cornering=TABLE_CORNERING, cache_dir=cache_dir)
+    slow = make_tracker("offset-offline", speed_mps=10.0, cache_dir=cache_dir)
+    assert slow.design.table_cornering == TABLE_CORNERING_LADDER[1]
+    np.testing.assert_array_equal(slow.table.states, slow.design.table_states(True))
+    assert make_tracker("offline-no-am", speed_mps=10.0, cache_dir=cache_dir).design.table_cornering is None  # e_y only
+    with pytest.raises(ValueError, match="feasible_table"):
+        TrackerDesign().table_states(True)
 
 
 def test_constraints_that_make_the_design_infeasible_raise_lmi_error():

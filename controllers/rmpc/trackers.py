@@ -53,7 +53,7 @@ import math
 import re
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, TypedDict
 
 import numpy as np
@@ -76,6 +76,7 @@ from rmpc_env.model import (
 
 __all__ = [
     "TABLE_CORNERING",
+    "TABLE_CORNERING_LADDER",
     "TRACKER_NAMES",
     "LQRTracker",
     "OfflineTracker",
@@ -86,8 +87,13 @@ __all__ = [
 ]
 
 TABLE_CORNERING: float = 2.0
-"""Default :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
+"""The largest :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
 design states sit in a curve; README "The offline table's design states" compares the designs."""
+
+TABLE_CORNERING_LADDER: tuple[float, ...] = (TABLE_CORNERING, 1.0, 0.5, 0.0)
+"""``table_cornering=None`` (the default) takes the first of these whose table builds and certifies
+at the design's speed(s): the outermost cornering state of ``c = 2`` admits no certificate below
+12.5 m/s (its steady-state steering exceeds the angle bound) nor from 20 m/s on; 0 is the paper's table."""
 
 
 @dataclass(frozen=True)
@@ -116,8 +122,10 @@ class TrackerDesign:
     :param table_cornering: ``c`` (rad/s per m, >= 0): the augmented table's design states are
         ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k`` in a curve of ``psi_dot_ref = c s_k``
         at its nominal steady state (``xi_o`` of :func:`steady_state_gain`: ``e_psi``, ``delta``
-        and ``psi_dot_ref`` per unit ``psi_dot_ref``); 0: along ``e_y`` only (the paper's). The
-        4-state table (no ``psi_dot_ref`` state) is always along ``e_y``
+        and ``psi_dot_ref`` per unit ``psi_dot_ref``); 0: along ``e_y`` only (the paper's);
+        ``None``: the first ``c`` of :data:`TABLE_CORNERING_LADDER` whose table certifies
+        (:meth:`TrackerDesign.feasible_table`). The 4-state table (no ``psi_dot_ref`` state) is
+        always along ``e_y``
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
@@ -148,7 +156,7 @@ class TrackerDesign:
     table_size: int = 30
     table_start_m: float = 0.6
     table_stop_m: float = 0.01
-    table_cornering: float = TABLE_CORNERING
+    table_cornering: float | None = None
     interpolate: bool = True
     use_cache: bool = True
     cache_dir: str | None = None
@@ -179,19 +187,23 @@ class TrackerDesign:
         for name in ("online_solver", "table_solver"):
             if str(getattr(self, name)).upper() not in SOLVERS:
                 raise ValueError(f"{name} must be one of {SOLVERS}, got {getattr(self, name)!r}")
-        if int(self.table_size) != self.table_size or self.table_size < 2:
-            raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
-        if self.table_stop_m >= self.table_start_m:
-            raise ValueError(f"table_stop_m ({self.table_stop_m}) must be < table_start_m ({self.table_start_m})")
-        c = self.table_cornering
-        if not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
-            raise ValueError(f"table_cornering must be a finite number >= 0 (rad/s per m), got {c!r}")
+        self._check_table_options()
         if self.input_weight is not None and not (math.isfinite(self.input_weight) and self.input_weight > 0):
             raise ValueError(f"input_weight must be finite and > 0, got {self.input_weight!r}")
         if self.state_weights is not None:
             w = np.asarray(self.state_weights, dtype=float)
             if w.ndim != 1 or w.size not in (4, 6) or not np.all(np.isfinite(w)) or np.any(w < 0):
                 raise ValueError(f"state_weights must be 4 or 6 finite numbers >= 0, got {self.state_weights!r}")
+
+    def _check_table_options(self) -> None:
+        """Raise ``ValueError`` naming a bad ``table_*`` option."""
+        if int(self.table_size) != self.table_size or self.table_size < 2:
+            raise ValueError(f"table_size must be an integer >= 2, got {self.table_size!r}")
+        if self.table_stop_m >= self.table_start_m:
+            raise ValueError(f"table_stop_m ({self.table_stop_m}) must be < table_start_m ({self.table_start_m})")
+        c = self.table_cornering
+        if c is not None and not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
+            raise ValueError(f"table_cornering must be None or a finite number >= 0 (rad/s per m), got {c!r}")
 
     # ------------------------------------------------------------- matrices
     def vertices(self, augmented: bool, speeds: Sequence[float] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -231,11 +243,16 @@ class TrackerDesign:
 
     def table_states(self, augmented: bool) -> np.ndarray:
         """The offline design states (N, n): ``s_k d``, ``s_k`` geometric, ``d = e_y + c xi_o`` (augmented,
-        ``c`` = :attr:`table_cornering`) or ``e_y`` (4 states)."""
+        ``c`` = :attr:`table_cornering`, ``xi_o`` at ``speed_mps`` or the low end of ``speed_cell_mps``)
+        or ``e_y`` (4 states)."""
         d = np.zeros(6 if augmented else 4)
         d[0] = 1.0
+        if augmented and self.table_cornering is None:
+            raise ValueError("table_cornering=None has no design states of its own: see feasible_table()")
         if augmented and self.table_cornering:
-            d = d + float(self.table_cornering) * steady_state_gain(self)
+            # a cell's table is one table for every speed of the cell: its curve is that of the cell's low end
+            at = self if self.speed_cell_mps is None else replace(self, speed_mps=float(self.speed_cell_mps[0]))
+            d = d + float(self.table_cornering) * steady_state_gain(at)
         return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
 
     def table(self, augmented: bool) -> OfflineTable:
@@ -245,6 +262,8 @@ class TrackerDesign:
         :raises LMIError: a build fails, or the table fails its certificate at a speed of the cell
             (the message names the speed and the condition)
         """
+        if augmented and self.table_cornering is None:
+            return self.feasible_table(augmented)[1]
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
         ipm = str(self.table_solver).upper() == FAST_SOLVER
@@ -279,6 +298,23 @@ class TrackerDesign:
                     failures=exc.failures,
                 ) from exc
         return table
+
+    def feasible_table(self, augmented: bool) -> tuple[TrackerDesign, OfflineTable]:
+        """This design with a concrete :attr:`table_cornering`, and its table: the given ``c``, or
+        for ``None`` the first ``c`` of :data:`TABLE_CORNERING_LADDER` whose table builds and certifies.
+
+        :raises LMIError: no ``c`` of the ladder gives a table (the message lists each failure)
+        """
+        if not augmented or self.table_cornering is not None:
+            return self, self.table(augmented)
+        failures = []
+        for c in TABLE_CORNERING_LADDER:
+            design = replace(self, table_cornering=c)
+            try:
+                return design, design.table(augmented)
+            except LMIError as exc:
+                failures.append(f"table_cornering={c:g}: {exc}")
+        raise LMIError("no offline table certifies at this design: " + "; ".join(failures), status="infeasible")
 
 
 def _check_speed_cell(cell: Any, speed_mps: float) -> None:
@@ -337,9 +373,11 @@ class OfflineTracker(_Tracker):
     def __init__(
         self, name: str, design: TrackerDesign, augmented: bool, offset: bool = False, table: OfflineTable | None = None
     ) -> None:
+        if table is None:
+            design, table = design.feasible_table(augmented)
         super().__init__(design, augmented)
         self.name = name
-        self.table = table if table is not None else design.table(augmented)
+        self.table = table
         self.offset = bool(offset)
         self._xi_o = steady_state_gain(design) if offset else None
 
@@ -402,7 +440,8 @@ class OnlineTracker(_Tracker):
         else:
             options = {"solver": online, "solver_options": design.solver_options}
         self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max, **options)
-        self._initial = self.problem.solve(design.table_states(True)[0])
+        # the first gain: at the outermost state of the paper's table (0.6 m of e_y)
+        self._initial = self.problem.solve(replace(design, table_cornering=0.0).table_states(True)[0])
         self.K = self._initial.K.copy()
         self.last_solution = self._initial
 
