@@ -434,9 +434,12 @@ def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
 
 
 def _preset_overrides(args: argparse.Namespace, preset: Preset) -> list[str]:
-    """The flags given with ``--preset`` that change its sweep (for ``run.json``; ``--out`` does not)."""
-    given = [f"--{name}" for name in ("mu", "seeds", "scenarios", "series") if getattr(args, name) is not None]
-    given += [f"--env {key}" for key, _ in args.env if key in preset.env]
+    """The flags given with ``--preset`` that change its sweep, whether they override one of its values or add
+    to them (for ``run.json`` and the summary; ``--out`` and ``--controllers`` do not)."""
+    given = [f"--{name}" for name in ("mu", "seeds", "scenarios", "series", "duration") if getattr(args, name) is not None]
+    if args.fixed_scenarios:
+        given.append("--fixed-scenarios")
+    given += [f"--env {key}" for key, _ in args.env]
     return given
 
 

@@ -244,9 +244,11 @@ class HierarchicalPolicy:
             options["speed_mps"] = speed_mps
         speed = float(options.get("speed_mps", DEFAULT_SPEED_MPS))
         cell = options.get("speed_cell_mps")
-        if cell is not None and "speed_mps" not in options and not cell[0] <= speed <= cell[1]:
-            options["speed_mps"] = float(cell[0])  # before any reset: a speed of the given cell
-        lo, hi = SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1]
+        if cell is not None:
+            cell = options["speed_cell_mps"] = tuple(cell)  # the design's form: a list would not equal it at the next reset
+            if "speed_mps" not in options and not cell[0] <= speed <= cell[1]:
+                options["speed_mps"] = float(cell[0])  # before any reset: a speed of the given cell
+        lo, hi = SPEED_RANGE_MPS
         if self.name in SCHEDULED_TRACKERS and "speed_cell_mps" not in options and lo <= speed <= hi:
             options["speed_cell_mps"] = speed_cell(speed)
         return options

@@ -115,7 +115,7 @@ def test_kothare_warm_start_gives_the_cold_start_gamma():
     args = (d.vertices(True), *d.weights(True), *d.bounds(True))
     cold = KothareProblem(*args, solver="IPM", fallback_solver=None, warm_start=False)
     warm = KothareProblem(*args, solver="IPM", fallback_solver=None, warm_start=True)
-    P0 = cold.solve(d.table_states(True)[0]).P
+    P0 = cold.solve(d.outermost_axis_state()).P
     for x in _states_inside(P0, 6, seed=5):
         assert warm.solve(x).gamma == pytest.approx(cold.solve(x).gamma, rel=1e-5)
 
@@ -126,7 +126,7 @@ def test_repeated_lmi_blocks_are_solved_once_and_verified_every_time():
     properties (one per block: ``cost[j]`` is certified as ``decrease[j]``)."""
     d = TrackerDesign(use_cache=False)
     problem = KothareProblem(d.vertices(True), *d.weights(True), *d.bounds(True), solver="IPM", fallback_solver=None)
-    sol = problem.solve(d.table_states(True)[0])
+    sol = problem.solve(d.outermost_axis_state())
     solved = [problem.block_names[b] for b in problem.ipm_blocks]
     assert len(problem.block_names) == 18 and len(solved) == 15
     assert "state[0,4]" in solved and not {"state[1,4]", "state[2,4]", "state[3,4]"} & set(solved)
@@ -207,7 +207,7 @@ def vehicle():
     # solve without back-off (which sometimes ends optimal_inaccurate; then only the default is compared)
     # the reference of the optimum: no back-off, so a certificate within its 1e-10 tolerances
     tight = KothareProblem(*args, solver_options=TIGHT_CLARABEL, backoff=0.0, verify_tol=1e-7)
-    P0 = default.solve(d.table_states(True)[0]).P
+    P0 = default.solve(d.outermost_axis_state()).P
     return fast, default, tight, P0
 
 
@@ -368,7 +368,7 @@ def test_vehicle_screening_leaves_out_the_slack_bounds():
     args = (d.vertices(True), *d.weights(True), *d.bounds(True))
     screened = KothareProblem(*args, solver="IPM", fallback_solver=None, screen=True)
     full = KothareProblem(*args, solver="IPM", fallback_solver=None)
-    x0 = d.table_states(True)[0]
+    x0 = d.outermost_axis_state()
     for k in range(4):
         x = 0.1 * x0 * (1.0 - 0.1 * k)  # well inside the outermost ellipsoid, where bounds bind
         a, b = screened.solve(x), full.solve(x)

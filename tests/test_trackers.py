@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -142,7 +141,7 @@ def _online_monte_carlo(tracker, n_traj, n_steps, seed, check_convergence=False)
     vertices = design.vertices(True)
     u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(seed)
-    P0 = tracker.problem.solve(replace(design, table_cornering=0.0).table_states(True)[0]).P
+    P0 = tracker.problem.solve(design.outermost_axis_state()).P
     solves, solver_fallbacks = 0, 0
     for x in starts_inside(rng, P0, n_traj):
         tracker.reset()

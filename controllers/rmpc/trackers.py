@@ -90,6 +90,9 @@ TABLE_CORNERING: float = 2.0
 """The largest :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
 design states sit in a curve; README "The offline table's design states" compares the designs."""
 
+_LADDER_STEPS_ON = frozenset({"infeasible", "verification_failed"})
+"""The :class:`LMIError` statuses on which :meth:`TrackerDesign.feasible_table` takes the ladder's next ``c``."""
+
 TABLE_CORNERING_LADDER: tuple[float, ...] = (TABLE_CORNERING, 1.0, 0.5, 0.0)
 """``table_cornering=None`` (the default) takes the first of these whose table builds and certifies
 at the design's speed(s): the outermost cornering state of ``c = 2`` admits no certificate below
@@ -313,8 +316,15 @@ class TrackerDesign:
             try:
                 return design, design.table(augmented)
             except LMIError as exc:
+                if exc.status not in _LADDER_STEPS_ON:  # a solver or numerical failure is not "no table at this c"
+                    raise
                 failures.append(f"table_cornering={c:g}: {exc}")
         raise LMIError("no offline table certifies at this design: " + "; ".join(failures), status="infeasible")
+
+    def outermost_axis_state(self) -> np.ndarray:
+        """The paper's outermost design state (6,): ``table_start_m`` of ``e_y``, the rest 0 (the online
+        tracker's first solve)."""
+        return replace(self, table_cornering=0.0).table_states(True)[0]
 
 
 def _check_speed_cell(cell: Any, speed_mps: float) -> None:
@@ -440,8 +450,7 @@ class OnlineTracker(_Tracker):
         else:
             options = {"solver": online, "solver_options": design.solver_options}
         self.problem = KothareProblem(design.vertices(True), Qw, Rw, self.u_max, self.x_max, **options)
-        # the first gain: at the outermost state of the paper's table (0.6 m of e_y)
-        self._initial = self.problem.solve(replace(design, table_cornering=0.0).table_states(True)[0])
+        self._initial = self.problem.solve(design.outermost_axis_state())
         self.K = self._initial.K.copy()
         self.last_solution = self._initial
 
