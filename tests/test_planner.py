@@ -194,6 +194,31 @@ def test_objective_gradient_is_analytic_and_correct():
         assert err <= 1e-5 * max(scale, 1.0)
 
 
+def test_the_fused_cost_is_the_sum_of_the_reference_potentials():
+    """The optimizer's fused ``J_syn`` (``APFPlanner._syn``) equals ``obstacle_potential + lane_potential
+    + road_potential`` of :mod:`controllers.planning.potentials`, value and ``y`` derivative, also where
+    ``y`` is inside the road's guard band or off the road."""
+    from controllers.planning.apf import APFPlanner as Planner
+    from controllers.planning.potentials import lane_potential, obstacle_potential, road_potential
+
+    planner = Planner()
+    obs = make_obs(objects=[(25.0, -3.5, 0.0, 0.0, 4.5, 2.0, 3), (-15.0, -4.0, 24.0, 0.0, 4.7, 1.9, 1)], tsw=0.5)
+    planner.reset(obs)
+    planner.step(obs)
+    pb = planner._build(obs, 4.0, 0.0, 0.0)
+    pp = planner.config.potentials
+    rng = np.random.default_rng(1)
+    n = planner.config.n_traj
+    for y in (rng.uniform(pb.y_min + 0.5, pb.y_max - 0.5, n), rng.uniform(pb.y_min - 0.3, pb.y_max + 0.3, n)):
+        J, dJ = planner._syn(y, pb)
+        # x_term = (x - x_obs)^2 / (2 sigma_x): the same term with x = 0, x_obs = -sqrt(2 x_term), sigma_x = 1
+        obs_J, obs_dJ = obstacle_potential(0.0, y[:, None], -np.sqrt(2.0 * pb.x_term), pb.y_obs, 1.0, pb.sig_y, pp.A_obs, pp.c)
+        lane_J, lane_dJ = lane_potential(y, pb.marks.ravel(), pp.A_lane, pp.d_lane_m)
+        road_J, road_dJ = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
+        assert J == pytest.approx(obs_J.sum() + lane_J.sum() + road_J.sum(), rel=1e-10)
+        np.testing.assert_allclose(dJ, obs_dJ.sum(1) + lane_dJ + road_dJ, rtol=1e-9, atol=1e-12)
+
+
 def test_trajectory_is_sampled_at_Ts_and_kinematically_consistent():
     planner = APFPlanner(n_traj=40)
     obs = make_obs(objects=[(40.0, 0.0, 0.0, 0.0, 4.5, 2.0, 3)])
