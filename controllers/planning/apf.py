@@ -27,7 +27,8 @@ for the tracker:
    has to follow); ``R_d = 0`` is the paper's cost.
 
 Iteration budget (bounded replan time): a replan runs at most ``iteration_budget`` L-BFGS-B
-iterations over all its starts (default 80; ``max_iterations`` caps each start). The first
+iterations over all its starts (default 80; ``max_iterations`` caps each L-BFGS-B run, and the
+continued best start is a second run). The first
 start (the warm start, or the reference's input) may use all of it; the other starts (on
 events, or when the first solution still meets an object) share what is left equally. The best start, if its share
 stopped it, is continued with the rest. When the budget stops the optimizer, the plan is
@@ -112,7 +113,7 @@ class PlannerConfig:
     :param ref_accel_fraction: fraction of ``mu g`` for the automatic quintic duration
     :param min_duration_s: shortest automatic lane-change duration (s)
     :param max_duration_s: longest automatic lane-change duration (s)
-    :param max_iterations: L-BFGS-B iteration limit per start
+    :param max_iterations: L-BFGS-B iteration limit per run (a start, or the continuation of the best start)
     :param iteration_budget: L-BFGS-B iterations per replan over all starts (>= 1): the first
         start may use all of it; the other starts share what is left equally, and the best
         start, if its share stopped it, is continued with the rest. When the budget stops the

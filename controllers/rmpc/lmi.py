@@ -514,7 +514,7 @@ class KothareProblem:
         if not self.screen or margins is None:
             return None
         kept = tuple(b for b in self.ipm_blocks if not margins[self._condition(b)] > SCREEN_MARGIN)
-        return kept if len(kept) < len(self.ipm_blocks) else None
+        return kept if 0 < len(kept) < len(self.ipm_blocks) else None  # every block slack: solve them all
 
     def _distinct_blocks(self, coef: list[np.ndarray]) -> list[int]:
         """Indices of the blocks that differ from every earlier block (in ``F_bi`` and in ``F_b0``).
