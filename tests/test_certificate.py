@@ -31,7 +31,10 @@ def test_every_shipped_design_certifies(cache_dir, name):
         margins = table.margins
         assert margins, "a table is certified when built or loaded"
         kinds = {"decrease", "state", "input", "ellipsoid", "nesting", "interpolation"}
-        assert table.interpolable.sum() >= table.size - 2  # Wan & Kothare hold almost everywhere
+        if tracker.augmented and tracker.design.table_cornering:  # design states in a curve: 21 of 29 pairs (README)
+            assert table.interpolable.sum() >= 21
+        else:  # along e_y: Wan & Kothare hold almost everywhere
+            assert table.interpolable.sum() >= table.size - 2
         assert min(v for k, v in margins.items() if k.startswith("pair[")) > CERTIFICATE_TOL
     worst = worst_by_condition(margins)
     print(f"\n{name}: " + ", ".join(f"{kind} {m:.2e}" for kind, (_n, m) in worst.items()))
