@@ -50,6 +50,7 @@ __all__ = [
     "CERTIFICATE_TOL",
     "Certificate",
     "CertificateError",
+    "condition_vertex",
     "interpolation_margins",
     "kothare_margins",
     "nesting_margin",
@@ -106,7 +107,7 @@ class Certificate:
         if bad:
             name, margin = next(iter(bad.items()))
             others = ", ".join(f"{k} {v:.2e}" for k, v in list(bad.items())[1:6])
-            vertex = _vertex(name)
+            vertex = condition_vertex(name)
             where = f" at vertex {vertex}" if vertex is not None else ""
             raise CertificateError(
                 f"certificate fails: {name}{where} has margin {margin:.3e} (must be >= {-tol:.0e})"
@@ -118,7 +119,7 @@ class Certificate:
         return self
 
 
-def _vertex(condition: str) -> int | None:
+def condition_vertex(condition: str) -> int | None:
     """The vertex index of a per-vertex condition (``decrease[2]``, ``state[2,0]``, ``interpolation[2]``)."""
     m = re.match(r"(decrease|state|interpolation)\[(\d+)", condition)
     return int(m.group(2)) if m else None

@@ -149,6 +149,16 @@ class LMIError(RuntimeError):
         self.status = status
         self.failures = dict(failures or {})
 
+    def with_context(self, context: str) -> LMIError:
+        """The same failure (condition, margin, status, failures), its message prefixed: ``"<context>: ..."``."""
+        return type(self)(
+            f"{context}: {self}",
+            constraint=self.constraint,
+            violation=self.violation,
+            status=self.status,
+            failures=self.failures,
+        )
+
     @classmethod
     def from_certificate(cls, error: CertificateError, what: str) -> LMIError:
         """The error of a failed certificate: ``"<what> failed: ..."`` with its condition, margin and failures."""

@@ -276,13 +276,7 @@ class OfflineTable:
             try:
                 sol = first.solve(x) if k == 0 else nested.solve(x, Q_outer=Qs[-1])
             except LMIError as exc:
-                raise LMIError(
-                    f"offline table level {k} (x = {x}): {exc}",
-                    constraint=exc.constraint,
-                    violation=exc.violation,
-                    status=exc.status,
-                    failures=exc.failures,
-                ) from exc
+                raise exc.with_context(f"offline table level {k} (x = {x})") from exc
             Qs.append(sol.Q)
             Ys.append(sol.Y)
             gammas.append(sol.gamma)

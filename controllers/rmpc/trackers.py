@@ -50,7 +50,6 @@ region being looked up for ``xi - xi_o``.
 from __future__ import annotations
 
 import math
-import re
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -60,6 +59,7 @@ import numpy as np
 import scipy.linalg
 
 from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, OnlineDiagnostics, Tracker
+from controllers.rmpc.certificate import condition_vertex
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
 from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds
@@ -290,15 +290,12 @@ class TrackerDesign:
             try:
                 table.verify(self.vertices(augmented, speeds.tolist()), Qw, Rw, u_max, x_max)
             except LMIError as exc:
-                vertex = re.search(r"(?:decrease|state|interpolation)\[(\d+)", exc.constraint or "")
-                where = f" at {speeds[int(vertex.group(1)) // 4]:g} m/s" if vertex else ""
-                raise LMIError(
+                # "level[3].decrease[9]": vertex 9 of the check polytope, 4 stiffness corners per speed
+                vertex = condition_vertex((exc.constraint or "").rsplit(".", 1)[-1])
+                where = f" at {speeds[vertex // 4]:g} m/s" if vertex is not None else ""
+                raise exc.with_context(
                     f"the offline table of the speed cell {self.speed_cell_mps} m/s fails its certificate{where} "
-                    f"(checked every {CHECK_STEP_MPS:g} m/s): {exc}",
-                    constraint=exc.constraint,
-                    violation=exc.violation,
-                    status=exc.status,
-                    failures=exc.failures,
+                    f"(checked every {CHECK_STEP_MPS:g} m/s)"
                 ) from exc
         return table
 
