@@ -372,3 +372,149 @@ def test_a_training_env_runs_as_long_as_its_duration():
         _, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
         steps += 1
     assert truncated and not terminated and steps == 30 * 40
+
+
+def test_features_give_the_road_and_the_target_lane_relative_to_the_ego():
+    """Features version 3: shifting the whole scene sideways changes ego.y only."""
+    env = gym.make(ENV_ID, config={"scenario": "normal"})
+    space = rl.FeatureObservation(env).observation_space
+    for obs in _observations(60):
+        features = rl.observation_features(obs)
+        assert space.contains(features)
+        shifted = {key: np.array(value, dtype=np.float32) for key, value in obs.items()}
+        shifted["ego"][1] += 2.0
+        shifted["road"] += 2.0
+        shifted["v2x"][1] += 2.0
+        moved = rl.observation_features(shifted)
+        assert moved[0] == pytest.approx(features[0] + 2.0)
+        np.testing.assert_allclose(moved[1:], features[1:], atol=1e-5)
+        road = features[6 + 8 * 8 : 6 + 8 * 8 + 5]
+        np.testing.assert_allclose(road, obs["road"] - obs["ego"][1], atol=1e-5)
+        assert features[-7] == pytest.approx(obs["v2x"][1] - obs["ego"][1], abs=1e-5)
+    env.close()
+
+
+def test_clearance_penalty_charges_the_last_metre_before_contact_linearly():
+    """Driving straight into the obstacle: 0 while the clearance is above the margin, then
+    weight * (1 - d / margin) from the env's own true-shape clearance."""
+    config = {"scenario": "normal", "scenario_params": {"warning_time_s": 30.0}}
+    shaped = rl.ClearancePenalty(gym.make(ENV_ID, config=config), weight=2.0, margin_m=1.5)
+    plain = gym.make(ENV_ID, config=config)
+    shaped.reset(seed=0)
+    plain.reset(seed=0)
+    straight = np.zeros(1, dtype=np.float32)
+    penalties, terminated = [], False
+    while not terminated:
+        _, reward, terminated, truncated, info = shaped.step(straight)
+        _, plain_reward, _, _, plain_info = plain.step(straight)
+        d = plain_info["min_distance_m"]
+        expected = 2.0 * max(0.0, 1.0 - d / 1.5)
+        assert info["clearance_penalty"] == pytest.approx(expected)
+        assert reward == pytest.approx(plain_reward - expected)
+        penalties.append(info["clearance_penalty"])
+        assert not truncated
+    assert info["crashed"] and penalties[-1] == pytest.approx(2.0)  # contact: d = 0
+    assert penalties[0] == 0.0 and 0.0 < max(penalties[:-1]) < 2.0
+    with pytest.raises(ValueError, match="clearance margin must be finite and > 0"):
+        rl.ClearancePenalty(gym.make(ENV_ID), margin_m=0.0)
+    with pytest.raises(ValueError, match="clearance_penalty must be finite and >= 0"):
+        rl.make_env(0, clearance_penalty=-1.0)
+    shaped.close()
+    plain.close()
+
+
+def test_the_evaluation_reports_the_true_shape_clearance_of_each_episode():
+    """clearance_ok_rate and min_clearance_m come from the smallest info['min_distance_m'] of each episode."""
+
+    class Straight:
+        action_type = "steering_rate"
+
+        def reset(self, obs, info):
+            pass
+
+        def act(self, obs):
+            return np.zeros(1, dtype=np.float32)
+
+    rows = rl.evaluate(Straight(), scenarios=("normal",), road_mus=(1.0,), n_episodes=2, seed=5)
+    (row,) = rows
+    # driving straight ends in the obstacle: contact, clearance 0, no lane change
+    assert row["collision_rate"] == 1.0 and row["success_rate"] == 0.0
+    assert row["min_clearance_m"] == 0.0 and row["clearance_ok_rate"] == 0.0 and row["median_clearance_m"] == 0.0
+
+
+def test_sac_trains_saves_and_loads_as_the_rl_policy(tmp_path):
+    result = rl.train(
+        algorithm="sac",
+        total_timesteps=300,
+        learning_starts=100,
+        batch_size=64,
+        buffer_size=1000,
+        n_envs=1,
+        seed=2,
+        output_dir=tmp_path,
+        eval_freq=0,
+        checkpoint_freq=0,
+        progress_bar=False,
+    )
+    assert result.path == tmp_path / "rl_sac.zip" and type(result.model).__name__ == "SAC"
+    meta = json.loads((tmp_path / "rl_sac.json").read_text())
+    assert meta["algorithm"] == "sac" and meta["hyperparameters"]["buffer_size"] == 1000
+    assert "n_epochs" not in meta["hyperparameters"]
+    policy = rl.RLPolicy(result.path)
+    observations = _observations(20)
+    policy.reset(observations[0], _default_info())
+    for obs in observations:
+        features = result.vec_normalize.normalize_obs(rl.observation_features(obs)[None])
+        expected, _ = result.model.predict(features, deterministic=True)
+        np.testing.assert_array_equal(policy.act(obs), np.clip(expected[0], -1, 1).astype(np.float32))
+    with pytest.raises(ValueError, match="algorithm must be one of ppo, sac, got 'td3'"):
+        rl.TrainConfig(algorithm="td3")
+
+
+def test_target_lane_gaps_find_the_fast_vehicle_behind_and_nothing_ahead():
+    """In `aggressive` the fast car starts behind the ego in the target lane: the rear gap is
+    its centre distance, the closing speed its speed minus the ego's; the ego-lane obstacle and
+    the traffic of the third lane do not count."""
+    env = gym.make(ENV_ID, config={"scenario": "aggressive", "road_mu": 1.0})
+    obs, _ = env.reset(seed=0)
+    unwrapped = env.unwrapped
+    target_y = float(obs["v2x"][1])
+    for _ in range(40):
+        gaps = rl.target_lane_gaps(obs)
+        ego = unwrapped.vehicle
+        lane = [
+            v
+            for v in unwrapped.road.vehicles + unwrapped.road.objects
+            if v is not ego and abs(v.position[1] - target_y) < 2.0 and np.hypot(*(v.position - ego.position)) <= 150.0
+        ]
+        behind = [v for v in lane if v.position[0] < ego.position[0]]
+        assert len(behind) == 1 and not [v for v in lane if v.position[0] >= ego.position[0]]
+        (fast,) = behind
+        assert gaps[0] == pytest.approx(fast.position[0] - ego.position[0], abs=1e-3)
+        assert gaps[1] == pytest.approx(fast.velocity[0] - float(obs["ego"][6]), abs=1e-3) and gaps[1] > 5.0
+        assert gaps[2] == rl.features.EMPTY_GAP_M and gaps[3] == 0.0
+        obs, *_ = env.step(np.zeros(1, dtype=np.float32))
+    env.close()
+
+
+def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
+    """A lane change started at once in `aggressive`: no term in the ego lane, then
+    weight * (1 - tau / gap) with tau = -rear_gap / closing once the body reaches into the target lane."""
+    config = {"scenario": "aggressive", "scenario_params": {"warning_time_s": 0.5}}
+    shaped = rl.RearApproachPenalty(gym.make(ENV_ID, config=config), weight=2.0, time_gap_s=2.0)
+    obs, _ = shaped.reset(seed=0)
+    target_y = float(obs["v2x"][1])
+    charged = []
+    for k in range(30):
+        action = np.array([-0.5 if k < 10 else 0.5 if k < 20 else 0.0], dtype=np.float32)
+        obs, _, terminated, _, info = shaped.step(action)
+        assert not terminated
+        rear_gap, closing, _, _ = rl.target_lane_gaps(obs)
+        inside = abs(float(obs["ego"][1]) - target_y) < 3.0
+        expected = 2.0 * max(0.0, 1.0 - (-rear_gap / closing) / 2.0) if inside and closing > 0 else 0.0
+        assert info["rear_approach_penalty"] == pytest.approx(expected, rel=1e-5, abs=1e-9)
+        charged.append(info["rear_approach_penalty"] > 0.0)
+    assert not any(charged[:15]) and all(charged[24:])
+    with pytest.raises(ValueError, match="rear_approach_time_gap_s must be finite and > 0"):
+        rl.make_env(0, rear_approach_time_gap_s=0.0)
+    shaped.close()

@@ -1,8 +1,9 @@
-"""RL lane-change baseline: stable-baselines3 PPO on ``RmpcLaneChange-v0``.
+"""RL lane-change baseline: stable-baselines3 PPO (or SAC) on ``RmpcLaneChange-v0``.
 
 - :mod:`~controllers.rl.features`: the observation features (:class:`FeatureObservation`);
 - :mod:`~controllers.rl.wrappers`: the training distribution (:class:`EpisodeSampler`,
-  :class:`PreWarningPenalty`) and :func:`make_env`;
+  :class:`PreWarningPenalty`, :class:`ClearancePenalty`, :class:`RearApproachPenalty`) and
+  :func:`make_env`;
 - :mod:`~controllers.rl.train`: :func:`train` with its :class:`TrainConfig`, :func:`save_model`;
 - :mod:`~controllers.rl.policy`: :class:`RLPolicy` (``controllers.make("rl-ppo", path=...)``);
 - :mod:`~controllers.rl.evaluation`: :func:`evaluate`;
@@ -11,10 +12,20 @@
 stable-baselines3 and torch are imported only when a model is trained or loaded.
 """
 
-from controllers.rl.evaluation import evaluate
-from controllers.rl.features import FEATURES_VERSION, FeatureObservation, observation_features, observation_layout
-from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, TRAINED_CONTROL, RLPolicy
+from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M, evaluate
+from controllers.rl.features import (
+    FEATURES_VERSION,
+    TARGET_LANE_FEATURES,
+    FeatureObservation,
+    observation_features,
+    observation_layout,
+    target_lane_gaps,
+)
+from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, TRAINED_ALGORITHMS, TRAINED_CONTROL, RLPolicy
 from controllers.rl.train import (
+    ALGORITHMS,
+    TRAIN_CLEARANCE_MARGIN_M,
+    TRAIN_CLEARANCE_PENALTY,
     TRAIN_ENV_CONFIG,
     TRAIN_PREWARNING_PENALTY,
     TRAIN_WARNING_TIME_S,
@@ -23,20 +34,35 @@ from controllers.rl.train import (
     save_model,
     train,
 )
-from controllers.rl.wrappers import EpisodeSampler, PreWarningPenalty, make_env, make_wrapped_env
+from controllers.rl.wrappers import (
+    ClearancePenalty,
+    EpisodeSampler,
+    PreWarningPenalty,
+    RearApproachPenalty,
+    make_env,
+    make_wrapped_env,
+)
 
 __all__ = [
+    "ALGORITHMS",
+    "CLEARANCE_THRESHOLD_M",
     "DEFAULT_MODEL_PATH",
     "FEATURES_VERSION",
     "STATS_MEMBER",
+    "TARGET_LANE_FEATURES",
+    "TRAINED_ALGORITHMS",
     "TRAINED_CONTROL",
+    "TRAIN_CLEARANCE_MARGIN_M",
+    "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_WARNING_TIME_S",
+    "ClearancePenalty",
     "EpisodeSampler",
     "FeatureObservation",
     "PreWarningPenalty",
     "RLPolicy",
+    "RearApproachPenalty",
     "TrainConfig",
     "TrainingResult",
     "evaluate",
@@ -45,5 +71,6 @@ __all__ = [
     "observation_features",
     "observation_layout",
     "save_model",
+    "target_lane_gaps",
     "train",
 ]

@@ -13,7 +13,8 @@ import shlex
 import sys
 from collections.abc import Sequence
 
-from controllers.rl.train import TrainConfig, train
+from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
+from controllers.rl.train import ALGORITHMS, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
 from rmpc_env.spec import SCENARIOS
 
@@ -26,7 +27,10 @@ CLI_FINAL_EVAL_EPISODES = 50
 def parser() -> argparse.ArgumentParser:
     """The argument parser of ``rmpc-train-rl``."""
     d = TrainConfig()
-    p = argparse.ArgumentParser(prog="rmpc-train-rl", description="Train the PPO lane-change baseline on RmpcLaneChange-v0.")
+    p = argparse.ArgumentParser(
+        prog="rmpc-train-rl", description="Train the RL lane-change baseline (PPO or SAC) on RmpcLaneChange-v0."
+    )
+    p.add_argument("--algorithm", choices=ALGORITHMS, default=d.algorithm, help="default %(default)s")
     p.add_argument(
         "--total-timesteps", type=int, default=d.total_timesteps, help="env steps over all envs (default %(default)s)"
     )
@@ -56,6 +60,31 @@ def parser() -> argparse.ArgumentParser:
         default=d.prewarning_penalty,
         help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)",
     )
+    p.add_argument(
+        "--clearance-penalty",
+        type=float,
+        default=d.clearance_penalty,
+        help="RL-side penalty per step at contact, falling linearly to 0 at --clearance-margin, 0 = off (default %(default)s)",
+    )
+    p.add_argument(
+        "--clearance-margin",
+        type=float,
+        default=d.clearance_margin_m,
+        help="clearance to every road user from which on the clearance penalty is 0 (m, default %(default)s)",
+    )
+    p.add_argument(
+        "--rear-approach-penalty",
+        type=float,
+        default=d.rear_approach_penalty,
+        help="RL-side penalty per step for being in the target lane when the road user behind reaches the ego, "
+        "falling linearly to 0 at --rear-approach-time-gap, 0 = off (default %(default)s)",
+    )
+    p.add_argument(
+        "--rear-approach-time-gap",
+        type=float,
+        default=d.rear_approach_time_gap_s,
+        help="time gap (s) from which on the rear approach penalty is 0 (default %(default)s)",
+    )
     p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--n-epochs", type=int, default=d.n_epochs)
@@ -63,7 +92,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gamma", type=float, default=d.gamma)
     p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
     p.add_argument("--clip-range", type=float, default=d.clip_range)
-    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
+    p.add_argument("--ent-coef", type=float, default=d.ent_coef, help="PPO entropy coefficient")
+    p.add_argument("--buffer-size", type=int, default=d.buffer_size, help="SAC replay buffer (default %(default)s)")
+    p.add_argument("--learning-starts", type=int, default=d.learning_starts, help="SAC (default %(default)s)")
+    p.add_argument("--tau", type=float, default=d.tau, help="SAC (default %(default)s)")
+    p.add_argument("--train-freq", type=int, default=d.train_freq, help="SAC (default %(default)s)")
+    p.add_argument("--gradient-steps", type=int, default=d.gradient_steps, help="SAC (default %(default)s)")
     p.add_argument(
         "--net-arch", type=int, nargs="+", default=list(d.net_arch), help="hidden layer sizes (default %(default)s)"
     )
@@ -94,6 +128,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         env_config=args.env_config,
         warning_time_s=None if args.env_warning_time else tuple(args.warning_time),
         prewarning_penalty=args.prewarning_penalty,
+        clearance_penalty=args.clearance_penalty,
+        clearance_margin_m=args.clearance_margin,
+        rear_approach_penalty=args.rear_approach_penalty,
+        rear_approach_time_gap_s=args.rear_approach_time_gap,
+        algorithm=args.algorithm,
         n_steps=args.n_steps,
         batch_size=args.batch_size,
         n_epochs=args.n_epochs,
@@ -102,6 +141,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         gae_lambda=args.gae_lambda,
         clip_range=args.clip_range,
         ent_coef=args.ent_coef,
+        buffer_size=args.buffer_size,
+        learning_starts=args.learning_starts,
+        tau=args.tau,
+        train_freq=args.train_freq,
+        gradient_steps=args.gradient_steps,
         net_arch=tuple(args.net_arch),
         eval_freq=args.eval_freq,
         n_eval_episodes=args.eval_episodes,
@@ -131,7 +175,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"  {row['scenario']:<10} mu={row['road_mu']:.1f}  success {row['success_rate']:.0%}  "
             f"collision {row['collision_rate']:.0%}  off-road {row['offroad_rate']:.0%}  "
-            f"input-limit {row['input_limit_rate']:.0%} of episodes, {row['input_limit_step_rate']:.1%} of steps"
+            f"input-limit {row['input_limit_rate']:.0%} of episodes, {row['input_limit_step_rate']:.1%} of steps  "
+            f"clearance >= {CLEARANCE_THRESHOLD_M} m {row['clearance_ok_rate']:.0%} (min {row['min_clearance_m']:.2f} m)"
         )
     return 0
 

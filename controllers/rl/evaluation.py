@@ -14,7 +14,10 @@ from controllers.rl.wrappers import check_choices
 from rmpc_env.env import RmpcLaneChangeEnv
 from rmpc_env.spec import ENV_ID, V2X, Ego
 
-__all__ = ["evaluate"]
+__all__ = ["CLEARANCE_THRESHOLD_M", "evaluate"]
+
+CLEARANCE_THRESHOLD_M = 0.3
+"""Clearance of ``clearance_ok_rate`` (m): the RL baseline's goal is >= 0.3 m in >= 95% of episodes."""
 
 
 def evaluate(
@@ -32,13 +35,17 @@ def evaluate(
     episodes in which the steering rate or angle limit was active at least once,
     ``input_limit_step_rate`` the fraction of steps at which it was.
     ``mean_prewarning_deviation_m`` is the mean over episodes of the largest lateral
-    deviation from the start position before the V2X warning (m).
+    deviation from the start position before the V2X warning (m). An episode's clearance is
+    the smallest ``info["min_distance_m"]`` over its steps (true shapes, m, 0 at contact);
+    ``clearance_ok_rate`` is the fraction of episodes with a clearance of at least
+    :data:`CLEARANCE_THRESHOLD_M`.
 
     :param policy: the policy (``reset(obs, info)`` and ``act(obs)`` are used)
     :param seed: episode ``i`` is reset with ``seed + i``
     :return: one dict per pair: ``scenario``, ``road_mu``, ``episodes``, ``success_rate``,
         ``collision_rate``, ``offroad_rate``, ``input_limit_rate``, ``input_limit_step_rate``,
-        ``mean_return``, ``mean_prewarning_deviation_m``
+        ``mean_return``, ``mean_prewarning_deviation_m``, ``clearance_ok_rate``,
+        ``min_clearance_m`` (over the episodes), ``median_clearance_m``
     """
     import rmpc_env  # noqa: F401
 
@@ -51,7 +58,7 @@ def evaluate(
             config = {**dict(env_config or {}), "scenario": scenario, "road_mu": mu}
             env = gym.make(ENV_ID, config=config)
             successes = collisions = offroads = limited_episodes = limited_steps = steps = 0
-            returns, prewarning = [], []
+            returns, prewarning, clearances = [], [], []
             for i in range(n_episodes):
                 obs, info = env.reset(seed=seed + i)
                 policy.reset(obs, info)
@@ -59,6 +66,7 @@ def evaluate(
                 # the deviation is measured on the physical observation (the policy may act on the normalized one)
                 physical = cast(RmpcLaneChangeEnv, env.unwrapped).physical_observation
                 total, done, y0, early = 0.0, False, float(physical()["ego"][Ego.Y]), 0.0
+                clearance = float(info["min_distance_m"])
                 while not done:
                     obs, reward, terminated, truncated, info = env.step(policy.act(obs))
                     total += float(reward)
@@ -69,10 +77,12 @@ def evaluate(
                     completed |= bool(info.get("lane_change_completed"))
                     crashed |= bool(info.get("crashed"))
                     offroad |= bool(info.get("offroad"))
+                    clearance = min(clearance, float(info["min_distance_m"]))
                     if obs["v2x"][V2X.WARNING] < 0.5:
                         early = max(early, abs(float(physical()["ego"][Ego.Y]) - y0))
                     done = terminated or truncated
                 prewarning.append(early)
+                clearances.append(clearance)
                 successes += completed and not crashed and not offroad
                 collisions += crashed
                 offroads += offroad
@@ -91,6 +101,9 @@ def evaluate(
                     "input_limit_step_rate": limited_steps / max(steps, 1),
                     "mean_return": float(np.mean(returns)),
                     "mean_prewarning_deviation_m": float(np.mean(prewarning)),
+                    "clearance_ok_rate": float(np.mean(np.asarray(clearances) >= CLEARANCE_THRESHOLD_M)),
+                    "min_clearance_m": float(np.min(clearances)),
+                    "median_clearance_m": float(np.median(clearances)),
                 }
             )
     return rows

@@ -22,11 +22,12 @@ import numpy as np
 
 from controllers.base import PolicyDiagnostics
 from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
+from controllers.rl.external import detect_algorithm
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
 from rmpc_env._optional import require
 from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
-__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_CONTROL", "RLPolicy"]
+__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy"]
 
 TRAINED_CONTROL: dict[str, Any] = {
     "action_type": "steering_rate",
@@ -41,6 +42,9 @@ is refused without (pass ``control=`` for a model trained on other settings)."""
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_ppo.zip"
 """The shipped policy (trained with the command recorded in ``rl_ppo.json`` next to it)."""
+
+TRAINED_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC")
+"""The stable-baselines3 algorithms of :func:`controllers.rl.train.train` (``TrainConfig.algorithm``), which RLPolicy loads."""
 
 STATS_MEMBER = "rmpc_rl.json"
 """Name of the zip member holding the normalization statistics and observation layout."""
@@ -174,12 +178,18 @@ class RLPolicy:
 
     @staticmethod
     def _load_model(path: Path):
-        from stable_baselines3 import PPO
+        import stable_baselines3
 
+        algorithm = detect_algorithm(path)
+        if algorithm not in TRAINED_ALGORITHMS:
+            raise ValueError(
+                f"{path} is a {algorithm} model; RLPolicy loads the algorithms rmpc-train-rl trains "
+                f"({', '.join(TRAINED_ALGORITHMS)}); load others with controllers.load_policy(path, vecnormalize=...)"
+            )
         try:
-            model = PPO.load(path, device="cpu")
+            model = getattr(stable_baselines3, algorithm).load(path, device="cpu")
         except Exception as error:  # SB3 raises KeyError/ValueError/RuntimeError on foreign zips
-            raise ValueError(f"{path} could not be loaded as a stable-baselines3 PPO model: {error!r}") from None
+            raise ValueError(f"{path} could not be loaded as a stable-baselines3 {algorithm} model: {error!r}") from None
         space = model.action_space
         if not (
             isinstance(space, gym.spaces.Box)

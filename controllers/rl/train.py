@@ -41,13 +41,25 @@ import numpy as np
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
 from controllers.rl.policy import STATS_MEMBER, RLPolicy
-from controllers.rl.wrappers import MONITOR_INFO_KEYWORDS, check_choices, check_warning_range, make_env, make_wrapped_env
+from controllers.rl.wrappers import (
+    MONITOR_INFO_KEYWORDS,
+    check_choices,
+    check_penalties,
+    check_warning_range,
+    make_env,
+    make_wrapped_env,
+)
 from rmpc_env._optional import require
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 __all__ = [
+    "ALGORITHMS",
+    "TRAIN_CLEARANCE_MARGIN_M",
+    "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
     "TRAIN_PREWARNING_PENALTY",
+    "TRAIN_REAR_APPROACH_PENALTY",
+    "TRAIN_REAR_APPROACH_TIME_GAP_S",
     "TRAIN_WARNING_TIME_S",
     "TrainConfig",
     "TrainingResult",
@@ -59,10 +71,21 @@ TRAIN_WARNING_TIME_S: tuple[float, float] = (0.5, 2.0)
 """Range of the V2X warning time drawn per training episode (s); the env default is 0.75 s."""
 TRAIN_PREWARNING_PENALTY: float = 5.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.PreWarningPenalty` during training."""
+TRAIN_CLEARANCE_PENALTY: float = 3.0
+"""Weight of the RL-side :class:`~controllers.rl.wrappers.ClearancePenalty` during training (per step at contact)."""
+TRAIN_CLEARANCE_MARGIN_M: float = 1.5
+"""Margin of :class:`~controllers.rl.wrappers.ClearancePenalty` during training (m)."""
+TRAIN_REAR_APPROACH_PENALTY: float = 1.0
+"""Weight of the RL-side :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (per step)."""
+TRAIN_REAR_APPROACH_TIME_GAP_S: float = 2.0
+"""Time gap of :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (s)."""
 TRAIN_ENV_CONFIG: Mapping[str, Any] = {"randomize_scenario": True}
 """Env configuration of training: scenario parameters drawn per episode from the env's
 documented ranges (obstacle distance, warning time, fast car, pedestrian), so the policy
 does not memorize one geometry. Evaluation uses the env's defaults."""
+
+ALGORITHMS: tuple[str, ...] = ("ppo", "sac")
+"""The stable-baselines3 algorithms :func:`train` trains (``TrainConfig.algorithm``)."""
 
 VEC_NORMALIZE: Mapping[str, Any] = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0}
 """``VecNormalize`` options of the training envs (the evaluation env normalizes observations only)."""
@@ -84,16 +107,29 @@ class TrainConfig:
     :param warning_time_s: range of the per-episode warning-time draw (s), ``None`` keeps
         the env's (default :data:`TRAIN_WARNING_TIME_S`)
     :param prewarning_penalty: weight of :class:`~controllers.rl.wrappers.PreWarningPenalty`
-        (0 = env reward only; default :data:`TRAIN_PREWARNING_PENALTY`)
+        (0 = not applied; default :data:`TRAIN_PREWARNING_PENALTY`)
+    :param clearance_penalty: weight of :class:`~controllers.rl.wrappers.ClearancePenalty`
+        (0 = not applied; default :data:`TRAIN_CLEARANCE_PENALTY`)
+    :param clearance_margin_m: its margin (m, default :data:`TRAIN_CLEARANCE_MARGIN_M`)
+    :param rear_approach_penalty: weight of :class:`~controllers.rl.wrappers.RearApproachPenalty`
+        (0 = not applied; default :data:`TRAIN_REAR_APPROACH_PENALTY`)
+    :param rear_approach_time_gap_s: its time gap (s, default :data:`TRAIN_REAR_APPROACH_TIME_GAP_S`)
+    :param algorithm: ``"ppo"`` or ``"sac"`` (:data:`ALGORITHMS`); the fields below marked
+        PPO or SAC apply to that algorithm only
     :param n_steps: PPO rollout length per env between updates
-    :param batch_size: PPO minibatch size
+    :param batch_size: minibatch size (PPO and SAC)
     :param n_epochs: PPO epochs per update
-    :param learning_rate: Adam learning rate
+    :param learning_rate: Adam learning rate (PPO and SAC)
     :param gamma: discount factor (also of ``VecNormalize``'s return statistics)
-    :param gae_lambda: GAE lambda
+    :param gae_lambda: PPO GAE lambda
     :param clip_range: PPO clipping parameter
-    :param ent_coef: entropy coefficient
-    :param net_arch: hidden layer sizes of both the policy and the value MLP
+    :param ent_coef: PPO entropy coefficient (SAC tunes its own, ``"auto"``)
+    :param buffer_size: SAC replay buffer size (transitions)
+    :param learning_starts: SAC transitions collected before the first update
+    :param tau: SAC target-network soft-update coefficient
+    :param train_freq: SAC env steps (per env) between updates
+    :param gradient_steps: SAC gradient steps per update
+    :param net_arch: hidden layer sizes of both the policy and the value (PPO) or Q (SAC) MLPs
     :param eval_freq: env steps (summed over envs) between evaluations; 0 disables
     :param n_eval_episodes: episodes per evaluation (drawn like training, other seeds)
     :param checkpoint_freq: env steps (summed over envs) between checkpoints; 0 disables
@@ -114,6 +150,11 @@ class TrainConfig:
     env_config: Mapping[str, Any] | None = field(default_factory=lambda: dict(TRAIN_ENV_CONFIG))
     warning_time_s: tuple[float, float] | None = TRAIN_WARNING_TIME_S
     prewarning_penalty: float = TRAIN_PREWARNING_PENALTY
+    clearance_penalty: float = TRAIN_CLEARANCE_PENALTY
+    clearance_margin_m: float = TRAIN_CLEARANCE_MARGIN_M
+    rear_approach_penalty: float = TRAIN_REAR_APPROACH_PENALTY
+    rear_approach_time_gap_s: float = TRAIN_REAR_APPROACH_TIME_GAP_S
+    algorithm: str = "ppo"
     n_steps: int = 1024
     batch_size: int = 256
     n_epochs: int = 10
@@ -122,6 +163,11 @@ class TrainConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
+    buffer_size: int = 300_000
+    learning_starts: int = 10_000
+    tau: float = 0.005
+    train_freq: int = 1
+    gradient_steps: int = 1
     net_arch: tuple[int, ...] = (64, 64)
     eval_freq: int = 20_000
     n_eval_episodes: int = 18
@@ -137,18 +183,27 @@ class TrainConfig:
         object.__setattr__(self, "road_mus", road_mus)
         object.__setattr__(self, "warning_time_s", check_warning_range(self.warning_time_s))
         object.__setattr__(self, "net_arch", tuple(self.net_arch))
-        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        positive: tuple[str, ...] = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs")
+        positive += ("buffer_size", "train_freq", "gradient_steps")
+        for name in positive:
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name in ("eval_freq", "checkpoint_freq", "final_eval_episodes"):
+        for name in ("eval_freq", "checkpoint_freq", "final_eval_episodes", "learning_starts"):
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
         if not self.net_arch or any(int(h) < 1 for h in self.net_arch):
             raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {list(self.net_arch)!r}")
-        if not (np.isfinite(self.prewarning_penalty) and self.prewarning_penalty >= 0.0):
-            raise ValueError(f"prewarning_penalty must be finite and >= 0, got {self.prewarning_penalty!r}")
+        check_penalties(
+            self.prewarning_penalty,
+            self.clearance_penalty,
+            self.clearance_margin_m,
+            self.rear_approach_penalty,
+            self.rear_approach_time_gap_s,
+        )
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~controllers.rl.wrappers.make_wrapped_env` (without the seed)."""
@@ -158,20 +213,43 @@ class TrainConfig:
             "env_config": dict(self.env_config or {}),
             "warning_time_s": self.warning_time_s,
             "prewarning_penalty": float(self.prewarning_penalty),
+            "clearance_penalty": float(self.clearance_penalty),
+            "clearance_margin_m": float(self.clearance_margin_m),
+            "rear_approach_penalty": float(self.rear_approach_penalty),
+            "rear_approach_time_gap_s": float(self.rear_approach_time_gap_s),
         }
 
-    def ppo_kwargs(self) -> dict[str, Any]:
-        """The PPO hyperparameters, as keyword arguments of ``stable_baselines3.PPO`` (and stored in ``rl_ppo.json``)."""
+    def algorithm_kwargs(self) -> dict[str, Any]:
+        """The hyperparameters of :attr:`algorithm`, as keyword arguments of ``stable_baselines3.PPO`` or ``SAC``
+        (and stored in the metadata)."""
+        shared = {"batch_size": self.batch_size, "learning_rate": self.learning_rate, "gamma": self.gamma}
+        if self.algorithm == "sac":
+            return {
+                **shared,
+                "buffer_size": self.buffer_size,
+                "learning_starts": self.learning_starts,
+                "tau": self.tau,
+                "train_freq": self.train_freq,
+                "gradient_steps": self.gradient_steps,
+            }
         return {
+            **shared,
             "n_steps": self.n_steps,
-            "batch_size": self.batch_size,
             "n_epochs": self.n_epochs,
-            "learning_rate": self.learning_rate,
-            "gamma": self.gamma,
             "gae_lambda": self.gae_lambda,
             "clip_range": self.clip_range,
             "ent_coef": self.ent_coef,
         }
+
+    def policy_kwargs(self) -> dict[str, Any]:
+        """``policy_kwargs`` of the algorithm: :attr:`net_arch` for the actor and the critic."""
+        critic = "qf" if self.algorithm == "sac" else "vf"
+        return {"net_arch": {"pi": list(self.net_arch), critic: list(self.net_arch)}}
+
+    @property
+    def model_name(self) -> str:
+        """Stem of the saved model and metadata files: ``rl_ppo`` or ``rl_sac``."""
+        return f"rl_{self.algorithm}"
 
 
 def _normalization_stats(vec_normalize) -> dict[str, Any]:
@@ -314,7 +392,7 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     require("torch", "rl", "training the PPO baseline")
     require("stable_baselines3", "rl", "training the PPO baseline")
     import torch
-    from stable_baselines3 import PPO
+    from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -346,11 +424,12 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     dict_space = venv.get_attr("dict_space", indices=0)[0]
     venv = VecNormalize(venv, gamma=cfg.gamma, **VEC_NORMALIZE)
 
-    model = PPO(
+    algorithm_class = SAC if cfg.algorithm == "sac" else PPO
+    model = algorithm_class(
         "MlpPolicy",
         venv,
-        **cfg.ppo_kwargs(),
-        policy_kwargs={"net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)}},
+        **cfg.algorithm_kwargs(),
+        policy_kwargs=cfg.policy_kwargs(),
         tensorboard_log=str(output_dir / "tb") if cfg.tensorboard else None,
         seed=cfg.seed,
         device="cpu",
@@ -385,7 +464,7 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
             CheckpointWithStats(
                 save_freq=max(cfg.checkpoint_freq // cfg.n_envs, 1),
                 save_path=str(output_dir / "checkpoints"),
-                name_prefix="rl_ppo",
+                name_prefix=cfg.model_name,
             )
         )
     if cfg.progress_bar:
@@ -393,16 +472,17 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
 
     start = time.perf_counter()
     try:
-        model.learn(total_timesteps=cfg.total_timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+        model.learn(total_timesteps=cfg.total_timesteps, callback=CallbackList(callbacks), tb_log_name=cfg.algorithm)
     finally:
         training_time_s = time.perf_counter() - start
         venv.close()
         if eval_venv is not None:
             eval_venv.close()
-    model_path = save_model(model, venv, dict_space, output_dir / "rl_ppo.zip")
+    model_path = save_model(model, venv, dict_space, output_dir / f"{cfg.model_name}.zip")
 
     metadata: dict[str, Any] = {
         "command": command if command is not None else shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "algorithm": cfg.algorithm,
         "seed": cfg.seed,
         "total_timesteps": int(model.num_timesteps),
         "n_envs": cfg.n_envs,
@@ -411,7 +491,11 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
         "env_config": dict(cfg.env_config or {}),
         "warning_time_s": list(cfg.warning_time_s) if cfg.warning_time_s is not None else None,
         "prewarning_penalty": cfg.prewarning_penalty,
-        "hyperparameters": {**cfg.ppo_kwargs(), "net_arch": list(cfg.net_arch), "vec_normalize": dict(VEC_NORMALIZE)},
+        "clearance_penalty": cfg.clearance_penalty,
+        "clearance_margin_m": cfg.clearance_margin_m,
+        "rear_approach_penalty": cfg.rear_approach_penalty,
+        "rear_approach_time_gap_s": cfg.rear_approach_time_gap_s,
+        "hyperparameters": {**cfg.algorithm_kwargs(), "net_arch": list(cfg.net_arch), "vec_normalize": dict(VEC_NORMALIZE)},
         "training_time_s": round(training_time_s, 1),
         "steps_per_s": round(model.num_timesteps / training_time_s, 1),
         "library_versions": _library_versions(),
@@ -428,5 +512,5 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
             seed=cfg.seed + 20_000_000,
             env_config=metadata["evaluation_env_config"],
         )
-    (output_dir / "rl_ppo.json").write_text(json.dumps(metadata, indent=2) + "\n")
+    (output_dir / f"{cfg.model_name}.json").write_text(json.dumps(metadata, indent=2) + "\n")
     return TrainingResult(model=model, vec_normalize=venv, path=model_path, metadata=metadata)

@@ -3,6 +3,9 @@
 - :class:`EpisodeSampler` draws the scenario, ``road_mu`` and the V2X warning time per episode
   and reports ``info["is_success"]`` at the end of an episode;
 - :class:`PreWarningPenalty` adds the RL-side cost of leaving the ego lane before the warning;
+- :class:`ClearancePenalty` adds the RL-side cost of passing a road user closer than a margin;
+- :class:`RearApproachPenalty` adds the RL-side cost of entering the target lane in front of a
+  road user that would reach the ego within a time gap;
 - :func:`make_wrapped_env` stacks them with :class:`~controllers.rl.features.FeatureObservation`;
   :func:`make_env` returns a picklable factory of that env inside SB3's ``Monitor``.
 """
@@ -16,15 +19,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.rl.features import FeatureObservation
+from controllers.rl.features import FeatureObservation, target_lane_gaps
 from rmpc_env._optional import require
 from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
 
 __all__ = [
     "MONITOR_INFO_KEYWORDS",
+    "ClearancePenalty",
     "EpisodeSampler",
     "PreWarningPenalty",
+    "RearApproachPenalty",
     "check_choices",
+    "check_penalties",
     "check_warning_range",
     "make_env",
     "make_wrapped_env",
@@ -60,6 +66,27 @@ def check_warning_range(warning_time_s: Sequence[float] | None) -> tuple[float, 
     if not (np.isfinite(low) and np.isfinite(high) and 0.0 <= low <= high <= 600.0):
         raise ValueError(f"warning_time_s must satisfy 0 <= low <= high <= 600 s, got {warning_time_s!r}")
     return low, high
+
+
+def check_penalties(
+    prewarning_penalty: float,
+    clearance_penalty: float,
+    clearance_margin_m: float,
+    rear_approach_penalty: float = 0.0,
+    rear_approach_time_gap_s: float = 2.0,
+) -> None:
+    """Refuse a penalty weight that is not finite and >= 0, or a margin or time gap that is not finite and > 0."""
+    weights = (
+        ("prewarning_penalty", prewarning_penalty),
+        ("clearance_penalty", clearance_penalty),
+        ("rear_approach_penalty", rear_approach_penalty),
+    )
+    for name, value in weights:
+        if not (np.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    for name, value in (("clearance_margin_m", clearance_margin_m), ("rear_approach_time_gap_s", rear_approach_time_gap_s)):
+        if not (np.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name} must be finite and > 0, got {value!r}")
 
 
 class EpisodeSampler(gym.Wrapper):
@@ -164,6 +191,90 @@ class PreWarningPenalty(gym.Wrapper):
         return obs, float(reward) - penalty, terminated, truncated, info
 
 
+class ClearancePenalty(gym.Wrapper):
+    """RL-side reward term: keep a margin to every road user.
+
+    Subtracts ``weight * max(0, 1 - d / margin_m)`` from the reward at every step, with ``d``
+    the step's true-shape clearance ``info["min_distance_m"]`` (the smallest distance
+    between the ego's rotated rectangle and any other road user's over the step's frames,
+    m; 0 at contact). Why: the env's reward only charges a contact, so a policy trained on
+    it alone passes the obstacle or the pedestrian at a few centimetres; this term makes
+    the last metre before contact cost, growing linearly to ``weight`` per step at contact.
+    Evaluation uses the env's reward and metrics unchanged. The term is in
+    ``info["clearance_penalty"]``.
+
+    :param env: an ``RmpcLaneChange-v0`` env (its info carries ``min_distance_m``)
+    :param weight: penalty per step at contact (>= 0)
+    :param margin_m: clearance from which on no penalty is charged (m, > 0)
+    """
+
+    def __init__(self, env: gym.Env, weight: float = 1.0, margin_m: float = 1.0) -> None:
+        super().__init__(env)
+        if not (np.isfinite(weight) and weight >= 0.0):
+            raise ValueError(f"clearance penalty weight must be finite and >= 0, got {weight!r}")
+        if not (np.isfinite(margin_m) and margin_m > 0.0):
+            raise ValueError(f"clearance margin must be finite and > 0 (m), got {margin_m!r}")
+        self.weight = float(weight)
+        self.margin_m = float(margin_m)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        clearance = float(info["min_distance_m"])
+        penalty = self.weight * max(0.0, 1.0 - clearance / self.margin_m)
+        info = dict(info)
+        info["clearance_penalty"] = penalty
+        return obs, float(reward) - penalty, terminated, truncated, info
+
+
+class RearApproachPenalty(gym.Wrapper):
+    """RL-side reward term: do not cut into the target lane in front of a faster road user.
+
+    While the ego's body reaches into the target lane (``|y - target_lane_y| < w / 2 + 1 m``,
+    half a lane width plus half the ego's width), subtracts ``weight * max(0, 1 - tau /
+    time_gap_s)`` at every step, with ``tau = -rear_gap / rear_closing_speed`` the time the
+    nearest road user behind in the target lane needs to reach the ego's centre
+    (:func:`~controllers.rl.features.target_lane_gaps`; no term if none closes in). Why:
+    in ``aggressive`` the fast car hits the ego from behind ~0.1 s after the clearance
+    falls below a metre, so only a time-based term tells the policy early that it started
+    the lane change too soon. Evaluation uses the env's reward unchanged. The term is in
+    ``info["rear_approach_penalty"]``.
+
+    :param env: an env with the ``RmpcLaneChange-v0`` physical Dict observation
+    :param weight: penalty per step when the road user behind reaches the ego (``tau`` = 0, >= 0)
+    :param time_gap_s: ``tau`` from which on no penalty is charged (s, > 0)
+    """
+
+    EGO_HALF_WIDTH_M = 1.0
+    """Half the ego's width (m), added to half a lane width for the body's reach into the target lane."""
+
+    def __init__(self, env: gym.Env, weight: float = 1.0, time_gap_s: float = 2.0) -> None:
+        super().__init__(env)
+        if not (np.isfinite(weight) and weight >= 0.0):
+            raise ValueError(f"rear approach penalty weight must be finite and >= 0, got {weight!r}")
+        if not (np.isfinite(time_gap_s) and time_gap_s > 0.0):
+            raise ValueError(f"rear approach time gap must be finite and > 0 (s), got {time_gap_s!r}")
+        self.weight = float(weight)
+        self.time_gap_s = float(time_gap_s)
+
+    def penalty(self, obs: Mapping[str, np.ndarray]) -> float:
+        """The term of one observation (>= 0)."""
+        road = np.asarray(obs["road"], dtype=float)
+        reach = 0.5 * abs(float(road[1] - road[0])) + self.EGO_HALF_WIDTH_M
+        if abs(float(obs["ego"][Ego.Y]) - float(obs["v2x"][V2X.TARGET_LANE_Y])) >= reach:
+            return 0.0
+        rear_gap, closing, _, _ = (float(v) for v in target_lane_gaps(obs))
+        if closing <= 0.0:
+            return 0.0
+        return self.weight * max(0.0, 1.0 - (-rear_gap / closing) / self.time_gap_s)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        penalty = self.penalty(obs)
+        info = dict(info)
+        info["rear_approach_penalty"] = penalty
+        return obs, float(reward) - penalty, terminated, truncated, info
+
+
 def make_wrapped_env(
     seed: int | None = None,
     scenarios: Sequence[str] = SCENARIOS,
@@ -171,9 +282,14 @@ def make_wrapped_env(
     env_config: Mapping[str, Any] | None = None,
     warning_time_s: tuple[float, float] | None = None,
     prewarning_penalty: float = 0.0,
+    clearance_penalty: float = 0.0,
+    clearance_margin_m: float = 1.0,
+    rear_approach_penalty: float = 0.0,
+    rear_approach_time_gap_s: float = 2.0,
 ) -> gym.Env:
     """One training env: ``RmpcLaneChange-v0`` -> :class:`EpisodeSampler` ->
-    (:class:`PreWarningPenalty`) -> :class:`~controllers.rl.features.FeatureObservation`.
+    (:class:`PreWarningPenalty`) -> (:class:`ClearancePenalty`) -> (:class:`RearApproachPenalty`) ->
+    :class:`~controllers.rl.features.FeatureObservation`.
 
     :param seed: seed of the episode draws (the env itself is seeded at its first reset)
     :param scenarios: scenarios drawn per episode
@@ -181,17 +297,24 @@ def make_wrapped_env(
     :param env_config: extra env configuration (the scenario and ``road_mu`` are drawn)
     :param warning_time_s: range of the warning-time draw (s), see :class:`EpisodeSampler`
     :param prewarning_penalty: weight of :class:`PreWarningPenalty`, 0 = not applied
+    :param clearance_penalty: weight of :class:`ClearancePenalty`, 0 = not applied
+    :param clearance_margin_m: margin of :class:`ClearancePenalty` (m)
+    :param rear_approach_penalty: weight of :class:`RearApproachPenalty`, 0 = not applied
+    :param rear_approach_time_gap_s: time gap of :class:`RearApproachPenalty` (s)
     """
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    if not (np.isfinite(prewarning_penalty) and prewarning_penalty >= 0.0):
-        raise ValueError(f"prewarning_penalty must be finite and >= 0, got {prewarning_penalty!r}")
+    check_penalties(prewarning_penalty, clearance_penalty, clearance_margin_m, rear_approach_penalty, rear_approach_time_gap_s)
     config = dict(env_config or {})
     env = gym.make(ENV_ID, config=config) if config else gym.make(ENV_ID)
     env = EpisodeSampler(env, scenarios, road_mus, check_warning_range(warning_time_s), seed=seed)
     if prewarning_penalty > 0.0:
         env = PreWarningPenalty(env, float(prewarning_penalty))
+    if clearance_penalty > 0.0:
+        env = ClearancePenalty(env, float(clearance_penalty), float(clearance_margin_m))
+    if rear_approach_penalty > 0.0:
+        env = RearApproachPenalty(env, float(rear_approach_penalty), float(rear_approach_time_gap_s))
     return FeatureObservation(env)
 
 
@@ -209,6 +332,10 @@ def make_env(
     env_config: Mapping[str, Any] | None = None,
     warning_time_s: tuple[float, float] | None = None,
     prewarning_penalty: float = 0.0,
+    clearance_penalty: float = 0.0,
+    clearance_margin_m: float = 1.0,
+    rear_approach_penalty: float = 0.0,
+    rear_approach_time_gap_s: float = 2.0,
 ) -> Callable[[], gym.Env]:
     """Picklable factory (for ``SubprocVecEnv``) of :func:`make_wrapped_env` inside SB3's ``Monitor``.
 
@@ -216,8 +343,7 @@ def make_env(
     once, not in a subprocess).
     """
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    if not (np.isfinite(prewarning_penalty) and prewarning_penalty >= 0.0):
-        raise ValueError(f"prewarning_penalty must be finite and >= 0, got {prewarning_penalty!r}")
+    check_penalties(prewarning_penalty, clearance_penalty, clearance_margin_m, rear_approach_penalty, rear_approach_time_gap_s)
     return partial(
         _monitored_env,
         seed=seed,
@@ -226,4 +352,8 @@ def make_env(
         env_config=dict(env_config or {}),
         warning_time_s=check_warning_range(warning_time_s),
         prewarning_penalty=float(prewarning_penalty),
+        clearance_penalty=float(clearance_penalty),
+        clearance_margin_m=float(clearance_margin_m),
+        rear_approach_penalty=float(rear_approach_penalty),
+        rear_approach_time_gap_s=float(rear_approach_time_gap_s),
     )
