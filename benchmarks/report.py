@@ -40,6 +40,7 @@ from benchmarks.records import (
     record_key,
 )
 from controllers import POLICY_NAMES
+from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import SCENARIOS
 
@@ -47,6 +48,7 @@ __all__ = [
     "RESULTS_FILE",
     "RUN_FILE",
     "build_report",
+    "clearance_table",
     "comparison_table",
     "episode_rows",
     "load_results",
@@ -293,12 +295,14 @@ POOLED_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
     ("min_distance_m", "min clearance [m]", ".2f", "min"),
 )
 """Columns of the per-scenario table with every ``mu`` and seed pooled: (metric, title, format,
-statistic over the episodes: ``mean``, ``max``, ``min`` or ``sum``)."""
+statistic over the episodes: ``mean``, ``max``, ``min``, ``sum``, or ``share_clear``: the
+fraction of episodes whose clearance is at least :data:`CLEARANCE_THRESHOLD_M`)."""
 
 COMPARISON_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
     ("success", "success", "rate", "mean"),
     ("collision", "collision", "rate", "mean"),
     ("min_distance_m", "min clearance [m]", ".2f", "min"),
+    ("min_distance_m", f"clearance >= {CLEARANCE_THRESHOLD_M:g} m", "rate", "share_clear"),
     ("time_to_complete_s", "LC time [s]", ".2f", "mean"),
     ("max_lateral_acceleration_mps2", "peak abs a_y [m/s^2]", ".2f", "mean"),
     ("max_lateral_jerk_mps3", "peak abs jerk [m/s^3]", ".1f", "mean"),
@@ -324,12 +328,45 @@ def _pooled_cell(group: Sequence[EpisodeRecord], key: str, style: str, stat: str
     if stat == "mean":
         mean, _std, count = metric_summary(group, key)
         return _format_cell(mean, 0.0, min(count, 1), style)
+    if stat == "share_clear":
+        return _format_cell(_clear_share(group), 0.0, min(len(episodes), 1), style)
     if stat == "sum":
         value = _sum_if_all(episodes, key)
     else:
         values = _finite([m.get(key) for m in episodes])
         value = float(np.max(values) if stat == "max" else np.min(values)) if values.size else math.nan
     return format(value, style) if math.isfinite(value) else "n/a"
+
+
+def _clear_share(group: Sequence[EpisodeRecord]) -> float:
+    """Fraction of the finished episodes of ``group`` with ``min_distance_m >= CLEARANCE_THRESHOLD_M``
+    (an episode without a finite clearance counts as not clear); NaN if none finished."""
+    distances = np.array([float(m.get("min_distance_m", math.nan)) for r in group if (m := r.get("metrics"))])
+    if distances.size == 0:
+        return math.nan
+    return float(np.mean(np.nan_to_num(distances, nan=-1.0) >= CLEARANCE_THRESHOLD_M))
+
+
+def clearance_table(records: Sequence[EpisodeRecord]) -> str:
+    """Markdown table per controller and scenario, one column per ``mu``: success rate, share of
+    episodes with a true-shape clearance >= :data:`CLEARANCE_THRESHOLD_M`, smallest clearance (m)."""
+    controllers, scenarios, mus, _seeds = _axes_of(records)
+    header = ["controller", "scenario", *(f"mu = {mu:g}" for mu in mus)]
+    rows = []
+    for scenario in scenarios:
+        for name in controllers:
+            cells = []
+            for mu in mus:
+                group = [r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu]
+                success, _, n = metric_summary(group, "success")
+                if not n:
+                    cells.append("n/a")
+                    continue
+                smallest = _pooled_cell(group, "min_distance_m", ".2f", "min")
+                cells.append(f"{success:.0%} / {_clear_share(group):.0%} / {smallest} (n={n})")
+            if any(cell != "n/a" for cell in cells):
+                rows.append([name, scenario, *cells])
+    return _markdown_table(header, rows)
 
 
 def _xi_source_cell(group: Sequence[EpisodeRecord]) -> str:
@@ -487,6 +524,13 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
         "metric existed (or no episode has a finite value)."
     )
     parts += ["", comparison_table(records), ""]
+    parts += ["## Success and clearance per scenario and mu", ""]
+    parts.append(
+        f"Cells: success rate / share of episodes whose true-shape clearance (the smallest distance between "
+        f"the ego's rotated rectangle and any road user's over the episode) is at least "
+        f"{CLEARANCE_THRESHOLD_M:g} m / the smallest clearance over the episodes [m] (n episodes)."
+    )
+    parts += ["", clearance_table(records), ""]
 
     parts += ["## Success / collision rate against road adhesion mu (all scenarios and seeds)", ""]
     header = ["controller", *(f"mu = {m:g}" for m in mus)]

@@ -115,9 +115,10 @@ def plot_learning_curves(runs: Sequence[TrainingRun], path: Path) -> None:
             axes[1].plot(run.timesteps, run.reward, color=color, alpha=0.35, linewidth=0.8)
         n = min(len(run.timesteps) for run in group)
         steps = group[0].timesteps[:n]
+        label = f"{algorithm.upper()}, " + (f"mean of {len(group)} seeds" if len(group) > 1 else "1 seed")
         for ax, values in ((axes[0], [r.success[:n] for r in group]), (axes[1], [r.reward[:n] for r in group])):
             mean, std = np.mean(values, axis=0), np.std(values, axis=0)
-            ax.plot(steps, mean, color=color, linewidth=2.0, label=f"{algorithm.upper()} mean of {len(group)} seeds")
+            ax.plot(steps, mean, color=color, linewidth=2.0, label=label)
             ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
     axes[0].set_ylabel("evaluation success rate")
     axes[0].set_ylim(-0.02, 1.02)
@@ -153,7 +154,7 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
         out[algorithm] = {
             "runs": [
                 {
-                    "path": str(run.path),
+                    "run": run.path.name,
                     "seed": run.metadata["seed"],
                     "command": run.metadata.get("command"),
                     "total_timesteps": run.metadata["total_timesteps"],
@@ -170,14 +171,20 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
     return out
 
 
+def _spread(stat: dict[str, float], n_runs: int) -> str:
+    """``mean +- std`` of a rate, or the mean alone for one run (a std over one seed says nothing)."""
+    return f"{stat['mean']:.1%}" + (f" +- {stat['std']:.1%}" if n_runs > 1 else "")
+
+
 def summary_table(report: dict[str, Any]) -> str:
     """Markdown of :func:`summary`."""
     lines = []
     for algorithm, entry in report.items():
         runs = entry["runs"]
+        seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
+        over = "mean +- std over seeds of the success" if len(runs) > 1 else "the success"
         lines += [
-            f"## {algorithm.upper()}: {len(runs)} seeds, success {entry['success_rate']['mean']:.1%} +- "
-            f"{entry['success_rate']['std']:.1%} (mean +- std over seeds of the success over all cells)",
+            f"## {algorithm.upper()}: {seeds}, success {_spread(entry['success_rate'], len(runs))} ({over} over all cells)",
             "",
             "| seed | env steps | training time (s) | steps/s | success (all cells) | episodes per cell |",
             "| --- | --- | --- | --- | --- | --- |",
@@ -193,7 +200,7 @@ def summary_table(report: dict[str, Any]) -> str:
             "| --- | --- | --- | --- | --- | --- |",
         ]
         for cell in entry["cells"]:
-            rates = " | ".join(f"{cell[k]['mean']:.1%} +- {cell[k]['std']:.1%}" for k in RATE_KEYS)
+            rates = " | ".join(_spread(cell[k], len(runs)) for k in RATE_KEYS)
             lines.append(f"| {cell['scenario']} | {cell['road_mu']:g} | {rates} |")
         lines.append("")
     return "\n".join(lines)
@@ -214,9 +221,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     plot_learning_curves(runs, out / "learning_curves.png")
     (out / "training.json").write_text(json.dumps(report, indent=1) + "\n")
     text = summary_table(report)
+    per_cell = sorted({r["episodes_per_cell"] for entry in report.values() for r in entry["runs"]})
     (out / "training.md").write_text(
         "# RL training over seeds\n\nMade by `python -m benchmarks.rl_training` from the runs below; the final "
-        "evaluation of each run is `rmpc-train-rl`'s (50 episodes per cell, seeds the training never used).\n\n" + text
+        f"evaluation of each run is `rmpc-train-rl`'s ({' / '.join(map(str, per_cell))} episodes per cell, seeds "
+        "the training never used).\n\n" + text
     )
     print(text)
     return 0

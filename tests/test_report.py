@@ -212,6 +212,23 @@ def test_pooled_scenario_table_takes_means_maxima_and_minima_over_the_episodes()
     assert row[11] == "0.50" and row[12].startswith("0.50")  # mean rate-limit steps, smallest clearance
 
 
+def test_clearance_share_counts_episodes_at_or_above_the_threshold_per_cell():
+    """The fair comparison and the per-mu clearance table count an episode clear at >= 0.3 m, per cell."""
+    from benchmarks.report import CLEARANCE_THRESHOLD_M, clearance_table, comparison_table
+
+    def record(mu, seed, clearance, success=True):
+        metrics = {"success": success, "collision": not success, "min_distance_m": clearance, "steps": 10}
+        return {"controller": "rl-ppo", "scenario": "aggressive", "mu": mu, "seed": seed, "status": "ok", "metrics": metrics}
+
+    assert CLEARANCE_THRESHOLD_M == 0.3
+    records = [record(1.0, 0, 0.3), record(1.0, 1, 0.29), record(1.0, 2, 1.2), record(1.0, 3, 0.0, False),
+               record(0.5, 0, 0.31), record(0.5, 1, float("nan"))]  # fmt: skip
+    row = clearance_table(records).splitlines()[2].strip("| ").split(" | ")
+    assert row == ["rl-ppo", "aggressive", "75% / 50% / 0.00 (n=4)", "100% / 50% / 0.31 (n=2)"]
+    fair = comparison_table(records).splitlines()[2].strip("| ").split(" | ")
+    assert fair[5:7] == ["0.00", "50%"]  # smallest clearance, 3 of 6 episodes at >= 0.3 m
+
+
 def _timed_record(controller: str, seed: int, times: dict[str, np.ndarray], period_s: float = 0.05) -> dict:
     """A finished record whose metrics and per-step timings come from the given times (s)."""
     steps = len(times["act_time_s"])
@@ -303,7 +320,7 @@ def test_report_of_records_made_before_the_new_metrics_shows_n_a(tmp_path: Path,
     assert cells[-3] == "n/a"  # deadline misses
     comparison = summary.split("## Fair comparison")[1].split("\n## ")[0]
     row = next(line for line in comparison.splitlines() if line.startswith("| offline | normal |"))
-    assert row.strip("| ").split(" | ")[3:] == ["100%", "0%", "27.05", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", "120"]
+    assert row.strip("| ").split(" | ")[3:] == ["100%", "0%", "27.05", "100%", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", "120"]
     assert "a record of the group was made before the metric existed" in comparison
     csv_row = next(csv.DictReader((tmp_path / "results.csv").open()))
     assert csv_row["deadline_misses"] == "" and csv_row["max_lateral_jerk_mps3"] == ""  # missing, not 0
@@ -317,7 +334,7 @@ def test_new_metrics_appear_in_the_tables_of_new_records(results_dir: Path):
     comparison = summary.split("## Fair comparison")[1].split("\n## ")[0]
     row = next(line for line in comparison.splitlines() if line.startswith("| offline | normal |"))
     cells = row.strip("| ").split(" | ")
-    assert cells[6] == "1.60"  # LC time: first completed at the step 2.55 -> 2.60 s, warning at 1.0 s
+    assert cells[7] == "1.60"  # LC time: first completed at the step 2.55 -> 2.60 s, warning at 1.0 s
     assert all(cell != "n/a" for cell in cells)
     assert "| peak abs a_y [m/s^2] | peak abs jerk [m/s^3] | RMS delta [rad] | RMS rate [rad/s] |" in summary
     assert "| own plan |" in summary  # what e_y was measured against

@@ -15,7 +15,7 @@ import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from controllers import rl
 from controllers.rl import cli as rl_cli
-from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS
+from rmpc_env.spec import ENV_ID, ROAD_MUS
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
@@ -51,7 +51,7 @@ def test_training_writes_model_metadata_best_and_checkpoints(trained):
     meta = json.loads((out / "rl_ppo.json").read_text())
     assert meta["seed"] == 7 and meta["total_timesteps"] == trained.model.num_timesteps
     assert meta["library_versions"]["stable-baselines3"] and meta["training_time_s"] > 0
-    assert meta["scenarios"] == list(SCENARIOS) and meta["road_mus"] == list(ROAD_MUS)
+    assert meta["scenarios"] == list(rl.TRAIN_SCENARIOS) and meta["road_mus"] == list(ROAD_MUS)
     assert (out / "eval" / "evaluations.npz").is_file()
     checkpoints = sorted((out / "checkpoints").glob("rl_ppo_*_steps.zip"))
     assert len(checkpoints) == 2
@@ -299,16 +299,17 @@ def test_a_policy_trained_on_an_older_observation_layout_is_refused(trained, tmp
 def test_the_shipped_policy_completes_randomized_lane_changes(scenario, mu, seed):
     """The shipped policy loads on the current observation and drives a randomized episode to success."""
     meta = json.loads(rl.DEFAULT_MODEL_PATH.with_suffix(".json").read_text())
-    assert meta["command"].startswith("rmpc-train-rl") and meta["seed"] == 2
-    policy = controllers.make("rl-ppo")
+    assert meta["command"].startswith("rmpc-train-rl") and meta["algorithm"] == "ppo"
+    assert meta["clearance_penalty"] > 0 and meta["rear_approach_penalty"] > 0
+    policy = controllers.make("rl-ppo")  # refuses a model of another features version
     env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": mu, "randomize_scenario": True})
     obs, info = env.reset(seed=seed)
     policy.reset(obs, info)
-    done = False
+    done, clearance = False, float(info["min_distance_m"])
     while not done:
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
-        done = terminated or truncated
-    assert info["is_success"] and not info["crashed"] and info["min_distance_m"] > 0.3
+        done, clearance = terminated or truncated, min(clearance, float(info["min_distance_m"]))
+    assert info["is_success"] and not info["crashed"] and clearance >= rl.CLEARANCE_THRESHOLD_M
 
 
 def _with_stats(trained, tmp_path, edit) -> object:
@@ -518,3 +519,16 @@ def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
     with pytest.raises(ValueError, match="rear_approach_time_gap_s must be finite and > 0"):
         rl.make_env(0, rear_approach_time_gap_s=0.0)
     shaped.close()
+
+
+def test_the_zoo_ppo_hyperparameters_are_the_recipes():
+    """controllers/rl/zoo/ppo.yml states it holds TrainConfig's PPO values: each one equal."""
+    yaml = pytest.importorskip("yaml")
+    from controllers.rl.zoo import hyperparams_path
+
+    zoo = yaml.safe_load(hyperparams_path("ppo").read_text())[ENV_ID]
+    config = rl.TrainConfig()
+    for name, value in config.algorithm_kwargs().items():
+        assert zoo[name] == pytest.approx(value), name
+    assert zoo["n_envs"] == config.n_envs and zoo["n_timesteps"] == config.total_timesteps
+    assert f"pi=[{', '.join(map(str, config.net_arch))}]" in zoo["policy_kwargs"]

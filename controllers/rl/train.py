@@ -1,6 +1,6 @@
-"""Training of the PPO lane-change baseline on ``RmpcLaneChange-v0`` (stable-baselines3).
+"""Training of the RL lane-change baseline (PPO or SAC) on ``RmpcLaneChange-v0`` (stable-baselines3).
 
-:func:`train` takes a :class:`TrainConfig` (the PPO hyperparameters and the training
+:func:`train` takes a :class:`TrainConfig` (the hyperparameters and the training
 distribution, with their defaults defined once, there) and writes the model with its
 normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.policy`).
 
@@ -8,14 +8,17 @@ Training distribution (the RL side; the evaluation uses the env's defaults and r
 each episode draws the scenario (a name repeated in ``scenarios`` is drawn more often),
 ``road_mu``, and the V2X warning time in :data:`TRAIN_WARNING_TIME_S`; the env's own
 ``randomize_scenario`` draws the obstacle distance, the fast car and the pedestrian. The
-reward is the env's plus :class:`~controllers.rl.wrappers.PreWarningPenalty` (leaving the
-ego lane before the warning costs), without which PPO learns to start the lane change before
-the warning because it sees the obstacle from the start.
+reward is the env's plus three RL-side terms of :mod:`controllers.rl.wrappers`:
+:class:`~controllers.rl.wrappers.PreWarningPenalty` (leaving the ego lane before the warning
+costs; without it PPO starts the lane change before the warning because it sees the obstacle
+from the start), :class:`~controllers.rl.wrappers.ClearancePenalty` (closing within a margin of
+any road user costs) and :class:`~controllers.rl.wrappers.RearApproachPenalty` (cutting into
+the target lane in front of a faster car closing within a time gap costs).
 
 Observation: the Dict observation goes through
 :func:`~controllers.rl.features.observation_features`, then through SB3's ``VecNormalize``
 (running mean/variance of the observation and of the discounted return, as SB3's
-documentation recommends for PPO). The action space of the env is already the normalized
+documentation recommends). The action space of the env is already the normalized
 ``Box(-1, 1, (1,))`` that SB3 recommends.
 """
 
@@ -60,6 +63,7 @@ __all__ = [
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_REAR_APPROACH_PENALTY",
     "TRAIN_REAR_APPROACH_TIME_GAP_S",
+    "TRAIN_SCENARIOS",
     "TRAIN_WARNING_TIME_S",
     "TrainConfig",
     "TrainingResult",
@@ -67,13 +71,15 @@ __all__ = [
     "train",
 ]
 
+TRAIN_SCENARIOS: tuple[str, ...] = ("normal", "aggressive", "aggressive", "unexpected")
+"""Scenarios drawn per training episode: ``aggressive`` twice as often as the others."""
 TRAIN_WARNING_TIME_S: tuple[float, float] = (0.5, 2.0)
 """Range of the V2X warning time drawn per training episode (s); the env default is 0.75 s."""
 TRAIN_PREWARNING_PENALTY: float = 5.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.PreWarningPenalty` during training."""
 TRAIN_CLEARANCE_PENALTY: float = 3.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.ClearancePenalty` during training (per step at contact)."""
-TRAIN_CLEARANCE_MARGIN_M: float = 1.5
+TRAIN_CLEARANCE_MARGIN_M: float = 1.0
 """Margin of :class:`~controllers.rl.wrappers.ClearancePenalty` during training (m)."""
 TRAIN_REAR_APPROACH_PENALTY: float = 1.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (per step)."""
@@ -97,9 +103,9 @@ class TrainConfig:
 
     :param total_timesteps: env steps summed over all envs
     :param n_envs: parallel envs (``SubprocVecEnv`` if > 1, else ``DummyVecEnv``)
-    :param seed: seed of PPO, of the envs and of the scenario/``mu`` draws
+    :param seed: seed of the algorithm, of the envs and of the scenario/``mu`` draws
     :param output_dir: directory of the outputs (created)
-    :param scenarios: scenarios drawn per episode
+    :param scenarios: scenarios drawn per episode (default :data:`TRAIN_SCENARIOS`)
     :param road_mus: road adhesion values drawn per episode
     :param env_config: extra env configuration of the training and evaluation envs
         (default :data:`TRAIN_ENV_CONFIG`: scenario parameters drawn per episode); the final
@@ -141,11 +147,11 @@ class TrainConfig:
     :raises ValueError: a value out of range (naming the option)
     """
 
-    total_timesteps: int = 300_000
+    total_timesteps: int = 500_000
     n_envs: int = 2
     seed: int = 0
     output_dir: str | os.PathLike = "runs/rl-ppo"
-    scenarios: tuple[str, ...] = SCENARIOS
+    scenarios: tuple[str, ...] = TRAIN_SCENARIOS
     road_mus: tuple[float, ...] = ROAD_MUS
     env_config: Mapping[str, Any] | None = field(default_factory=lambda: dict(TRAIN_ENV_CONFIG))
     warning_time_s: tuple[float, float] | None = TRAIN_WARNING_TIME_S
@@ -162,16 +168,16 @@ class TrainConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
-    ent_coef: float = 0.0
+    ent_coef: float = 0.005
     buffer_size: int = 300_000
     learning_starts: int = 10_000
     tau: float = 0.005
     train_freq: int = 1
     gradient_steps: int = 1
     net_arch: tuple[int, ...] = (64, 64)
-    eval_freq: int = 20_000
-    n_eval_episodes: int = 18
-    checkpoint_freq: int = 50_000
+    eval_freq: int = 50_000
+    n_eval_episodes: int = 30
+    checkpoint_freq: int = 100_000
     tensorboard: bool = False
     progress_bar: bool = True
     final_eval_episodes: int = 0
@@ -271,9 +277,9 @@ def _embed_stats(zip_path: Path, stats: Mapping[str, Any]) -> None:
 
 
 def save_model(model, vec_normalize, dict_space: gym.spaces.Dict, path: str | os.PathLike) -> Path:
-    """Save a PPO model with its ``VecNormalize`` statistics in one ``.zip``.
+    """Save a PPO or SAC model with its ``VecNormalize`` statistics in one ``.zip``.
 
-    :param model: the trained ``stable_baselines3.PPO``
+    :param model: the trained ``stable_baselines3.PPO`` or ``SAC``
     :param vec_normalize: the training ``VecNormalize`` wrapper
     :param dict_space: the env's Dict observation space (its layout is stored)
     :param path: destination, ``.zip`` appended if missing
@@ -361,10 +367,10 @@ def _library_versions() -> dict[str, str]:
 class TrainingResult:
     """What :func:`train` produced.
 
-    :param model: the trained ``stable_baselines3.PPO``
+    :param model: the trained ``stable_baselines3.PPO`` or ``SAC``
     :param vec_normalize: the training ``VecNormalize`` (closed envs, statistics kept)
-    :param path: the saved ``rl_ppo.zip``
-    :param metadata: the content of ``rl_ppo.json``
+    :param path: the saved ``rl_ppo.zip`` or ``rl_sac.zip``
+    :param metadata: the content of ``rl_ppo.json`` or ``rl_sac.json``
     """
 
     model: Any
@@ -374,10 +380,10 @@ class TrainingResult:
 
 
 def train(config: TrainConfig | None = None, *, command: str | None = None, **options: Any) -> TrainingResult:
-    """Train PPO on ``RmpcLaneChange-v0`` and save the policy.
+    """Train PPO or SAC on ``RmpcLaneChange-v0`` and save the policy.
 
-    Writes in ``config.output_dir``: ``rl_ppo.zip`` (final model with its normalization
-    statistics), ``rl_ppo.json`` (command, seed, timesteps, hyperparameters, library
+    Writes in ``config.output_dir``: ``rl_<algorithm>.zip`` (final model with its normalization
+    statistics), ``rl_<algorithm>.json`` (command, seed, timesteps, hyperparameters, library
     versions, training time, throughput, evaluation), ``best/best_model.zip`` and
     ``eval/evaluations.npz`` (``EvalCallback``), ``checkpoints/`` (``CheckpointCallback``)
     and, with ``tensorboard``, ``tb/``.
@@ -389,8 +395,8 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
         installed (the ``rl`` extra)
     :raises ValueError: an unknown option or a value out of range
     """
-    require("torch", "rl", "training the PPO baseline")
-    require("stable_baselines3", "rl", "training the PPO baseline")
+    require("torch", "rl", "training the RL baseline")
+    require("stable_baselines3", "rl", "training the RL baseline")
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback

@@ -76,17 +76,28 @@ def check_penalties(
     rear_approach_time_gap_s: float = 2.0,
 ) -> None:
     """Refuse a penalty weight that is not finite and >= 0, or a margin or time gap that is not finite and > 0."""
-    weights = (
+    for name, value in (
         ("prewarning_penalty", prewarning_penalty),
         ("clearance_penalty", clearance_penalty),
         ("rear_approach_penalty", rear_approach_penalty),
-    )
-    for name, value in weights:
-        if not (np.isfinite(value) and value >= 0.0):
-            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-    for name, value in (("clearance_margin_m", clearance_margin_m), ("rear_approach_time_gap_s", rear_approach_time_gap_s)):
-        if not (np.isfinite(value) and value > 0.0):
-            raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    ):
+        _check_weight(name, value)
+    _check_scale("clearance_margin_m", clearance_margin_m)
+    _check_scale("rear_approach_time_gap_s", rear_approach_time_gap_s)
+
+
+def _check_weight(name: str, value: float) -> float:
+    """``value`` as a float if finite and >= 0, else ``ValueError`` naming ``name``."""
+    if not (np.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return float(value)
+
+
+def _check_scale(name: str, value: float) -> float:
+    """``value`` as a float if finite and > 0, else ``ValueError`` naming ``name``."""
+    if not (np.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return float(value)
 
 
 class EpisodeSampler(gym.Wrapper):
@@ -168,9 +179,7 @@ class PreWarningPenalty(gym.Wrapper):
 
     def __init__(self, env: gym.Env, weight: float = 5.0) -> None:
         super().__init__(env)
-        if not (np.isfinite(weight) and weight >= 0.0):
-            raise ValueError(f"prewarning penalty weight must be finite and >= 0, got {weight!r}")
-        self.weight = float(weight)
+        self.weight = _check_weight("prewarning penalty weight", weight)
         self._y0 = 0.0
         self._lane_width = 1.0
 
@@ -210,12 +219,8 @@ class ClearancePenalty(gym.Wrapper):
 
     def __init__(self, env: gym.Env, weight: float = 1.0, margin_m: float = 1.0) -> None:
         super().__init__(env)
-        if not (np.isfinite(weight) and weight >= 0.0):
-            raise ValueError(f"clearance penalty weight must be finite and >= 0, got {weight!r}")
-        if not (np.isfinite(margin_m) and margin_m > 0.0):
-            raise ValueError(f"clearance margin must be finite and > 0 (m), got {margin_m!r}")
-        self.weight = float(weight)
-        self.margin_m = float(margin_m)
+        self.weight = _check_weight("clearance penalty weight", weight)
+        self.margin_m = _check_scale("clearance margin", margin_m)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -249,12 +254,8 @@ class RearApproachPenalty(gym.Wrapper):
 
     def __init__(self, env: gym.Env, weight: float = 1.0, time_gap_s: float = 2.0) -> None:
         super().__init__(env)
-        if not (np.isfinite(weight) and weight >= 0.0):
-            raise ValueError(f"rear approach penalty weight must be finite and >= 0, got {weight!r}")
-        if not (np.isfinite(time_gap_s) and time_gap_s > 0.0):
-            raise ValueError(f"rear approach time gap must be finite and > 0 (s), got {time_gap_s!r}")
-        self.weight = float(weight)
-        self.time_gap_s = float(time_gap_s)
+        self.weight = _check_weight("rear approach penalty weight", weight)
+        self.time_gap_s = _check_scale("rear approach time gap", time_gap_s)
 
     def penalty(self, obs: Mapping[str, np.ndarray]) -> float:
         """The term of one observation (>= 0)."""
