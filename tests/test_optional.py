@@ -48,10 +48,10 @@ def test_rl_ppo_without_torch_names_torch_and_the_rl_extra():
 
 def test_training_without_stable_baselines3_fails_before_writing_anything(monkeypatch, tmp_path: Path, capsys):
     _absent(monkeypatch, "stable_baselines3")
-    with pytest.raises(MissingExtraError, match=r"training the PPO baseline needs stable-baselines3.*rmpc-env\[rl\]"):
+    with pytest.raises(MissingExtraError, match=r"training the RL baseline needs stable-baselines3.*rmpc-env\[rl\]"):
         train(output_dir=tmp_path / "model", total_timesteps=64)
     assert train_main(["--output-dir", str(tmp_path / "model"), "--total-timesteps", "64"]) == 2
-    assert "error: training the PPO baseline needs stable-baselines3" in capsys.readouterr().err
+    assert "error: training the RL baseline needs stable-baselines3" in capsys.readouterr().err
     assert not (tmp_path / "model").exists()
 
 
