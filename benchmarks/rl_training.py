@@ -142,12 +142,12 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
     """Per algorithm: the runs' training time and final evaluation, and mean +- std of each rate per cell."""
     out: dict[str, Any] = {}
     for algorithm, group in sorted(_by_algorithm(runs).items()):
-        cells = sorted(set.intersection(*(set(_cells(run)) for run in group)))
+        rows = [_cells(run) for run in group]
         stats = []
-        for cell in cells:
+        for cell in sorted(set.intersection(*(set(r) for r in rows))):
             entry: dict[str, Any] = {"scenario": cell[0], "road_mu": cell[1]}
             for key in RATE_KEYS:
-                values = [float(_cells(run)[cell][key]) for run in group]
+                values = [float(r[cell][key]) for r in rows]
                 entry[key] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "values": values}
             stats.append(entry)
         overall = [float(np.mean([row["success_rate"] for row in run.metadata["evaluation"]])) for run in group]

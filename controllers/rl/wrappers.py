@@ -2,6 +2,7 @@
 
 - :class:`EpisodeSampler` draws the scenario, ``road_mu`` and the V2X warning time per episode
   and reports ``info["is_success"]`` at the end of an episode;
+- :class:`RewardPenalty` is the base of the three RL-side reward terms below;
 - :class:`PreWarningPenalty` adds the RL-side cost of leaving the ego lane before the warning;
 - :class:`ClearancePenalty` adds the RL-side cost of passing a road user closer than a margin;
 - :class:`RearApproachPenalty` adds the RL-side cost of entering the target lane in front of a
@@ -29,6 +30,7 @@ __all__ = [
     "EpisodeSampler",
     "PreWarningPenalty",
     "RearApproachPenalty",
+    "RewardPenalty",
     "check_choices",
     "check_penalties",
     "check_warning_range",
@@ -72,8 +74,8 @@ def check_penalties(
     prewarning_penalty: float,
     clearance_penalty: float,
     clearance_margin_m: float,
-    rear_approach_penalty: float = 0.0,
-    rear_approach_time_gap_s: float = 2.0,
+    rear_approach_penalty: float,
+    rear_approach_time_gap_s: float,
 ) -> None:
     """Refuse a penalty weight that is not finite and >= 0, or a margin or time gap that is not finite and > 0."""
     for name, value in (
@@ -160,7 +162,26 @@ class EpisodeSampler(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-class PreWarningPenalty(gym.Wrapper):
+class RewardPenalty(gym.Wrapper):
+    """Base of the RL-side reward terms: subtracts :meth:`penalty` of each step from the reward
+    and reports it in ``info[info_key]``."""
+
+    info_key: str = ""
+    """Key of the term in the step's ``info``."""
+
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        """The term of one step (>= 0), from the step's observation and info."""
+        raise NotImplementedError
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        penalty = self.penalty(obs, info)
+        info = dict(info)
+        info[self.info_key] = penalty
+        return obs, float(reward) - penalty, terminated, truncated, info
+
+
+class PreWarningPenalty(RewardPenalty):
     """RL-side reward term: hold the ego lane until the V2X warning.
 
     Subtracts ``weight * min(|y - y_0| / w, 1)`` from the reward at every step before the
@@ -177,6 +198,8 @@ class PreWarningPenalty(gym.Wrapper):
     :param weight: penalty per step for one lane width of deviation (>= 0)
     """
 
+    info_key = "prewarning_penalty"
+
     def __init__(self, env: gym.Env, weight: float = 5.0) -> None:
         super().__init__(env)
         self.weight = _check_weight("prewarning penalty weight", weight)
@@ -190,17 +213,13 @@ class PreWarningPenalty(gym.Wrapper):
         self._lane_width = float(road[1] - road[0]) if road.size > 3 and road[1] > road[0] else 1.0
         return obs, info
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        penalty = 0.0
-        if obs["v2x"][V2X.WARNING] < 0.5:
-            penalty = self.weight * min(abs(float(obs["ego"][Ego.Y]) - self._y0) / self._lane_width, 1.0)
-        info = dict(info)
-        info["prewarning_penalty"] = penalty
-        return obs, float(reward) - penalty, terminated, truncated, info
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        if obs["v2x"][V2X.WARNING] >= 0.5:
+            return 0.0
+        return self.weight * min(abs(float(obs["ego"][Ego.Y]) - self._y0) / self._lane_width, 1.0)
 
 
-class ClearancePenalty(gym.Wrapper):
+class ClearancePenalty(RewardPenalty):
     """RL-side reward term: keep a margin to every road user.
 
     Subtracts ``weight * max(0, 1 - d / margin_m)`` from the reward at every step, with ``d``
@@ -217,21 +236,18 @@ class ClearancePenalty(gym.Wrapper):
     :param margin_m: clearance from which on no penalty is charged (m, > 0)
     """
 
+    info_key = "clearance_penalty"
+
     def __init__(self, env: gym.Env, weight: float = 1.0, margin_m: float = 1.0) -> None:
         super().__init__(env)
         self.weight = _check_weight("clearance penalty weight", weight)
         self.margin_m = _check_scale("clearance margin", margin_m)
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        clearance = float(info["min_distance_m"])
-        penalty = self.weight * max(0.0, 1.0 - clearance / self.margin_m)
-        info = dict(info)
-        info["clearance_penalty"] = penalty
-        return obs, float(reward) - penalty, terminated, truncated, info
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        return self.weight * max(0.0, 1.0 - float(info["min_distance_m"]) / self.margin_m)
 
 
-class RearApproachPenalty(gym.Wrapper):
+class RearApproachPenalty(RewardPenalty):
     """RL-side reward term: do not cut into the target lane in front of a faster road user.
 
     While the ego's body reaches into the target lane (``|y - target_lane_y| < w / 2 + 1 m``,
@@ -249,6 +265,8 @@ class RearApproachPenalty(gym.Wrapper):
     :param time_gap_s: ``tau`` from which on no penalty is charged (s, > 0)
     """
 
+    info_key = "rear_approach_penalty"
+
     EGO_HALF_WIDTH_M = 1.0
     """Half the ego's width (m), added to half a lane width for the body's reach into the target lane."""
 
@@ -257,8 +275,7 @@ class RearApproachPenalty(gym.Wrapper):
         self.weight = _check_weight("rear approach penalty weight", weight)
         self.time_gap_s = _check_scale("rear approach time gap", time_gap_s)
 
-    def penalty(self, obs: Mapping[str, np.ndarray]) -> float:
-        """The term of one observation (>= 0)."""
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
         road = np.asarray(obs["road"], dtype=float)
         reach = 0.5 * abs(float(road[1] - road[0])) + self.EGO_HALF_WIDTH_M
         if abs(float(obs["ego"][Ego.Y]) - float(obs["v2x"][V2X.TARGET_LANE_Y])) >= reach:
@@ -267,13 +284,6 @@ class RearApproachPenalty(gym.Wrapper):
         if closing <= 0.0:
             return 0.0
         return self.weight * max(0.0, 1.0 - (-rear_gap / closing) / self.time_gap_s)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        penalty = self.penalty(obs)
-        info = dict(info)
-        info["rear_approach_penalty"] = penalty
-        return obs, float(reward) - penalty, terminated, truncated, info
 
 
 def make_wrapped_env(
