@@ -15,7 +15,7 @@ import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from controllers import rl
 from controllers.rl import cli as rl_cli
-from rmpc_env.spec import ENV_ID, ROAD_MUS
+from rmpc_env.spec import EGO_WIDTH_M, ENV_ID
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
@@ -45,13 +45,29 @@ def trained(tmp_path_factory):
     return result
 
 
+def test_training_is_reproducible_for_a_seed(tmp_path):
+    """The same seed and options train the same policy: network weights and VecNormalize
+    statistics bit-identical (what makes the shipped policy's one command reproducible)."""
+    import torch
+
+    options = dict(total_timesteps=512, n_envs=2, eval_freq=0, checkpoint_freq=0, **TINY)
+    runs = [rl.train(seed=11, output_dir=tmp_path / f"run{k}", **options) for k in range(2)]
+    first, second = (run.model.policy.state_dict() for run in runs)
+    assert first.keys() == second.keys()
+    assert all(torch.equal(first[name], second[name]) for name in first)
+    assert np.array_equal(runs[0].vec_normalize.obs_rms.mean, runs[1].vec_normalize.obs_rms.mean)
+    assert np.array_equal(runs[0].vec_normalize.ret_rms.var, runs[1].vec_normalize.ret_rms.var)
+    other = rl.train(seed=12, output_dir=tmp_path / "other", **options)
+    assert not all(torch.equal(first[name], other.model.policy.state_dict()[name]) for name in first)
+
+
 def test_training_writes_model_metadata_best_and_checkpoints(trained):
     out = trained.path.parent
     assert trained.path == out / "rl_ppo.zip" and trained.model.num_timesteps >= 2048
     meta = json.loads((out / "rl_ppo.json").read_text())
     assert meta["seed"] == 7 and meta["total_timesteps"] == trained.model.num_timesteps
     assert meta["library_versions"]["stable-baselines3"] and meta["training_time_s"] > 0
-    assert meta["scenarios"] == list(rl.TRAIN_SCENARIOS) and meta["road_mus"] == list(ROAD_MUS)
+    assert meta["scenarios"] == list(rl.TRAIN_SCENARIOS) and meta["road_mus"] == list(rl.TRAIN_ROAD_MUS)
     assert (out / "eval" / "evaluations.npz").is_file()
     checkpoints = sorted((out / "checkpoints").glob("rl_ppo_*_steps.zip"))
     assert len(checkpoints) == 2
@@ -511,7 +527,7 @@ def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
         obs, _, terminated, _, info = shaped.step(action)
         assert not terminated
         rear_gap, closing, _, _ = rl.target_lane_gaps(obs)
-        inside = abs(float(obs["ego"][1]) - target_y) < 3.0
+        inside = abs(float(obs["ego"][1]) - target_y) < 2.0 + 0.5 * EGO_WIDTH_M  # half a lane + half the ego's width
         expected = 2.0 * max(0.0, 1.0 - (-rear_gap / closing) / 2.0) if inside and closing > 0 else 0.0
         assert info["rear_approach_penalty"] == pytest.approx(expected, rel=1e-5, abs=1e-9)
         charged.append(info["rear_approach_penalty"] > 0.0)

@@ -63,6 +63,7 @@ __all__ = [
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_REAR_APPROACH_PENALTY",
     "TRAIN_REAR_APPROACH_TIME_GAP_S",
+    "TRAIN_ROAD_MUS",
     "TRAIN_SCENARIOS",
     "TRAIN_WARNING_TIME_S",
     "TrainConfig",
@@ -73,6 +74,9 @@ __all__ = [
 
 TRAIN_SCENARIOS: tuple[str, ...] = ("normal", "aggressive", "aggressive", "unexpected")
 """Scenarios drawn per training episode: ``aggressive`` twice as often as the others."""
+TRAIN_ROAD_MUS: tuple[float, ...] = (1.0, 0.5, 0.3, 0.3)
+"""Road adhesion drawn per training episode: the env's ``mu`` values, ``0.3`` twice as often
+(drawn independently of the scenario, so ``aggressive`` at ``mu`` 0.3 makes 1/4 of the episodes)."""
 TRAIN_WARNING_TIME_S: tuple[float, float] = (0.5, 2.0)
 """Range of the V2X warning time drawn per training episode (s); the env default is 0.75 s."""
 TRAIN_PREWARNING_PENALTY: float = 5.0
@@ -106,7 +110,7 @@ class TrainConfig:
     :param seed: seed of the algorithm, of the envs and of the scenario/``mu`` draws
     :param output_dir: directory of the outputs (created)
     :param scenarios: scenarios drawn per episode (default :data:`TRAIN_SCENARIOS`)
-    :param road_mus: road adhesion values drawn per episode
+    :param road_mus: road adhesion values drawn per episode (default :data:`TRAIN_ROAD_MUS`)
     :param env_config: extra env configuration of the training and evaluation envs
         (default :data:`TRAIN_ENV_CONFIG`: scenario parameters drawn per episode); the final
         evaluation uses it too (stored as ``evaluation_env_config``)
@@ -152,7 +156,7 @@ class TrainConfig:
     seed: int = 0
     output_dir: str | os.PathLike = "runs/rl-ppo"
     scenarios: tuple[str, ...] = TRAIN_SCENARIOS
-    road_mus: tuple[float, ...] = ROAD_MUS
+    road_mus: tuple[float, ...] = TRAIN_ROAD_MUS
     env_config: Mapping[str, Any] | None = field(default_factory=lambda: dict(TRAIN_ENV_CONFIG))
     warning_time_s: tuple[float, float] | None = TRAIN_WARNING_TIME_S
     prewarning_penalty: float = TRAIN_PREWARNING_PENALTY

@@ -22,7 +22,7 @@ import numpy as np
 
 from controllers.rl.features import FeatureObservation, target_lane_gaps
 from rmpc_env._optional import require
-from rmpc_env.spec import ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
+from rmpc_env.spec import EGO_WIDTH_M, ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
 
 __all__ = [
     "MONITOR_INFO_KEYWORDS",
@@ -267,7 +267,7 @@ class RearApproachPenalty(RewardPenalty):
 
     info_key = "rear_approach_penalty"
 
-    EGO_HALF_WIDTH_M = 1.0
+    EGO_HALF_WIDTH_M = 0.5 * EGO_WIDTH_M
     """Half the ego's width (m), added to half a lane width for the body's reach into the target lane."""
 
     def __init__(self, env: gym.Env, weight: float = 1.0, time_gap_s: float = 2.0) -> None:
