@@ -72,7 +72,7 @@ def table_margins() -> dict[str, dict[str, tuple[str, float]]]:
 def online_margins(solves: int = 1000, seed: int = 0) -> OnlineMargins:
     """Drive the env with the ``online`` policy until ``solves`` LMI solves; collect their margins."""
     import controllers
-    from benchmarks.harness import EpisodeTask, _make_env
+    from benchmarks.harness import EpisodeTask, make_env
 
     result = OnlineMargins()
     all_margins: dict[str, float] = {}
@@ -83,7 +83,7 @@ def online_margins(solves: int = 1000, seed: int = 0) -> OnlineMargins:
         if result.solves >= solves:
             break
         task = EpisodeTask("online", scenario, mu, seed, env_config={"randomize_scenario": True}, keep_series=False)
-        env = _make_env(task)
+        env = make_env(task)
         try:
             obs, info = env.reset(seed=seed)
             policy.reset(obs, info)

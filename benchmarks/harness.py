@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from controllers.agents import AgentSpec
     from controllers.base import Policy
 
-__all__ = ["EpisodeTask", "make_policy", "run_episode", "run_sweep"]
+__all__ = ["EpisodeTask", "make_env", "make_policy", "run_episode", "run_sweep"]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -93,7 +93,9 @@ class EpisodeTask:
 # --------------------------------------------------------------------------- one episode
 
 
-def _make_env(task: EpisodeTask):
+def make_env(task: EpisodeTask):
+    """The task's env: ``RmpcLaneChange-v0`` with its scenario, ``mu``, the controller's (or
+    agent's) action type and the task's env config; rendering offscreen if it records a video."""
     import gymnasium as gym
 
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
@@ -323,7 +325,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     started = time.perf_counter()
     env = None
     try:
-        env = _make_env(task)
+        env = make_env(task)
         obs, info = env.reset(seed=int(task.seed))
         policy = make_policy(task)
         check_spaces = getattr(policy, "check_spaces", None)

@@ -55,8 +55,14 @@ def test_training_is_reproducible_for_a_seed(tmp_path):
     first, second = (run.model.policy.state_dict() for run in runs)
     assert first.keys() == second.keys()
     assert all(torch.equal(first[name], second[name]) for name in first)
-    assert np.array_equal(runs[0].vec_normalize.obs_rms.mean, runs[1].vec_normalize.obs_rms.mean)
-    assert np.array_equal(runs[0].vec_normalize.ret_rms.var, runs[1].vec_normalize.ret_rms.var)
+    optimizers = [run.model.policy.optimizer.state_dict()["state"] for run in runs]
+    assert optimizers[0].keys() == optimizers[1].keys() and optimizers[0]
+    for key, state in optimizers[0].items():
+        assert all(torch.equal(state[name], optimizers[1][key][name]) for name in state)
+    normalizers = [run.vec_normalize for run in runs]
+    for stat in ("mean", "var"):
+        assert np.array_equal(getattr(normalizers[0].obs_rms, stat), getattr(normalizers[1].obs_rms, stat))
+    assert np.array_equal(normalizers[0].ret_rms.var, normalizers[1].ret_rms.var)
     other = rl.train(seed=12, output_dir=tmp_path / "other", **options)
     assert not all(torch.equal(first[name], other.model.policy.state_dict()[name]) for name in first)
 
@@ -532,6 +538,7 @@ def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
         assert info["rear_approach_penalty"] == pytest.approx(expected, rel=1e-5, abs=1e-9)
         charged.append(info["rear_approach_penalty"] > 0.0)
     assert not any(charged[:15]) and all(charged[24:])
+    assert rl.RearApproachPenalty.EGO_HALF_WIDTH_M == 0.5 * EGO_WIDTH_M  # the spec's ego, not a copy
     with pytest.raises(ValueError, match="rear_approach_time_gap_s must be finite and > 0"):
         rl.make_env(0, rear_approach_time_gap_s=0.0)
     shaped.close()

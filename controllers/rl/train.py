@@ -6,7 +6,7 @@ normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.pol
 
 Training distribution (the RL side; the evaluation uses the env's defaults and reward):
 each episode draws the scenario (a name repeated in ``scenarios`` is drawn more often),
-``road_mu``, and the V2X warning time in :data:`TRAIN_WARNING_TIME_S`; the env's own
+``road_mu`` (likewise; :data:`TRAIN_ROAD_MUS`), and the V2X warning time in :data:`TRAIN_WARNING_TIME_S`; the env's own
 ``randomize_scenario`` draws the obstacle distance, the fast car and the pedestrian. The
 reward is the env's plus three RL-side terms of :mod:`controllers.rl.wrappers`:
 :class:`~controllers.rl.wrappers.PreWarningPenalty` (leaving the ego lane before the warning

@@ -117,7 +117,7 @@ class EpisodeSampler(gym.Wrapper):
 
     :param env: an ``RmpcLaneChange-v0`` env
     :param scenarios: scenarios drawn uniformly (repeat a name to draw it more often)
-    :param road_mus: road adhesion values drawn uniformly
+    :param road_mus: road adhesion values drawn uniformly (repeat a value to draw it more often)
     :param warning_time_s: ``(low, high)`` range of the uniform warning-time draw (s), or
         ``None`` to keep the env's own
     :param seed: seed of the draw
@@ -250,8 +250,8 @@ class ClearancePenalty(RewardPenalty):
 class RearApproachPenalty(RewardPenalty):
     """RL-side reward term: do not cut into the target lane in front of a faster road user.
 
-    While the ego's body reaches into the target lane (``|y - target_lane_y| < w / 2 + 1 m``,
-    half a lane width plus half the ego's width), subtracts ``weight * max(0, 1 - tau /
+    While the ego's body reaches into the target lane (``|y - target_lane_y| < w / 2 +
+    EGO_WIDTH_M / 2``, half a lane width plus half the ego's width, 0.95 m), subtracts ``weight * max(0, 1 - tau /
     time_gap_s)`` at every step, with ``tau = -rear_gap / rear_closing_speed`` the time the
     nearest road user behind in the target lane needs to reach the ego's centre
     (:func:`~controllers.rl.features.target_lane_gaps`; no term if none closes in). Why:

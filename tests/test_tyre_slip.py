@@ -1,0 +1,39 @@
+"""The tyre-slip instrument of ``benchmarks.tyre_slip``: its ratio is 1 exactly where the
+plant's Fiala force saturates, and it counts sliding steps of a real episode."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.harness import EpisodeTask
+from benchmarks.tyre_slip import sliding_steps, tyre_slip_ratios
+from rmpc_env.model import VehicleParams
+from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force
+
+
+@pytest.mark.parametrize("road_mu", [1.0, 0.3])
+def test_slip_ratio_is_one_where_the_fiala_force_saturates(road_mu):
+    """A front slip angle at ratio 0.98 still gains force with more slip; at 1.02 the force is mu Fz."""
+    plant = SingleTrackPlant(VehicleParams(), speed_mps=15.0, road_mu=road_mu)
+    plant.reset(np.zeros(6))
+    assert tyre_slip_ratios(plant) == (0.0, 0.0)
+    mu_fz = road_mu * plant.Fz_front
+    sliding_alpha = math.atan(3.0 * mu_fz / plant.Cf)
+    for fraction, saturated in ((0.98, False), (1.02, True)):
+        alpha = math.atan(fraction * math.tan(sliding_alpha))
+        plant.reset(np.array([0.0, 0.0, 0.0, 0.0, 0.0, alpha]))  # vy = r = 0: the front slip is delta
+        front, rear = tyre_slip_ratios(plant)
+        assert front == pytest.approx(fraction, rel=1e-9) and rear == 0.0
+        force = fiala_tyre_force(alpha, plant.Cf, mu_fz)
+        assert (force == pytest.approx(mu_fz, rel=1e-12)) is saturated
+
+
+def test_sliding_steps_counts_a_real_episode():
+    """An lqr episode of normal driving at mu 1 never slides; its step count is the env's."""
+    task = EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0}, keep_series=False)
+    row = sliding_steps(task)
+    assert row["steps"] == 60 and row["sliding_steps"] == 0 and 0.0 < row["peak_ratio"] < 1.0
+    assert not row["crashed"] and not row["offroad"]
