@@ -6,34 +6,21 @@ plant beyond the Fiala model's full-sliding slip.
 does (:func:`benchmarks.harness.make_env`, ``randomize_scenario=True``) and prints, per
 episode, the control steps with a sliding tyre, the peak slip ratio and the outcome.
 
-Slip ratio of a tyre: ``|tan(alpha)| / (3 mu Fz / C)``, its slip over the slip at which the
-Fiala force of :func:`rmpc_env.plant.fiala_tyre_force` saturates at ``mu Fz`` (1 = fully
-sliding, the force no longer grows with the slip), with the plant's true stiffness ``C`` and
-adhesion ``mu`` at that instant; read at the end of every control period.
+Slip ratio of a tyre: :meth:`rmpc_env.plant.SingleTrackPlant.slip_ratios`, its ``|tan(alpha)|``
+over the slip ``3 mu Fz / C`` at which the Fiala force saturates at ``mu Fz`` (1 = fully
+sliding, the force no longer grows with the slip), with the plant's true stiffness and
+adhesion at that instant; read at the end of every control period.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Sequence
 from typing import Any
 
 from benchmarks.harness import EpisodeTask, make_env, make_policy
-from rmpc_env.plant import SingleTrackPlant
 
-__all__ = ["main", "sliding_steps", "tyre_slip_ratios"]
-
-
-def tyre_slip_ratios(plant: SingleTrackPlant) -> tuple[float, float]:
-    """Front and rear slip ratios (-) at the plant's current state: >= 1 means the tyre slides fully."""
-    _, _, _, vy, r, delta = plant.state_tuple
-    lf, lr, vx = plant.params.lf, plant.params.lr, plant.speed_mps
-    alpha_front = delta - math.atan2(vy + lf * r, vx)
-    alpha_rear = -math.atan2(vy - lr * r, vx)
-    front = abs(math.tan(alpha_front)) * plant.Cf / (3.0 * plant.road_mu * plant.Fz_front)
-    rear = abs(math.tan(alpha_rear)) * plant.Cr / (3.0 * plant.road_mu * plant.Fz_rear)
-    return front, rear
+__all__ = ["main", "sliding_steps"]
 
 
 def sliding_steps(task: EpisodeTask) -> dict[str, Any]:
@@ -51,7 +38,7 @@ def sliding_steps(task: EpisodeTask) -> dict[str, Any]:
         while not done:
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
             done = terminated or truncated
-            ratio = max(tyre_slip_ratios(plant))
+            ratio = max(plant.slip_ratios())
             steps += 1
             sliding += ratio >= 1.0
             peak = max(peak, ratio)

@@ -34,12 +34,29 @@ from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 from rmpc_env.spec import ACTION_TYPES, GRAVITY_MPS2, TYRES
 
-__all__ = ["DEFAULT_SERVO_TIME_CONSTANT_S", "SingleTrackPlant", "fiala_tyre_force", "linear_tyre_force", "servo_angle"]
+__all__ = [
+    "DEFAULT_SERVO_TIME_CONSTANT_S",
+    "SingleTrackPlant",
+    "fiala_sliding_slip",
+    "fiala_tyre_force",
+    "linear_tyre_force",
+    "servo_angle",
+]
 
 DEFAULT_SERVO_TIME_CONSTANT_S = 0.03
 """Time constant ``tau`` (s) of the steering-angle servo: small-signal bandwidth
 ``1 / (2 pi tau)`` = 5.3 Hz, a fast electric power steering / steer-by-wire angle loop,
 below the 10 Hz Nyquist frequency of the 20 Hz control loop."""
+
+
+def fiala_sliding_slip(stiffness: float, mu_fz: float) -> float:
+    """``tan`` of the slip angle from which the Fiala tyre slides fully, ``3 mu Fz / C`` (-):
+    beyond it :func:`fiala_tyre_force` stays at ``mu Fz``.
+
+    :param stiffness: cornering stiffness of the tyre (N/rad)
+    :param mu_fz: peak force ``mu * Fz`` (N), > 0
+    """
+    return 3.0 * mu_fz / stiffness
 
 
 def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
@@ -53,7 +70,7 @@ def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
     :param mu_fz: peak force ``mu * Fz`` (N), > 0
     """
     z = math.tan(alpha)
-    z_slide = 3.0 * mu_fz / stiffness
+    z_slide = fiala_sliding_slip(stiffness, mu_fz)
     if z >= z_slide:
         return mu_fz
     if z <= -z_slide:
@@ -267,6 +284,18 @@ class SingleTrackPlant:
         x, y, psi, vy, r, delta = self._s
         d = self._dynamics()(x, y, psi, vy, r, delta, 0.0)
         return d[3] + self.speed_mps * r
+
+    def slip_ratios(self) -> tuple[float, float]:
+        """Front and rear ``|tan(alpha)|`` over :func:`fiala_sliding_slip` at the current state,
+        stiffness and adhesion (-): >= 1 means the tyre slides fully (whichever tyre model runs)."""
+        _, _, _, vy, r, delta = self._s
+        p, vx = self.params, self.speed_mps
+        front = abs(math.tan(delta - math.atan2(vy + p.lf * r, vx)))
+        rear = abs(math.tan(-math.atan2(vy - p.lr * r, vx)))
+        return (
+            front / fiala_sliding_slip(self.Cf, self.road_mu * self.Fz_front),
+            rear / fiala_sliding_slip(self.Cr, self.road_mu * self.Fz_rear),
+        )
 
     def step(self, command: float, duration_s: float, mode: str = "steering_rate") -> dict:
         """Integrate the plant over ``duration_s`` with a held command.

@@ -1,5 +1,5 @@
-"""The tyre-slip instrument of ``benchmarks.tyre_slip``: its ratio is 1 exactly where the
-plant's Fiala force saturates, and it counts sliding steps of a real episode."""
+"""The tyre-slip instrument: the plant's slip ratio is 1 exactly where its Fiala force
+saturates, and ``benchmarks.tyre_slip`` counts sliding steps of a real episode."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from benchmarks.harness import EpisodeTask
-from benchmarks.tyre_slip import sliding_steps, tyre_slip_ratios
+from benchmarks.tyre_slip import sliding_steps
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force
 
@@ -19,13 +19,13 @@ def test_slip_ratio_is_one_where_the_fiala_force_saturates(road_mu):
     """A front slip angle at ratio 0.98 still gains force with more slip; at 1.02 the force is mu Fz."""
     plant = SingleTrackPlant(VehicleParams(), speed_mps=15.0, road_mu=road_mu)
     plant.reset(np.zeros(6))
-    assert tyre_slip_ratios(plant) == (0.0, 0.0)
+    assert plant.slip_ratios() == (0.0, 0.0)
     mu_fz = road_mu * plant.Fz_front
     sliding_alpha = math.atan(3.0 * mu_fz / plant.Cf)
     for fraction, saturated in ((0.98, False), (1.02, True)):
         alpha = math.atan(fraction * math.tan(sliding_alpha))
         plant.reset(np.array([0.0, 0.0, 0.0, 0.0, 0.0, alpha]))  # vy = r = 0: the front slip is delta
-        front, rear = tyre_slip_ratios(plant)
+        front, rear = plant.slip_ratios()
         assert front == pytest.approx(fraction, rel=1e-9) and rear == 0.0
         force = fiala_tyre_force(alpha, plant.Cf, mu_fz)
         assert (force == pytest.approx(mu_fz, rel=1e-12)) is saturated
