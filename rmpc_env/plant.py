@@ -10,7 +10,8 @@ The plant is deliberately *not* the controllers' linear model (:mod:`rmpc_env.mo
 - steering actuator with an angle limit and a rate limit, commanded either by the
   steering rate (integrated, rate clipped to ``rate_max``) or by the steering angle (a
   rate-limited first-order servo, :func:`servo_angle`);
-- classic RK4 at ``integration_hz`` (>= 100 Hz), in plain Python floats (fast).
+- classic RK4 at ``integration_hz`` (>= 100 Hz), compiled with numba (bit for bit the
+  floating-point operations of its Python source, see the compiled kernels below).
 
 Equations (``Fyf``, ``Fyr`` axle forces = 2 x tyre force)::
 
@@ -27,8 +28,11 @@ Linearized at straight driving this is exactly the Rajamani model of
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import numpy as np
+from numba import njit
 
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
@@ -113,6 +117,147 @@ def servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: fl
 def linear_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
     """Linear tyre ``C * alpha`` (N), no saturation (``mu_fz`` ignored); for tests and ablations."""
     return stiffness * alpha
+
+
+# ------------------------------------------------------------------ compiled kernels
+# The plant's inner loop, compiled by numba (``cache=True``: compiled once per machine and
+# numba version, then loaded from ``__pycache__``). No ``fastmath``: LLVM then neither
+# reorders nor fuses (FMA) floating-point operations, and ``math.tan``/``atan2``/``cos``/
+# ``sin``/``exp`` call the same C library as CPython's ``math``, so the compiled functions
+# give the bits of their Python source (``.py_func``; tested equal, and the env's
+# trajectories are checked bit for bit against a reference). ``_max``/``_min`` are
+# Python's ``max(a, b)``/``min(a, b)`` (the first argument on a tie).
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _compiled(function: _F) -> _F:
+    """``numba.njit(cache=True)`` (lazy: compiled or loaded at the first call), typed as ``function``."""
+    return cast(_F, njit(cache=True)(function))
+
+
+@_compiled
+def _max(a: float, b: float) -> float:
+    return b if b > a else a
+
+
+@_compiled
+def _min(a: float, b: float) -> float:
+    return b if b < a else a
+
+
+@_compiled
+def _servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: float) -> float:
+    """:func:`servo_angle`, compiled (same operations)."""
+    e0 = target - delta0
+    band = tau * rate_max
+    magnitude = abs(e0)
+    if magnitude > band:
+        t_sat = (magnitude - band) / rate_max
+        if t <= t_sat:
+            return delta0 + math.copysign(rate_max * t, e0)
+        if tau == 0.0:
+            return target
+        return target - math.copysign(band, e0) * math.exp(-(t - t_sat) / tau)
+    if tau == 0.0:
+        return target
+    return target - e0 * math.exp(-t / tau)
+
+
+@_compiled
+def _fiala_axle_force(cz: float, slide: float, peak: float, cube: float) -> float:
+    """Axle force (2 tyres) of the Fiala tyre from ``cz = C tan(alpha)`` and ``slide = 3 mu Fz``,
+    ``peak = 2 mu Fz``, ``cube = 27 (mu Fz)^2``: :func:`fiala_tyre_force` times 2, same operations."""
+    if cz >= slide:
+        return peak
+    if cz <= -slide:
+        return -peak
+    return 2.0 * (cz - cz * abs(cz) / slide + cz * cz * cz / cube)
+
+
+@_compiled
+def _single_track_derivative(
+    psi: float, vy: float, r: float, delta: float,
+    vx: float, lf: float, lr: float, m: float, Iz: float, Cf: float, Cr: float, fz_f: float, fz_r: float,
+    fiala: bool,
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """``(dx, dy, dpsi, dvy, dr)`` of the single-track model (module docstring), with the Fiala
+    tyre (``fiala``, peak ``fz_f``/``fz_r`` = ``mu Fz`` per tyre) or the linear tyre."""
+    if fiala:
+        fyf = _fiala_axle_force(Cf * math.tan(delta - math.atan2(vy + lf * r, vx)), 3.0 * fz_f, 2.0 * fz_f, 27.0 * fz_f * fz_f)
+        fyr = _fiala_axle_force(Cr * math.tan(-math.atan2(vy - lr * r, vx)), 3.0 * fz_r, 2.0 * fz_r, 27.0 * fz_r * fz_r)
+    else:
+        fyf = 2.0 * Cf * (delta - math.atan2(vy + lf * r, vx))
+        fyr = 2.0 * Cr * -math.atan2(vy - lr * r, vx)
+    c, s = math.cos(psi), math.sin(psi)
+    fyf_c = fyf * math.cos(delta)
+    return vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz
+
+
+@_compiled
+def _integrate(
+    x: float, y: float, psi: float, vy: float, r: float, delta: float,
+    command: float, duration_s: float, n_sub: int, angle_mode: bool,
+    rate_max: float, angle_max: float, tau: float,
+    vx: float, lf: float, lr: float, m: float, Iz: float, Cf: float, Cr: float, fz_f: float, fz_r: float,
+    fiala: bool,
+) -> tuple[float, float, float, float, float, float, bool, bool]:  # fmt: skip
+    """``n_sub`` RK4 sub-steps over ``duration_s`` with the actuator of
+    :meth:`SingleTrackPlant.step`: the state at the end, then the rate and angle saturation flags."""
+    h = duration_s / n_sub
+    hh = 0.5 * h
+    h6 = h / 6.0
+    band = tau * rate_max
+    eps = 1e-12
+    rate_saturated = False
+    angle_saturated = False
+    target = 0.0
+    if angle_mode:
+        target = _min(_max(command, -angle_max), angle_max)
+        angle_saturated = target != command
+    for _ in range(n_sub):
+        if angle_mode:
+            if abs(target - delta) > band:
+                rate_saturated = True
+            delta_half = _servo_angle(delta, target, tau, rate_max, hh)
+            delta_end = _servo_angle(delta, target, tau, rate_max, h)
+            rate = (delta_end - delta) / h
+        else:
+            rate = command
+            if rate > rate_max:
+                rate, rate_saturated = rate_max, True
+            elif rate < -rate_max:
+                rate, rate_saturated = -rate_max, True
+            # keep the angle inside its limits at the end of the sub-step
+            if delta + rate * h > angle_max:
+                rate = (angle_max - delta) / h
+                if command > eps:
+                    angle_saturated = True
+            elif delta + rate * h < -angle_max:
+                rate = (-angle_max - delta) / h
+                if command < -eps:
+                    angle_saturated = True
+            delta_half = delta + hh * rate
+            delta_end = delta + h * rate
+        # classic RK4 (the delta stage is the exact actuator angle above, not integrated)
+        a0, a1, a2, a3, a4 = _single_track_derivative(psi, vy, r, delta, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala)
+        b0, b1, b2, b3, b4 = _single_track_derivative(
+            psi + hh * a2, vy + hh * a3, r + hh * a4, delta_half, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+        )
+        c0, c1, c2, c3, c4 = _single_track_derivative(
+            psi + hh * b2, vy + hh * b3, r + hh * b4, delta_half, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+        )
+        d0, d1, d2, d3, d4 = _single_track_derivative(
+            psi + h * c2, vy + h * c3, r + h * c4, delta_end, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+        )
+        x += h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+        y += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        psi += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+        vy += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+        r += h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+        # exact clamp against round-off
+        delta = _min(_max(delta_end, -angle_max), angle_max)
+    return x, y, psi, vy, r, delta, rate_saturated, angle_saturated
 
 
 class SingleTrackPlant:
@@ -221,54 +366,14 @@ class SingleTrackPlant:
         self.road_mu = road_mu
 
     # -------------------------------------------------------------- dynamics
-    def _dynamics(self):
-        """The derivative function ``f(x, y, psi, vy, r, delta, rate) -> 6 floats`` at the
-        current stiffness, adhesion and speed (constants bound once, plain floats: it runs
-        40 times per env step). The tyre is :func:`fiala_tyre_force` (or the linear tyre)
-        inlined, with the same floating-point operations in the same order (tested equal)."""
+    def _constants(self) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """``(vx, lf, lr, m, Iz, Cf, Cr, mu Fz_front, mu Fz_rear)``: the arguments of
+        :func:`_single_track_derivative` and :func:`_integrate` after the state."""
         p = self.params
-        vx = self.speed_mps
-        lf, lr, m, Iz = p.lf, p.lr, p.m, p.Iz
-        Cf, Cr = self.Cf, self.Cr
-        fz_f = self.road_mu * self.Fz_front
-        fz_r = self.road_mu * self.Fz_rear
-        # the sub-expressions of the Fiala force that do not depend on the state
-        slide_f, slide_r = 3.0 * fz_f, 3.0 * fz_r
-        peak_f, peak_r = 2.0 * fz_f, 2.0 * fz_r
-        cube_f, cube_r = 27.0 * fz_f * fz_f, 27.0 * fz_r * fz_r
-        atan2, tan, cos, sin = math.atan2, math.tan, math.cos, math.sin
-
-        if not self._fiala:
-
-            def linear(x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
-                fyf = 2.0 * Cf * (delta - atan2(vy + lf * r, vx))
-                fyr = 2.0 * Cr * -atan2(vy - lr * r, vx)
-                c, s = cos(psi), sin(psi)
-                fyf_c = fyf * cos(delta)
-                return (vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz, rate)
-
-            return linear
-
-        def fiala(x: float, y: float, psi: float, vy: float, r: float, delta: float, rate: float):
-            cz = Cf * tan(delta - atan2(vy + lf * r, vx))
-            if cz >= slide_f:
-                fyf = peak_f
-            elif cz <= -slide_f:
-                fyf = -peak_f
-            else:
-                fyf = 2.0 * (cz - cz * abs(cz) / slide_f + cz * cz * cz / cube_f)
-            cz = Cr * tan(-atan2(vy - lr * r, vx))
-            if cz >= slide_r:
-                fyr = peak_r
-            elif cz <= -slide_r:
-                fyr = -peak_r
-            else:
-                fyr = 2.0 * (cz - cz * abs(cz) / slide_r + cz * cz * cz / cube_r)
-            c, s = cos(psi), sin(psi)
-            fyf_c = fyf * cos(delta)
-            return (vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz, rate)
-
-        return fiala
+        return (
+            float(self.speed_mps), float(p.lf), float(p.lr), float(p.m), float(p.Iz), float(self.Cf), float(self.Cr),
+            float(self.road_mu * self.Fz_front), float(self.road_mu * self.Fz_rear),
+        )  # fmt: skip
 
     def derivatives(self, state: np.ndarray, steering_rate: float) -> np.ndarray:
         """Time derivative of the state (6,) for a given steering rate (rad/s), no limits applied.
@@ -276,13 +381,14 @@ class SingleTrackPlant:
         :param state: ``[x, y, psi, vy, r, delta]`` (6,)
         :param steering_rate: ``d delta / dt`` (rad/s)
         """
-        x, y, psi, vy, r, delta = (float(v) for v in np.asarray(state, dtype=float).reshape(6))
-        return np.array(self._dynamics()(x, y, psi, vy, r, delta, float(steering_rate)))
+        _x, _y, psi, vy, r, delta = (float(v) for v in np.asarray(state, dtype=float).reshape(6))
+        d = _single_track_derivative(psi, vy, r, delta, *self._constants(), self._fiala)
+        return np.array([*d, float(steering_rate)])
 
     def lateral_acceleration(self) -> float:
         """Lateral acceleration ``dvy + vx r`` of the current state (m/s^2)."""
-        x, y, psi, vy, r, delta = self._s
-        d = self._dynamics()(x, y, psi, vy, r, delta, 0.0)
+        _x, _y, psi, vy, r, delta = self._s
+        d = _single_track_derivative(psi, vy, r, delta, *self._constants(), self._fiala)
         return d[3] + self.speed_mps * r
 
     def slip_ratios(self) -> tuple[float, float]:
@@ -328,62 +434,16 @@ class SingleTrackPlant:
         if mode not in ACTION_TYPES:
             raise ValueError(f"mode must be one of {ACTION_TYPES}, got {mode!r}")
         n_sub = max(1, math.ceil(duration_s * self.integration_hz - 1e-9))
-        h = duration_s / n_sub
-        hh = 0.5 * h
-        rate_max = self.limits.rate_max_radps
-        angle_max = self.limits.angle_max_rad
-        tau = self.servo_time_constant_s
-        band = tau * rate_max
-        eps = 1e-12
-        rate_saturated = False
-        angle_saturated = False
-        angle_mode = mode == "steering_angle"
-        target = 0.0
-        if angle_mode:
-            target = min(max(command, -angle_max), angle_max)
-            angle_saturated = target != command
         x, y, psi, vy, r, delta = self._s
         delta_start = delta
-        deriv = self._dynamics()
-        h6 = h / 6.0
-        for _ in range(n_sub):
-            if angle_mode:
-                if abs(target - delta) > band:
-                    rate_saturated = True
-                delta_half = servo_angle(delta, target, tau, rate_max, hh)
-                delta_end = servo_angle(delta, target, tau, rate_max, h)
-                rate = (delta_end - delta) / h
-            else:
-                rate = command
-                if rate > rate_max:
-                    rate, rate_saturated = rate_max, True
-                elif rate < -rate_max:
-                    rate, rate_saturated = -rate_max, True
-                # keep the angle inside its limits at the end of the sub-step
-                if delta + rate * h > angle_max:
-                    rate = (angle_max - delta) / h
-                    if command > eps:
-                        angle_saturated = True
-                elif delta + rate * h < -angle_max:
-                    rate = (-angle_max - delta) / h
-                    if command < -eps:
-                        angle_saturated = True
-                delta_half = delta + hh * rate
-                delta_end = delta + h * rate
-            # classic RK4; the stages unpacked into floats (the delta stage is the exact
-            # actuator angle above, not integrated)
-            a0, a1, a2, a3, a4, _ = deriv(x, y, psi, vy, r, delta, rate)
-            b0, b1, b2, b3, b4, _ = deriv(x + hh * a0, y + hh * a1, psi + hh * a2, vy + hh * a3, r + hh * a4, delta_half, rate)
-            c0, c1, c2, c3, c4, _ = deriv(x + hh * b0, y + hh * b1, psi + hh * b2, vy + hh * b3, r + hh * b4, delta_half, rate)
-            d0, d1, d2, d3, d4, _ = deriv(x + h * c0, y + h * c1, psi + h * c2, vy + h * c3, r + h * c4, delta_end, rate)
-            x += h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
-            y += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-            psi += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
-            vy += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-            r += h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
-            # exact clamp against round-off
-            delta = min(max(delta_end, -angle_max), angle_max)
-        self._s = [x, y, psi, vy, r, delta]
+        limits = self.limits
+        *state, rate_saturated, angle_saturated = _integrate(
+            x, y, psi, vy, r, delta, command, duration_s, n_sub, mode == "steering_angle",
+            float(limits.rate_max_radps), float(limits.angle_max_rad), self.servo_time_constant_s,
+            *self._constants(), self._fiala,
+        )  # fmt: skip
+        self._s = state
+        delta = state[5]
         return {
             "steering_rate_applied": (delta - delta_start) / duration_s,
             "servo_rate_saturated": rate_saturated,
