@@ -354,30 +354,51 @@ class RmpcLaneChangeEnv(AbstractEnv):
         """Build the observation and action types from the configuration, and their spaces.
 
         Overridden because highway-env's factories know only highway-env's types. A space
-        equal to the current one is kept (the same object across resets).
+        equal to the current one is kept (the same object across resets). ``AbstractEnv.reset``
+        calls this twice per reset: the observation type (no state of its own) and both
+        spaces are rebuilt only when the configuration keys they depend on change
+        (:meth:`_space_keys`); the action type is new at every call (it holds the episode's
+        last action).
         """
         cfg = self.config
-        physical = {
-            "objects_count": cfg["observation_objects"],
-            "perception_range_m": cfg["perception_range"],
-            "lanes_count": cfg["lanes_count"],
-            "steering_angle_max_rad": cfg["steering_angle_max"],
-        }
-        if cfg["observation_mode"] == "normalized":
-            self.observation_type = NormalizedLaneChangeObservation(
-                self, lane_width_m=cfg["lane_width"], ego_lane_y_m=cfg["ego_lane"] * cfg["lane_width"], **physical
-            )
-        else:
-            self.observation_type = LaneChangeObservation(self, **physical)
+        observation_key, action_key = self._space_keys()
+        if observation_key != getattr(self, "_observation_key", None) or self.observation_type is None:
+            physical = {
+                "objects_count": cfg["observation_objects"],
+                "perception_range_m": cfg["perception_range"],
+                "lanes_count": cfg["lanes_count"],
+                "steering_angle_max_rad": cfg["steering_angle_max"],
+            }
+            if cfg["observation_mode"] == "normalized":
+                self.observation_type = NormalizedLaneChangeObservation(
+                    self, lane_width_m=cfg["lane_width"], ego_lane_y_m=cfg["ego_lane"] * cfg["lane_width"], **physical
+                )
+            else:
+                self.observation_type = LaneChangeObservation(self, **physical)
+            observation_space = self.observation_type.space()
+            if observation_space != self.observation_space:
+                self.observation_space = observation_space
+            self._observation_key = observation_key
         self.action_type = SteeringAction(
             self, command=cfg["action_type"], angle_max_rad=cfg["steering_angle_max"], rate_max_radps=cfg["steering_rate_max"]
         )
-        observation_space = self.observation_type.space()
-        if observation_space != self.observation_space:
-            self.observation_space = observation_space
-        action_space = self.action_type.space()
-        if action_space != self.action_space:
-            self.action_space = action_space
+        if action_key != getattr(self, "_action_key", None) or self.action_space is None:
+            action_space = self.action_type.space()
+            if action_space != self.action_space:
+                self.action_space = action_space
+            self._action_key = action_key
+
+    def _space_keys(self) -> tuple[tuple, tuple]:
+        """The configuration values that the observation type and space, and the action space, are built from."""
+        cfg = self.config
+        observation = tuple(
+            cfg[key]
+            for key in (
+                "observation_mode", "observation_objects", "perception_range", "lanes_count", "steering_angle_max",
+                "lane_width", "ego_lane",
+            )
+        )  # fmt: skip
+        return observation, (cfg["action_type"], cfg["steering_angle_max"], cfg["steering_rate_max"])
 
     # ------------------------------------------------------------------- reset
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

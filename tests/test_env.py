@@ -625,3 +625,29 @@ def test_lateral_acceleration_info_is_the_plants_derivative_at_the_end_of_the_st
     ego = obs["ego"]
     assert abs(plant.derivatives(plant.state, 0.0)[3]) < 1e-3 * info["lateral_acceleration_mps2"]
     assert info["lateral_acceleration_mps2"] == pytest.approx(float(ego[6]) * float(ego[4]), rel=1e-3)
+
+
+def test_spaces_and_types_follow_a_reconfiguration_at_reset():
+    env = make()
+    env.reset(seed=0)
+    core = env.unwrapped
+    observation_type, action_type = core.observation_type, core.action_type
+    env.step(np.array([0.5], dtype=np.float32))
+    assert core.action_type.last_action == 0.5
+    env.reset(seed=1)
+    assert core.observation_type is observation_type  # nothing it depends on changed: kept
+    assert core.action_type is not action_type and core.action_type.last_action == 0.0  # per episode
+    assert core.observation_type.observer_vehicle is core.vehicle and core.action_type.controlled_vehicle is core.vehicle
+    space, action_space = core.observation_space, core.action_space
+    obs, _ = env.reset(seed=1, options={"config": {"steering_angle_max": 0.2, "lanes_count": 4}})
+    assert core.observation_type is not observation_type
+    assert core.observation_space is not space and core.observation_space["ego"].high[5] == np.float32(0.2)
+    assert obs["road"].shape == (6,) and core.observation_space.contains(obs)
+    assert core.action_space is action_space  # the same Box(-1, 1, (1,))
+    env.reset(seed=1, options={"config": {"action_type": "steering_angle"}})
+    assert core.action_type.command == "steering_angle" and core.action_type.scale == 0.2
+    env.reset(seed=1, options={"config": {"perception_range": 50.0}})
+    assert core.observation_space["objects"].high[0, 1] == np.float32(50.0)
+    assert core.observation_type.perception_range_m == 50.0
+    env.reset(seed=1, options={"config": {"lane_width": 3.5, "observation_mode": "normalized"}})
+    assert core.observation_type.lane_width_m == 3.5 and core.observation_space["objects"].shape == (64,)
