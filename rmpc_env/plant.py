@@ -28,12 +28,10 @@ Linearized at straight driving this is exactly the Rajamani model of
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
 
 import numpy as np
-from numba import njit
 
+from rmpc_env._jit import compiled
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import VehicleParams
 from rmpc_env.spec import ACTION_TYPES, GRAVITY_MPS2, TYRES
@@ -120,33 +118,22 @@ def linear_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
 
 
 # ------------------------------------------------------------------ compiled kernels
-# The plant's inner loop, compiled by numba (``cache=True``: compiled once per machine and
-# numba version, then loaded from ``__pycache__``). No ``fastmath``: LLVM then neither
-# reorders nor fuses (FMA) floating-point operations, and ``math.tan``/``atan2``/``cos``/
-# ``sin``/``exp`` call the same C library as CPython's ``math``, so the compiled functions
-# give the bits of their Python source (``.py_func``; tested equal, and the env's
-# trajectories are checked bit for bit against a reference). ``_max``/``_min`` are
-# Python's ``max(a, b)``/``min(a, b)`` (the first argument on a tie).
-
-_F = TypeVar("_F", bound=Callable[..., Any])
+# The plant's inner loop, compiled by numba (:func:`rmpc_env._jit.compiled`): the bits of its
+# Python source (tested equal, and the env's trajectories are checked bit for bit against a
+# reference). ``_max``/``_min`` are Python's ``max(a, b)``/``min(a, b)`` (the first argument on a tie).
 
 
-def _compiled(function: _F) -> _F:
-    """``numba.njit(cache=True)`` (lazy: compiled or loaded at the first call), typed as ``function``."""
-    return cast(_F, njit(cache=True)(function))
-
-
-@_compiled
+@compiled
 def _max(a: float, b: float) -> float:
     return b if b > a else a
 
 
-@_compiled
+@compiled
 def _min(a: float, b: float) -> float:
     return b if b < a else a
 
 
-@_compiled
+@compiled
 def _servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: float) -> float:
     """:func:`servo_angle`, compiled (same operations)."""
     e0 = target - delta0
@@ -164,7 +151,7 @@ def _servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: f
     return target - e0 * math.exp(-t / tau)
 
 
-@_compiled
+@compiled
 def _fiala_axle_force(cz: float, slide: float, peak: float, cube: float) -> float:
     """Axle force (2 tyres) of the Fiala tyre from ``cz = C tan(alpha)`` and ``slide = 3 mu Fz``,
     ``peak = 2 mu Fz``, ``cube = 27 (mu Fz)^2``: :func:`fiala_tyre_force` times 2, same operations."""
@@ -175,7 +162,7 @@ def _fiala_axle_force(cz: float, slide: float, peak: float, cube: float) -> floa
     return 2.0 * (cz - cz * abs(cz) / slide + cz * cz * cz / cube)
 
 
-@_compiled
+@compiled
 def _single_track_derivative(
     psi: float, vy: float, r: float, delta: float,
     vx: float, lf: float, lr: float, m: float, Iz: float, Cf: float, Cr: float, fz_f: float, fz_r: float,
@@ -194,7 +181,7 @@ def _single_track_derivative(
     return vx * c - vy * s, vx * s + vy * c, r, (fyf_c + fyr) / m - vx * r, (lf * fyf_c - lr * fyr) / Iz
 
 
-@_compiled
+@compiled
 def _integrate(
     x: float, y: float, psi: float, vy: float, r: float, delta: float,
     command: float, duration_s: float, n_sub: int, angle_mode: bool,

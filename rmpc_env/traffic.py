@@ -25,6 +25,7 @@ from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
 
+from rmpc_env.geometry import rectangle_distance
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, PEDESTRIAN_SIZE_M, Kind
 
@@ -536,7 +537,9 @@ def clearance(road: Road, ego: Vehicle) -> float:
     can crash into (``collidable`` and ``solid``). The distance is shapely's exact
     Euclidean distance between the two closed polygons: 0 exactly when they intersect or
     touch. Only road users whose centre distance minus their half diagonals (a lower
-    bound of the distance) is below the best distance so far are measured exactly.
+    bound of the distance) is below the best distance so far are measured exactly: by
+    :func:`rmpc_env.geometry.rectangle_distance` (shapely's number, bit for bit, compiled)
+    for shapes apart, by shapely for the ones that overlap or nearly touch.
 
     :return: the smallest clearance (m), ``inf`` if there is no other road user
     """
@@ -555,7 +558,22 @@ def clearance(road: Road, ego: Vehicle) -> float:
         bounds.append(centre_distance - half_diagonal - 0.5 * other.diagonal)
     if not others:
         return math.inf
-    near = [other for other, bound in zip(others, bounds, strict=True) if bound <= upper]
-    rings = [footprint(ego)] + [footprint(other) for other in near]
-    shapes = shapely.polygons(np.array(rings, dtype=float))  # shapely closes each ring with its first corner
-    return float(np.min(shapely.distance(shapes[0], shapes[1:])))
+    ego_shape = (ex, ey, float(ego.heading), float(ego.LENGTH), float(ego.WIDTH))
+    best = math.inf
+    touching: list[RoadObject] = []  # overlapping or nearly touching: shapely decides
+    for other, bound in zip(others, bounds, strict=True):
+        if bound > upper:
+            continue
+        p = other.position
+        distance = rectangle_distance(
+            *ego_shape, float(p[0]), float(p[1]), float(other.heading), float(other.LENGTH), float(other.WIDTH)
+        )
+        if distance < 0.0:
+            touching.append(other)
+        elif distance < best:
+            best = distance
+    if touching:
+        rings = [footprint(ego)] + [footprint(other) for other in touching]
+        shapes = shapely.polygons(np.array(rings, dtype=float))  # shapely closes each ring with its first corner
+        best = min(best, float(np.min(shapely.distance(shapes[0], shapes[1:]))))
+    return best
