@@ -33,7 +33,7 @@ from rmpc_env.spec import (
     Kind,
     Obj,
 )
-from rmpc_env.traffic import Pedestrian, kind_of
+from rmpc_env.traffic import Pedestrian, _is_a, kind_of
 
 if TYPE_CHECKING:
     from rmpc_env.env import RmpcLaneChangeEnv
@@ -84,6 +84,10 @@ RELATIVE_SPEED_SCALE_MPS = 30.0
 """Scale of a road user's velocity relative to the ego's in the normalized observation (m/s)."""
 WARNING_TIME_SCALE_S = 10.0
 """Scale of the time since the V2X warning in the normalized observation (s)."""
+
+
+def _first(candidate: tuple) -> float:
+    return candidate[0]
 
 
 class LaneChangeObservation(ObservationType):
@@ -168,21 +172,25 @@ class LaneChangeObservation(ObservationType):
         candidates = []
         observer = self.observer_vehicle
         for other in env.road.vehicles + env.road.objects:
-            if other is observer or (isinstance(other, Pedestrian) and not other.visible):
+            pedestrian = _is_a(other, Pedestrian)
+            if other is observer or (pedestrian and not other.visible):
                 continue
             p = other.position
             dx, dy = float(p[0]) - x, float(p[1]) - y
             d2 = dx * dx + dy * dy
             if d2 <= range2:
-                candidates.append((d2, dx, dy, other))
-        candidates.sort(key=lambda c: c[0])
-        objects = np.zeros((n, len(OBJECT_FEATURES)), dtype=np.float32)
-        for row, (_d2, dx, dy, other) in enumerate(candidates[:n]):
+                candidates.append((d2, dx, dy, other, pedestrian))
+        candidates.sort(key=_first)
+        rows = []
+        for _d2, dx, dy, other, pedestrian in candidates[:n]:
             vel = other.velocity
             length, width = other.LENGTH, other.WIDTH
-            if isinstance(other, Pedestrian):  # a square footprint: the same whichever way it walks
+            if pedestrian:  # a square footprint: the same whichever way it walks
                 length = width = max(other.LENGTH, other.WIDTH)
-            objects[row] = (1.0, dx, dy, float(vel[0]), float(vel[1]), length, width, kind_of(other))
+            rows.append((1.0, dx, dy, float(vel[0]), float(vel[1]), length, width, kind_of(other)))
+        objects = np.zeros((n, len(OBJECT_FEATURES)), dtype=np.float32)
+        if rows:
+            objects[: len(rows)] = rows  # each value rounded to float32 as a row-by-row assignment does
 
         y_min, y_max = env.road_edges
         road = np.array([*env.lane_centres, y_min, y_max], dtype=np.float32)
@@ -190,7 +198,8 @@ class LaneChangeObservation(ObservationType):
         v2x = np.array([1.0 if env.v2x_warning else 0.0, env.target_lane_y, since, env.road_mu_estimate], dtype=np.float32)
         obs = {"ego": ego, "objects": objects, "road": road, "v2x": v2x}
         for key, (lo, hi) in self.bounds.items():
-            np.clip(obs[key], lo, hi, out=obs[key])
+            values = obs[key]
+            values.clip(lo, hi, out=values)  # np.clip without its dispatch wrapper
         return obs
 
 

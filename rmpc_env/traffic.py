@@ -48,6 +48,13 @@ __all__ = [
 ROAD_NODES = ("a", "b")
 
 
+def _is_a(road_user: object, cls: type) -> bool:
+    """``isinstance(road_user, cls)`` for classes without virtual subclasses, as a look-up in the
+    type's ``__mro__``: highway-env's road objects are ABCs, whose ``isinstance`` goes through
+    ``ABCMeta.__instancecheck__`` (several times per road user and frame)."""
+    return cls in type(road_user).__mro__
+
+
 class AxisAlignedLane(StraightLane):
     """A :class:`StraightLane` along ``+x``; ``local_coordinates`` without numpy calls."""
 
@@ -113,13 +120,12 @@ class TrafficRoad(Road):
         ignored = getattr(vehicle, "ignored", ())
         s_front = s_rear = None
         v_front = v_rear = None
-        for v in self.vehicles + self.objects:
-            if v is vehicle or isinstance(v, Landmark) or (ignored and v in ignored):
+        for v, x_v, y_v in self._positions if self._positions is not None else self.road_user_positions():
+            if v is vehicle or (ignored and v in ignored):
                 continue
-            p = v.position
-            if abs(float(p[1]) - y_lane) > half_width:
+            if abs(y_v - y_lane) > half_width:
                 continue
-            s_v = float(p[0]) - x0
+            s_v = x_v - x0
             if not (s_min <= s_v < s_max):
                 continue
             if s <= s_v and (s_front is None or s_v <= s_front):
@@ -127,6 +133,25 @@ class TrafficRoad(Road):
             if s_v < s and (s_rear is None or s_v > s_rear):
                 s_rear, v_rear = s_v, v
         return v_front, v_rear
+
+    _positions: list[tuple[RoadObject, float, float]] | None = None
+
+    def road_user_positions(self) -> list[tuple[RoadObject, float, float]]:
+        """``(road_user, x, y)`` of ``vehicles + objects`` without the landmarks, the candidates of
+        :meth:`neighbour_vehicles`."""
+        return [
+            (v, float(v.position[0]), float(v.position[1])) for v in self.vehicles + self.objects if not _is_a(v, Landmark)
+        ]
+
+    def act(self) -> None:
+        """highway-env's ``Road.act``: every vehicle decides. No road user moves while they
+        decide, so their positions are read once for all :meth:`neighbour_vehicles` calls."""
+        self._positions = self.road_user_positions()
+        try:
+            for vehicle in self.vehicles:
+                vehicle.act()
+        finally:
+            self._positions = None
 
     def step(self, dt: float) -> None:
         """highway-env's ``Road.step`` with its spherical collision pre-check done in floats, and
@@ -227,7 +252,7 @@ class EgoVehicle(Vehicle):
 def planar_velocity(road_user: RoadObject) -> tuple[float, float]:
     """World-frame velocity ``(vx, vy)`` (m/s) of a road user as floats: the values of its
     ``velocity`` (highway-env's ``speed * (cos heading, sin heading)``, the ego's plant velocity)."""
-    if isinstance(road_user, EgoVehicle):
+    if _is_a(road_user, EgoVehicle):
         return road_user.velocity_xy()
     speed, heading = road_user.speed, road_user.heading
     return speed * math.cos(heading), speed * math.sin(heading)
@@ -267,7 +292,7 @@ class HumanVehicle(IDMVehicle):
     ) -> float:
         """highway-env's ``IDMVehicle.acceleration`` (the IDM, m/s^2) in float math
         (``x ** y`` is the C ``pow`` that ``np.power`` calls)."""
-        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+        if not ego_vehicle or not _is_a(ego_vehicle, Vehicle):
             return 0
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
@@ -462,9 +487,9 @@ def make_slow_vehicle(road: Road, position: Sequence[float], speed_mps: float, l
 
 def kind_of(road_user: object) -> Kind:
     """Observation ``kind`` code of a road user: pedestrian, static obstacle, else vehicle."""
-    if isinstance(road_user, Pedestrian):
+    if _is_a(road_user, Pedestrian):
         return Kind.PEDESTRIAN
-    if isinstance(road_user, Obstacle):
+    if _is_a(road_user, Obstacle):
         return Kind.OBSTACLE
     return Kind.VEHICLE
 

@@ -651,3 +651,33 @@ def test_spaces_and_types_follow_a_reconfiguration_at_reset():
     assert core.observation_type.perception_range_m == 50.0
     env.reset(seed=1, options={"config": {"lane_width": 3.5, "observation_mode": "normalized"}})
     assert core.observation_type.lane_width_m == 3.5 and core.observation_space["objects"].shape == (64,)
+
+
+def test_neighbours_found_during_act_are_highway_envs_and_the_position_snapshot_ends_with_act():
+    from highway_env.road.road import Road
+
+    env = make(scenario="aggressive", vehicles_count=8, human_lane_changes=True)
+    env.reset(seed=4)
+    road = env.unwrapped.road
+    seen = []
+
+    def recording(vehicle, act):
+        def act_and_record(*args, **kwargs):
+            assert road._positions is not None  # inside TrafficRoad.act: the snapshot is used
+            for lane_id in range(3):
+                index = ("a", "b", lane_id)
+                seen.append(road.neighbour_vehicles(vehicle, index) == Road.neighbour_vehicles(road, vehicle, index))
+            return act(*args, **kwargs)
+
+        return act_and_record
+
+    yielding = [v for v in road.vehicles if not getattr(v, "ignored", ())]  # highway-env's road ignores no one
+    assert len(yielding) < len(road.vehicles)
+    for v in yielding:
+        v.act = recording(v, v.act)
+    for _ in range(30):
+        env.step(np.array([-0.4], dtype=np.float32))
+        assert road._positions is None  # after act: computed afresh from the moved road users
+        for v in yielding:
+            assert road.neighbour_vehicles(v) == Road.neighbour_vehicles(road, v)
+    assert len(seen) > 500 and all(seen)
