@@ -192,15 +192,26 @@ class LaneChangeObservation(ObservationType):
         if rows:
             objects[: len(rows)] = rows  # each value rounded to float32 as a row-by-row assignment does
 
-        y_min, y_max = env.road_edges
-        road = np.array([*env.lane_centres, y_min, y_max], dtype=np.float32)
+        road = self._road_values(env).copy()
         since = env.time - env.warning_started_s if env.v2x_warning and env.warning_started_s is not None else 0.0
         v2x = np.array([1.0 if env.v2x_warning else 0.0, env.target_lane_y, since, env.road_mu_estimate], dtype=np.float32)
         obs = {"ego": ego, "objects": objects, "road": road, "v2x": v2x}
-        for key, (lo, hi) in self.bounds.items():
-            values = obs[key]
-            values.clip(lo, hi, out=values)  # np.clip without its dispatch wrapper
+        for key in ("ego", "objects", "v2x"):  # "road" is clipped in its template
+            lo, hi = self.bounds[key]
+            obs[key].clip(lo, hi, out=obs[key])  # np.clip without its dispatch wrapper
         return obs
+
+    def _road_values(self, env: RmpcLaneChangeEnv) -> np.ndarray:
+        """``road`` of the observation, clipped (float32): the same at every step of a road
+        geometry, kept with the ``(lanes_count, lane_width)`` it was built for."""
+        key = (env.config["lanes_count"], env.config["lane_width"])
+        if getattr(self, "_road_key", None) != key:
+            y_min, y_max = env.road_edges
+            road = np.array([*env.lane_centres, y_min, y_max], dtype=np.float32)
+            lo, hi = self.bounds["road"]
+            self._road_template = road.clip(lo, hi)
+            self._road_key = key
+        return self._road_template
 
 
 class NormalizedLaneChangeObservation(LaneChangeObservation):

@@ -159,14 +159,19 @@ class TrafficRoad(Road):
         vehicles = self.vehicles
         for vehicle in vehicles:
             vehicle.step(dt)
-        n = len(vehicles)
-        for i in range(n):
-            vehicle = vehicles[i]
-            for other in vehicles[i + 1 :] + self.objects:
-                if not (vehicle.check_collisions or other.check_collisions):
+        # the collision tests move no one (an impact applies at the next step): positions read once
+        users = vehicles + self.objects
+        xs = [float(u.position[0]) for u in users]
+        ys = [float(u.position[1]) for u in users]
+        for i in range(len(vehicles)):
+            vehicle = users[i]
+            checks = vehicle.check_collisions
+            for j in range(i + 1, len(users)):
+                other = users[j]
+                if not (checks or other.check_collisions):
                     continue
-                dx = float(other.position[0]) - float(vehicle.position[0])
-                dy = float(other.position[1]) - float(vehicle.position[1])
+                dx = xs[j] - xs[i]
+                dy = ys[j] - ys[i]
                 reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
                 if dx * dx + dy * dy > reach * reach:
                     continue  # highway-env would return "no collision" here too
