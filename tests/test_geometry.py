@@ -76,6 +76,7 @@ def test_overlap_and_touching_are_handed_to_shapely():
     assert rectangle_distance(*a, *b) == shapely_distance(a, b) == pytest.approx(gap, abs=1e-9)
 
 
+@pytest.mark.skipif(not hasattr(rectangle_distance, "py_func"), reason="numba is off (NUMBA_DISABLE_JIT=1)")
 def test_compiled_geometry_equals_its_python_source():
     for a, b in random_pairs(400, seed=1):
         assert rectangle_distance(*a, *b) == rectangle_distance.py_func(*a, *b)

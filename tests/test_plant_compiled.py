@@ -25,6 +25,10 @@ from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force, servo_angle
 
 ROOT = Path(__file__).resolve().parents[1]
 
+pytestmark = pytest.mark.skipif(
+    not hasattr(plant_module._integrate, "py_func"), reason="numba is off (NUMBA_DISABLE_JIT=1): nothing compiled to compare"
+)
+
 
 def _random_states(n: int, seed: int) -> np.ndarray:
     """``(psi, vy, r, delta)`` rows: straight driving to hard sliding (both tyres beyond ``3 mu Fz / C``)."""
