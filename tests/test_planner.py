@@ -309,7 +309,7 @@ def test_quintic_fallback_when_the_optimizer_fails(monkeypatch):
             x=np.asarray(x0), fun=np.inf, status=2, success=False, nit=0, message="ABNORMAL_TERMINATION_IN_LNSRCH"
         )
 
-    monkeypatch.setattr(planner_module, "minimize", failing_minimize)
+    monkeypatch.setattr(planner_module, "lbfgsb_minimize", failing_minimize)
     planner = APFPlanner()
     obs = make_obs(ego_x=12.0, tsw=1.0)
     obs["v2x"][V2X.ROAD_MU_ESTIMATE] = 0.5
@@ -328,7 +328,7 @@ def test_quintic_fallback_on_a_non_finite_solution(monkeypatch):
     def nan_minimize(fun, x0, **kwargs):
         return OptimizeResult(x=np.full_like(x0, np.nan), fun=np.nan, status=0, success=True, nit=3, message="ok")
 
-    monkeypatch.setattr(planner_module, "minimize", nan_minimize)
+    monkeypatch.setattr(planner_module, "lbfgsb_minimize", nan_minimize)
     planner = APFPlanner()
     obs = make_obs(warning=False)
     planner.reset(obs)

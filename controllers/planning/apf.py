@@ -72,15 +72,15 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import Bounds, minimize
 
 from controllers._blas import single_blas_thread
+from controllers.planning import _kernels
+from controllers.planning._lbfgsb import lbfgsb_minimize
 from controllers.planning.potentials import (
     PotentialParams,
     lane_marks,
     predict_objects,
     road_edges,
-    road_potential,
     sigma_x,
     sigma_y,
     validate_observation,
@@ -218,8 +218,6 @@ class _Problem:
 
     y_free: np.ndarray  # (N,) y_k with u = 0
     G: np.ndarray  # (N, N) dy_k / du_j, lower triangular (y = y_free + G u)
-    GT: np.ndarray  # (N, N) G^T, C-contiguous (the gradient's G^T g)
-    D: np.ndarray  # (N, N) first differences: (D u)_k = u_k - u_{k-1} (u_{-1} = 0)
     v: float  # speed (m/s)
     h: float  # optimization step (s)
     y_ref: np.ndarray  # (N,)
@@ -231,10 +229,14 @@ class _Problem:
     y_max: float
     u_prev: float
     road_guard_m: float  # J_road is the paper's formula on [y_min + guard, y_max - guard]
+    params: np.ndarray  # the scalars of the compiled cost (controllers.planning._kernels.P_*)
     inv_sig_y: np.ndarray = field(init=False)  # (N, M) 1 / sigma_y
 
     def __post_init__(self) -> None:
-        self.inv_sig_y = 1.0 / self.sig_y
+        self.inv_sig_y = np.ascontiguousarray(1.0 / self.sig_y)
+        self.x_term = np.ascontiguousarray(self.x_term, dtype=float)
+        self.y_obs = np.ascontiguousarray(self.y_obs, dtype=float)
+        self.marks = np.ascontiguousarray(self.marks, dtype=float)
 
 
 class APFPlanner:
@@ -281,6 +283,7 @@ class APFPlanner:
         self._warning = False
         self._pedestrians_seen = 0
         self.diagnostics: dict[str, Any] = {}
+        self._evaluations = 0  # cost evaluations of the current replan
         if obs is not None:
             validate_observation(obs)
             self._lane_y = self._nearest_lane(obs)
@@ -448,7 +451,6 @@ class APFPlanner:
         j = np.arange(N)
         lag = k[:, None] - j[None, :] - 0.5
         G = np.where(lag > 0, v * h**2 * lag, 0.0)
-        D = np.eye(N) - np.eye(N, k=-1)
         objs = predict_objects(obs, t, cfg.potentials)
         x_obs, y_obs = objs["x"], objs["y"]
         ego_vx_world = v * np.cos(ego[Ego.PSI]) - ego[Ego.VY] * np.sin(ego[Ego.PSI])
@@ -456,11 +458,16 @@ class APFPlanner:
         sx = sigma_x(dx, ego_vx_world - objs["vx"], objs["length"], cfg.potentials.eps_m)
         road = np.asarray(obs["road"], float)
         y_min, y_max = road_edges(road, cfg.potentials)
+        pp = cfg.potentials
+        params = np.empty(_kernels.N_PARAMS)
+        params[_kernels.P_Y_MIN], params[_kernels.P_Y_MAX], params[_kernels.P_GUARD] = y_min, y_max, pp.road_guard_m
+        params[_kernels.P_A_LANE], params[_kernels.P_D_LANE], params[_kernels.P_ETA] = pp.A_lane, pp.d_lane_m, pp.eta
+        params[_kernels.P_WALL], params[_kernels.P_A_OBS], params[_kernels.P_C] = pp.road_wall_curvature, pp.A_obs, pp.c
+        params[_kernels.P_Q], params[_kernels.P_R], params[_kernels.P_RD] = cfg.q_traj, cfg.r_traj, cfg.r_rate
+        params[_kernels.P_S], params[_kernels.P_U_PREV] = cfg.s_traj, u_prev
         return _Problem(
             y_free=y_free,
             G=G,
-            GT=np.ascontiguousarray(G.T),
-            D=D,
             v=v,
             h=h,
             y_ref=self.reference(obs, t),
@@ -472,53 +479,33 @@ class APFPlanner:
             y_max=y_max,
             u_prev=u_prev,
             road_guard_m=cfg.potentials.road_guard_m,
+            params=params,
         )
 
     def _cost(self, u: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
-        """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``)."""
-        cfg = self.config
-        y = pb.y_free + pb.G @ u
-        err = y - pb.y_ref
-        J_syn, dsyn = self._syn(y, pb)
-        du = pb.D @ u
-        du[0] -= pb.u_prev
-        J = cfg.q_traj * (err @ err) + cfg.r_traj * (u @ u) + cfg.r_rate * (du @ du) + cfg.s_traj * J_syn
-        g_y = (2.0 * cfg.q_traj) * err + cfg.s_traj * dsyn
-        grad = pb.GT @ g_y + (2.0 * cfg.r_traj) * u + (2.0 * cfg.r_rate) * (du @ pb.D)
-        return float(J), grad
+        """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``),
+        by the compiled :func:`controllers.planning._kernels.cost`."""
+        grad = np.empty(len(u))
+        J = self._cost_into(np.ascontiguousarray(u, dtype=float), grad, pb)
+        return J, grad
+
+    @staticmethod
+    def _cost_into(u: np.ndarray, grad: np.ndarray, pb: _Problem) -> float:
+        """``J_traj(u)``, its gradient written into ``grad`` (the optimizer's inner loop)."""
+        return _kernels.cost(u, pb.y_free, pb.G, pb.y_ref, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, grad)
 
     def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
         """``sum_k J_syn(y_k)`` over the horizon and its derivative with respect to each ``y_k`` (1/m), shape (N,).
 
         The same potentials as :mod:`controllers.planning.potentials` (``obstacle_potential``,
-        ``lane_potential``, ``road_potential``, whose tests pin the formulas), fused for the
-        optimizer's inner loop: ``lane_potential`` inlined, ``B^c`` as ``B^(c-1) B``, and ``road_potential``'s quadratic
-        continuation only when some ``y_k`` is within ``road_guard_m`` of an edge.
+        ``lane_potential``, ``road_potential``, whose tests pin the formulas), fused and compiled
+        for the optimizer's inner loop (:func:`controllers.planning._kernels.syn`, the one
+        :meth:`_cost` uses): ``B^c`` as ``B^(c-1) B``, ``road_potential``'s quadratic
+        continuation only at the ``y_k`` within ``road_guard_m`` of an edge or beyond.
         """
-        pp = self.config.potentials
-        diff = y[:, None] - pb.marks  # lane_potential, inlined
-        e = pp.A_lane * np.exp(diff * diff * (-1.0 / pp.d_lane_m**2))
-        total = float(e.sum())
-        dJ = (diff * e).sum(1) * (-2.0 / pp.d_lane_m**2)
-        lo, hi = pb.y_min + pb.road_guard_m, pb.y_max - pb.road_guard_m
-        if lo <= y.min() and y.max() <= hi:
-            ia, ib = 1.0 / (y - pb.y_max), 1.0 / (y - pb.y_min)
-            f = ia - ib
-            total += 0.5 * pp.eta * float(f @ f)
-            dJ += pp.eta * f * (ib * ib - ia * ia)
-        else:
-            J_road, dJ_road = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
-            total += float(J_road.sum())
-            dJ += dJ_road
-        if pb.y_obs.shape[1]:
-            dy = y[:, None] - pb.y_obs
-            dy_s = dy * pb.inv_sig_y
-            B = np.maximum(pb.x_term + 0.5 * dy * dy_s, 1e-12)
-            Bc1 = B ** (pp.c - 1.0)
-            Jo = pp.A_obs * np.exp(-(Bc1 * B))
-            total += float(Jo.sum())
-            dJ -= pp.c * (Jo * Bc1 * dy_s).sum(1)
-        return total, dJ
+        y, dJ = np.ascontiguousarray(y, dtype=float), np.empty(len(y))
+        total = _kernels.syn(y, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, dJ)
+        return float(total), dJ
 
     def _plan(self, obs: Mapping[str, np.ndarray], reason: str) -> Trajectory:
         start = time.perf_counter()
@@ -526,6 +513,7 @@ class APFPlanner:
         N = cfg.n_traj
         y0, chi0, u_prev, shift_samples = self._initial_state(obs)
         pb = self._build(obs, y0, chi0, u_prev)
+        self._evaluations = 0
         u_max = self.lat_accel_max_mps2 / float(obs["ego"][Ego.VX])
         warm = None
         if self._u_plan is not None and shift_samples >= 0:
@@ -576,6 +564,7 @@ class APFPlanner:
             "source": trajectory.source,
             "cost": best_J,
             "iterations": iterations,
+            "evaluations": self._evaluations,
             "starts": starts,
             "budget_exhausted": left <= 0 or guesses != [],
             "converged": best is not None and best_converged,
@@ -593,20 +582,21 @@ class APFPlanner:
         iterate, ``J(u) <= J(u0)``, also when the iteration limit stopped the run."""
         cfg = self.config
         u0 = np.clip(u0, -u_max, u_max)
-        J0, _ = self._cost(u0, pb)
+        J0 = self._cost_into(u0, np.empty(cfg.n_traj), pb)
         try:
             with single_blas_thread():
-                res = minimize(
-                    self._cost,
+                res = lbfgsb_minimize(
+                    lambda u, g: self._cost_into(u, g, pb),
                     u0,
-                    args=(pb,),
-                    jac=True,
-                    method="L-BFGS-B",
-                    bounds=Bounds(np.full(cfg.n_traj, -u_max), np.full(cfg.n_traj, u_max)),
-                    options={"maxiter": max_iterations, "ftol": cfg.ftol, "gtol": 1e-6},
+                    lower=-u_max,
+                    upper=u_max,
+                    maxiter=max_iterations,
+                    ftol=cfg.ftol,
+                    gtol=1e-6,
                 )
         except (ValueError, FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - defensive
             return None, np.inf, 0, f"exception: {exc}"
+        self._evaluations += int(res.get("nfev", 0))
         ok = bool(np.all(np.isfinite(res.x))) and np.isfinite(res.fun) and res.status in (0, 1) and res.fun <= J0 + 1e-9
         if not ok:
             return None, np.inf, int(res.nit), f"L-BFGS-B status {res.status}: {res.message}"
