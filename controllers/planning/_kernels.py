@@ -19,14 +19,23 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["N_PARAMS", "cost", "syn"]
+__all__ = ["N_PARAMS", "b_zero", "cost", "syn"]
 
 P_Y_MIN, P_Y_MAX, P_GUARD, P_A_LANE, P_D_LANE, P_ETA, P_WALL, P_A_OBS, P_C = range(9)
 """Indices of the potentials' parameters: road edges (m), ``road_guard_m``, ``A_lane``, ``d_lane_m``,
 ``eta``, ``road_wall_curvature``, ``A_obs``, ``c``."""
 P_Q, P_R, P_RD, P_S, P_U_PREV = range(9, 14)
 """Indices of ``J_traj``'s weights ``Q, R, R_d, S`` and of the input before the horizon ``u_prev``."""
-N_PARAMS = 14
+P_B_ZERO = 14
+"""Index of :func:`b_zero`: the ``B`` beyond which ``exp(-B^c)`` is exactly 0.0 in double precision."""
+N_PARAMS = 15
+
+
+def b_zero(c: float) -> float:
+    """``B`` above which ``exp(-B^c) == 0.0`` in double precision (``exp(-x) == 0.0`` for ``x >= 746``;
+    ``760`` leaves a margin for the rounding of ``B^c``): an object term beyond it adds exactly nothing."""
+    return 760.0 ** (1.0 / c)
+
 
 _SYN_SIG = "f8(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1])"
 _COST_SIG = "f8(f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1])"
@@ -54,7 +63,7 @@ def syn(
     """
     y_min, y_max, guard = p[P_Y_MIN], p[P_Y_MAX], p[P_GUARD]
     lo, hi = y_min + guard, y_max - guard
-    A_lane, eta, wall, A_obs, c = p[P_A_LANE], p[P_ETA], p[P_WALL], p[P_A_OBS], p[P_C]
+    A_lane, eta, wall, A_obs, c, b_far = p[P_A_LANE], p[P_ETA], p[P_WALL], p[P_A_OBS], p[P_C], p[P_B_ZERO]
     k_lane = -1.0 / p[P_D_LANE] ** 2
     n, n_obj = y.shape[0], y_obs.shape[1]
     total = 0.0
@@ -80,12 +89,14 @@ def syn(
             dJ_road += ddJ * h
         total += J_road
         d += dJ_road
-        # obstacle_potential, B^c as B^(c-1) B
+        # obstacle_potential, B^c as B^(c-1) B; B >= x_term, so a term with x_term > b_far is exactly 0
         for j in range(n_obj):
+            if x_term[k, j] > b_far:
+                continue
             dy = yk - y_obs[k, j]
             dy_s = dy * inv_sig_y[k, j]
             B = max(x_term[k, j] + 0.5 * dy * dy_s, 1e-12)
-            Bc1 = B ** (c - 1.0)
+            Bc1 = B * B if c == 3.0 else B ** (c - 1.0)  # the default c = 3 without pow
             Jo = A_obs * math.exp(-(Bc1 * B))
             total += Jo
             d -= c * Jo * Bc1 * dy_s
@@ -106,14 +117,14 @@ def cost(
     p: np.ndarray,
     grad: np.ndarray,
 ) -> float:  # pragma: no cover - compiled
-    """``J_traj(u)`` (``y = y_free + G u``, ``du_k = u_k - u_{k-1}``, ``u_{-1} = u_prev``); its
-    gradient is written into ``grad``, shape (N,)."""
+    """``J_traj(u)`` (``y = y_free + G u`` with ``G`` lower triangular, ``du_k = u_k - u_{k-1}``,
+    ``u_{-1} = u_prev``); its gradient is written into ``grad``, shape (N,)."""
     n = u.shape[0]
     q, r, rd, s = p[P_Q], p[P_R], p[P_RD], p[P_S]
     y = np.empty(n)
-    for k in range(n):
+    for k in range(n):  # G is lower triangular
         acc = y_free[k]
-        for j in range(n):
+        for j in range(k + 1):
             acc += G[k, j] * u[j]
         y[k] = acc
     g_y = np.empty(n)
@@ -133,6 +144,6 @@ def cost(
         u_before = u[j]
     for k in range(n):  # grad += G^T g_y, row by row
         gk = g_y[k]
-        for j in range(n):
+        for j in range(k + 1):
             grad[j] += G[k, j] * gk
     return q * J_err + r * J_u + rd * J_du + s * J_syn

@@ -58,7 +58,8 @@ def lbfgsb_minimize(
     :param maxls: line-search steps per iteration (scipy's default 20)
     :return: ``x`` (the last iterate), ``fun``, ``nit``, ``nfev``, ``status`` (0 converged,
         1 iteration limit, 2 other stop: line-search or rounding failure) and ``message``,
-        as :func:`scipy.optimize.minimize` reports them
+        as :func:`scipy.optimize.minimize` reports them, and ``fun0``, the cost at the start
+        (clipped into the box; the routine's first evaluation)
     """
     n = len(x0)
     x = np.clip(np.asarray(x0, dtype=np.float64), lower, upper)
@@ -91,11 +92,14 @@ def lbfgsb_minimize(
     dsave = np.zeros(29, dtype=np.float64)
     factr = ftol / _EPS
     nit = nfev = 0
+    f0 = np.nan
     setulb = _lbfgsb.setulb
     while True:
         setulb(m, x, low, up, nbd, f, g, factr, gtol, wa, iwa, task, lsave, isave, dsave, maxls, ln_task)
         if task[0] == 3:  # FG: the routine wants f and g at x
             f = float(fun_grad(x, g))
+            if nfev == 0:
+                f0 = f
             nfev += 1
         elif task[0] == 1:  # NEW_X: an iteration is complete
             nit += 1
@@ -107,6 +111,7 @@ def lbfgsb_minimize(
     return OptimizeResult(
         x=x,
         fun=f,
+        fun0=f0,
         nit=nit,
         nfev=nfev,
         status=status,

@@ -218,6 +218,7 @@ class _Problem:
 
     y_free: np.ndarray  # (N,) y_k with u = 0
     G: np.ndarray  # (N, N) dy_k / du_j, lower triangular (y = y_free + G u)
+    ref_gain: np.ndarray  # (N, N) the smoothed least-squares inverse of G (_reference_input)
     v: float  # speed (m/s)
     h: float  # optimization step (s)
     y_ref: np.ndarray  # (N,)
@@ -261,6 +262,7 @@ class APFPlanner:
             config = replace(config, **options)
         self.config = config
         self._road_mu: float | None = config.road_mu
+        self._model: tuple[float, np.ndarray, np.ndarray] | None = None  # (speed, G, ref_gain) of the last speed
         self.reset()
 
     # ----------------------------------------------------------------- episode state
@@ -448,9 +450,7 @@ class APFPlanner:
         t = k * h
         x = ego[Ego.X] + v * t
         y_free = y0 + v * h * k * chi0
-        j = np.arange(N)
-        lag = k[:, None] - j[None, :] - 0.5
-        G = np.where(lag > 0, v * h**2 * lag, 0.0)
+        G, ref_gain = self._lateral_model(v)
         objs = predict_objects(obs, t, cfg.potentials)
         x_obs, y_obs = objs["x"], objs["y"]
         ego_vx_world = v * np.cos(ego[Ego.PSI]) - ego[Ego.VY] * np.sin(ego[Ego.PSI])
@@ -465,9 +465,11 @@ class APFPlanner:
         params[_kernels.P_WALL], params[_kernels.P_A_OBS], params[_kernels.P_C] = pp.road_wall_curvature, pp.A_obs, pp.c
         params[_kernels.P_Q], params[_kernels.P_R], params[_kernels.P_RD] = cfg.q_traj, cfg.r_traj, cfg.r_rate
         params[_kernels.P_S], params[_kernels.P_U_PREV] = cfg.s_traj, u_prev
+        params[_kernels.P_B_ZERO] = _kernels.b_zero(pp.c)
         return _Problem(
             y_free=y_free,
             G=G,
+            ref_gain=ref_gain,
             v=v,
             h=h,
             y_ref=self.reference(obs, t),
@@ -481,6 +483,21 @@ class APFPlanner:
             road_guard_m=cfg.potentials.road_guard_m,
             params=params,
         )
+
+    def _lateral_model(self, v: float) -> tuple[np.ndarray, np.ndarray]:
+        """``G`` (``y = y_free + G u``) at speed ``v`` and the gain of :meth:`_reference_input`,
+        ``(G^T G + 0.01 N D^T D)^-1 G^T`` (``D`` the first differences); both depend on the speed
+        only, so they are kept for the next replan at the same speed (shared: never modified)."""
+        if self._model is not None and self._model[0] == v:
+            return self._model[1], self._model[2]
+        N, h = self.config.n_traj, self.config.step_s
+        k, j = np.arange(1, N + 1), np.arange(N)
+        lag = k[:, None] - j[None, :] - 0.5
+        G = np.where(lag > 0, v * h**2 * lag, 0.0)
+        D = np.eye(N) - np.eye(N, k=-1)
+        ref_gain = np.linalg.solve(G.T @ G + 1e-2 * N * D.T @ D, G.T)
+        self._model = (v, G, ref_gain)
+        return G, ref_gain
 
     def _cost(self, u: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
         """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``),
@@ -519,33 +536,8 @@ class APFPlanner:
         if self._u_plan is not None and shift_samples >= 0:
             shift = round(shift_samples / cfg.substeps)
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
-        first = warm if warm is not None else self._reference_input(pb, pb.y_ref)
-        event = reason in ("warning", "pedestrian", "target", "initial")
-        # the first start may use all of the budget; the others (on events, or when it still
-        # meets an object) share what is left
-        guesses = [first]
-        best, best_J, best_converged, iterations, failure, starts = None, np.inf, True, 0, None, 0
-        left, continued = cfg.iteration_budget, False
-        while True:
-            if guesses:
-                u0, cap = guesses.pop(0), left // (len(guesses) + 1)  # a fair share of what is left
-            elif best is not None and not best_converged and not continued and left > 0:
-                u0, cap, continued = best, left, True  # continue the best start where its share stopped it
-            else:
-                break
-            cap = min(cap, cfg.max_iterations)
-            if cap < 1:
-                break
-            u, J, nit, why = self._solve(u0, pb, u_max, cap)
-            iterations, starts, left = iterations + nit, starts + 1, left - nit
-            if u is None:
-                failure = why
-            elif best_J > J:
-                best, best_J, best_converged = u, J, nit < cap
-            elif continued:
-                best_converged = True  # the continuation found nothing lower: the best is kept as it is
-            if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
-                guesses = self._alternative_guesses(pb, warm is not None)
+        with single_blas_thread():
+            best, best_J, best_converged, iterations, failure, starts, left, guesses = self._optimize(pb, warm, u_max, reason)
         if best is None:
             trajectory = self._fallback(obs)
             self._u_plan = None
@@ -574,6 +566,41 @@ class APFPlanner:
         }
         return trajectory
 
+    def _optimize(
+        self, pb: _Problem, warm: np.ndarray | None, u_max: float, reason: str
+    ) -> tuple[np.ndarray | None, float, bool, int, str | None, int, int, list[np.ndarray]]:
+        """The starts of one replan within the iteration budget: ``(best, best_J, best_converged,
+        iterations, failure, starts, budget left, starts left out)``."""
+        cfg = self.config
+        first = warm if warm is not None else self._reference_input(pb, pb.y_ref)
+        event = reason in ("warning", "pedestrian", "target", "initial")
+        # the first start may use all of the budget; the others (on events, or when it still
+        # meets an object) share what is left
+        guesses = [first]
+        best, best_J, best_converged, iterations, failure, starts = None, np.inf, True, 0, None, 0
+        left, continued = cfg.iteration_budget, False
+        while True:
+            if guesses:
+                u0, cap = guesses.pop(0), left // (len(guesses) + 1)  # a fair share of what is left
+            elif best is not None and not best_converged and not continued and left > 0:
+                u0, cap, continued = best, left, True  # continue the best start where its share stopped it
+            else:
+                break
+            cap = min(cap, cfg.max_iterations)
+            if cap < 1:
+                break
+            u, J, nit, why = self._solve(u0, pb, u_max, cap)
+            iterations, starts, left = iterations + nit, starts + 1, left - nit
+            if u is None:
+                failure = why
+            elif best_J > J:
+                best, best_J, best_converged = u, J, nit < cap
+            elif continued:
+                best_converged = True  # the continuation found nothing lower: the best is kept as it is
+            if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
+                guesses = self._alternative_guesses(pb, warm is not None)
+        return best, best_J, best_converged, iterations, failure, starts, left, guesses
+
     def _solve(
         self, u0: np.ndarray, pb: _Problem, u_max: float, max_iterations: int
     ) -> tuple[np.ndarray | None, float, int, str | None]:
@@ -582,21 +609,22 @@ class APFPlanner:
         iterate, ``J(u) <= J(u0)``, also when the iteration limit stopped the run."""
         cfg = self.config
         u0 = np.clip(u0, -u_max, u_max)
-        J0 = self._cost_into(u0, np.empty(cfg.n_traj), pb)
         try:
-            with single_blas_thread():
-                res = lbfgsb_minimize(
-                    lambda u, g: self._cost_into(u, g, pb),
-                    u0,
-                    lower=-u_max,
-                    upper=u_max,
-                    maxiter=max_iterations,
-                    ftol=cfg.ftol,
-                    gtol=1e-6,
-                )
+            res = lbfgsb_minimize(
+                lambda u, g: self._cost_into(u, g, pb),
+                u0,
+                lower=-u_max,
+                upper=u_max,
+                maxiter=max_iterations,
+                ftol=cfg.ftol,
+                gtol=1e-6,
+            )
         except (ValueError, FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - defensive
             return None, np.inf, 0, f"exception: {exc}"
         self._evaluations += int(res.get("nfev", 0))
+        J0 = res.get("fun0")  # J(u0): the optimizer's first evaluation
+        if J0 is None:
+            J0 = self._cost_into(u0, np.empty(cfg.n_traj), pb)
         ok = bool(np.all(np.isfinite(res.x))) and np.isfinite(res.fun) and res.status in (0, 1) and res.fun <= J0 + 1e-9
         if not ok:
             return None, np.inf, int(res.nit), f"L-BFGS-B status {res.status}: {res.message}"
@@ -615,10 +643,9 @@ class APFPlanner:
         return bool(self._obstacle_terms(pb.y_free + pb.G @ u, pb).max() > self.config.conflict_level)
 
     def _reference_input(self, pb: _Problem, y_target: np.ndarray) -> np.ndarray:
-        """Smoothed least-squares yaw-rate sequence that makes the model follow ``y_target``."""
-        D = np.eye(len(y_target)) - np.eye(len(y_target), k=-1)
-        lhs = pb.G.T @ pb.G + 1e-2 * self.config.n_traj * D.T @ D
-        return np.linalg.solve(lhs, pb.G.T @ (y_target - pb.y_free))
+        """Smoothed least-squares yaw-rate sequence that makes the model follow ``y_target``:
+        ``argmin |G u - (y_target - y_free)|^2 + 0.01 N |D u|^2`` (``D`` the first differences)."""
+        return pb.ref_gain @ (y_target - pb.y_free)
 
     def _alternative_guesses(self, pb: _Problem, have_warm: bool) -> list[np.ndarray]:
         """Other starts: the reference's own input and a pass on either side of the closest conflict."""
