@@ -222,8 +222,8 @@ def predict_objects(obs: Mapping[str, np.ndarray], t: np.ndarray, params: Potent
     vx, vy = rows[:, Obj.VX][None, :], rows[:, Obj.VY][None, :]
     shift_x, shift_y = vx * t, vy * t
     length, width = np.broadcast_to(length, shift_x.shape), np.broadcast_to(width, shift_y.shape)
-    if params.sweep_pedestrians:
-        ped = np.round(rows[:, Obj.KIND]) == Kind.PEDESTRIAN
+    ped = np.round(rows[:, Obj.KIND]) == Kind.PEDESTRIAN
+    if params.sweep_pedestrians and ped.any():
         shift_x = np.where(ped, 0.5 * shift_x, shift_x)
         shift_y = np.where(ped, 0.5 * shift_y, shift_y)
         length = np.where(ped, length + np.abs(vx) * t, length)
