@@ -67,7 +67,7 @@ Defaults: ``Q = 1``, ``R = 1``, ``R_d = 20``, ``S = 300``, ``N_traj = 40`` at ``
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -238,6 +238,18 @@ class _Problem:
         self.x_term = np.ascontiguousarray(self.x_term, dtype=float)
         self.y_obs = np.ascontiguousarray(self.y_obs, dtype=float)
         self.marks = np.ascontiguousarray(self.marks, dtype=float)
+
+    def fun_grad(self) -> Callable[[np.ndarray, np.ndarray], float]:
+        """``f(u, grad) -> J_traj(u)``, its gradient written into ``grad``: the compiled
+        :func:`controllers.planning._kernels.cost` with this problem's arrays bound (the optimizer's inner loop)."""
+        cost = _kernels.cost
+        y_free, G, y_ref, marks, x_term, y_obs = self.y_free, self.G, self.y_ref, self.marks[0], self.x_term, self.y_obs
+        inv_sig_y, params = self.inv_sig_y, self.params
+
+        def f(u: np.ndarray, grad: np.ndarray) -> float:
+            return cost(u, y_free, G, y_ref, marks, x_term, y_obs, inv_sig_y, params, grad)
+
+        return f
 
 
 class APFPlanner:
@@ -510,7 +522,7 @@ class APFPlanner:
 
     @staticmethod
     def _cost_into(u: np.ndarray, grad: np.ndarray, pb: _Problem) -> float:
-        """``J_traj(u)``, its gradient written into ``grad`` (the optimizer's inner loop)."""
+        """``J_traj(u)``, its gradient written into ``grad``."""
         return _kernels.cost(u, pb.y_free, pb.G, pb.y_ref, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, grad)
 
     def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
@@ -613,7 +625,7 @@ class APFPlanner:
         u0 = np.clip(u0, -u_max, u_max)
         try:
             res = lbfgsb_minimize(
-                lambda u, g: self._cost_into(u, g, pb),
+                pb.fun_grad(),
                 u0,
                 lower=-u_max,
                 upper=u_max,
