@@ -3,7 +3,9 @@
 - :mod:`~controllers.planning.trajectory`: :class:`Trajectory`, the quintic reference and the
   Rajamani tracking error;
 - :mod:`~controllers.planning.potentials`: the paper's potentials and the object prediction;
-- :mod:`~controllers.planning.apf`: :class:`APFPlanner`, the trajectory optimization.
+- :mod:`~controllers.planning.apf`: :class:`APFPlanner`, the trajectory optimization;
+- ``_kernels`` (its cost and gradient, compiled with numba) and ``_lbfgsb`` (scipy's L-BFGS-B
+  routine without the ``minimize`` wrappers): the optimizer's inner loop.
 """
 
 from controllers.planning.apf import APFPlanner, PlannerConfig

@@ -20,11 +20,13 @@ for the tracker:
    ``lat_accel_fraction * road_mu * g`` (box bounds on ``u``). ``y`` is linear in ``u``
    (``y = y_free + G u``), so the gradient of ``J_traj`` is analytic
    (``G^T dJ/dy + ...``, products by the dense lower-triangular ``G``); it is solved with scipy's
-   L-BFGS-B, warm-started from the previous plan. The potentials are not convex: on events
-   and whenever the warm-started solution still meets an object, it is also started from
-   the reference's own input and from a pass on either side of the conflict, and the best
-   local solution is kept. ``R_d`` is our addition (smoothness of the yaw rate the tracker
-   has to follow); ``R_d = 0`` is the paper's cost.
+   L-BFGS-B routine (driven directly, :mod:`controllers.planning._lbfgsb`, with ``J_traj`` and its
+   gradient compiled by numba, :mod:`controllers.planning._kernels`), warm-started from the
+   previous plan. The potentials are not convex: on events and whenever the warm-started
+   solution still meets an object, it is also started from the reference's own input and
+   from a pass on either side of the conflict, and the best local solution is kept. ``R_d``
+   is our addition (smoothness of the yaw rate the tracker has to follow); ``R_d = 0`` is the
+   paper's cost.
 
 Iteration budget (bounded replan time): a replan runs at most ``iteration_budget`` L-BFGS-B
 iterations over all its starts (default 80; ``max_iterations`` caps each L-BFGS-B run, and the
