@@ -20,11 +20,13 @@ for the tracker:
    ``lat_accel_fraction * road_mu * g`` (box bounds on ``u``). ``y`` is linear in ``u``
    (``y = y_free + G u``), so the gradient of ``J_traj`` is analytic
    (``G^T dJ/dy + ...``, products by the dense lower-triangular ``G``); it is solved with scipy's
-   L-BFGS-B, warm-started from the previous plan. The potentials are not convex: on events
-   and whenever the warm-started solution still meets an object, it is also started from
-   the reference's own input and from a pass on either side of the conflict, and the best
-   local solution is kept. ``R_d`` is our addition (smoothness of the yaw rate the tracker
-   has to follow); ``R_d = 0`` is the paper's cost.
+   L-BFGS-B routine (driven directly, :mod:`controllers.planning._lbfgsb`, with ``J_traj`` and its
+   gradient compiled by numba, :mod:`controllers.planning._kernels`), warm-started from the
+   previous plan. The potentials are not convex: on events and whenever the warm-started
+   solution still meets an object, it is also started from the reference's own input and
+   from a pass on either side of the conflict, and the best local solution is kept. ``R_d``
+   is our addition (smoothness of the yaw rate the tracker has to follow); ``R_d = 0`` is the
+   paper's cost.
 
 Iteration budget (bounded replan time): a replan runs at most ``iteration_budget`` L-BFGS-B
 iterations over all its starts (default 80; ``max_iterations`` caps each L-BFGS-B run, and the
@@ -67,20 +69,20 @@ Defaults: ``Q = 1``, ``R = 1``, ``R_d = 20``, ``S = 300``, ``N_traj = 40`` at ``
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import Bounds, minimize
 
 from controllers._blas import single_blas_thread
+from controllers.planning import _kernels
+from controllers.planning._lbfgsb import lbfgsb_minimize
 from controllers.planning.potentials import (
     PotentialParams,
     lane_marks,
     predict_objects,
     road_edges,
-    road_potential,
     sigma_x,
     sigma_y,
     validate_observation,
@@ -218,8 +220,7 @@ class _Problem:
 
     y_free: np.ndarray  # (N,) y_k with u = 0
     G: np.ndarray  # (N, N) dy_k / du_j, lower triangular (y = y_free + G u)
-    GT: np.ndarray  # (N, N) G^T, C-contiguous (the gradient's G^T g)
-    D: np.ndarray  # (N, N) first differences: (D u)_k = u_k - u_{k-1} (u_{-1} = 0)
+    ref_gain: np.ndarray  # (N, N) the smoothed least-squares inverse of G (_reference_input)
     v: float  # speed (m/s)
     h: float  # optimization step (s)
     y_ref: np.ndarray  # (N,)
@@ -231,10 +232,26 @@ class _Problem:
     y_max: float
     u_prev: float
     road_guard_m: float  # J_road is the paper's formula on [y_min + guard, y_max - guard]
+    params: np.ndarray  # the scalars of the compiled cost (controllers.planning._kernels.P_*)
     inv_sig_y: np.ndarray = field(init=False)  # (N, M) 1 / sigma_y
 
     def __post_init__(self) -> None:
-        self.inv_sig_y = 1.0 / self.sig_y
+        self.inv_sig_y = np.ascontiguousarray(1.0 / self.sig_y)
+        self.x_term = np.ascontiguousarray(self.x_term, dtype=float)
+        self.y_obs = np.ascontiguousarray(self.y_obs, dtype=float)
+        self.marks = np.ascontiguousarray(self.marks, dtype=float)
+
+    def fun_grad(self) -> Callable[[np.ndarray, np.ndarray], float]:
+        """``f(u, grad) -> J_traj(u)``, its gradient written into ``grad``: the compiled
+        :func:`controllers.planning._kernels.cost` with this problem's arrays bound (the optimizer's inner loop)."""
+        cost = _kernels.cost
+        y_free, G, y_ref, marks, x_term, y_obs = self.y_free, self.G, self.y_ref, self.marks[0], self.x_term, self.y_obs
+        inv_sig_y, params = self.inv_sig_y, self.params
+
+        def f(u: np.ndarray, grad: np.ndarray) -> float:
+            return cost(u, y_free, G, y_ref, marks, x_term, y_obs, inv_sig_y, params, grad)
+
+        return f
 
 
 class APFPlanner:
@@ -259,6 +276,9 @@ class APFPlanner:
             config = replace(config, **options)
         self.config = config
         self._road_mu: float | None = config.road_mu
+        self._model: tuple[float, np.ndarray, np.ndarray] | None = None  # (speed, G, ref_gain) of the last speed
+        with single_blas_thread():  # its first use scans the loaded libraries (~20 ms): not in the first step
+            pass
         self.reset()
 
     # ----------------------------------------------------------------- episode state
@@ -281,6 +301,7 @@ class APFPlanner:
         self._warning = False
         self._pedestrians_seen = 0
         self.diagnostics: dict[str, Any] = {}
+        self._evaluations = 0  # cost evaluations of the current replan
         if obs is not None:
             validate_observation(obs)
             self._lane_y = self._nearest_lane(obs)
@@ -445,10 +466,7 @@ class APFPlanner:
         t = k * h
         x = ego[Ego.X] + v * t
         y_free = y0 + v * h * k * chi0
-        j = np.arange(N)
-        lag = k[:, None] - j[None, :] - 0.5
-        G = np.where(lag > 0, v * h**2 * lag, 0.0)
-        D = np.eye(N) - np.eye(N, k=-1)
+        G, ref_gain = self._lateral_model(v)
         objs = predict_objects(obs, t, cfg.potentials)
         x_obs, y_obs = objs["x"], objs["y"]
         ego_vx_world = v * np.cos(ego[Ego.PSI]) - ego[Ego.VY] * np.sin(ego[Ego.PSI])
@@ -456,11 +474,18 @@ class APFPlanner:
         sx = sigma_x(dx, ego_vx_world - objs["vx"], objs["length"], cfg.potentials.eps_m)
         road = np.asarray(obs["road"], float)
         y_min, y_max = road_edges(road, cfg.potentials)
+        pp = cfg.potentials
+        params = np.empty(_kernels.N_PARAMS)
+        params[_kernels.P_Y_MIN], params[_kernels.P_Y_MAX], params[_kernels.P_GUARD] = y_min, y_max, pp.road_guard_m
+        params[_kernels.P_A_LANE], params[_kernels.P_D_LANE], params[_kernels.P_ETA] = pp.A_lane, pp.d_lane_m, pp.eta
+        params[_kernels.P_WALL], params[_kernels.P_A_OBS], params[_kernels.P_C] = pp.road_wall_curvature, pp.A_obs, pp.c
+        params[_kernels.P_Q], params[_kernels.P_R], params[_kernels.P_RD] = cfg.q_traj, cfg.r_traj, cfg.r_rate
+        params[_kernels.P_S], params[_kernels.P_U_PREV] = cfg.s_traj, u_prev
+        params[_kernels.P_B_ZERO] = _kernels.b_zero(pp.c)
         return _Problem(
             y_free=y_free,
             G=G,
-            GT=np.ascontiguousarray(G.T),
-            D=D,
+            ref_gain=ref_gain,
             v=v,
             h=h,
             y_ref=self.reference(obs, t),
@@ -472,53 +497,48 @@ class APFPlanner:
             y_max=y_max,
             u_prev=u_prev,
             road_guard_m=cfg.potentials.road_guard_m,
+            params=params,
         )
 
+    def _lateral_model(self, v: float) -> tuple[np.ndarray, np.ndarray]:
+        """``G`` (``y = y_free + G u``) at speed ``v`` and the gain of :meth:`_reference_input`,
+        ``(G^T G + 0.01 N D^T D)^-1 G^T`` (``D`` the first differences); both depend on the speed
+        only, so they are kept for the next replan at the same speed (shared: never modified)."""
+        if self._model is not None and self._model[0] == v:
+            return self._model[1], self._model[2]
+        N, h = self.config.n_traj, self.config.step_s
+        k, j = np.arange(1, N + 1), np.arange(N)
+        lag = k[:, None] - j[None, :] - 0.5
+        G = np.where(lag > 0, v * h**2 * lag, 0.0)
+        D = np.eye(N) - np.eye(N, k=-1)
+        ref_gain = np.linalg.solve(G.T @ G + 1e-2 * N * D.T @ D, G.T)
+        self._model = (v, G, ref_gain)
+        return G, ref_gain
+
     def _cost(self, u: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
-        """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``)."""
-        cfg = self.config
-        y = pb.y_free + pb.G @ u
-        err = y - pb.y_ref
-        J_syn, dsyn = self._syn(y, pb)
-        du = pb.D @ u
-        du[0] -= pb.u_prev
-        J = cfg.q_traj * (err @ err) + cfg.r_traj * (u @ u) + cfg.r_rate * (du @ du) + cfg.s_traj * J_syn
-        g_y = (2.0 * cfg.q_traj) * err + cfg.s_traj * dsyn
-        grad = pb.GT @ g_y + (2.0 * cfg.r_traj) * u + (2.0 * cfg.r_rate) * (du @ pb.D)
-        return float(J), grad
+        """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``),
+        by the compiled :func:`controllers.planning._kernels.cost`."""
+        grad = np.empty(len(u))
+        J = self._cost_into(np.ascontiguousarray(u, dtype=float), grad, pb)
+        return J, grad
+
+    @staticmethod
+    def _cost_into(u: np.ndarray, grad: np.ndarray, pb: _Problem) -> float:
+        """``J_traj(u)``, its gradient written into ``grad``."""
+        return _kernels.cost(u, pb.y_free, pb.G, pb.y_ref, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, grad)
 
     def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
         """``sum_k J_syn(y_k)`` over the horizon and its derivative with respect to each ``y_k`` (1/m), shape (N,).
 
         The same potentials as :mod:`controllers.planning.potentials` (``obstacle_potential``,
-        ``lane_potential``, ``road_potential``, whose tests pin the formulas), fused for the
-        optimizer's inner loop: ``lane_potential`` inlined, ``B^c`` as ``B^(c-1) B``, and ``road_potential``'s quadratic
-        continuation only when some ``y_k`` is within ``road_guard_m`` of an edge.
+        ``lane_potential``, ``road_potential``, whose tests pin the formulas), fused and compiled
+        for the optimizer's inner loop (:func:`controllers.planning._kernels.syn`, the one
+        :meth:`_cost` uses): ``B^c`` as ``B^(c-1) B``, ``road_potential``'s quadratic
+        continuation only at the ``y_k`` within ``road_guard_m`` of an edge or beyond.
         """
-        pp = self.config.potentials
-        diff = y[:, None] - pb.marks  # lane_potential, inlined
-        e = pp.A_lane * np.exp(diff * diff * (-1.0 / pp.d_lane_m**2))
-        total = float(e.sum())
-        dJ = (diff * e).sum(1) * (-2.0 / pp.d_lane_m**2)
-        lo, hi = pb.y_min + pb.road_guard_m, pb.y_max - pb.road_guard_m
-        if lo <= y.min() and y.max() <= hi:
-            ia, ib = 1.0 / (y - pb.y_max), 1.0 / (y - pb.y_min)
-            f = ia - ib
-            total += 0.5 * pp.eta * float(f @ f)
-            dJ += pp.eta * f * (ib * ib - ia * ia)
-        else:
-            J_road, dJ_road = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
-            total += float(J_road.sum())
-            dJ += dJ_road
-        if pb.y_obs.shape[1]:
-            dy = y[:, None] - pb.y_obs
-            dy_s = dy * pb.inv_sig_y
-            B = np.maximum(pb.x_term + 0.5 * dy * dy_s, 1e-12)
-            Bc1 = B ** (pp.c - 1.0)
-            Jo = pp.A_obs * np.exp(-(Bc1 * B))
-            total += float(Jo.sum())
-            dJ -= pp.c * (Jo * Bc1 * dy_s).sum(1)
-        return total, dJ
+        y, dJ = np.ascontiguousarray(y, dtype=float), np.empty(len(y))
+        total = _kernels.syn(y, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, dJ)
+        return float(total), dJ
 
     def _plan(self, obs: Mapping[str, np.ndarray], reason: str) -> Trajectory:
         start = time.perf_counter()
@@ -526,11 +546,48 @@ class APFPlanner:
         N = cfg.n_traj
         y0, chi0, u_prev, shift_samples = self._initial_state(obs)
         pb = self._build(obs, y0, chi0, u_prev)
+        self._evaluations = 0
         u_max = self.lat_accel_max_mps2 / float(obs["ego"][Ego.VX])
         warm = None
         if self._u_plan is not None and shift_samples >= 0:
             shift = round(shift_samples / cfg.substeps)
             warm = np.append(self._u_plan[shift:], np.full(min(shift, N), self._u_plan[-1]))[:N]
+        with single_blas_thread():
+            best, best_J, best_converged, iterations, failure, starts, left, guesses = self._optimize(pb, warm, u_max, reason)
+        if best is None:
+            trajectory = self._fallback(obs)
+            self._u_plan = None
+            source_failure = failure or "no solution"
+        else:
+            trajectory = self._sample(obs, best, y0, chi0)
+            self._u_plan = best
+            source_failure = None
+        self.trajectory = trajectory
+        self._plan_time_s = self._time_s
+        elapsed = time.perf_counter() - start
+        self.diagnostics = {
+            "replanned": True,
+            "reason": reason,
+            "time_s": elapsed,
+            "source": trajectory.source,
+            "cost": best_J,
+            "iterations": iterations,
+            "evaluations": self._evaluations,
+            "starts": starts,
+            "budget_exhausted": left <= 0 or guesses != [],
+            "converged": best is not None and best_converged,
+            "failure": source_failure,
+            "lat_accel_max_mps2": self.lat_accel_max_mps2,
+            "warning": self._warning,
+        }
+        return trajectory
+
+    def _optimize(
+        self, pb: _Problem, warm: np.ndarray | None, u_max: float, reason: str
+    ) -> tuple[np.ndarray | None, float, bool, int, str | None, int, int, list[np.ndarray]]:
+        """The starts of one replan within the iteration budget: ``(best, best_J, best_converged,
+        iterations, failure, starts, budget left, starts left out)``."""
+        cfg = self.config
         first = warm if warm is not None else self._reference_input(pb, pb.y_ref)
         event = reason in ("warning", "pedestrian", "target", "initial")
         # the first start may use all of the budget; the others (on events, or when it still
@@ -558,32 +615,7 @@ class APFPlanner:
                 best_converged = True  # the continuation found nothing lower: the best is kept as it is
             if starts == 1 and cfg.multi_start and (event or best is None or self._in_conflict(best, pb)):
                 guesses = self._alternative_guesses(pb, warm is not None)
-        if best is None:
-            trajectory = self._fallback(obs)
-            self._u_plan = None
-            source_failure = failure or "no solution"
-        else:
-            trajectory = self._sample(obs, best, y0, chi0)
-            self._u_plan = best
-            source_failure = None
-        self.trajectory = trajectory
-        self._plan_time_s = self._time_s
-        elapsed = time.perf_counter() - start
-        self.diagnostics = {
-            "replanned": True,
-            "reason": reason,
-            "time_s": elapsed,
-            "source": trajectory.source,
-            "cost": best_J,
-            "iterations": iterations,
-            "starts": starts,
-            "budget_exhausted": left <= 0 or guesses != [],
-            "converged": best is not None and best_converged,
-            "failure": source_failure,
-            "lat_accel_max_mps2": self.lat_accel_max_mps2,
-            "warning": self._warning,
-        }
-        return trajectory
+        return best, best_J, best_converged, iterations, failure, starts, left, guesses
 
     def _solve(
         self, u0: np.ndarray, pb: _Problem, u_max: float, max_iterations: int
@@ -593,20 +625,22 @@ class APFPlanner:
         iterate, ``J(u) <= J(u0)``, also when the iteration limit stopped the run."""
         cfg = self.config
         u0 = np.clip(u0, -u_max, u_max)
-        J0, _ = self._cost(u0, pb)
         try:
-            with single_blas_thread():
-                res = minimize(
-                    self._cost,
-                    u0,
-                    args=(pb,),
-                    jac=True,
-                    method="L-BFGS-B",
-                    bounds=Bounds(np.full(cfg.n_traj, -u_max), np.full(cfg.n_traj, u_max)),
-                    options={"maxiter": max_iterations, "ftol": cfg.ftol, "gtol": 1e-6},
-                )
+            res = lbfgsb_minimize(
+                pb.fun_grad(),
+                u0,
+                lower=-u_max,
+                upper=u_max,
+                maxiter=max_iterations,
+                ftol=cfg.ftol,
+                gtol=1e-6,
+            )
         except (ValueError, FloatingPointError, ArithmeticError) as exc:  # pragma: no cover - defensive
             return None, np.inf, 0, f"exception: {exc}"
+        self._evaluations += int(res.get("nfev", 0))
+        J0 = res.get("fun0")  # J(u0): the optimizer's first evaluation
+        if J0 is None:
+            J0 = self._cost_into(u0, np.empty(cfg.n_traj), pb)
         ok = bool(np.all(np.isfinite(res.x))) and np.isfinite(res.fun) and res.status in (0, 1) and res.fun <= J0 + 1e-9
         if not ok:
             return None, np.inf, int(res.nit), f"L-BFGS-B status {res.status}: {res.message}"
@@ -625,10 +659,9 @@ class APFPlanner:
         return bool(self._obstacle_terms(pb.y_free + pb.G @ u, pb).max() > self.config.conflict_level)
 
     def _reference_input(self, pb: _Problem, y_target: np.ndarray) -> np.ndarray:
-        """Smoothed least-squares yaw-rate sequence that makes the model follow ``y_target``."""
-        D = np.eye(len(y_target)) - np.eye(len(y_target), k=-1)
-        lhs = pb.G.T @ pb.G + 1e-2 * self.config.n_traj * D.T @ D
-        return np.linalg.solve(lhs, pb.G.T @ (y_target - pb.y_free))
+        """Smoothed least-squares yaw-rate sequence that makes the model follow ``y_target``:
+        ``argmin |G u - (y_target - y_free)|^2 + 0.01 N |D u|^2`` (``D`` the first differences)."""
+        return pb.ref_gain @ (y_target - pb.y_free)
 
     def _alternative_guesses(self, pb: _Problem, have_warm: bool) -> list[np.ndarray]:
         """Other starts: the reference's own input and a pass on either side of the closest conflict."""
