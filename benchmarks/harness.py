@@ -13,6 +13,7 @@ sweep keeps what it finished and resumes by skipping the keys already in the fil
 
 from __future__ import annotations
 
+import gc
 import itertools
 import time
 import traceback
@@ -348,6 +349,11 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         frame_times: list[float] = []  # env time (s) of each frame
         # the env truncates itself after its ``duration``; nothing else cuts the episode
         max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
+        # the objects alive now (modules, solvers, the env) are exempt from the collector during the
+        # episode: a full collection then walks only the episode's own objects, not a 60-200 ms pause
+        # inside a timed step (measured in the one-worker run); gc.unfreeze in `finally`
+        gc.collect()
+        gc.freeze()
         for step in itertools.count():
             if step > max_steps:
                 raise RuntimeError(
@@ -396,6 +402,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6),
         )
     finally:
+        gc.unfreeze()
         if env is not None:
             env.close()
     record["wall_time_s"] = time.perf_counter() - started

@@ -81,6 +81,7 @@ def fiala_tyre_force(alpha: float, stiffness: float, mu_fz: float) -> float:
     return cz - cz * abs(cz) / (3.0 * mu_fz) + cz * cz * cz / (27.0 * mu_fz * mu_fz)
 
 
+@compiled
 def servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: float) -> float:
     """Angle of the steering servo ``t`` seconds after ``delta0``, exact solution of
     ``d delta/dt = clip((target - delta) / tau, -rate_max, rate_max)`` with a held ``target``.
@@ -131,24 +132,6 @@ def _max(a: float, b: float) -> float:
 @compiled
 def _min(a: float, b: float) -> float:
     return b if b < a else a
-
-
-@compiled
-def _servo_angle(delta0: float, target: float, tau: float, rate_max: float, t: float) -> float:
-    """:func:`servo_angle`, compiled (same operations)."""
-    e0 = target - delta0
-    band = tau * rate_max
-    magnitude = abs(e0)
-    if magnitude > band:
-        t_sat = (magnitude - band) / rate_max
-        if t <= t_sat:
-            return delta0 + math.copysign(rate_max * t, e0)
-        if tau == 0.0:
-            return target
-        return target - math.copysign(band, e0) * math.exp(-(t - t_sat) / tau)
-    if tau == 0.0:
-        return target
-    return target - e0 * math.exp(-t / tau)
 
 
 @compiled
@@ -206,8 +189,8 @@ def _integrate(
         if angle_mode:
             if abs(target - delta) > band:
                 rate_saturated = True
-            delta_half = _servo_angle(delta, target, tau, rate_max, hh)
-            delta_end = _servo_angle(delta, target, tau, rate_max, h)
+            delta_half = servo_angle(delta, target, tau, rate_max, hh)
+            delta_end = servo_angle(delta, target, tau, rate_max, h)
             rate = (delta_end - delta) / h
         else:
             rate = command

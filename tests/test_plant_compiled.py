@@ -61,15 +61,15 @@ def test_compiled_fiala_axle_force_is_twice_the_tyre_force():
     assert 100 < sliding < len(alphas) - 100  # both branches ran
 
 
-def test_compiled_servo_equals_servo_angle():
-    compiled = plant_module._servo_angle
+def test_compiled_servo_angle_equals_its_source():
+    compiled = servo_angle
     rng = np.random.default_rng(3)
     for _ in range(3000):
         delta0, target = (float(v) for v in rng.uniform(-0.3, 0.3, 2))
         tau = float(rng.choice([0.0, 0.01, 0.03, 0.2]))
         t = float(rng.uniform(0.0, 0.1))
         args = (delta0, target, tau, 0.6, t)
-        assert compiled(*args) == compiled.py_func(*args) == servo_angle(*args)
+        assert compiled(*args) == compiled.py_func(*args)
 
 
 @pytest.mark.parametrize("angle_mode", [False, True])

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from rmpc_env._jit import compiled
 
 __all__ = ["N_PARAMS", "b_zero", "cost", "syn"]
 
@@ -41,7 +42,7 @@ _SYN_SIG = "f8(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8
 _COST_SIG = "f8(f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1])"
 
 
-@numba.njit(_SYN_SIG, cache=True, error_model="numpy")
+@compiled(signature=_SYN_SIG, error_model="numpy")
 def syn(
     y: np.ndarray,
     marks: np.ndarray,
@@ -104,7 +105,7 @@ def syn(
     return total
 
 
-@numba.njit(_COST_SIG, cache=True, error_model="numpy")
+@compiled(signature=_COST_SIG, error_model="numpy")
 def cost(
     u: np.ndarray,
     y_free: np.ndarray,
