@@ -13,21 +13,23 @@ is cached in ``__pycache__`` (once per machine and numba version); with
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar, cast, overload
+from typing import Any, Literal, TypeVar, cast, overload
 
 from numba import njit
 
 __all__ = ["compiled"]
 
 _F = TypeVar("_F", bound=Callable[..., Any])
+ErrorModel = Literal["python", "numpy"]
+"""numba's ``error_model``: ``"python"`` (a division by zero raises) or ``"numpy"`` (it gives inf/nan)."""
 
 
 @overload
 def compiled(function: _F, /) -> _F: ...
 @overload
-def compiled(*, signature: str | None = None, error_model: str = "python") -> Callable[[_F], _F]: ...
+def compiled(*, signature: str | None = None, error_model: ErrorModel = "python") -> Callable[[_F], _F]: ...
 def compiled(
-    function: _F | None = None, /, *, signature: str | None = None, error_model: str = "python"
+    function: _F | None = None, /, *, signature: str | None = None, error_model: ErrorModel = "python"
 ) -> _F | Callable[[_F], _F]:
     """``numba.njit(cache=True)``, typed as the decorated function; ``@compiled`` or ``@compiled(...)``.
 
