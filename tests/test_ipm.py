@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, _Group, _triangular_inverses, solve_lmi_program
+from controllers.rmpc import _ipm_kernels as kernels
+from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, _SparseCoefficients, solve_lmi_program
 from controllers.rmpc.lmi import SCREEN_MARGIN, KothareProblem, LMIError
 from controllers.rmpc.trackers import TrackerDesign
 
@@ -310,25 +311,99 @@ def test_ipm_solves_the_nested_problem_like_clarabel():
     assert np.linalg.eigvalsh(outer.Q - fast.Q).min() > -1e-9
 
 
-def test_group_congruence_equals_the_per_block_products():
-    """``A_b F_bi B_b`` of every block and variable, laid out as the Gram factor of the Schur complement."""
+def _sparse_symmetric_stack(rng, p, s, density):
+    """``p`` random symmetric (s, s) matrices with about ``density`` of their entries nonzero."""
+    F = rng.normal(size=(p, s, s)) * (rng.random(size=(p, s, s)) < density / 2)
+    return F + np.swapaxes(F, -1, -2)
+
+
+def _random_pd_flat(rng, sizes):
+    return np.concatenate([(a @ a.T + 0.1 * np.eye(s)).ravel() for s in sizes for a in [rng.normal(size=(s, s))]])
+
+
+def test_kernel_schur_complement_equals_the_dense_formula():
+    """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` from the sparse kernel against the dense einsum, on random
+    PD ``X, S^-1`` and sparse ``F_bi`` of mixed block sizes (some ``F_bi`` zero)."""
     rng = np.random.default_rng(3)
-    nb, p, s = 3, 5, 4
-    F = rng.normal(size=(nb, p, s, s))
-    A, B = rng.normal(size=(nb, s, s)), rng.normal(size=(nb, s, s))
-    G = _Group(list(range(nb)), F).congruence(A, B)
-    expected = np.stack([np.concatenate([(A[b] @ F[b, i] @ B[b]).ravel() for b in range(nb)]) for i in range(p)])
-    np.testing.assert_allclose(G, expected, rtol=1e-12, atol=1e-12)
+    p, sizes = 9, [3, 6, 1, 6]
+    blocks = [_sparse_symmetric_stack(rng, p, s, 0.3) for s in sizes]
+    blocks[1][4] = 0.0  # a variable absent from a block
+    F = _SparseCoefficients.from_blocks(blocks)
+    sz = np.asarray(sizes, dtype=np.int64)
+    offs = np.concatenate([[0], np.cumsum(sz**2)]).astype(np.int64)
+    X, S_inv = _random_pd_flat(rng, sizes), _random_pd_flat(rng, sizes)
+    M = kernels.schur_complement(*F.kernel_args(), offs, sz, p, X, S_inv)
+    expected = sum(
+        np.einsum("iab,bc,jcd,da->ij", Fb, X[o : o + s * s].reshape(s, s), Fb, S_inv[o : o + s * s].reshape(s, s))
+        for Fb, s, o in zip(blocks, sizes, offs, strict=False)
+    )
+    np.testing.assert_allclose(M, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    # traces and combine: A(W) and sum z_i F_i
+    W, z = rng.normal(size=offs[-1]), rng.normal(size=p)
+    tr = kernels.traces(*F.kernel_args(), offs, sz, p, W)
+    Ws = [W[o : o + s * s].reshape(s, s) for s, o in zip(sizes, offs, strict=False)]
+    np.testing.assert_allclose(tr, sum(np.einsum("iab,ab->i", Fb, w) for Fb, w in zip(blocks, Ws, strict=True)), atol=1e-12)
+    out = np.zeros(offs[-1])
+    kernels.combine(*F.kernel_args(), offs, sz, p, z, out)
+    np.testing.assert_allclose(out, np.concatenate([np.tensordot(z, Fb, 1).ravel() for Fb in blocks]), atol=1e-12)
 
 
-def test_triangular_inverses_match_numpy():
+def test_kernel_cholesky_and_triangular_inverse_match_numpy():
     rng = np.random.default_rng(4)
-    a = rng.normal(size=(6, 7, 7))
-    L = np.linalg.cholesky(a @ np.swapaxes(a, -1, -2) + np.eye(7))
-    inv = _triangular_inverses(L)
-    np.testing.assert_allclose(inv, np.linalg.inv(L), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(inv @ L, np.broadcast_to(np.eye(7), L.shape), atol=1e-12)
-    assert np.all(np.triu(inv, 1) == 0.0)
+    for s in (1, 2, 7, 17):
+        a = rng.normal(size=(s, s))
+        A = a @ a.T + np.eye(s)
+        L, inv = np.full((s, s), np.nan), np.empty((s, s))
+        assert kernels.cholesky(A, L)
+        np.testing.assert_allclose(L, np.linalg.cholesky(A), rtol=1e-12, atol=1e-12)
+        kernels.lower_inverse(L, inv)
+        np.testing.assert_allclose(inv, np.linalg.inv(L), rtol=1e-10, atol=1e-12)
+        assert np.all(np.triu(inv, 1) == 0.0)
+        assert not kernels.cholesky(A - 1.01 * np.linalg.eigvalsh(A)[0] * np.eye(s), L)  # indefinite
+        assert not kernels.cholesky(np.full((s, s), np.nan), L)
+
+
+def test_kernel_smallest_eigenvalue_is_a_tight_lower_bound():
+    """Exact to a few ulps by default; with ``rtol`` a lower bound within ``rtol``; ``floor`` if the
+    smallest eigenvalue is above it (what the step lengths need)."""
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        s = int(rng.integers(1, 18))
+        a = rng.normal(size=(s, s))
+        A = a + a.T if trial % 2 else 1e-6 * a @ a.T
+        lam = np.linalg.eigvalsh(A)[0]
+        scale = np.abs(A).max()
+        assert abs(kernels.smallest_eigenvalue(A.copy()) - lam) <= 1e-13 * scale
+        loose = kernels.smallest_eigenvalue(A.copy(), 1e-7)
+        assert lam - 1e-7 * abs(lam) - 1e-14 * scale <= loose <= lam + 1e-14 * scale
+        floored = kernels.smallest_eigenvalue(A.copy(), 1e-7, -0.5)
+        assert floored == -0.5 if lam >= -0.5 else loose - 1e-7 * abs(lam) <= floored <= lam + 1e-14 * scale
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_feasible_lmi_programs_match_clarabel(seed):
+    """Random sparse programs with a strictly feasible ``z0`` and a strictly dual feasible ``X0``
+    (so an optimum exists): the IPM's optimum equals Clarabel's and its ``z`` is strictly feasible."""
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(seed)
+    p, sizes = 8, [5, 3, 5, 2]
+    blocks = [_sparse_symmetric_stack(rng, p, s, 0.4) for s in sizes]
+    for F in blocks:  # every variable enters the first diagonal entry of some block: independent F_i
+        F[:, 0, 0] += rng.normal(size=p)
+    z0 = rng.normal(size=p)
+    offsets = [np.eye(s) - np.tensordot(z0, F, 1) for s, F in zip(sizes, blocks, strict=True)]
+    X0 = [np.eye(s) + 0.1 * _sym(rng, s) / s for s in sizes]
+    c = sum(np.einsum("iab,ab->i", F, x) for F, x in zip(blocks, X0, strict=True))
+    res = LMIProgram(c, blocks).solve(offsets)
+    z = cp.Variable(p)
+    cons = [cp.Constant(f0) + sum(z[i] * F[i] for i in range(p)) >> 0 for f0, F in zip(offsets, blocks, strict=True)]
+    ref = cp.Problem(cp.Minimize(c @ z), cons)
+    ref.solve(solver="CLARABEL")
+    assert ref.status == "optimal"
+    assert res.objective == pytest.approx(ref.value, rel=1e-6, abs=1e-7)
+    assert np.all(res.min_eigs > 0)
+    for f0, F, e in zip(offsets, blocks, res.min_eigs, strict=True):
+        assert np.linalg.eigvalsh(f0 + np.tensordot(res.z, F, 1))[0] == pytest.approx(e, abs=1e-10)
 
 
 def _toy_sequence():

@@ -1,4 +1,4 @@
-"""A small dense primal-dual interior-point solver for LMI problems, in numpy.
+"""A small primal-dual interior-point solver for LMI problems, compiled with numba.
 
 Solves ::
 
@@ -12,10 +12,14 @@ Its dual is ``max -sum_b tr(F_b0 X_b) s.t. sum_b tr(F_bi X_b) = c_i, X_b >= 0``.
 Method: the infeasible-start primal-dual path-following method with the HKM (``XZ``)
 search direction and Mehrotra's predictor-corrector, as in SDPT3 (Toh, Todd & Tutuncu
 1999). Each iteration solves the ``p x p`` Schur-complement system
-``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)``, assembled with batched BLAS products over the
-blocks of equal size (the coefficient matrices ``F_bi`` are stacked once in
-:class:`LMIProgram`; only the offsets ``F_b0`` change between solves). Step lengths keep
-``X`` and ``S`` positive definite (smallest eigenvalue of ``L^-1 dX L^-T``).
+``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)``, assembled from the sparse ``F_bi`` (COO entries,
+stored once in :class:`LMIProgram`; only the offsets ``F_b0`` change between solves): per
+block and ``j``, ``X_b F_bj S_b^-1`` from the rows of ``F_bj``, then the entries of every
+``F_bi`` gathered from it. Step lengths keep ``X`` and ``S`` positive definite: the smallest
+eigenvalue of ``L^-1 dX L^-T`` (Householder tridiagonalization and Sturm bisection, a lower
+bound to a relative 1e-7, so the steps are never too long for it), and the Cholesky test
+of the new point halves both steps if it fails. The iterations run in one compiled call
+(:mod:`controllers.rmpc._ipm_kernels`, numba, compiled once and cached on disk).
 
 Before iterating, every block is equilibrated by a diagonal congruence and every ``F_i``
 normalized (same feasible set and optimum; it matters when the data mix scales, like a
@@ -34,15 +38,15 @@ Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >=
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NoReturn, cast
+from typing import NoReturn
 
 import numpy as np
-from scipy.linalg.lapack import dpotrs as _potrs
-from scipy.linalg.lapack import dtrtri as _trtri
 
 from controllers._blas import single_blas_thread
+from controllers.rmpc import _ipm_kernels as _k
 
 __all__ = ["LMIProgram", "SDPError", "SDPResult", "solve_lmi_program"]
 
@@ -82,71 +86,6 @@ class SDPResult:
     min_eigs: np.ndarray
 
 
-class _Group:
-    """The blocks of one size ``s``: indices into the block list and stacked ``F_bi`` (nb, p, s, s)."""
-
-    def __init__(self, index: list[int], F: np.ndarray) -> None:
-        self.index = np.asarray(index, dtype=int)
-        self.F = F  # (nb, p, s, s)
-        nb, p, s, _ = F.shape
-        self.size = s
-        self.nb = nb
-        # F_p[i] = all blocks' F_bi flattened: sum_i z_i F_bi = (z @ F_p), <F_bi, W_b> summed = F_p @ W.ravel()
-        self.F_p = np.ascontiguousarray(F.transpose(1, 0, 2, 3).reshape(p, nb * s * s))
-
-    def congruence(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """``A_b F_bi B_b`` for stacks ``A, B`` (nb, s, s), flattened to (p, nb * s * s)."""
-        # broadcast matmuls over (block, variable): no transposed copy of the (nb, p, s, s) stack in
-        # between (measured 8% of an online solve faster than one GEMM per block with two transposes)
-        return ((A[:, None] @ self.F) @ B[:, None]).transpose(1, 0, 2, 3).reshape(self.F_p.shape[0], -1)
-
-    def combine(self, z: np.ndarray) -> np.ndarray:
-        """``sum_i z_i F_bi`` (nb, s, s)."""
-        return (z @ self.F_p).reshape(self.nb, self.size, self.size)
-
-    def traces(self, W: np.ndarray) -> np.ndarray:
-        """``(sum_b tr(F_bi W_b))_i`` (p,) for a symmetric stack ``W`` (nb, s, s)."""
-        return self.F_p @ W.reshape(-1)
-
-
-def _symmetric(a: np.ndarray) -> np.ndarray:
-    return 0.5 * (a + np.swapaxes(a, -1, -2))
-
-
-def _all_positive_definite(stacks: list[np.ndarray]) -> bool:
-    try:
-        for a in stacks:
-            np.linalg.cholesky(a)
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
-def _smallest_eigenvalues(V: np.ndarray) -> np.ndarray:
-    """Smallest eigenvalue of every matrix of a stack ``V`` (k, s, s) of symmetric matrices (k,);
-    only the lower triangles are read."""
-    return np.linalg.eigvalsh(V)[:, 0]
-
-
-def _triangular_inverses(L: np.ndarray) -> np.ndarray:
-    """Inverses of a stack ``L`` (k, s, s) of lower-triangular matrices with zero upper triangles
-    (Cholesky factors): one LAPACK ``trtri`` each (a quarter of ``np.linalg.inv``'s time on 17 x 17)."""
-    out = np.empty_like(L)
-    for k, lk in enumerate(L):
-        out[k], info = _trtri(lk, lower=1)
-        if info != 0:  # pragma: no cover - a Cholesky factor has a positive diagonal
-            raise SDPError(f"LAPACK trtri failed (info {info})", status="numerical_error")
-    return out
-
-
-def _cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(L L')^-1 b`` for a lower Cholesky factor ``L`` (p, p) and ``b`` (p,): one LAPACK ``potrs``."""
-    x, info = _potrs(L, b, lower=1)
-    if info != 0:  # pragma: no cover - only for malformed arguments
-        raise SDPError(f"LAPACK potrs failed (info {info})", status="numerical_error")
-    return x
-
-
 _WARM_X_SHIFT = 0.01
 """``warm=``: the previous dual matrices are shifted by this times SDPT3's initial ``X`` scale ``xi``
 (equilibrated problem)."""
@@ -161,6 +100,63 @@ of ``max(|rp|, tol_feas * (1 + |c|))`` (the primal residual, or its tolerance)."
 
 _START_SCALE = 0.1
 """Factor on SDPT3's initial point ``X = xi I, S = eta I`` (equilibrated problem) of a cold start."""
+
+
+@dataclass(frozen=True)
+class _SparseCoefficients:
+    """The ``F_bi`` of every block as COO entries sorted by block, then variable (both triangles), in the
+    layout of :mod:`controllers.rmpc._ipm_kernels` (see there).
+
+    :param ptr: entries of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` (nblocks * p + 1,)
+    :param rows: row of every entry in its block (nnz,)
+    :param cols: column of every entry in its block (nnz,)
+    :param vals: value of every entry (nnz,)
+    :param var: variable ``i`` of every entry (nnz,)
+    :param grow: row of every entry in the stacked diagonal of all blocks (nnz,)
+    :param gcol: column of every entry in the stacked diagonal of all blocks (nnz,)
+    """
+
+    ptr: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    var: np.ndarray
+    grow: np.ndarray
+    gcol: np.ndarray
+
+    @classmethod
+    def from_blocks(cls, blocks: list[np.ndarray]) -> _SparseCoefficients:
+        """From the stacks ``[F_b1..F_bp]`` (p, s_b, s_b) of every block."""
+        p = blocks[0].shape[0]
+        ptr = [0]
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
+        var: list[np.ndarray] = []
+        grow: list[np.ndarray] = []
+        gcol: list[np.ndarray] = []
+        start = 0
+        for F in blocks:
+            for i in range(p):
+                r, cc = np.nonzero(F[i])
+                for out, a in ((rows, r), (cols, cc), (vals, F[i][r, cc]), (var, np.full(r.size, i))):
+                    out.append(a)
+                grow.append(start + r)
+                gcol.append(start + cc)
+                ptr.append(ptr[-1] + r.size)
+            start += F.shape[1]
+        ints = {
+            k: np.concatenate(a).astype(np.int64) for k, a in dict(rows=rows, cols=cols, var=var, grow=grow, gcol=gcol).items()
+        }
+        return cls(ptr=np.asarray(ptr, dtype=np.int64), vals=np.concatenate(vals).astype(float), **ints)
+
+    def with_values(self, vals: np.ndarray) -> _SparseCoefficients:
+        """The same pattern with other values (nnz,)."""
+        return dataclasses.replace(self, vals=vals)
+
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(ptr, rows, cols, vals)``: the arguments of the kernels that read the entries."""
+        return self.ptr, self.rows, self.cols, self.vals
 
 
 class LMIProgram:
@@ -195,72 +191,89 @@ class LMIProgram:
         self.p = p
         self.sizes = [F.shape[1] for F in blocks]
         self.dim = int(sum(self.sizes))
-        by_size: dict[int, list[int]] = {}
-        for b, s in enumerate(self.sizes):
-            by_size.setdefault(s, []).append(b)
-        self.groups = [_Group(idx, np.stack([blocks[b] for b in idx])) for idx in by_size.values()]
-        # max_i |(F_bi)_kk| per group (nb, s): the coefficients' part of the equilibration
-        self._diag_F = [np.abs(np.diagonal(g.F, axis1=-2, axis2=-1)).max(axis=1) for g in self.groups]
-        # (D, equilibrated groups, nu) of the last solve: reused while the scaling D does not change
-        self._scaled_cache: tuple[list[np.ndarray], list[_Group], np.ndarray] | None = None
+        self._sizes = np.asarray(self.sizes, dtype=np.int64)
+        self._offs = np.concatenate([[0], np.cumsum(self._sizes**2)]).astype(np.int64)  # flat block storage
+        starts = np.concatenate([[0], np.cumsum(self._sizes)])
+        # every flat entry's row and column in the stacked diagonal of all blocks (offs[-1],)
+        rc = [np.indices((s, s)).reshape(2, -1) + start for s, start in zip(self.sizes, starts, strict=False)]
+        self._flat_row, self._flat_col = (np.concatenate(a) for a in zip(*rc, strict=True))
+        self._F = _SparseCoefficients.from_blocks(blocks)
+        # max_i |(F_bi)_kk| (dim,): the coefficients' part of the equilibration
+        self._diag_F = np.concatenate([np.abs(np.diagonal(F, axis1=-2, axis2=-1)).max(axis=0) for F in blocks])
 
     # -------------------------------------------------------------- helpers
-    def _group_offsets(self, offsets: Sequence[np.ndarray]) -> list[np.ndarray]:
+    def _flat_offsets(self, offsets: Sequence[np.ndarray]) -> np.ndarray:
+        """The symmetrized ``F_b0`` of every block, flat (sum_b s_b^2,)."""
         if len(offsets) != len(self.sizes):
             raise ValueError(f"offsets must hold {len(self.sizes)} blocks, got {len(offsets)}")
-        out = []
-        for g in self.groups:
-            F0 = np.stack([np.asarray(offsets[b], dtype=float) for b in g.index])
-            if F0.shape[1:] != (g.size, g.size):
-                raise ValueError(f"offset blocks {list(g.index)} must be ({g.size}, {g.size}), got {F0.shape[1:]}")
-            if not np.all(np.isfinite(F0)):
-                raise ValueError("offsets must be finite")
-            out.append(_symmetric(F0))
-        return out
+        return self._flat_blocks(offsets, "offset")
 
-    @staticmethod
-    def _evaluate(groups: list[_Group], F0: list[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
-        """``F_b(z)`` per group, stacks (nb, s, s)."""
-        return [f0 + g.combine(z) for f0, g in zip(F0, groups, strict=True)]
+    def _flat_blocks(self, mats: Sequence[np.ndarray], what: str) -> np.ndarray:
+        """Symmetrized finite (s_b, s_b) matrices, one per block, flat (sum_b s_b^2,)."""
+        out = []
+        for b, (m, s) in enumerate(zip(mats, self.sizes, strict=True)):
+            m = np.asarray(m, dtype=float)
+            if m.shape != (s, s):
+                raise ValueError(f"{what} block {b} must be ({s}, {s}), got {m.shape}")
+            out.append(m)
+        flat = np.concatenate([_symmetric(m).ravel() for m in out])
+        if not np.all(np.isfinite(flat)):
+            raise ValueError(f"{what}s must be finite")
+        return flat
+
+    def _unflat(self, flat: np.ndarray) -> list[np.ndarray]:
+        """The (s_b, s_b) blocks of a flat buffer (copies)."""
+        o = self._offs
+        return [flat[o[b] : o[b + 1]].reshape(s, s).copy() for b, s in enumerate(self.sizes)]
+
+    def _evaluate_flat(self, F: _SparseCoefficients, F0: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``F_b(z)`` of every block, flat."""
+        out = F0.copy()
+        _k.combine(*F.kernel_args(), self._offs, self._sizes, self.p, z, out)
+        return out
 
     def evaluate(self, offsets: Sequence[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
         """``F_b(z)`` for every block b, in the order of the blocks."""
-        stacks = self._evaluate(self.groups, self._group_offsets(offsets), np.asarray(z, dtype=float))
-        out: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
-        for g, f in zip(self.groups, stacks, strict=True):
-            for k, b in enumerate(g.index):
-                out[b] = f[k]
-        return out
+        return self._unflat(self._evaluate_flat(self._F, self._flat_offsets(offsets), np.asarray(z, dtype=float)))
 
-    @staticmethod
-    def _trace_F(groups: list[_Group], W: list[np.ndarray]) -> np.ndarray:
-        """``(sum_b tr(F_bi W_b))_i`` (p,) for symmetric ``W`` (stacks per group)."""
-        # cast: sum() of a non-empty generator of arrays (there is at least one group) is an array, not 0
-        return cast(np.ndarray, sum(g.traces(w) for g, w in zip(groups, W, strict=True)))
-
-    def _scaled(self, F0: list[np.ndarray]) -> tuple[list[_Group], list[np.ndarray], list[np.ndarray], np.ndarray]:
+    def _scaled(self, F0: np.ndarray) -> tuple[_SparseCoefficients, np.ndarray, np.ndarray, np.ndarray]:
         """Equilibrate: congruence ``D_b F_b D_b`` with ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))``
         (``i = 0..p``), then unit-norm coefficient matrices (``z_i = w_i / nu_i``).
 
         Same feasible set and optimum; much better conditioned when the data mix scales
         (e.g. a squared input bound 1e-3 next to entries of order 1).
 
-        :returns: ``(scaled groups, scaled offsets, D per group (nb, s), nu (p,))``
+        :param F0: the offsets, flat
+        :returns: ``(scaled coefficients, scaled offsets (flat), d (dim,) the diagonals of every D_b, nu (p,))``
         """
-        D, F0s = [], []
-        for f0, diag_F in zip(F0, self._diag_F, strict=True):
-            diag = np.maximum(np.abs(np.diagonal(f0, axis1=-2, axis2=-1)), diag_F)  # (nb, s)
-            d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
-            D.append(d)
-            F0s.append(f0 * (d[:, :, None] * d[:, None, :]))
-        cached = self._scaled_cache
-        if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], D, strict=True)):
-            return cached[1], F0s, D, cached[2]  # the same scaling as the previous solve (only F_0 changed)
-        Fs = [g.F * (d[:, :, None] * d[:, None, :])[:, None] for g, d in zip(self.groups, D, strict=True)]
-        nu = np.sqrt(sum(np.sum(F * F, axis=(0, 2, 3)) for F in Fs))
-        groups = [_Group(list(g.index), F / nu[None, :, None, None]) for g, F in zip(self.groups, Fs, strict=True)]
-        self._scaled_cache = (D, groups, nu)
-        return groups, F0s, D, nu
+        diag = np.maximum(np.abs(F0[self._flat_row == self._flat_col]), self._diag_F)
+        d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
+        F0s = F0 * (d[self._flat_row] * d[self._flat_col])
+        F = self._F
+        vals = F.vals * (d[F.grow] * d[F.gcol])
+        nu = np.sqrt(np.bincount(F.var, weights=vals * vals, minlength=self.p))
+        return F.with_values(vals / nu[F.var]), F0s, d, nu
+
+    def _initial_point(
+        self, c: np.ndarray, F: _SparseCoefficients, F0: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(z, X, S)`` (p,), flat, flat to start from: SDPT3's initial point (cold) or ``start`` shifted into
+        the interior (warm), in the equilibrated problem."""
+        n, p = self.dim, self.p
+        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
+        # on the way), scaled down by _START_SCALE
+        col_norms = np.sqrt(np.bincount(F.var, weights=F.vals * F.vals, minlength=p))
+        norm_F0 = 1.0 + float(np.linalg.norm(F0))
+        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
+        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
+        eye = _k.identity_blocks(self._offs, self._sizes)
+        if start is None:
+            return np.zeros(p), xi * eye, eta * eye
+        z, X_prev = start
+        Fz = self._evaluate_flat(F, F0, z)
+        lam = float(_k.min_eigenvalues(Fz, self._offs, self._sizes).min())
+        shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
+        return z, X_prev + _WARM_X_SHIFT * xi * eye, Fz + shift * eye
 
     # ---------------------------------------------------------------- solve
     def solve(
@@ -291,12 +304,13 @@ class LMIProgram:
         :param warm: a previous solution of this program (for other offsets): start from its
             ``z`` and dual matrices ``X``, shifted into the interior (see the module docstring)
             instead of SDPT3's default point; it need not be feasible for the new offsets
-        :param verbose: print one line per iteration (objective, gap, residuals, step lengths)
+        :param verbose: print one line per iteration (objective, gap, residuals, step lengths), after the solve
         :raises SDPError: infeasible, unbounded, not converged or numerical breakdown
         :raises ValueError: offsets of the wrong shape or not finite
         """
-        F0 = self._group_offsets(offsets)
-        groups, F0s, D, nu = self._scaled(F0)
+        F0 = self._flat_offsets(offsets)
+        F, F0s, d, nu = self._scaled(F0)
+        dd = d[self._flat_row] * d[self._flat_col]  # the congruence D_b . D_b, flat
         start = None
         if warm is not None:
             if warm.z.shape != (self.p,) or len(warm.X) != len(self.sizes):
@@ -304,24 +318,23 @@ class LMIProgram:
                     f"warm must be a solution of this program ({self.p} variables, "
                     f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}"
                 )
-            X_warm = []
-            for g, d in zip(self.groups, D, strict=True):
-                Xg = np.stack([np.asarray(warm.X[b], dtype=float) for b in g.index])
-                if Xg.shape[1:] != (g.size, g.size) or not np.all(np.isfinite(Xg)):
-                    raise ValueError(f"warm.X blocks {list(g.index)} must be finite ({g.size}, {g.size})")
-                X_warm.append(_symmetric(Xg) / (d[:, :, None] * d[:, None, :]))  # X -> D^-1 X D^-1
-            start = (np.asarray(warm.z, dtype=float) * nu, X_warm)
+            start = (np.asarray(warm.z, dtype=float) * nu, self._flat_blocks(warm.X, "warm.X") / dd)  # X -> D^-1 X D^-1
+        c = self.c / nu
+        z, X, S = self._initial_point(c, F, F0s, start)
         with single_blas_thread():  # small products: threads cost more than they give
-            w, Xs, iterations, gap = self._iterate(
-                self.c / nu, groups, F0s, tol_gap, tol_feas, max_iter, step_fraction, refine, start, verbose
-            )
+            code, w, Xs, iterations, history = _k.solve(
+                c, F0s, *F.kernel_args(), self._offs, self._sizes, z, X, S,
+                tol_gap, tol_feas, max_iter, step_fraction, refine, _REFINE_FRACTION,
+            )  # fmt: skip
+        if verbose:
+            _print_history(history)
+        if code != _k.CONVERGED:
+            if code == _k.START_NOT_PD:
+                raise SDPError("the starting point is not positive definite", status="numerical_error")
+            obj, gap, pinf, dinf = history[-1, :4]
+            _raise_failure(_k.STATUS_NAMES[code], iterations, max_iter, obj, gap, pinf, dinf)
         z = w / nu
-        min_eigs = np.empty(len(self.sizes))
-        X: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
-        for g, f, x, d in zip(self.groups, self._evaluate(self.groups, F0, z), Xs, D, strict=True):
-            min_eigs[g.index] = np.linalg.eigvalsh(f)[:, 0]
-            for k, b in enumerate(g.index):
-                X[b] = d[k][:, None] * x[k] * d[k][None, :]
+        min_eigs = _k.min_eigenvalues(self._evaluate_flat(self._F, F0, z), self._offs, self._sizes)
         if not np.all(min_eigs > 0):
             b = int(np.argmin(min_eigs))
             raise SDPError(
@@ -329,171 +342,22 @@ class LMIProgram:
                 status="numerical_error",
                 iterations=iterations,
             )
-        return SDPResult(z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=X, min_eigs=min_eigs)
-
-    def _iterate(
-        self,
-        c: np.ndarray,
-        groups: list[_Group],
-        F0: list[np.ndarray],
-        tol_gap: float,
-        tol_feas: float,
-        max_iter: int,
-        step_fraction: float,
-        refine: int,
-        start: tuple[np.ndarray, list[np.ndarray]] | None,
-        verbose: bool,
-    ) -> tuple[np.ndarray, list[np.ndarray], int, float]:
-        """Mehrotra predictor-corrector iterations (HKM direction).
-
-        Per iteration and block-size group: one inverse of the Cholesky factors of the stack
-        ``[X; S]``, one Gram product for the Schur complement, one ``eigvalsh`` per step-length
-        computation (predictor and corrector). The Cholesky factorization that accepts a step
-        (``X`` and ``S`` positive definite) is the next iteration's.
-
-        :param start: ``(z, X stacks)`` of a previous solution (equilibrated), or ``None`` for SDPT3's start
-        :returns: ``(z, X stacks, iterations, gap)``
-        """
-        n = self.dim
-        norm_c = 1.0 + float(np.linalg.norm(c))
-        norm_F0 = 1.0 + float(np.sqrt(sum(np.sum(f * f) for f in F0)))
-        eyes = [np.eye(g.size) for g in groups]
-        nbs = [len(g.index) for g in groups]
-        z, X, S = self._initial_point(c, groups, F0, norm_F0, eyes, nbs, start)
-        try:
-            chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X, S, strict=True)]
-        except np.linalg.LinAlgError:
-            raise SDPError("the starting point is not positive definite", status="numerical_error") from None
-        gaps: list[float] = []
-        status, obj, gap, pinf, dinf = "max_iterations", 0.0, np.inf, np.inf, np.inf
-        it = 0
-        for it in range(max_iter + 1):
-            Fz = self._evaluate(groups, F0, z)
-            Rd = [f - s for f, s in zip(Fz, S, strict=True)]  # F(z) - S
-            rp = c - self._trace_F(groups, X)  # c - A(X)
-            gap = float(sum(np.vdot(x, s) for x, s in zip(X, S, strict=True)))
-            obj = float(c @ z)
-            dinf = float(np.sqrt(sum(np.vdot(r, r) for r in Rd))) / norm_F0
-            pinf = float(np.linalg.norm(rp)) / norm_c
-            if verbose:
-                print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
-            if gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas and _all_positive_definite(Fz):
-                return z, X, it, gap
-            stop = _stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps)
-            if stop is not None:
-                status = stop
-                break
-            if it == max_iter:
-                break
-            newton = _NewtonSystem.factorize(groups, nbs, chol, X, Rd, rp)
-            if newton is None:
-                status = "numerical_error"
-                break
-            XS = [x @ s for x, s in zip(X, S, strict=True)]
-            mu = gap / n
-            # predictor (affine scaling direction)
-            _dz_a, dS_a, dX_a = newton.direction([-xs for xs in XS], 0)  # only sets sigma and a 2nd-order term
-            ap, ad = newton.steps(dX_a, dS_a, step_fraction)
-            gap_a = float(sum(np.vdot(x + ap * dx, s + ad * ds) for x, dx, s, ds in zip(X, dX_a, S, dS_a, strict=True)))
-            expon = max(1.0, 3.0 * min(ap, ad) ** 2)
-            sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
-            # corrector (centering + second-order term)
-            Rc = [sigma * mu * e - xs - dxa @ dsa for e, xs, dxa, dsa in zip(eyes, XS, dX_a, dS_a, strict=True)]
-            dz, dS, dX = newton.direction(Rc, refine, _REFINE_FRACTION * max(float(np.linalg.norm(rp)), tol_feas * norm_c))
-            ap, ad = newton.steps(dX, dS, step_fraction)
-            if verbose:
-                print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
-            accepted = self._accept_step(groups, F0, z, X, S, dz, dX, dS, ap, ad)
-            if accepted is None:
-                status = "numerical_error"
-                break
-            X, S, chol = accepted
-            z = z + ad * dz
-        _raise_failure(status, min(it, max_iter), max_iter, obj, gap, pinf, dinf)
-
-    def _initial_point(
-        self,
-        c: np.ndarray,
-        groups: list[_Group],
-        F0: list[np.ndarray],
-        norm_F0: float,
-        eyes: list[np.ndarray],
-        nbs: list[int],
-        start: tuple[np.ndarray, list[np.ndarray]] | None,
-    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
-        """``(z, X, S)`` to start from: SDPT3's initial point (cold) or ``start`` shifted into the interior (warm)."""
-        n, p = self.dim, self.p
-        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
-        # on the way), scaled down by _START_SCALE
-        col_norms = np.sqrt(sum(np.sum(g.F_p * g.F_p, axis=1) for g in groups))
-        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
-        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
-        if start is None:
-            z = np.zeros(p)
-            X = [xi * np.broadcast_to(e, (nb, *e.shape)).copy() for nb, e in zip(nbs, eyes, strict=True)]
-            S = [eta * np.broadcast_to(e, (nb, *e.shape)).copy() for nb, e in zip(nbs, eyes, strict=True)]
-        else:
-            z, X_prev = start
-            X = [x + _WARM_X_SHIFT * xi * e for x, e in zip(X_prev, eyes, strict=True)]
-            Fz = self._evaluate(groups, F0, z)
-            lam = min(float(_smallest_eigenvalues(f).min()) for f in Fz)
-            shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
-            S = [f + shift * e for f, e in zip(Fz, eyes, strict=True)]
-        return z, X, S
-
-    def _accept_step(
-        self,
-        groups: list[_Group],
-        F0: list[np.ndarray],
-        z: np.ndarray,
-        X: list[np.ndarray],
-        S: list[np.ndarray],
-        dz: np.ndarray,
-        dX: list[np.ndarray],
-        dS: list[np.ndarray],
-        ap: float,
-        ad: float,
-    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None:
-        """``(X + ap dX, S + ad dS, their Cholesky factors)``, halving both steps until ``X`` and ``S``
-        are positive definite (at most 30 times); ``None`` if they never are."""
-        for _ in range(30):  # the eigenvalue step bound is inexact near the boundary: back off
-            X_new = [x + ap * dx for x, dx in zip(X, dX, strict=True)]
-            S_new = (
-                self._evaluate(groups, F0, z + ad * dz) if ad == 1.0 else [s + ad * ds for s, ds in zip(S, dS, strict=True)]
-            )  # at a full step: dual feasible, no drift
-            try:  # the factors of the accepted point are the next iteration's
-                chol = [np.linalg.cholesky(np.concatenate([x, s_])) for x, s_ in zip(X_new, S_new, strict=True)]
-                return X_new, S_new, chol
-            except np.linalg.LinAlgError:
-                ap, ad = 0.5 * ap, 0.5 * ad
-        return None
+        gap = float(history[-1, 1])
+        return SDPResult(
+            z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=self._unflat(Xs * dd), min_eigs=min_eigs
+        )
 
 
-def _stop_status(
-    c: np.ndarray,
-    F0: list[np.ndarray],
-    X: list[np.ndarray],
-    z: np.ndarray,
-    rp: np.ndarray,
-    obj: float,
-    gap: float,
-    dinf: float,
-    norm_c: float,
-    tol_feas: float,
-    gaps: list[float],
-) -> str | None:
-    """``"infeasible"``, ``"unbounded"`` or ``"stalled"`` if the iterations should stop there, else ``None``;
-    appends this iteration's gap to ``gaps`` (the history of the stall test) unless infeasible or unbounded."""
-    # Farkas certificate of infeasibility: X >= 0, A(X) ~ 0, tr(F0 X) < 0
-    trF0X = float(sum(np.vdot(f, x) for f, x in zip(F0, X, strict=True)))
-    if trF0X < 0 and np.linalg.norm(c - rp) <= 1e-8 * -trF0X * norm_c:
-        return "infeasible"
-    if obj < 0 and dinf <= tol_feas and -obj > 1e10 * norm_c * (1.0 + float(np.linalg.norm(z)) ** 0.5):
-        return "unbounded"
-    gaps.append(gap if dinf <= tol_feas else np.inf)
-    if len(gaps) > 5 and gaps[-6] < np.inf and gap >= 0.9 * gaps[-6]:  # dual feasible, no progress
-        return "stalled"
-    return None
+def _symmetric(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def _print_history(history: np.ndarray) -> None:
+    """One line per iteration of a :func:`_ipm_kernels.solve` history."""
+    for it, (obj, gap, pinf, dinf, sigma, ap, ad) in enumerate(history):
+        print(f"{it:3d} obj {obj:+.8e} gap {gap:.2e} pinf {pinf:.2e} dinf {dinf:.2e}")
+        if not np.isnan(sigma):
+            print(f"    sigma {sigma:.2e} step primal {ap:.3f} dual {ad:.3f}")
 
 
 def _raise_failure(status: str, iterations: int, max_iter: int, obj: float, gap: float, pinf: float, dinf: float) -> NoReturn:
@@ -524,100 +388,6 @@ def _raise_failure(status: str, iterations: int, max_iter: int, obj: float, gap:
         status=status,
         iterations=iterations,
     )
-
-
-@dataclass(frozen=True)
-class _NewtonSystem:
-    """The factorized Newton equations of one iteration at ``(z, X, S)`` (HKM direction).
-
-    :param groups: the (equilibrated) block groups
-    :param nbs: blocks per group
-    :param X: the dual matrices, stacks per group
-    :param Rd: ``F(z) - S`` per group
-    :param rp: ``c - A(X)`` (p,)
-    :param L_inv: inverses of the Cholesky factors ``[L_X; L_S]`` of ``[X; S]`` per group
-    :param S_inv: ``S^-1`` per group
-    :param L_M: Cholesky factor of the Schur complement (p, p)
-    :param XRd: ``X Rd`` per group
-    """
-
-    groups: list[_Group]
-    nbs: list[int]
-    X: list[np.ndarray]
-    Rd: list[np.ndarray]
-    rp: np.ndarray
-    L_inv: list[np.ndarray]
-    S_inv: list[np.ndarray]
-    L_M: np.ndarray
-    XRd: list[np.ndarray]
-
-    @classmethod
-    def factorize(
-        cls,
-        groups: list[_Group],
-        nbs: list[int],
-        chol: list[np.ndarray],
-        X: list[np.ndarray],
-        Rd: list[np.ndarray],
-        rp: np.ndarray,
-    ) -> _NewtonSystem | None:
-        """From the Cholesky factors ``chol`` of ``[X; S]`` per group; ``None`` if the Schur complement
-        is not positive definite (even with a tiny diagonal regularization)."""
-        # [L_X; L_S] per group (from the step test), their inverses in one call per group
-        L_X = [l[:nb] for l, nb in zip(chol, nbs, strict=True)]
-        L_inv = [_triangular_inverses(l) for l in chol]
-        LS_inv = [li[nb:] for li, nb in zip(L_inv, nbs, strict=True)]
-        S_inv = [np.swapaxes(li, -1, -2) @ li for li in LS_inv]
-        # Schur complement M_ij = sum_b tr(F_bi X F_bj S^-1) = <G_i, G_j> with G_bi = L_S^-1 F_bi L_X
-        # (X = L_X L_X', S = L_S L_S'): one Gram matrix, symmetric PSD by construction
-        G = np.concatenate([g.congruence(li, lx) for g, li, lx in zip(groups, LS_inv, L_X, strict=True)], axis=1)
-        M = G @ G.T
-        try:
-            L_M = np.linalg.cholesky(M)
-        except np.linalg.LinAlgError:
-            M[np.diag_indices_from(M)] += 1e-12 * max(1.0, float(np.abs(np.diag(M)).max()))
-            try:
-                L_M = np.linalg.cholesky(M)
-            except np.linalg.LinAlgError:
-                return None
-        XRd = [x @ rd for x, rd in zip(X, Rd, strict=True)]
-        return cls(groups=groups, nbs=nbs, X=X, Rd=Rd, rp=rp, L_inv=L_inv, S_inv=S_inv, L_M=L_M, XRd=XRd)
-
-    def direction(
-        self, Rc: list[np.ndarray], refine: int, refine_tol: float = 0.0
-    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
-        """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``.
-
-        :param refine: at most this many iterative-refinement steps of ``dz``
-        :param refine_tol: refine only while ``|A(dX) - rp| > refine_tol``
-        """
-        groups, rp, L_M = self.groups, self.rp, self.L_M
-        # tr(F_i W) = tr(F_i sym(W)) for symmetric F_i: no symmetrization needed here
-        W = [(rc - xrd) @ si for rc, xrd, si in zip(Rc, self.XRd, self.S_inv, strict=True)]
-        dz = _cholesky_solve(L_M, LMIProgram._trace_F(groups, W) - rp)
-        for k in range(refine + 1):  # iterative refinement of A(dX) = rp (M is ill-conditioned late)
-            dS = [g.combine(dz) + rd for g, rd in zip(groups, self.Rd, strict=True)]
-            dX = [_symmetric((rc - x @ ds) @ si) for rc, x, ds, si in zip(Rc, self.X, dS, self.S_inv, strict=True)]
-            if k < refine:
-                residual = LMIProgram._trace_F(groups, dX) - rp
-                if float(np.linalg.norm(residual)) <= refine_tol:
-                    break
-                dz = dz + _cholesky_solve(L_M, residual)
-        return dz, dS, dX
-
-    def scaled_directions(self, dX: list[np.ndarray], dS: list[np.ndarray]) -> list[np.ndarray]:
-        """``[L_X^-1 dX L_X^-T; L_S^-1 dS L_S^-T]`` per group."""
-        return [li @ np.concatenate([dx, ds]) @ np.swapaxes(li, -1, -2) for li, dx, ds in zip(self.L_inv, dX, dS, strict=True)]
-
-    def steps(self, dX: list[np.ndarray], dS: list[np.ndarray], step_fraction: float) -> tuple[float, float]:
-        """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD (times ``step_fraction``, <= 1)."""
-        lam_p, lam_d = np.inf, np.inf
-        for V, nb in zip(self.scaled_directions(dX, dS), self.nbs, strict=True):
-            w = _smallest_eigenvalues(V)
-            lam_p, lam_d = min(lam_p, float(w[:nb].min())), min(lam_d, float(w[nb:].min()))
-        ap = np.inf if lam_p >= 0 else -1.0 / lam_p
-        ad = np.inf if lam_d >= 0 else -1.0 / lam_d
-        return min(1.0, step_fraction * ap), min(1.0, step_fraction * ad)
 
 
 def solve_lmi_program(

@@ -1,0 +1,505 @@
+"""The numba kernels of :mod:`controllers.rmpc.ipm`: one compiled interior-point solve.
+
+The blocks of a program are stored flat: block ``b`` has size ``sizes[b]`` and its matrices
+(``F_b0``, ``X_b``, ``S_b``, ...) occupy ``buf[offs[b]:offs[b + 1]]`` of a float buffer
+(``offs[-1] = sum_b s_b^2``), row-major. The coefficient matrices ``F_bi`` are sparse
+(a few percent nonzero) and held as COO entries sorted by block, then variable: the entries
+of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` of ``rows, cols, vals`` (both triangles).
+
+Every function is compiled once (``cache=True``, no ``fastmath``: the IEEE semantics of the
+step-length and definiteness tests are kept) and works in place on preallocated buffers
+where it can; :func:`solve` runs the whole Mehrotra iteration without returning to Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numba
+import numpy as np
+
+# status codes of :func:`solve` (the names are SDPError statuses)
+CONVERGED, MAX_ITERATIONS, INFEASIBLE, UNBOUNDED, STALLED, NUMERICAL_ERROR, START_NOT_PD = range(7)
+STATUS_NAMES = ("converged", "max_iterations", "infeasible", "unbounded", "stalled", "numerical_error", "numerical_error")
+HISTORY_COLUMNS = ("obj", "gap", "pinf", "dinf", "sigma", "ap", "ad")
+"""Columns of :func:`solve`'s per-iteration history (``sigma, ap, ad``: NaN on the last row)."""
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _jit(fn: _F) -> _F:
+    """``numba.njit(cache=True, nogil=True)``, typed as the Python function it compiles."""
+    return cast(_F, numba.njit(cache=True, nogil=True)(fn))
+
+
+# ----------------------------------------------------------------------------- dense helpers
+@_jit
+def block(buf: np.ndarray, offs: np.ndarray, sizes: np.ndarray, b: int) -> np.ndarray:
+    """The (s_b, s_b) view of block ``b`` of a flat buffer."""
+    return buf[offs[b] : offs[b + 1]].reshape(sizes[b], sizes[b])
+
+
+@_jit
+def cholesky(A: np.ndarray, L: np.ndarray) -> bool:
+    """Lower Cholesky factor of a symmetric ``A`` (s, s) (lower triangle read) into ``L`` (upper triangle
+    zeroed); ``False`` if ``A`` is not numerically positive definite."""
+    s = A.shape[0]
+    for j in range(s):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also NaN
+            return False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, s):
+            v = A[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@_jit
+def lower_inverse(L: np.ndarray, out: np.ndarray) -> None:
+    """Inverse of a lower-triangular ``L`` (s, s) with a nonzero diagonal into ``out`` (lower triangular)."""
+    s = L.shape[0]
+    out[:, :] = 0.0
+    for j in range(s):
+        out[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, s):
+            v = 0.0
+            for k in range(j, i):
+                v -= L[i, k] * out[k, j]
+            out[i, j] = v / L[i, i]
+
+
+@_jit
+def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(L L')^-1 b`` for a lower Cholesky factor ``L`` (p, p) and ``b`` (p,)."""
+    p = L.shape[0]
+    y = b.copy()
+    for i in range(p):
+        v = y[i]
+        for k in range(i):
+            v -= L[i, k] * y[k]
+        y[i] = v / L[i, i]
+    for i in range(p - 1, -1, -1):
+        v = y[i]
+        for k in range(i + 1, p):
+            v -= L[k, i] * y[k]
+        y[i] = v / L[i, i]
+    return y
+
+
+@_jit
+def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0, floor: float = -np.inf) -> float:
+    """A lower bound of the smallest eigenvalue of a symmetric ``A`` (s, s), or ``floor`` if that is
+    below the smallest eigenvalue. ``A`` is overwritten.
+
+    Householder tridiagonalization, then bisection on the Sturm sequence from the Gershgorin lower bound
+    and the smallest diagonal entry, until the bracket is below ``rtol`` times its largest absolute end
+    or a few ulps of the Gershgorin bound of ``|A|``.
+    """
+    diag, off = tridiagonalize(A)
+    s = diag.size
+    # bracket [Gershgorin lower bound, smallest diagonal entry (a Rayleigh quotient)], then bisection
+    lo, hi, norm = np.inf, np.inf, 0.0
+    for k in range(s):
+        r = 0.0
+        if k > 0:
+            r += abs(off[k])
+        if k + 1 < s:
+            r += abs(off[k + 1])
+        lo = min(lo, diag[k] - r)
+        hi = min(hi, diag[k])
+        norm = max(norm, abs(diag[k]) + r)
+    tol = 4.0 * 2.220446049250313e-16 * max(norm, 1e-300)
+    if floor > -np.inf:
+        if floor <= lo or _count_below(diag, off, floor) == 0:
+            return floor
+        hi = min(hi, floor)
+    for _ in range(200):
+        if hi - lo <= max(tol, rtol * max(abs(lo), abs(hi))):
+            break
+        mid = 0.5 * (lo + hi)
+        if _count_below(diag, off, mid) >= 1:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+@_jit
+def _reflect(A: np.ndarray, v: np.ndarray, w: np.ndarray, k: int) -> None:
+    """``A <- H A H`` on the trailing block ``A[k:, k:]``, ``H = I - v v'`` (``|v[k:]|^2 = 2``; ``w`` scratch):
+    ``w = A v``, ``w -= (v'w / 2) v``, ``A -= v w' + w v'``."""
+    s = A.shape[0]
+    for i in range(k, s):
+        acc = 0.0
+        for j in range(k, s):
+            acc += A[i, j] * v[j]
+        w[i] = acc
+    vw = 0.0
+    for i in range(k, s):
+        vw += v[i] * w[i]
+    for i in range(k, s):
+        w[i] -= 0.5 * vw * v[i]
+    for i in range(k, s):
+        for j in range(k, s):
+            A[i, j] -= v[i] * w[j] + w[i] * v[j]
+
+
+@_jit
+def tridiagonalize(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Householder reduction of a symmetric ``A`` (s, s) (overwritten) to a tridiagonal matrix with the
+    same eigenvalues: ``(diagonal (s,), off-diagonal (s,))``, ``off[k]`` coupling ``k - 1`` and ``k``."""
+    s = A.shape[0]
+    diag = np.empty(s)
+    off = np.zeros(s)  # off[k] couples k-1 and k
+    v = np.empty(s)
+    w = np.empty(s)
+    for k in range(s - 2):  # annihilate A[k+2:, k] with a reflector on rows/cols k+1..
+        alpha = 0.0
+        for i in range(k + 1, s):
+            alpha += A[i, k] * A[i, k]
+        alpha = np.sqrt(alpha)
+        if alpha == 0.0:
+            off[k + 1] = 0.0
+            continue
+        if A[k + 1, k] > 0:
+            alpha = -alpha
+        off[k + 1] = alpha
+        # v = x - alpha e1, normalized to |v|^2 = 2
+        for i in range(k + 1, s):
+            v[i] = A[i, k]
+        v[k + 1] -= alpha
+        nv = 0.0
+        for i in range(k + 1, s):
+            nv += v[i] * v[i]
+        if nv == 0.0:
+            continue
+        scale = np.sqrt(2.0 / nv)
+        for i in range(k + 1, s):
+            v[i] *= scale
+        _reflect(A, v, w, k + 1)
+    for k in range(s):
+        diag[k] = A[k, k]
+    if s >= 2:
+        off[s - 1] = A[s - 1, s - 2]
+    return diag, off
+
+
+@_jit
+def _count_below(diag: np.ndarray, off: np.ndarray, x: float) -> int:
+    """Eigenvalues below ``x`` of the symmetric tridiagonal matrix ``(diag, off)`` (Sturm count, LDL')."""
+    pivmin = 1e-300
+    count = 0
+    q = diag[0] - x
+    if abs(q) < pivmin:
+        q = -pivmin
+    if q < 0:
+        count += 1
+    for k in range(1, diag.size):
+        q = diag[k] - x - off[k] * off[k] / q
+        if abs(q) < pivmin:
+            q = -pivmin
+        if q < 0:
+            count += 1
+    return count
+
+
+@_jit
+def congruence_lower(Linv: np.ndarray, D: np.ndarray, out: np.ndarray) -> None:
+    """``Linv D Linv'`` (s, s) for a lower-triangular ``Linv`` and symmetric ``D``."""
+    tmp = Linv @ D
+    out[:, :] = tmp @ Linv.T
+
+
+# ----------------------------------------------------------------------------- sparse data
+@_jit
+def combine(ptr, rows, cols, vals, offs, sizes, p, z, out) -> None:
+    """``out_b += sum_i z_i F_bi`` for every block (flat buffer ``out``)."""
+    for b in range(sizes.size):
+        o, s = offs[b], sizes[b]
+        for i in range(p):
+            zi = z[i]
+            if zi == 0.0:
+                continue
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                out[o + rows[e] * s + cols[e]] += zi * vals[e]
+
+
+@_jit
+def traces(ptr, rows, cols, vals, offs, sizes, p, W) -> np.ndarray:
+    """``(sum_b tr(F_bi W_b))_i`` (p,) for a flat buffer ``W`` (any ``W_b``; for symmetric ``F_bi``
+    ``tr(F_bi W_b) = sum F_bi[r, c] W_b[r, c]``)."""
+    out = np.zeros(p)
+    for b in range(sizes.size):
+        o, s = offs[b], sizes[b]
+        for i in range(p):
+            acc = 0.0
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                acc += vals[e] * W[o + rows[e] * s + cols[e]]
+            out[i] += acc
+    return out
+
+
+@_jit
+def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndarray:
+    """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` (p, p) from the sparse ``F_bi``.
+
+    Per block: ``Y = [F_bj S_b^-1]_j`` (s, s * q) over the ``q`` variables in the block (sparse rows times
+    ``S_b^-1``), then ``T = X_b Y`` (one GEMM), then ``M_ij += sum F_bi[r, c] T_j[c, r]`` (a gather of the
+    entries of ``F_bi``) for ``i <= j``.
+    """
+    M = np.zeros((p, p))
+    active = np.empty(p, dtype=np.int64)
+    for b in range(sizes.size):
+        s = sizes[b]
+        Sb = block(S_inv, offs, sizes, b)
+        q = 0
+        for j in range(p):
+            if ptr[b * p + j + 1] > ptr[b * p + j]:
+                active[q] = j
+                q += 1
+        Y = np.zeros((s, s * q))
+        for jj in range(q):
+            j = active[jj]
+            for e in range(ptr[b * p + j], ptr[b * p + j + 1]):
+                r, c, v = rows[e], cols[e], vals[e]
+                for a in range(s):
+                    Y[r, jj * s + a] += v * Sb[c, a]
+        T = block(X, offs, sizes, b) @ Y
+        for jj in range(q):
+            j, base = active[jj], jj * s
+            for ii in range(jj + 1):
+                i = active[ii]
+                acc = 0.0
+                for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                    acc += vals[e] * T[cols[e], base + rows[e]]
+                M[i, j] += acc
+    for j in range(p):
+        for i in range(j):
+            M[j, i] = M[i, j]
+    return M
+
+
+# ----------------------------------------------------------------------------- blockwise dense
+@_jit
+def matmul_blocks(A: np.ndarray, B: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """``A_b B_b`` for every block (flat buffers)."""
+    out = np.empty_like(A)
+    for b in range(sizes.size):
+        block(out, offs, sizes, b)[:, :] = block(A, offs, sizes, b) @ block(B, offs, sizes, b)
+    return out
+
+
+@_jit
+def factor_blocks(A: np.ndarray, L: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> bool:
+    """Cholesky factors of every block of ``A`` into ``L``; ``False`` at the first block that is not PD."""
+    for b in range(sizes.size):  # noqa: SIM110 - no generators in numba
+        if not cholesky(block(A, offs, sizes, b), block(L, offs, sizes, b)):
+            return False
+    return True
+
+
+@_jit
+def identity_blocks(offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """The identity of every block (flat buffer)."""
+    out = np.zeros(offs[-1])
+    for b in range(sizes.size):
+        for k in range(sizes[b]):
+            out[offs[b] + k * (sizes[b] + 1)] = 1.0
+    return out
+
+
+@_jit
+def min_eigenvalues(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of every (symmetric) block (nblocks,)."""
+    out = np.empty(sizes.size)
+    for b in range(sizes.size):
+        out[b] = smallest_eigenvalue(block(A, offs, sizes, b).copy())
+    return out
+
+
+_STEP_RTOL = 1e-7
+"""Relative accuracy of the smallest eigenvalues that set the step lengths (a lower bound: safe steps)."""
+
+
+@_jit
+def scaled_min_eigenvalue(Linv: np.ndarray, D: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float) -> float:
+    """``min_b lambda_min(Linv_b D_b Linv_b')`` over the blocks to ``_STEP_RTOL`` (a lower bound), or
+    ``floor`` if that is smaller."""
+    lam = np.inf
+    for b in range(sizes.size):
+        s = sizes[b]
+        V = np.empty((s, s))
+        congruence_lower(block(Linv, offs, sizes, b), block(D, offs, sizes, b), V)
+        lam = min(lam, smallest_eigenvalue(V, _STEP_RTOL, floor))
+    return lam
+
+
+# ----------------------------------------------------------------------------- the iteration
+@_jit
+def newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, Rc, refine: int, refine_tol: float):
+    """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``, refining
+    ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``."""
+    W = matmul_blocks(Rc - XRd, S_inv, offs, sizes)
+    dz = cholesky_solve(L_M, traces(ptr, rows, cols, vals, offs, sizes, p, W) - rp)
+    dS = Rd.copy()
+    dX = np.empty_like(X)
+    for k in range(refine + 1):
+        dS[:] = Rd
+        combine(ptr, rows, cols, vals, offs, sizes, p, dz, dS)
+        V = matmul_blocks(Rc - matmul_blocks(X, dS, offs, sizes), S_inv, offs, sizes)
+        for b in range(sizes.size):  # dX = sym(V)
+            Vb, dXb = block(V, offs, sizes, b), block(dX, offs, sizes, b)
+            dXb[:, :] = 0.5 * (Vb + Vb.T)
+        if k < refine:
+            residual = traces(ptr, rows, cols, vals, offs, sizes, p, dX) - rp
+            if np.sqrt(residual @ residual) <= refine_tol:
+                break
+            dz = dz + cholesky_solve(L_M, residual)
+    return dz, dS, dX
+
+
+@_jit
+def step_lengths(LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float):
+    """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD, times ``step_fraction``, at most 1."""
+    # eigenvalues >= -step_fraction give a full step: that is all the bisection has to find out there
+    lam_p = scaled_min_eigenvalue(LX_inv, dX, offs, sizes, -step_fraction)
+    lam_d = scaled_min_eigenvalue(LS_inv, dS, offs, sizes, -step_fraction)
+    ap = 1.0 if lam_p >= 0 else min(1.0, step_fraction * (-1.0 / lam_p))
+    ad = 1.0 if lam_d >= 0 else min(1.0, step_fraction * (-1.0 / lam_d))
+    return ap, ad
+
+
+@_jit
+def stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, n_gaps) -> int:
+    """``INFEASIBLE``, ``UNBOUNDED`` or ``STALLED`` if the iterations should stop, else ``CONVERGED`` (go on);
+    records this iteration's gap in ``gaps[n_gaps]`` (the stall test's history) unless infeasible or unbounded."""
+    trF0X = F0 @ X
+    Ax = c - rp
+    if trF0X < 0 and np.sqrt(Ax @ Ax) <= 1e-8 * -trF0X * norm_c:
+        return INFEASIBLE  # Farkas certificate: X >= 0, A(X) ~ 0, tr(F0 X) < 0
+    if obj < 0 and dinf <= tol_feas and -obj > 1e10 * norm_c * (1.0 + np.sqrt(z @ z) ** 0.5):
+        return UNBOUNDED
+    gaps[n_gaps] = gap if dinf <= tol_feas else np.inf
+    if n_gaps >= 5 and gaps[n_gaps - 5] < np.inf and gap >= 0.9 * gaps[n_gaps - 5]:
+        return STALLED  # dual feasible, no progress in 5 iterations
+    return CONVERGED
+
+
+@_jit
+def schur_factor(M: np.ndarray):
+    """Cholesky factor of the Schur complement ``M`` (p, p), with a tiny diagonal regularization if
+    needed; ``(L, ok)``."""
+    p = M.shape[0]
+    L = np.zeros((p, p))
+    if cholesky(M, L):
+        return L, True
+    reg = 0.0
+    for i in range(p):
+        reg = max(reg, abs(M[i, i]))
+    M2 = M.copy()
+    for i in range(p):
+        M2[i, i] += 1e-12 * max(1.0, reg)
+    return L, cholesky(M2, L)
+
+
+@_jit
+def solve(
+    c, F0, ptr, rows, cols, vals, offs, sizes, z, X, S,
+    tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
+):  # fmt: skip
+    """Mehrotra predictor-corrector iterations (HKM direction) from ``(z, X, S)`` (p,), flat, flat.
+
+    :returns: ``(status, z, X, iterations, history)``, ``history`` (iterations + 1, 7) with the
+        columns :data:`HISTORY_COLUMNS`
+    """
+    p, n = c.size, 0
+    for b in range(sizes.size):
+        n += sizes[b]
+    N = offs[-1]
+    norm_c = 1.0 + np.sqrt(c @ c)
+    norm_F0 = 1.0 + np.sqrt(F0 @ F0)
+    eye = identity_blocks(offs, sizes)
+    history = np.full((max_iter + 1, 7), np.nan)
+    gaps = np.empty(max_iter + 1)
+    LX, LS = np.zeros(N), np.zeros(N)
+    LX_inv, LS_inv, S_inv, Fz_L = np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N)
+    if not (factor_blocks(X, LX, offs, sizes) and factor_blocks(S, LS, offs, sizes)):
+        return START_NOT_PD, z, X, 0, history[:1]
+    status = MAX_ITERATIONS
+    it = 0
+    for it in range(max_iter + 1):
+        Fz = F0.copy()
+        combine(ptr, rows, cols, vals, offs, sizes, p, z, Fz)
+        Rd = Fz - S
+        rp = c - traces(ptr, rows, cols, vals, offs, sizes, p, X)
+        gap = X @ S
+        obj = c @ z
+        dinf = np.sqrt(Rd @ Rd) / norm_F0
+        pinf = np.sqrt(rp @ rp) / norm_c
+        history[it, 0], history[it, 1], history[it, 2], history[it, 3] = obj, gap, pinf, dinf
+        converged = gap <= tol_gap * (1.0 + abs(obj)) and pinf <= tol_feas and dinf <= tol_feas
+        if converged and factor_blocks(Fz, Fz_L, offs, sizes):
+            return CONVERGED, z, X, it, history[: it + 1]
+        stop = stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, it)
+        if stop != CONVERGED:
+            status = stop
+            break
+        if it == max_iter:
+            break
+        # the Newton system at (z, X, S): S^-1 from the factors, the Schur complement and its factor
+        for b in range(sizes.size):
+            lower_inverse(block(LX, offs, sizes, b), block(LX_inv, offs, sizes, b))
+            Lb = block(LS_inv, offs, sizes, b)
+            lower_inverse(block(LS, offs, sizes, b), Lb)
+            block(S_inv, offs, sizes, b)[:, :] = Lb.T @ Lb
+        M = schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv)
+        L_M, ok = schur_factor(M)
+        if not ok:
+            status = NUMERICAL_ERROR
+            break
+        XRd = matmul_blocks(X, Rd, offs, sizes)
+        XS = matmul_blocks(X, S, offs, sizes)
+        mu = gap / n
+        # predictor (affine scaling direction): only sets sigma and a second-order term
+        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, -XS, 0, 0.0)
+        ap, ad = step_lengths(LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
+        gap_a = (X + ap * dX_a) @ (S + ad * dS_a)
+        expon = max(1.0, 3.0 * min(ap, ad) ** 2)
+        sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
+        # corrector (centering + second-order term)
+        Rc = sigma * mu * eye - XS - matmul_blocks(dX_a, dS_a, offs, sizes)
+        refine_tol = refine_fraction * max(np.sqrt(rp @ rp), tol_feas * norm_c)
+        dz, dS, dX = newton_direction(
+            ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, Rc, refine, refine_tol
+        )
+        ap, ad = step_lengths(LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
+        history[it, 4], history[it, 5], history[it, 6] = sigma, ap, ad
+        # accept: halve both steps until X and S are PD (the eigenvalue bound is inexact near the boundary);
+        # the factors of the accepted point are the next iteration's
+        accepted = False
+        for _ in range(30):
+            X_new = X + ap * dX
+            if ad == 1.0:  # at a full step: dual feasible, no drift
+                S_new = F0.copy()
+                combine(ptr, rows, cols, vals, offs, sizes, p, z + dz, S_new)
+            else:
+                S_new = S + ad * dS
+            if factor_blocks(X_new, LX, offs, sizes) and factor_blocks(S_new, LS, offs, sizes):
+                accepted = True
+                break
+            ap, ad = 0.5 * ap, 0.5 * ad
+        if not accepted:
+            status = NUMERICAL_ERROR
+            break
+        X, S = X_new, S_new
+        z = z + ad * dz
+    return status, z, X, min(it, max_iter), history[: min(it, max_iter) + 1]
