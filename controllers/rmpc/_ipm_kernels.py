@@ -43,38 +43,50 @@ def block(buf: np.ndarray, offs: np.ndarray, sizes: np.ndarray, b: int) -> np.nd
 @_jit
 def cholesky(A: np.ndarray, L: np.ndarray) -> bool:
     """Lower Cholesky factor of a symmetric ``A`` (s, s) (lower triangle read) into ``L`` (upper triangle
-    zeroed); ``False`` if ``A`` is not numerically positive definite."""
+    zeroed); ``False`` if ``A`` is not numerically positive definite.
+
+    Right-looking (outer-product) order: the updates of the trailing rows are independent axpys, which
+    compile to vector instructions (a dot-product order is bound by the latency of its additions).
+    """
     s = A.shape[0]
-    for j in range(s):
-        d = A[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
+    col = np.empty(s)
+    for i in range(s):
+        for j in range(i + 1):
+            L[i, j] = A[i, j]
+        for j in range(i + 1, s):
+            L[i, j] = 0.0
+    for k in range(s):
+        d = L[k, k]
         if not d > 0.0:  # also NaN
             return False
         d = np.sqrt(d)
-        L[j, j] = d
-        for i in range(j + 1, s):
-            v = A[i, j]
-            for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / d
-        for i in range(j):
-            L[i, j] = 0.0
+        L[k, k] = d
+        for i in range(k + 1, s):
+            L[i, k] /= d
+            col[i] = L[i, k]
+        for i in range(k + 1, s):
+            lik = col[i]
+            for j in range(k + 1, i + 1):
+                L[i, j] -= lik * col[j]
     return True
 
 
 @_jit
 def lower_inverse(L: np.ndarray, out: np.ndarray) -> None:
-    """Inverse of a lower-triangular ``L`` (s, s) with a nonzero diagonal into ``out`` (lower triangular)."""
+    """Inverse of a lower-triangular ``L`` (s, s) with a nonzero diagonal into ``out`` (lower triangular):
+    forward substitution on the identity, by rows (axpys on the nonzero part of each row)."""
     s = L.shape[0]
     out[:, :] = 0.0
-    for j in range(s):
-        out[j, j] = 1.0 / L[j, j]
-        for i in range(j + 1, s):
-            v = 0.0
-            for k in range(j, i):
-                v -= L[i, k] * out[k, j]
-            out[i, j] = v / L[i, i]
+    for k in range(s):
+        out[k, k] = 1.0
+    for k in range(s):
+        d = 1.0 / L[k, k]
+        for j in range(k + 1):
+            out[k, j] *= d
+        for i in range(k + 1, s):
+            lik = L[i, k]
+            for j in range(k + 1):
+                out[i, j] -= lik * out[k, j]
 
 
 @_jit
@@ -139,10 +151,11 @@ def _reflect(A: np.ndarray, v: np.ndarray, w: np.ndarray, k: int) -> None:
     ``w = A v``, ``w -= (v'w / 2) v``, ``A -= v w' + w v'``."""
     s = A.shape[0]
     for i in range(k, s):
-        acc = 0.0
-        for j in range(k, s):
-            acc += A[i, j] * v[j]
-        w[i] = acc
+        w[i] = 0.0
+    for j in range(k, s):  # w = A v as axpys over the rows of the symmetric A (vectorized, no reduction)
+        vj = v[j]
+        for i in range(k, s):
+            w[i] += A[j, i] * vj
     vw = 0.0
     for i in range(k, s):
         vw += v[i] * w[i]
@@ -252,12 +265,14 @@ def traces(ptr, rows, cols, vals, offs, sizes, p, W) -> np.ndarray:
 def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndarray:
     """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` (p, p) from the sparse ``F_bi``.
 
-    Per block: ``Y = [F_bj S_b^-1]_j`` (s, s * q) over the ``q`` variables in the block (sparse rows times
-    ``S_b^-1``), then ``T = X_b Y`` (one GEMM), then ``M_ij += sum F_bi[r, c] T_j[c, r]`` (a gather of the
-    entries of ``F_bi``) for ``i <= j``.
+    Per block, over the ``q`` variables in it: ``Y = [F_bj S_b^-1]`` (sparse rows times ``S_b^-1``), then
+    ``T = X_b Y`` (one GEMM), then ``M_ij += sum F_bi[r, c] T_j[c, r]`` for ``i <= j`` (the entries of
+    ``F_bi`` gathered). ``Y`` and ``T`` are (s, s * q) with column ``a * q + j``: the gather for one
+    entry of ``F_bi`` reads every ``j`` from one contiguous run.
     """
     M = np.zeros((p, p))
     active = np.empty(p, dtype=np.int64)
+    acc = np.empty(p)
     for b in range(sizes.size):
         s = sizes[b]
         Sb = block(S_inv, offs, sizes, b)
@@ -272,16 +287,17 @@ def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndar
             for e in range(ptr[b * p + j], ptr[b * p + j + 1]):
                 r, c, v = rows[e], cols[e], vals[e]
                 for a in range(s):
-                    Y[r, jj * s + a] += v * Sb[c, a]
+                    Y[r, a * q + jj] += v * Sb[c, a]
         T = block(X, offs, sizes, b) @ Y
-        for jj in range(q):
-            j, base = active[jj], jj * s
-            for ii in range(jj + 1):
-                i = active[ii]
-                acc = 0.0
-                for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
-                    acc += vals[e] * T[cols[e], base + rows[e]]
-                M[i, j] += acc
+        for ii in range(q):
+            i = active[ii]
+            acc[ii:q] = 0.0
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                v, Tc, base = vals[e], T[cols[e]], rows[e] * q
+                for jj in range(ii, q):
+                    acc[jj] += v * Tc[base + jj]
+            for jj in range(ii, q):
+                M[i, active[jj]] += acc[jj]
     for j in range(p):
         for i in range(j):
             M[j, i] = M[i, j]
@@ -331,15 +347,25 @@ _STEP_RTOL = 1e-7
 
 
 @_jit
-def scaled_min_eigenvalue(Linv: np.ndarray, D: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float) -> float:
-    """``min_b lambda_min(Linv_b D_b Linv_b')`` over the blocks to ``_STEP_RTOL`` (a lower bound), or
-    ``floor`` if that is smaller."""
-    lam = np.inf
+def scaled_min_eigenvalue(
+    A: np.ndarray, Linv: np.ndarray, D: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float
+) -> float:
+    """``min(floor, min_b lambda_min(Linv_b D_b Linv_b'))`` for ``A_b = L_b L_b'`` (``Linv_b = L_b^-1``), the
+    eigenvalues to ``_STEP_RTOL`` (a lower bound).
+
+    ``lambda_min(L^-1 D L^-T) > lam`` if and only if ``D - lam A`` is positive definite: one Cholesky test
+    per block against the smallest value so far, and the eigenvalue only of the blocks that fail it.
+    """
+    lam = floor
     for b in range(sizes.size):
         s = sizes[b]
+        Ab, Db = block(A, offs, sizes, b), block(D, offs, sizes, b)
+        L = np.empty((s, s))
+        if cholesky(Db - lam * Ab, L):
+            continue
         V = np.empty((s, s))
-        congruence_lower(block(Linv, offs, sizes, b), block(D, offs, sizes, b), V)
-        lam = min(lam, smallest_eigenvalue(V, _STEP_RTOL, floor))
+        congruence_lower(block(Linv, offs, sizes, b), Db, V)
+        lam = min(lam, smallest_eigenvalue(V, _STEP_RTOL))
     return lam
 
 
@@ -368,11 +394,11 @@ def newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L
 
 
 @_jit
-def step_lengths(LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float):
+def step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float):
     """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD, times ``step_fraction``, at most 1."""
-    # eigenvalues >= -step_fraction give a full step: that is all the bisection has to find out there
-    lam_p = scaled_min_eigenvalue(LX_inv, dX, offs, sizes, -step_fraction)
-    lam_d = scaled_min_eigenvalue(LS_inv, dS, offs, sizes, -step_fraction)
+    # eigenvalues >= -step_fraction give a full step: only smaller ones need to be found
+    lam_p = scaled_min_eigenvalue(X, LX_inv, dX, offs, sizes, -step_fraction)
+    lam_d = scaled_min_eigenvalue(S, LS_inv, dS, offs, sizes, -step_fraction)
     ap = 1.0 if lam_p >= 0 else min(1.0, step_fraction * (-1.0 / lam_p))
     ad = 1.0 if lam_d >= 0 else min(1.0, step_fraction * (-1.0 / lam_d))
     return ap, ad
@@ -471,7 +497,7 @@ def solve(
         mu = gap / n
         # predictor (affine scaling direction): only sets sigma and a second-order term
         _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, -XS, 0, 0.0)
-        ap, ad = step_lengths(LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
+        ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
         gap_a = (X + ap * dX_a) @ (S + ad * dS_a)
         expon = max(1.0, 3.0 * min(ap, ad) ** 2)
         sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
@@ -481,7 +507,7 @@ def solve(
         dz, dS, dX = newton_direction(
             ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, Rc, refine, refine_tol
         )
-        ap, ad = step_lengths(LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
+        ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
         history[it, 4], history[it, 5], history[it, 6] = sigma, ap, ad
         # accept: halve both steps until X and S are PD (the eigenvalue bound is inexact near the boundary);
         # the factors of the accepted point are the next iteration's
