@@ -438,7 +438,7 @@ def schur_factor(M: np.ndarray):
 
 
 @_jit
-def solve(
+def iterate(
     c, F0, ptr, rows, cols, vals, offs, sizes, z, X, S,
     tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
 ):  # fmt: skip
@@ -529,3 +529,131 @@ def solve(
         X, S = X_new, S_new
         z = z + ad * dz
     return status, z, X, min(it, max_iter), history[: min(it, max_iter) + 1]
+
+
+# ----------------------------------------------------------------------------- one solve
+@_jit
+def symmetrize_blocks(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> None:
+    """``A_b <- (A_b + A_b') / 2`` for every block, in place."""
+    for b in range(sizes.size):
+        Ab = block(A, offs, sizes, b)
+        s = sizes[b]
+        for i in range(s):
+            for j in range(i):
+                v = 0.5 * (Ab[i, j] + Ab[j, i])
+                Ab[i, j] = v
+                Ab[j, i] = v
+
+
+@_jit
+def equilibrate(F0, diag_F, ptr, rows, cols, vals, offs, sizes, p):
+    """The diagonal congruence ``D_b F_b D_b``, ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))`` (``i = 0..p``;
+    ``diag_F`` (dim,) holds ``max_{i >= 1} |(F_bi)_kk|`` of the stacked diagonal of all blocks), then
+    unit-norm coefficient matrices (``z_i = w_i / nu_i``).
+
+    :returns: ``(scaled F0 (flat), scaled vals (nnz,), dd, nu (p,))``, ``dd`` the flat entries of ``d d'``
+        of every block (the congruence is an entrywise product with it)
+    """
+    d = np.empty(diag_F.size)
+    dd = np.empty(offs[-1])
+    start = 0
+    for b in range(sizes.size):
+        o, s = offs[b], sizes[b]
+        for k in range(s):
+            v = max(abs(F0[o + k * (s + 1)]), diag_F[start + k])
+            d[start + k] = 1.0 / np.sqrt(v) if v > 0 else 1.0
+        for r in range(s):
+            for c in range(s):
+                dd[o + r * s + c] = d[start + r] * d[start + c]
+        start += s
+    scaled = np.empty_like(vals)
+    nu = np.zeros(p)
+    for b in range(sizes.size):
+        o, s = offs[b], sizes[b]
+        for i in range(p):
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                v = vals[e] * dd[o + rows[e] * s + cols[e]]
+                scaled[e] = v
+                nu[i] += v * v
+    nu = np.sqrt(nu)
+    for b in range(sizes.size):
+        for i in range(p):
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                scaled[e] /= nu[i]
+    return F0 * dd, scaled, dd, nu
+
+
+@_jit
+def min_eigenvalue_floor(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float) -> float:
+    """``min(floor, min_b lambda_min(A_b))``: one Cholesky test of ``A_b - lam I`` per block against the
+    smallest value so far, the eigenvalue (exact to a few ulps) only of the blocks that fail it."""
+    lam = floor
+    for b in range(sizes.size):
+        s = sizes[b]
+        W = block(A, offs, sizes, b).copy()
+        for k in range(s):
+            W[k, k] -= lam
+        L = np.empty((s, s))
+        if not cholesky(W, L):
+            lam = min(lam, smallest_eigenvalue(block(A, offs, sizes, b).copy()))
+    return lam
+
+
+@_jit
+def initial_point(c, F0, ptr, rows, cols, vals, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
+    """``(z, X, S)`` (p,), flat, flat to start from, in the equilibrated problem: SDPT3's initial point
+    ``X = xi I, S = eta I, z = 0`` scaled by ``start_scale`` (cold), or (warm) ``z_warm``,
+    ``X_warm + warm_x xi I`` and ``F(z_warm) + max(warm_s eta, -2 lambda_min F(z_warm)) I``."""
+    n = 0
+    for b in range(sizes.size):
+        n += sizes[b]
+    col_norms = np.zeros(p)
+    for b in range(sizes.size):
+        for i in range(p):
+            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
+                col_norms[i] += vals[e] * vals[e]
+    col_norms = np.sqrt(col_norms)
+    norm_F0 = 1.0 + np.sqrt(F0 @ F0)
+    xi = start_scale * max(10.0, np.sqrt(n), n * np.max((1.0 + np.abs(c)) / (1.0 + col_norms)))
+    eta = start_scale * max(10.0, np.sqrt(n), norm_F0, col_norms.max())
+    eye = identity_blocks(offs, sizes)
+    if not warm:
+        return np.zeros(p), xi * eye, eta * eye
+    Fz = F0.copy()
+    combine(ptr, rows, cols, vals, offs, sizes, p, z_warm, Fz)
+    lam = min_eigenvalue_floor(Fz, offs, sizes, -0.5 * warm_s * eta)  # above it: the shift is warm_s eta
+    return z_warm.copy(), X_warm + warm_x * xi * eye, Fz + max(warm_s * eta, -2.0 * lam) * eye
+
+
+@_jit
+def solve(
+    c, F0, diag_F, ptr, rows, cols, vals, offs, sizes, z_warm, X_warm, warm: bool,
+    start_scale: float, warm_x: float, warm_s: float,
+    tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
+):  # fmt: skip
+    """One solve for the offsets ``F0`` (flat): equilibrate, start (:func:`initial_point`; ``z_warm, X_warm``
+    of the original problem), iterate, and undo the scaling. ``F0`` and ``X_warm`` are symmetrized in place.
+
+    :returns: ``(status, z (p,), X (flat), min_eigs (nblocks,), iterations, history)``; ``min_eigs``
+        the smallest eigenvalue of every ``F_b(z)`` (exact to a few ulps; NaN unless converged)
+    """
+    p = c.size
+    symmetrize_blocks(F0, offs, sizes)
+    symmetrize_blocks(X_warm, offs, sizes)
+    F0s, svals, dd, nu = equilibrate(F0, diag_F, ptr, rows, cols, vals, offs, sizes, p)
+    cs = c / nu
+    z0, X0, S0 = initial_point(
+        cs, F0s, ptr, rows, cols, svals, offs, sizes, p, z_warm * nu, X_warm / dd, warm, start_scale, warm_x, warm_s
+    )
+    status, w, Xs, iterations, history = iterate(
+        cs, F0s, ptr, rows, cols, svals, offs, sizes, z0, X0, S0,
+        tol_gap, tol_feas, max_iter, step_fraction, refine, refine_fraction,
+    )  # fmt: skip
+    min_eigs = np.full(sizes.size, np.nan)
+    z = w / nu
+    if status == CONVERGED:
+        Fz = F0.copy()
+        combine(ptr, rows, cols, vals, offs, sizes, p, z, Fz)
+        for b in range(sizes.size):
+            min_eigs[b] = smallest_eigenvalue(block(Fz, offs, sizes, b).copy())
+    return status, z, Xs * dd, min_eigs, iterations, history

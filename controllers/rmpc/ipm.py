@@ -38,7 +38,6 @@ Cholesky-factorized. Infeasibility is reported from a Farkas certificate (``X >=
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NoReturn
@@ -111,48 +110,24 @@ class _SparseCoefficients:
     :param rows: row of every entry in its block (nnz,)
     :param cols: column of every entry in its block (nnz,)
     :param vals: value of every entry (nnz,)
-    :param var: variable ``i`` of every entry (nnz,)
-    :param grow: row of every entry in the stacked diagonal of all blocks (nnz,)
-    :param gcol: column of every entry in the stacked diagonal of all blocks (nnz,)
     """
 
     ptr: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
     vals: np.ndarray
-    var: np.ndarray
-    grow: np.ndarray
-    gcol: np.ndarray
 
     @classmethod
     def from_blocks(cls, blocks: list[np.ndarray]) -> _SparseCoefficients:
         """From the stacks ``[F_b1..F_bp]`` (p, s_b, s_b) of every block."""
-        p = blocks[0].shape[0]
-        ptr = [0]
-        rows: list[np.ndarray] = []
-        cols: list[np.ndarray] = []
-        vals: list[np.ndarray] = []
-        var: list[np.ndarray] = []
-        grow: list[np.ndarray] = []
-        gcol: list[np.ndarray] = []
-        start = 0
-        for F in blocks:
-            for i in range(p):
-                r, cc = np.nonzero(F[i])
-                for out, a in ((rows, r), (cols, cc), (vals, F[i][r, cc]), (var, np.full(r.size, i))):
-                    out.append(a)
-                grow.append(start + r)
-                gcol.append(start + cc)
-                ptr.append(ptr[-1] + r.size)
-            start += F.shape[1]
-        ints = {
-            k: np.concatenate(a).astype(np.int64) for k, a in dict(rows=rows, cols=cols, var=var, grow=grow, gcol=gcol).items()
-        }
-        return cls(ptr=np.asarray(ptr, dtype=np.int64), vals=np.concatenate(vals).astype(float), **ints)
-
-    def with_values(self, vals: np.ndarray) -> _SparseCoefficients:
-        """The same pattern with other values (nnz,)."""
-        return dataclasses.replace(self, vals=vals)
+        stacks = [F_i for F in blocks for F_i in F]  # in (b, i) order
+        nonzeros = [np.nonzero(F_i) for F_i in stacks]  # (rows, cols), row-major order
+        return cls(
+            ptr=np.concatenate([[0], np.cumsum([r.size for r, _ in nonzeros])]).astype(np.int64),
+            rows=np.concatenate([r for r, _ in nonzeros]).astype(np.int64),
+            cols=np.concatenate([c for _, c in nonzeros]).astype(np.int64),
+            vals=np.concatenate([F_i[nz] for F_i, nz in zip(stacks, nonzeros, strict=True)]).astype(float),
+        )
 
     def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(ptr, rows, cols, vals)``: the arguments of the kernels that read the entries."""
@@ -193,30 +168,26 @@ class LMIProgram:
         self.dim = int(sum(self.sizes))
         self._sizes = np.asarray(self.sizes, dtype=np.int64)
         self._offs = np.concatenate([[0], np.cumsum(self._sizes**2)]).astype(np.int64)  # flat block storage
-        starts = np.concatenate([[0], np.cumsum(self._sizes)])
-        # every flat entry's row and column in the stacked diagonal of all blocks (offs[-1],)
-        rc = [np.indices((s, s)).reshape(2, -1) + start for s, start in zip(self.sizes, starts, strict=False)]
-        self._flat_row, self._flat_col = (np.concatenate(a) for a in zip(*rc, strict=True))
         self._F = _SparseCoefficients.from_blocks(blocks)
         # max_i |(F_bi)_kk| (dim,): the coefficients' part of the equilibration
         self._diag_F = np.concatenate([np.abs(np.diagonal(F, axis1=-2, axis2=-1)).max(axis=0) for F in blocks])
 
     # -------------------------------------------------------------- helpers
     def _flat_offsets(self, offsets: Sequence[np.ndarray]) -> np.ndarray:
-        """The symmetrized ``F_b0`` of every block, flat (sum_b s_b^2,)."""
+        """The ``F_b0`` of every block, flat (sum_b s_b^2,), not symmetrized."""
         if len(offsets) != len(self.sizes):
             raise ValueError(f"offsets must hold {len(self.sizes)} blocks, got {len(offsets)}")
         return self._flat_blocks(offsets, "offset")
 
     def _flat_blocks(self, mats: Sequence[np.ndarray], what: str) -> np.ndarray:
-        """Symmetrized finite (s_b, s_b) matrices, one per block, flat (sum_b s_b^2,)."""
+        """Finite (s_b, s_b) matrices, one per block, flat (sum_b s_b^2,): a new array."""
         out = []
         for b, (m, s) in enumerate(zip(mats, self.sizes, strict=True)):
             m = np.asarray(m, dtype=float)
             if m.shape != (s, s):
                 raise ValueError(f"{what} block {b} must be ({s}, {s}), got {m.shape}")
-            out.append(m)
-        flat = np.concatenate([_symmetric(m).ravel() for m in out])
+            out.append(m.reshape(-1))
+        flat = np.concatenate(out)
         if not np.all(np.isfinite(flat)):
             raise ValueError(f"{what}s must be finite")
         return flat
@@ -234,46 +205,9 @@ class LMIProgram:
 
     def evaluate(self, offsets: Sequence[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
         """``F_b(z)`` for every block b, in the order of the blocks."""
-        return self._unflat(self._evaluate_flat(self._F, self._flat_offsets(offsets), np.asarray(z, dtype=float)))
-
-    def _scaled(self, F0: np.ndarray) -> tuple[_SparseCoefficients, np.ndarray, np.ndarray, np.ndarray]:
-        """Equilibrate: congruence ``D_b F_b D_b`` with ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))``
-        (``i = 0..p``), then unit-norm coefficient matrices (``z_i = w_i / nu_i``).
-
-        Same feasible set and optimum; much better conditioned when the data mix scales
-        (e.g. a squared input bound 1e-3 next to entries of order 1).
-
-        :param F0: the offsets, flat
-        :returns: ``(scaled coefficients, scaled offsets (flat), d (dim,) the diagonals of every D_b, nu (p,))``
-        """
-        diag = np.maximum(np.abs(F0[self._flat_row == self._flat_col]), self._diag_F)
-        d = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
-        F0s = F0 * (d[self._flat_row] * d[self._flat_col])
-        F = self._F
-        vals = F.vals * (d[F.grow] * d[F.gcol])
-        nu = np.sqrt(np.bincount(F.var, weights=vals * vals, minlength=self.p))
-        return F.with_values(vals / nu[F.var]), F0s, d, nu
-
-    def _initial_point(
-        self, c: np.ndarray, F: _SparseCoefficients, F0: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(z, X, S)`` (p,), flat, flat to start from: SDPT3's initial point (cold) or ``start`` shifted into
-        the interior (warm), in the equilibrated problem."""
-        n, p = self.dim, self.p
-        # SDPT3's initial point X = xi I, S = eta I, z = 0 (not feasible: the residuals vanish
-        # on the way), scaled down by _START_SCALE
-        col_norms = np.sqrt(np.bincount(F.var, weights=F.vals * F.vals, minlength=p))
-        norm_F0 = 1.0 + float(np.linalg.norm(F0))
-        xi = _START_SCALE * max(10.0, np.sqrt(n), n * float(np.max((1.0 + np.abs(c)) / (1.0 + col_norms))))
-        eta = _START_SCALE * max(10.0, np.sqrt(n), norm_F0, float(col_norms.max()))
-        eye = _k.identity_blocks(self._offs, self._sizes)
-        if start is None:
-            return np.zeros(p), xi * eye, eta * eye
-        z, X_prev = start
-        Fz = self._evaluate_flat(F, F0, z)
-        lam = float(_k.min_eigenvalues(Fz, self._offs, self._sizes).min())
-        shift = max(_WARM_S_SHIFT * eta, -2.0 * lam)
-        return z, X_prev + _WARM_X_SHIFT * xi * eye, Fz + shift * eye
+        F0 = self._flat_offsets(offsets)
+        _k.symmetrize_blocks(F0, self._offs, self._sizes)
+        return self._unflat(self._evaluate_flat(self._F, F0, np.asarray(z, dtype=float)))
 
     # ---------------------------------------------------------------- solve
     def solve(
@@ -309,21 +243,20 @@ class LMIProgram:
         :raises ValueError: offsets of the wrong shape or not finite
         """
         F0 = self._flat_offsets(offsets)
-        F, F0s, d, nu = self._scaled(F0)
-        dd = d[self._flat_row] * d[self._flat_col]  # the congruence D_b . D_b, flat
-        start = None
-        if warm is not None:
+        if warm is None:
+            z_warm, X_warm = np.zeros(self.p), np.zeros_like(F0)
+        else:
             if warm.z.shape != (self.p,) or len(warm.X) != len(self.sizes):
                 raise ValueError(
                     f"warm must be a solution of this program ({self.p} variables, "
                     f"{len(self.sizes)} blocks), got {warm.z.shape[0]} and {len(warm.X)}"
                 )
-            start = (np.asarray(warm.z, dtype=float) * nu, self._flat_blocks(warm.X, "warm.X") / dd)  # X -> D^-1 X D^-1
-        c = self.c / nu
-        z, X, S = self._initial_point(c, F, F0s, start)
+            z_warm, X_warm = np.asarray(warm.z, dtype=float), self._flat_blocks(warm.X, "warm.X")
+        F = self._F
         with single_blas_thread():  # small products: threads cost more than they give
-            code, w, Xs, iterations, history = _k.solve(
-                c, F0s, *F.kernel_args(), self._offs, self._sizes, z, X, S,
+            code, z, X, min_eigs, iterations, history = _k.solve(
+                self.c, F0, self._diag_F, *F.kernel_args(), self._offs, self._sizes, z_warm, X_warm, warm is not None,
+                _START_SCALE, _WARM_X_SHIFT, _WARM_S_SHIFT,
                 tol_gap, tol_feas, max_iter, step_fraction, refine, _REFINE_FRACTION,
             )  # fmt: skip
         if verbose:
@@ -333,8 +266,6 @@ class LMIProgram:
                 raise SDPError("the starting point is not positive definite", status="numerical_error")
             obj, gap, pinf, dinf = history[-1, :4]
             _raise_failure(_k.STATUS_NAMES[code], iterations, max_iter, obj, gap, pinf, dinf)
-        z = w / nu
-        min_eigs = _k.min_eigenvalues(self._evaluate_flat(self._F, F0, z), self._offs, self._sizes)
         if not np.all(min_eigs > 0):
             b = int(np.argmin(min_eigs))
             raise SDPError(
@@ -342,9 +273,13 @@ class LMIProgram:
                 status="numerical_error",
                 iterations=iterations,
             )
-        gap = float(history[-1, 1])
         return SDPResult(
-            z=z, objective=float(self.c @ z), gap=gap, iterations=iterations, X=self._unflat(Xs * dd), min_eigs=min_eigs
+            z=z,
+            objective=float(self.c @ z),
+            gap=float(history[-1, 1]),
+            iterations=iterations,
+            X=self._unflat(X),
+            min_eigs=min_eigs,
         )
 
 
