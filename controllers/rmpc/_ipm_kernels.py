@@ -265,10 +265,9 @@ def traces(ptr, rows, cols, vals, offs, sizes, p, W) -> np.ndarray:
 def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndarray:
     """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` (p, p) from the sparse ``F_bi``.
 
-    Per block, over the ``q`` variables in it: ``Y = [F_bj S_b^-1]`` (sparse rows times ``S_b^-1``), then
-    ``T = X_b Y`` (one GEMM), then ``M_ij += sum F_bi[r, c] T_j[c, r]`` for ``i <= j`` (the entries of
-    ``F_bi`` gathered). ``Y`` and ``T`` are (s, s * q) with column ``a * q + j``: the gather for one
-    entry of ``F_bi`` reads every ``j`` from one contiguous run.
+    Per block, over the ``q`` variables in it: ``Y = [F_bj S_b^-1]_j`` (s, s * q) (sparse rows times
+    ``S_b^-1``: row axpys), then ``T = X_b Y`` (one GEMM), then ``M_ij += sum F_bi[r, c] T_j[c, r]`` for
+    ``i <= j`` (the entries of ``F_bi`` gathered, into independent accumulators over ``j``).
     """
     M = np.zeros((p, p))
     active = np.empty(p, dtype=np.int64)
@@ -283,19 +282,19 @@ def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndar
                 q += 1
         Y = np.zeros((s, s * q))
         for jj in range(q):
-            j = active[jj]
+            j, base = active[jj], jj * s
             for e in range(ptr[b * p + j], ptr[b * p + j + 1]):
-                r, c, v = rows[e], cols[e], vals[e]
+                Yr, Sc, v = Y[rows[e]], Sb[cols[e]], vals[e]
                 for a in range(s):
-                    Y[r, a * q + jj] += v * Sb[c, a]
+                    Yr[base + a] += v * Sc[a]
         T = block(X, offs, sizes, b) @ Y
         for ii in range(q):
             i = active[ii]
             acc[ii:q] = 0.0
             for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
-                v, Tc, base = vals[e], T[cols[e]], rows[e] * q
+                v, Tc, r = vals[e], T[cols[e]], rows[e]
                 for jj in range(ii, q):
-                    acc[jj] += v * Tc[base + jj]
+                    acc[jj] += v * Tc[jj * s + r]
             for jj in range(ii, q):
                 M[i, active[jj]] += acc[jj]
     for j in range(p):
@@ -371,17 +370,20 @@ def scaled_min_eigenvalue(
 
 # ----------------------------------------------------------------------------- the iteration
 @_jit
-def newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, Rc, refine: int, refine_tol: float):
-    """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)``, refining
-    ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``."""
-    W = matmul_blocks(Rc - XRd, S_inv, offs, sizes)
+def newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
+    """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)`` from
+    ``W = (Rc - X Rd) S^-1`` (flat), refining ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``.
+
+    ``dX = sym(W - X F(dz) S^-1)`` and ``A(X F(dz) S^-1) = M dz``, so ``M dz = A(W) - rp``.
+    """
     dz = cholesky_solve(L_M, traces(ptr, rows, cols, vals, offs, sizes, p, W) - rp)
-    dS = Rd.copy()
+    dS = np.empty_like(Rd)
     dX = np.empty_like(X)
     for k in range(refine + 1):
-        dS[:] = Rd
+        dS[:] = 0.0
         combine(ptr, rows, cols, vals, offs, sizes, p, dz, dS)
-        V = matmul_blocks(Rc - matmul_blocks(X, dS, offs, sizes), S_inv, offs, sizes)
+        V = W - matmul_blocks(matmul_blocks(X, dS, offs, sizes), S_inv, offs, sizes)
+        dS += Rd
         for b in range(sizes.size):  # dX = sym(V)
             Vb, dXb = block(V, offs, sizes, b), block(dX, offs, sizes, b)
             dXb[:, :] = 0.5 * (Vb + Vb.T)
@@ -453,7 +455,6 @@ def iterate(
     N = offs[-1]
     norm_c = 1.0 + np.sqrt(c @ c)
     norm_F0 = 1.0 + np.sqrt(F0 @ F0)
-    eye = identity_blocks(offs, sizes)
     history = np.full((max_iter + 1, 7), np.nan)
     gaps = np.empty(max_iter + 1)
     LX, LS = np.zeros(N), np.zeros(N)
@@ -492,21 +493,19 @@ def iterate(
         if not ok:
             status = NUMERICAL_ERROR
             break
-        XRd = matmul_blocks(X, Rd, offs, sizes)
-        XS = matmul_blocks(X, S, offs, sizes)
         mu = gap / n
-        # predictor (affine scaling direction): only sets sigma and a second-order term
-        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, -XS, 0, 0.0)
+        # predictor (affine scaling direction, Rc = -XS): only sets sigma and a second-order term;
+        # W = (Rc - X Rd) S^-1 = -X F(z) S^-1
+        W_a = -matmul_blocks(matmul_blocks(X, Fz, offs, sizes), S_inv, offs, sizes)
+        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W_a, 0, 0.0)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
         gap_a = (X + ap * dX_a) @ (S + ad * dS_a)
         expon = max(1.0, 3.0 * min(ap, ad) ** 2)
         sigma = min(1.0, max(0.0, gap_a / gap) ** expon)
-        # corrector (centering + second-order term)
-        Rc = sigma * mu * eye - XS - matmul_blocks(dX_a, dS_a, offs, sizes)
+        # corrector (centering + second-order term): Rc = sigma mu I - XS - dX_a dS_a
+        W = W_a + sigma * mu * S_inv - matmul_blocks(matmul_blocks(dX_a, dS_a, offs, sizes), S_inv, offs, sizes)
         refine_tol = refine_fraction * max(np.sqrt(rp @ rp), tol_feas * norm_c)
-        dz, dS, dX = newton_direction(
-            ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, XRd, L_M, rp, Rc, refine, refine_tol
-        )
+        dz, dS, dX = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine, refine_tol)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
         history[it, 4], history[it, 5], history[it, 6] = sigma, ap, ad
         # accept: halve both steps until X and S are PD (the eigenvalue bound is inexact near the boundary);
