@@ -340,11 +340,11 @@ def test_kernel_schur_complement_equals_the_dense_formula():
     np.testing.assert_allclose(M, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
     # traces and combine: A(W) and sum z_i F_i
     W, z = rng.normal(size=offs[-1]), rng.normal(size=p)
-    tr = kernels.traces(*F.kernel_args(), offs, sz, p, W)
+    tr = kernels.traces(F.ptr, F.pos, F.vals, p, W)
     Ws = [W[o : o + s * s].reshape(s, s) for s, o in zip(sizes, offs, strict=False)]
     np.testing.assert_allclose(tr, sum(np.einsum("iab,ab->i", Fb, w) for Fb, w in zip(blocks, Ws, strict=True)), atol=1e-12)
     out = np.zeros(offs[-1])
-    kernels.combine(*F.kernel_args(), offs, sz, p, z, out)
+    kernels.combine(F.ptr, F.pos, F.vals, p, z, out)
     np.testing.assert_allclose(out, np.concatenate([np.tensordot(z, Fb, 1).ravel() for Fb in blocks]), atol=1e-12)
 
 

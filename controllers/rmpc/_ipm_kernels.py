@@ -4,7 +4,8 @@ The blocks of a program are stored flat: block ``b`` has size ``sizes[b]`` and i
 (``F_b0``, ``X_b``, ``S_b``, ...) occupy ``buf[offs[b]:offs[b + 1]]`` of a float buffer
 (``offs[-1] = sum_b s_b^2``), row-major. The coefficient matrices ``F_bi`` are sparse
 (a few percent nonzero) and held as COO entries sorted by block, then variable: the entries
-of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` of ``rows, cols, vals`` (both triangles).
+of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` of ``rows, cols, vals`` (both triangles), and
+``pos`` is every entry's position in the flat buffer (``offs[b] + rows * s_b + cols``).
 
 Every function is compiled once (``cache=True``, no ``fastmath``: the IEEE semantics of the
 step-length and definiteness tests are kept) and works in place on preallocated buffers
@@ -234,35 +235,31 @@ def congruence_lower(Linv: np.ndarray, D: np.ndarray, out: np.ndarray) -> None:
 
 # ----------------------------------------------------------------------------- sparse data
 @_jit
-def combine(ptr, rows, cols, vals, offs, sizes, p, z, out) -> None:
-    """``out_b += sum_i z_i F_bi`` for every block (flat buffer ``out``)."""
-    for b in range(sizes.size):
-        o, s = offs[b], sizes[b]
-        for i in range(p):
-            zi = z[i]
-            if zi == 0.0:
-                continue
-            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
-                out[o + rows[e] * s + cols[e]] += zi * vals[e]
+def combine(ptr, pos, vals, p, z, out) -> None:
+    """``out_b += sum_i z_i F_bi`` for every block (flat buffer ``out``; ``pos`` the entries' flat positions)."""
+    for bi in range(ptr.size - 1):
+        zi = z[bi % p]
+        if zi == 0.0:
+            continue
+        for e in range(ptr[bi], ptr[bi + 1]):
+            out[pos[e]] += zi * vals[e]
 
 
 @_jit
-def traces(ptr, rows, cols, vals, offs, sizes, p, W) -> np.ndarray:
+def traces(ptr, pos, vals, p, W) -> np.ndarray:
     """``(sum_b tr(F_bi W_b))_i`` (p,) for a flat buffer ``W`` (any ``W_b``; for symmetric ``F_bi``
     ``tr(F_bi W_b) = sum F_bi[r, c] W_b[r, c]``)."""
     out = np.zeros(p)
-    for b in range(sizes.size):
-        o, s = offs[b], sizes[b]
-        for i in range(p):
-            acc = 0.0
-            for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
-                acc += vals[e] * W[o + rows[e] * s + cols[e]]
-            out[i] += acc
+    for bi in range(ptr.size - 1):
+        acc = 0.0
+        for e in range(ptr[bi], ptr[bi + 1]):
+            acc += vals[e] * W[pos[e]]
+        out[bi % p] += acc
     return out
 
 
 @_jit
-def schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv) -> np.ndarray:
+def schur_complement(ptr, rows, cols, vals, pos, offs, sizes, p, X, S_inv) -> np.ndarray:
     """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` (p, p) from the sparse ``F_bi``.
 
     Per block, over the ``q`` variables in it: ``Y = [F_bj S_b^-1]_j`` (s, s * q) (sparse rows times
@@ -370,25 +367,25 @@ def scaled_min_eigenvalue(
 
 # ----------------------------------------------------------------------------- the iteration
 @_jit
-def newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
+def newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
     """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)`` from
     ``W = (Rc - X Rd) S^-1`` (flat), refining ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``.
 
     ``dX = sym(W - X F(dz) S^-1)`` and ``A(X F(dz) S^-1) = M dz``, so ``M dz = A(W) - rp``.
     """
-    dz = cholesky_solve(L_M, traces(ptr, rows, cols, vals, offs, sizes, p, W) - rp)
+    dz = cholesky_solve(L_M, traces(ptr, pos, vals, p, W) - rp)
     dS = np.empty_like(Rd)
     dX = np.empty_like(X)
     for k in range(refine + 1):
         dS[:] = 0.0
-        combine(ptr, rows, cols, vals, offs, sizes, p, dz, dS)
+        combine(ptr, pos, vals, p, dz, dS)
         V = W - matmul_blocks(matmul_blocks(X, dS, offs, sizes), S_inv, offs, sizes)
         dS += Rd
         for b in range(sizes.size):  # dX = sym(V)
             Vb, dXb = block(V, offs, sizes, b), block(dX, offs, sizes, b)
             dXb[:, :] = 0.5 * (Vb + Vb.T)
         if k < refine:
-            residual = traces(ptr, rows, cols, vals, offs, sizes, p, dX) - rp
+            residual = traces(ptr, pos, vals, p, dX) - rp
             if np.sqrt(residual @ residual) <= refine_tol:
                 break
             dz = dz + cholesky_solve(L_M, residual)
@@ -441,7 +438,7 @@ def schur_factor(M: np.ndarray):
 
 @_jit
 def iterate(
-    c, F0, ptr, rows, cols, vals, offs, sizes, z, X, S,
+    c, F0, ptr, rows, cols, vals, pos, offs, sizes, z, X, S,
     tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
 ):  # fmt: skip
     """Mehrotra predictor-corrector iterations (HKM direction) from ``(z, X, S)`` (p,), flat, flat.
@@ -465,9 +462,9 @@ def iterate(
     it = 0
     for it in range(max_iter + 1):
         Fz = F0.copy()
-        combine(ptr, rows, cols, vals, offs, sizes, p, z, Fz)
+        combine(ptr, pos, vals, p, z, Fz)
         Rd = Fz - S
-        rp = c - traces(ptr, rows, cols, vals, offs, sizes, p, X)
+        rp = c - traces(ptr, pos, vals, p, X)
         gap = X @ S
         obj = c @ z
         dinf = np.sqrt(Rd @ Rd) / norm_F0
@@ -488,7 +485,7 @@ def iterate(
             Lb = block(LS_inv, offs, sizes, b)
             lower_inverse(block(LS, offs, sizes, b), Lb)
             block(S_inv, offs, sizes, b)[:, :] = Lb.T @ Lb
-        M = schur_complement(ptr, rows, cols, vals, offs, sizes, p, X, S_inv)
+        M = schur_complement(ptr, rows, cols, vals, pos, offs, sizes, p, X, S_inv)
         L_M, ok = schur_factor(M)
         if not ok:
             status = NUMERICAL_ERROR
@@ -497,7 +494,7 @@ def iterate(
         # predictor (affine scaling direction, Rc = -XS): only sets sigma and a second-order term;
         # W = (Rc - X Rd) S^-1 = -X F(z) S^-1
         W_a = -matmul_blocks(matmul_blocks(X, Fz, offs, sizes), S_inv, offs, sizes)
-        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W_a, 0, 0.0)
+        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W_a, 0, 0.0)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
         gap_a = (X + ap * dX_a) @ (S + ad * dS_a)
         expon = max(1.0, 3.0 * min(ap, ad) ** 2)
@@ -505,7 +502,7 @@ def iterate(
         # corrector (centering + second-order term): Rc = sigma mu I - XS - dX_a dS_a
         W = W_a + sigma * mu * S_inv - matmul_blocks(matmul_blocks(dX_a, dS_a, offs, sizes), S_inv, offs, sizes)
         refine_tol = refine_fraction * max(np.sqrt(rp @ rp), tol_feas * norm_c)
-        dz, dS, dX = newton_direction(ptr, rows, cols, vals, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine, refine_tol)
+        dz, dS, dX = newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine, refine_tol)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
         history[it, 4], history[it, 5], history[it, 6] = sigma, ap, ad
         # accept: halve both steps until X and S are PD (the eigenvalue bound is inexact near the boundary);
@@ -515,7 +512,7 @@ def iterate(
             X_new = X + ap * dX
             if ad == 1.0:  # at a full step: dual feasible, no drift
                 S_new = F0.copy()
-                combine(ptr, rows, cols, vals, offs, sizes, p, z + dz, S_new)
+                combine(ptr, pos, vals, p, z + dz, S_new)
             else:
                 S_new = S + ad * dS
             if factor_blocks(X_new, LX, offs, sizes) and factor_blocks(S_new, LS, offs, sizes):
@@ -545,7 +542,7 @@ def symmetrize_blocks(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> Non
 
 
 @_jit
-def equilibrate(F0, diag_F, ptr, rows, cols, vals, offs, sizes, p):
+def equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p):
     """The diagonal congruence ``D_b F_b D_b``, ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))`` (``i = 0..p``;
     ``diag_F`` (dim,) holds ``max_{i >= 1} |(F_bi)_kk|`` of the stacked diagonal of all blocks), then
     unit-norm coefficient matrices (``z_i = w_i / nu_i``).
@@ -571,7 +568,7 @@ def equilibrate(F0, diag_F, ptr, rows, cols, vals, offs, sizes, p):
         o, s = offs[b], sizes[b]
         for i in range(p):
             for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
-                v = vals[e] * dd[o + rows[e] * s + cols[e]]
+                v = vals[e] * dd[pos[e]]
                 scaled[e] = v
                 nu[i] += v * v
     nu = np.sqrt(nu)
@@ -599,7 +596,7 @@ def min_eigenvalue_floor(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray, flo
 
 
 @_jit
-def initial_point(c, F0, ptr, rows, cols, vals, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
+def initial_point(c, F0, ptr, rows, cols, vals, pos, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
     """``(z, X, S)`` (p,), flat, flat to start from, in the equilibrated problem: SDPT3's initial point
     ``X = xi I, S = eta I, z = 0`` scaled by ``start_scale`` (cold), or (warm) ``z_warm``,
     ``X_warm + warm_x xi I`` and ``F(z_warm) + max(warm_s eta, -2 lambda_min F(z_warm)) I``."""
@@ -619,14 +616,14 @@ def initial_point(c, F0, ptr, rows, cols, vals, offs, sizes, p, z_warm, X_warm, 
     if not warm:
         return np.zeros(p), xi * eye, eta * eye
     Fz = F0.copy()
-    combine(ptr, rows, cols, vals, offs, sizes, p, z_warm, Fz)
+    combine(ptr, pos, vals, p, z_warm, Fz)
     lam = min_eigenvalue_floor(Fz, offs, sizes, -0.5 * warm_s * eta)  # above it: the shift is warm_s eta
     return z_warm.copy(), X_warm + warm_x * xi * eye, Fz + max(warm_s * eta, -2.0 * lam) * eye
 
 
 @_jit
 def solve(
-    c, F0, diag_F, ptr, rows, cols, vals, offs, sizes, z_warm, X_warm, warm: bool,
+    c, F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, z_warm, X_warm, warm: bool,
     start_scale: float, warm_x: float, warm_s: float,
     tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
 ):  # fmt: skip
@@ -639,20 +636,20 @@ def solve(
     p = c.size
     symmetrize_blocks(F0, offs, sizes)
     symmetrize_blocks(X_warm, offs, sizes)
-    F0s, svals, dd, nu = equilibrate(F0, diag_F, ptr, rows, cols, vals, offs, sizes, p)
+    F0s, svals, dd, nu = equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p)
     cs = c / nu
     z0, X0, S0 = initial_point(
-        cs, F0s, ptr, rows, cols, svals, offs, sizes, p, z_warm * nu, X_warm / dd, warm, start_scale, warm_x, warm_s
+        cs, F0s, ptr, rows, cols, svals, pos, offs, sizes, p, z_warm * nu, X_warm / dd, warm, start_scale, warm_x, warm_s
     )
     status, w, Xs, iterations, history = iterate(
-        cs, F0s, ptr, rows, cols, svals, offs, sizes, z0, X0, S0,
+        cs, F0s, ptr, rows, cols, svals, pos, offs, sizes, z0, X0, S0,
         tol_gap, tol_feas, max_iter, step_fraction, refine, refine_fraction,
     )  # fmt: skip
     min_eigs = np.full(sizes.size, np.nan)
     z = w / nu
     if status == CONVERGED:
         Fz = F0.copy()
-        combine(ptr, rows, cols, vals, offs, sizes, p, z, Fz)
+        combine(ptr, pos, vals, p, z, Fz)
         for b in range(sizes.size):
             min_eigs[b] = smallest_eigenvalue(block(Fz, offs, sizes, b).copy())
     return status, z, Xs * dd, min_eigs, iterations, history

@@ -110,28 +110,36 @@ class _SparseCoefficients:
     :param rows: row of every entry in its block (nnz,)
     :param cols: column of every entry in its block (nnz,)
     :param vals: value of every entry (nnz,)
+    :param pos: position of every entry in the flat block storage, ``offs[b] + rows * s_b + cols`` (nnz,)
     """
 
     ptr: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
     vals: np.ndarray
+    pos: np.ndarray
 
     @classmethod
     def from_blocks(cls, blocks: list[np.ndarray]) -> _SparseCoefficients:
         """From the stacks ``[F_b1..F_bp]`` (p, s_b, s_b) of every block."""
-        stacks = [F_i for F in blocks for F_i in F]  # in (b, i) order
-        nonzeros = [np.nonzero(F_i) for F_i in stacks]  # (rows, cols), row-major order
+        stacks = [(F_i, o, F.shape[1]) for F, o in zip(blocks, _flat_offsets_of(blocks)[:-1], strict=True) for F_i in F]
+        nonzeros = [np.nonzero(F_i) for F_i, _, _ in stacks]  # (rows, cols) per (b, i), row-major order
         return cls(
             ptr=np.concatenate([[0], np.cumsum([r.size for r, _ in nonzeros])]).astype(np.int64),
             rows=np.concatenate([r for r, _ in nonzeros]).astype(np.int64),
             cols=np.concatenate([c for _, c in nonzeros]).astype(np.int64),
-            vals=np.concatenate([F_i[nz] for F_i, nz in zip(stacks, nonzeros, strict=True)]).astype(float),
+            vals=np.concatenate([F_i[nz] for (F_i, _, _), nz in zip(stacks, nonzeros, strict=True)]).astype(float),
+            pos=np.concatenate([o + r * s + c for (_, o, s), (r, c) in zip(stacks, nonzeros, strict=True)]).astype(np.int64),
         )
 
-    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(ptr, rows, cols, vals)``: the arguments of the kernels that read the entries."""
-        return self.ptr, self.rows, self.cols, self.vals
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(ptr, rows, cols, vals, pos)``: the arguments of the kernels that read the entries."""
+        return self.ptr, self.rows, self.cols, self.vals, self.pos
+
+
+def _flat_offsets_of(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """Start of every block in the flat storage of one (s_b, s_b) matrix per block (nblocks + 1,)."""
+    return np.concatenate([[0], np.cumsum([F.shape[-1] ** 2 for F in blocks])]).astype(np.int64)
 
 
 class LMIProgram:
@@ -167,7 +175,7 @@ class LMIProgram:
         self.sizes = [F.shape[1] for F in blocks]
         self.dim = int(sum(self.sizes))
         self._sizes = np.asarray(self.sizes, dtype=np.int64)
-        self._offs = np.concatenate([[0], np.cumsum(self._sizes**2)]).astype(np.int64)  # flat block storage
+        self._offs = _flat_offsets_of(blocks)  # flat block storage
         self._F = _SparseCoefficients.from_blocks(blocks)
         # max_i |(F_bi)_kk| (dim,): the coefficients' part of the equilibration
         self._diag_F = np.concatenate([np.abs(np.diagonal(F, axis1=-2, axis2=-1)).max(axis=0) for F in blocks])
@@ -200,7 +208,7 @@ class LMIProgram:
     def _evaluate_flat(self, F: _SparseCoefficients, F0: np.ndarray, z: np.ndarray) -> np.ndarray:
         """``F_b(z)`` of every block, flat."""
         out = F0.copy()
-        _k.combine(*F.kernel_args(), self._offs, self._sizes, self.p, z, out)
+        _k.combine(F.ptr, F.pos, F.vals, self.p, z, out)
         return out
 
     def evaluate(self, offsets: Sequence[np.ndarray], z: np.ndarray) -> list[np.ndarray]:
