@@ -147,59 +147,68 @@ def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0, floor: float = -np.inf
 
 
 @_jit
-def _reflect(A: np.ndarray, v: np.ndarray, w: np.ndarray, k: int) -> None:
-    """``A <- H A H`` on the trailing block ``A[k:, k:]``, ``H = I - v v'`` (``|v[k:]|^2 = 2``; ``w`` scratch):
-    ``w = A v``, ``w -= (v'w / 2) v``, ``A -= v w' + w v'``."""
+def _householder(A: np.ndarray, k: int, v: np.ndarray) -> float:
+    """The reflector ``H = I - v v'`` (``v[k+1:]``, ``|v|^2 = 2``) with ``H A[k+1:, k] = alpha e_1``:
+    returns ``alpha``; ``v`` is left zero (and ``alpha = 0``) if the column is already zero."""
     s = A.shape[0]
-    for i in range(k, s):
+    alpha = 0.0
+    for i in range(k + 1, s):
+        v[i] = A[i, k]
+        alpha += v[i] * v[i]
+    alpha = np.sqrt(alpha)
+    if alpha == 0.0:
+        return 0.0
+    if v[k + 1] > 0:
+        alpha = -alpha
+    v[k + 1] -= alpha
+    nv = 0.0
+    for i in range(k + 1, s):
+        nv += v[i] * v[i]
+    scale = np.sqrt(2.0 / nv)
+    for i in range(k + 1, s):
+        v[i] *= scale
+    return alpha
+
+
+@_jit
+def _reflect_lower(A: np.ndarray, v: np.ndarray, w: np.ndarray, m: int) -> None:
+    """``A <- H A H`` on the lower triangle of the trailing block ``A[m:, m:]``, ``H = I - v v'``
+    (``w`` scratch): ``w = A v``, ``w -= (v'w / 2) v``, ``A -= v w' + w v'``."""
+    s = A.shape[0]
+    for i in range(m, s):
         w[i] = 0.0
-    for j in range(k, s):  # w = A v as axpys over the rows of the symmetric A (vectorized, no reduction)
-        vj = v[j]
-        for i in range(k, s):
-            w[i] += A[j, i] * vj
+    for i in range(m, s):  # w = A v from the lower triangle: row i gives w_i's dot and the others' axpy
+        Ai, vi = A[i], v[i]
+        acc = Ai[i] * vi
+        for j in range(m, i):
+            acc += Ai[j] * v[j]
+            w[j] += Ai[j] * vi
+        w[i] += acc
     vw = 0.0
-    for i in range(k, s):
+    for i in range(m, s):
         vw += v[i] * w[i]
-    for i in range(k, s):
+    for i in range(m, s):
         w[i] -= 0.5 * vw * v[i]
-    for i in range(k, s):
-        for j in range(k, s):
-            A[i, j] -= v[i] * w[j] + w[i] * v[j]
+    for i in range(m, s):
+        Ai, vi, wi = A[i], v[i], w[i]
+        for j in range(m, i + 1):
+            Ai[j] -= vi * w[j] + wi * v[j]
 
 
 @_jit
 def tridiagonalize(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Householder reduction of a symmetric ``A`` (s, s) (overwritten) to a tridiagonal matrix with the
-    same eigenvalues: ``(diagonal (s,), off-diagonal (s,))``, ``off[k]`` coupling ``k - 1`` and ``k``."""
+    """Householder reduction of a symmetric ``A`` (s, s) (lower triangle read, overwritten) to a tridiagonal
+    matrix with the same eigenvalues: ``(diagonal (s,), off-diagonal (s,))``, ``off[k]`` coupling ``k - 1``
+    and ``k``."""
     s = A.shape[0]
     diag = np.empty(s)
-    off = np.zeros(s)  # off[k] couples k-1 and k
-    v = np.empty(s)
-    w = np.empty(s)
-    for k in range(s - 2):  # annihilate A[k+2:, k] with a reflector on rows/cols k+1..
-        alpha = 0.0
-        for i in range(k + 1, s):
-            alpha += A[i, k] * A[i, k]
-        alpha = np.sqrt(alpha)
-        if alpha == 0.0:
-            off[k + 1] = 0.0
-            continue
-        if A[k + 1, k] > 0:
-            alpha = -alpha
-        off[k + 1] = alpha
-        # v = x - alpha e1, normalized to |v|^2 = 2
-        for i in range(k + 1, s):
-            v[i] = A[i, k]
-        v[k + 1] -= alpha
-        nv = 0.0
-        for i in range(k + 1, s):
-            nv += v[i] * v[i]
-        if nv == 0.0:
-            continue
-        scale = np.sqrt(2.0 / nv)
-        for i in range(k + 1, s):
-            v[i] *= scale
-        _reflect(A, v, w, k + 1)
+    off = np.zeros(s)
+    v = np.zeros(s)
+    w = np.zeros(s)
+    for k in range(s - 2):  # annihilate A[k+2:, k]
+        off[k + 1] = _householder(A, k, v)
+        if off[k + 1] != 0.0:
+            _reflect_lower(A, v, w, k + 1)
     for k in range(s):
         diag[k] = A[k, k]
     if s >= 2:
