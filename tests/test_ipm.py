@@ -364,8 +364,7 @@ def test_kernel_cholesky_and_triangular_inverse_match_numpy():
 
 
 def test_kernel_smallest_eigenvalue_is_a_tight_lower_bound():
-    """Exact to a few ulps by default; with ``rtol`` a lower bound within ``rtol``; ``floor`` if the
-    smallest eigenvalue is above it (what the step lengths need)."""
+    """Exact to a few ulps by default; with ``rtol`` a lower bound within ``rtol`` (what the steps use)."""
     rng = np.random.default_rng(5)
     for trial in range(60):
         s = int(rng.integers(1, 18))
@@ -376,8 +375,31 @@ def test_kernel_smallest_eigenvalue_is_a_tight_lower_bound():
         assert abs(kernels.smallest_eigenvalue(A.copy()) - lam) <= 1e-13 * scale
         loose = kernels.smallest_eigenvalue(A.copy(), 1e-7)
         assert lam - 1e-7 * abs(lam) - 1e-14 * scale <= loose <= lam + 1e-14 * scale
-        floored = kernels.smallest_eigenvalue(A.copy(), 1e-7, -0.5)
-        assert floored == -0.5 if lam >= -0.5 else loose - 1e-7 * abs(lam) <= floored <= lam + 1e-14 * scale
+
+
+def test_kernel_step_eigenvalues_match_the_dense_formula():
+    """The step lengths' ``min(floor, min_b lambda_min(L_b^-1 D_b L_b^-T))`` (Cholesky tests, then the
+    eigenvalue of the blocks that fail them) and the warm start's ``min(floor, min_b lambda_min(A_b))``
+    against numpy, for floors above and below the smallest eigenvalue."""
+    rng = np.random.default_rng(6)
+    sizes = [7, 17, 1, 17, 3]
+    sz = np.asarray(sizes, dtype=np.int64)
+    offs = np.concatenate([[0], np.cumsum(sz**2)]).astype(np.int64)
+    for _ in range(10):
+        A = _random_pd_flat(rng, sizes)
+        D = np.concatenate([_sym(rng, s).ravel() for s in sizes])
+        A_b = [A[o : o + s * s].reshape(s, s) for s, o in zip(sizes, offs, strict=False)]
+        D_b = [D[o : o + s * s].reshape(s, s) for s, o in zip(sizes, offs, strict=False)]
+        L_inv_b = [np.linalg.inv(np.linalg.cholesky(a)) for a in A_b]
+        L_inv = np.concatenate([li.ravel() for li in L_inv_b])
+        lam = min(np.linalg.eigvalsh(li @ d @ li.T)[0] for li, d in zip(L_inv_b, D_b, strict=True))
+        for floor in (lam - 1.0, lam + 1e-3, 0.5 * lam, -0.93):
+            got = kernels.scaled_min_eigenvalue(A, L_inv, D, offs, sz, floor)
+            want = min(floor, lam)
+            assert want - 1e-6 * abs(want) - 1e-12 <= got <= want + 1e-9 * abs(want) + 1e-12
+        eig_A = min(np.linalg.eigvalsh(a)[0] for a in A_b)
+        for floor in (eig_A - 1.0, eig_A + 0.1):
+            assert kernels.min_eigenvalue_floor(A, offs, sz, floor) == pytest.approx(min(floor, eig_A), rel=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -109,9 +109,9 @@ def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0, floor: float = -np.inf) -> float:
-    """A lower bound of the smallest eigenvalue of a symmetric ``A`` (s, s), or ``floor`` if that is
-    below the smallest eigenvalue. ``A`` is overwritten.
+def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0) -> float:
+    """A lower bound of the smallest eigenvalue of a symmetric ``A`` (s, s) (lower triangle read;
+    overwritten).
 
     Householder tridiagonalization, then bisection on the Sturm sequence from the Gershgorin lower bound
     and the smallest diagonal entry, until the bracket is below ``rtol`` times its largest absolute end
@@ -131,10 +131,6 @@ def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0, floor: float = -np.inf
         hi = min(hi, diag[k])
         norm = max(norm, abs(diag[k]) + r)
     tol = 4.0 * 2.220446049250313e-16 * max(norm, 1e-300)
-    if floor > -np.inf:
-        if floor <= lo or _count_below(diag, off, floor) == 0:
-            return floor
-        hi = min(hi, floor)
     for _ in range(200):
         if hi - lo <= max(tol, rtol * max(abs(lo), abs(hi))):
             break
@@ -340,7 +336,7 @@ def identity_blocks(offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
 
 @_jit
 def min_eigenvalues(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """Smallest eigenvalue of every (symmetric) block (nblocks,)."""
+    """Smallest eigenvalue of every (symmetric) block (nblocks,), exact to a few ulps (a lower bound)."""
     out = np.empty(sizes.size)
     for b in range(sizes.size):
         out[b] = smallest_eigenvalue(block(A, offs, sizes, b).copy())
@@ -659,6 +655,5 @@ def solve(
     if status == CONVERGED:
         Fz = F0.copy()
         combine(ptr, pos, vals, p, z, Fz)
-        for b in range(sizes.size):
-            min_eigs[b] = smallest_eigenvalue(block(Fz, offs, sizes, b).copy())
+        min_eigs = min_eigenvalues(Fz, offs, sizes)
     return status, z, Xs * dd, min_eigs, iterations, history
