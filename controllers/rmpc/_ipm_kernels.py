@@ -7,9 +7,11 @@ The blocks of a program are stored flat: block ``b`` has size ``sizes[b]`` and i
 of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` of ``rows, cols, vals`` (both triangles), and
 ``pos`` is every entry's position in the flat buffer (``offs[b] + rows * s_b + cols``).
 
-Every function is compiled once (``cache=True``, no ``fastmath``: the IEEE semantics of the
-step-length and definiteness tests are kept) and works in place on preallocated buffers
-where it can; :func:`solve` runs the whole Mehrotra iteration without returning to Python.
+Every function is compiled on first use and cached on disk (``cache=True``; no ``fastmath``:
+the IEEE semantics of the step-length and definiteness tests are kept, and loops are written
+in orders that vectorize without reassociation: axpys, not dot products). :func:`solve` runs a
+whole solve (equilibration, start, Mehrotra iterations, final eigenvalues) without returning to
+Python; the matrices are 17 x 17 at most, so the products are left to numba's ``@`` (BLAS).
 """
 
 from __future__ import annotations

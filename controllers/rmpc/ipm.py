@@ -14,12 +14,16 @@ search direction and Mehrotra's predictor-corrector, as in SDPT3 (Toh, Todd & Tu
 1999). Each iteration solves the ``p x p`` Schur-complement system
 ``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)``, assembled from the sparse ``F_bi`` (COO entries,
 stored once in :class:`LMIProgram`; only the offsets ``F_b0`` change between solves): per
-block and ``j``, ``X_b F_bj S_b^-1`` from the rows of ``F_bj``, then the entries of every
-``F_bi`` gathered from it. Step lengths keep ``X`` and ``S`` positive definite: the smallest
-eigenvalue of ``L^-1 dX L^-T`` (Householder tridiagonalization and Sturm bisection, a lower
-bound to a relative 1e-7, so the steps are never too long for it), and the Cholesky test
-of the new point halves both steps if it fails. The iterations run in one compiled call
-(:mod:`controllers.rmpc._ipm_kernels`, numba, compiled once and cached on disk).
+block, ``X_b [F_bj S_b^-1]_j`` (sparse rows times ``S_b^-1``, then one matrix product), and
+the entries of every ``F_bi`` gathered from it. Step lengths keep ``X`` and ``S`` positive
+definite: the smallest eigenvalue of ``L^-1 dX L^-T`` over the blocks, where a block is first
+tested by one Cholesky factorization of ``dX - lam X`` against the smallest value so far
+(``-step_fraction`` to begin with: above it the step is full) and only the blocks that fail
+it get their eigenvalue (Householder tridiagonalization and Sturm bisection, a lower bound
+to a relative 1e-7, so the steps are never too long for it); the Cholesky test of the new
+point halves both steps if it fails. Equilibration, start, iterations and the final
+eigenvalues run in one compiled call (:mod:`controllers.rmpc._ipm_kernels`, numba, compiled
+on first use and cached on disk).
 
 Before iterating, every block is equilibrated by a diagonal congruence and every ``F_i``
 normalized (same feasible set and optimum; it matters when the data mix scales, like a
