@@ -11,7 +11,7 @@ Every function is compiled on first use and cached on disk (``cache=True``; no `
 the IEEE semantics of the step-length and definiteness tests are kept, and loops are written
 in orders that vectorize without reassociation: axpys, not dot products). :func:`solve` runs a
 whole solve (equilibration, start, Mehrotra iterations, final eigenvalues) without returning to
-Python; the matrices are 17 x 17 at most, so the products are left to numba's ``@`` (BLAS).
+Python; the dense products of the (small) blocks are left to numba's ``@`` (BLAS).
 """
 
 from __future__ import annotations
