@@ -7,8 +7,8 @@ The blocks of a program are stored flat: block ``b`` has size ``sizes[b]`` and i
 of ``F_bi`` are ``ptr[b * p + i]:ptr[b * p + i + 1]`` of ``rows, cols, vals`` (both triangles), and
 ``pos`` is every entry's position in the flat buffer (``offs[b] + rows * s_b + cols``).
 
-Every function is compiled on first use and cached on disk (``cache=True``; no ``fastmath``:
-the IEEE semantics of the step-length and definiteness tests are kept, and loops are written
+Every function is compiled on first use and cached on disk (:func:`rmpc_env._jit.compiled`, no
+``fastmath``: the IEEE semantics of the step-length and definiteness tests are kept, and loops are written
 in orders that vectorize without reassociation: axpys, not dot products). :func:`solve` runs a
 whole solve (equilibration, start, Mehrotra iterations, final eigenvalues) without returning to
 Python; the dense products of the (small) blocks are left to numba's ``@`` (BLAS).
@@ -16,11 +16,9 @@ Python; the dense products of the (small) blocks are left to numba's ``@`` (BLAS
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
-
-import numba
 import numpy as np
+
+from rmpc_env._jit import compiled
 
 # status codes of :func:`solve` (the names are SDPError statuses)
 CONVERGED, MAX_ITERATIONS, INFEASIBLE, UNBOUNDED, STALLED, NUMERICAL_ERROR, START_NOT_PD = range(7)
@@ -28,22 +26,15 @@ STATUS_NAMES = ("converged", "max_iterations", "infeasible", "unbounded", "stall
 HISTORY_COLUMNS = ("obj", "gap", "pinf", "dinf", "sigma", "ap", "ad")
 """Columns of :func:`solve`'s per-iteration history (``sigma, ap, ad``: NaN on the last row)."""
 
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def _jit(fn: _F) -> _F:
-    """``numba.njit(cache=True, nogil=True)``, typed as the Python function it compiles."""
-    return cast(_F, numba.njit(cache=True, nogil=True)(fn))
-
 
 # ----------------------------------------------------------------------------- dense helpers
-@_jit
+@compiled
 def block(buf: np.ndarray, offs: np.ndarray, sizes: np.ndarray, b: int) -> np.ndarray:
     """The (s_b, s_b) view of block ``b`` of a flat buffer."""
     return buf[offs[b] : offs[b + 1]].reshape(sizes[b], sizes[b])
 
 
-@_jit
+@compiled
 def cholesky(A: np.ndarray, L: np.ndarray) -> bool:
     """Lower Cholesky factor of a symmetric ``A`` (s, s) (lower triangle read) into ``L`` (upper triangle
     zeroed); ``False`` if ``A`` is not numerically positive definite.
@@ -74,7 +65,7 @@ def cholesky(A: np.ndarray, L: np.ndarray) -> bool:
     return True
 
 
-@_jit
+@compiled
 def lower_inverse(L: np.ndarray, out: np.ndarray) -> None:
     """Inverse of a lower-triangular ``L`` (s, s) with a nonzero diagonal into ``out`` (lower triangular):
     forward substitution on the identity, by rows (axpys on the nonzero part of each row)."""
@@ -92,7 +83,7 @@ def lower_inverse(L: np.ndarray, out: np.ndarray) -> None:
                 out[i, j] -= lik * out[k, j]
 
 
-@_jit
+@compiled
 def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(L L')^-1 b`` for a lower Cholesky factor ``L`` (p, p) and ``b`` (p,)."""
     p = L.shape[0]
@@ -110,7 +101,7 @@ def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     return y
 
 
-@_jit
+@compiled
 def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0) -> float:
     """A lower bound of the smallest eigenvalue of a symmetric ``A`` (s, s) (lower triangle read;
     overwritten).
@@ -144,7 +135,7 @@ def smallest_eigenvalue(A: np.ndarray, rtol: float = 0.0) -> float:
     return lo
 
 
-@_jit
+@compiled
 def _householder(A: np.ndarray, k: int, v: np.ndarray) -> float:
     """The reflector ``H = I - v v'`` (``v[k+1:]``, ``|v|^2 = 2``) with ``H A[k+1:, k] = alpha e_1``:
     returns ``alpha``; ``v`` is left zero (and ``alpha = 0``) if the column is already zero."""
@@ -168,7 +159,7 @@ def _householder(A: np.ndarray, k: int, v: np.ndarray) -> float:
     return alpha
 
 
-@_jit
+@compiled
 def _reflect_lower(A: np.ndarray, v: np.ndarray, w: np.ndarray, m: int) -> None:
     """``A <- H A H`` on the lower triangle of the trailing block ``A[m:, m:]``, ``H = I - v v'``
     (``w`` scratch): ``w = A v``, ``w -= (v'w / 2) v``, ``A -= v w' + w v'``."""
@@ -193,7 +184,7 @@ def _reflect_lower(A: np.ndarray, v: np.ndarray, w: np.ndarray, m: int) -> None:
             Ai[j] -= vi * w[j] + wi * v[j]
 
 
-@_jit
+@compiled
 def tridiagonalize(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Householder reduction of a symmetric ``A`` (s, s) (lower triangle read, overwritten) to a tridiagonal
     matrix with the same eigenvalues: ``(diagonal (s,), off-diagonal (s,))``, ``off[k]`` coupling ``k - 1``
@@ -214,7 +205,7 @@ def tridiagonalize(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return diag, off
 
 
-@_jit
+@compiled
 def _count_below(diag: np.ndarray, off: np.ndarray, x: float) -> int:
     """Eigenvalues below ``x`` of the symmetric tridiagonal matrix ``(diag, off)`` (Sturm count, LDL')."""
     pivmin = 1e-300
@@ -233,7 +224,7 @@ def _count_below(diag: np.ndarray, off: np.ndarray, x: float) -> int:
     return count
 
 
-@_jit
+@compiled
 def congruence_lower(Linv: np.ndarray, D: np.ndarray, out: np.ndarray) -> None:
     """``Linv D Linv'`` (s, s) for a lower-triangular ``Linv`` and symmetric ``D``."""
     tmp = Linv @ D
@@ -241,7 +232,7 @@ def congruence_lower(Linv: np.ndarray, D: np.ndarray, out: np.ndarray) -> None:
 
 
 # ----------------------------------------------------------------------------- sparse data
-@_jit
+@compiled
 def combine(ptr, pos, vals, p, z, out) -> None:
     """``out_b += sum_i z_i F_bi`` for every block (flat buffer ``out``; ``pos`` the entries' flat positions)."""
     for bi in range(ptr.size - 1):
@@ -252,7 +243,7 @@ def combine(ptr, pos, vals, p, z, out) -> None:
             out[pos[e]] += zi * vals[e]
 
 
-@_jit
+@compiled
 def traces(ptr, pos, vals, p, W) -> np.ndarray:
     """``(sum_b tr(F_bi W_b))_i`` (p,) for a flat buffer ``W`` (any ``W_b``; for symmetric ``F_bi``
     ``tr(F_bi W_b) = sum F_bi[r, c] W_b[r, c]``)."""
@@ -265,7 +256,7 @@ def traces(ptr, pos, vals, p, W) -> np.ndarray:
     return out
 
 
-@_jit
+@compiled
 def schur_complement(ptr, rows, cols, vals, pos, offs, sizes, p, X, S_inv) -> np.ndarray:
     """``M_ij = sum_b tr(F_bi X_b F_bj S_b^-1)`` (p, p) from the sparse ``F_bi``.
 
@@ -308,7 +299,7 @@ def schur_complement(ptr, rows, cols, vals, pos, offs, sizes, p, X, S_inv) -> np
 
 
 # ----------------------------------------------------------------------------- blockwise dense
-@_jit
+@compiled
 def matmul_blocks(A: np.ndarray, B: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """``A_b B_b`` for every block (flat buffers)."""
     out = np.empty_like(A)
@@ -317,7 +308,7 @@ def matmul_blocks(A: np.ndarray, B: np.ndarray, offs: np.ndarray, sizes: np.ndar
     return out
 
 
-@_jit
+@compiled
 def factor_blocks(A: np.ndarray, L: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> bool:
     """Cholesky factors of every block of ``A`` into ``L``; ``False`` at the first block that is not PD."""
     for b in range(sizes.size):  # noqa: SIM110 - no generators in numba
@@ -326,7 +317,7 @@ def factor_blocks(A: np.ndarray, L: np.ndarray, offs: np.ndarray, sizes: np.ndar
     return True
 
 
-@_jit
+@compiled
 def identity_blocks(offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """The identity of every block (flat buffer)."""
     out = np.zeros(offs[-1])
@@ -336,7 +327,7 @@ def identity_blocks(offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     return out
 
 
-@_jit
+@compiled
 def min_eigenvalues(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """Smallest eigenvalue of every (symmetric) block (nblocks,), exact to a few ulps (a lower bound)."""
     out = np.empty(sizes.size)
@@ -349,7 +340,7 @@ _STEP_RTOL = 1e-7
 """Relative accuracy of the smallest eigenvalues that set the step lengths (a lower bound: safe steps)."""
 
 
-@_jit
+@compiled
 def scaled_min_eigenvalue(
     A: np.ndarray, Linv: np.ndarray, D: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float
 ) -> float:
@@ -373,7 +364,7 @@ def scaled_min_eigenvalue(
 
 
 # ----------------------------------------------------------------------------- the iteration
-@_jit
+@compiled
 def newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
     """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)`` from
     ``W = (Rc - X Rd) S^-1`` (flat), refining ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``.
@@ -399,7 +390,7 @@ def newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L
     return dz, dS, dX
 
 
-@_jit
+@compiled
 def step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float):
     """Largest steps keeping ``X + a dX`` and ``S + a dS`` PD, times ``step_fraction``, at most 1."""
     # eigenvalues >= -step_fraction give a full step: only smaller ones need to be found
@@ -410,7 +401,7 @@ def step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float
     return ap, ad
 
 
-@_jit
+@compiled
 def stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, n_gaps) -> int:
     """``INFEASIBLE``, ``UNBOUNDED`` or ``STALLED`` if the iterations should stop, else ``CONVERGED`` (go on);
     records this iteration's gap in ``gaps[n_gaps]`` (the stall test's history) unless infeasible or unbounded."""
@@ -426,7 +417,7 @@ def stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, n_gaps)
     return CONVERGED
 
 
-@_jit
+@compiled
 def schur_factor(M: np.ndarray):
     """Cholesky factor of the Schur complement ``M`` (p, p), with a tiny diagonal regularization if
     needed; ``(L, ok)``."""
@@ -443,7 +434,7 @@ def schur_factor(M: np.ndarray):
     return L, cholesky(M2, L)
 
 
-@_jit
+@compiled
 def iterate(
     c, F0, ptr, rows, cols, vals, pos, offs, sizes, z, X, S,
     tol_gap: float, tol_feas: float, max_iter: int, step_fraction: float, refine: int, refine_fraction: float,
@@ -535,7 +526,7 @@ def iterate(
 
 
 # ----------------------------------------------------------------------------- one solve
-@_jit
+@compiled
 def symmetrize_blocks(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> None:
     """``A_b <- (A_b + A_b') / 2`` for every block, in place."""
     for b in range(sizes.size):
@@ -548,7 +539,7 @@ def symmetrize_blocks(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> Non
                 Ab[j, i] = v
 
 
-@_jit
+@compiled
 def equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p):
     """The diagonal congruence ``D_b F_b D_b``, ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))`` (``i = 0..p``;
     ``diag_F`` (dim,) holds ``max_{i >= 1} |(F_bi)_kk|`` of the stacked diagonal of all blocks), then
@@ -586,7 +577,7 @@ def equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p):
     return F0 * dd, scaled, dd, nu
 
 
-@_jit
+@compiled
 def min_eigenvalue_floor(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray, floor: float) -> float:
     """``min(floor, min_b lambda_min(A_b))``: one Cholesky test of ``A_b - lam I`` per block against the
     smallest value so far, the eigenvalue (exact to a few ulps) only of the blocks that fail it."""
@@ -602,7 +593,7 @@ def min_eigenvalue_floor(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray, flo
     return lam
 
 
-@_jit
+@compiled
 def initial_point(c, F0, ptr, rows, cols, vals, pos, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
     """``(z, X, S)`` (p,), flat, flat to start from, in the equilibrated problem: SDPT3's initial point
     ``X = xi I, S = eta I, z = 0`` scaled by ``start_scale`` (cold), or (warm) ``z_warm``,
@@ -628,7 +619,7 @@ def initial_point(c, F0, ptr, rows, cols, vals, pos, offs, sizes, p, z_warm, X_w
     return z_warm.copy(), X_warm + warm_x * xi * eye, Fz + max(warm_s * eta, -2.0 * lam) * eye
 
 
-@_jit
+@compiled
 def solve(
     c, F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, z_warm, X_warm, warm: bool,
     start_scale: float, warm_x: float, warm_s: float,
