@@ -235,8 +235,9 @@ def _compare_gamma(vehicle, count, seed):
     assert len(rel_tight) >= count // 2  # tight Clarabel ends optimal_inaccurate on ~1 state in 4
     assert max(rel_tight) < 1e-5, f"worst relative gamma difference to tight Clarabel {max(rel_tight):.2e}"
     # default Clarabel solves with the 1e-5 back-off (its plain solutions are slightly infeasible):
-    # feasible, so never below the IPM's optimum, and up to ~0.8% above it on these states
-    assert max(rel_default) < 1e-6 and -2e-2 < min(rel_default)
+    # feasible, so never below the IPM's optimum, and above it by the back-off's loss: up to 0.8% on the
+    # 15 default states, 2.3% on one of the 200 slow ones (the IPM's own accuracy is the tight check above)
+    assert max(rel_default) < 1e-6 and -3e-2 < min(rel_default)
 
 
 def test_vehicle_ipm_gamma_matches_clarabel(vehicle):
