@@ -62,9 +62,11 @@ __all__ = [
     "geometric_states",
 ]
 
-CACHE_FORMAT_VERSION: int = 2
-"""Bumped whenever the table format or the design algorithm changes (invalidates caches).
-2: tables built with the IPM (Clarabel's tables were not certificates) and certified."""
+CACHE_FORMAT_VERSION: int = 3
+"""Bumped whenever the table format, the design algorithm or the solver's numerics change (invalidates
+caches, so that a cached table is the one this code builds).
+2: tables built with the IPM (Clarabel's tables were not certificates) and certified.
+3: the compiled IPM (its gains differ from the numpy IPM's by up to 7e-8)."""
 
 INTERPOLATION_MARGIN: float = CERTIFICATE_TOL
 """Smallest margin of Wan & Kothare's condition accepted for interpolation: the condition is a
