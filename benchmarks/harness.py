@@ -325,6 +325,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     }
     started = time.perf_counter()
     env = None
+    froze = False
     try:
         env = make_env(task)
         obs, info = env.reset(seed=int(task.seed))
@@ -351,9 +352,12 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
         # the objects alive now (modules, solvers, the env) are exempt from the collector during the
         # episode: a full collection then walks only the episode's own objects, not a 60-200 ms pause
-        # inside a timed step (measured in the one-worker run); gc.unfreeze in `finally`
-        gc.collect()
-        gc.freeze()
+        # inside a timed step (measured in the one-worker run); undone in `finally`, and left alone if
+        # the caller froze objects itself (gc.unfreeze would undo theirs)
+        if gc.get_freeze_count() == 0:
+            gc.collect()
+            gc.freeze()
+            froze = True
         for step in itertools.count():
             if step > max_steps:
                 raise RuntimeError(
@@ -402,7 +406,8 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6),
         )
     finally:
-        gc.unfreeze()
+        if froze:
+            gc.unfreeze()
         if env is not None:
             env.close()
     record["wall_time_s"] = time.perf_counter() - started

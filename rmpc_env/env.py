@@ -355,10 +355,10 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
         Overridden because highway-env's factories know only highway-env's types. A space
         equal to the current one is kept (the same object across resets). ``AbstractEnv.reset``
-        calls this twice per reset: the observation type (no state of its own) and both
-        spaces are rebuilt only when the configuration keys they depend on change
-        (:meth:`_space_keys`); the action type is new at every call (it holds the episode's
-        last action).
+        calls this twice per reset: the observation type (no episode state; its cached road-row
+        template is keyed on the road geometry) and both spaces are rebuilt only when the
+        configuration keys they depend on change (:meth:`_space_keys`); the action type is new at
+        every call (it holds the episode's last action).
         """
         cfg = self.config
         observation_key, action_key = self._space_keys()

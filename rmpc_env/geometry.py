@@ -21,9 +21,10 @@ from rmpc_env._jit import compiled
 __all__ = ["SEPARATION_MARGIN_M", "rectangle_distance"]
 
 SEPARATION_MARGIN_M = 1e-6
-"""Gap (m) by which :func:`rectangle_distance` wants the rectangles apart on a separating axis
-before it answers itself: far above the round-off of the projections (~1e-11 m for
-coordinates up to 1e5 m), so that no vertex of one is inside the other."""
+"""Gap (m) by which :func:`rectangle_distance` (and :func:`rmpc_env.traffic.clearly_separated`,
+the collision test's skip) wants the rectangles apart on a separating axis before it answers
+itself: far above the round-off of the projections (~1e-11 m for coordinates up to 1e5 m), so
+that no vertex of one is inside the other."""
 
 
 @compiled

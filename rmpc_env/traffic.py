@@ -25,7 +25,7 @@ from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
 
-from rmpc_env.geometry import rectangle_distance
+from rmpc_env.geometry import SEPARATION_MARGIN_M, rectangle_distance
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, PEDESTRIAN_SIZE_M, Kind
 
@@ -509,12 +509,6 @@ def footprint(road_user: RoadObject) -> list[tuple[float, float]]:
     c, s = math.cos(road_user.heading), math.sin(road_user.heading)
     hl, hw = 0.5 * road_user.LENGTH, 0.5 * road_user.WIDTH
     return [(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))]
-
-
-SEPARATION_MARGIN_M = 1e-6
-"""Gap (m) by which :func:`clearly_separated` wants the shapes apart: far above the round-off
-of the projections (~1e-11 m for coordinates up to 1e5 m), so highway-env's own arithmetic
-finds the same gaps positive."""
 
 
 def clearly_separated(road_user: RoadObject, other: RoadObject, dt: float) -> bool:

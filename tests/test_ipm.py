@@ -403,6 +403,26 @@ def test_kernel_step_eigenvalues_match_the_dense_formula():
             assert kernels.min_eigenvalue_floor(A, offs, sz, floor) == pytest.approx(min(floor, eig_A), rel=1e-12)
 
 
+@pytest.mark.parametrize("step_fraction", [0.91, 0.93, 0.94, 0.95, 0.99])
+def test_kernel_step_is_exactly_full_when_no_eigenvalue_is_below_the_floor(step_fraction):
+    """Directions that keep ``X, S`` PD for any step give ``(1.0, 1.0)`` exactly (the full step whose
+    dual point is recomputed from ``z``), for any ``step_fraction``: ``step_fraction / step_fraction``
+    need not round to 1 (it does not for 0.95)."""
+    rng = np.random.default_rng(7)
+    sizes = [7, 17]
+    sz = np.asarray(sizes, dtype=np.int64)
+    offs = np.concatenate([[0], np.cumsum(sz**2)]).astype(np.int64)
+    X, S = _random_pd_flat(rng, sizes), _random_pd_flat(rng, sizes)
+    L_inv = [
+        np.concatenate(
+            [np.linalg.inv(np.linalg.cholesky(M[o : o + k * k].reshape(k, k))).ravel() for k, o in zip(sizes, offs)]
+        )
+        for M in (X, S)
+    ]
+    dX, dS = 0.1 * _random_pd_flat(rng, sizes), 0.1 * _random_pd_flat(rng, sizes)  # PD directions: no boundary
+    assert kernels.step_lengths(X, S, L_inv[0], L_inv[1], dX, dS, offs, sz, step_fraction) == (1.0, 1.0)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_feasible_lmi_programs_match_clarabel(seed):
     """Random sparse programs with a strictly feasible ``z0`` and a strictly dual feasible ``X0``

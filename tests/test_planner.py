@@ -253,6 +253,19 @@ def test_lateral_acceleration_bound_and_duration_follow_road_mu():
     assert planner.lane_change_duration_s == pytest.approx(3.5)
 
 
+def test_a_road_narrower_than_twice_its_guard_is_refused_by_the_compiled_cost():
+    """The compiled cost has no check of its own: the planner refuses the road before optimizing,
+    with the road potential's message (it used to raise inside the optimizer)."""
+    planner = APFPlanner()
+    obs = make_obs()
+    road = np.array(obs["road"], copy=True)
+    road[-2:] = (0.0, 0.5)  # narrower than the ego: no centre position is inside the guards
+    obs["road"] = road
+    planner.reset(obs)
+    with pytest.raises(ValueError, match=r"road edges .* must be more than 2\*road_guard_m"):
+        planner.step(obs)
+
+
 def test_road_mu_is_read_from_every_observation_and_never_from_info():
     planner = APFPlanner()
     planner.reset(None, {"road_mu": 0.3})  # info is not read

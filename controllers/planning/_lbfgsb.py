@@ -5,15 +5,18 @@
 problem (``N_traj = 40`` variables) spends in the cost and in ``setulb`` together.
 :func:`lbfgsb_minimize` runs the same reverse-communication loop as scipy's
 ``_minimize_lbfgsb`` (same ``setulb``, same stopping rules, hence the same iterates) without
-those layers: the cost function writes its gradient into the routine's own array.
+those layers: the cost function writes its gradient into the routine's own array. scipy's
+``maxfun`` (15 000 evaluations) is not checked: the planner's iteration budget keeps a replan
+far below it (at most ~1 600 evaluations).
 
 scipy 1.15 replaced the Fortran routine by a C translation with another signature; on an
 older scipy (or if the private routine is not there) :func:`lbfgsb_minimize` calls
-:func:`scipy.optimize.minimize` instead, with the same options.
+:func:`scipy.optimize.minimize` instead, with the same options, and warns once at import.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -30,6 +33,13 @@ try:  # scipy >= 1.15: setulb(m, x, l, u, nbd, f, g, factr, pgtol, wa, iwa, task
     _DIRECT = (_major, _minor) >= (1, 15) and hasattr(_lbfgsb, "setulb")
 except (ImportError, ValueError):  # pragma: no cover - depends on the installed scipy
     _DIRECT = False
+if not _DIRECT:  # pragma: no cover - depends on the installed scipy
+    warnings.warn(
+        f"scipy {scipy.__version__} has no L-BFGS-B routine setulb in its 1.15 form: the APF planner "
+        "uses scipy.optimize.minimize instead (the same iterates, several times slower per replan)",
+        RuntimeWarning,
+        stacklevel=2,
+    )
 
 _EPS = float(np.finfo(float).eps)
 

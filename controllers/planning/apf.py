@@ -80,6 +80,7 @@ from controllers.planning import _kernels
 from controllers.planning._lbfgsb import lbfgsb_minimize
 from controllers.planning.potentials import (
     PotentialParams,
+    check_road_edges,
     lane_marks,
     predict_objects,
     road_edges,
@@ -474,6 +475,7 @@ class APFPlanner:
         sx = sigma_x(dx, ego_vx_world - objs["vx"], objs["length"], cfg.potentials.eps_m)
         road = np.asarray(obs["road"], float)
         y_min, y_max = road_edges(road, cfg.potentials)
+        check_road_edges(y_min, y_max, cfg.potentials.road_guard_m)  # the compiled cost assumes it
         pp = cfg.potentials
         params = np.empty(_kernels.N_PARAMS)
         params[_kernels.P_Y_MIN], params[_kernels.P_Y_MAX], params[_kernels.P_GUARD] = y_min, y_max, pp.road_guard_m

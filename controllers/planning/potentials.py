@@ -36,6 +36,7 @@ from rmpc_env.spec import EGO_FEATURES, EGO_LENGTH_M, EGO_WIDTH_M, V2X_FEATURES,
 
 __all__ = [
     "PotentialParams",
+    "check_road_edges",
     "lane_marks",
     "lane_potential",
     "obstacle_potential",
@@ -162,6 +163,13 @@ def _road_formula(y: np.ndarray, y_min: float, y_max: float, eta: float) -> tupl
     return 0.5 * eta * f**2, eta * f * df, eta * (df**2 + f * ddf)
 
 
+def check_road_edges(y_min: float, y_max: float, guard_m: float) -> None:
+    """Raise ``ValueError`` unless the road edges (m) are more than ``2 guard_m`` apart (the road
+    potential's formula is then defined between the guard points)."""
+    if not y_max - y_min > 2.0 * guard_m:
+        raise ValueError(f"road edges y_min={y_min}, y_max={y_max} must be more than 2*road_guard_m={2 * guard_m} apart")
+
+
 def road_potential(
     y: np.ndarray, y_min: float, y_max: float, eta: float, guard_m: float, wall_curvature: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -177,8 +185,7 @@ def road_potential(
     :param y_min: lower road edge (m)
     :param y_max: upper road edge (m), ``> y_min + 2 guard_m``
     """
-    if not y_max - y_min > 2.0 * guard_m:
-        raise ValueError(f"road edges y_min={y_min}, y_max={y_max} must be more than 2*road_guard_m={2 * guard_m} apart")
+    check_road_edges(y_min, y_max, guard_m)
     y = np.asarray(y, float)
     lo, hi = y_min + guard_m, y_max - guard_m
     yc = np.clip(y, lo, hi)

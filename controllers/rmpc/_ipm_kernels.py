@@ -396,8 +396,9 @@ def step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float
     # eigenvalues >= -step_fraction give a full step: only smaller ones need to be found
     lam_p = scaled_min_eigenvalue(X, LX_inv, dX, offs, sizes, -step_fraction)
     lam_d = scaled_min_eigenvalue(S, LS_inv, dS, offs, sizes, -step_fraction)
-    ap = 1.0 if lam_p >= 0 else min(1.0, step_fraction * (-1.0 / lam_p))
-    ad = 1.0 if lam_d >= 0 else min(1.0, step_fraction * (-1.0 / lam_d))
+    # exactly 1.0 at the floor: step_fraction * (1 / step_fraction) need not round to 1 (e.g. 0.95)
+    ap = 1.0 if lam_p >= -step_fraction else min(1.0, step_fraction * (-1.0 / lam_p))
+    ad = 1.0 if lam_d >= -step_fraction else min(1.0, step_fraction * (-1.0 / lam_d))
     return ap, ad
 
 

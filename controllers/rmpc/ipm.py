@@ -20,8 +20,9 @@ definite: the smallest eigenvalue of ``L^-1 dX L^-T`` over the blocks, where a b
 tested by one Cholesky factorization of ``dX - lam X`` against the smallest value so far
 (``-step_fraction`` to begin with: above it the step is full) and only the blocks that fail
 it get their eigenvalue (Householder tridiagonalization and Sturm bisection, a lower bound
-to a relative 1e-7, so the steps are never too long for it); the Cholesky test of the new
-point halves both steps if it fails. Equilibration, start, iterations and the final
+to a relative 1e-7, so a computed step is not longer than that bound allows); the Cholesky
+test of the new point, which is what guarantees positive definiteness, halves both steps if
+it fails. Equilibration, start, iterations and the final
 eigenvalues run in one compiled call (:mod:`controllers.rmpc._ipm_kernels`, numba, compiled
 on first use and cached on disk).
 

@@ -66,7 +66,9 @@ CACHE_FORMAT_VERSION: int = 3
 """Bumped whenever the table format, the design algorithm or the solver's numerics change (invalidates
 caches, so that a cached table is the one this code builds).
 2: tables built with the IPM (Clarabel's tables were not certificates) and certified.
-3: the compiled IPM (its gains differ from the numpy IPM's by up to 7e-8)."""
+3: the compiled IPM (its gains differ from the numpy IPM's by up to 7e-8). The key does not record
+whether numba compiled the solver: under ``NUMBA_DISABLE_JIT=1`` a table built fresh may differ from a
+cached one in the last digits (both are certified at load)."""
 
 INTERPOLATION_MARGIN: float = CERTIFICATE_TOL
 """Smallest margin of Wan & Kothare's condition accepted for interpolation: the condition is a
