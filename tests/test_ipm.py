@@ -265,6 +265,38 @@ def test_ipm_failure_falls_back_to_clarabel_and_says_so(monkeypatch):
     assert sol.solver == "CLARABEL" and "max_iterations" in sol.fallback
 
 
+def test_stalled_ipm_solve_is_retried_at_another_step_fraction_and_says_so(monkeypatch):
+    """A cold solve that stalls is re-solved once at IPM_RETRY_STEP_FRACTION (flag ``ipm_retry``, still
+    the IPM, no Clarabel fallback); an infeasible one is not retried."""
+    from controllers.rmpc.lmi import IPM_RETRY_STEP_FRACTION
+
+    problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM", warm_start=False)
+    x = np.array([0.05, 0.0])
+    clean = problem.solve(x)
+    assert clean.ipm_retry is None
+    original, fractions = LMIProgram.solve, []
+
+    def stalls_at_the_default(self, offsets, **options):
+        fractions.append(options.get("step_fraction"))
+        if options.get("step_fraction") is None:
+            raise SDPError("forced stall", status="stalled", iterations=7)
+        return original(self, offsets, **options)
+
+    monkeypatch.setattr(LMIProgram, "solve", stalls_at_the_default)
+    sol = problem.solve(x)
+    assert fractions == [None, IPM_RETRY_STEP_FRACTION]
+    assert sol.solver == "IPM" and sol.fallback is None and "stalled" in sol.ipm_retry
+    assert sol.gamma == pytest.approx(clean.gamma, rel=1e-6)
+
+    def infeasible(self, offsets, **options):
+        fractions.append(options.get("step_fraction"))
+        raise SDPError("forced", status="infeasible")
+
+    fractions.clear()
+    monkeypatch.setattr(LMIProgram, "solve", infeasible)
+    assert problem.solve(x).solver == "CLARABEL" and fractions == [None]
+
+
 def test_unverified_ipm_result_is_never_accepted(monkeypatch):
     problem = KothareProblem(KOTHARE_VERTICES, np.eye(2), np.array([[2e-5]]), 2.0, solver="IPM")
     x = np.array([0.05, 0.0])

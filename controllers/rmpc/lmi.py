@@ -24,8 +24,9 @@ matrices of the LMIs in the scalar variables ``(Q upper triangle, Y, gamma)`` (2
 6-state, 1-input vehicle model) are extracted once from :meth:`KothareProblem.blocks`,
 so both paths solve exactly the same LMIs (the IPM without repeated blocks, e.g. a state bound
 whose row is the same at every vertex; verification checks them all), each solve starting
-from the previous solution (``warm_start``); when the IPM fails or its result does not
-verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
+from the previous solution (``warm_start``); a cold solve that stalls is retried once at
+another step fraction (``KothareSolution.ipm_retry``); when the IPM still fails or its result
+does not verify, the problem is re-solved with the cvxpy fallback solver (Clarabel) and the
 solution says so (``KothareSolution.fallback``).
 
 **Screening** (``screen=True``, IPM only; the online tracker's setting): most LMIs are far from binding (on the vehicle's
@@ -93,6 +94,14 @@ SOLVERS: tuple[str, ...] = (FAST_SOLVER, *SDP_SOLVERS)
 """Every accepted ``solver`` name."""
 
 _IPM_DEFAULTS: dict[str, Any] = {"tol_gap": 1e-6, "tol_feas": 1e-6, "max_iter": 60}
+
+IPM_RETRY_STEP_FRACTION: float = 0.9
+"""Step fraction of the one retry of a cold IPM solve that stalled, hit its iteration limit or broke
+down (the solver's default is 0.93): the end game of an ill-conditioned problem can fail at one step
+fraction and converge at another (measured: level 0 of the ``c`` = 1 table of the 25-26.25 m/s cell
+stalls at 0.93 and converges at 0.85, 0.9 and 0.95). Reported in ``KothareSolution.ipm_retry``."""
+
+_IPM_RETRY_STATUSES = ("stalled", "max_iterations", "numerical_error")
 
 DEFAULT_VERIFY_TOL: float = CERTIFICATE_TOL
 """Allowed relative violation of a certified property after a solve (round-off only)."""
@@ -189,6 +198,8 @@ class KothareSolution:
         comes from the fallback solver; ``None`` otherwise
     :param screened_out: the certificate conditions whose LMI blocks the IPM left out of this
         solve (``screen=True``); each held strictly afterwards
+    :param ipm_retry: why the IPM solve was repeated at :data:`IPM_RETRY_STEP_FRACTION` (its first
+        failure), when this solution comes from that retry; ``None`` otherwise
     """
 
     gamma: float
@@ -202,6 +213,7 @@ class KothareSolution:
     iterations: int | None = None
     fallback: str | None = None
     screened_out: tuple[str, ...] = ()
+    ipm_retry: str | None = None
 
     @property
     def worst_margin(self) -> tuple[str, float]:
@@ -376,6 +388,7 @@ class KothareProblem:
         self.screen = bool(screen)
         self.screen_retries = 0  # screened solves re-solved with every block
         self._screen_margins: dict[str, float] | None = None  # certificate margins of the last IPM solution
+        self._ipm_retry: str | None = None  # why the last IPM solve was retried (KothareSolution.ipm_retry)
         self._programs: dict[tuple[int, ...], LMIProgram] = {}  # the IPM's programs by the blocks they hold
         self._coef: list[np.ndarray] = []  # F_bi of every block (p, s_b, s_b)
 
@@ -614,6 +627,7 @@ class KothareProblem:
         :param blocks: the blocks to solve with (indices into :attr:`block_names`); ``None``: every
             distinct block (:attr:`ipm_blocks`)
         """
+        self._ipm_retry = None
         if self.program is None:
             self._build_program()
         blocks = tuple(self.ipm_blocks) if blocks is None else blocks
@@ -627,7 +641,13 @@ class KothareProblem:
             except SDPError:
                 self._last_ipm = None  # retried below from the default start
         if res is None:
-            res = program.solve(offsets, **self.solver_options)
+            try:
+                res = program.solve(offsets, **self.solver_options)
+            except SDPError as exc:
+                if exc.status not in _IPM_RETRY_STATUSES:
+                    raise
+                res = program.solve(offsets, step_fraction=IPM_RETRY_STEP_FRACTION, **self.solver_options)
+                self._ipm_retry = f"{exc.status} at the default step fraction: {exc}"
         if self.warm_start:
             self._last_ipm, self._last_ipm_blocks = res, blocks
         gamma, Q, Y = self._variables(res.z)
@@ -709,8 +729,10 @@ class KothareProblem:
     def solve(self, x: np.ndarray, Q_outer: np.ndarray | None = None) -> KothareSolution:
         """Solve for the state ``x`` (n,) and return the verified solution.
 
-        With ``solver="IPM"``: a failed or unverified IPM solve is re-solved with the
-        fallback solver (``KothareSolution.fallback`` says why); without a fallback it raises.
+        With ``solver="IPM"``: a cold IPM solve that stalls, hits its iteration limit or breaks down
+        is solved once more at :data:`IPM_RETRY_STEP_FRACTION` (``KothareSolution.ipm_retry`` says
+        why); a failed or unverified IPM solve is then re-solved with the fallback solver
+        (``KothareSolution.fallback`` says why); without a fallback it raises.
 
         :param Q_outer: (n, n), required iff the problem is ``nested``
         :raises LMIError: infeasible, inaccurate, or the solution fails verification
@@ -751,6 +773,7 @@ class KothareProblem:
                     margins=margins,
                     iterations=iterations,
                     screened_out=screened_out,
+                    ipm_retry=self._ipm_retry,
                 )
             except (SDPError, LMIError) as exc:
                 if self.fallback_solver is None:

@@ -62,13 +62,14 @@ __all__ = [
     "geometric_states",
 ]
 
-CACHE_FORMAT_VERSION: int = 3
+CACHE_FORMAT_VERSION: int = 4
 """Bumped whenever the table format, the design algorithm or the solver's numerics change (invalidates
 caches, so that a cached table is the one this code builds).
 2: tables built with the IPM (Clarabel's tables were not certificates) and certified.
 3: the compiled IPM (its gains differ from the numpy IPM's by up to 7e-8). The key does not record
 whether numba compiled the solver: under ``NUMBA_DISABLE_JIT=1`` a table built fresh may differ from a
-cached one in the last digits (both are certified at load)."""
+cached one in the last digits (both are certified at load).
+4: a level whose IPM solve stalls is re-solved at ``lmi.IPM_RETRY_STEP_FRACTION`` before Clarabel."""
 
 INTERPOLATION_MARGIN: float = CERTIFICATE_TOL
 """Smallest margin of Wan & Kothare's condition accepted for interpolation: the condition is a
