@@ -18,7 +18,7 @@ import math
 
 from rmpc_env._jit import compiled
 
-__all__ = ["SEPARATION_MARGIN_M", "rectangle_distance"]
+__all__ = ["SEPARATION_MARGIN_M", "rectangle_corners", "rectangle_distance"]
 
 SEPARATION_MARGIN_M = 1e-6
 """Gap (m) by which :func:`rectangle_distance` (and :func:`rmpc_env.traffic.clearly_separated`,
@@ -95,7 +95,7 @@ def _envelope_distance_squared(
 
 
 @compiled
-def _corners(
+def rectangle_corners(
     x: float, y: float, heading: float, length: float, width: float
 ) -> tuple[tuple[float, float, float, float, float], tuple[float, float, float, float, float]]:  # fmt: skip
     """``x`` and ``y`` of the closed ring of :func:`rmpc_env.traffic.footprint` (its 4 corners, then the first again)."""
@@ -139,8 +139,8 @@ def rectangle_distance(
         for rectangles separated by more than :data:`SEPARATION_MARGIN_M`; ``-1.0`` otherwise
         (overlapping or nearly touching: ask shapely)
     """
-    xs, ys = _corners(x, y, heading, length, width)
-    xs2, ys2 = _corners(x2, y2, heading2, length2, width2)
+    xs, ys = rectangle_corners(x, y, heading, length, width)
+    xs2, ys2 = rectangle_corners(x2, y2, heading2, length2, width2)
     if not _separated(xs, ys, xs2, ys2, heading, heading2):
         return -1.0
     # GEOS DistanceOp::computeMinDistance(line0, line1): the envelope of the second ring,

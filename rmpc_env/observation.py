@@ -16,6 +16,7 @@ config key ``observation_mode`` (:data:`rmpc_env.spec.OBSERVATION_MODES`):
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -33,7 +34,7 @@ from rmpc_env.spec import (
     Kind,
     Obj,
 )
-from rmpc_env.traffic import Pedestrian, _is_a, kind_of
+from rmpc_env.traffic import Pedestrian, is_a, kind_of
 
 if TYPE_CHECKING:
     from rmpc_env.env import RmpcLaneChangeEnv
@@ -84,10 +85,6 @@ RELATIVE_SPEED_SCALE_MPS = 30.0
 """Scale of a road user's velocity relative to the ego's in the normalized observation (m/s)."""
 WARNING_TIME_SCALE_S = 10.0
 """Scale of the time since the V2X warning in the normalized observation (s)."""
-
-
-def _first(candidate: tuple) -> float:
-    return candidate[0]
 
 
 class LaneChangeObservation(ObservationType):
@@ -172,7 +169,7 @@ class LaneChangeObservation(ObservationType):
         candidates = []
         observer = self.observer_vehicle
         for other in env.road.vehicles + env.road.objects:
-            pedestrian = _is_a(other, Pedestrian)
+            pedestrian = is_a(other, Pedestrian)
             if other is observer or (pedestrian and not other.visible):
                 continue
             p = other.position
@@ -180,7 +177,7 @@ class LaneChangeObservation(ObservationType):
             d2 = dx * dx + dy * dy
             if d2 <= range2:
                 candidates.append((d2, dx, dy, other, pedestrian))
-        candidates.sort(key=_first)
+        candidates.sort(key=itemgetter(0))
         rows = []
         for _d2, dx, dy, other, pedestrian in candidates[:n]:
             vel = other.velocity

@@ -25,7 +25,7 @@ from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, Obstacle, RoadObject
 
-from rmpc_env.geometry import SEPARATION_MARGIN_M, rectangle_distance
+from rmpc_env.geometry import SEPARATION_MARGIN_M, rectangle_corners, rectangle_distance
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, PEDESTRIAN_SIZE_M, Kind
 
@@ -41,6 +41,7 @@ __all__ = [
     "clearance",
     "clearly_separated",
     "footprint",
+    "is_a",
     "kind_of",
     "planar_velocity",
 ]
@@ -48,7 +49,7 @@ __all__ = [
 ROAD_NODES = ("a", "b")
 
 
-def _is_a(road_user: object, cls: type) -> bool:
+def is_a(road_user: object, cls: type) -> bool:
     """``isinstance(road_user, cls)`` for classes without virtual subclasses, as a look-up in the
     type's ``__mro__``: highway-env's road objects are ABCs, whose ``isinstance`` goes through
     ``ABCMeta.__instancecheck__`` (several times per road user and frame)."""
@@ -139,9 +140,7 @@ class TrafficRoad(Road):
     def road_user_positions(self) -> list[tuple[RoadObject, float, float]]:
         """``(road_user, x, y)`` of ``vehicles + objects`` without the landmarks, the candidates of
         :meth:`neighbour_vehicles`."""
-        return [
-            (v, float(v.position[0]), float(v.position[1])) for v in self.vehicles + self.objects if not _is_a(v, Landmark)
-        ]
+        return [(v, float(v.position[0]), float(v.position[1])) for v in self.vehicles + self.objects if not is_a(v, Landmark)]
 
     def act(self) -> None:
         """highway-env's ``Road.act``: every vehicle decides. No road user moves while they
@@ -257,7 +256,7 @@ class EgoVehicle(Vehicle):
 def planar_velocity(road_user: RoadObject) -> tuple[float, float]:
     """World-frame velocity ``(vx, vy)`` (m/s) of a road user as floats: the values of its
     ``velocity`` (highway-env's ``speed * (cos heading, sin heading)``, the ego's plant velocity)."""
-    if _is_a(road_user, EgoVehicle):
+    if is_a(road_user, EgoVehicle):
         return road_user.velocity_xy()
     speed, heading = road_user.speed, road_user.heading
     return speed * math.cos(heading), speed * math.sin(heading)
@@ -297,7 +296,7 @@ class HumanVehicle(IDMVehicle):
     ) -> float:
         """highway-env's ``IDMVehicle.acceleration`` (the IDM, m/s^2) in float math
         (``x ** y`` is the C ``pow`` that ``np.power`` calls)."""
-        if not ego_vehicle or not _is_a(ego_vehicle, Vehicle):
+        if not ego_vehicle or not is_a(ego_vehicle, Vehicle):
             return 0
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
@@ -492,9 +491,9 @@ def make_slow_vehicle(road: Road, position: Sequence[float], speed_mps: float, l
 
 def kind_of(road_user: object) -> Kind:
     """Observation ``kind`` code of a road user: pedestrian, static obstacle, else vehicle."""
-    if _is_a(road_user, Pedestrian):
+    if is_a(road_user, Pedestrian):
         return Kind.PEDESTRIAN
-    if _is_a(road_user, Obstacle):
+    if is_a(road_user, Obstacle):
         return Kind.OBSTACLE
     return Kind.VEHICLE
 
@@ -505,10 +504,11 @@ def footprint(road_user: RoadObject) -> list[tuple[float, float]]:
     The same points, in the same order, as highway-env's ``RoadObject.polygon()`` (without
     its repeated first point), computed in float math.
     """
-    x, y = float(road_user.position[0]), float(road_user.position[1])
-    c, s = math.cos(road_user.heading), math.sin(road_user.heading)
-    hl, hw = 0.5 * road_user.LENGTH, 0.5 * road_user.WIDTH
-    return [(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))]
+    p = road_user.position
+    xs, ys = rectangle_corners(
+        float(p[0]), float(p[1]), float(road_user.heading), float(road_user.LENGTH), float(road_user.WIDTH)
+    )
+    return list(zip(xs[:4], ys[:4], strict=True))
 
 
 def clearly_separated(road_user: RoadObject, other: RoadObject, dt: float) -> bool:

@@ -222,18 +222,12 @@ class _Problem:
     y_free: np.ndarray  # (N,) y_k with u = 0
     G: np.ndarray  # (N, N) dy_k / du_j, lower triangular (y = y_free + G u)
     ref_gain: np.ndarray  # (N, N) the smoothed least-squares inverse of G (_reference_input)
-    v: float  # speed (m/s)
-    h: float  # optimization step (s)
     y_ref: np.ndarray  # (N,)
     x_term: np.ndarray  # (N, M) (x_k - x_obs,k)^2 / (2 sigma_x)
     y_obs: np.ndarray  # (N, M)
     sig_y: np.ndarray  # (N, M)
     marks: np.ndarray  # (1, K) lane-mark positions (m)
-    y_min: float
-    y_max: float
-    u_prev: float
-    road_guard_m: float  # J_road is the paper's formula on [y_min + guard, y_max - guard]
-    params: np.ndarray  # the scalars of the compiled cost (controllers.planning._kernels.P_*)
+    params: np.ndarray  # the scalars of the compiled cost (controllers.planning._kernels.P_*): road edges, weights, u_prev
     inv_sig_y: np.ndarray = field(init=False)  # (N, M) 1 / sigma_y
 
     def __post_init__(self) -> None:
@@ -241,6 +235,16 @@ class _Problem:
         self.x_term = np.ascontiguousarray(self.x_term, dtype=float)
         self.y_obs = np.ascontiguousarray(self.y_obs, dtype=float)
         self.marks = np.ascontiguousarray(self.marks, dtype=float)
+
+    @property
+    def y_min(self) -> float:
+        """Lower road edge for the ego's centre (m)."""
+        return float(self.params[_kernels.P_Y_MIN])
+
+    @property
+    def y_max(self) -> float:
+        """Upper road edge for the ego's centre (m)."""
+        return float(self.params[_kernels.P_Y_MAX])
 
     def fun_grad(self) -> Callable[[np.ndarray, np.ndarray], float]:
         """``f(u, grad) -> J_traj(u)``, its gradient written into ``grad``: the compiled
@@ -488,17 +492,11 @@ class APFPlanner:
             y_free=y_free,
             G=G,
             ref_gain=ref_gain,
-            v=v,
-            h=h,
             y_ref=self.reference(obs, t),
             x_term=dx**2 / (2.0 * sx),
             y_obs=y_obs,
             sig_y=sigma_y(objs["width"]),
             marks=lane_marks(road)[None, :],
-            y_min=y_min,
-            y_max=y_max,
-            u_prev=u_prev,
-            road_guard_m=cfg.potentials.road_guard_m,
             params=params,
         )
 
@@ -519,15 +517,10 @@ class APFPlanner:
 
     def _cost(self, u: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
         """``J_traj(u)`` and its analytic gradient (``y = y_free + G u``, ``du = D u - u_prev e_0``),
-        by the compiled :func:`controllers.planning._kernels.cost`."""
+        by the compiled :func:`controllers.planning._kernels.cost` (:meth:`_Problem.fun_grad`)."""
         grad = np.empty(len(u))
-        J = self._cost_into(np.ascontiguousarray(u, dtype=float), grad, pb)
+        J = pb.fun_grad()(np.ascontiguousarray(u, dtype=float), grad)
         return J, grad
-
-    @staticmethod
-    def _cost_into(u: np.ndarray, grad: np.ndarray, pb: _Problem) -> float:
-        """``J_traj(u)``, its gradient written into ``grad``."""
-        return _kernels.cost(u, pb.y_free, pb.G, pb.y_ref, pb.marks[0], pb.x_term, pb.y_obs, pb.inv_sig_y, pb.params, grad)
 
     def _syn(self, y: np.ndarray, pb: _Problem) -> tuple[float, np.ndarray]:
         """``sum_k J_syn(y_k)`` over the horizon and its derivative with respect to each ``y_k`` (1/m), shape (N,).
@@ -642,7 +635,7 @@ class APFPlanner:
         self._evaluations += int(res.get("nfev", 0))
         J0 = res.get("fun0")  # J(u0): the optimizer's first evaluation
         if J0 is None:
-            J0 = self._cost_into(u0, np.empty(cfg.n_traj), pb)
+            J0, _ = self._cost(u0, pb)
         ok = bool(np.all(np.isfinite(res.x))) and np.isfinite(res.fun) and res.status in (0, 1) and res.fun <= J0 + 1e-9
         if not ok:
             return None, np.inf, int(res.nit), f"L-BFGS-B status {res.status}: {res.message}"

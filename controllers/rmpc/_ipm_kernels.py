@@ -22,6 +22,8 @@ from rmpc_env._jit import compiled
 
 # status codes of :func:`solve` (the names are SDPError statuses)
 CONVERGED, MAX_ITERATIONS, INFEASIBLE, UNBOUNDED, STALLED, NUMERICAL_ERROR, START_NOT_PD = range(7)
+CONTINUE = -1
+"""What :func:`stop_status` returns when the iterations go on (not a status of :func:`solve`)."""
 STATUS_NAMES = ("converged", "max_iterations", "infeasible", "unbounded", "stalled", "numerical_error", "numerical_error")
 HISTORY_COLUMNS = ("obj", "gap", "pinf", "dinf", "sigma", "ap", "ad")
 """Columns of :func:`solve`'s per-iteration history (``sigma, ap, ad``: NaN on the last row)."""
@@ -365,7 +367,7 @@ def scaled_min_eigenvalue(
 
 # ----------------------------------------------------------------------------- the iteration
 @compiled
-def newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
+def newton_direction(ptr, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine: int, refine_tol: float):
     """Solve ``dX S + X dS = Rc``, ``dS = sum dz_i F_i + Rd``, ``A(dX) = rp``: ``(dz, dS, dX)`` from
     ``W = (Rc - X Rd) S^-1`` (flat), refining ``dz`` at most ``refine`` times while ``|A(dX) - rp| > refine_tol``.
 
@@ -404,7 +406,7 @@ def step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction: float
 
 @compiled
 def stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, n_gaps) -> int:
-    """``INFEASIBLE``, ``UNBOUNDED`` or ``STALLED`` if the iterations should stop, else ``CONVERGED`` (go on);
+    """``INFEASIBLE``, ``UNBOUNDED`` or ``STALLED`` if the iterations should stop, else ``CONTINUE``;
     records this iteration's gap in ``gaps[n_gaps]`` (the stall test's history) unless infeasible or unbounded."""
     trF0X = F0 @ X
     Ax = c - rp
@@ -415,7 +417,7 @@ def stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, n_gaps)
     gaps[n_gaps] = gap if dinf <= tol_feas else np.inf
     if n_gaps >= 5 and gaps[n_gaps - 5] < np.inf and gap >= 0.9 * gaps[n_gaps - 5]:
         return STALLED  # dual feasible, no progress in 5 iterations
-    return CONVERGED
+    return CONTINUE
 
 
 @compiled
@@ -473,7 +475,7 @@ def iterate(
         if converged and factor_blocks(Fz, Fz_L, offs, sizes):
             return CONVERGED, z, X, it, history[: it + 1]
         stop = stop_status(c, F0, X, z, rp, obj, gap, dinf, norm_c, tol_feas, gaps, it)
-        if stop != CONVERGED:
+        if stop != CONTINUE:
             status = stop
             break
         if it == max_iter:
@@ -493,7 +495,7 @@ def iterate(
         # predictor (affine scaling direction, Rc = -XS): only sets sigma and a second-order term;
         # W = (Rc - X Rd) S^-1 = -X F(z) S^-1
         W_a = -matmul_blocks(matmul_blocks(X, Fz, offs, sizes), S_inv, offs, sizes)
-        _dz, dS_a, dX_a = newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W_a, 0, 0.0)
+        _dz, dS_a, dX_a = newton_direction(ptr, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W_a, 0, 0.0)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX_a, dS_a, offs, sizes, step_fraction)
         gap_a = (X + ap * dX_a) @ (S + ad * dS_a)
         expon = max(1.0, 3.0 * min(ap, ad) ** 2)
@@ -501,7 +503,7 @@ def iterate(
         # corrector (centering + second-order term): Rc = sigma mu I - XS - dX_a dS_a
         W = W_a + sigma * mu * S_inv - matmul_blocks(matmul_blocks(dX_a, dS_a, offs, sizes), S_inv, offs, sizes)
         refine_tol = refine_fraction * max(np.sqrt(rp @ rp), tol_feas * norm_c)
-        dz, dS, dX = newton_direction(ptr, rows, cols, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine, refine_tol)
+        dz, dS, dX = newton_direction(ptr, vals, pos, offs, sizes, p, X, Rd, S_inv, L_M, rp, W, refine, refine_tol)
         ap, ad = step_lengths(X, S, LX_inv, LS_inv, dX, dS, offs, sizes, step_fraction)
         history[it, 4], history[it, 5], history[it, 6] = sigma, ap, ad
         # accept: halve both steps until X and S are PD (the eigenvalue bound is inexact near the boundary);
@@ -541,7 +543,7 @@ def symmetrize_blocks(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray) -> Non
 
 
 @compiled
-def equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p):
+def equilibrate(F0, diag_F, ptr, vals, pos, offs, sizes, p):
     """The diagonal congruence ``D_b F_b D_b``, ``D_b = diag(1/sqrt(max_i |(F_bi)_kk|))`` (``i = 0..p``;
     ``diag_F`` (dim,) holds ``max_{i >= 1} |(F_bi)_kk|`` of the stacked diagonal of all blocks), then
     unit-norm coefficient matrices (``z_i = w_i / nu_i``).
@@ -564,7 +566,6 @@ def equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p):
     scaled = np.empty_like(vals)
     nu = np.zeros(p)
     for b in range(sizes.size):
-        o, s = offs[b], sizes[b]
         for i in range(p):
             for e in range(ptr[b * p + i], ptr[b * p + i + 1]):
                 v = vals[e] * dd[pos[e]]
@@ -595,7 +596,7 @@ def min_eigenvalue_floor(A: np.ndarray, offs: np.ndarray, sizes: np.ndarray, flo
 
 
 @compiled
-def initial_point(c, F0, ptr, rows, cols, vals, pos, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
+def initial_point(c, F0, ptr, vals, pos, offs, sizes, p, z_warm, X_warm, warm: bool, start_scale, warm_x, warm_s):
     """``(z, X, S)`` (p,), flat, flat to start from, in the equilibrated problem: SDPT3's initial point
     ``X = xi I, S = eta I, z = 0`` scaled by ``start_scale`` (cold), or (warm) ``z_warm``,
     ``X_warm + warm_x xi I`` and ``F(z_warm) + max(warm_s eta, -2 lambda_min F(z_warm)) I``."""
@@ -635,10 +636,10 @@ def solve(
     p = c.size
     symmetrize_blocks(F0, offs, sizes)
     symmetrize_blocks(X_warm, offs, sizes)
-    F0s, svals, dd, nu = equilibrate(F0, diag_F, ptr, rows, cols, vals, pos, offs, sizes, p)
+    F0s, svals, dd, nu = equilibrate(F0, diag_F, ptr, vals, pos, offs, sizes, p)
     cs = c / nu
     z0, X0, S0 = initial_point(
-        cs, F0s, ptr, rows, cols, svals, pos, offs, sizes, p, z_warm * nu, X_warm / dd, warm, start_scale, warm_x, warm_s
+        cs, F0s, ptr, svals, pos, offs, sizes, p, z_warm * nu, X_warm / dd, warm, start_scale, warm_x, warm_s
     )
     status, w, Xs, iterations, history = iterate(
         cs, F0s, ptr, rows, cols, svals, pos, offs, sizes, z0, X0, S0,
