@@ -13,6 +13,7 @@ from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_w
 from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.offline import geometric_states
 from controllers.rmpc.trackers import (
+    LATERAL_ACCEL_ERROR_WEIGHT,
     TABLE_CORNERING,
     TABLE_CORNERING_LADDER,
     TRACKER_NAMES,
@@ -451,6 +452,19 @@ def test_lqr_matches_the_riccati_solution():
 def test_bad_options_raise_value_error(name, options, match):
     with pytest.raises(ValueError, match=match):
         make_tracker(name, use_cache=False, **options)
+
+
+def test_default_yaw_rate_error_weight_grows_with_the_speed_squared():
+    """The augmented trackers weight ``de_psi`` by ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2``, ``vx`` the top of the
+    speed cell (a cell's table is one design for all its speeds); the 4-state model and given weights are kept."""
+    assert TrackerDesign().weights(True)[0][3, 3] == pytest.approx(LATERAL_ACCEL_ERROR_WEIGHT * 15.0**2)
+    cell = TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0))
+    Qw, _ = cell.weights(True)
+    np.testing.assert_allclose(np.diag(Qw), [1.0, 0.1, 1.0, 30.0**2 / 150.0, 0.0, 0.0], rtol=1e-12)
+    assert TrackerDesign(speed_mps=28.75, speed_cell_mps=(28.75, 30.0)).weights(True)[0][3, 3] == Qw[3, 3]
+    np.testing.assert_array_equal(np.diag(cell.weights(False)[0]), [1.0, 0.1, 1.0, 0.1])
+    given = (1.0, 0.1, 1.0, 0.1, 0.0, 0.0)
+    np.testing.assert_array_equal(np.diag(TrackerDesign(speed_mps=29.0, state_weights=given).weights(True)[0]), given)
 
 
 def test_table_design_states_lie_in_a_curve(offline, cache_dir):

@@ -37,3 +37,24 @@ def test_sliding_steps_counts_a_real_episode():
     row = sliding_steps(task)
     assert row["steps"] == 60 and row["sliding_steps"] == 0 and 0.0 < row["peak_ratio"] < 1.0
     assert not row["crashed"] and not row["offroad"]
+
+
+@pytest.mark.parametrize(
+    ("state_weights", "keeps_grip"),
+    [(None, True), ((1.0, 0.1, 1.0, 0.1, 0.0, 0.0), False)],
+    ids=["scheduled-yaw-rate-weight", "flat-0.1"],
+)
+def test_the_yaw_rate_error_weight_keeps_offline_in_grip_at_30_mps(state_weights, keeps_grip):
+    """``unexpected``, mu 0.5, seed 1 at 30 m/s (README, "Speed range"): with the default yaw-rate-error
+    weight (6 at 30 m/s) ``offline`` completes without a sliding step; with the flat 0.1 of the previous
+    design it drives the tyres beyond the sliding slip and does not complete."""
+    options = {} if state_weights is None else {"state_weights": state_weights}
+    env_config = {"randomize_scenario": True, "speed": 30.0}
+    task = EpisodeTask("offline", "unexpected", 0.5, 1, env_config=env_config, keep_series=False, controller_options=options)
+    row = sliding_steps(task)
+    if keeps_grip:
+        assert row["sliding_steps"] == 0 and row["peak_ratio"] < 1.0
+        assert row["completed"] and not row["crashed"] and not row["offroad"]
+    else:
+        assert row["sliding_steps"] > 10 and row["peak_ratio"] > 1.0
+        assert row["crashed"] or row["offroad"]

@@ -28,8 +28,11 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   augmented model, ``|delta_f| <= angle_max`` (0.30 rad) for the 4-state model;
 - state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
-- weights ``Qw = diag(1, 0.1, 1, 0.1[, 0, 0])`` (PSD: no weight on the steering angle and
-  the exogenous ``psi_dot_ref``), ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
+- weights ``Qw = diag(1, 0.1, 1, w_r, 0, 0)`` (augmented; PSD: no weight on the steering angle
+  and the exogenous ``psi_dot_ref``) with the yaw-rate-error weight ``w_r = vx^2 / 150`` (m/s)^-2
+  (:data:`LATERAL_ACCEL_ERROR_WEIGHT`: the lateral acceleration ``vx de_psi`` is weighted the same
+  at every speed; ``vx`` the top of the speed cell), ``diag(1, 0.1, 1, 0.1)`` for the 4-state model;
+  ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
 - offline tables: 30 states ``x_k = s_k (e_y + c xi_o)`` with ``s_k`` geometric from 0.6 m to
   0.01 m, each a lateral error ``s_k`` at the steady state ``xi_o`` of a curve of
   ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering`` = 2 rad/s per m; the paper's ``x_k = s_k
@@ -75,6 +78,7 @@ from rmpc_env.model import (
 )
 
 __all__ = [
+    "LATERAL_ACCEL_ERROR_WEIGHT",
     "TABLE_CORNERING",
     "TABLE_CORNERING_LADDER",
     "TRACKER_NAMES",
@@ -89,6 +93,12 @@ __all__ = [
 TABLE_CORNERING: float = 2.0
 """The largest :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
 design states sit in a curve; README "The offline table's design states" compares the designs."""
+
+LATERAL_ACCEL_ERROR_WEIGHT: float = 1.0 / 150.0
+"""Default weight (s^4/m^2) of the lateral acceleration ``vx * de_psi`` that the yaw-rate error asks of
+the tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2``
+(1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate error costs in proportion to the grip it needs (README,
+"Speed range")."""
 
 _LADDER_STEPS_ON = frozenset({"infeasible", "verification_failed"})
 """The :class:`LMIError` statuses on which :meth:`TrackerDesign.feasible_table` takes the ladder's next ``c``."""
@@ -223,10 +233,18 @@ class TrackerDesign:
         """``(A, B)`` at the nominal stiffnesses."""
         return polytope(self.params, self.speed_mps, self.Ts, 1.0, augmented=augmented, yaw_ref_decay=self.yaw_ref_decay)[0]
 
+    def weight_speed_mps(self) -> float:
+        """The speed (m/s) of the default yaw-rate-error weight: the top of ``speed_cell_mps`` (the cell's
+        largest lateral acceleration per unit yaw-rate error), else ``speed_mps``."""
+        return float(self.speed_cell_mps[1]) if self.speed_cell_mps is not None else float(self.speed_mps)
+
     def weights(self, augmented: bool) -> tuple[np.ndarray, np.ndarray]:
-        """``(Qw, Rw)`` for the model."""
+        """``(Qw, Rw)`` for the model (defaults: the module docstring)."""
         n = 6 if augmented else 4
-        default = (1.0, 0.1, 1.0, 0.1, 0.0, 0.0)[:n]
+        if augmented:
+            default: tuple[float, ...] = (1.0, 0.1, 1.0, LATERAL_ACCEL_ERROR_WEIGHT * self.weight_speed_mps() ** 2, 0.0, 0.0)
+        else:
+            default = (1.0, 0.1, 1.0, 0.1)
         w = np.asarray(self.state_weights if self.state_weights is not None else default, dtype=float)
         if w.size != n:
             raise ValueError(f"state_weights must have {n} entries for this model, got {w.size}")
