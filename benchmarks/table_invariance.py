@@ -32,16 +32,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--cornering",
         type=float,
-        default=TABLE_CORNERING,
-        help=f"TrackerDesign.table_cornering of the table in rad/s per m (default {TABLE_CORNERING}; 0: the paper's)",
+        default=None,
+        help=f"a curve table (table_design='curve') with this table_cornering in rad/s per m ({TABLE_CORNERING}: "
+        "the curve ladder's first; 0: the paper's); default: the default table (table_design='visited')",
     )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    design = TrackerDesign(table_cornering=args.cornering)
+    design = TrackerDesign() if args.cornering is None else TrackerDesign(table_design="curve", table_cornering=args.cornering)
     table = design.table(True)
     _u_max, x_max = design.bounds(True)
     rng = np.random.default_rng(args.seed)
-    print(f"table_cornering {design.table_cornering} rad/s per m, {table.size} ellipsoids, lambda = {design.yaw_ref_decay}")
+    shape = (
+        f"table_cornering {design.table_cornering} rad/s per m"
+        if design.table_design == "curve"
+        else "visited-state direction"
+    )
+    print(f"{shape}, {table.size} ellipsoids, lambda = {design.yaw_ref_decay}")
 
     t0 = time.perf_counter()
     X0 = starts_inside(rng, table.P[0], args.trajectories)

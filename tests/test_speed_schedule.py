@@ -20,6 +20,7 @@ from controllers.rmpc.trackers import TrackerDesign, make_tracker
 from rmpc_env.model import VehicleParams, polytope, speed_polytope
 
 CELL = (10.0, 12.5)  # two of the schedule's cells: the check and the design must hold over any cell
+CURVE = "curve"  # a cell outside the schedule has no measured visited-state direction: the curve design
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def cache_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cell_design(cache_dir):
-    return TrackerDesign(speed_mps=11.0, speed_cell_mps=CELL, cache_dir=cache_dir)
+    return TrackerDesign(speed_mps=11.0, speed_cell_mps=CELL, table_design=CURVE, cache_dir=cache_dir)
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +197,9 @@ def test_a_policy_with_a_given_speed_cell_serves_its_speeds_and_refuses_others(c
 
     import rmpc_env  # noqa: F401
 
-    policy = controllers.make("offline", speed_cell_mps=CELL, cache_dir=cache_dir)  # built before any reset
+    policy = controllers.make(
+        "offline", speed_cell_mps=CELL, table_design=CURVE, cache_dir=cache_dir
+    )  # built before any reset
     assert policy.tracker.design.speed_cell_mps == CELL
     env = gym.make("RmpcLaneChange-v0", config={"speed": 11.0, "duration": 1.0})
     obs, info = env.reset(seed=0)

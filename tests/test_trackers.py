@@ -12,6 +12,7 @@ import controllers
 from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
 from controllers.rmpc.lmi import KothareProblem, LMIError
 from controllers.rmpc.offline import geometric_states
+from controllers.rmpc.speed_schedule import SPEED_GRID_MPS
 from controllers.rmpc.trackers import (
     LATERAL_ACCEL_ERROR_WEIGHT,
     TABLE_CORNERING,
@@ -21,6 +22,7 @@ from controllers.rmpc.trackers import (
     make_tracker,
     steady_state_gain,
 )
+from controllers.rmpc.visited_directions import VISITED_SCALE, cell_key, load_directions, visited_direction
 from rmpc_env.model import VehicleParams, discrete_error_model, polytope
 
 
@@ -467,9 +469,10 @@ def test_default_yaw_rate_error_weight_grows_with_the_speed_squared():
     np.testing.assert_array_equal(np.diag(TrackerDesign(speed_mps=29.0, state_weights=given).weights(True)[0]), given)
 
 
-def test_table_design_states_lie_in_a_curve(offline, cache_dir):
-    """``x_k = s_k (e_y + c xi_o)``: lateral error ``s_k`` at the steady state of a curve of
-    ``psi_dot_ref = c s_k``; the 4-state table and ``table_cornering=0`` (the paper's) along ``e_y``."""
+def test_table_design_states_lie_in_a_curve(cache_dir):
+    """``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, lateral error ``s_k`` at the steady state of a
+    curve of ``psi_dot_ref = c s_k``; the 4-state table and ``table_cornering=0`` (the paper's) along ``e_y``."""
+    offline = make_tracker("offline", table_design="curve", cache_dir=cache_dir)
     design = offline.design
     assert design.table_cornering == TABLE_CORNERING > 0
     states = design.table_states(True)
@@ -478,29 +481,56 @@ def test_table_design_states_lie_in_a_curve(offline, cache_dir):
     np.testing.assert_allclose(states, s[:, None] * (np.eye(6)[0] + TABLE_CORNERING * xi_o), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(states[:, 5], TABLE_CORNERING * s)  # psi_dot_ref grows with the lateral error
     assert states[0, 4] > 0  # the steady-state steering angle of the curve
-    paper = TrackerDesign(table_cornering=0.0)
+    paper = TrackerDesign(table_design="curve", table_cornering=0.0)
     np.testing.assert_array_equal(paper.table_states(True), s[:, None] * np.eye(6)[0])
     np.testing.assert_array_equal(design.table_states(False), s[:, None] * np.eye(4)[0])
     # in a curve, the new table serves a state from a smaller (higher-gain) ellipsoid than the paper's
-    old = make_tracker("offline", table_cornering=0.0, cache_dir=cache_dir).table
+    old = make_tracker("offline", table_design="curve", table_cornering=0.0, cache_dir=cache_dir).table
     x = 0.05 * (np.eye(6)[0] + 3.0 * xi_o)  # 5 cm off the plan in a 0.15 rad/s curve
     assert offline.table.lookup(x).region > old.lookup(x).region >= 0
 
 
-def test_the_default_table_takes_the_largest_cornering_of_the_ladder_that_certifies(cache_dir):
-    """``table_cornering=None``: ``c = 2`` at 15 m/s; at 10 m/s its outermost state admits no
-    certificate (refused when asked for explicitly), and the ladder's next ``c`` (1) is taken."""
+def test_the_curve_table_takes_the_largest_cornering_of_the_ladder_that_certifies(cache_dir):
+    """``table_design="curve"``, ``table_cornering=None``: ``c = 2`` at 15 m/s; at 10 m/s its outermost state
+    admits no certificate (refused when asked for explicitly), and the ladder's next ``c`` (1) is taken."""
     assert TABLE_CORNERING_LADDER[0] == TABLE_CORNERING and TABLE_CORNERING_LADDER[-1] == 0.0
     assert TrackerDesign().table_cornering is None
-    assert make_tracker("offline", cache_dir=cache_dir).design.table_cornering == TABLE_CORNERING
+    curve = {"table_design": "curve", "cache_dir": cache_dir}
+    assert make_tracker("offline", **curve).design.table_cornering == TABLE_CORNERING
     with pytest.raises(LMIError, match="level 0"):
-        make_tracker("offline", speed_mps=10.0, table_cornering=TABLE_CORNERING, cache_dir=cache_dir)
-    slow = make_tracker("offset-offline", speed_mps=10.0, cache_dir=cache_dir)
+        make_tracker("offline", speed_mps=10.0, table_cornering=TABLE_CORNERING, **curve)
+    slow = make_tracker("offset-offline", speed_mps=10.0, **curve)
     assert slow.design.table_cornering == TABLE_CORNERING_LADDER[1]
     np.testing.assert_array_equal(slow.table.states, slow.design.table_states(True))
     assert make_tracker("offline-no-am", speed_mps=10.0, cache_dir=cache_dir).design.table_cornering is None  # e_y only
     with pytest.raises(ValueError, match="feasible_table"):
-        TrackerDesign().table_states(True)
+        TrackerDesign(table_design="curve").table_states(True)
+
+
+def test_the_default_table_lies_along_the_visited_direction_of_its_cell(offline):
+    """``table_design="visited"`` (the default): ``x_k = s_k (e_y + f (d - e_y))`` with ``d`` the measured
+    direction of the design's speed cell; every cell of the schedule has one; bad settings are refused."""
+    design = offline.design
+    assert design.table_design == "visited" and design.table_cornering is None
+    d = visited_direction((15.0, 16.25))
+    assert d[0] == 1.0 and d[5] < 0 < -d[3]  # psi_dot_ref opposite to the error, with a yaw-rate error
+    s = geometric_states([1.0], design.table_start_m, design.table_stop_m, design.table_size)[:, 0]
+    expected = s[:, None] * (np.eye(6)[0] + VISITED_SCALE * (d - np.eye(6)[0]))
+    np.testing.assert_allclose(offline.table.states, expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(design.table_states(False), s[:, None] * np.eye(4)[0])
+    cells = load_directions()["cells"]
+    assert sorted(cells) == sorted(cell_key(c) for c in itertools.pairwise(SPEED_GRID_MPS))
+    cell_design = TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0))
+    np.testing.assert_allclose(
+        cell_design.table_states(True)[0] / s[0],
+        np.eye(6)[0] + VISITED_SCALE * (visited_direction((28.75, 30.0)) - np.eye(6)[0]),
+    )
+    with pytest.raises(ValueError, match="table_design='curve'"):
+        TrackerDesign(table_cornering=1.0)
+    with pytest.raises(ValueError, match="table_design"):
+        TrackerDesign(table_design="nope")
+    with pytest.raises(ValueError, match="no visited-state direction for the speed cell 1-2"):
+        visited_direction((1.0, 2.0))
 
 
 def test_constraints_that_make_the_design_infeasible_raise_lmi_error():

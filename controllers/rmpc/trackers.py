@@ -29,7 +29,7 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
 - state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
 - weights ``Qw = diag(1, 0.1, 1, w_r, 0, 0)`` (augmented; PSD: no weight on the steering angle
-  and the exogenous ``psi_dot_ref``) with the yaw-rate-error weight ``w_r = vx^2 / 150`` (m/s)^-2
+  and the exogenous ``psi_dot_ref``) with the yaw-rate-error weight ``w_r = vx^2 / (150 m^2/s^2)``
   (:data:`LATERAL_ACCEL_ERROR_WEIGHT`: the lateral acceleration ``vx de_psi`` is weighted the same
   at every speed; ``vx`` the top of the speed cell), ``diag(1, 0.1, 1, 0.1)`` for the 4-state model;
   ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
@@ -65,7 +65,8 @@ from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, 
 from controllers.rmpc.certificate import condition_vertex
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
-from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds
+from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds, speed_cell
+from controllers.rmpc.visited_directions import VISITED_SCALE, visited_direction
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
     DEFAULT_SPEED_MPS,
@@ -81,6 +82,7 @@ __all__ = [
     "LATERAL_ACCEL_ERROR_WEIGHT",
     "TABLE_CORNERING",
     "TABLE_CORNERING_LADDER",
+    "TABLE_DESIGNS",
     "TRACKER_NAMES",
     "LQRTracker",
     "OfflineTracker",
@@ -99,6 +101,9 @@ LATERAL_ACCEL_ERROR_WEIGHT: float = 1.0 / 150.0
 the tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2``
 (1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate error costs in proportion to the grip it needs (README,
 "Speed range")."""
+
+TABLE_DESIGNS: tuple[str, ...] = ("curve", "visited")
+"""The values of :attr:`TrackerDesign.table_design`."""
 
 _LADDER_STEPS_ON = frozenset({"infeasible", "verification_failed"})
 """The :class:`LMIError` statuses on which :meth:`TrackerDesign.feasible_table` takes the ladder's next ``c``."""
@@ -139,6 +144,12 @@ class TrackerDesign:
         ``None``: the first ``c`` of :data:`TABLE_CORNERING_LADDER` whose table certifies
         (:meth:`TrackerDesign.feasible_table`). The 4-state table (no ``psi_dot_ref`` state) is
         always along ``e_y``
+    :param table_design: ``"visited"`` (default): ``x_k = s_k (e_y + f (d - e_y))`` with ``d`` the
+        direction of the closed loop's large-error states measured for the design's speed cell and
+        ``f`` = :data:`~controllers.rmpc.visited_directions.VISITED_SCALE`
+        (:mod:`controllers.rmpc.visited_directions`); ``"curve"``: the design states of
+        :attr:`table_cornering` (which only this design takes). The 4-state table is along ``e_y``
+        either way
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
@@ -170,6 +181,7 @@ class TrackerDesign:
     table_start_m: float = 0.6
     table_stop_m: float = 0.01
     table_cornering: float | None = None
+    table_design: str = "visited"
     interpolate: bool = True
     use_cache: bool = True
     cache_dir: str | None = None
@@ -217,6 +229,13 @@ class TrackerDesign:
         c = self.table_cornering
         if c is not None and not (isinstance(c, (int, float)) and math.isfinite(c) and c >= 0):
             raise ValueError(f"table_cornering must be None or a finite number >= 0 (rad/s per m), got {c!r}")
+        if self.table_design not in TABLE_DESIGNS:
+            raise ValueError(f"table_design must be one of {TABLE_DESIGNS}, got {self.table_design!r}")
+        if self.table_design == "visited" and c is not None:
+            raise ValueError(
+                f"table_cornering={c!r} applies to table_design='curve' only; pass table_design='curve' with it "
+                "(the default design, 'visited', takes its direction from controllers.rmpc.visited_directions)"
+            )
 
     # ------------------------------------------------------------- matrices
     def vertices(self, augmented: bool, speeds: Sequence[float] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -263,11 +282,17 @@ class TrackerDesign:
         return u_max, x_max
 
     def table_states(self, augmented: bool) -> np.ndarray:
-        """The offline design states (N, n): ``s_k d``, ``s_k`` geometric, ``d = e_y + c xi_o`` (augmented,
-        ``c`` = :attr:`table_cornering`, ``xi_o`` at ``speed_mps`` or the low end of ``speed_cell_mps``)
-        or ``e_y`` (4 states)."""
+        """The offline design states (N, n): ``s_k d``, ``s_k`` geometric; augmented, ``d = e_y + c xi_o``
+        (``table_design="curve"``: ``c`` = :attr:`table_cornering`, ``xi_o`` at ``speed_mps`` or the low end
+        of ``speed_cell_mps``) or ``d = e_y + f (d_v - e_y)`` (``"visited"``: ``d_v`` the measured direction
+        of the design's speed cell, the cell of ``speed_mps`` for a single-speed design); ``d = e_y`` for
+        4 states."""
         d = np.zeros(6 if augmented else 4)
         d[0] = 1.0
+        if augmented and self.table_design == "visited":
+            cell = self.speed_cell_mps if self.speed_cell_mps is not None else speed_cell(self.speed_mps)
+            d = d + VISITED_SCALE * (visited_direction(cell) - d)
+            return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
         if augmented and self.table_cornering is None:
             raise ValueError("table_cornering=None has no design states of its own: see feasible_table()")
         if augmented and self.table_cornering:
@@ -283,7 +308,7 @@ class TrackerDesign:
         :raises LMIError: a build fails, or the table fails its certificate at a speed of the cell
             (the message names the speed and the condition)
         """
-        if augmented and self.table_cornering is None:
+        if augmented and self.table_cornering is None and self.table_design == "curve":
             return self.feasible_table(augmented)[1]
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
@@ -323,7 +348,7 @@ class TrackerDesign:
 
         :raises LMIError: no ``c`` of the ladder gives a table (the message lists each failure)
         """
-        if not augmented or self.table_cornering is not None:
+        if not augmented or self.table_cornering is not None or self.table_design != "curve":
             return self, self.table(augmented)
         failures = []
         for c in TABLE_CORNERING_LADDER:
@@ -339,7 +364,7 @@ class TrackerDesign:
     def outermost_axis_state(self) -> np.ndarray:
         """The paper's outermost design state (6,): ``table_start_m`` of ``e_y``, the rest 0 (the online
         tracker's first solve)."""
-        return replace(self, table_cornering=0.0).table_states(True)[0]
+        return replace(self, table_cornering=0.0, table_design="curve").table_states(True)[0]
 
 
 def _check_speed_cell(cell: Any, speed_mps: float) -> None:

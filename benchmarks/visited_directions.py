@@ -1,0 +1,100 @@
+"""Measure the offline tables' visited-state design directions and write them for ``table_design="visited"``.
+
+``python -m benchmarks.visited_directions`` plays, in every speed cell of
+:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS` at the cell's middle speed, the ``offline``
+policy with the curve design (``table_design="curve"``) on ``unexpected`` episodes at ``mu`` 0.5
+(seeds 10-15, randomized: not the seeds of the benchmark's sweeps), collects the tracking-error states
+``xi`` (6,) of every control step, and stores per cell the median of ``xi / e_y`` over the states with
+``|e_y| >`` the threshold (0.15 m; lowered to 0.10 and 0.05 m while fewer than 20 states pass) in
+:data:`controllers.rmpc.visited_directions.DIRECTIONS_FILE`, with the episodes, threshold and count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.harness import EpisodeTask, make_env, make_policy
+from controllers.rmpc.speed_schedule import SPEED_GRID_MPS
+from controllers.rmpc.visited_directions import DIRECTIONS_FILE, cell_key
+
+__all__ = ["cell_direction", "main", "visited_states"]
+
+SEEDS: tuple[int, ...] = (10, 11, 12, 13, 14, 15)
+THRESHOLDS_M: tuple[float, ...] = (0.15, 0.10, 0.05)
+MIN_STATES: int = 20
+
+
+def visited_states(speed_mps: float, seed: int, scenario: str = "unexpected", mu: float = 0.5) -> np.ndarray:
+    """The states ``xi`` (T, 6) the curve-design ``offline`` policy meets in one episode at ``speed_mps``."""
+    env_config = {"randomize_scenario": True, "speed": float(speed_mps)}
+    task = EpisodeTask(
+        "offline", scenario, mu, seed, env_config=env_config, keep_series=False, controller_options={"table_design": "curve"}
+    )
+    env = make_env(task)
+    try:
+        obs, info = env.reset(seed=int(seed))
+        policy = make_policy(task)
+        policy.reset(obs, info)
+        states, done = [], False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+            states.append(np.asarray(policy.diagnostics["xi"], dtype=float).copy())
+            done = terminated or truncated
+        return np.array(states)
+    finally:
+        env.close()
+
+
+def cell_direction(cell: tuple[float, float], seeds: Sequence[int] = SEEDS) -> dict[str, Any]:
+    """The median ``xi / e_y`` of the cell's visited states with ``|e_y|`` above the threshold (see the module docstring)."""
+    speed = 0.5 * (cell[0] + cell[1])
+    X = np.concatenate([visited_states(speed, s) for s in seeds])
+    for threshold in THRESHOLDS_M:
+        big = X[np.abs(X[:, 0]) > threshold]
+        if len(big) >= MIN_STATES:
+            break
+    else:
+        raise RuntimeError(f"cell {cell_key(cell)}: fewer than {MIN_STATES} states with |e_y| > {THRESHOLDS_M[-1]} m")
+    d = np.median(big / big[:, :1], axis=0)
+    d[0] = 1.0
+    return {"direction": [float(v) for v in d], "states": len(big), "threshold_m": threshold, "speed_mps": speed}
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=DIRECTIONS_FILE, help=f"output JSON (default {DIRECTIONS_FILE})")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    cells = list(itertools.pairwise(SPEED_GRID_MPS))
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        results = list(pool.map(cell_direction, cells))
+    data = {
+        "meta": {
+            "source": "python -m benchmarks.visited_directions",
+            "policy": "offline, table_design='curve'",
+            "episodes": {"scenario": "unexpected", "mu": 0.5, "seeds": list(SEEDS), "randomize_scenario": True},
+            "statistic": "median of xi / e_y over the states with |e_y| > threshold_m",
+            "wall_time_s": round(time.perf_counter() - t0, 1),
+        },
+        "cells": {cell_key(c): r for c, r in zip(cells, results, strict=True)},
+    }
+    args.out.write_text(json.dumps(data, indent=1) + "\n")
+    for c, r in zip(cells, results, strict=True):
+        where = f"{cell_key(c):>12} m/s  {r['states']:4d} states (|e_y| > {r['threshold_m']:g} m)"
+        print(f"{where}  d = {np.round(r['direction'], 3)}")
+    print(f"wrote {args.out}")
+    return data
+
+
+if __name__ == "__main__":
+    main()
