@@ -4,6 +4,7 @@
 - :mod:`~controllers.rmpc.ipm`: the dense interior-point SDP solver used online;
 - :mod:`~controllers.rmpc.offline`: the offline look-up table of nested ellipsoids (cached);
 - :mod:`~controllers.rmpc.speed_schedule`: the speed cells the offline tables are designed and certified for;
+- :mod:`~controllers.rmpc.visited_directions`: the offline tables' design directions, measured from the closed loop;
 - :mod:`~controllers.rmpc.trackers`: the trackers of :data:`TRACKER_NAMES` and :func:`make_tracker`.
 """
 
