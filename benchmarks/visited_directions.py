@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import subprocess
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +25,7 @@ import numpy as np
 
 from benchmarks.harness import EpisodeTask, make_env, make_policy
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS
+from controllers.rmpc.trackers import LATERAL_ACCEL_ERROR_WEIGHT, TrackerDesign
 from controllers.rmpc.visited_directions import DIRECTIONS_FILE, cell_key
 
 __all__ = ["cell_direction", "main", "visited_states"]
@@ -69,6 +71,17 @@ def cell_direction(cell: tuple[float, float], seeds: Sequence[int] = SEEDS) -> d
     return {"direction": [float(v) for v in d], "states": len(big), "threshold_m": threshold, "speed_mps": speed}
 
 
+def _commit() -> str | None:
+    """The git commit of the working tree (``None`` outside a git checkout)."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=Path(__file__).parent
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip() or None
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DIRECTIONS_FILE, help=f"output JSON (default {DIRECTIONS_FILE})")
@@ -82,6 +95,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "meta": {
             "source": "python -m benchmarks.visited_directions",
             "policy": "offline, table_design='curve'",
+            "design": {
+                "kappa": TrackerDesign.kappa,
+                "yaw_ref_decay": TrackerDesign.yaw_ref_decay,
+                "lateral_accel_error_weight": LATERAL_ACCEL_ERROR_WEIGHT,
+                "table_size": TrackerDesign.table_size,
+                "table_start_m": TrackerDesign.table_start_m,
+                "table_stop_m": TrackerDesign.table_stop_m,
+            },
+            "commit": _commit(),
             "episodes": {"scenario": "unexpected", "mu": 0.5, "seeds": list(SEEDS), "randomize_scenario": True},
             "statistic": "median of xi / e_y over the states with |e_y| > threshold_m",
             "wall_time_s": round(time.perf_counter() - t0, 1),

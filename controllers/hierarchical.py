@@ -82,7 +82,7 @@ __all__ = [
 SPEED_RANGE_MPS: tuple[float, float] = (SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1])
 """Ego speeds (m/s, inclusive) the hierarchical policies accept: the range of the offline tables' speed
 schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`); README, "Speed range", gives the
-benchmark's success per speed (not every episode above 15 m/s on ``mu`` 0.5)."""
+benchmark's success per speed (every episode of its sweep, 10-30 m/s, `mu` 1 and 0.5)."""
 
 SCHEDULED_TRACKERS: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am")
 """The policies whose offline table is designed for the speed cell of the env's speed

@@ -31,7 +31,9 @@ def test_every_shipped_design_certifies(cache_dir, name):
         margins = table.margins
         assert margins, "a table is certified when built or loaded"
         kinds = {"decrease", "state", "input", "ellipsoid", "nesting", "interpolation"}
-        if tracker.augmented and tracker.design.table_cornering:  # design states in a curve: 21 of 29 pairs (README)
+        if tracker.augmented and tracker.design.table_design == "visited":  # 27 of 29 pairs at 15 m/s (README)
+            assert table.interpolable.sum() >= 27
+        elif tracker.augmented and tracker.design.table_cornering:  # design states in a curve: 24 of 29 pairs
             assert table.interpolable.sum() >= 21
         else:  # along e_y: Wan & Kothare hold almost everywhere
             assert table.interpolable.sum() >= table.size - 2

@@ -502,7 +502,7 @@ def test_the_curve_table_takes_the_largest_cornering_of_the_ladder_that_certifie
     slow = make_tracker("offset-offline", speed_mps=10.0, **curve)
     assert slow.design.table_cornering == TABLE_CORNERING_LADDER[1]
     np.testing.assert_array_equal(slow.table.states, slow.design.table_states(True))
-    assert make_tracker("offline-no-am", speed_mps=10.0, cache_dir=cache_dir).design.table_cornering is None  # e_y only
+    assert make_tracker("offline-no-am", speed_mps=10.0, **curve).design.table_cornering is None  # e_y only
     with pytest.raises(ValueError, match="feasible_table"):
         TrackerDesign(table_design="curve").table_states(True)
 
@@ -518,7 +518,7 @@ def test_the_default_table_lies_along_the_visited_direction_of_its_cell(offline)
     expected = s[:, None] * (np.eye(6)[0] + VISITED_SCALE * (d - np.eye(6)[0]))
     np.testing.assert_allclose(offline.table.states, expected, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(design.table_states(False), s[:, None] * np.eye(4)[0])
-    cells = load_directions()["cells"]
+    cells = load_directions()
     assert sorted(cells) == sorted(cell_key(c) for c in itertools.pairwise(SPEED_GRID_MPS))
     cell_design = TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0))
     np.testing.assert_allclose(
@@ -529,8 +529,31 @@ def test_the_default_table_lies_along_the_visited_direction_of_its_cell(offline)
         TrackerDesign(table_cornering=1.0)
     with pytest.raises(ValueError, match="table_design"):
         TrackerDesign(table_design="nope")
-    with pytest.raises(ValueError, match="no visited-state direction for the speed cell 1-2"):
+    with pytest.raises(ValueError, match=r"no visited-state direction for the speed cell 1-2 .*table_design='curve'"):
         visited_direction((1.0, 2.0))
+    with pytest.raises(ValueError, match=r"16\.2500001"):  # edges must match a measured cell exactly
+        visited_direction((15.0, 16.2500001))
+    with pytest.raises(ValueError, match=r"speed_mps=35\.0 has none: pass table_design='curve'"):
+        TrackerDesign(speed_mps=35.0).table_states(True)
+    assert TrackerDesign(speed_mps=35.0, table_design="curve", table_cornering=0.0).table_states(True).shape == (30, 6)
+    # online and lqr (no cell) take the weight at their design speed, a cell's table at the cell's top
+    assert TrackerDesign(speed_mps=29.0).weights(True)[0][3, 3] == pytest.approx(29.0**2 / 150.0)
+
+
+def test_the_directions_file_is_validated(tmp_path):
+    """A malformed directions file is refused with its path and what is wrong, never half-read."""
+    cases = {
+        "cells": ('{"cells": []}', "non-empty"),
+        "text": ('{"cells": {"15-16.25": {"direction": ["a", 0, 0, 0, 0, 0]}}}', "numbers"),
+        "e_y": ('{"cells": {"15-16.25": {"direction": [2, 0, 0, 0, 0, 0]}}}', "e_y = 1"),
+        "json": ("{", "cannot be read"),
+    }
+    for name, (text, what) in cases.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=what) as info:
+            load_directions(str(path))
+        assert str(path) in str(info.value)
 
 
 def test_constraints_that_make_the_design_infeasible_raise_lmi_error():

@@ -40,15 +40,19 @@ def test_sliding_steps_counts_a_real_episode():
 
 
 @pytest.mark.parametrize(
-    ("state_weights", "keeps_grip"),
-    [(None, True), ((1.0, 0.1, 1.0, 0.1, 0.0, 0.0), False)],
-    ids=["scheduled-yaw-rate-weight", "flat-0.1"],
+    ("options", "keeps_grip"),
+    [
+        ({}, True),
+        ({"table_design": "curve"}, True),
+        ({"table_design": "curve", "state_weights": (1.0, 0.1, 1.0, 0.1, 0.0, 0.0)}, False),
+    ],
+    ids=["default", "curve-table", "curve-table-flat-0.1"],
 )
-def test_the_yaw_rate_error_weight_keeps_offline_in_grip_at_30_mps(state_weights, keeps_grip):
+def test_the_yaw_rate_error_weight_keeps_offline_in_grip_at_30_mps(options, keeps_grip):
     """``unexpected``, mu 0.5, seed 1 at 30 m/s (README, "Speed range"): with the default yaw-rate-error
-    weight (6 at 30 m/s) ``offline`` completes without a sliding step; with the flat 0.1 of the previous
-    design it drives the tyres beyond the sliding slip and does not complete."""
-    options = {} if state_weights is None else {"state_weights": state_weights}
+    weight (6 at 30 m/s) ``offline`` completes without a sliding step, on the default (visited-state) and
+    on the curve table; the previous design (curve table, flat weight 0.1) drives the tyres beyond the
+    sliding slip and does not complete."""
     env_config = {"randomize_scenario": True, "speed": 30.0}
     task = EpisodeTask("offline", "unexpected", 0.5, 1, env_config=env_config, keep_series=False, controller_options=options)
     row = sliding_steps(task)

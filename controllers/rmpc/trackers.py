@@ -29,15 +29,18 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
 - state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
 - weights ``Qw = diag(1, 0.1, 1, w_r, 0, 0)`` (augmented; PSD: no weight on the steering angle
-  and the exogenous ``psi_dot_ref``) with the yaw-rate-error weight ``w_r = vx^2 / (150 m^2/s^2)``
-  (:data:`LATERAL_ACCEL_ERROR_WEIGHT`: the lateral acceleration ``vx de_psi`` is weighted the same
-  at every speed; ``vx`` the top of the speed cell), ``diag(1, 0.1, 1, 0.1)`` for the 4-state model;
+  and the exogenous ``psi_dot_ref``) with the yaw-rate-error weight ``w_r = vx^2 / 150`` (``vx`` in
+  m/s; :data:`LATERAL_ACCEL_ERROR_WEIGHT`: the lateral acceleration ``vx de_psi`` is weighted the same
+  at every speed; ``vx`` the top of a table's speed cell, else ``speed_mps``: ``online``, ``lqr`` and
+  single-speed tables), ``diag(1, 0.1, 1, 0.1)`` for the 4-state model;
   ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
-- offline tables: 30 states ``x_k = s_k (e_y + c xi_o)`` with ``s_k`` geometric from 0.6 m to
-  0.01 m, each a lateral error ``s_k`` at the steady state ``xi_o`` of a curve of
-  ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering`` = 2 rad/s per m; the paper's ``x_k = s_k
-  e_y`` is ``c = 0``, and the 4-state table's); the closed loop meets cornering states, which
-  an ``e_y``-only table serves from its outer, low-gain ellipsoids;
+- offline tables: 30 states ``x_k = s_k (e_y + 0.5 (d - e_y))`` with ``s_k`` geometric from 0.6 m
+  to 0.01 m and ``d`` the direction of the closed loop's large-error states measured for the speed
+  cell (``table_design="visited"``, :mod:`controllers.rmpc.visited_directions`; measured with
+  ``offline``, and used by ``offset-offline``'s table too, although that table is looked up at
+  ``xi - xi_o``). ``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k``
+  at the steady state ``xi_o`` of a curve of ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering``,
+  2 rad/s per m at 15 m/s); the paper's ``x_k = s_k e_y`` is ``c = 0``, and the 4-state table's;
 - speed: the model at ``speed_mps`` (15 m/s), or, for a table with ``speed_cell_mps``, robust
   over a speed cell and certified on a 0.25 m/s grid in it (:mod:`controllers.rmpc.speed_schedule`).
 
@@ -65,7 +68,7 @@ from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, 
 from controllers.rmpc.certificate import condition_vertex
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
-from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds, speed_cell
+from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, SPEED_GRID_MPS, check_speeds, speed_cell
 from controllers.rmpc.visited_directions import VISITED_SCALE, visited_direction
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
@@ -97,10 +100,10 @@ TABLE_CORNERING: float = 2.0
 design states sit in a curve; README "The offline table's design states" compares the designs."""
 
 LATERAL_ACCEL_ERROR_WEIGHT: float = 1.0 / 150.0
-"""Default weight (s^4/m^2) of the lateral acceleration ``vx * de_psi`` that the yaw-rate error asks of
-the tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2``
-(1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate error costs in proportion to the grip it needs (README,
-"Speed range")."""
+"""Default weight of the lateral acceleration ``vx * de_psi`` (m/s^2) that the yaw-rate error asks of the
+tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2`` with
+``vx`` in m/s (:meth:`TrackerDesign.weight_speed_mps`; 1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate
+error costs in proportion to the grip it needs (README, "Speed range")."""
 
 TABLE_DESIGNS: tuple[str, ...] = ("curve", "visited")
 """The values of :attr:`TrackerDesign.table_design`."""
@@ -109,7 +112,7 @@ _LADDER_STEPS_ON = frozenset({"infeasible", "verification_failed"})
 """The :class:`LMIError` statuses on which :meth:`TrackerDesign.feasible_table` takes the ladder's next ``c``."""
 
 TABLE_CORNERING_LADDER: tuple[float, ...] = (TABLE_CORNERING, 1.0, 0.5, 0.0)
-"""``table_cornering=None`` (the default) takes the first of these whose table builds and certifies
+"""With ``table_design="curve"``, ``table_cornering=None`` takes the first of these whose table builds and certifies
 at the design's speed(s): the outermost cornering state of ``c = 2`` admits no certificate below
 12.5 m/s (its steady-state steering exceeds the angle bound) nor from 20 m/s on; 0 is the paper's table."""
 
@@ -142,8 +145,8 @@ class TrackerDesign:
         at its nominal steady state (``xi_o`` of :func:`steady_state_gain`: ``e_psi``, ``delta``
         and ``psi_dot_ref`` per unit ``psi_dot_ref``); 0: along ``e_y`` only (the paper's);
         ``None``: the first ``c`` of :data:`TABLE_CORNERING_LADDER` whose table certifies
-        (:meth:`TrackerDesign.feasible_table`). The 4-state table (no ``psi_dot_ref`` state) is
-        always along ``e_y``
+        (:meth:`TrackerDesign.feasible_table`). Only with ``table_design="curve"``. The 4-state
+        table (no ``psi_dot_ref`` state) is always along ``e_y``
     :param table_design: ``"visited"`` (default): ``x_k = s_k (e_y + f (d - e_y))`` with ``d`` the
         direction of the closed loop's large-error states measured for the design's speed cell and
         ``f`` = :data:`~controllers.rmpc.visited_directions.VISITED_SCALE`
@@ -290,7 +293,16 @@ class TrackerDesign:
         d = np.zeros(6 if augmented else 4)
         d[0] = 1.0
         if augmented and self.table_design == "visited":
-            cell = self.speed_cell_mps if self.speed_cell_mps is not None else speed_cell(self.speed_mps)
+            cell = self.speed_cell_mps
+            if cell is None:
+                lo, hi = SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1]
+                if not lo <= self.speed_mps <= hi:
+                    raise ValueError(
+                        f"table_design='visited' has measured directions for the speed cells of {lo:g}-{hi:g} m/s "
+                        f"(controllers.rmpc.speed_schedule.SPEED_GRID_MPS) only; speed_mps={self.speed_mps!r} has none: "
+                        "pass table_design='curve'"
+                    )
+                cell = speed_cell(self.speed_mps)
             d = d + VISITED_SCALE * (visited_direction(cell) - d)
             return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
         if augmented and self.table_cornering is None:
@@ -343,8 +355,9 @@ class TrackerDesign:
         return table
 
     def feasible_table(self, augmented: bool) -> tuple[TrackerDesign, OfflineTable]:
-        """This design with a concrete :attr:`table_cornering`, and its table: the given ``c``, or
-        for ``None`` the first ``c`` of :data:`TABLE_CORNERING_LADDER` whose table builds and certifies.
+        """This design and its table. With ``table_design="curve"``, the design has a concrete
+        :attr:`table_cornering`: the given ``c``, or for ``None`` the first ``c`` of
+        :data:`TABLE_CORNERING_LADDER` whose table builds and certifies; otherwise it is returned as is.
 
         :raises LMIError: no ``c`` of the ladder gives a table (the message lists each failure)
         """

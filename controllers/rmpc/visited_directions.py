@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -30,39 +29,67 @@ VISITED_SCALE: float = 0.5
 design states"): f = 0.4-0.6 hold the stress sweep's ``unexpected`` episodes below 0.28 m, 0.3 and 1.0 do not."""
 
 
+def _edge(v: float) -> str:
+    """``repr`` of a float without a trailing ``.0``: ``15.0 -> "15"``, ``16.25 -> "16.25"`` (round-trips exactly)."""
+    text = repr(float(v))
+    return text.removesuffix(".0")
+
+
 def cell_key(cell: tuple[float, float]) -> str:
-    """The JSON key of a speed cell (m/s): ``"15-16.25"``."""
-    lo, hi = (float(v) for v in cell)
-    return f"{lo:g}-{hi:g}"
+    """The JSON key of a speed cell (m/s): ``"15-16.25"``; distinct edges give distinct keys."""
+    return f"{_edge(cell[0])}-{_edge(cell[1])}"
 
 
 @functools.cache
-def load_directions(path: str = str(DIRECTIONS_FILE)) -> dict[str, Any]:
-    """The parsed directions file (cached per path).
+def _directions(path: str) -> tuple[tuple[tuple[float, float], tuple[float, ...]], ...]:
+    """``((lo, hi), d)`` of every cell of the file at ``path``, validated (cached per path; immutable)."""
 
-    :raises ValueError: the file is missing or malformed (the message names it)
-    """
+    def bad(what: str) -> ValueError:
+        return ValueError(
+            f"the visited-state directions file {path}: {what} (python -m benchmarks.visited_directions writes it)"
+        )
+
     try:
         data = json.loads(Path(path).read_text())
-        cells = data["cells"]
-        for key, entry in cells.items():
+    except (OSError, json.JSONDecodeError) as exc:
+        raise bad(f"cannot be read: {exc}") from exc
+    cells = data.get("cells") if isinstance(data, dict) else None
+    if not isinstance(cells, dict) or not cells:
+        raise bad('needs a non-empty "cells" object')
+    out = []
+    for key, entry in cells.items():
+        try:
+            lo, hi = (float(v) for v in key.split("-"))
             d = np.asarray(entry["direction"], dtype=float)
-            if d.shape != (6,) or not np.all(np.isfinite(d)) or d[0] != 1.0:
-                raise ValueError(f"cell {key}: direction must be 6 finite numbers with e_y = 1, got {entry['direction']!r}")
-    except (OSError, KeyError, TypeError, json.JSONDecodeError) as exc:
-        raise ValueError(
-            f"cannot read the visited-state directions {path}: {exc!r} (python -m benchmarks.visited_directions writes it)"
-        ) from exc
-    return dict(data)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise bad(f'cell {key!r} must be "lo-hi" with a "direction" of numbers ({exc})') from exc
+        if d.shape != (6,) or not np.all(np.isfinite(d)) or d[0] != 1.0:
+            raise bad(f"cell {key}: the direction must be 6 finite numbers with e_y = 1, got {entry['direction']!r}")
+        out.append(((lo, hi), tuple(float(v) for v in d)))
+    return tuple(out)
+
+
+def load_directions(path: str = str(DIRECTIONS_FILE)) -> dict[str, np.ndarray]:
+    """The measured directions by :func:`cell_key`, each (6,) (a fresh copy per call).
+
+    :raises ValueError: the file is missing or malformed (the message names it and what is wrong)
+    """
+    return {cell_key(cell): np.array(d) for cell, d in _directions(str(path))}
 
 
 def visited_direction(cell: tuple[float, float], path: str = str(DIRECTIONS_FILE)) -> np.ndarray:
-    """The measured direction ``d`` (6,), ``d[0] = 1``, of the speed cell ``cell`` (m/s).
+    """The measured direction ``d`` (6,), ``d[0] = 1``, of the speed cell ``cell`` (m/s); the cell's edges
+    must equal a measured cell's exactly.
 
-    :raises ValueError: no direction was measured for that cell (the message lists the cells that have one)
+    :raises ValueError: no direction was measured for that cell (the message lists the measured cells
+        and names ``table_design="curve"``, which needs none)
     """
-    cells = load_directions(path)["cells"]
-    key = cell_key(cell)
-    if key not in cells:
-        raise ValueError(f"no visited-state direction for the speed cell {key} m/s in {path}; measured: {sorted(cells)}")
-    return np.array(cells[key]["direction"], dtype=float)
+    edges = (float(cell[0]), float(cell[1]))
+    for measured, d in _directions(str(path)):
+        if measured == edges:
+            return np.array(d)
+    cells = ", ".join(cell_key(c) for c, _ in _directions(str(path)))
+    raise ValueError(
+        f"no visited-state direction for the speed cell {cell_key(edges)} m/s in {path} (measured: {cells} m/s); "
+        "the cells of controllers.rmpc.speed_schedule.SPEED_GRID_MPS have one, and table_design='curve' needs none"
+    )
