@@ -19,7 +19,7 @@ import time
 import traceback
 import warnings
 from collections import defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
 
@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from controllers.agents import AgentSpec
     from controllers.base import Policy
 
-__all__ = ["EpisodeTask", "make_env", "make_policy", "run_episode", "run_sweep"]
+__all__ = ["EpisodeTask", "make_env", "make_policy", "play_episode", "run_episode", "run_sweep"]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -299,6 +299,28 @@ def make_policy(task: EpisodeTask) -> Policy:
 
         return load_agent(task.agent, **dict(task.controller_options))
     return controllers.make(task.controller, **dict(task.controller_options))
+
+
+def play_episode(task: EpisodeTask) -> Iterator[tuple[Any, Policy, dict[str, Any]]]:
+    """Play ``task``'s episode in a short loop, without the record (for instruments that read the env or
+    the policy at every step): :func:`make_env`, ``reset(seed=task.seed)``, :func:`make_policy` reset on
+    the reset's output, then one ``env.step(policy.act(obs))`` per iteration.
+
+    :return: an iterator of ``(env, policy, info)`` after each step, the last one with the step that ended
+        the episode; the env is closed when it ends or is closed
+    """
+    env = make_env(task)
+    try:
+        obs, info = env.reset(seed=int(task.seed))
+        policy = make_policy(task)
+        policy.reset(obs, info)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            done = terminated or truncated
+            yield env, policy, info
+    finally:
+        env.close()
 
 
 def run_episode(task: EpisodeTask) -> EpisodeRecord:

@@ -18,7 +18,7 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
-from benchmarks.harness import EpisodeTask, make_env, make_policy
+from benchmarks.harness import EpisodeTask, play_episode
 
 __all__ = ["main", "sliding_steps"]
 
@@ -26,32 +26,23 @@ __all__ = ["main", "sliding_steps"]
 def sliding_steps(task: EpisodeTask) -> dict[str, Any]:
     """Play ``task``'s episode; return ``steps``, ``sliding_steps`` (a tyre's ratio >= 1 at the end of
     the control period), ``peak_ratio`` and the outcome (``crashed``, ``offroad``, ``completed``)."""
-    env = make_env(task)
-    try:
-        obs, info = env.reset(seed=int(task.seed))
-        policy = make_policy(task)
-        policy.reset(obs, info)
-        plant = env.unwrapped.plant
-        steps = sliding = 0
-        peak = 0.0
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs))
-            done = terminated or truncated
-            ratio = max(plant.slip_ratios())
-            steps += 1
-            sliding += ratio >= 1.0
-            peak = max(peak, ratio)
-        return {
-            "steps": steps,
-            "sliding_steps": sliding,
-            "peak_ratio": peak,
-            "crashed": bool(info.get("crashed", False)),
-            "offroad": bool(info.get("offroad", False)),
-            "completed": bool(info.get("lane_change_completed", False)),
-        }
-    finally:
-        env.close()
+    steps = sliding = 0
+    peak = 0.0
+    final: dict[str, Any] = {}  # the info of the step that ended the episode
+    for env, _policy, info in play_episode(task):
+        ratio = max(env.unwrapped.plant.slip_ratios())
+        steps += 1
+        sliding += ratio >= 1.0
+        peak = max(peak, ratio)
+        final = info
+    return {
+        "steps": steps,
+        "sliding_steps": sliding,
+        "peak_ratio": peak,
+        "crashed": bool(final.get("crashed", False)),
+        "offroad": bool(final.get("offroad", False)),
+        "completed": bool(final.get("lane_change_completed", False)),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:

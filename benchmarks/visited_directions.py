@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.harness import EpisodeTask, make_env, make_policy
+from benchmarks.harness import EpisodeTask, play_episode
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS
 from controllers.rmpc.trackers import LATERAL_ACCEL_ERROR_WEIGHT, TrackerDesign
 from controllers.rmpc.visited_directions import DIRECTIONS_FILE, cell_key
@@ -41,19 +41,7 @@ def visited_states(speed_mps: float, seed: int, scenario: str = "unexpected", mu
     task = EpisodeTask(
         "offline", scenario, mu, seed, env_config=env_config, keep_series=False, controller_options={"table_design": "curve"}
     )
-    env = make_env(task)
-    try:
-        obs, info = env.reset(seed=int(seed))
-        policy = make_policy(task)
-        policy.reset(obs, info)
-        states, done = [], False
-        while not done:
-            obs, _, terminated, truncated, _ = env.step(policy.act(obs))
-            states.append(np.asarray(policy.diagnostics["xi"], dtype=float).copy())
-            done = terminated or truncated
-        return np.array(states)
-    finally:
-        env.close()
+    return np.array([np.asarray(policy.diagnostics["xi"], dtype=float) for _env, policy, _info in play_episode(task)])
 
 
 def cell_direction(cell: tuple[float, float], seeds: Sequence[int] = SEEDS) -> dict[str, Any]:

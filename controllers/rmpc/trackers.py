@@ -68,7 +68,7 @@ from controllers.base import TRACKER_NAMES, LQRDiagnostics, OfflineDiagnostics, 
 from controllers.rmpc.certificate import condition_vertex
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
-from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, SPEED_GRID_MPS, check_speeds, speed_cell
+from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds, speed_cell
 from controllers.rmpc.visited_directions import VISITED_SCALE, visited_direction
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
@@ -295,14 +295,13 @@ class TrackerDesign:
         if augmented and self.table_design == "visited":
             cell = self.speed_cell_mps
             if cell is None:
-                lo, hi = SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1]
-                if not lo <= self.speed_mps <= hi:
+                try:
+                    cell = speed_cell(self.speed_mps)
+                except ValueError as exc:
                     raise ValueError(
-                        f"table_design='visited' has measured directions for the speed cells of {lo:g}-{hi:g} m/s "
-                        f"(controllers.rmpc.speed_schedule.SPEED_GRID_MPS) only; speed_mps={self.speed_mps!r} has none: "
-                        "pass table_design='curve'"
-                    )
-                cell = speed_cell(self.speed_mps)
+                        f"table_design='visited' has measured directions for the speed cells of SPEED_GRID_MPS only; "
+                        f"speed_mps={self.speed_mps!r} has none: pass table_design='curve' ({exc})"
+                    ) from exc
             d = d + VISITED_SCALE * (visited_direction(cell) - d)
             return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
         if augmented and self.table_cornering is None:
@@ -320,7 +319,7 @@ class TrackerDesign:
         :raises LMIError: a build fails, or the table fails its certificate at a speed of the cell
             (the message names the speed and the condition)
         """
-        if augmented and self.table_cornering is None and self.table_design == "curve":
+        if self._takes_ladder(augmented):
             return self.feasible_table(augmented)[1]
         u_max, x_max = self.bounds(augmented)
         Qw, Rw = self.weights(augmented)
@@ -354,6 +353,11 @@ class TrackerDesign:
                 ) from exc
         return table
 
+    def _takes_ladder(self, augmented: bool) -> bool:
+        """The table's ``c`` is the first of :data:`TABLE_CORNERING_LADDER` that certifies (augmented curve
+        design without a given ``table_cornering``)."""
+        return augmented and self.table_design == "curve" and self.table_cornering is None
+
     def feasible_table(self, augmented: bool) -> tuple[TrackerDesign, OfflineTable]:
         """This design and its table. With ``table_design="curve"``, the design has a concrete
         :attr:`table_cornering`: the given ``c``, or for ``None`` the first ``c`` of
@@ -361,7 +365,7 @@ class TrackerDesign:
 
         :raises LMIError: no ``c`` of the ladder gives a table (the message lists each failure)
         """
-        if not augmented or self.table_cornering is not None or self.table_design != "curve":
+        if not self._takes_ladder(augmented):
             return self, self.table(augmented)
         failures = []
         for c in TABLE_CORNERING_LADDER:
