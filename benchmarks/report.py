@@ -52,11 +52,13 @@ __all__ = [
     "comparison_table",
     "episode_rows",
     "load_results",
+    "markdown_table",
     "metric_summary",
     "plot_errors",
     "plot_paths",
     "plot_rates_vs_mu",
     "plot_steering",
+    "pooled_statistic",
     "timing_table",
 ]
 
@@ -320,22 +322,42 @@ def _predates(group: Sequence[EpisodeRecord], key: str) -> bool:
     return key in NEW_METRICS and any(key not in m for r in group if (m := r.get("metrics")))
 
 
+POOLED_STATISTICS: tuple[str, ...] = ("mean", "max", "min", "sum", "share_clear")
+"""The statistics of a pooled column (:data:`POOLED_COLUMNS`)."""
+
+
+def pooled_statistic(group: Sequence[EpisodeRecord], key: str, stat: str) -> float:
+    """``stat`` (one of :data:`POOLED_STATISTICS`) of metric ``key`` over the episodes of ``group``.
+
+    ``mean`` counts a failed episode's ``success`` as 0 (:func:`metric_summary`); NaN where no
+    finished episode has a finite value, or a record of ``group`` predates the metric
+    (:data:`NEW_METRICS`).
+
+    :raises ValueError: an unknown ``stat``
+    """
+    if stat not in POOLED_STATISTICS:
+        raise ValueError(f"unknown statistic {stat!r}; valid: {', '.join(POOLED_STATISTICS)}")
+    if _predates(group, key):
+        return math.nan
+    episodes = [m for r in group if (m := r.get("metrics"))]
+    if stat == "mean":
+        return metric_summary(group, key)[0]
+    if stat == "share_clear":
+        return _clear_share(group)
+    if stat == "sum":
+        return _sum_if_all(episodes, key)
+    values = _finite([m.get(key) for m in episodes])
+    if not values.size:
+        return math.nan
+    return float(np.max(values) if stat == "max" else np.min(values))
+
+
 def _pooled_cell(group: Sequence[EpisodeRecord], key: str, style: str, stat: str) -> str:
     """One cell of a pooled table: ``stat`` of metric ``key`` over the episodes of ``group``."""
-    episodes = [m for r in group if (m := r.get("metrics"))]
-    if _predates(group, key):
+    value = pooled_statistic(group, key, stat)
+    if not math.isfinite(value):
         return "n/a"
-    if stat == "mean":
-        mean, _std, count = metric_summary(group, key)
-        return _format_cell(mean, 0.0, min(count, 1), style)
-    if stat == "share_clear":
-        return _format_cell(_clear_share(group), 0.0, min(len(episodes), 1), style)
-    if stat == "sum":
-        value = _sum_if_all(episodes, key)
-    else:
-        values = _finite([m.get(key) for m in episodes])
-        value = float(np.max(values) if stat == "max" else np.min(values)) if values.size else math.nan
-    return format(value, style) if math.isfinite(value) else "n/a"
+    return _format_cell(value, 0.0, 1, style) if stat in ("mean", "share_clear") else format(value, style)
 
 
 def _clear_share(group: Sequence[EpisodeRecord]) -> float:
@@ -366,7 +388,7 @@ def clearance_table(records: Sequence[EpisodeRecord]) -> str:
                 cells.append(f"{success:.0%} / {_clear_share(group):.0%} / {smallest} (n={n})")
             if any(cell != "n/a" for cell in cells):
                 rows.append([name, scenario, *cells])
-    return _markdown_table(header, rows)
+    return markdown_table(header, rows)
 
 
 def _xi_source_cell(group: Sequence[EpisodeRecord]) -> str:
@@ -401,7 +423,7 @@ def pooled_scenario_table(
             cells += [_pooled_cell(group, key, style, stat) for key, _title, style, stat in columns]
             cells += [_xi_source_cell(group)] if with_source else []
             rows.append(cells)
-    return _markdown_table(header, rows)
+    return markdown_table(header, rows)
 
 
 def comparison_table(records: Sequence[EpisodeRecord]) -> str:
@@ -431,7 +453,8 @@ def _format_cell(mean: float, std: float, count: int, style: str) -> str:
     return text if count < 2 else f"{text} ± {format(std, style)}"
 
 
-def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub markdown table of ``header`` and ``rows`` (cells as ``str``)."""
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
@@ -461,7 +484,7 @@ def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -
         misses = r["deadline_misses"]
         cells += [f"{misses:.0f}" if math.isfinite(misses) else "n/a", str(r["steps"]), str(r["episodes"])]
         rows.append(cells)
-    parts.append(_markdown_table(header, rows))
+    parts.append(markdown_table(header, rows))
     return "\n".join(parts)
 
 
@@ -543,7 +566,7 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
             collision, _, _ = metric_summary(group, "collision")
             cells.append(f"{success:.0%} / {collision:.0%} (n={n})" if n else "n/a")
         rows.append([name, *cells])
-    parts += [_markdown_table(header, rows), ""]
+    parts += [markdown_table(header, rows), ""]
 
     for scenario in scenarios:
         for mu in mus:
@@ -559,7 +582,7 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
                     if episodes:
                         cells = [_scenario_cell(episodes, key, style) for key, _, style in columns]
                         rows.append([name, str(len(episodes)), *cells])
-                parts += [_markdown_table(header, rows), ""]
+                parts += [markdown_table(header, rows), ""]
     parts.append(
         "Cells: mean ± standard deviation over seeds; rates are fractions of episodes (a failed episode "
         "counts as unsuccessful). 'rate cmd > limit steps' / 'angle cmd > limit steps': control steps "

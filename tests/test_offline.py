@@ -241,3 +241,16 @@ def test_interpolation_flag_on_a_pair_that_fails_wan_kothare_is_rejected(table):
     if not table.interpolable.all():
         with pytest.raises(LMIError, match="interpolation"):
             forged.verify(VERTICES, QW, RW, U_MAX, None)
+
+
+def test_compiled_table_step_gives_the_bits_of_its_python_source(table):
+    from controllers.rmpc.offline import _table_step
+
+    if not hasattr(_table_step, "py_func"):
+        pytest.skip("numba is off (NUMBA_DISABLE_JIT=1): nothing compiled to compare")
+    rng = np.random.default_rng(3)
+    for x in rng.normal(size=(100, 2)) * [0.5, 1.0]:
+        u_c, u_p = np.empty(table.m), np.empty(table.m)
+        out_c = _table_step(x, table.P, table.K, table._use_pair, table.u_max, u_c)
+        out_p = _table_step.py_func(x, table.P, table.K, table._use_pair, table.u_max, u_p)
+        assert out_c == out_p and np.array_equal(u_c, u_p)

@@ -25,9 +25,9 @@ with a strictly positive margin, for every pair whose gains are interpolated.
 :attr:`OfflineTable.margins` holds the margins. Tables are built with the interior-point
 solver (its solutions are strictly feasible) and Clarabel as its fallback.
 
-Online (:meth:`OfflineTable.lookup`, batched :meth:`OfflineTable.lookup_batch`): one stacked
-quadratic form gives ``x' P_k x`` for all ``k`` at once; since the ellipsoids are nested these values increase with ``k`` and
-the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. A state outside
+Online (:meth:`OfflineTable.lookup`, one compiled loop; batched :meth:`OfflineTable.lookup_batch`,
+numpy): ``x' P_k x`` for every ``k``; since the ellipsoids are nested these values increase with ``k``
+and the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. A state outside
 ``E_1`` gets the outermost gain with the input saturated and is flagged, never an exception.
 
 Tables are cached on disk (``.npz``, no pickle, written atomically) under a key that
@@ -52,6 +52,7 @@ import numpy as np
 
 from controllers.rmpc.certificate import CERTIFICATE_TOL, Certificate, CertificateError, interpolation_margins
 from controllers.rmpc.lmi import FAST_SOLVER, KothareProblem, LMIError
+from rmpc_env._jit import compiled
 
 __all__ = [
     "CACHE_FORMAT_VERSION",
@@ -208,12 +209,8 @@ class OfflineTable:
         self.interpolate = bool(interpolate)
         self.loaded_from_cache = False
         self.margins: dict[str, float] = {}
-        # flat copies for the online step: x' P_k x for all k = P_flat @ vec(x x')
-        self._P_flat = np.ascontiguousarray(self.P.reshape(N, n * n))
-        self._K_flat = np.ascontiguousarray(self.K.reshape(N * m, n))
         self._use_pair = self.interpolable & self.interpolate
-        self._m, self._last = m, N - 1
-        self._u_limit = self.u_max * (1.0 + 1e-9)  # |u| above this is saturated
+        self._m = m
         for a in (self.Q, self.P, self.Y, self.K, self.gamma, self.states, self.interpolable, self.u_max):
             a.setflags(write=False)
 
@@ -476,35 +473,18 @@ class OfflineTable:
         """``x' P_k x`` for every ellipsoid ``k`` (N,), or (B, N) for a batch ``x`` (B, n)."""
         x = np.asarray(x, dtype=float)
         if x.ndim == 1:
-            return self._P_flat @ np.outer(x, x).ravel()
+            return np.einsum("kij,i,j->k", self.P, x, x, optimize=True)
         return np.einsum("kij,bi,bj->bk", self.P, x, x, optimize=True)
 
     def lookup(self, x: np.ndarray) -> TableLookup:
-        """One step: the region of ``x`` (n,) and the (interpolated, saturated) input.
+        """One step: the region of ``x`` (n,) and the (interpolated, saturated) input (compiled,
+        :func:`_table_step`; the same law as :meth:`lookup_batch`, to round-off).
 
-        No validation here (the tracker validates its input); never raises for finite ``x``.
+        No validation here (the tracker validates its input: float64, shape (n,)); never raises for finite ``x``.
         """
-        v = self._P_flat @ (x[:, None] * x).reshape(-1)
-        inside = int(np.count_nonzero(v <= 1.0))
-        m = self._m
-        if inside == 0:
-            region, alpha = -1, 1.0
-            u = self._K_flat[:m] @ x
-        else:
-            region = inside - 1
-            lo = region * m
-            alpha = 1.0
-            if region < self._last and self._use_pair[region]:
-                vi, vo = float(v[region]), float(v[region + 1])
-                alpha = min(max((vo - 1.0) / (vo - vi), 0.0), 1.0) if vo > vi else 1.0
-                Kx = self._K_flat[lo : lo + 2 * m] @ x  # K_region x, K_region+1 x
-                u = Kx[m:] + alpha * (Kx[:m] - Kx[m:])
-            else:
-                u = self._K_flat[lo : lo + m] @ x
-        saturated = bool((np.abs(u) > self._u_limit).any())
-        if saturated:
-            u = np.clip(u, -self.u_max, self.u_max)
-        return TableLookup(u, region, alpha, inside == 0, saturated)
+        u = np.empty(self._m)
+        region, alpha, saturated = _table_step(x, self.P, self.K, self._use_pair, self.u_max, u)
+        return TableLookup(u, region, alpha, region < 0, saturated)
 
     def lookup_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized :meth:`lookup` for a batch of states ``X`` (B, n).
@@ -535,6 +515,54 @@ class OfflineTable:
         saturated = np.any(np.abs(U) > self.u_max * (1.0 + 1e-9), axis=1)
         U = np.clip(U, -self.u_max, self.u_max)
         return U, region, alpha, saturated
+
+
+@compiled
+def _table_step(
+    x: np.ndarray, P: np.ndarray, K: np.ndarray, use_pair: np.ndarray, u_max: np.ndarray, u: np.ndarray
+) -> tuple[int, float, bool]:
+    """:meth:`OfflineTable.lookup` of ``x`` (n,) in a table ``P`` (N, n, n), ``K`` (N, m, n); writes the input
+    into ``u`` (m,) and returns ``(region, alpha, saturated)``.
+
+    ``region`` = the number of ellipsoids holding ``x`` (``x' P_k x <= 1``) minus one (nested: the smallest
+    holding it; -1 outside all, then the outermost gain); for a pair flagged in ``use_pair`` (N-1,) the gain
+    is ``alpha K_region + (1 - alpha) K_region+1`` with ``alpha`` from the two quadratic forms; ``u`` is
+    clipped to ``|u_i| <= u_max_i`` and ``saturated`` says whether it had to be.
+    """
+    N, n = P.shape[0], P.shape[1]
+    forms = np.empty(N)
+    inside = 0
+    for k in range(N):
+        form = 0.0
+        for i in range(n):
+            row = 0.0
+            for j in range(n):
+                row += P[k, i, j] * x[j]
+            form += x[i] * row
+        forms[k] = form
+        if form <= 1.0:
+            inside += 1
+    region = inside - 1
+    level = max(region, 0)
+    pair = 0 <= region < N - 1 and use_pair[region]
+    alpha = 1.0
+    if pair and forms[region + 1] > forms[region]:
+        alpha = min(max((forms[region + 1] - 1.0) / (forms[region + 1] - forms[region]), 0.0), 1.0)
+    saturated = False
+    for r in range(u.shape[0]):
+        value = 0.0
+        for j in range(n):
+            value += K[level, r, j] * x[j]
+        if pair:
+            inner = 0.0
+            for j in range(n):
+                inner += K[level + 1, r, j] * x[j]
+            value = inner + alpha * (value - inner)
+        if abs(value) > u_max[r] * (1.0 + 1e-9):
+            saturated = True
+            value = min(max(value, -u_max[r]), u_max[r])
+        u[r] = value
+    return region, alpha, saturated
 
 
 def _interpolation_condition(vertices: Sequence[tuple[np.ndarray, np.ndarray]], Q: np.ndarray, Y: np.ndarray) -> np.ndarray:
