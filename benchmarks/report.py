@@ -45,6 +45,8 @@ from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import SCENARIOS
 
 __all__ = [
+    "CLEARANCE_COLUMNS",
+    "POOLED_STATISTICS",
     "RESULTS_FILE",
     "RUN_FILE",
     "build_report",
@@ -54,6 +56,7 @@ __all__ = [
     "load_results",
     "markdown_table",
     "metric_summary",
+    "ordered",
     "plot_errors",
     "plot_paths",
     "plot_rates_vs_mu",
@@ -166,14 +169,15 @@ def load_results(out_dir: str | Path) -> tuple[list[EpisodeRecord], dict[str, An
     return list(latest.values()), run
 
 
-def _ordered(values: Sequence[str], order: Sequence[str]) -> list[str]:
+def ordered(values: Sequence[str], order: Sequence[str]) -> list[str]:
+    """The distinct ``values`` in the order of ``order``, the others after them sorted."""
     unique = list(dict.fromkeys(values))
     return sorted(unique, key=lambda v: (order.index(v) if v in order else len(order), v))
 
 
 def _axes_of(records: Sequence[EpisodeRecord]) -> tuple[list[str], list[str], list[float], list[int]]:
-    controllers = _ordered([r["controller"] for r in records], POLICY_NAMES)
-    scenarios = _ordered([r["scenario"] for r in records], SCENARIOS)
+    controllers = ordered([r["controller"] for r in records], POLICY_NAMES)
+    scenarios = ordered([r["scenario"] for r in records], SCENARIOS)
     mus = sorted({float(r["mu"]) for r in records}, reverse=True)
     seeds = sorted({int(r["seed"]) for r in records})
     return controllers, scenarios, mus, seeds
@@ -369,9 +373,18 @@ def _clear_share(group: Sequence[EpisodeRecord]) -> float:
     return float(np.mean(np.nan_to_num(distances, nan=-1.0) >= CLEARANCE_THRESHOLD_M))
 
 
+CLEARANCE_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("min_distance_m", f"clearance >= {CLEARANCE_THRESHOLD_M:g} m", "rate", "share_clear"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+)
+"""The three figures of each cell of :func:`clearance_table`, in the form of :data:`POOLED_COLUMNS`."""
+
+
 def clearance_table(records: Sequence[EpisodeRecord]) -> str:
     """Markdown table per controller and scenario, one column per ``mu``: success rate, share of
-    episodes with a true-shape clearance >= :data:`CLEARANCE_THRESHOLD_M`, smallest clearance (m)."""
+    episodes with a true-shape clearance >= :data:`CLEARANCE_THRESHOLD_M`, smallest clearance (m)
+    (:data:`CLEARANCE_COLUMNS`)."""
     controllers, scenarios, mus, _seeds = _axes_of(records)
     header = ["controller", "scenario", *(f"mu = {mu:g}" for mu in mus)]
     rows = []
@@ -380,12 +393,12 @@ def clearance_table(records: Sequence[EpisodeRecord]) -> str:
             cells = []
             for mu in mus:
                 group = [r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu]
-                success, _, n = metric_summary(group, "success")
+                n = metric_summary(group, "success")[2]
                 if not n:
                     cells.append("n/a")
                     continue
-                smallest = _pooled_cell(group, "min_distance_m", ".2f", "min")
-                cells.append(f"{success:.0%} / {_clear_share(group):.0%} / {smallest} (n={n})")
+                success, clear, smallest = (_pooled_cell(group, k, style, st) for k, _t, style, st in CLEARANCE_COLUMNS)
+                cells.append(f"{success} / {clear} / {smallest} (n={n})")
             if any(cell != "n/a" for cell in cells):
                 rows.append([name, scenario, *cells])
     return markdown_table(header, rows)

@@ -251,6 +251,25 @@ def test_compiled_table_step_gives_the_bits_of_its_python_source(table):
     rng = np.random.default_rng(3)
     for x in rng.normal(size=(100, 2)) * [0.5, 1.0]:
         u_c, u_p = np.empty(table.m), np.empty(table.m)
-        out_c = _table_step(x, table.P, table.K, table._use_pair, table.u_max, u_c)
-        out_p = _table_step.py_func(x, table.P, table.K, table._use_pair, table.u_max, u_p)
+        args = (table._step_P, table._step_K, table._use_pair, table._step_u_max)
+        out_c = _table_step(x, *args, u_c)
+        out_p = _table_step.py_func(x, *args, u_p)
         assert out_c == out_p and np.array_equal(u_c, u_p)
+
+
+def test_table_step_is_compiled_at_import_and_clips_every_input_once_one_saturates():
+    from controllers.rmpc.offline import OfflineTable, _table_step
+
+    if hasattr(_table_step, "py_func"):
+        assert len(_table_step.signatures) == 1  # compiled at import: no control step compiles it
+    # a two-input table of one level: u = K x with K = [[2, 0], [0, 1 + 5e-10]] (Y = K Q, Q = I)
+    K = np.array([[[2.0, 0.0], [0.0, 1.0 + 5e-10]]])
+    table = OfflineTable(np.eye(2)[None], K, np.ones(1), np.array([[0.5, 0.5]]), np.zeros(0, bool), np.ones(2))
+    res = table.lookup(np.array([0.8, 1.0]))  # outside E_1: the outermost gain, saturated
+    assert res.saturated and res.outside
+    np.testing.assert_array_equal(res.u, [1.0, 1.0])  # the second component clipped too, as lookup_batch does
+    U, _region, _alpha, saturated = table.lookup_batch(np.array([[0.8, 1.0]]))
+    np.testing.assert_array_equal(U[0], res.u)
+    assert saturated[0]
+    x_strided = np.array([0.3, 9.0, 0.2, 9.0])[::2]  # any layout of x
+    np.testing.assert_allclose(table.lookup(x_strided).u, K[0] @ [0.3, 0.2])

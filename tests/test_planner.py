@@ -197,7 +197,8 @@ def test_objective_gradient_is_analytic_and_correct():
 def test_the_fused_cost_is_the_sum_of_the_reference_potentials():
     """The optimizer's fused ``J_syn`` (``APFPlanner._syn``) equals ``obstacle_potential + lane_potential
     + road_potential`` of :mod:`controllers.planning.potentials`, value and ``y`` derivative, also where
-    ``y`` is inside the road's guard band or off the road."""
+    ``y`` is inside the road's guard band or off the road; the per-object terms of the conflict test
+    (``APFPlanner._obstacle_terms``) are ``obstacle_potential``'s."""
     from controllers.planning.apf import APFPlanner as Planner
     from controllers.planning.potentials import lane_potential, obstacle_potential, road_potential
 
@@ -217,6 +218,9 @@ def test_the_fused_cost_is_the_sum_of_the_reference_potentials():
         road_J, road_dJ = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
         assert J == pytest.approx(obs_J.sum() + lane_J.sum() + road_J.sum(), rel=1e-10)
         np.testing.assert_allclose(dJ, obs_dJ.sum(1) + lane_dJ + road_dJ, rtol=1e-9, atol=1e-12)
+        # the per-object terms of the conflict test and the alternative starts are the same potential
+        np.testing.assert_allclose(planner._obstacle_terms(y, pb), obs_J, rtol=1e-12, atol=0.0)
+    assert obs_J.max() > 1e-3  # the objects are near enough for the check to mean something
 
 
 def test_trajectory_is_sampled_at_Ts_and_kinematically_consistent():

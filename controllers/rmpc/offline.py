@@ -211,6 +211,9 @@ class OfflineTable:
         self.margins: dict[str, float] = {}
         self._use_pair = self.interpolable & self.interpolate
         self._m = m
+        # writable C-contiguous copies for the compiled step (its signature takes no read-only arrays)
+        self._step_P, self._step_K = self.P.copy(), self.K.copy()
+        self._step_u_max = self.u_max.copy()
         for a in (self.Q, self.P, self.Y, self.K, self.gamma, self.states, self.interpolable, self.u_max):
             a.setflags(write=False)
 
@@ -483,7 +486,7 @@ class OfflineTable:
         No validation here (the tracker validates its input: float64, shape (n,)); never raises for finite ``x``.
         """
         u = np.empty(self._m)
-        region, alpha, saturated = _table_step(x, self.P, self.K, self._use_pair, self.u_max, u)
+        region, alpha, saturated = _table_step(x, self._step_P, self._step_K, self._use_pair, self._step_u_max, u)
         return TableLookup(u, region, alpha, region < 0, saturated)
 
     def lookup_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -517,17 +520,26 @@ class OfflineTable:
         return U, region, alpha, saturated
 
 
-@compiled
+_TABLE_STEP_SIGNATURE = (
+    "Tuple((int64, float64, boolean))"
+    "(float64[:], float64[:, :, ::1], float64[:, :, ::1], boolean[::1], float64[::1], float64[::1])"
+)
+"""numba signature of :func:`_table_step` (``x`` of any layout, the table's arrays C-contiguous)."""
+
+
+@compiled(signature=_TABLE_STEP_SIGNATURE)
 def _table_step(
     x: np.ndarray, P: np.ndarray, K: np.ndarray, use_pair: np.ndarray, u_max: np.ndarray, u: np.ndarray
 ) -> tuple[int, float, bool]:
     """:meth:`OfflineTable.lookup` of ``x`` (n,) in a table ``P`` (N, n, n), ``K`` (N, m, n); writes the input
-    into ``u`` (m,) and returns ``(region, alpha, saturated)``.
+    into ``u`` (m,) and returns ``(region, alpha, saturated)``. Compiled at import (a signature), so no
+    control step pays for it.
 
     ``region`` = the number of ellipsoids holding ``x`` (``x' P_k x <= 1``) minus one (nested: the smallest
     holding it; -1 outside all, then the outermost gain); for a pair flagged in ``use_pair`` (N-1,) the gain
-    is ``alpha K_region + (1 - alpha) K_region+1`` with ``alpha`` from the two quadratic forms; ``u`` is
-    clipped to ``|u_i| <= u_max_i`` and ``saturated`` says whether it had to be.
+    is ``alpha K_region + (1 - alpha) K_region+1`` with ``alpha`` from the two quadratic forms. If a
+    component exceeds its bound by more than 1e-9 relative (``saturated``), every component is clipped to
+    ``|u_i| <= u_max_i``.
     """
     N, n = P.shape[0], P.shape[1]
     forms = np.empty(N)
@@ -558,10 +570,11 @@ def _table_step(
             for j in range(n):
                 inner += K[level + 1, r, j] * x[j]
             value = inner + alpha * (value - inner)
-        if abs(value) > u_max[r] * (1.0 + 1e-9):
-            saturated = True
-            value = min(max(value, -u_max[r]), u_max[r])
         u[r] = value
+        saturated = saturated or abs(value) > u_max[r] * (1.0 + 1e-9)
+    if saturated:
+        for r in range(u.shape[0]):
+            u[r] = min(max(u[r], -u_max[r]), u_max[r])
     return region, alpha, saturated
 
 
