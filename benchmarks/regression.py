@@ -106,7 +106,8 @@ class MetricChange:
 
 def compared_metrics() -> tuple[list[tuple[str, str, str]], list[tuple[str, str, str]]]:
     """The compared ``(metric, title, statistic)`` of the pooled scope and of the per-``mu`` scope
-    (each metric and statistic once, in the report's column order; :data:`FAILED_EPISODES` comes on top)."""
+    (each metric and statistic once, in the report's column order); :func:`compare_runs` compares
+    :data:`FAILED_EPISODES` first in every scope."""
     pooled: dict[tuple[str, str], str] = {}
     for key, title, _style, stat in (*POOLED_COLUMNS, *COMPARISON_COLUMNS):
         if key not in _NOT_COMPARED:
