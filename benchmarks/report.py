@@ -343,11 +343,11 @@ def pooled_statistic(group: Sequence[EpisodeRecord], key: str, stat: str) -> flo
         raise ValueError(f"unknown statistic {stat!r}; valid: {', '.join(POOLED_STATISTICS)}")
     if _predates(group, key):
         return math.nan
-    episodes = [m for r in group if (m := r.get("metrics"))]
     if stat == "mean":
         return metric_summary(group, key)[0]
     if stat == "share_clear":
         return _clear_share(group)
+    episodes = [m for r in group if (m := r.get("metrics"))]
     if stat == "sum":
         return _sum_if_all(episodes, key)
     values = _finite([m.get(key) for m in episodes])

@@ -475,9 +475,7 @@ class OfflineTable:
     def quadratic_forms(self, x: np.ndarray) -> np.ndarray:
         """``x' P_k x`` for every ellipsoid ``k`` (N,), or (B, N) for a batch ``x`` (B, n)."""
         x = np.asarray(x, dtype=float)
-        if x.ndim == 1:
-            return np.einsum("kij,i,j->k", self.P, x, x, optimize=True)
-        return np.einsum("kij,bi,bj->bk", self.P, x, x, optimize=True)
+        return np.einsum("kij,...i,...j->...k", self.P, x, x, optimize=True)
 
     def lookup(self, x: np.ndarray) -> TableLookup:
         """One step: the region of ``x`` (n,) and the (interpolated, saturated) input (compiled,
