@@ -3,7 +3,7 @@
 Run one next to today's default on the same episodes, e.g.::
 
     rmpc-bench run --controllers paper-table=benchmarks.baselines:paper_table_policy --out runs/paper-table
-    rmpc-bench compare runs/paper-table benchmarks/results --controller paper-table --candidate-controller offline
+    rmpc-bench compare runs/paper-table results/default --controller paper-table --candidate-controller offline
 
 The README ("The offline table's design states") gives the committed comparisons.
 """

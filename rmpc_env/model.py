@@ -30,7 +30,7 @@ reaches it, so no feedback gain can make a quadratic Lyapunov function decrease 
 and the RMPC LMIs are infeasible for any ``Q_bar > 0``. We model the reference yaw rate
 as a slowly decaying signal ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)`` with
 ``lambda = YAW_REF_DECAY = 0.99`` (a time constant of ``Ts / (1 - lambda)`` = 5 s at
-20 Hz, longer than a lane change; chosen with ``python -m benchmarks.lambda_study``, see
+20 Hz, longer than a lane change; chosen with ``python -m benchmarks.studies.lambda_study``, see
 the README); ``lambda = 1`` gives the paper's model exactly. The controller still
 measures ``psi_dot_ref`` at every step, so the decay only shapes the feed-forward part of
 the gain.

@@ -1,13 +1,13 @@
 """The shipped designs certify: both offline tables and 1000 online solves along env trajectories.
 
-Run with ``-s`` to see the smallest margins (also ``python -m benchmarks.certificate_margins``).
+Run with ``-s`` to see the smallest margins (also ``python -m benchmarks.studies.certificate_margins``).
 """
 
 from __future__ import annotations
 
 import pytest
 
-from benchmarks.certificate_margins import online_margins
+from benchmarks.studies.certificate_margins import online_margins
 from controllers.rmpc.certificate import CERTIFICATE_TOL, worst_by_condition
 from controllers.rmpc.trackers import TRACKER_NAMES, TrackerDesign, make_tracker
 

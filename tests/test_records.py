@@ -24,7 +24,7 @@ from benchmarks.records import (
     record_key,
 )
 
-RESULTS = Path(__file__).resolve().parents[1] / "benchmarks"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -164,7 +164,7 @@ def test_an_append_after_a_truncated_line_starts_a_new_line(tmp_path: Path):
     assert [r["seed"] for r in store.load()] == [0, 1]
 
 
-@pytest.mark.parametrize("folder", ["results", "results-stress", "results-rl"])
+@pytest.mark.parametrize("folder", ["default", "stress", "rl"])
 def test_the_committed_results_files_still_load(folder: str):
     """Every episode of the committed run (its run.json: controllers x scenarios x mu x seeds) loads, once."""
     run = json.loads((RESULTS / folder / "run.json").read_text())

@@ -24,7 +24,7 @@ from benchmarks.regression import (
 from benchmarks.report import RESULTS_FILE, load_results, pooled_statistic
 from rmpc_env.spec import SCENARIOS
 
-COMMITTED = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+COMMITTED = Path(__file__).resolve().parents[1] / "results" / "default"
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The report over RL training seeds (benchmarks/rl_training.py): mean +- std, curves, refusals."""
+"""The report over RL training seeds (benchmarks/studies/rl_training.py): mean +- std, curves, refusals."""
 
 from __future__ import annotations
 

@@ -101,7 +101,7 @@ def _constant_yaw_rate_run(offline, yaw_rate: float, n_traj: int, seed: int):
 @pytest.mark.parametrize("yaw_rate", [0.2, -0.2])
 def test_offline_table_holds_a_constant_yaw_rate_of_0_2(offline, yaw_rate):
     """Beyond the model (``psi_dot_ref`` constant, not decaying): a curve of 0.2 rad/s, the evasive
-    replan's yaw rate, keeps every trajectory in the table (``benchmarks.table_invariance`` finds the limit)."""
+    replan's yaw rate, keeps every trajectory in the table (``benchmarks.studies.table_invariance`` finds the limit)."""
     result, X0 = _constant_yaw_rate_run(offline, yaw_rate, 1000, seed=5)
     assert np.all(X0[:, 5] == yaw_rate) and np.all(np.einsum("bi,ij,bj->b", X0, offline.table.P[0], X0) <= 1.0)
     assert (result.escapes, result.input_violations, result.state_violations) == (0, 0, 0), result

@@ -1,5 +1,5 @@
 """The tyre-slip instrument: the plant's slip ratio is 1 exactly where its Fiala force
-saturates, and ``benchmarks.tyre_slip`` counts sliding steps of a real episode."""
+saturates, and ``benchmarks.studies.tyre_slip`` counts sliding steps of a real episode."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from benchmarks.harness import EpisodeTask
-from benchmarks.tyre_slip import sliding_steps
+from benchmarks.studies.tyre_slip import sliding_steps
 from rmpc_env.model import VehicleParams
 from rmpc_env.plant import SingleTrackPlant, fiala_tyre_force
 

@@ -22,7 +22,7 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
 - polytope: the 4 vertices ``Cf, Cr in {C/kappa, kappa C}`` (``kappa = 1.2``), augmented
   with the ``psi_dot_ref(k+1) = lambda psi_dot_ref(k)`` leak ``lambda = 0.99`` (the paper's
   ``lambda = 1`` makes the LMIs infeasible: an uncontrollable unit mode; any ``lambda < 1``
-  is feasible, 0.99 is a choice: ``python -m benchmarks.lambda_study`` measures gamma, the
+  is feasible, 0.99 is a choice: ``python -m benchmarks.studies.lambda_study`` measures gamma, the
   certificate margin and the tracking error over ``lambda``);
 - input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 50 ms period) for the
   augmented model, ``|delta_f| <= angle_max`` (0.30 rad) for the 4-state model;

@@ -6,7 +6,7 @@ state of a curve. In the evasive manoeuvres the closed loop's large errors sit e
 turned back while the car corrects). :data:`DIRECTIONS_FILE` holds, per speed cell of
 :data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`, the median of ``xi / e_y`` (6,) over the
 ``offline`` policy's closed-loop states with ``|e_y|`` above a threshold, measured by
-``python -m benchmarks.visited_directions`` (which also records the episodes, the threshold and the
+``python -m benchmarks.studies.visited_directions`` (which also records the episodes, the threshold and the
 count). ``TrackerDesign(table_design="visited")`` designs the states ``s_k (e_y + f (d - e_y))`` with
 ``f`` = :data:`VISITED_SCALE`.
 """
@@ -46,7 +46,7 @@ def _directions(path: str) -> tuple[tuple[tuple[float, float], tuple[float, ...]
 
     def bad(what: str) -> ValueError:
         return ValueError(
-            f"the visited-state directions file {path}: {what} (python -m benchmarks.visited_directions writes it)"
+            f"the visited-state directions file {path}: {what} (python -m benchmarks.studies.visited_directions writes it)"
         )
 
     try:

@@ -1,6 +1,6 @@
 """Environment speed: RmpcLaneChange-v0 per scenario against highway-env's ``highway-fast-v0``.
 
-``python -m benchmarks.env_speed [--steps 3000] [--highway-steps 300] [--repeats 5]``
+``python -m benchmarks.studies.env_speed [--steps 3000] [--highway-steps 300] [--repeats 5]``
 
 Random actions, no rendering, one process. Every figure is the median over
 ``--repeats`` timed runs (after one warm-up run) of ``steps / wall time``, resets

@@ -12,7 +12,7 @@ For each ``lambda`` prints, as a markdown table:
   ``randomize_scenario`` like the benchmark): mean of the episodes' RMS ``e_y`` and the
   largest ``max |e_y|``, and the number of successful episodes.
 
-Run: ``python -m benchmarks.lambda_study [--lambdas 0.9 0.95 0.99 0.999] [--seeds 0 1]``.
+Run: ``python -m benchmarks.studies.lambda_study [--lambdas 0.9 0.95 0.99 0.999] [--seeds 0 1]``.
 """
 
 from __future__ import annotations

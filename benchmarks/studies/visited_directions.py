@@ -1,6 +1,6 @@
 """Measure the offline tables' visited-state design directions and write them for ``table_design="visited"``.
 
-``python -m benchmarks.visited_directions`` plays, in every speed cell of
+``python -m benchmarks.studies.visited_directions`` plays, in every speed cell of
 :data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS` at the cell's middle speed, the ``offline``
 policy with the curve design (``table_design="curve"``) on ``unexpected`` episodes at ``mu`` 0.5
 (seeds 10-15, randomized: not the seeds of the benchmark's sweeps), collects the tracking-error states
@@ -81,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         results = list(pool.map(cell_direction, cells))
     data = {
         "meta": {
-            "source": "python -m benchmarks.visited_directions",
+            "source": "python -m benchmarks.studies.visited_directions",
             "policy": "offline, table_design='curve'",
             "design": {
                 "kappa": TrackerDesign.kappa,

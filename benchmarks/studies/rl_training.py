@@ -1,6 +1,6 @@
 """Report RL training runs over seeds: learning curves and the final evaluation as mean +- std.
 
-``python -m benchmarks.rl_training RUN_DIR [RUN_DIR ...] --out DIR`` reads each
+``python -m benchmarks.studies.rl_training RUN_DIR [RUN_DIR ...] --out DIR`` reads each
 ``rmpc-train-rl`` output directory (its ``rl_<algorithm>.json`` and the ``EvalCallback``'s
 ``eval/evaluations.npz``) and writes in ``DIR``:
 
@@ -207,7 +207,7 @@ def summary_table(report: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_training", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.studies.rl_training", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="rmpc-train-rl output directories")
     parser.add_argument("--out", required=True, help="directory of learning_curves.png, training.md and training.json")
     args = parser.parse_args(argv)
@@ -223,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = summary_table(report)
     per_cell = sorted({r["episodes_per_cell"] for entry in report.values() for r in entry["runs"]})
     (out / "training.md").write_text(
-        "# RL training over seeds\n\nMade by `python -m benchmarks.rl_training` from the runs below; the final "
+        "# RL training over seeds\n\nMade by `python -m benchmarks.studies.rl_training` from the runs below; the final "
         f"evaluation of each run is `rmpc-train-rl`'s ({' / '.join(map(str, per_cell))} episodes per cell, seeds "
         "the training never used).\n\n" + text
     )

@@ -1,6 +1,6 @@
 """Time per ``control()`` call of every tracker, side by side, and the offline table build.
 
-``python -m benchmarks.controller_speed [--steps N] [--online-steps M]`` prints a markdown
+``python -m benchmarks.studies.controller_speed [--steps N] [--online-steps M]`` prints a markdown
 table: median and max microseconds per call on the states of a closed-loop quintic lane
 change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
 :mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy

@@ -1,6 +1,6 @@
 """Does an off-the-shelf PPO learn on the observation as it is? Physical vs normalized, no ``VecNormalize``.
 
-``python -m benchmarks.observation_learning [--steps 40000] [--episodes 20] [--seed 0] [--modes physical normalized]``
+``python -m benchmarks.studies.observation_learning [--steps 40000] [--episodes 20] [--seed 0] [--modes physical normalized]``
 
 For each ``observation_mode`` the script trains ``PPO("MlpPolicy", FlattenObservation(env))``
 with stable-baselines3's default hyperparameters for ``--steps`` env steps on the default

@@ -12,7 +12,7 @@ holds; a solution is accepted when every margin is ``>= -1e-9`` (round-off).
   solution, the number of solves the IPM handed to Clarabel and of steps that fell back to the
   last certified gain, and the cost of the certificate per solve.
 
-Run: ``python -m benchmarks.certificate_margins [--solves 1000]``.
+Run: ``python -m benchmarks.studies.certificate_margins [--solves 1000]``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Time per replan of the APF planner: ``python -m benchmarks.planner_speed``.
+"""Time per replan of the APF planner: ``python -m benchmarks.studies.planner_speed``.
 
 Runs :class:`controllers.planning.APFPlanner` through the three scenarios (stopped obstacle;
 plus a fast car in the target lane; plus a crossing pedestrian), with the road users moving

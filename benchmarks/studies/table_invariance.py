@@ -2,7 +2,7 @@
 
 The table is designed on the augmented model where ``psi_dot_ref`` decays (``lambda`` =
 ``TrackerDesign.yaw_ref_decay`` < 1); in the closed loop a curve holds it constant.
-``python -m benchmarks.table_invariance [--trajectories N] [--steps S] [--cornering C]``
+``python -m benchmarks.studies.table_invariance [--trajectories N] [--steps S] [--cornering C]``
 runs :func:`controllers.rmpc.invariance.lpv_monte_carlo` on the LPV model with
 ``lambda = 1`` (``psi_dot_ref`` held), a random vertex mixture at every step, from random
 starts in the outermost ellipsoid with ``psi_dot_ref = r``, for ``r`` on a grid, and prints

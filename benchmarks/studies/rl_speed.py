@@ -1,6 +1,6 @@
 """Training throughput of the PPO baseline: env steps per second for 1 and 2 envs.
 
-``python -m benchmarks.rl_speed [--steps 8192] [--repeats 3] [--n-envs 1 2]``
+``python -m benchmarks.studies.rl_speed [--steps 8192] [--repeats 3] [--n-envs 1 2]``
 
 Each measurement is one ``PPO.learn`` call of ``--steps`` env steps (rollouts and
 gradient updates, the same settings as ``rmpc-train-rl``, no evaluation or
@@ -26,7 +26,7 @@ TARGET_STEPS_PER_S = 500.0
 
 def env_steps_per_s(n_steps: int, seed: int = 0) -> float:
     """Raw speed of one wrapped training env with random actions (steps/s)."""
-    from benchmarks.env_speed import steps_per_s
+    from benchmarks.studies.env_speed import steps_per_s
     from controllers.rl import make_env
 
     env = make_env(seed)()
@@ -38,8 +38,8 @@ def env_steps_per_s(n_steps: int, seed: int = 0) -> float:
 
 def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: int = 0) -> list[float]:
     """PPO training throughput with ``n_envs`` envs, one figure per repeat (steps/s)."""
-    require("torch", "rl", "the PPO training throughput (benchmarks.rl_speed)")
-    require("stable_baselines3", "rl", "the PPO training throughput (benchmarks.rl_speed)")
+    require("torch", "rl", "the PPO training throughput (benchmarks.studies.rl_speed)")
+    require("stable_baselines3", "rl", "the PPO training throughput (benchmarks.studies.rl_speed)")
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -74,7 +74,7 @@ def training_steps_per_s(n_envs: int, n_steps_total: int, repeats: int, seed: in
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_speed", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.studies.rl_speed", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=8192, help="env steps per measurement (default %(default)s)")
     parser.add_argument("--repeats", type=int, default=3, help="measurements per setting (default %(default)s)")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2], help="env counts to measure (default 1 2)")

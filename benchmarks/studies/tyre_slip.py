@@ -1,7 +1,7 @@
 """Tyre sliding in benchmark episodes: the control steps at which a policy drives a tyre of the
 plant beyond the Fiala model's full-sliding slip.
 
-``python -m benchmarks.tyre_slip --controllers offline offline-no-am --scenario unexpected
+``python -m benchmarks.studies.tyre_slip --controllers offline offline-no-am --scenario unexpected
 --mu 0.5 --seed 1 --speed 20 30`` plays each (controller, speed) episode as the benchmark
 does (:func:`benchmarks.harness.make_env`, ``randomize_scenario=True``) and prints, per
 episode, the control steps with a sliding tyre, the peak slip ratio and the outcome.
