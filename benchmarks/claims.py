@@ -32,7 +32,7 @@ SIMILAR_TRACKING = 1.25
 VIBRATION_METRICS: tuple[tuple[str, str], ...] = (
     ("steering_angle_cmd_tv_rad", "total variation of the commanded angle [rad]"),
     ("steering_rate_cmd_rms_above_2hz_radps", "RMS of the commanded rate above 2 Hz [rad/s]"),
-    ("steering_rate_cmd_reversals", "sign reversals of the commanded rate"),
+    ("steering_rate_cmd_reversals_db0.001", "sign reversals of the commanded rate"),
 )
 
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import rmpc_env.seeds
 from benchmarks.executors import EXECUTOR_NAMES, RAY_PURPOSE
 from benchmarks.video import MEDIA_INSTALL, VIDEO_FORMATS, missing_video_modules
 from rmpc_env._optional import missing
@@ -47,9 +48,20 @@ if TYPE_CHECKING:
     from controllers.agents import AgentSpec
     from controllers.base import Policy
 
-__all__ = ["DEFAULT_SEEDS", "PRESETS", "QUICK_DURATION_S", "QUICK_MU", "QUICK_SEEDS", "Preset", "build_parser", "main"]
+__all__ = [
+    "DEFAULT_SEEDS",
+    "DESIGN_CHOICES",
+    "PRESETS",
+    "QUICK_DURATION_S",
+    "QUICK_MU",
+    "QUICK_SEEDS",
+    "Preset",
+    "build_parser",
+    "main",
+    "with_designs",
+]
 
-DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
+DEFAULT_SEEDS: tuple[int, ...] = rmpc_env.seeds.DEFAULT_SEEDS
 """Seeds of the default run, chosen so that it fits in 10 min on 2 cores."""
 QUICK_DURATION_S = 8.0
 """Episode length (s) of ``--quick`` runs."""
@@ -59,6 +71,8 @@ QUICK_SEEDS: tuple[int, ...] = (0,)
 DEFAULT_OUT = Path("runs") / "bench"
 QUICK_OUT = Path("runs") / "bench-quick"
 SERIES_CHOICES: tuple[str, ...] = ("first", "all", "none")
+DESIGN_CHOICES: tuple[str, ...] = ("project", "paper", "both")
+"""Values of ``--design``."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +85,7 @@ class Preset:
     :param env: env config overrides (``--env KEY=VALUE`` each)
     :param series: ``--series``
     :param out: results directory (``--out``)
+    :param design: ``--design``
     """
 
     description: str
@@ -79,14 +94,14 @@ class Preset:
     env: Mapping[str, Any] = field(default_factory=dict)
     series: str = "first"
     out: Path = DEFAULT_OUT
+    design: str = "project"
 
     def command(self) -> str:
         """The equivalent flags, e.g. ``--mu 0.5 0.3 --seeds 0 ... --env kappa=1.8 ...``."""
         env = " ".join(f"--env {k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in self.env.items())
-        return (
-            f"--mu {' '.join(map(str, self.mu))} --seeds {' '.join(map(str, self.seeds))} {env} "
-            f"--series {self.series} --out {self.out}"
-        )
+        parts = [f"--mu {' '.join(map(str, self.mu))}", f"--seeds {' '.join(map(str, self.seeds))}", env]
+        parts += [f"--series {self.series}", f"--design {self.design}", f"--out {self.out}"]
+        return " ".join(part for part in parts if part)
 
 
 PRESETS: dict[str, Preset] = {
@@ -94,16 +109,40 @@ PRESETS: dict[str, Preset] = {
         description="the stress sweep outside the trackers' design box (kappa 1.2): plant stiffness varying in "
         "time over [C/1.8, 1.8 C], mu 0.5 and 0.3, every scenario, 10 seeds",
         mu=(0.5, 0.3),
-        seeds=tuple(range(10)),
+        seeds=rmpc_env.seeds.STRESS_SEEDS,
         env={"kappa": 1.8, "stiffness_mode": "time_varying"},
         series="none",
         out=Path("runs") / "bench-stress",
+    ),
+    "claims": Preset(
+        description="the paper's claims: both designs of every RMPC and the other controllers, every scenario and mu, "
+        "20 held-out seeds (rmpc_env.seeds.CLAIMS_SEEDS)",
+        mu=ROAD_MUS,
+        seeds=rmpc_env.seeds.CLAIMS_SEEDS,
+        series="none",
+        out=Path("runs") / "bench-claims",
+        design="both",
     ),
 }
 """The named sweeps of ``--preset``."""
 
 # relative cost of an episode, to start the slow ones first (longest-processing-time order)
 _COST = {"online": 10.0, "rl-ppo": 2.0}
+
+
+def with_designs(controllers: Sequence[str], design: str) -> list[str]:
+    """``--controllers`` under ``--design``: each bare RMPC name (``controllers.base.DESIGNED_TRACKERS``) as the
+    project design (its bare name), the paper design (``NAME@paper``) or both, in that order; the rest as given."""
+    from controllers.base import DESIGNED_TRACKERS, design_label
+
+    designs = {"project": ("project",), "paper": ("paper",), "both": ("project", "paper")}[design]
+    out: list[str] = []
+    for text in controllers:
+        if text in DESIGNED_TRACKERS:
+            out += [design_label(text, d) for d in designs]
+        else:
+            out.append(text)
+    return out
 
 
 def _controller_names() -> tuple[str, ...]:
@@ -266,6 +305,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_float,
         default=None,
         help="episode length in s (env config 'duration'; default: the env's own)",
+    )
+    run.add_argument(
+        "--design",
+        choices=DESIGN_CHOICES,
+        default=None,
+        help="the design of the RMPC controllers (offline, offset-offline, offline-no-am, online): project (default; "
+        "the project's improvements), paper (the paper as written, reported as NAME@paper) or both (each RMPC twice); "
+        "NAME@paper in --controllers names one directly",
     )
     run.add_argument(
         "--fixed-scenarios",
@@ -457,7 +504,9 @@ def _available_controllers(names: Sequence[str]) -> tuple[list[str], list[str]]:
 def _preset_overrides(args: argparse.Namespace, preset: Preset) -> list[str]:
     """The flags given with ``--preset`` that change its sweep, whether they override one of its values or add
     to them (for ``run.json`` and the summary; ``--out`` and ``--controllers`` do not)."""
-    given = [f"--{name}" for name in ("mu", "seeds", "scenarios", "series", "duration") if getattr(args, name) is not None]
+    given = [
+        f"--{name}" for name in ("mu", "seeds", "scenarios", "series", "duration", "design") if getattr(args, name) is not None
+    ]
     if args.fixed_scenarios:
         given.append("--fixed-scenarios")
     given += [f"--env {key}" for key, _ in args.env]
@@ -479,6 +528,7 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
     if preset is not None:
         env_config.update(preset.env)
     env_config.update(dict(args.env))
+    design = args.design or (preset.design if preset is not None else "project")
     if preset is not None:
         mu, seeds, series, out = preset.mu, preset.seeds, preset.series, preset.out
     elif args.quick:
@@ -486,7 +536,8 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
     else:
         mu, seeds, series, out = ROAD_MUS, DEFAULT_SEEDS, "first", DEFAULT_OUT
     return {
-        "controllers": list(dict.fromkeys(args.controllers or _controller_names())),
+        "controllers": list(dict.fromkeys(with_designs(args.controllers or _controller_names(), design))),
+        "design": design,
         "scenarios": list(dict.fromkeys(args.scenarios or SCENARIOS)),
         "mu": list(dict.fromkeys(args.mu or mu)),
         "seeds": list(dict.fromkeys(args.seeds if args.seeds is not None else seeds)),
@@ -610,6 +661,7 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
             f"this run uses {json.dumps(selection['env_config'])}; choose another --out to keep results comparable"
         )
     from controllers.agents import describe_agent
+    from controllers.base import split_design
 
     try:
         specs, loaded = _load_agents(selection["agents"])
@@ -650,6 +702,10 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         "quick": bool(args.quick),
         "preset": selection["preset"],
         "preset_overrides": selection["preset_overrides"],
+        "design": selection["design"],
+        "designs": {spec.label: split_design(spec.source)[1] for spec in specs if spec.kind == "builtin"},
+        "design_seeds": sorted(rmpc_env.seeds.DESIGN_SEEDS),
+        "held_out": rmpc_env.seeds.held_out(selection["seeds"]),
         "series": selection["series"],
         "executor": args.executor,
         "workers": args.workers,

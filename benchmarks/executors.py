@@ -79,6 +79,7 @@ def _crashed_record(task: EpisodeTask, error: BaseException) -> EpisodeRecord:
     (a Ray worker that died in this episode, an unpicklable result)."""
     return {
         "controller": task.controller,
+        "design": task.design,
         "scenario": task.scenario,
         "mu": float(task.mu),
         "seed": int(task.seed),

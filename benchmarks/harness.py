@@ -86,6 +86,15 @@ class EpisodeTask:
             raise ValueError(f"EpisodeTask: controller {self.controller!r} must be the agent's label {self.agent.label!r}")
 
     @property
+    def design(self) -> str | None:
+        """The RMPC design of a built-in controller (``"paper"``, ``"project"``), ``None`` for any other."""
+        if self.agent is not None and self.agent.kind != "builtin":
+            return None
+        from controllers.base import split_design
+
+        return split_design(self.agent.source if self.agent is not None else self.controller)[1]
+
+    @property
     def key(self) -> RecordKey:
         """The ``(controller, scenario, mu, seed)`` key of the task's record."""
         return (self.controller, self.scenario, float(self.mu), int(self.seed))
@@ -228,6 +237,8 @@ class _EpisodeRecorder:
         rows["act_time_s"].append(act_time_s)
         rows["planner_time_s"].append(_diag_time(diagnostics, "planner_time_s"))
         rows["tracker_time_s"].append(_diag_time(diagnostics, "tracker_time_s"))
+        rows["input_request"].append(float(diagnostics.get("input_request", np.nan)))
+        rows["input_limit"].append(float(diagnostics.get("input_limit", np.nan)))
         rows["xi"].append(xi)
         rows["ego_xy"].append(np.asarray(obs["ego"], dtype=float)[[Ego.X, Ego.Y]])
         present = _road_users(self._env)
@@ -333,6 +344,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     """
     record: dict[str, Any] = {
         "controller": task.controller,
+        "design": task.design,
         "scenario": task.scenario,
         "mu": float(task.mu),
         "seed": int(task.seed),

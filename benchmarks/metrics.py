@@ -110,7 +110,30 @@ HIGH_FREQUENCY_HZ: float = 2.0
 """Lower edge of the band counted as steering vibration by :func:`rms_above` (Hz)."""
 
 SIGN_DEADBAND_RADPS: float = 1e-3
-"""Rates smaller than this (rad/s) have no sign for :func:`sign_reversals`."""
+"""Rates smaller than this (rad/s) have no sign for :func:`sign_reversals` (its default dead band)."""
+
+REVERSAL_DEAD_BANDS_RADPS: tuple[float, ...] = (0.0, 1e-3, 1e-2)
+"""The dead bands (rad/s) at which :func:`episode_metrics` counts the commanded rate's sign reversals: metric
+``steering_rate_cmd_reversals_db{band:g}`` (:func:`reversals_metric`)."""
+
+INPUT_REQUEST_RTOL: float = 1e-9
+"""A control law's request counts as over its limit when ``|request| > limit (1 + INPUT_REQUEST_RTOL)``."""
+
+
+def reversals_metric(dead_band_radps: float) -> str:
+    """The metric key of the rate reversals at ``dead_band_radps``: ``steering_rate_cmd_reversals_db0.001``."""
+    return f"steering_rate_cmd_reversals_db{dead_band_radps:g}"
+
+
+def over_limit_steps(requests: Sequence[float] | np.ndarray, limits: Sequence[float] | np.ndarray) -> int | float:
+    """Steps whose request exceeded its limit, ``|request| > limit (1 + INPUT_REQUEST_RTOL)``; NaN when no step has a
+    request (a policy that does not report one)."""
+    request = _as_float_array(requests, "requests")
+    limit = _as_float_array(limits, "limits")
+    known = np.isfinite(request) & np.isfinite(limit)
+    if not known.any():
+        return float("nan")
+    return int(np.count_nonzero(np.abs(request[known]) > limit[known] * (1.0 + INPUT_REQUEST_RTOL)))
 
 
 def total_variation(values: Sequence[float] | np.ndarray) -> float:
@@ -303,7 +326,10 @@ def episode_metrics(
         on the commanded series (the applied ones where no command is stored):
         ``steering_angle_cmd_tv_rad`` (:func:`total_variation` of the angle),
         ``steering_rate_cmd_rms_above_2hz_radps`` (:func:`rms_above` of the rate) and
-        ``steering_rate_cmd_reversals`` (:func:`sign_reversals` of the rate);
+        ``steering_rate_cmd_reversals_db{band}`` (:func:`sign_reversals` of the rate at each dead band of
+        :data:`REVERSAL_DEAD_BANDS_RADPS`); with the optional ``input_request`` and ``input_limit`` (the control
+        law's request before any clip and its bound, per step), ``input_request_over_limit_steps``
+        (:func:`over_limit_steps`);
         ``input_vibration_radps`` is the total variation of the applied rate;
         ``deadline_misses`` counts the steps whose ``act_time_s`` exceeded ``period_s``;
         steering effort ``rms_steering_angle_rad`` and ``rms_steering_rate_radps`` are the
@@ -331,7 +357,10 @@ def episode_metrics(
     rate_cmd = series["steering_rate_cmd"] if "steering_rate_cmd" in series else series["steering_rate"]
     metrics["steering_angle_cmd_tv_rad"] = total_variation(angle_cmd)
     metrics["steering_rate_cmd_rms_above_2hz_radps"] = rms_above(rate_cmd, period_s)
-    metrics["steering_rate_cmd_reversals"] = sign_reversals(rate_cmd)
+    for band in REVERSAL_DEAD_BANDS_RADPS:
+        metrics[reversals_metric(band)] = sign_reversals(rate_cmd, band)
+    if "input_request" in series and "input_limit" in series:
+        metrics["input_request_over_limit_steps"] = over_limit_steps(series["input_request"], series["input_limit"])
     metrics["action_clipped_steps"] = count_steps(series["action_clipped"])
     metrics["state_violation_steps"] = state_violations(series["xi"], xi_max)
     metrics["collision"] = bool(np.any(np.asarray(series["crashed"], dtype=bool)))

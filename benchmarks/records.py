@@ -97,6 +97,9 @@ class EpisodeRecord(TypedDict):
     """
 
     controller: str
+    design: NotRequired[str | None]
+    """The RMPC design of a built-in controller (``"paper"``, ``"project"``), ``None`` for any other (absent in
+    older records)."""
     scenario: str
     mu: float
     seed: int

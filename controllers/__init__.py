@@ -16,7 +16,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from controllers.base import POLICY_NAMES, TRACKER_NAMES
+from controllers.base import DEFAULT_DESIGN, DESIGN_SEPARATOR, DESIGNED_TRACKERS, POLICY_NAMES, TRACKER_NAMES, split_design
 
 if TYPE_CHECKING:
     from controllers.agents import load_policy
@@ -60,14 +60,25 @@ def make_tracker(name: str, **options: Any) -> Tracker:
     return _make_tracker(name, **options)
 
 
-def make(name: str, **options: Any) -> Policy:
-    """Build the policy ``name`` (one of :data:`POLICY_NAMES`) for RmpcLaneChange-v0.
+def make(name: str, *, design: str | None = None, **options: Any) -> Policy:
+    """Build the policy ``name`` (one of :data:`POLICY_NAMES`, or ``NAME@DESIGN`` such as ``offline@paper``)
+    for RmpcLaneChange-v0.
 
+    :param design: ``"project"`` (the default) or ``"paper"`` for the RMPC trackers
+        (:data:`~controllers.base.DESIGNED_TRACKERS`, :mod:`controllers.rmpc.designs`); a ``NAME@DESIGN`` name
+        gives it too
     :param options: ``rl-ppo``: keyword arguments of :class:`controllers.rl.RLPolicy`; the
         others: of :class:`controllers.hierarchical.HierarchicalPolicy`
-    :raises ValueError: unknown name or option
+    :raises ValueError: unknown name, design or option
     """
+    if DESIGN_SEPARATOR in name:
+        name, named = split_design(name)
+        if design is not None and design != named:
+            raise ValueError(f"make({name}{DESIGN_SEPARATOR}{named}, design={design!r}): two different designs")
+        design = named
     if name == "rl-ppo":
+        if design not in (None, DEFAULT_DESIGN):
+            raise ValueError(f"'rl-ppo' has one design; design={design!r} applies to {', '.join(DESIGNED_TRACKERS)}")
         from controllers.rl.policy import RLPolicy
 
         return RLPolicy(**options)
@@ -75,4 +86,4 @@ def make(name: str, **options: Any) -> Policy:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(POLICY_NAMES)}")
     from controllers.hierarchical import HierarchicalPolicy
 
-    return HierarchicalPolicy(name, **options)
+    return HierarchicalPolicy(name, design=design or DEFAULT_DESIGN, **options)

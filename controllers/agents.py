@@ -2,7 +2,8 @@
 
 :func:`load_policy` takes one *source*:
 
-- a built-in controller name (:data:`controllers.POLICY_NAMES`): ``controllers.make(name)``;
+- a built-in controller name (:data:`controllers.POLICY_NAMES`, or ``NAME@DESIGN``:
+  :data:`controllers.base.BUILTIN_SOURCES`): ``controllers.make(name)``;
 - the path of a stable-baselines3 model ``.zip`` (PPO, SAC, TD3, A2C, DDPG; continuous action,
   on the env's Dict observation or on its flattened form):
   :class:`controllers.rl.external.SB3Policy`, with optional ``VecNormalize`` statistics;
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controllers.base import POLICY_ACTION_TYPES, POLICY_NAMES, Policy
+from controllers.base import BUILTIN_SOURCES, POLICY_ACTION_TYPES, Policy, split_design
 from rmpc_env.spec import ACTION_TYPES
 
 __all__ = [
@@ -50,15 +51,15 @@ __all__ = [
 AGENT_KINDS: tuple[str, ...] = ("builtin", "sb3", "callable")
 """What a source names: a built-in controller, an SB3 model file, a ``module:callable``."""
 
-LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
-"""A report label: letters, digits, ``. _ + -`` (it names files, e.g. videos), at most 64 characters."""
+LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+@-]{0,63}")
+"""A report label: letters, digits, ``. _ + @ -`` (it names files, e.g. videos), at most 64 characters."""
 
 _CALLABLE = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*")
 _SOURCES = "a built-in controller name ({names}), the path of a stable-baselines3 model .zip, or module:callable"
 
 
 def _sources_text() -> str:
-    return _SOURCES.format(names=", ".join(POLICY_NAMES))
+    return _SOURCES.format(names=", ".join(BUILTIN_SOURCES))
 
 
 def agent_kind(source: str) -> str:
@@ -66,7 +67,7 @@ def agent_kind(source: str) -> str:
 
     :raises ValueError: ``source`` is none of them
     """
-    if source in POLICY_NAMES:
+    if source in BUILTIN_SOURCES:
         return "builtin"
     if source.lower().endswith(".zip") or Path(source).is_file():
         return "sb3"
@@ -104,10 +105,10 @@ class AgentSpec:
 def _check_label(label: str, source: str) -> str:
     if not LABEL_PATTERN.fullmatch(label):
         raise ValueError(
-            f"label {label!r} of agent {source!r} is not valid: use 1 to 64 letters, digits, '.', '_', '+', '-' "
+            f"label {label!r} of agent {source!r} is not valid: use 1 to 64 letters, digits, '.', '_', '+', '@', '-' "
             "(not starting with a punctuation mark)"
         )
-    if label in POLICY_NAMES and label != source:
+    if label in BUILTIN_SOURCES and label != source:
         raise ValueError(
             f"label {label!r} of agent {source!r} is a built-in controller name; choose another one with LABEL={source}"
         )
@@ -136,7 +137,7 @@ def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None) -> Age
     label = _check_label(label or default, source)
     if vecnormalize is not None and kind != "sb3":
         raise ValueError(f"agent {label!r} ({source}) is not a stable-baselines3 model: it takes no VecNormalize statistics")
-    action_type = POLICY_ACTION_TYPES[source] if kind == "builtin" else "steering_rate"
+    action_type = POLICY_ACTION_TYPES[split_design(source)[0]] if kind == "builtin" else "steering_rate"
     normalizer = str(Path(vecnormalize).expanduser().resolve()) if vecnormalize is not None else None
     return AgentSpec(label=label, source=source, vecnormalize=normalizer, action_type=action_type)
 

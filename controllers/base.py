@@ -18,6 +18,11 @@ from typing import Any, Literal, Protocol, TypedDict, runtime_checkable
 import numpy as np
 
 __all__ = [
+    "BUILTIN_SOURCES",
+    "DEFAULT_DESIGN",
+    "DESIGNED_TRACKERS",
+    "DESIGNS",
+    "DESIGN_SEPARATOR",
     "INPUT_KINDS",
     "POLICY_ACTION_TYPES",
     "POLICY_NAMES",
@@ -30,6 +35,8 @@ __all__ = [
     "PolicyDiagnostics",
     "Tracker",
     "TrackerDiagnostics",
+    "design_label",
+    "split_design",
 ]
 
 TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
@@ -37,6 +44,47 @@ TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", 
 
 POLICY_NAMES: tuple[str, ...] = (*TRACKER_NAMES, "rl-ppo")
 """Names accepted by :func:`controllers.make`."""
+
+DESIGNS: tuple[str, ...] = ("paper", "project")
+"""The designs of the RMPC trackers (:mod:`controllers.rmpc.designs`): the paper's as written, the project's improvements."""
+
+DEFAULT_DESIGN: str = "project"
+"""The design ``controllers.make`` builds unless told otherwise."""
+
+DESIGNED_TRACKERS: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online")
+"""The trackers with both designs (the paper's four RMPC variants); the others have one."""
+
+DESIGN_SEPARATOR: str = "@"
+"""Joins a controller name and a design in a label: ``offline@paper``."""
+
+BUILTIN_SOURCES: tuple[str, ...] = (
+    *POLICY_NAMES,
+    *(f"{name}{DESIGN_SEPARATOR}{design}" for name in DESIGNED_TRACKERS for design in DESIGNS),
+)
+"""Every built-in controller, by name and by ``NAME@DESIGN``."""
+
+
+def split_design(label: str) -> tuple[str, str | None]:
+    """``(name, design)`` of a controller label: ``"offline@paper"`` -> ``("offline", "paper")``, ``"offline"`` ->
+    ``("offline", "project")``; ``design`` is ``None`` for a controller without designs (``"lqr"``, any agent).
+
+    :raises ValueError: a ``NAME@DESIGN`` label whose name has no designs or whose design is unknown
+    """
+    name, sep, design = label.partition(DESIGN_SEPARATOR)
+    if not sep:
+        return name, DEFAULT_DESIGN if name in DESIGNED_TRACKERS else None
+    if name not in DESIGNED_TRACKERS or design not in DESIGNS:
+        raise ValueError(
+            f"{label!r}: NAME{DESIGN_SEPARATOR}DESIGN takes a name of {', '.join(DESIGNED_TRACKERS)} and a design of "
+            f"{', '.join(DESIGNS)}"
+        )
+    return name, design
+
+
+def design_label(name: str, design: str | None) -> str:
+    """The label of ``name`` in ``design``: the bare name for the default design (or none), ``NAME@DESIGN`` else."""
+    return name if design in (None, DEFAULT_DESIGN) else f"{name}{DESIGN_SEPARATOR}{design}"
+
 
 POLICY_ACTION_TYPES: dict[str, str] = {
     **dict.fromkeys(TRACKER_NAMES, "steering_rate"),
@@ -55,6 +103,9 @@ class TrackerDiagnostics(TypedDict):
     """Keys every tracker sets after :meth:`Tracker.control` (the last step).
 
     :ivar time_s: wall-clock time of the step (s)
+    :ivar input_request: the input the control law asked for, before any clip (rad per period or rad,
+        as :meth:`Tracker.control` returns)
+    :ivar input_limit: the bound the returned input is clipped to (same unit, > 0)
     :ivar saturated: the input was clipped to its bound
     :ivar outside: the state was outside the region of the guarantee (offline: outside the
         outermost ellipsoid; online: the solve failed)
@@ -62,6 +113,8 @@ class TrackerDiagnostics(TypedDict):
     """
 
     time_s: float
+    input_request: float
+    input_limit: float
     saturated: bool
     outside: bool
     fallback: bool
@@ -120,6 +173,9 @@ class PolicyDiagnostics(TypedDict, total=False):
     :ivar plan_source: ``"apf"`` or ``"quintic"``
     :ivar plan: the planner's diagnostics
     :ivar tracker_output: the tracker's output (rad per period or rad)
+    :ivar input_request: what the control law asked for before any clip (the tracker's
+        :attr:`TrackerDiagnostics.input_request`; rad per period or rad)
+    :ivar input_limit: the bound of that input (same unit)
     :ivar steering_command: the steering rate (rad/s) or angle (rad) commanded before normalization
     :ivar action_clipped: the normalized action was clipped to ``[-1, 1]``
     :ivar raw_action: the RL policy's action before clipping
@@ -134,6 +190,8 @@ class PolicyDiagnostics(TypedDict, total=False):
     plan_source: str
     plan: dict[str, Any]
     tracker_output: float
+    input_request: float
+    input_limit: float
     steering_command: float
     action_clipped: bool
     raw_action: np.ndarray

@@ -62,8 +62,18 @@ from typing import Any, cast
 
 import numpy as np
 
-from controllers.base import INPUT_KINDS, TRACKER_NAMES, Policy, PolicyDiagnostics, Tracker
+from controllers.base import (
+    DEFAULT_DESIGN,
+    INPUT_KINDS,
+    TRACKER_NAMES,
+    Policy,
+    PolicyDiagnostics,
+    Tracker,
+    design_label,
+    split_design,
+)
 from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
+from controllers.rmpc.designs import design_options
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import DEFAULT_SPEED_MPS
@@ -160,6 +170,8 @@ class HierarchicalPolicy:
     ``info["control"]`` when they differ.
 
     :param name: tracker name, one of ``controllers.TRACKER_NAMES``
+    :param design: ``"project"`` (default) or ``"paper"`` (:mod:`controllers.rmpc.designs`); trackers without
+        designs (:data:`~controllers.base.DESIGNED_TRACKERS`) take the default only
     :param tracker: a ready tracker to use instead of ``controllers.make_tracker(name, ...)``;
         it is declared designed for ``Ts`` and ``limits`` (and for its ``design``, if it has one)
         and a reset on an env with other settings raises ``ValueError``
@@ -178,6 +190,7 @@ class HierarchicalPolicy:
         self,
         name: str,
         *,
+        design: str = DEFAULT_DESIGN,
         tracker: Tracker | None = None,
         planner: APFPlanner | None = None,
         limits: SteeringLimits | None = None,
@@ -189,7 +202,14 @@ class HierarchicalPolicy:
             raise ValueError(f"unknown hierarchical policy {name!r}; valid: {', '.join(TRACKER_NAMES)}")
         if Ts is not None and not (np.isfinite(Ts) and Ts > 0):
             raise ValueError(f"Ts must be finite and > 0 s, got {Ts!r}")
+        designed = design_options(name, design)
+        if tracker is not None and design != DEFAULT_DESIGN:
+            raise ValueError(f"design={design!r} builds its own tracker; give either tracker= or design=, not both")
         self.name = name
+        self.design: str | None = split_design(name)[1] if design == DEFAULT_DESIGN else design
+        """The tracker's design (``None``: a tracker with one design)."""
+        self.label = design_label(name, self.design)
+        """The controller's label in records and reports (``offline``, ``offline@paper``)."""
         self.Ts = 0.05 if Ts is None else float(Ts)
         self.limits = limits or SteeringLimits()
         planner_options = {k: v for k, v in options.items() if k in _PLANNER_KEYS}
@@ -204,7 +224,7 @@ class HierarchicalPolicy:
         self._tracker_given = tracker is not None
         self.planner = planner or APFPlanner(Ts=self.Ts, **planner_options)
         if tracker is None:
-            self._tracker_options: dict[str, Any] = {**dict(tracker_options or {}), **extra_tracker_options}
+            self._tracker_options: dict[str, Any] = {**designed, **dict(tracker_options or {}), **extra_tracker_options}
             self._pinned_speed = "speed_mps" in self._tracker_options
             tracker = _cached_tracker(name, self._design_options(self.Ts, self.limits, None))
         elif extra_tracker_options or tracker_options:
@@ -408,6 +428,8 @@ class HierarchicalPolicy:
             "plan_source": trajectory.source,
             "plan": dict(self.planner.diagnostics),
             "tracker_output": u,
+            "input_request": float(tracker_flags.get("input_request", u)),
+            "input_limit": float(tracker_flags.get("input_limit", np.inf)),
             "steering_command": command,
             "action_clipped": clipped != action,
             **{f"tracker_{k}": v for k, v in tracker_flags.items()},

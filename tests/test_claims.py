@@ -12,7 +12,7 @@ BASE = {
     "rate_limit_steps": 0.0,
     "steering_angle_cmd_tv_rad": 0.5,
     "steering_rate_cmd_rms_above_2hz_radps": 0.01,
-    "steering_rate_cmd_reversals": 4.0,
+    "steering_rate_cmd_reversals_db0.001": 4.0,
     "collision": False,
     "offroad": False,
 }
@@ -43,7 +43,7 @@ def test_paper_like_figures_reproduce_every_claim():
                 "rate_limit_steps": 3.0,
                 "steering_angle_cmd_tv_rad": 0.9,
                 "steering_rate_cmd_rms_above_2hz_radps": 0.05,
-                "steering_rate_cmd_reversals": 9.0,
+                "steering_rate_cmd_reversals_db0.001": 9.0,
             }
     assert _verdicts(_records(paper_like)) == ["reproduced"] * 8
 

@@ -135,6 +135,7 @@ class TableLookup(NamedTuple):
     """Result of one table step (a named tuple: built at every control step, cheaply).
 
     :ivar u: input (m,), saturated to ``u_max``
+    :ivar request: the table's law ``K x`` (m,) before the clip (the input the law asked for)
     :ivar region: index of the smallest ellipsoid holding ``x`` (0 = outermost), ``-1`` outside all
     :ivar alpha: interpolation weight of ``K_region`` against ``K_region+1`` (1.0 = no interpolation)
     :ivar outside: ``x`` is outside the outermost ellipsoid
@@ -146,6 +147,7 @@ class TableLookup(NamedTuple):
     alpha: float
     outside: bool
     saturated: bool
+    request: np.ndarray
 
 
 class _BuildOptions(TypedDict):
@@ -483,9 +485,10 @@ class OfflineTable:
 
         No validation here (the tracker validates its input: float64, shape (n,)); never raises for finite ``x``.
         """
-        u = np.empty(self._m)
-        region, alpha, saturated = _table_step(x, self._step_P, self._step_K, self._use_pair, self._step_u_max, u)
-        return TableLookup(u, region, alpha, region < 0, saturated)
+        request = np.empty(self._m)
+        region, alpha, saturated = _table_step(x, self._step_P, self._step_K, self._use_pair, self._step_u_max, request)
+        u = np.clip(request, -self._step_u_max, self._step_u_max) if saturated else request.copy()
+        return TableLookup(u, region, alpha, region < 0, saturated, request)
 
     def lookup_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Vectorized :meth:`lookup` for a batch of states ``X`` (B, n).
@@ -529,15 +532,15 @@ _TABLE_STEP_SIGNATURE = (
 def _table_step(
     x: np.ndarray, P: np.ndarray, K: np.ndarray, use_pair: np.ndarray, u_max: np.ndarray, u: np.ndarray
 ) -> tuple[int, float, bool]:
-    """:meth:`OfflineTable.lookup` of ``x`` (n,) in a table ``P`` (N, n, n), ``K`` (N, m, n); writes the input
-    into ``u`` (m,) and returns ``(region, alpha, saturated)``. Compiled at import (a signature), so no
+    """:meth:`OfflineTable.lookup` of ``x`` (n,) in a table ``P`` (N, n, n), ``K`` (N, m, n); writes the law's
+    input, before any clip, into ``u`` (m,) and returns ``(region, alpha, saturated)``. Compiled at import (a signature), so no
     control step pays for it.
 
     ``region`` = the number of ellipsoids holding ``x`` (``x' P_k x <= 1``) minus one (nested: the smallest
     holding it; -1 outside all, then the outermost gain); for a pair flagged in ``use_pair`` (N-1,) the gain
-    is ``alpha K_region + (1 - alpha) K_region+1`` with ``alpha`` from the two quadratic forms. If a
-    component exceeds its bound by more than 1e-9 relative (``saturated``), every component is clipped to
-    ``|u_i| <= u_max_i``.
+    is ``alpha K_region + (1 - alpha) K_region+1`` with ``alpha`` from the two quadratic forms.
+    ``saturated``: a component exceeds its bound by more than 1e-9 relative (the caller then clips every
+    component to ``|u_i| <= u_max_i``).
     """
     N, n = P.shape[0], P.shape[1]
     forms = np.empty(N)
@@ -570,9 +573,6 @@ def _table_step(
             value = inner + alpha * (value - inner)
         u[r] = value
         saturated = saturated or abs(value) > u_max[r] * (1.0 + 1e-9)
-    if saturated:
-        for r in range(u.shape[0]):
-            u[r] = min(max(u[r], -u_max[r]), u_max[r])
     return region, alpha, saturated
 
 

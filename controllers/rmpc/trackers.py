@@ -458,6 +458,8 @@ class OfflineTracker(_Tracker):
         u = float(res.u[0])
         self.diagnostics = OfflineDiagnostics(
             time_s=time.perf_counter() - t0,
+            input_request=float(res.request[0]),
+            input_limit=float(self.u_max),
             region=res.region,
             alpha=res.alpha,
             saturated=res.saturated,
@@ -537,12 +539,13 @@ class OnlineTracker(_Tracker):
                 solver, iterations, solver_fallback = sol.solver, sol.iterations, sol.fallback
             except LMIError as exc:
                 fallback, status = True, f"{exc.status or 'error'}: {exc}"
-        u = float((self.K @ x)[0])
-        saturated = abs(u) > self.u_max * (1.0 + 1e-9)
-        if saturated:
-            u = float(np.clip(u, -self.u_max, self.u_max))
+        request = float((self.K @ x)[0])
+        saturated = abs(request) > self.u_max * (1.0 + 1e-9)
+        u = float(np.clip(request, -self.u_max, self.u_max)) if saturated else request
         self.diagnostics = OnlineDiagnostics(
             time_s=time.perf_counter() - t0,
+            input_request=request,
+            input_limit=float(self.u_max),
             status=status,
             gamma=gamma,
             solver=solver,
@@ -572,12 +575,17 @@ class LQRTracker(_Tracker):
         """One step: ``Delta u = K xi`` clipped to ``|Delta u| <= u_max`` (rad)."""
         t0 = time.perf_counter()
         x = _check_xi(xi, self.n)
-        u = float(self.K[0] @ x)
-        saturated = abs(u) > self.u_max
-        if saturated:
-            u = math.copysign(self.u_max, u)
+        request = float(self.K[0] @ x)
+        saturated = abs(request) > self.u_max
+        u = math.copysign(self.u_max, request) if saturated else request
         self.diagnostics = LQRDiagnostics(
-            time_s=time.perf_counter() - t0, status="lqr", saturated=saturated, outside=False, fallback=False
+            time_s=time.perf_counter() - t0,
+            input_request=request,
+            input_limit=float(self.u_max),
+            status="lqr",
+            saturated=saturated,
+            outside=False,
+            fallback=False,
         )
         return u
 
