@@ -688,6 +688,7 @@ def _ms(value: float) -> str:
 
 
 def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from benchmarks.claims import CLAIMS_FILE
     from benchmarks.report import build_report
 
     try:
@@ -699,7 +700,8 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             f"\ninterrupted: the report of {args.dir} is incomplete; run again: rmpc-bench report {args.dir}", file=sys.stderr
         )
         return 130
-    print(f"report: {args.dir / 'summary.md'} ({sum(len(v) for v in figures.values())} figures)")
+    n_figures = sum(len(v) for v in figures.values())
+    print(f"report: {args.dir / 'summary.md'} ({n_figures} figures), claims: {args.dir / CLAIMS_FILE}")
     return 0
 
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.claims import claims_markdown
+from benchmarks.claims import claims_markdown, claims_report, write_claims
 from benchmarks.metrics import ERROR_STATE_NAMES, timing_stats
 from benchmarks.records import (
     EpisodeRecord,
@@ -510,7 +510,13 @@ def _preset_lines(run: Mapping[str, Any]) -> list[str]:
     return [f"Preset: `--preset {run['preset']}`{given}"]
 
 
-def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figures: Mapping[str, list[str]]) -> str:
+def _summary_markdown(
+    records: list[EpisodeRecord],
+    run: Mapping[str, Any],
+    figures: Mapping[str, list[str]],
+    claims: Mapping[str, Any] | None = None,
+) -> str:
+    claims = claims_report(records) if claims is None else claims
     controllers, scenarios, mus, seeds = _axes_of(records)
     parts = ["# rmpc-bench results", ""]
     config = run.get("env_config") or (records[0].get("env_config") if records else {})
@@ -532,7 +538,7 @@ def _summary_markdown(records: list[EpisodeRecord], run: Mapping[str, Any], figu
     parts += ["", "## Table I analogue: computation time per control step", ""]
     parts += [_timing_markdown(records, run), ""]
 
-    parts += ["## The paper's claims, re-derived (rules in `benchmarks/claims.py`)", "", claims_markdown(records), ""]
+    parts += ["## The paper's claims, re-derived (rules in `benchmarks/claims.py`)", "", claims_markdown(claims), ""]
 
     parts += ["## Per scenario, every mu and seed pooled", ""]
     parts.append(
@@ -933,9 +939,10 @@ def build_report(out_dir: str | Path, figures: bool = True) -> dict[str, list[st
         if plot_rates_vs_mu(records, path):
             written["Success and collision rate against mu"].append(str(path))
     _write_tables(records, out)
+    claims = write_claims(out, records)
     # atomically: an interrupted report leaves the previous summary (or none), never half of one
     summary = out / "summary.md"
     partial = summary.with_name(summary.name + ".tmp")
-    partial.write_text(_summary_markdown(records, run, written), encoding="utf-8")
+    partial.write_text(_summary_markdown(records, run, written, claims), encoding="utf-8")
     os.replace(partial, summary)
     return dict(written)
