@@ -66,7 +66,9 @@ __all__ = [
     "claims_markdown",
     "claims_report",
     "clopper_pearson",
+    "design_claims",
     "paired_values",
+    "robust_vs_nominal",
     "signed_rank_p",
     "split_label",
     "write_claims",
@@ -360,7 +362,7 @@ def _checked_pairs(
     return x, y
 
 
-def paired_difference(
+def _paired_difference(
     a: _Group, b: _Group, metric: str, scenarios: Sequence[str], lower_is_better: bool = True
 ) -> dict[str, Any]:
     """The row of "``a`` has a lower ``metric`` than ``b``": mean of ``a - b`` with its interval and test.
@@ -381,7 +383,7 @@ def paired_difference(
     return row
 
 
-def ratio(
+def _ratio(
     a: _Group, b: _Group, metric: str, scenarios: Sequence[str], rule: tuple[float, float], paper: float | None = None
 ) -> dict[str, Any]:
     """The row of the geometric-mean ratio ``a / b`` of ``metric`` judged by ``rule``.
@@ -420,7 +422,7 @@ def ratio(
     return row
 
 
-def failure_counts(group: _Group, scenarios: Sequence[str]) -> dict[str, Any]:
+def _failure_counts(group: _Group, scenarios: Sequence[str]) -> dict[str, Any]:
     """Collisions, off-road and failed runs of one controller, with the exact 95% interval of their rate."""
     records = [r for r in group.records if r["scenario"] in scenarios]
     failed = sum(r.get("status") != "ok" or r.get("metrics") is None for r in records)
@@ -499,7 +501,7 @@ def _lower_claims(
     higher: Sequence[str],
     scenarios: Sequence[str],
 ) -> dict[str, Any]:
-    pairs = [paired_difference(c.get(a, design), c.get(b, design), metric, scenarios) for a in lower for b in higher]
+    pairs = [_paired_difference(c.get(a, design), c.get(b, design), metric, scenarios) for a in lower for b in higher]
     names = " and ".join(lower) + " below " + " and ".join(higher)
     rule = f"{title}; each pair a - b: reproduced when the 95% CI of the mean paired difference lies below 0 ({names})"
     return _claim(ident, claim, metric, rule, scenarios, "paired", pairs)
@@ -512,7 +514,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
 
     metric = "tracker_time_mean_ms"
     pairs = [
-        ratio(
+        _ratio(
             c.get("online", design),
             c.get(n, design),
             metric,
@@ -544,7 +546,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
     band = SAME_COST_BAND
     same = [("offset-offline", "offline"), ("offline-no-am", "offline"), ("offset-offline", "offline-no-am")]
     pairs = [
-        ratio(c.get(a, design), c.get(b, design), metric, ALL_SCENARIOS, band, PAPER_TABLE_I_MS[a] / PAPER_TABLE_I_MS[b])
+        _ratio(c.get(a, design), c.get(b, design), metric, ALL_SCENARIOS, band, PAPER_TABLE_I_MS[a] / PAPER_TABLE_I_MS[b])
         for a, b in same
     ]
     claims.append(
@@ -562,7 +564,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
     claims[-1]["table_i"] = table_i
 
     band = SIMILAR_TRACKING_BAND
-    pairs = [ratio(c.get("offline", design), c.get("online", design), "rms_e_y", ("normal",), band)]
+    pairs = [_ratio(c.get("offline", design), c.get("online", design), "rms_e_y", ("normal",), band)]
     claims.append(
         _claim(
             "normal-similar-tracking",
@@ -629,7 +631,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
         )
 
     groups = [c.get(n, design) for n in RMPC_NAMES]
-    counts = {g.label: failure_counts(g, ALL_SCENARIOS) for g in groups}
+    counts = {g.label: _failure_counts(g, ALL_SCENARIOS) for g in groups}
     claim = _claim(
         "no-collisions",
         "every RMPC variant avoids collisions in every scenario",
@@ -666,7 +668,7 @@ def robust_vs_nominal(records: Sequence[Record], design: str) -> dict[str, Any]:
         ("input_request_over_limit_steps", True),
         (FAILED, True),
     ):
-        row = paired_difference(offline, nominal, metric, scenarios, lower_is_better)
+        row = _paired_difference(offline, nominal, metric, scenarios, lower_is_better)
         row["metric"] = metric
         row["lower_is_better"] = lower_is_better
         rows.append(row)
@@ -674,7 +676,7 @@ def robust_vs_nominal(records: Sequence[Record], design: str) -> dict[str, Any]:
         "claim": f"the robust offline table ({offline.label}) against the nominal MPC ({nominal.label})",
         "scenarios": list(scenarios),
         "rows": rows,
-        "counts": {g.label: failure_counts(g, scenarios) for g in (offline, nominal)},
+        "counts": {g.label: _failure_counts(g, scenarios) for g in (offline, nominal)},
     }
 
 

@@ -263,6 +263,12 @@ def test_the_same_cost_band_and_the_similar_tracking_band():
     assert claim["verdict"] == "contradicted"
     assert [p["verdict"] for p in claim["pairs"]] == ["contradicted", "reproduced", "contradicted"]
     records = _records()
+    for r in records:  # ratios 0.5 and 2 in turn: geometric mean 1 (the arithmetic mean would be 1.25)
+        if r["controller"] == "offset-offline":
+            r["metrics"]["tracker_time_mean_ms"] *= 2.0 if r["seed"] % 2 else 0.5
+    pair = _claim(claims_report(records), "table1-offline-same-cost")["pairs"][0]
+    assert pair["effect"] == pytest.approx(1.0) and pair["ci_low"] < 1.0 < pair["ci_high"]
+    records = _records()
     for r in records:
         if r["controller"] == "offline":
             r["metrics"]["rms_e_y"] *= 1.5
