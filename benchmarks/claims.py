@@ -530,7 +530,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
             "Table I: the online RMPC costs orders of magnitude more per step than each offline RMPC",
             metric,
             f"mean tracker time per step [ms]; per-pair log ratio online / offline variant: reproduced when the "
-            f"95% CI of the geometric-mean ratio is >= {ORDERS_OF_MAGNITUDE:g}, contradicted when it is below",
+            f"95% CI of the geometric-mean ratio is >= {ORDERS_OF_MAGNITUDE:g}, contradicted when its high end is below",
             ALL_SCENARIOS,
             "ratio",
             pairs,
