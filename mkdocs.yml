@@ -4,16 +4,33 @@ site_description: >-
   robust MPC controllers, with an honest benchmark.
 copyright: Copyright &copy; 2026 the rmpc-env developers (MIT License)
 strict: true
+validation:
+  links:
+    anchors: warn
+    unrecognized_links: warn
 # the griffe extension is build code, not a page
 exclude_docs: |
   *.py
 
 nav:
   - Home: index.md
-  - Environment: env.md
-  - Controllers: controllers.md
-  - RL baseline: rl.md
-  - Benchmark: benchmark.md
+  - Getting started: getting-started.md
+  - User guide:
+      - The environment: env.md
+      - Controllers: controllers.md
+      - The benchmark: benchmark.md
+      - The RL baseline: rl.md
+  - Results:
+      - Results: results.md
+      - The paper's claims: claims.md
+      - Deviations from the paper: deviations.md
+      - Performance: performance.md
+  - Development: development.md
+  - API reference:
+      - Environment: api/env.md
+      - Controllers: api/controllers.md
+      - RL baseline: api/rl.md
+      - Benchmark: api/benchmark.md
 
 theme:
   name: material
@@ -24,6 +41,7 @@ theme:
 
 markdown_extensions:
   - admonition
+  - def_list
   - toc:
       permalink: true
   - pymdownx.highlight
