@@ -65,7 +65,7 @@ SERIES_CHOICES: tuple[str, ...] = ("first", "all", "none")
 class Preset:
     """A named sweep of ``rmpc-bench run``: the values it gives the flags it sets.
 
-    :param description: one line for ``--help`` and the README
+    :param description: one line for ``--help`` and the docs
     :param mu: road adhesion values (``--mu``)
     :param seeds: episode seeds (``--seeds``)
     :param env: env config overrides (``--env KEY=VALUE`` each)

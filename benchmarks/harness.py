@@ -373,7 +373,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         # the env truncates itself after its ``duration``; nothing else cuts the episode
         max_steps = round(float(config["duration"]) * float(config["policy_frequency"])) + 1
         # the objects alive now (modules, solvers, the env) are exempt from the collector during the
-        # episode: a full collection then walks only the episode's own objects, not a 60-200 ms pause
+        # episode: a full collection then walks only the episode's own objects, not a long pause
         # inside a timed step (measured in the one-worker run); undone in `finally`, and left alone if
         # the caller froze objects itself (gc.unfreeze would undo theirs)
         if gc.get_freeze_count() == 0:

@@ -317,7 +317,7 @@ COMPARISON_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
     ("deadline_misses", "deadline misses", ".0f", "sum"),
     ("steps", "steps", ".0f", "sum"),
 )
-"""Columns of the fair comparison (issue 16): the metrics that mean the same for every
+"""Columns of the fair comparison: the metrics that mean the same for every
 controller, RL policies included (no plan needed), in the form of :data:`POOLED_COLUMNS`."""
 
 

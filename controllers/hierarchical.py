@@ -31,7 +31,7 @@ period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 - ``action_type``: the augmented trackers command the steering rate, ``offline-no-am`` the
   angle (:attr:`HierarchicalPolicy.action_type`);
 - ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range the offline tables are scheduled
-  over (README, "Speed range", gives the benchmark's success per speed);
+  over (the docs' Results page gives the benchmark's success per speed);
 - a setting that contradicts a design fixed at construction (``Ts=``, ``limits=``, a
   ``speed_mps`` tracker option, a ready ``tracker=`` or ``planner=``).
 
@@ -81,7 +81,7 @@ __all__ = [
 
 SPEED_RANGE_MPS: tuple[float, float] = (SPEED_GRID_MPS[0], SPEED_GRID_MPS[-1])
 """Ego speeds (m/s, inclusive) the hierarchical policies accept: the range of the offline tables' speed
-schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`); README, "Speed range", gives the
+schedule (:data:`~controllers.rmpc.speed_schedule.SPEED_GRID_MPS`); the docs' Results page gives the
 benchmark's success per speed (every episode of its sweep, 10-30 m/s, `mu` 1 and 0.5)."""
 
 SCHEDULED_TRACKERS: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am")

@@ -41,7 +41,7 @@ _DISTRIBUTIONS = {
 _HINTS = {
     "rl": " (install torch first, a CPU build: pip install torch==2.13.0 from PyTorch's CPU wheels, see the README's Install)",
 }
-"""What else an extra's install needs (the README's Install section says why)."""
+"""What else an extra's install needs (the docs' Getting started, Install, says why)."""
 
 
 class MissingExtraError(ModuleNotFoundError):

@@ -31,7 +31,7 @@ and the RMPC LMIs are infeasible for any ``Q_bar > 0``. We model the reference y
 as a slowly decaying signal ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)`` with
 ``lambda = YAW_REF_DECAY = 0.99`` (a time constant of ``Ts / (1 - lambda)`` = 5 s at
 20 Hz, longer than a lane change; chosen with ``python -m benchmarks.studies.lambda_study``, see
-the README); ``lambda = 1`` gives the paper's model exactly. The controller still
+the docs' Deviations from the paper); ``lambda = 1`` gives the paper's model exactly. The controller still
 measures ``psi_dot_ref`` at every step, so the decay only shapes the feed-forward part of
 the gain.
 """

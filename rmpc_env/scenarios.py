@@ -44,7 +44,7 @@ moving towards it at <= 2.1 m/s; it stops that lateral motion within
 0.1 s reaction, and passes the pedestrian with its centre >= 1.35 m from the target-lane
 centre (margins 0.1-0.35 m at the extremes of the range); the obstacle (120-135 m) is
 >= 35 m beyond the pedestrian (at most 84.75 m), room to finish the lane change.
-:data:`AFTER_LANE_CHANGE` restores the earlier timing (the pedestrian emerges at 5.5 s,
+:data:`AFTER_LANE_CHANGE` gives the alternative timing (the pedestrian emerges at 5.5 s,
 4 s before the ego reaches it, after the lane change is complete).
 
 Speed. The defaults and ranges above are written for the paper's ego speed of 15 m/s
@@ -116,7 +116,7 @@ class ScenarioParams:
     :param pedestrian_timing: when it emerges (becomes observable) and starts walking:
         ``"after_warning"`` at ``warning_time_s + pedestrian_delay_after_warning_s``
         (during the lane change); ``"absolute"`` at ``pedestrian_start_time_s`` (the
-        earlier timing, after the lane change: :data:`AFTER_LANE_CHANGE`)
+        alternative timing, after the lane change: :data:`AFTER_LANE_CHANGE`)
     :param pedestrian_delay_after_warning_s: emergence time after the warning (s), for
         ``pedestrian_timing="after_warning"``
     :param pedestrian_start_time_s: emergence time (s), for ``pedestrian_timing="absolute"``
@@ -172,7 +172,7 @@ AFTER_LANE_CHANGE: dict[str, Any] = {
     "pedestrian_edge_offset_m": 1.5,
     "obstacle_distance_m": 100.0,
 }
-"""``scenario_params`` overrides for the earlier ``unexpected`` timing: the pedestrian
+"""``scenario_params`` overrides for the alternative ``unexpected`` timing: the pedestrian
 emerges at 5.5 s, 4 s before the ego reaches it, 1.1-2.5 s after the lane change is
 complete (beyond the obstacle). Overrides replace random draws: with
 ``randomize_scenario=True`` this timing is fixed."""

@@ -5,7 +5,7 @@ table: median and max microseconds per call on the states of a closed-loop quint
 change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
 :mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
 problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
-build time without cache, and the online targets of the real-time issue (median <= 5 ms and
+build time without cache, and the online targets (median <= 5 ms and
 >= 18x faster than the DPP peer, both measured in this run). ``offline (speed cell ...)`` is
 the table robust over the speed cell of the env's speed (:mod:`controllers.rmpc.speed_schedule`);
 its build time includes the certificate on the cell's check speeds. ``--cells`` also builds the

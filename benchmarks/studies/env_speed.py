@@ -6,8 +6,7 @@ Random actions, no rendering, one process. Every figure is the median over
 ``--repeats`` timed runs (after one warm-up run) of ``steps / wall time``, resets
 included; the seeded random actions are drawn before the timed loop (gymnasium's
 ``Box.sample`` is not the env's time). Both envs are measured in the same run, so the
-ratio is fair on a shared machine. Targets: >= 1000 steps/s and >= 100x ``highway-fast-v0``
-(issue 15; it was 10x).
+ratio is fair on a shared machine. Targets: >= 1000 steps/s and >= 100x ``highway-fast-v0``.
 """
 
 from __future__ import annotations

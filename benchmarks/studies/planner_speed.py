@@ -5,7 +5,7 @@ plus a fast car in the target lane; plus a crossing pedestrian), with the road u
 as in the env's default scenarios and the ego following the plan exactly (the planner
 alone is timed, not a tracker or the plant), and prints the median, 95th percentile and
 maximum wall-clock time per replan, per scenario and road adhesion, with the CPU time of
-the planning thread and the L-BFGS-B iterations. Targets (issue 15): median <= 2 ms and
+the planning thread and the L-BFGS-B iterations. Targets: median <= 2 ms and
 max <= 4x the median at ``N_traj = 40`` on 2 cores.
 
 ``--compare`` also runs, interleaved episode by episode, the planner with the solver

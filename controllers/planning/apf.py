@@ -282,7 +282,7 @@ class APFPlanner:
         self.config = config
         self._road_mu: float | None = config.road_mu
         self._model: tuple[float, np.ndarray, np.ndarray] | None = None  # (speed, G, ref_gain) of the last speed
-        with single_blas_thread():  # its first use scans the loaded libraries (~20 ms): not in the first step
+        with single_blas_thread():  # its first use scans the loaded libraries: not in the first step
             pass
         self.reset()
 

@@ -33,7 +33,7 @@ SPEED_GRID_MPS: tuple[float, ...] = tuple(10.0 + 1.25 * i for i in range(17))
 """Edges of the speed cells (m/s), increasing: cell ``i`` is ``[grid[i], grid[i+1]]``; 10-30 m/s in
 1.25 m/s steps (16 cells). Wider cells cost tracking: the table robust over 12.5-15 m/s reached a max
 ``|e_y|`` of 0.52 m where the 15 m/s table reached 0.09 m (``unexpected``, ``mu`` 0.3, seed 0, at 15 m/s),
-the one over 15-16.25 m/s 0.10 m (README, "Speed range")."""
+the one over 15-16.25 m/s 0.10 m (the committed speed sweep: docs, Results)."""
 
 CHECK_STEP_MPS: float = 0.25
 """Largest step (m/s) of the speed grid a cell's table is certified on."""

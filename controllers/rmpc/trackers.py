@@ -24,7 +24,7 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   ``lambda = 1`` makes the LMIs infeasible: an uncontrollable unit mode; any ``lambda < 1``
   is feasible, 0.99 is a choice: ``python -m benchmarks.studies.lambda_study`` measures gamma, the
   certificate margin and the tracking error over ``lambda``);
-- input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 50 ms period) for the
+- input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 0.05 s period) for the
   augmented model, ``|delta_f| <= angle_max`` (0.30 rad) for the 4-state model;
 - state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
@@ -97,13 +97,13 @@ __all__ = [
 
 TABLE_CORNERING: float = 2.0
 """The largest :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
-design states sit in a curve; README "The offline table's design states" compares the designs."""
+design states sit in a curve; docs, "Deviations from the paper", compares the designs."""
 
 LATERAL_ACCEL_ERROR_WEIGHT: float = 1.0 / 150.0
 """Default weight of the lateral acceleration ``vx * de_psi`` (m/s^2) that the yaw-rate error asks of the
 tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2`` with
 ``vx`` in m/s (:meth:`TrackerDesign.weight_speed_mps`; 1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate
-error costs in proportion to the grip it needs (README, "Speed range")."""
+error costs in proportion to the grip it needs (``python -m benchmarks.studies.tyre_slip`` measures it)."""
 
 TABLE_DESIGNS: tuple[str, ...] = ("curve", "visited")
 """The values of :attr:`TrackerDesign.table_design`."""

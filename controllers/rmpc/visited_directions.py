@@ -1,4 +1,4 @@
-"""Offline-table design directions taken from the states the closed loop visits (issue 13).
+"""Offline-table design directions taken from the states the closed loop visits.
 
 The curve design (``TrackerDesign.table_cornering``) places a table's design states at the steady
 state of a curve. In the evasive manoeuvres the closed loop's large errors sit elsewhere: with
@@ -25,8 +25,8 @@ DIRECTIONS_FILE: Path = Path(__file__).with_name("visited_directions.json")
 """The measured directions (JSON): ``{"meta": {...}, "cells": {"15-16.25": {"direction": [6 floats], "states": N}}}``."""
 
 VISITED_SCALE: float = 0.5
-"""``f``: the design direction is ``e_y + f (d - e_y)``. Measured at 15 m/s (README, "The offline table's
-design states"): f = 0.4-0.6 hold the stress sweep's ``unexpected`` episodes below 0.28 m, 0.3 and 1.0 do not."""
+"""``f``: the design direction is ``e_y + f (d - e_y)``. Measured at 15 m/s on the stress preset's
+episodes: f = 0.4-0.6 hold the stress sweep's ``unexpected`` episodes below 0.28 m, 0.3 and 1.0 do not."""
 
 
 def _edge(v: float) -> str:
