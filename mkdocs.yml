@@ -20,7 +20,7 @@ nav:
       - Controllers: controllers.md
       - The benchmark: benchmark.md
       - The RL baseline: rl.md
-  - Results:
+  - Results and claims:
       - Results: results.md
       - The paper's claims: claims.md
       - Deviations from the paper: deviations.md
