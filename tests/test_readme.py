@@ -51,8 +51,11 @@ def test_readme_is_a_short_front_page():
     assert len(lines) <= MAX_LINES, f"README.md has {len(lines)} lines, at most {MAX_LINES} allowed"
 
 
-def test_readme_keeps_no_diary():
-    text = _text()
+@pytest.mark.parametrize(
+    "page", ["README", "index", "getting-started", "controllers", "benchmark", "rl", "deviations", "development"]
+)
+def test_readme_and_guide_keep_no_diary(page):
+    text = _text() if page == "README" else (ROOT / "docs" / f"{page}.md").read_text(encoding="utf-8")
     patterns = {
         "issue number": r"\bissues? #?\d+",
         "date": r"\b20\d\d-\d\d-\d\d\b",
@@ -60,7 +63,7 @@ def test_readme_keeps_no_diary():
         "earlier version": r"\b(?:earlier|previous|old) (?:version|run|design|recipe)s?\b",
     }
     found = {name: re.findall(pattern, text, flags=re.IGNORECASE) for name, pattern in patterns.items()}
-    assert not any(found.values()), f"README.md carries history: {found}"
+    assert not any(found.values()), f"{page} carries history: {found}"
 
 
 def test_readme_leaves_the_headline_table_to_the_generator():
@@ -114,3 +117,44 @@ def test_readme_python_examples_run_as_written(tmp_path, monkeypatch):
             assert float(printed.group(1)) == pytest.approx(namespace["clearance"], abs=0.005)
             assert namespace["clearance"] <= namespace["info"]["min_distance_m"]
             assert 0.0 < namespace["clearance"] < 50.0
+
+
+HAND_WRITTEN_PAGES = ("index", "getting-started", "controllers", "benchmark", "rl", "deviations", "development")
+"""The docs pages written by hand (the others are generated from the code and the records)."""
+
+
+def _dotted_names(text: str) -> set[str]:
+    """Backticked dotted names of the project's packages, e.g. ```controllers.rmpc.OfflineTable.build```."""
+    names = set(re.findall(r"`((?:rmpc_env|controllers|benchmarks)(?:\.[A-Za-z_]\w*)+)`", text))
+    names |= set(re.findall(r"python -m ((?:rmpc_env|controllers|benchmarks)(?:\.\w+)+)", text))
+    return {name for name in names if not name.endswith(".NAME")}  # ``benchmarks.studies.NAME``: a placeholder
+
+
+def _resolves(name: str) -> bool:
+    """Whether ``name`` is an importable module or an attribute reached from one."""
+    import importlib
+
+    parts = name.split(".")
+    for split in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:split]))
+        except ModuleNotFoundError as error:
+            if error.name and not error.name.startswith(parts[0]):
+                pytest.skip(f"{name} needs {error.name}, which is not installed")
+            continue
+        for attribute in parts[split:]:
+            if not hasattr(obj, attribute):
+                return False
+            obj = getattr(obj, attribute)
+        return True
+    return False
+
+
+@pytest.mark.parametrize("page", ("README", *HAND_WRITTEN_PAGES))
+def test_docs_name_code_that_exists(page):
+    """Every module, function or constant a page names in backticks (and every ``python -m`` module)
+    exists, so the pages cannot drift from the code unnoticed."""
+    path = README if page == "README" else ROOT / "docs" / f"{page}.md"
+    names = _dotted_names(path.read_text(encoding="utf-8"))
+    missing = sorted(name for name in names if not _resolves(name))
+    assert not missing, f"{path.relative_to(ROOT)} names what the code does not have: {missing}"
