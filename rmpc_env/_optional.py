@@ -39,7 +39,7 @@ _DISTRIBUTIONS = {
 """Top-level module -> the distribution pip installs it from, where the names differ."""
 
 _HINTS = {
-    "rl": " (install torch first, a CPU build: pip install torch==2.13.0 from PyTorch's CPU wheels, see the README's Install)",
+    "rl": " (install torch first, a CPU build: pip install torch==2.13.0 from PyTorch's CPU wheels: docs, Getting started)",
 }
 """What else an extra's install needs (the docs' Getting started, Install, says why)."""
 
