@@ -79,7 +79,7 @@ DESIGN_CHOICES: tuple[str, ...] = ("project", "paper", "both")
 class Preset:
     """A named sweep of ``rmpc-bench run``: the values it gives the flags it sets.
 
-    :param description: one line for ``--help`` and the README
+    :param description: one line for ``--help`` and the docs
     :param mu: road adhesion values (``--mu``)
     :param seeds: episode seeds (``--seeds``)
     :param env: env config overrides (``--env KEY=VALUE`` each)
