@@ -20,8 +20,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rmpc_env", "controllers", "benchmarks")
-SKIPPED_FILES = {Path("benchmarks") / "baselines.py"}
-"""Files outside the check: ``benchmarks/baselines.py`` is the earlier designs' module, on its way out."""
+SKIPPED_FILES: set[Path] = set()
+"""Files outside the check (none)."""
 
 PATTERNS: dict[str, re.Pattern[str]] = {
     "issue number": re.compile(r"\bissues? #?\d+|(?<![\w&])#\d{1,4}\b", re.IGNORECASE),
