@@ -109,12 +109,12 @@ def make_env(task: EpisodeTask):
     import gymnasium as gym
 
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
-    from controllers.base import POLICY_ACTION_TYPES
+    from controllers.base import POLICY_ACTION_TYPES, split_design
 
     if task.agent is not None:
         action_type = task.agent.action_type
     else:
-        action_type = POLICY_ACTION_TYPES.get(task.controller, "steering_rate")
+        action_type = POLICY_ACTION_TYPES.get(split_design(task.controller)[0], "steering_rate")
     config = {"scenario": task.scenario, "road_mu": float(task.mu), "action_type": action_type}
     config.update(dict(task.env_config))
     kwargs: dict[str, Any] = {}
@@ -239,6 +239,7 @@ class _EpisodeRecorder:
         rows["tracker_time_s"].append(_diag_time(diagnostics, "tracker_time_s"))
         rows["input_request"].append(float(diagnostics.get("input_request", np.nan)))
         rows["input_limit"].append(float(diagnostics.get("input_limit", np.nan)))
+        rows["planner_reanchored"].append(bool((diagnostics.get("plan") or {}).get("reanchored", False)))
         rows["xi"].append(xi)
         rows["ego_xy"].append(np.asarray(obs["ego"], dtype=float)[[Ego.X, Ego.Y]])
         present = _road_users(self._env)

@@ -329,7 +329,8 @@ def episode_metrics(
         ``steering_rate_cmd_reversals_db{band}`` (:func:`sign_reversals` of the rate at each dead band of
         :data:`REVERSAL_DEAD_BANDS_RADPS`); with the optional ``input_request`` and ``input_limit`` (the control
         law's request before any clip and its bound, per step), ``input_request_over_limit_steps``
-        (:func:`over_limit_steps`);
+        (:func:`over_limit_steps`); with ``planner_reanchored`` (the planner replanned from the measured state, not
+        from its previous plan: ``reinit_threshold_m`` / ``reinit_heading_rad`` exceeded), ``planner_reanchors``;
         ``input_vibration_radps`` is the total variation of the applied rate;
         ``deadline_misses`` counts the steps whose ``act_time_s`` exceeded ``period_s``;
         steering effort ``rms_steering_angle_rad`` and ``rms_steering_rate_radps`` are the
@@ -359,6 +360,8 @@ def episode_metrics(
     metrics["steering_rate_cmd_rms_above_2hz_radps"] = rms_above(rate_cmd, period_s)
     for band in REVERSAL_DEAD_BANDS_RADPS:
         metrics[reversals_metric(band)] = sign_reversals(rate_cmd, band)
+    if "planner_reanchored" in series:
+        metrics["planner_reanchors"] = count_steps(series["planner_reanchored"])
     if "input_request" in series and "input_limit" in series:
         metrics["input_request_over_limit_steps"] = over_limit_steps(series["input_request"], series["input_limit"])
     metrics["action_clipped_steps"] = count_steps(series["action_clipped"])

@@ -46,7 +46,7 @@ def test_the_paper_design_is_one_table_along_e_y_at_the_scenario_speed_without_i
     design = paper_offline.design
     assert design.speed_cell_mps is None and design.speed_mps == 15.0
     assert design.interpolate is False
-    assert design.yaw_ref_decay == PAPER_YAW_REF_DECAY and 0.9999 < PAPER_YAW_REF_DECAY < 1.0
+    assert design.yaw_ref_decay == PAPER_YAW_REF_DECAY and 0.99 < PAPER_YAW_REF_DECAY < 1.0
     Qw, _ = design.weights(True)
     assert np.all(np.linalg.eigvalsh(Qw) > 0), "the paper requires Q_bar > 0"
     np.testing.assert_array_equal(np.diag(Qw), PAPER_STATE_WEIGHTS)
@@ -157,3 +157,20 @@ def test_reported_seeds_are_held_out():
     assert not seeds.held_out((0,)) and not seeds.held_out((120,))
     assert PRESETS["stress"].seeds == seeds.STRESS_SEEDS and PRESETS["claims"].seeds == seeds.CLAIMS_SEEDS
     assert len(seeds.CLAIMS_SEEDS) >= 20 and PRESETS["claims"].design == "both"
+
+
+@pytest.mark.parametrize("run", ["claims", "stress"])
+def test_the_committed_claims_and_stress_runs_are_held_out(run):
+    """The committed runs that report verdicts use no design seed, and claims.json records both lists."""
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "results" / run
+    info = json.loads((folder / "run.json").read_text())
+    assert seeds.held_out(info["seeds"]), sorted(seeds.DESIGN_SEEDS.intersection(info["seeds"]))
+    if run == "claims":
+        assert len(info["seeds"]) >= 20 and info["design"] == "both"
+        claims = json.loads((folder / "claims.json").read_text())
+        assert set(claims["seeds"]["run"]) == set(info["seeds"])
+        assert set(claims["seeds"]["design"]) == set(seeds.DESIGN_SEEDS)
+        assert not set(claims["seeds"]["run"]) & set(claims["seeds"]["design"])

@@ -126,6 +126,7 @@ class PlannerConfig:
         ``(J_k - J_{k+1}) / max(|J_k|, |J_{k+1}|, 1) <= ftol``)
     :param reinit_threshold_m: replan from the measured state instead of the previous plan
         when the ego is farther than this from it (m)
+    :param reinit_heading_rad: ... or when its course differs from the plan's by more than this (rad)
     :param multi_start: on events (warning, new pedestrian) and whenever the warm-started
         solution still meets an object's potential above ``conflict_level``, also start the
         optimizer from the reference's own input and from a pass on either side of the
@@ -153,6 +154,7 @@ class PlannerConfig:
     iteration_budget: int = 80
     ftol: float = 1e-9
     reinit_threshold_m: float = 0.5
+    reinit_heading_rad: float = 0.1
     multi_start: bool = True
     conflict_level: float = 0.05
     potentials: PotentialParams = field(default_factory=PotentialParams)
@@ -169,6 +171,7 @@ class PlannerConfig:
             "min_duration_s",
             "max_duration_s",
             "reinit_threshold_m",
+            "reinit_heading_rad",
         ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -417,7 +420,7 @@ class APFPlanner:
         if reason is not None:
             self._plan(obs, reason)
         else:
-            self.diagnostics = {**self.diagnostics, "replanned": False, "reason": None, "time_s": 0.0}
+            self.diagnostics = {**self.diagnostics, "replanned": False, "reanchored": False, "reason": None, "time_s": 0.0}
         self._time_s += self.config.Ts
         assert self.trajectory is not None, "the first step plans (reason 'initial')"
         return self.trajectory
@@ -447,8 +450,8 @@ class APFPlanner:
         """``y0, chi0, u_prev`` to plan from, and the output samples elapsed since the last plan.
 
         Replanning starts from the previous plan at the present time (a consistent reference
-        for the tracker) unless the ego is more than ``reinit_threshold_m`` or 0.1 rad of
-        course away from it; then from the measured state (elapsed = -1).
+        for the tracker) unless the ego is more than ``reinit_threshold_m`` or ``reinit_heading_rad`` of
+        course away from it; then from the measured state (elapsed = -1: a re-anchoring).
         """
         y, psi, vy, r, vx = (float(obs["ego"][i]) for i in (Ego.Y, Ego.PSI, Ego.VY, Ego.R, Ego.VX))
         chi_measured = psi + np.arctan2(vy, vx)
@@ -457,7 +460,10 @@ class APFPlanner:
             if i < len(self.trajectory) - 1:
                 tr = self.trajectory
                 y_p, chi_p, u_p = float(tr.y[i]), float(tr.psi[i]), float(tr.psi_dot[i])
-                if abs(y - y_p) <= self.config.reinit_threshold_m and abs(chi_measured - chi_p) <= 0.1:
+                if (
+                    abs(y - y_p) <= self.config.reinit_threshold_m
+                    and abs(chi_measured - chi_p) <= self.config.reinit_heading_rad
+                ):
                     return y_p, chi_p, u_p, i
         return y, chi_measured, r, -1
 
@@ -540,6 +546,7 @@ class APFPlanner:
         cfg = self.config
         N = cfg.n_traj
         y0, chi0, u_prev, shift_samples = self._initial_state(obs)
+        reanchored = shift_samples < 0 and self.trajectory is not None
         pb = self._build(obs, y0, chi0, u_prev)
         self._evaluations = 0
         u_max = self.lat_accel_max_mps2 / float(obs["ego"][Ego.VX])
@@ -562,6 +569,7 @@ class APFPlanner:
         elapsed = time.perf_counter() - start
         self.diagnostics = {
             "replanned": True,
+            "reanchored": reanchored,
             "reason": reason,
             "time_s": elapsed,
             "source": trajectory.source,

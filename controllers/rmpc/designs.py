@@ -37,10 +37,11 @@ __all__ = [
 PAPER_LEAK_EXPONENTS: tuple[int, ...] = (2, 3, 4, 5, 6, 7)
 """The leaks tried for the paper design: ``lambda = 1 - 10^-k`` for these ``k``."""
 
-PAPER_YAW_REF_DECAY: float = 1.0 - 1e-6
+PAPER_YAW_REF_DECAY: float = 0.999
 """``lambda`` of the paper design: the closest to the paper's 1 of ``1 - 10^-k`` (:data:`PAPER_LEAK_EXPONENTS`) at
-which the paper design's offline tables and the online first solve build and certify at every vertex
-(``python -m benchmarks.studies.paper_leak`` prints each value's outcome)."""
+which the paper design's offline table builds and certifies at every vertex and the online RMPC's interior-point
+solves certify, without a fallback, along a lateral-error decay (``python -m benchmarks.studies.paper_leak`` prints
+each value's outcome). Closer to 1 the online solves fail or fall back to Clarabel at most steps."""
 
 PAPER_STATE_WEIGHTS: tuple[float, ...] = (1.0, 0.1, 1.0, 0.1, 0.01, 0.01)
 """``Q_bar`` of the paper design on ``[e_y, de_y, e_psi, de_psi, delta, psi_dot_ref]``: positive definite, as the
