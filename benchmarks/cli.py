@@ -103,7 +103,7 @@ PRESETS: dict[str, Preset] = {
 """The named sweeps of ``--preset``."""
 
 # relative cost of an episode, to start the slow ones first (longest-processing-time order)
-_COST = {"online": 10.0, "rl-ppo": 2.0}
+_COST = {"online": 10.0, "rl-ppo": 2.0, "nominal-mpc": 1.5}
 
 
 def _controller_names() -> tuple[str, ...]:

@@ -32,7 +32,7 @@ __all__ = [
     "TrackerDiagnostics",
 ]
 
-TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr")
+TRACKER_NAMES: tuple[str, ...] = ("offline", "offset-offline", "offline-no-am", "online", "lqr", "nominal-mpc")
 """Names of the lower-layer trackers (and of the hierarchical policies built on them)."""
 
 POLICY_NAMES: tuple[str, ...] = (*TRACKER_NAMES, "rl-ppo")

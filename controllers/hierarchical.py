@@ -1,7 +1,7 @@
 """Hierarchical policies: the APF planner (upper layer) + an RMPC/LQR tracker (lower layer).
 
 ``controllers.make(name, **options)`` builds a :class:`HierarchicalPolicy` for ``offline``,
-``offset-offline``, ``offline-no-am``, ``online`` and ``lqr``. At each control step it
+``offset-offline``, ``offline-no-am``, ``online``, ``lqr`` and ``nominal-mpc``. At each control step it
 
 1. lets the :class:`~controllers.planning.APFPlanner` replan (>= 10 Hz, and at once on a V2X
    warning or a newly visible pedestrian),
@@ -33,7 +33,9 @@ period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 - ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, the range the offline tables are scheduled
   over (README, "Speed range", gives the benchmark's success per speed);
 - a setting that contradicts a design fixed at construction (``Ts=``, ``limits=``, a
-  ``speed_mps`` tracker option, a ready ``tracker=`` or ``planner=``).
+  ``speed_mps`` tracker option, a ready ``tracker=`` or ``planner=``);
+- ``nominal-mpc``: a control period whose 2.5 s horizon falls outside
+  :data:`~controllers.rmpc.nominal_mpc.HORIZON_STEPS_RANGE` (the tracker's build raises).
 
 :meth:`HierarchicalPolicy.act` before any ``reset`` raises ``RuntimeError``; so does an
 observation of an episode's first step (the ego at ``x = 0`` with zero heading, lateral

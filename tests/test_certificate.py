@@ -21,7 +21,7 @@ def cache_dir(tmp_path_factory):
 def test_every_shipped_design_certifies(cache_dir, name):
     """The design of each of the five trackers: its table (built with the IPM) or its first online solve."""
     tracker = make_tracker(name, cache_dir=cache_dir)
-    if name == "lqr":  # no LMI certificate: a nominal LQR (its Riccati solution is tested elsewhere)
+    if name in ("lqr", "nominal-mpc"):  # no LMI certificate: nominal designs (tested in their own files)
         return
     if name == "online":
         margins = tracker.last_solution.margins

@@ -68,6 +68,8 @@ def test_interface_of_every_tracker(cache_dir, online):
         tr.reset()
         assert tr.diagnostics == {}
         inputs[name] = u
+    # nominal-mpc is the lqr where no constraint binds (its terminal cost is the lqr's Riccati solution)
+    assert inputs.pop("nominal-mpc") == pytest.approx(inputs["lqr"], rel=1e-6)
     # the same error state, different designs: every tracker is its own controller (a wiring
     # error that gave two names the same controller fails here)
     values = sorted(inputs.values())

@@ -5,12 +5,14 @@
 - :mod:`~controllers.rmpc.offline`: the offline look-up table of nested ellipsoids (cached);
 - :mod:`~controllers.rmpc.speed_schedule`: the speed cells the offline tables are designed and certified for;
 - :mod:`~controllers.rmpc.visited_directions`: the offline tables' design directions, measured from the closed loop;
-- :mod:`~controllers.rmpc.trackers`: the trackers of :data:`TRACKER_NAMES` and :func:`make_tracker`.
+- :mod:`~controllers.rmpc.trackers`: the trackers of :data:`TRACKER_NAMES` and :func:`make_tracker`;
+- :mod:`~controllers.rmpc.nominal_mpc`: the nominal constrained MPC (a QP per step, OSQP), the non-robust peer.
 """
 
 from controllers.base import TRACKER_NAMES
 from controllers.rmpc.ipm import LMIProgram, SDPError, SDPResult, solve_lmi_program
 from controllers.rmpc.lmi import SOLVERS, KothareProblem, KothareSolution, LMIError, solve_kothare
+from controllers.rmpc.nominal_mpc import NominalMPCDiagnostics, NominalMPCTracker
 from controllers.rmpc.offline import OfflineTable, TableLookup, geometric_states
 from controllers.rmpc.trackers import (
     LQRTracker,
@@ -29,6 +31,8 @@ __all__ = [
     "LMIError",
     "LMIProgram",
     "LQRTracker",
+    "NominalMPCDiagnostics",
+    "NominalMPCTracker",
     "OfflineTable",
     "OfflineTracker",
     "OnlineTracker",

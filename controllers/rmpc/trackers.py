@@ -1,4 +1,4 @@
-"""Lower-layer trackers: offline / offset-offline / offline-no-am / online RMPC and LQR.
+"""Lower-layer trackers: offline / offset-offline / offline-no-am / online RMPC, LQR and nominal MPC.
 
 ``make_tracker(name, **options)`` builds one; every tracker is a
 :class:`controllers.base.Tracker`: ``reset()``, ``control(xi) -> float`` (one step), ``model``,
@@ -14,6 +14,7 @@ offline        ``[e_y, de_y, e_psi, de_psi, delta, psi_dot_ref]`` ``Delta u`` (r
 offset-offline same                                         ``Delta u``
 online         same                                         ``Delta u``
 lqr            same                                         ``Delta u``
+nominal-mpc    same                                         ``Delta u``
 offline-no-am  ``[e_y, de_y, e_psi, de_psi]``               ``delta_f`` (rad)
 ============== ============================================ ============================
 
@@ -625,4 +626,8 @@ def make_tracker(name: str, **options: Any) -> Tracker:
         return OfflineTracker(name, design, augmented=False)
     if name == "online":
         return OnlineTracker(design)
+    if name == "nominal-mpc":
+        from controllers.rmpc.nominal_mpc import NominalMPCTracker
+
+        return NominalMPCTracker(design)
     return LQRTracker(design)
