@@ -98,7 +98,7 @@ of ``e_psi`` beyond the bound, per step). Above the bounds' Lagrange multipliers
 DEFAULT_OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-5,
     "eps_rel": 1e-5,
-    "max_iter": 4000,
+    "max_iter": 1000,
     "check_termination": 5,
     "polishing": True,
     "polish_refine_iter": 5,
@@ -294,6 +294,37 @@ class NominalMPCTracker:
         s_new = np.hstack([s[:, 1:], s[:, -1:]])
         return np.concatenate([x_new.ravel(), u_new, s_new.ravel()])
 
+    def _shifted_duals(self, y: np.ndarray) -> np.ndarray:
+        """The previous dual solution moved one step on: every per-stage block of rows (the dynamics, 6 rows a
+        stage, then 9 blocks of one row a stage) shifted by one stage, its last stage repeated."""
+        n, N = self.n, self.N
+        out = np.empty_like(y)
+        dyn = y[: n * N].reshape(N, n)
+        out[: n * N] = np.vstack([dyn[1:], dyn[-1:]]).ravel()
+        rest = y[n * N :].reshape(-1, N)
+        out[n * N :] = np.hstack([rest[:, 1:], rest[:, -1:]]).ravel()
+        return out
+
+    def _lqr_rollout(self, x0: np.ndarray) -> np.ndarray:
+        """The cold start: the primal point of the LQR's moves (clipped to the rate and angle bounds) from
+        ``x0``, the smallest slacks; where no bound binds, the QP's solution."""
+        n, N = self.n, self.N
+        xs = np.empty((N, n))
+        u = np.empty(N)
+        x = x0
+        for k in range(N):
+            u[k] = self._clip(float(self.K[0] @ x), x)
+            x = self.A @ x + self.B[:, 0] * u[k]
+            xs[k] = x
+        slacks = [np.maximum(np.abs(xs[:, i]) - self.x_max[i], 0.0) for i in _SOFT_STATES]
+        return np.concatenate([xs.ravel(), u, *slacks])
+
+    def _clip(self, du: float, x: np.ndarray) -> float:
+        """``du`` clipped to the rate bound and to keep ``|delta + du| <= angle_max`` (``x[4] = delta``)."""
+        d_max = self.x_max[_DELTA]
+        du = min(max(du, -self.u_max), self.u_max)
+        return min(max(du, -d_max - x[_DELTA]), d_max - x[_DELTA]) if abs(x[_DELTA]) <= d_max else du
+
     # ------------------------------------------------------------------ control
 
     def reset(self) -> None:
@@ -310,10 +341,10 @@ class NominalMPCTracker:
         x = _state(x0, self.n)
         l, u = self.bounds_for(x)
         self._solver.update(l=l, u=u)
-        if self._z is not None:
+        if self._z is not None and self._y is not None:
             self._solver.warm_start(x=self._shifted(self._z), y=self._y)
         else:
-            self._solver.warm_start(x=np.zeros(self.n_variables), y=np.zeros(self.qp_A.shape[0]))
+            self._solver.warm_start(x=self._lqr_rollout(x), y=np.zeros(self.qp_A.shape[0]))
         return self._solver.solve(raise_error=False)
 
     def control(self, xi: Any) -> float:
@@ -345,7 +376,7 @@ class NominalMPCTracker:
             else:
                 request, source = float(self.K[0] @ x), "lqr"
         saturated = abs(request) > self.u_max * (1.0 + 1e-6)
-        u = float(np.clip(request, -self.u_max, self.u_max))
+        u = float(np.clip(request, -self.u_max, self.u_max)) if solved else self._clip(request, x)
         softened = bool(solved and max(slack_y, slack_psi) > 1e-6)
         self.diagnostics = NominalMPCDiagnostics(
             time_s=time.perf_counter() - t0,
