@@ -96,8 +96,8 @@ SLACK_PENALTY: float = 1.0e4
 of ``e_psi`` beyond the bound, per step). Above the bounds' Lagrange multipliers (an exact penalty)."""
 
 DEFAULT_OSQP_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-5,
-    "eps_rel": 1e-5,
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
     "max_iter": 1000,
     "check_termination": 5,
     "polishing": True,
@@ -369,7 +369,15 @@ class NominalMPCTracker:
             slack_y, slack_psi = (float(max(v, 0.0)) for v in slacks.max(axis=1))
         else:
             self.fallbacks += 1
-            self._z = self._y = None  # a failed iterate is no warm start
+            resumable = res.info.status_val in (
+                osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
+                osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+            )
+            if resumable and np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.y)):
+                # ADMM continues from its last iterate at the next step (a cold start would begin again)
+                self._z, self._y = np.asarray(res.x, dtype=float).copy(), np.asarray(res.y, dtype=float).copy()
+            else:
+                self._z = self._y = None
             self._plan_age += 1
             if self._plan is not None and self._plan_age < self.N:
                 request, source = float(self._plan[self._plan_age]), "plan"
