@@ -1,8 +1,9 @@
 """Time per ``control()`` call of every tracker, side by side, and the offline table build.
 
 ``python -m benchmarks.studies.controller_speed [--steps N] [--online-steps M]`` prints a markdown
-table: median and max microseconds per call on the states of a closed-loop quintic lane
-change (nonlinear plant, mu = 1.0), ``online`` (the dense interior-point solver of
+table: median, 99th percentile and max microseconds per call on the states of a closed-loop quintic lane
+change (nonlinear plant, mu = 1.0), ``nominal-mpc`` (the OSQP QP, warm-started along the sequence) with its
+ADMM iterations, fallbacks and targets (median <= 2 ms, p99 <= 10 ms), ``online`` (the dense interior-point solver of
 :mod:`controllers.rmpc`, the default) also with cvxpy + Clarabel (DPP, built once) and against re-building its cvxpy
 problem at every step, the IPM's iterations and Clarabel-fallback rate, and the table
 build time without cache, and the online targets of the real-time issue (median <= 5 ms and
@@ -45,6 +46,8 @@ ONLINE_TARGET_MS: float = 5.0
 """Target median of the online tracker's step (ms)."""
 ONLINE_TARGET_RATIO: float = 18.0
 """Target ratio of the cvxpy + Clarabel (DPP) peer's median to the online tracker's, same run."""
+NOMINAL_MPC_TARGET_MS: tuple[float, float] = (2.0, 10.0)
+"""Targets of the nominal MPC's step (ms): median and 99th percentile."""
 
 
 def recorded_states(steps: int) -> np.ndarray:
@@ -76,6 +79,31 @@ def time_calls(fn, inputs) -> list[float]:
     return out
 
 
+def recording(tracker, sink: list[dict] | None):
+    """``tracker.control``, also appending each step's diagnostics to ``sink`` (when given)."""
+    if sink is None:
+        return tracker.control
+
+    def control_and_keep(x):
+        tracker.control(x)
+        sink.append(dict(tracker.diagnostics))
+
+    return control_and_keep
+
+
+def print_nominal_mpc(median_ms: float, p99_ms: float, diagnostics: list[dict]) -> None:
+    """Print the nominal MPC's step against :data:`NOMINAL_MPC_TARGET_MS`, its OSQP iterations and fallbacks."""
+    target_median, target_p99 = NOMINAL_MPC_TARGET_MS
+    iterations = [d["iterations"] for d in diagnostics]
+    print(
+        f"nominal-mpc target: median {median_ms:.2f} ms (target <= {target_median:g} ms: "
+        f"{'met' if median_ms <= target_median else 'NOT met'}), p99 {p99_ms:.2f} ms (target <= {target_p99:g} ms: "
+        f"{'met' if p99_ms <= target_p99 else 'NOT met'}); OSQP iterations per step: median "
+        f"{statistics.median(iterations):.0f}, p99 {np.percentile(iterations, 99):.0f}, max {max(iterations)}; "
+        f"fallback {sum(d['fallback'] for d in diagnostics)}/{len(diagnostics)} steps"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=140, help="closed-loop states per tracker (default 140)")
@@ -90,6 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     online_diagnostics = []
     online_screened: list[tuple[str, ...]] = []  # the conditions each online solve left out
     online_retries = [0]
+    mpc_diagnostics: list[dict] = []
     for name in TRACKER_NAMES:
         tracker = make_tracker(name)
         xs = moving if name == "online" else states
@@ -110,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
             rows.append((name, time_calls(control_and_record, xs)))
             online_retries[0] = tracker.problem.screen_retries - retries
         else:
-            rows.append((name, time_calls(tracker.control, xs)))
+            rows.append((name, time_calls(recording(tracker, mpc_diagnostics if name == "nominal-mpc" else None), xs)))
     scheduled = make_tracker("offline", speed_cell_mps=cell)
     for x in states[:5]:
         scheduled.control(x)
@@ -151,12 +180,13 @@ def main(argv: list[str] | None = None) -> None:
         TrackerDesign(cache_dir=tmp).table(True)
         cached = time.perf_counter() - t0
 
-    print("| tracker | calls | median (us) | max (us) |")
-    print("| --- | ---: | ---: | ---: |")
-    medians = {}
+    print("| tracker | calls | median (us) | p99 (us) | max (us) |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    medians, p99s = {}, {}
     for name, ts in rows:
         medians[name] = statistics.median(ts)
-        print(f"| {name} | {len(ts)} | {1e6 * medians[name]:.1f} | {1e6 * max(ts):.1f} |")
+        p99s[name] = float(np.percentile(ts, 99))
+        print(f"| {name} | {len(ts)} | {1e6 * medians[name]:.1f} | {1e6 * p99s[name]:.1f} | {1e6 * max(ts):.1f} |")
     ratio = medians["online (rebuild each step)"] / medians["online"]
     print()
     print(f"online vs rebuild: {ratio:.2f}x faster (median)")
@@ -168,6 +198,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{'met' if online_ms <= ONLINE_TARGET_MS else 'NOT met'}), {dpp_ratio:.2f}x the DPP peer "
         f"(target >= {ONLINE_TARGET_RATIO:g}x: {'met' if dpp_ratio >= ONLINE_TARGET_RATIO else 'NOT met'})"
     )
+    print_nominal_mpc(1e3 * medians["nominal-mpc"], 1e3 * p99s["nominal-mpc"], mpc_diagnostics)
     iterations = [d["iterations"] for d in online_diagnostics if d["solver"] == "IPM"]
     fallbacks = sum(d["solver_fallback"] is not None for d in online_diagnostics)
     failed = sum(d["fallback"] for d in online_diagnostics)

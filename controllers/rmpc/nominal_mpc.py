@@ -22,11 +22,11 @@ Cost
     same weights (the ``lqr`` tracker's cost-to-go): unconstrained, the MPC is the LQR.
 
 Horizon
-    :data:`HORIZON_S` = 2.5 s, ``N = round(2.5 s / Ts)`` steps (50 at the default 50 ms period),
-    one decision per step (no move blocking: the QP solves well within the step budget). 2.5 s covers
-    a lane change's yaw transient (the planner's horizon is 2 s) and with the Riccati terminal
-    cost the predicted tail carries the infinite-horizon cost. An env whose period gives ``N`` outside
-    :data:`HORIZON_STEPS_RANGE` is refused with a ``ValueError``.
+    :data:`HORIZON_S` = 2.5 s, ``N = round(2.5 s / Ts)`` steps (50 at the default 50 ms period), one
+    decision per step (no move blocking). 2.5 s covers a lane change's yaw transient (the planner's
+    horizon is 2 s), and with the Riccati terminal cost the predicted tail carries the infinite-horizon
+    cost. An env whose period gives ``N`` outside :data:`HORIZON_STEPS_RANGE` is refused with a
+    ``ValueError`` (at the tracker's build, so at the policy's ``reset``).
 
 Constraints (``k = 1..N`` on the predicted states, ``k = 0..N-1`` on the moves)
     - ``|Delta u_k| <= rate_max Ts`` **hard**: the actuator's rate limit, always satisfiable;
@@ -35,20 +35,29 @@ Constraints (``k = 1..N`` on the predicted states, ``k = 0..N-1`` on the moves)
       ``|delta_0| <= angle_max``);
     - ``|e_y_k| <= e_y_max`` (1 m) and ``|e_psi_k| <= e_psi_max`` (0.2 rad), the robust designs' state
       bounds, **softened** with one slack per bound and step, ``s >= 0``, ``|e_y_k| <= e_y_max + s``,
-      penalised linearly (an exact penalty, weight :data:`SLACK_PENALTY`): hard state bounds make the QP
-      infeasible as soon as a disturbance (a replan, a gust of lateral error, a stiffness the model does
-      not know) takes a state past a bound faster than the rate-limited steering can bring it back; the
-      exact (l1) penalty gives the hard-constrained solution whenever that one exists, since the weight
-      is above the bounds' Lagrange multipliers (checked in ``tests/test_nominal_mpc.py``).
+      penalised linearly (an exact penalty, weight :data:`SLACK_PENALTY`). Hard state bounds make the QP
+      infeasible as soon as a disturbance (a replan, a stiffness the model does not know, a large initial
+      error) puts a state where the rate-limited steering cannot keep it inside the bounds, and with the
+      rate bound this happens at once: where the hard-bounded QP is feasible its state bounds are almost
+      never active (they bind only at the edge of its feasible set). The exact (l1) penalty gives the
+      hard-bounded solution wherever the multipliers of the hard bounds are below it (all but the edge of the
+      hard-bounded QP's feasible set; ``tests/test_nominal_mpc.py`` checks it against the hard-bounded QP,
+      also next to that edge) and the least weighted violation elsewhere.
 
 Solver
     The QP is built once in sparse form (the states, moves and slacks all decision variables; the
-    dynamics as equality constraints) with ``scipy.sparse`` and set up once in ``osqp`` (ADMM, the
-    KKT matrix factored once at set-up). At every step only the bounds of the initial-state rows
-    change (``OSQP.update(l=..., u=...)``), warm-started from the previous solution shifted one step
-    (``x_k <- x_{k+1}``, ``Delta u_k <- Delta u_{k+1}``, the last move the LQR's of the last state, and
-    the previous dual variables); OSQP's polishing step refines the ADMM solution on the detected active
-    set, so a solved step is accurate well below the solver's ADMM tolerances.
+    dynamics as equality constraints; 450 variables and 700 rows at ``N = 50``) with ``scipy.sparse``
+    and set up once in ``osqp`` (ADMM, the KKT matrix factored once). At every step only the bounds of
+    the initial-state rows change (``OSQP.update(l=..., u=...)``). Warm start: the previous solution
+    shifted one step (``x_k <- x_{k+1}``, ``Delta u_k <- Delta u_{k+1}``, the last move the LQR's) and
+    the previous dual variables; the first step of an episode starts from the LQR's rollout (its moves
+    clipped to the rate and angle bounds), the QP's solution when no bound binds. Tolerances
+    ``eps_abs = eps_rel = 1e-4`` with OSQP's polishing (a solve on the detected active set: a polished
+    step is exact to rounding, an unpolished one to the ADMM tolerance; diagnostic ``polished``), at most
+    1000 ADMM iterations a step (:data:`DEFAULT_OSQP_SETTINGS`): ADMM converges slowly where the rate
+    bound is active over long stretches of a large-error plan, and the cap bounds the step's time.
+    Condensed forms (with and without pre-stabilisation by the LQR gain) and move blocking were tried:
+    each needed more ADMM iterations than this sparse form.
 
 Fallback
     Only an OSQP status ``solved`` is used. Any other (``solved inaccurate``, ``maximum iterations
@@ -56,7 +65,19 @@ Fallback
     ``fallbacks`` counted since :meth:`NominalMPCTracker.reset`) and the move comes instead from the last
     solved plan, shifted: its next move for each consecutive failed step, while the plan lasts
     (``fallback_source="plan"``); else (no solved plan in the episode, or the plan exhausted) from the LQR
-    gain of the same weights, ``Delta u = K x`` clipped to the rate bound (``fallback_source="lqr"``).
+    gain of the same weights (``fallback_source="lqr"``). A fallback move is clipped to the rate bound
+    and, when the measured angle is inside its bound, to keep ``|delta| <= angle_max``. After a capped or
+    inaccurate solve the next step's ADMM resumes from that solve's last iterate (shifted), so a hard
+    transient costs a few capped steps rather than restarting from scratch; after an infeasible one it
+    restarts from the LQR's rollout.
+
+Diagnostics
+    :class:`NominalMPCDiagnostics`: the keys of :class:`~controllers.base.TrackerDiagnostics`
+    (``saturated``: the QP's move exceeded the rate bound by more than 1e-6 relative before the clip;
+    ``outside``: the plan needed slack, a softened bound is violated along the prediction, or the QP
+    failed; ``fallback``) and ``status``, ``iterations`` / ``qp_iterations``, ``qp_solve_time_s``,
+    ``polished``, ``fallback_source``, ``fallbacks``, the largest slacks and ``input_request`` (the QP's
+    first move before any clip).
 """
 
 from __future__ import annotations
@@ -93,7 +114,8 @@ Below, the horizon is too coarse to resolve the yaw dynamics; above, the QP outg
 
 SLACK_PENALTY: float = 1.0e4
 """``rho``: the weight of the l1 penalty on the softened state bounds' slacks (per m of ``e_y`` and per rad
-of ``e_psi`` beyond the bound, per step). Above the bounds' Lagrange multipliers (an exact penalty)."""
+of ``e_psi`` beyond the bound, per step). Exact wherever it exceeds the hard bounds' Lagrange multipliers, which
+grow without bound only at the edge of the hard-bounded QP's feasible set (there the soft QP takes a little slack)."""
 
 DEFAULT_OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-4,
@@ -293,17 +315,6 @@ class NominalMPCTracker:
         u_new = np.r_[u[1:], u_last]
         s_new = np.hstack([s[:, 1:], s[:, -1:]])
         return np.concatenate([x_new.ravel(), u_new, s_new.ravel()])
-
-    def _shifted_duals(self, y: np.ndarray) -> np.ndarray:
-        """The previous dual solution moved one step on: every per-stage block of rows (the dynamics, 6 rows a
-        stage, then 9 blocks of one row a stage) shifted by one stage, its last stage repeated."""
-        n, N = self.n, self.N
-        out = np.empty_like(y)
-        dyn = y[: n * N].reshape(N, n)
-        out[: n * N] = np.vstack([dyn[1:], dyn[-1:]]).ravel()
-        rest = y[n * N :].reshape(-1, N)
-        out[n * N :] = np.hstack([rest[:, 1:], rest[:, -1:]]).ravel()
-        return out
 
     def _lqr_rollout(self, x0: np.ndarray) -> np.ndarray:
         """The cold start: the primal point of the LQR's moves (clipped to the rate and angle bounds) from
