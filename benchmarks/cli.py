@@ -575,7 +575,7 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
                 agent=agents.get(controller),
             )
         )
-    tasks.sort(key=lambda t: -_COST.get(t.controller, _COST["rl-ppo"] if t.agent is not None else 1.0))
+    tasks.sort(key=lambda t: -_COST.get(t.controller.partition("@")[0], _COST["rl-ppo"] if t.agent is not None else 1.0))
     return tasks
 
 
