@@ -70,6 +70,7 @@ __all__ = [
     "bootstrap_mean_ci",
     "claims_markdown",
     "claims_report",
+    "claims_side_by_side",
     "clopper_pearson",
     "design_claims",
     "paired_values",
@@ -861,6 +862,31 @@ def _design_markdown(block: Mapping[str, Any]) -> list[str]:
         )
     lines += ["", "Failures: " + "; ".join(_counts_cell(label, v) for label, v in robust["counts"].items()) + "."]
     return lines
+
+
+def _verdict_cell(claim: Mapping[str, Any]) -> str:
+    """A claim's verdict with each pair's effect and interval, for the side-by-side table."""
+    if claim["kind"] == "counts":
+        cells = [_counts_cell(label, v) for label, v in claim["counts"].items()]
+    else:
+        cells = [f"{_pair_name(row)}: {_effect_cell(row)}" for row in claim["pairs"]]
+    return f"**{claim['verdict']}**<br>" + "<br>".join(cells)
+
+
+def claims_side_by_side(report: Mapping[str, Any]) -> str:
+    """The verdicts of both designs side by side (claim, rule, one column per design: verdict, effects [CI])."""
+    designs = [d for d in DESIGNS if d in report["designs"]]
+    if not designs:
+        return "No RMPC controller in the records: no claim to judge."
+    by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
+    lines = [
+        "| paper's claim | metric and rule | " + " | ".join(f"`{d}` design" for d in designs) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
+    ]
+    for claim_id, claim in by_design[designs[0]].items():
+        cells = [_verdict_cell(by_design[d][claim_id]) if claim_id in by_design[d] else "n/a" for d in designs]
+        lines.append(f"| {claim['claim']} | {claim['rule']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def claims_markdown(report: Mapping[str, Any] | Sequence[Record]) -> str:

@@ -20,6 +20,7 @@ from benchmarks.claims import (
     bootstrap_mean_ci,
     claims_markdown,
     claims_report,
+    claims_side_by_side,
     clopper_pearson,
     paired_values,
     signed_rank_p,
@@ -129,6 +130,19 @@ def test_each_design_gets_its_own_table_and_a_single_design_only_its_own():
     assert markdown.index("### Design `paper`") < markdown.index("### Design `project`")
     with pytest.raises(ValueError, match="says design 'project'"):
         claims_report([{**paper[0], "design": "project"}])
+
+
+def test_side_by_side_table_has_a_column_per_design_with_each_verdict():
+    project = _records(offsets={"offset-offline": {"rms_e_y": -0.01}, "offline-no-am": {"rms_e_y": -0.01}})
+    paper = [{**r, "controller": f"{r['controller']}@paper", "design": "paper"} for r in _records()]
+    report = claims_report(project + paper)
+    table = claims_side_by_side(report).splitlines()
+    assert table[0].count("design |") == 2 and table[0].index("`paper`") < table[0].index("`project`")
+    (row,) = [line for line in table if line.startswith("| normal driving: offset-offline")]
+    paper_cell, project_cell = row.split(" | ")[2:4]
+    assert paper_cell.startswith("**no detectable difference**") or paper_cell.startswith("**n/a**")
+    assert project_cell.startswith("**reproduced**") and "offset-offline - offline" in project_cell
+    assert claims_side_by_side({"designs": {}}).startswith("No RMPC controller")
 
 
 # ---------------------------------------------------------------- paired verdicts
