@@ -1,0 +1,308 @@
+"""Markdown tables of benchmark records: the column definitions and the tables of summary.md.
+
+The numbers come from :mod:`benchmarks.statistics`; a column is ``(metric, title, format)`` or,
+for the pooled tables, ``(metric, title, format, statistic)``. Format ``rate`` prints a
+fraction as a percentage; any other format is a :func:`format` spec.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from benchmarks.metrics import ERROR_STATE_NAMES
+from benchmarks.records import EpisodeRecord, record_key
+from benchmarks.statistics import NEW_METRICS, _axes_of, _predates, metric_summary, pooled_statistic, timing_table
+from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
+
+__all__ = [
+    "CLEARANCE_COLUMNS",
+    "COMFORT_COLUMNS",
+    "COMPARISON_COLUMNS",
+    "CSV_METRICS",
+    "OUTCOME_COLUMNS",
+    "POOLED_COLUMNS",
+    "TRACKING_COLUMNS",
+    "clearance_table",
+    "comparison_table",
+    "episode_rows",
+    "markdown_table",
+    "pooled_scenario_table",
+]
+
+
+# (metric key, column title, format) of the two per-scenario tables
+OUTCOME_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("success", "success", "rate"),
+    ("collision", "collision", "rate"),
+    ("offroad", "off-road", "rate"),
+    ("lane_change_completed", "LC done", "rate"),
+    ("min_distance_m", "min dist [m]", ".2f"),
+    ("state_violation_steps", "state viol. steps", ".1f"),
+    ("return", "return", ".1f"),
+    ("time_to_complete_s", "LC time [s]", ".2f"),
+    ("tracker_time_mean_ms", "tracker avg [ms]", ".2f"),
+    ("step_time_mean_ms", "step avg [ms]", ".1f"),
+    ("deadline_misses", "deadline misses", ".1f"),
+)
+
+
+TRACKING_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("rms_e_y", "RMS e_y [m]", ".3f"),
+    ("max_e_y", "max abs e_y [m]", ".3f"),
+    ("rms_de_y", "RMS de_y [m/s]", ".3f"),
+    ("rms_e_psi", "RMS e_psi [rad]", ".4f"),
+    ("rms_de_psi", "RMS de_psi [rad/s]", ".4f"),
+    ("max_steering_angle_rad", "max abs delta [rad]", ".3f"),
+    ("max_steering_rate_radps", "max abs rate [rad/s]", ".3f"),
+    ("steering_angle_cmd_tv_rad", "TV angle cmd [rad]", ".3f"),
+    ("steering_rate_cmd_rms_above_2hz_radps", "rate cmd RMS > 2 Hz [rad/s]", ".4f"),
+    ("steering_rate_cmd_reversals", "rate cmd reversals", ".1f"),
+    ("angle_limit_steps", "angle cmd > limit steps", ".1f"),
+    ("rate_limit_steps", "rate cmd > limit steps", ".1f"),
+    ("servo_rate_saturation_steps", "servo rate-sat. steps", ".1f"),
+)
+
+
+COMFORT_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("max_lateral_acceleration_mps2", "peak abs a_y [m/s^2]", ".2f"),
+    ("max_lateral_jerk_mps3", "peak abs jerk [m/s^3]", ".1f"),
+    ("rms_steering_angle_rad", "RMS delta [rad]", ".4f"),
+    ("rms_steering_rate_radps", "RMS rate [rad/s]", ".4f"),
+)
+
+
+CSV_METRICS: tuple[str, ...] = (
+    "success",
+    "collision",
+    "offroad",
+    "lane_change_completed",
+    "steps",
+    "step_time_mean_ms",
+    "step_time_max_ms",
+    "step_time_p99_ms",
+    "planner_time_mean_ms",
+    "planner_time_max_ms",
+    "planner_time_p99_ms",
+    "tracker_time_mean_ms",
+    "tracker_time_max_ms",
+    "tracker_time_p99_ms",
+    *(f"{stat}_{name}" for name in ERROR_STATE_NAMES for stat in ("rms", "max")),
+    "max_steering_angle_rad",
+    "max_steering_rate_radps",
+    "input_vibration_radps",
+    "steering_angle_cmd_tv_rad",
+    "steering_rate_cmd_rms_above_2hz_radps",
+    "steering_rate_cmd_reversals",
+    "max_steering_rate_cmd_radps",
+    "angle_limit_steps",
+    "rate_limit_steps",
+    "servo_rate_saturation_steps",
+    "action_clipped_steps",
+    "state_violation_steps",
+    "min_distance_m",
+    "return",
+    *NEW_METRICS,
+)
+
+
+POOLED_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("collision", "collision", "rate", "mean"),
+    ("offroad", "off-road", "rate", "mean"),
+    ("rms_e_y", "RMS e_y [m]", ".3f", "mean"),
+    ("max_e_y", "max e_y [m]", ".3f", "max"),
+    ("steering_angle_cmd_tv_rad", "TV angle cmd [rad]", ".3f", "mean"),
+    ("steering_rate_cmd_rms_above_2hz_radps", "rate cmd RMS > 2 Hz [rad/s]", ".4f", "mean"),
+    ("steering_rate_cmd_reversals", "rate reversals", ".1f", "mean"),
+    ("rate_limit_steps", "rate cmd > limit steps", ".2f", "mean"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+)
+"""Columns of the per-scenario table with every ``mu`` and seed pooled: (metric, title, format,
+statistic over the episodes: ``mean``, ``max``, ``min``, ``sum``, or ``share_clear``: the
+fraction of episodes whose clearance is at least :data:`CLEARANCE_THRESHOLD_M`)."""
+
+
+COMPARISON_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("collision", "collision", "rate", "mean"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+    ("min_distance_m", f"clearance >= {CLEARANCE_THRESHOLD_M:g} m", "rate", "share_clear"),
+    ("time_to_complete_s", "LC time [s]", ".2f", "mean"),
+    ("max_lateral_acceleration_mps2", "peak abs a_y [m/s^2]", ".2f", "mean"),
+    ("max_lateral_jerk_mps3", "peak abs jerk [m/s^3]", ".1f", "mean"),
+    ("rms_steering_angle_rad", "RMS delta [rad]", ".4f", "mean"),
+    ("rms_steering_rate_radps", "RMS rate [rad/s]", ".4f", "mean"),
+    ("deadline_misses", "deadline misses", ".0f", "sum"),
+    ("steps", "steps", ".0f", "sum"),
+)
+"""Columns of the fair comparison: the metrics that mean the same for every
+controller, RL policies included (no plan needed), in the form of :data:`POOLED_COLUMNS`."""
+
+
+CLEARANCE_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("success", "success", "rate", "mean"),
+    ("min_distance_m", f"clearance >= {CLEARANCE_THRESHOLD_M:g} m", "rate", "share_clear"),
+    ("min_distance_m", "min clearance [m]", ".2f", "min"),
+)
+"""The three figures of each cell of :func:`clearance_table`, in the form of :data:`POOLED_COLUMNS`."""
+
+
+def episode_rows(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
+    """One flat row per episode: key, status, first error line, and :data:`CSV_METRICS`."""
+    rows = []
+    for record in sorted(records, key=record_key):
+        metrics = record.get("metrics") or {}
+        error = record.get("error")
+        row: dict[str, Any] = {
+            "controller": record["controller"],
+            "scenario": record["scenario"],
+            "mu": float(record["mu"]),
+            "seed": int(record["seed"]),
+            "status": record.get("status", "ok"),
+            "error": error.splitlines()[0] if error else "",
+            "wall_time_s": record.get("wall_time_s"),
+            "xi_source": record.get("xi_source"),
+        }
+        for name in CSV_METRICS:
+            row[name] = metrics.get(name)
+        rows.append(row)
+    return rows
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub markdown table of ``header`` and ``rows`` (cells as ``str``)."""
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _format_ms(value: float) -> str:
+    if not math.isfinite(value):
+        return "n/a"
+    return f"{value:.3g}" if value < 100 else f"{value:.0f}"
+
+
+def _format_cell(mean: float, std: float, count: int, style: str) -> str:
+    if count == 0 or not math.isfinite(mean):
+        return "n/a"
+    if style == "rate":
+        return f"{mean:.0%}"
+    text = format(mean, style)
+    return text if count < 2 else f"{text} ± {format(std, style)}"
+
+
+def _pooled_cell(group: Sequence[EpisodeRecord], key: str, style: str, stat: str) -> str:
+    """One cell of a pooled table: ``stat`` of metric ``key`` over the episodes of ``group``."""
+    value = pooled_statistic(group, key, stat)
+    if not math.isfinite(value):
+        return "n/a"
+    return _format_cell(value, 0.0, 1, style) if stat in ("mean", "share_clear") else format(value, style)
+
+
+def _scenario_cell(episodes: Sequence[EpisodeRecord], key: str, style: str) -> str:
+    """Mean ± std of metric ``key`` over ``episodes``; n/a if a record predates a metric of :data:`NEW_METRICS`."""
+    if _predates(episodes, key):
+        return "n/a"
+    return _format_cell(*metric_summary(episodes, key), style)
+
+
+def _xi_source_cell(group: Sequence[EpisodeRecord]) -> str:
+    """What the group's tracking errors were measured against: its own plan or the passive APF plan."""
+    sources = {r.get("xi_source") for r in group if r.get("metrics")}
+    labels = sorted({"n/a" if s is None else ("own plan" if s == "policy" else "passive APF plan") for s in sources})
+    return " / ".join(labels) if labels else "n/a"
+
+
+def clearance_table(records: Sequence[EpisodeRecord]) -> str:
+    """Markdown table per controller and scenario, one column per ``mu``: success rate, share of
+    episodes with a true-shape clearance >= :data:`CLEARANCE_THRESHOLD_M`, smallest clearance (m)
+    (:data:`CLEARANCE_COLUMNS`)."""
+    controllers, scenarios, mus, _seeds = _axes_of(records)
+    header = ["controller", "scenario", *(f"mu = {mu:g}" for mu in mus)]
+    rows = []
+    for scenario in scenarios:
+        for name in controllers:
+            cells = []
+            for mu in mus:
+                group = [r for r in records if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu]
+                n = metric_summary(group, "success")[2]
+                if not n:
+                    cells.append("n/a")
+                    continue
+                success, clear, smallest = (_pooled_cell(group, k, style, st) for k, _t, style, st in CLEARANCE_COLUMNS)
+                cells.append(f"{success} / {clear} / {smallest} (n={n})")
+            if any(cell != "n/a" for cell in cells):
+                rows.append([name, scenario, *cells])
+    return markdown_table(header, rows)
+
+
+def pooled_scenario_table(
+    records: Sequence[EpisodeRecord],
+    columns: Sequence[tuple[str, str, str, str]] = POOLED_COLUMNS,
+    with_source: bool = True,
+) -> str:
+    """Markdown table per controller and scenario, every ``mu`` and seed pooled.
+
+    :param columns: (metric, title, format, statistic) per column, :data:`POOLED_COLUMNS` or
+        :data:`COMPARISON_COLUMNS`
+    :param with_source: add a last column saying what ``e_y`` was measured against (the
+        records' ``xi_source``: the policy's own plan, or the passive APF plan)
+    """
+    controllers, scenarios, _mus, _seeds = _axes_of(records)
+    header = ["controller", "scenario", "n", *(title for _, title, _, _ in columns)]
+    header += ["e_y measured against"] if with_source else []
+    rows = []
+    for scenario in scenarios:
+        for name in controllers:
+            group = [r for r in records if r["controller"] == name and r["scenario"] == scenario]
+            if not group:
+                continue
+            cells = [name, scenario, str(len(group))]
+            cells += [_pooled_cell(group, key, style, stat) for key, _title, style, stat in columns]
+            cells += [_xi_source_cell(group)] if with_source else []
+            rows.append(cells)
+    return markdown_table(header, rows)
+
+
+def comparison_table(records: Sequence[EpisodeRecord]) -> str:
+    """The fair comparison of every controller per scenario (:data:`COMPARISON_COLUMNS`), markdown."""
+    return pooled_scenario_table(records, COMPARISON_COLUMNS, with_source=False)
+
+
+def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -> str:
+    """The Table I analogue of summary.md: its note and the :func:`timing_table` rows."""
+    parts: list[str] = []
+    parts.append(
+        "Tracker = the RMPC/LQR law (the paper's Table I); planner = APF upper layer; step = the whole "
+        "`policy.act` call measured by the harness. avg, p99 and max over all steps of all episodes of a "
+        "method pooled (p99 = 99th percentile of the pooled per-step times; n/a where a record was made "
+        "before every episode stored its per-step times). Deadline misses = steps whose step time exceeded "
+        "the control period Ts (n/a where a record predates the count). Wall-clock times of this machine, "
+        f"measured while {run.get('workers', 'several')} episodes ran in parallel."
+    )
+    parts.append("")
+    header = ["method"]
+    for part in ("tracker", "planner", "step"):
+        header += [f"{part} avg [ms]", f"{part} p99 [ms]", f"{part} max [ms]"]
+    header += ["deadline misses", "steps", "episodes"]
+    rows = []
+    for r in timing_table(records):
+        cells = [r["controller"]]
+        for part in ("tracker", "planner", "step"):
+            cells += [_format_ms(r[f"{part}_{stat}_ms"]) for stat in ("mean", "p99", "max")]
+        misses = r["deadline_misses"]
+        cells += [f"{misses:.0f}" if math.isfinite(misses) else "n/a", str(r["steps"]), str(r["episodes"])]
+        rows.append(cells)
+    parts.append(markdown_table(header, rows))
+    return "\n".join(parts)
+
+
+def _preset_lines(run: Mapping[str, Any]) -> list[str]:
+    """The summary's line naming the run's ``--preset`` and the flags that overrode it (none without a preset)."""
+    if not run.get("preset"):
+        return []
+    overrides = run.get("preset_overrides") or []
+    given = f", overridden by {', '.join(f'`{o}`' for o in overrides)}." if overrides else " (no flag overrode it)."
+    return [f"Preset: `--preset {run['preset']}`{given}"]
