@@ -1,6 +1,8 @@
 """The lower layer: robust MPC trackers from LMIs (Kothare et al. 1996; Wan & Kothare 2003).
 
 - :mod:`~controllers.rmpc.lmi`: the min-gamma LMI problem, its solve and verification;
+- :mod:`~controllers.rmpc.lmi_cvxpy`, :mod:`~controllers.rmpc.lmi_ipm`: its backends (cvxpy with Clarabel/SCS;
+  the interior-point form, with the screening of slack blocks);
 - :mod:`~controllers.rmpc.ipm`: the dense interior-point SDP solver used online;
 - :mod:`~controllers.rmpc.offline`: the offline look-up table of nested ellipsoids (cached);
 - :mod:`~controllers.rmpc.speed_schedule`: the speed cells the offline tables are designed and certified for;
