@@ -17,8 +17,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
@@ -28,6 +26,11 @@ from benchmarks.report import RESULTS_FILE, RUN_FILE
 from controllers import load_policy
 from controllers.agents import parse_agent
 from rmpc_env.spec import ENV_ID
+
+sb3 = pytest.importorskip("stable_baselines3", reason="benchmarking SB3 agents needs the 'rl' extra")
+vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+PPO, SAC = sb3.PPO, sb3.SAC
+DummyVecEnv, VecNormalize = vec_env.DummyVecEnv, vec_env.VecNormalize
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ["--quick", "--duration", "2", "--scenarios", "normal", "--workers", "1", "--no-progress"]

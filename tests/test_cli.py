@@ -25,33 +25,6 @@ def no_episodes(monkeypatch):
     monkeypatch.setattr(benchmarks.executors, "run_episode", forbidden)
 
 
-def _fake_episode(task: EpisodeTask) -> dict:
-    return {
-        "controller": task.controller,
-        "scenario": task.scenario,
-        "mu": task.mu,
-        "seed": task.seed,
-        "env_config": dict(task.env_config),
-        "status": "ok",
-        "error": None,
-        "series": None,
-        "snapshot": None,
-        "metrics": {
-            "steps": 3,
-            "success": True,
-            "collision": False,
-            "step_time_mean_ms": 1.0,
-            "step_time_max_ms": 2.0,
-            "tracker_time_mean_ms": 0.5,
-            "tracker_time_max_ms": 0.7,
-            "planner_time_mean_ms": 0.4,
-            "planner_time_max_ms": 0.6,
-            "step_time_p99_ms": 2.0,
-        },
-        "wall_time_s": 0.0,
-    }
-
-
 def test_help_lists_the_subcommands_and_options(capsys):
     assert main(["--help"]) == 0
     assert "run" in capsys.readouterr().out
@@ -103,9 +76,9 @@ def test_bad_env_overrides_exit_2_naming_the_key(override, expected, tmp_path: P
     assert not (tmp_path / "episodes.jsonl").exists()
 
 
-def test_env_overrides_reach_every_episode(tmp_path: Path, monkeypatch):
+def test_env_overrides_reach_every_episode(tmp_path: Path, monkeypatch, fake_episode):
     seen = []
-    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or _fake_episode(task))
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or fake_episode(task))
     argv = [
         "run",
         "--controllers",
@@ -143,20 +116,20 @@ def test_ray_address_needs_the_ray_executor(tmp_path: Path, capsys, no_episodes)
     assert "--executor ray" in capsys.readouterr().err
 
 
-def test_results_of_another_config_are_not_mixed(tmp_path: Path, capsys, no_episodes):
+def test_results_of_another_config_are_not_mixed(tmp_path: Path, capsys, no_episodes, fake_episode):
     ResultsStore(tmp_path / "episodes.jsonl").append(
-        _fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0}))
+        fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 3.0}))
     )
     assert main(["run", "--controllers", "lqr", "--out", str(tmp_path), "--duration", "5"]) == 2
     assert "another --out" in capsys.readouterr().err
 
 
-def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, capsys):
+def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, capsys, fake_episode):
     ran: list[tuple] = []
 
     def episode(task):
         ran.append(task.key)
-        return _fake_episode(task)
+        return fake_episode(task)
 
     monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
     argv = [
@@ -187,12 +160,12 @@ def test_run_sweeps_the_selection_then_resumes(tmp_path: Path, monkeypatch, caps
     assert ran == []
 
 
-def test_quick_covers_every_scenario_with_one_seed_and_mu(tmp_path: Path, monkeypatch):
+def test_quick_covers_every_scenario_with_one_seed_and_mu(tmp_path: Path, monkeypatch, fake_episode):
     ran: list[EpisodeTask] = []
 
     def episode(task):
         ran.append(task)
-        return _fake_episode(task)
+        return fake_episode(task)
 
     monkeypatch.setattr(benchmarks.executors, "run_episode", episode)
     assert (
@@ -231,17 +204,17 @@ def test_record_without_imageio_exits_2_before_any_episode(tmp_path: Path, monke
     assert "imageio" in capsys.readouterr().err
 
 
-def test_records_that_are_not_records_are_skipped_with_a_counting_warning(tmp_path: Path, monkeypatch, capsys):
+def test_records_that_are_not_records_are_skipped_with_a_counting_warning(tmp_path: Path, monkeypatch, capsys, fake_episode):
     store = ResultsStore(tmp_path / "episodes.jsonl")
-    store.append(_fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"randomize_scenario": True})))
+    store.append(fake_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"randomize_scenario": True})))
     with store.path.open("a") as handle:
         handle.write('{"controller": "lqr", "scenari')  # a corrupt line in the middle
         handle.write("\n[1, 2, 3]\n")  # valid JSON, not a record
         handle.write('{"controller": "lqr"}\n')
-    store.append(_fake_episode(EpisodeTask("lqr", "normal", 1.0, 1, env_config={"randomize_scenario": True})))
+    store.append(fake_episode(EpisodeTask("lqr", "normal", 1.0, 1, env_config={"randomize_scenario": True})))
     with pytest.warns(UserWarning, match=r"skipped 3 line\(s\).*line 2, 3, 4"):
         assert len(store.load()) == 2
-    monkeypatch.setattr(benchmarks.executors, "run_episode", _fake_episode)
+    monkeypatch.setattr(benchmarks.executors, "run_episode", fake_episode)
     with pytest.warns(UserWarning, match="skipped 3"):
         assert main(["report", str(tmp_path), "--no-figures"]) == 0
 
@@ -273,13 +246,13 @@ def _orphan_worker() -> None:
     time.sleep(600)
 
 
-def test_sigint_during_the_report_says_how_to_rebuild_it(tmp_path: Path, monkeypatch, capsys):
+def test_sigint_during_the_report_says_how_to_rebuild_it(tmp_path: Path, monkeypatch, capsys, fake_episode):
     import benchmarks.report
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(benchmarks.executors, "run_episode", _fake_episode)
+    monkeypatch.setattr(benchmarks.executors, "run_episode", fake_episode)
     monkeypatch.setattr(benchmarks.report, "build_report", interrupted)
     assert (
         main(
@@ -308,10 +281,10 @@ def test_sigint_during_the_report_says_how_to_rebuild_it(tmp_path: Path, monkeyp
 # --------------------------------------------------------------------------- presets
 
 
-def _run_preset(tmp_path: Path, monkeypatch, *extra: str) -> tuple[list[EpisodeTask], dict]:
+def _run_preset(tmp_path: Path, monkeypatch, fake_episode, *extra: str) -> tuple[list[EpisodeTask], dict]:
     """Run ``--preset stress`` with ``extra`` flags on fake episodes; the tasks and run.json."""
     ran: list[EpisodeTask] = []
-    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: ran.append(task) or _fake_episode(task))
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: ran.append(task) or fake_episode(task))
     argv = ["run", "--preset", "stress", "--controllers", "lqr", "--workers", "1", "--no-progress", *extra]
     if "--out" not in extra:
         argv += ["--out", str(tmp_path)]
@@ -320,11 +293,11 @@ def _run_preset(tmp_path: Path, monkeypatch, *extra: str) -> tuple[list[EpisodeT
     return ran, json.loads((out / "run.json").read_text(encoding="utf-8"))
 
 
-def test_the_stress_preset_expands_to_its_documented_sweep(tmp_path: Path, monkeypatch):
+def test_the_stress_preset_expands_to_its_documented_sweep(tmp_path: Path, monkeypatch, fake_episode):
     preset = PRESETS["stress"]
     assert preset.mu == (0.5, 0.3) and len(preset.seeds) >= 10
     assert preset.env == {"kappa": 1.8, "stiffness_mode": "time_varying"} and preset.series == "none"
-    ran, run = _run_preset(tmp_path, monkeypatch)
+    ran, run = _run_preset(tmp_path, monkeypatch, fake_episode)
     assert {(t.scenario, t.mu, t.seed) for t in ran} == {
         (s, m, seed) for s in ("normal", "aggressive", "unexpected") for m in (0.5, 0.3) for seed in preset.seeds
     }
@@ -335,11 +308,11 @@ def test_the_stress_preset_expands_to_its_documented_sweep(tmp_path: Path, monke
     assert "Preset: `--preset stress` (no flag overrode it)" in (tmp_path / "summary.md").read_text(encoding="utf-8")
 
 
-def test_the_preset_is_the_same_run_as_its_flags(tmp_path: Path, monkeypatch):
+def test_the_preset_is_the_same_run_as_its_flags(tmp_path: Path, monkeypatch, fake_episode):
     """``--preset stress`` and the flags of :meth:`Preset.command` give the same episodes."""
-    by_preset, _ = _run_preset(tmp_path / "preset", monkeypatch)
+    by_preset, _ = _run_preset(tmp_path / "preset", monkeypatch, fake_episode)
     flags: list[EpisodeTask] = []
-    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: flags.append(task) or _fake_episode(task))
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: flags.append(task) or fake_episode(task))
     command = PRESETS["stress"].command().split()
     command[command.index("--out") + 1] = str(tmp_path / "flags")
     assert main(["run", "--controllers", "lqr", "--workers", "1", "--no-progress", *command]) == 0
@@ -349,9 +322,21 @@ def test_the_preset_is_the_same_run_as_its_flags(tmp_path: Path, monkeypatch):
     }
 
 
-def test_flags_given_with_a_preset_override_it_and_are_recorded(tmp_path: Path, monkeypatch):
+def test_flags_given_with_a_preset_override_it_and_are_recorded(tmp_path: Path, monkeypatch, fake_episode):
     ran, run = _run_preset(
-        tmp_path, monkeypatch, "--mu", "0.3", "--seeds", "7", "--scenarios", "normal", "--env", "kappa=1.5", "--series", "all"
+        tmp_path,
+        monkeypatch,
+        fake_episode,
+        "--mu",
+        "0.3",
+        "--seeds",
+        "7",
+        "--scenarios",
+        "normal",
+        "--env",
+        "kappa=1.5",
+        "--series",
+        "all",
     )
     assert {(t.scenario, t.mu, t.seed) for t in ran} == {("normal", 0.3, 7)}
     assert ran[0].env_config == {"randomize_scenario": True, "kappa": 1.5, "stiffness_mode": "time_varying"}

@@ -58,7 +58,7 @@ def test_gymnasium_check_env_without_warnings(scenario):
 
 
 def test_sb3_check_env_on_flattened_env_without_warnings():
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    sb3_check_env = pytest.importorskip("stable_baselines3.common.env_checker").check_env
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -71,7 +71,7 @@ def test_sb3_check_env_on_flattened_env_without_warnings():
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_checkers_run_without_warnings_on_the_normalized_observation(scenario):
     """gymnasium's check_env, and SB3's on the Dict env and on its FlattenObservation."""
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    sb3_check_env = pytest.importorskip("stable_baselines3.common.env_checker").check_env
 
     config = {"observation_mode": "normalized", "scenario": scenario, "stiffness_mode": "time_varying"}
     with warnings.catch_warnings(record=True) as caught:

@@ -21,32 +21,18 @@ SHORT = {"duration": 2.0}
 TIMING_KEYS = ("time_", "deadline_misses")  # wall-clock dependent
 
 
-def _fake(task: EpisodeTask) -> dict:
-    return {
-        "controller": task.controller,
-        "scenario": task.scenario,
-        "mu": task.mu,
-        "seed": task.seed,
-        "env_config": dict(task.env_config),
-        "status": "ok",
-        "error": None,
-        "metrics": {"success": True},
-        "series": None,
-    }
-
-
 def _tasks(n: int) -> list[EpisodeTask]:
     return [EpisodeTask("lqr", "normal", 1.0, seed) for seed in range(n)]
 
 
-def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path: Path):
+def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path: Path, fake_episode):
     store = ResultsStore(tmp_path / "episodes.jsonl")
 
     def interrupted(tasks):
         for i, task in enumerate(tasks):
             if i == 3:
                 raise KeyboardInterrupt
-            yield _fake(task)
+            yield fake_episode(task)
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(_tasks(6), store, interrupted, progress=False)
@@ -60,7 +46,7 @@ def test_an_interrupted_sweep_resumes_without_redoing_finished_episodes(tmp_path
     def resumed(tasks):
         for task in tasks:
             received.append(task.seed)
-            yield _fake(task)
+            yield fake_episode(task)
 
     records = run_sweep(_tasks(6), store, resumed, progress=False)
     assert received == [3, 4, 5] and len(records) == 3
@@ -186,7 +172,7 @@ def test_state_violations_are_counted_against_the_rmpc_design_constraints():
 
 
 def test_record_writes_a_gif_of_the_episode_frames(tmp_path: Path):
-    import imageio.v2 as imageio
+    imageio = pytest.importorskip("imageio.v2", reason="--record needs the 'media' extra")
 
     path = tmp_path / "videos" / "lqr_normal.gif"
     record = run_episode(EpisodeTask("lqr", "normal", 1.0, 0, env_config={"duration": 0.5}, record_path=str(path)))

@@ -21,6 +21,11 @@ from rmpc_env._optional import EXTRAS, MissingExtraError, check_installed, insta
 
 ROOT = Path(__file__).resolve().parent.parent
 
+needs_rl = pytest.mark.skipif(
+    any(missing(name, "rl", "this test") for name in ("torch", "stable_baselines3")),
+    reason="the other half of the 'rl' extra must be installed for the missing half to be the one named",
+)
+
 
 def _absent(monkeypatch, name: str) -> None:
     monkeypatch.setitem(sys.modules, name, None)
@@ -35,6 +40,7 @@ def test_rl_ppo_without_stable_baselines3_names_the_rl_extra(monkeypatch):
     assert "stable-baselines3" in str(caught.value) and "torch==2.13.0" in str(caught.value)
 
 
+@needs_rl
 def test_rl_ppo_without_torch_names_torch_and_the_rl_extra():
     """stable-baselines3 importing a missing torch is the ``rl`` extra missing too, named by torch (a fresh process:
     a half-imported stable-baselines3 must not stay in this one's ``sys.modules``)."""
@@ -46,6 +52,7 @@ def test_rl_ppo_without_torch_names_torch_and_the_rl_extra():
     assert "needs torch" in last and "pip install 'rmpc-env[rl]'" in last
 
 
+@needs_rl
 def test_training_without_stable_baselines3_fails_before_writing_anything(monkeypatch, tmp_path: Path, capsys):
     _absent(monkeypatch, "stable_baselines3")
     with pytest.raises(MissingExtraError, match=r"training the RL baseline needs stable-baselines3.*rmpc-env\[rl\]"):
@@ -55,6 +62,7 @@ def test_training_without_stable_baselines3_fails_before_writing_anything(monkey
     assert not (tmp_path / "model").exists()
 
 
+@needs_rl
 def test_tensorboard_logging_without_tensorboard_names_the_rl_extra(monkeypatch, tmp_path: Path):
     _absent(monkeypatch, "tensorboard")
     with pytest.raises(MissingExtraError, match=r"TensorBoard logging .* needs tensorboard.*rmpc-env\[rl\]"):

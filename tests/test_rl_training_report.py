@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import rl_training
+from benchmarks.studies import rl_training
 
 
 def _write_run(root: Path, algorithm: str, seed: int, success: dict[tuple[str, float], float], curve: list[float]) -> Path:

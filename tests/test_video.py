@@ -156,22 +156,6 @@ def test_a_video_that_cannot_be_written_keeps_the_metrics(tmp_path: Path):
 # --------------------------------------------------------------------------- command line
 
 
-def _fake_episode(task: EpisodeTask) -> dict:
-    return {
-        "controller": task.controller,
-        "scenario": task.scenario,
-        "mu": task.mu,
-        "seed": task.seed,
-        "env_config": dict(task.env_config),
-        "status": "failed",
-        "error": "not run (test)",
-        "series": None,
-        "snapshot": None,
-        "metrics": None,
-        "wall_time_s": 0.0,
-    }
-
-
 def test_record_writes_one_captioned_gif_per_controller_and_scenario(tmp_path: Path):
     argv = ["run", "--controllers", "lqr", "offline", "--scenarios", "normal", "unexpected", "--mu", "1.0", "--seeds", "0"]
     argv += ["--duration", "0.25", "--workers", "1", "--out", str(tmp_path), "--no-progress", "--record"]
@@ -184,9 +168,9 @@ def test_record_writes_one_captioned_gif_per_controller_and_scenario(tmp_path: P
         assert len(frames) == 5 and all(frame.std() > 10 for frame in frames)
 
 
-def test_record_writes_mp4_by_default(tmp_path: Path, monkeypatch):
+def test_record_writes_mp4_by_default(tmp_path: Path, monkeypatch, fake_episode):
     seen: list[EpisodeTask] = []
-    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or _fake_episode(task))
+    monkeypatch.setattr(benchmarks.executors, "run_episode", lambda task: seen.append(task) or fake_episode(task, failed=True))
     argv = ["run", "--controllers", "lqr", "--scenarios", "normal", "--mu", "1.0", "0.5", "--seeds", "0", "1"]
     assert main([*argv, "--workers", "1", "--out", str(tmp_path), "--no-progress", "--record"]) == 0
     paths = {t.record_path for t in seen}
