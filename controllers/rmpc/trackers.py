@@ -24,7 +24,7 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   ``lambda = 1`` makes the LMIs infeasible: an uncontrollable unit mode; any ``lambda < 1``
   is feasible, 0.99 is a choice: ``python -m benchmarks.studies.lambda_study`` measures gamma, the
   certificate margin and the tracking error over ``lambda``);
-- input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 50 ms period) for the
+- input constraint ``|Delta u| <= rate_max * Ts`` (0.03 rad per 0.05 s period) for the
   augmented model, ``|delta_f| <= angle_max`` (0.30 rad) for the 4-state model;
 - state constraints on the predicted states ``|e_y| <= 1.0 m`` (the car stays in its lane),
   ``|e_psi| <= 0.2 rad`` and, augmented only, ``|delta| <= angle_max``;
@@ -97,13 +97,13 @@ __all__ = [
 
 TABLE_CORNERING: float = 2.0
 """The largest :attr:`TrackerDesign.table_cornering` (rad/s of ``psi_dot_ref`` per m of ``e_y``): the
-design states sit in a curve; README "The offline table's design states" compares the designs."""
+design states sit in a curve; docs, "Deviations from the paper", compares the designs."""
 
 LATERAL_ACCEL_ERROR_WEIGHT: float = 1.0 / 150.0
 """Default weight of the lateral acceleration ``vx * de_psi`` (m/s^2) that the yaw-rate error asks of the
 tyres, in the augmented trackers' cost: ``de_psi`` is weighted ``LATERAL_ACCEL_ERROR_WEIGHT * vx^2`` with
 ``vx`` in m/s (:meth:`TrackerDesign.weight_speed_mps`; 1.5 at 15 m/s, 6 at 30 m/s), so the yaw-rate
-error costs in proportion to the grip it needs (README, "Speed range")."""
+error costs in proportion to the grip it needs (``python -m benchmarks.studies.tyre_slip`` measures it)."""
 
 TABLE_DESIGNS: tuple[str, ...] = ("curve", "visited")
 """The values of :attr:`TrackerDesign.table_design`."""
@@ -458,6 +458,8 @@ class OfflineTracker(_Tracker):
         u = float(res.u[0])
         self.diagnostics = OfflineDiagnostics(
             time_s=time.perf_counter() - t0,
+            input_request=float(res.request[0]),
+            input_limit=float(self.u_max),
             region=res.region,
             alpha=res.alpha,
             saturated=res.saturated,
@@ -537,12 +539,13 @@ class OnlineTracker(_Tracker):
                 solver, iterations, solver_fallback = sol.solver, sol.iterations, sol.fallback
             except LMIError as exc:
                 fallback, status = True, f"{exc.status or 'error'}: {exc}"
-        u = float((self.K @ x)[0])
-        saturated = abs(u) > self.u_max * (1.0 + 1e-9)
-        if saturated:
-            u = float(np.clip(u, -self.u_max, self.u_max))
+        request = float((self.K @ x)[0])
+        saturated = abs(request) > self.u_max * (1.0 + 1e-9)
+        u = float(np.clip(request, -self.u_max, self.u_max)) if saturated else request
         self.diagnostics = OnlineDiagnostics(
             time_s=time.perf_counter() - t0,
+            input_request=request,
+            input_limit=float(self.u_max),
             status=status,
             gamma=gamma,
             solver=solver,
@@ -572,12 +575,17 @@ class LQRTracker(_Tracker):
         """One step: ``Delta u = K xi`` clipped to ``|Delta u| <= u_max`` (rad)."""
         t0 = time.perf_counter()
         x = _check_xi(xi, self.n)
-        u = float(self.K[0] @ x)
-        saturated = abs(u) > self.u_max
-        if saturated:
-            u = math.copysign(self.u_max, u)
+        request = float(self.K[0] @ x)
+        saturated = abs(request) > self.u_max
+        u = math.copysign(self.u_max, request) if saturated else request
         self.diagnostics = LQRDiagnostics(
-            time_s=time.perf_counter() - t0, status="lqr", saturated=saturated, outside=False, fallback=False
+            time_s=time.perf_counter() - t0,
+            input_request=request,
+            input_limit=float(self.u_max),
+            status="lqr",
+            saturated=saturated,
+            outside=False,
+            fallback=False,
         )
         return u
 
