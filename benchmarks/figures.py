@@ -17,7 +17,7 @@ import numpy as np
 
 from benchmarks.records import EpisodeRecord, decode_series
 from benchmarks.statistics import _axes_of, metric_summary
-from controllers import POLICY_NAMES
+from controllers.base import REPORT_ORDER
 from rmpc_env.limits import SteeringLimits
 
 __all__ = ["plot_errors", "plot_paths", "plot_rates_vs_mu", "plot_steering"]
@@ -26,8 +26,9 @@ __all__ = ["plot_errors", "plot_paths", "plot_rates_vs_mu", "plot_steering"]
 def _colors(controllers: Sequence[str]) -> dict[str, Any]:
     import matplotlib
 
-    cmap = matplotlib.colormaps["tab10"]
-    return {name: cmap(POLICY_NAMES.index(name) if name in POLICY_NAMES else 6 + i) for i, name in enumerate(controllers)}
+    cmap = matplotlib.colormaps["tab20"]
+    order = REPORT_ORDER
+    return {name: cmap(order.index(name) if name in order else len(order) + i) for i, name in enumerate(controllers)}
 
 
 SeriesRow = tuple[str, Callable[[dict[str, Any]], np.ndarray], float | None]

@@ -15,7 +15,7 @@ import numpy as np
 
 from benchmarks.metrics import timing_stats
 from benchmarks.records import EpisodeRecord, Metrics, decode_timings
-from controllers import POLICY_NAMES
+from controllers.base import REPORT_ORDER
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from rmpc_env.spec import SCENARIOS
 
@@ -49,7 +49,7 @@ def ordered(values: Sequence[str], order: Sequence[str]) -> list[str]:
 
 
 def _axes_of(records: Sequence[EpisodeRecord]) -> tuple[list[str], list[str], list[float], list[int]]:
-    controllers = ordered([r["controller"] for r in records], POLICY_NAMES)
+    controllers = ordered([r["controller"] for r in records], REPORT_ORDER)
     scenarios = ordered([r["scenario"] for r in records], SCENARIOS)
     mus = sorted({float(r["mu"]) for r in records}, reverse=True)
     seeds = sorted({int(r["seed"]) for r in records})

@@ -26,6 +26,7 @@ __all__ = [
     "INPUT_KINDS",
     "POLICY_ACTION_TYPES",
     "POLICY_NAMES",
+    "REPORT_ORDER",
     "TRACKER_NAMES",
     "InputKind",
     "LQRDiagnostics",
@@ -62,6 +63,14 @@ BUILTIN_SOURCES: tuple[str, ...] = (
     *(f"{name}{DESIGN_SEPARATOR}{design}" for name in DESIGNED_TRACKERS for design in DESIGNS),
 )
 """Every built-in controller, by name and by ``NAME@DESIGN``."""
+
+
+REPORT_ORDER: tuple[str, ...] = tuple(
+    label
+    for name in POLICY_NAMES
+    for label in ((name, f"{name}{DESIGN_SEPARATOR}paper") if name in DESIGNED_TRACKERS else (name,))
+)
+"""The order of the built-in controllers in reports: each RMPC's paper design right after its project design."""
 
 
 def split_design(label: str) -> tuple[str, str | None]:

@@ -412,6 +412,7 @@ class NominalMPCTracker:
             slack_e_y_m=slack_y,
             slack_e_psi_rad=slack_psi,
             input_request=request,
+            input_limit=float(self.u_max),
         )
         return u
 
