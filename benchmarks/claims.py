@@ -119,7 +119,7 @@ MIN_PAIRS = 6
 
 ORDERS_OF_MAGNITUDE = 100.0
 """Table I: "online costs orders of magnitude more" is read as a ratio of at least 10^2 (the
-paper's own ratio, 1840 ms / 1.16 ms, is about 1586, above it)."""
+paper's own ratio in :data:`PAPER_TABLE_I_MS`, online over offline, is above it)."""
 
 SAME_COST_BAND = (0.5, 2.0)
 """Table I: two offline variants "cost about the same" when their time ratio lies within a

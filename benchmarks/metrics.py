@@ -363,7 +363,9 @@ def episode_metrics(
     if "planner_reanchored" in series:
         metrics["planner_reanchors"] = count_steps(series["planner_reanchored"])
     if "input_request" in series and "input_limit" in series:
-        metrics["input_request_over_limit_steps"] = over_limit_steps(series["input_request"], series["input_limit"])
+        over = over_limit_steps(series["input_request"], series["input_limit"])
+        if not math.isnan(over):  # a policy that reports no request has no such metric
+            metrics["input_request_over_limit_steps"] = over
     metrics["action_clipped_steps"] = count_steps(series["action_clipped"])
     metrics["state_violation_steps"] = state_violations(series["xi"], xi_max)
     metrics["collision"] = bool(np.any(np.asarray(series["crashed"], dtype=bool)))

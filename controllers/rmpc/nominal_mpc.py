@@ -22,7 +22,7 @@ Cost
     same weights (the ``lqr`` tracker's cost-to-go): unconstrained, the MPC is the LQR.
 
 Horizon
-    :data:`HORIZON_S` = 2.5 s, ``N = round(2.5 s / Ts)`` steps (50 at the default 50 ms period), one
+    :data:`HORIZON_S` = 2.5 s, ``N = round(2.5 s / Ts)`` steps (50 at the default 0.05 s period), one
     decision per step (no move blocking). 2.5 s covers a lane change's yaw transient (the planner's
     horizon is 2 s), and with the Riccati terminal cost the predicted tail carries the infinite-horizon
     cost. An env whose period gives ``N`` outside :data:`HORIZON_STEPS_RANGE` is refused with a
@@ -109,7 +109,7 @@ HORIZON_S: float = 2.5
 """Prediction horizon (s) of ``nominal-mpc``: ``N = round(HORIZON_S / Ts)`` steps."""
 
 HORIZON_STEPS_RANGE: tuple[int, int] = (10, 125)
-"""The horizons ``N`` (steps, inclusive) ``nominal-mpc`` serves: control periods 20-250 ms at :data:`HORIZON_S`.
+"""The horizons ``N`` (steps, inclusive) ``nominal-mpc`` serves: control periods of 0.02-0.25 s at :data:`HORIZON_S`.
 Below, the horizon is too coarse to resolve the yaw dynamics; above, the QP outgrows the step budget."""
 
 SLACK_PENALTY: float = 1.0e4
