@@ -25,6 +25,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from benchmarks.studies.output import add_out_argument, start_output
 from controllers.rmpc.certificate import worst_by_condition
 
 EPISODES: tuple[tuple[str, float], ...] = tuple((s, mu) for mu in (1.0, 0.3) for s in ("normal", "aggressive", "unexpected"))
@@ -123,7 +124,9 @@ def online_margins(solves: int = 1000, seed: int = 0) -> OnlineMargins:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--solves", type=int, default=1000)
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "certificate_margins", argv)
     for label, worst in table_margins().items():
         print(f"table {label}:")
         for kind, (name, margin) in worst.items():
@@ -137,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"  per solve: {1e3 * res.solve_time_s:.1f} ms, of which the certificate {1e3 * res.verify_time_s:.2f} ms")
     for failure in res.failures[:5]:
         print(f"  fallback: {failure[:200]}")
+    output.finish()
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from benchmarks.metrics import ERROR_STATE_NAMES
+from benchmarks.studies.output import add_out_argument, start_output
 from controllers.planning import quintic_lane_change, tracking_error
 from controllers.rmpc import TRACKER_NAMES, KothareProblem, TrackerDesign, make_tracker
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
@@ -81,7 +82,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=140, help="closed-loop states per tracker (default 140)")
     parser.add_argument("--online-steps", type=int, default=40, help="states timed for online (default 40)")
     parser.add_argument("--cells", action="store_true", help="also time the table build of every speed cell")
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "controller_speed", argv, markdown=True)
     cell = speed_cell(SPEED)
     states = recorded_states(args.steps)
     # online: states during the manoeuvre (at exactly 0 the LMI problem is degenerate)
@@ -186,6 +189,7 @@ def main(argv: list[str] | None = None) -> None:
         cell_times = [t for label, t in build_times.items() if "speed cell" in label]
         print(f"speed-cell table builds: median {statistics.median(cell_times):.2f} s, max {max(cell_times):.2f} s")
     print(f"offline table load from cache (with re-verification): {1e3 * cached:.1f} ms")
+    output.finish()
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import gymnasium as gym
 
+from benchmarks.studies.output import add_out_argument, start_output
 from rmpc_env.spec import ENV_ID, SCENARIOS
 
 HIGHWAY_ID = "highway-fast-v0"
@@ -54,7 +55,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     parser.add_argument("--steps", type=int, default=3000, help="steps per timed run of RmpcLaneChange-v0")
     parser.add_argument("--highway-steps", type=int, default=300, help="steps per timed run of highway-fast-v0")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per env (the median is reported)")
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "env_speed", argv)
     for name in ("steps", "highway_steps", "repeats"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -90,6 +93,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
         f"{'met' if ok_speed else 'NOT met'}; ratio {worst / reference:.1f}x, target >= {TARGET_RATIO:.0f}x "
         f"{'met' if ok_ratio else 'NOT met'}"
     )
+    output.finish(results)
     return results
 
 

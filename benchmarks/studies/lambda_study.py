@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.studies.output import add_out_argument, start_output
+
 X_REF = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.1])
 PD_WEIGHTS = (1.0, 0.1, 1.0, 0.1, 0.01, 0.01)
 SCENARIOS = ("normal", "aggressive", "unexpected")
@@ -95,7 +97,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--lambdas", type=float, nargs="+", default=[0.9, 0.95, 0.99, 0.999])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--no-episodes", action="store_true", help="skip the tracking benchmark")
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "lambda_study", argv, markdown=True)
     rows = []
     for lam in args.lambdas:
         row = design_row(lam)
@@ -125,6 +129,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"\nx_ref = {tuple(float(v) for v in X_REF)}; episodes: {SCENARIOS} x mu {MUS} "
         f"x seeds {tuple(args.seeds)}, randomize_scenario"
     )
+    output.finish()
 
 
 if __name__ == "__main__":

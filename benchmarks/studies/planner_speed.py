@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.studies.output import add_out_argument, start_output
 from controllers.planning import APFPlanner
 from rmpc_env.config import default_config
 from rmpc_env.spec import OBJECT_FEATURES, ROAD_MUS, SCENARIOS, Ego, Kind
@@ -136,7 +137,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--compare", action="store_true", help="also run the solver settings before the iteration budget, interleaved"
     )
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "planner_speed", argv)
     variants: dict[str, Mapping[str, Any]] = {"default": {}}
     if args.compare:
         variants["unbounded"] = UNBOUNDED
@@ -192,6 +195,7 @@ def main(argv: list[str] | None = None) -> None:
             f"cpu median {np.median(cu) / cpu_median:.2f}x, cpu max {cu.max() / c.max():.2f}x; "
             f"iterations {iu.sum() / stats['default'][2].sum():.2f}x"
         )
+    output.finish()
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from benchmarks.studies.output import add_out_argument, start_output
 from rmpc_env._optional import require
 
 TARGET_STEPS_PER_S = 500.0
@@ -78,7 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=8192, help="env steps per measurement (default %(default)s)")
     parser.add_argument("--repeats", type=int, default=3, help="measurements per setting (default %(default)s)")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2], help="env counts to measure (default 1 2)")
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "rl_speed", argv)
     if args.steps < 64 or args.repeats < 1 or min(args.n_envs) < 1:
         parser.error("--steps must be >= 64, --repeats >= 1 and every --n-envs >= 1")
 
@@ -101,6 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if n_envs != 1:
                 print(f"speed-up {n_envs} envs vs 1: {rate / medians[1]:.2f}x")
     print(f"(machine: {np.__name__} {np.__version__}; {__import__('os').cpu_count()} cores, possibly shared)")
+    output.finish()
     return 0
 
 

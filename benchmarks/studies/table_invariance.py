@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from benchmarks.studies.output import add_out_argument, start_output
 from controllers.rmpc import TrackerDesign
 from controllers.rmpc.invariance import lpv_monte_carlo, starts_inside, starts_with_yaw_rate
 from controllers.rmpc.trackers import TABLE_CORNERING
@@ -37,7 +38,9 @@ def main(argv: list[str] | None = None) -> None:
         "the curve ladder's first; 0: the paper's); default: the default table (table_design='visited')",
     )
     parser.add_argument("--seed", type=int, default=0)
+    add_out_argument(parser)
     args = parser.parse_args(argv)
+    output = start_output(args.out, "table_invariance", argv, markdown=True)
     design = TrackerDesign() if args.cornering is None else TrackerDesign(table_design="curve", table_cornering=args.cornering)
     table = design.table(True)
     _u_max, x_max = design.bounds(True)
@@ -83,6 +86,7 @@ def main(argv: list[str] | None = None) -> None:
         f"constant psi_dot_ref (lambda = 1): every trajectory held up to |psi_dot_ref| = {min(limit.values()):.3f} rad/s "
         f"(+: {limit[1.0]:.3f}, -: {limit[-1.0]:.3f}; grid step {args.step})"
     )
+    output.finish()
 
 
 if __name__ == "__main__":
