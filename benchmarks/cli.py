@@ -5,6 +5,7 @@
                    [--out DIR] [--workers N] [--executor local|ray] [--ray-address ADDR]
                    [--quick] [--env KEY=VALUE ...] [--record [--video-format mp4|gif]]
     rmpc-bench report DIR
+    rmpc-bench docs [--check]
     rmpc-bench compare BASELINE CANDIDATE --controller NAME [--candidate-controller NAME] [--rtol R]
 
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
@@ -174,14 +175,14 @@ def _label_path(text: str) -> tuple[str, str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``rmpc-bench`` (subcommands ``run``, ``report`` and ``compare``)."""
+    """The argument parser of ``rmpc-bench`` (subcommands ``run``, ``report``, ``compare`` and ``docs``)."""
     controllers = _controller_names()
     scenarios = SCENARIOS
     parser = argparse.ArgumentParser(
         prog="rmpc-bench",
         description="Benchmark the lane-change controllers of rmpc-env on the paper's scenarios.",
     )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare,docs}")
     run = commands.add_parser(
         "run",
         help="run the comparison (resumes from --out) and write the report",
@@ -329,6 +330,14 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--only-worse", action="store_true", help="list only the metrics that got worse")
     compare.add_argument("--out", type=Path, default=None, help="also write the table to this markdown file")
     compare.add_argument("--fail-on-worse", action="store_true", help="exit with status 1 if any metric got worse")
+    docs = commands.add_parser(
+        "docs",
+        help="write the documentation pages generated from the records and the code",
+        description="Write docs/results.md, claims.md, performance.md, env.md, their figures and the README's "
+        "headline table from results/ and the code (benchmarks.docs); --check compares instead of writing.",
+    )
+    docs.add_argument("--check", action="store_true", help="exit 1 with a diff if a committed generated file is stale")
+    docs.add_argument("--root", type=Path, default=Path("."), help="repository root (default: the current directory)")
     return parser
 
 
@@ -739,6 +748,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args, parser)
         if args.command == "compare":
             return _compare(args, parser)
+        if args.command == "docs":
+            from benchmarks.docs import run as run_docs
+
+            return run_docs(args.root, args.check)
         return _report(args, parser)
     except SystemExit as exit_:  # parser.error inside the commands
         return int(exit_.code or 0)

@@ -16,7 +16,7 @@ from rmpc_env.plant import DEFAULT_SERVO_TIME_CONSTANT_S
 from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
-__all__ = ["RENAMED_KEYS", "default_config", "validate_config"]
+__all__ = ["CONFIG_DOCS", "RENAMED_KEYS", "default_config", "validate_config"]
 
 RENAMED_KEYS: dict[str, str] = {"steering_penalty": "steering_reward"}
 """Old config keys that are rejected with their new name (``steering_reward = -steering_penalty``)."""
@@ -85,6 +85,58 @@ def default_config() -> dict[str, Any]:
         "manual_control": False,
         "neighbour_vehicles_connected_lanes": False,
     }
+
+
+CONFIG_DOCS: dict[str, str] = {
+    "scenario": "the paper's scenario (`rmpc_env.spec.SCENARIOS`)",
+    "scenario_params": "overrides of `rmpc_env.scenarios.ScenarioParams` fields (obstacle distance, warning time, actors)",
+    "randomize_scenario": "draw the scenario parameters from their documented ranges with the seed",
+    "road_mu": "road adhesion mu: tyre peak force `mu Fz` (1.0 dry, 0.5 wet, 0.3 snow)",
+    "road_mu_estimate_error": "relative error e of the adhesion estimate in `obs['v2x']`: `road_mu (1 + e)`, "
+    "e uniform in [-err, err], drawn once per episode",
+    "lanes_count": "number of lanes",
+    "lane_width": "lane width (m)",
+    "ego_lane": "the ego's start lane (0 = lowest y)",
+    "target_lane": "the lane the V2X warning asks for; adjacent to `ego_lane`",
+    "vehicles_count": "IDM background vehicles, besides the scenario's actors",
+    "human_lane_changes": "background vehicles change lanes (MOBIL)",
+    "speed": "constant longitudinal speed of the ego (m/s)",
+    "kappa": "plant cornering-stiffness box `[C/kappa, kappa C]` (-)",
+    "stiffness_mode": "how the plant stiffness is drawn: fixed, per episode, or varying in time",
+    "stiffness_factors": "(Cf/C, Cr/C) in the `fixed` mode, each in [1/kappa, kappa]",
+    "stiffness_variation_hz": "frequency range of the `time_varying` mode (Hz)",
+    "tyre": "tyre model of the plant",
+    "steering_angle_max": "front-wheel steering angle limit (rad)",
+    "steering_rate_max": "front-wheel steering rate limit (rad/s)",
+    "action_type": "what the action commands: steering rate or steering angle",
+    "steering_servo_time_constant_s": "time constant of the first-order steering-angle servo (`steering_angle` mode, s)",
+    "policy_frequency": "env steps per second (Hz); the control period is its inverse",
+    "simulation_frequency": "traffic frames per second (Hz), a multiple of `policy_frequency`",
+    "plant_frequency": "RK4 rate of the ego plant (Hz), a multiple of `simulation_frequency`",
+    "duration": "episode truncation (s)",
+    "observation_mode": "SI units (`physical`) or ego-relative values in [-1, 1] (`normalized`, for RL)",
+    "observation_objects": "rows of `obs['objects']`: the nearest road users, then zero rows",
+    "perception_range": "largest centre distance of an observed road user (m)",
+    "lane_reward": "weight of the `lane` reward term",
+    "heading_reward": "weight of the `heading` reward term",
+    "steering_reward": "weight of the `steering` reward term (a penalty: <= 0)",
+    "completion_reward": "weight of the `completion` reward term",
+    "collision_reward": "weight of the `collision` reward term (a penalty: <= 0)",
+    "offroad_reward": "weight of the `offroad` reward term (a penalty: <= 0)",
+    "lane_change_tolerance_m": "largest |y - y_target| of a completed lane change (m)",
+    "screen_width": "viewer width (pixels), highway-env",
+    "screen_height": "viewer height (pixels), highway-env",
+    "centering_position": "ego position on the screen (fractions of width and height), highway-env",
+    "scaling": "viewer scale (pixels per m), highway-env",
+    "show_trajectories": "draw the vehicles' past positions, highway-env",
+    "render_agent": "render the ego, highway-env",
+    "offscreen_rendering": "render without a window (None: offscreen unless `render_mode='human'`)",
+    "real_time_rendering": "slow the viewer down to real time, highway-env",
+    "manual_control": "steer the ego from the keyboard, highway-env",
+    "neighbour_vehicles_connected_lanes": "road users in connected lanes count as neighbours (highway-env's road option)",
+}
+"""One line per key of :func:`default_config`: what it means, with its unit (the documentation's
+config table is generated from it, the defaults and the ranges :func:`validate_config` enforces)."""
 
 
 def _number(config: dict, key: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> float:
