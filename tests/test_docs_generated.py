@@ -107,7 +107,7 @@ def test_generation_is_deterministic(pages: Generated) -> None:
 
 def test_replace_region_keeps_everything_outside_the_markers() -> None:
     out = replace_region(README_WITH_MARKERS, "headline", "| a |\n| --- |\n| 1 |")
-    assert out == f"# rmpc-env\n\nintro\n\n{BEGIN}\n| a |\n| --- |\n| 1 |\n{END}\n\nafter\n"
+    assert out == f"# rmpc-env\n\nintro\n\n{BEGIN}\n\n| a |\n| --- |\n| 1 |\n\n{END}\n\nafter\n"
     assert replace_region(out, "headline", "| a |\n| --- |\n| 1 |") == out
 
 

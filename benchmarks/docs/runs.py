@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import math
 import re
@@ -22,10 +23,10 @@ from benchmarks.docs.common import (
     RUN_ORDER,
     RUN_TITLES,
     STUDIES_DIR,
+    STUDY_OUTPUTS,
     Generated,
     demote,
     ms_text,
-    number_text,
     seeds_text,
 )
 from benchmarks.records import EpisodeRecord
@@ -75,9 +76,15 @@ def load_runs(root: Path) -> list[Run]:
     return runs
 
 
-def _group_key(name: str) -> tuple[int, str]:
+def _group_key(name: str) -> tuple[int, int, list[tuple[int, float, str]]]:
+    """Order of the runs: :data:`RUN_ORDER` of the top folder, then shallower first, then numbers by value
+    (``speed10`` before ``speed12.5``)."""
     top = name.split("/")[0]
-    return (RUN_ORDER.index(top) if top in RUN_ORDER else len(RUN_ORDER), name)
+    chunks = [(0, float(part), "") if re.fullmatch(r"\d+(\.\d+)?", part) else (1, 0.0, part) for part in _CHUNKS.findall(name)]
+    return (RUN_ORDER.index(top) if top in RUN_ORDER else len(RUN_ORDER), name.count("/"), chunks)
+
+
+_CHUNKS = re.compile(r"\d+(?:\.\d+)?|[^\d]+")
 
 
 def _flag_value(value: Any) -> str:
@@ -136,6 +143,12 @@ def _run_facts(run: Run) -> str:
         + (f"; preset `{info['preset']}`" if info.get("preset") else "")
         + f"; per-step series kept: {info.get('series', '?')}.",
     ]
+    if info.get("preset"):
+        from benchmarks.cli import PRESETS
+
+        preset = PRESETS.get(str(info["preset"]))
+        if preset is not None:
+            lines.append(f"- Preset `{info['preset']}`: {preset.description}.")
     if info.get("wall_time_s") is not None:
         lines.append(
             f"- Wall time of the run: {float(info['wall_time_s']):.0f} s with {info.get('workers', '?')} workers "
@@ -161,7 +174,8 @@ def _figures(root: Path, run: Run, generated: Generated) -> list[str]:
 
 
 def _extra_pages(run: Run, generated: Generated) -> list[str]:
-    """Markdown outputs in the run's subfolders (e.g. ``training/training.md``), embedded with their PNGs."""
+    """Markdown outputs in the run's subfolders (e.g. ``training/training.md``), embedded with their PNGs; other
+    markdown files of the run's folder (e.g. ``rmpc-bench compare`` tables), copied and linked."""
     parts: list[str] = []
     for page in sorted(run.path.glob("*/*.md")):
         sub = page.parent.relative_to(run.path).as_posix()
@@ -172,7 +186,18 @@ def _extra_pages(run: Run, generated: Generated) -> list[str]:
             text = re.sub(rf"\]\(({re.escape(png.name)})\)", f"](assets/results/{run.name}/{sub}/{png.name})", text)
             if f"assets/results/{run.name}/{sub}/{png.name}" not in text:
                 text += f"\n\n![{png.stem.replace('_', ' ')}](assets/results/{run.name}/{sub}/{png.name})"
-        parts += ["", f"From `results/{run.name}/{sub}/{page.name}`:", "", demote(text.strip(), 3)]
+        parts += ["", f"From `results/{run.name}/{sub}/{page.name}`:", "", demote(text.strip(), 2)]
+    linked = []
+    for page in sorted(run.path.glob("*.md")):
+        if page.name == "summary.md":
+            continue
+        text = page.read_text(encoding="utf-8")
+        generated.texts[f"{ASSET_DIR}/{run.name}/{page.name}"] = text
+        title = next((line.lstrip("# ").strip() for line in text.splitlines() if line.startswith("# ")), page.stem)
+        counts = next((line.strip() for line in text.splitlines() if re.match(r"\d+ metrics compared", line)), "")
+        linked.append(f"- [{title}](assets/results/{run.name}/{page.name})" + (f": {counts}" if counts else ""))
+    if linked:
+        parts += ["", f"Other outputs in `results/{run.name}/`:", "", *linked]
     return parts
 
 
@@ -367,24 +392,6 @@ def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
         else "the project's (records without a `design` field)",
         "claims_command": run_command(chosen.info, f"{RESULTS_DIR}/{chosen.name}"),
         "claims_table": claims_markdown(chosen.records),
-        **_model_values(),
-    }
-
-
-def _model_values() -> dict[str, str]:
-    """The code's figures that the deviations prose quotes (model, plant and limits of the default env)."""
-    from rmpc_env.config import default_config
-    from rmpc_env.model import YAW_REF_DECAY
-
-    config = default_config()
-    return {
-        "yaw_ref_decay": number_text(YAW_REF_DECAY),
-        "tyre": str(config["tyre"]).capitalize(),
-        "kappa": number_text(float(config["kappa"])),
-        "steering_angle_max": f"{float(config['steering_angle_max']):.2f}",
-        "steering_rate_max": f"{float(config['steering_rate_max']):.2f}",
-        "plant_frequency": str(config["plant_frequency"]),
-        "speed": number_text(float(config["speed"])),
     }
 
 
@@ -420,12 +427,18 @@ def performance_values(root: Path, runs: Mapping[str, Run]) -> dict[str, str]:
     values["timing_table"] = timing_markdown(run.records)
     for name in CITED_STUDIES:
         values[f"study_{name}"] = _study_block(root, name)
-    studies = sorted(p.stem for p in (root / "benchmarks" / "studies").glob("*.py") if not p.stem.startswith("_"))
-    studies = [s for s in studies if s != "output"]
     committed = {p.stem for p in (root / STUDIES_DIR).glob("*.json")}
-    values["study_list"] = "\n".join(
-        f"- `python -m benchmarks.studies.{s}`"
-        + (f": output in `{STUDIES_DIR}/{s}.md`" if s in committed else ": not run for these pages")
-        for s in studies
-    )
+    lines = []
+    for script in sorted((root / "benchmarks" / "studies").glob("*.py")):
+        if script.stem.startswith("_") or script.stem == "output":
+            continue
+        doc = ast.get_docstring(ast.parse(script.read_text(encoding="utf-8"))) or ""
+        summary = doc.split("\n\n")[0].replace("\n", " ").replace("``", "`")
+        where = (
+            f"output in `{STUDIES_DIR}/{script.stem}.md`"
+            if script.stem in committed
+            else STUDY_OUTPUTS.get(script.stem, f"no output committed in `{STUDIES_DIR}/`")
+        )
+        lines.append(f"- `python -m benchmarks.studies.{script.stem}`: {summary} ({where})")
+    values["study_list"] = "\n".join(lines)
     return values
