@@ -205,6 +205,7 @@ def test_run_command_gives_every_flag() -> None:
         "--mu 0.5 0.3 --seeds 0 1 --fixed-scenarios --duration 8.0 --env kappa=1.8 --env stiffness_mode=time_varying "
         "--series none --workers 2 --out results/x"
     )
+    assert run_command({**run, "command": "rmpc-bench run --quick"}, "results/x") == "rmpc-bench run --quick"
 
 
 def test_study_output_keeps_what_was_printed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -74,6 +74,7 @@ CITED_STUDIES: tuple[str, ...] = (
 )
 """The studies the pages embed (``results/studies/<name>.json``; a missing one shows its command)."""
 STUDY_OUTPUTS: dict[str, str] = {
+    "hero_image": "its output: `docs/assets/unexpected.png`, the README's picture",
     "rl_training": "its output: `results/rl/training/`, on the results page",
     "visited_directions": "its output: the design directions file of `controllers.rmpc.visited_directions`",
 }

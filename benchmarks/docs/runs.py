@@ -97,10 +97,13 @@ def run_command(run: Mapping[str, Any], out: str) -> str:
     """The ``rmpc-bench run`` command with every flag that makes the run of ``run.json`` ``run``.
 
     Flags are given explicitly (a preset's too), so the command does not depend on a preset's
-    values; ``--workers`` changes only the wall-clock figures.
+    values; ``--workers`` changes only the wall-clock figures. A ``run.json`` with a ``command``
+    string gives that command instead.
 
     :param out: the results folder (``--out``)
     """
+    if isinstance(run.get("command"), str):  # a run.json that records its own command line
+        return str(run["command"])
     words = ["rmpc-bench", "run"]
     agents = run.get("agents") or {}
     controllers = []
