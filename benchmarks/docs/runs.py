@@ -41,6 +41,7 @@ from benchmarks.report import (
     timing_table,
 )
 from benchmarks.studies.output import render_output
+from rmpc_env.spec import SCENARIOS
 
 __all__ = [
     "Run",
@@ -170,10 +171,32 @@ def _figures(root: Path, run: Run, generated: Generated) -> list[str]:
     summary = run.path / "summary.md"
     if summary.exists():
         generated.texts[f"{target}/summary.md"] = summary.read_text(encoding="utf-8")
-    for png in sorted(run.path.glob("*.png")):
+    for png in sorted(run.path.glob("*.png"), key=_figure_key):
         generated.copies[f"{target}/{png.name}"] = png
-        lines.append(f"![{run.name}: {png.stem.replace('_', ' ')}](assets/results/{run.name}/{png.name})")
+        kind, _, scenario = png.stem.partition("_")
+        title = FIGURE_TITLES.get(png.stem) or FIGURE_TITLES.get(kind, png.stem.replace("_", " "))
+        caption = f"{title}, scenario {scenario}" if kind in FIGURE_TITLES and scenario in SCENARIOS else title
+        lines.append(f"![{run.name}: {caption}](assets/results/{run.name}/{png.name})")
+        lines.append(f"*{caption}*")
     return lines
+
+
+FIGURE_TITLES: dict[str, str] = {
+    "steering": "Steering angle and rate against time (paper Figs. 3, 5, 7)",
+    "errors": "Tracking errors against time (paper Figs. 4, 6, 8)",
+    "paths": "x-y paths over the APF potential",
+    "rates_vs_mu": "Success and collision rate against mu",
+}
+"""Captions of the report's figures, by file stem or by its part before ``_<scenario>``."""
+
+
+def _figure_key(png: Path) -> tuple[int, int, str]:
+    """Per scenario (the paper's order) steering, errors, paths; then the others."""
+    kind, _, scenario = png.stem.partition("_")
+    kinds = ("steering", "errors", "paths")
+    if kind in kinds and scenario in SCENARIOS:
+        return (SCENARIOS.index(scenario), kinds.index(kind), png.name)
+    return (len(SCENARIOS), 0, png.name)
 
 
 def _extra_pages(run: Run, generated: Generated) -> list[str]:
@@ -332,8 +355,6 @@ def headline_table(records: Sequence[EpisodeRecord], controllers: Sequence[str] 
     :param controllers: the row order (others after, sorted)
     """
     names = ordered([r["controller"] for r in records], list(controllers))
-    from rmpc_env.spec import SCENARIOS
-
     scenarios = ordered([r["scenario"] for r in records], SCENARIOS)
     tracker = {row["controller"]: row["tracker_mean_ms"] for row in timing_table(records)}
     header = ["controller", *scenarios, "tracker avg [ms]"]
