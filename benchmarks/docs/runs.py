@@ -244,12 +244,30 @@ def timing_markdown(records: Sequence[EpisodeRecord]) -> str:
     return markdown_table(header, rows)
 
 
+def _headline_line(run: Run) -> str:
+    """Per controller, over every episode of the run: success rate, collisions and the smallest clearance."""
+    cells = []
+    for controller in ordered([r["controller"] for r in run.records], list(run.info.get("controllers", []))):
+        group = [r for r in run.records if r["controller"] == controller]
+        success = pooled_statistic(group, "success", "mean")
+        collisions = sum(1 for r in group if (m := r.get("metrics")) and m.get("collision"))
+        clearance = pooled_statistic(group, "min_distance_m", "min")
+        cells.append(
+            f"`{controller}` {success:.0%} ({collisions} collision{'s' if collisions != 1 else ''}, smallest clearance "
+            f"{clearance:.2f} m)"
+            if math.isfinite(success) and math.isfinite(clearance)
+            else f"`{controller}` n/a"
+        )
+    return "**Headline** (success over all its episodes): " + "; ".join(cells) + "."
+
+
 def _run_section(root: Path, run: Run, generated: Generated) -> str:
     title = RUN_TITLES.get(run.name, run.name)
     parts = [f"## {title}", "", f"Records: `results/{run.name}/` ({len(run.records)} episodes).", ""]
     parts += [_run_facts(run), "", "Regenerate the records (then this page with `" + REGENERATE + "`):", ""]
     parts += ["```bash", run_command(run.info, f"{RESULTS_DIR}/{run.name}"), "```", ""]
     if any(r.get("metrics") for r in run.records):
+        parts += [_headline_line(run), ""]
         parts += ["### Fair comparison (every mu and seed pooled)", "", comparison_table(run.records), ""]
         parts += ["### Success / clearance share / smallest clearance [m] per scenario and mu", ""]
         parts += [clearance_table(run.records), ""]
