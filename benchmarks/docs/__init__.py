@@ -78,6 +78,7 @@ __all__ = [
 
 
 def _unified(path: str, committed: str | None, generated: str) -> str:
+    """The unified diff of one text file (``committed`` ``None``: the file is missing)."""
     diff = difflib.unified_diff(
         [] if committed is None else committed.splitlines(keepends=True),
         generated.splitlines(keepends=True),
@@ -145,6 +146,7 @@ def check(root: Path) -> tuple[list[str], str]:
 
 
 def _page(root: Path, page: str, values: Mapping[str, str], sources: str) -> str:
+    """A page: the generated-file note, then its template with ``values`` filled."""
     name = Path(page).name
     template_path = root / TEMPLATE_DIR / name
     if not template_path.exists():

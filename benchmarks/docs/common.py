@@ -141,10 +141,12 @@ def replace_region(text: str, name: str, content: str, where: str = README) -> s
 
 
 def number_text(value: float) -> str:
+    """A number to 6 significant digits (``-0.3``, ``100000``, ``3.14159``)."""
     return f"{value:.6g}"
 
 
 def ms_text(value: float) -> str:
+    """A time in ms: 3 significant digits below 100 ms, whole ms above; ``n/a`` if not finite."""
     if not math.isfinite(value):
         return "n/a"
     return f"{value:.3g}" if value < 100 else f"{value:.0f}"
@@ -167,6 +169,7 @@ def value_text(value: Any) -> str:
 
 
 def seeds_text(seeds: Sequence[int]) -> str:
+    """Seeds as ``0-9`` when consecutive (more than 3), else listed."""
     values = [int(s) for s in seeds]
     if len(values) > 3 and values == list(range(values[0], values[0] + len(values))):
         return f"{values[0]}-{values[-1]}"

@@ -70,6 +70,7 @@ def _dict_space(env: Any) -> Any:
 
 
 def _observation_tables() -> dict[str, str]:
+    """The observation tables: keys, shapes, features, units (``rmpc_env.spec``) and the space's bounds."""
     import gymnasium as gym
     import numpy as np
 
@@ -157,6 +158,7 @@ def _config_probe(key: str) -> str:
 
 
 def _config_tables() -> dict[str, str]:
+    """The config and reward tables: defaults, what ``validate_config`` allows, ``CONFIG_DOCS``."""
     from rmpc_env.config import CONFIG_DOCS, default_config
     from rmpc_env.spec import REWARD_TERMS
 
@@ -222,6 +224,7 @@ the generator fails when the env emits a key not listed here, or stops emitting 
 
 
 def _info_tables() -> dict[str, str]:
+    """The ``info`` and ``info['control']`` tables, from a reset and a step of the default env."""
     import gymnasium as gym
     import numpy as np
 

@@ -89,6 +89,7 @@ _CHUNKS = re.compile(r"\d+(?:\.\d+)?|[^\d]+")
 
 
 def _flag_value(value: Any) -> str:
+    """A ``--env`` value as the CLI reads it: a string as is, anything else as JSON."""
     if isinstance(value, str):
         return value
     return json.dumps(value)
@@ -135,6 +136,7 @@ def run_command(run: Mapping[str, Any], out: str) -> str:
 
 
 def _run_facts(run: Run) -> str:
+    """What the run is, from its ``run.json`` and records, as a markdown list."""
     info = run.info
     records = run.records
     controllers = ordered([r["controller"] for r in records], list(info.get("controllers", [])))
@@ -262,6 +264,7 @@ def _headline_line(run: Run) -> str:
 
 
 def _run_section(root: Path, run: Run, generated: Generated) -> str:
+    """The results-page section of one run: facts, command, headline, tables, figures."""
     title = RUN_TITLES.get(run.name, run.name)
     parts = [f"## {title}", "", f"Records: `results/{run.name}/` ({len(run.records)} episodes).", ""]
     parts += [_run_facts(run), "", "Regenerate the records (then this page with `" + REGENERATE + "`):", ""]
@@ -339,6 +342,7 @@ def _other_outputs(root: Path, runs: Sequence[Run]) -> str:
 
 
 def results_values(root: Path, runs: Sequence[Run], generated: Generated) -> dict[str, str]:
+    """The placeholder values of ``docs/templates/results.md``; copies the runs' figures into ``generated``."""
     groups: dict[str, list[Run]] = {}
     for run in sorted(runs, key=lambda r: _group_key(r.name)):
         groups.setdefault(run.name.split("/")[0], []).append(run)
@@ -399,6 +403,7 @@ def headline_table(records: Sequence[EpisodeRecord], controllers: Sequence[str] 
 
 
 def headline_region(run: Run) -> str:
+    """The README's headline region: its note, the cell legend and :func:`headline_table` of ``run``."""
     mus = ", ".join(f"{float(m):g}" for m in run.info.get("mu", []))
     return "\n".join(
         [
@@ -415,6 +420,7 @@ def headline_region(run: Run) -> str:
 
 
 def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
+    """The placeholder values of ``docs/templates/claims.md``, judged on the first of :data:`CLAIMS_RUNS` committed."""
     chosen = next((runs[name] for name in CLAIMS_RUNS if name in runs), None)
     if chosen is None:
         raise FileNotFoundError(
@@ -438,6 +444,7 @@ def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
 
 
 def _study_block(root: Path, name: str) -> str:
+    """A study's committed output with its command and machine, or the command to run when none is committed."""
     data_path = root / STUDIES_DIR / f"{name}.json"
     command = f"python -m benchmarks.studies.{name} --out {STUDIES_DIR}/{name}.md"
     if not data_path.exists():
@@ -460,6 +467,7 @@ def _study_block(root: Path, name: str) -> str:
 
 
 def performance_values(root: Path, runs: Mapping[str, Run]) -> dict[str, str]:
+    """The placeholder values of ``docs/templates/performance.md``."""
     values: dict[str, str] = {}
     run = runs.get(HEADLINE_RUN)
     if run is None:

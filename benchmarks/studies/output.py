@@ -47,6 +47,7 @@ def add_out_argument(parser: Any) -> None:
 
 
 def _version(module: str) -> str:
+    """The ``__version__`` of ``module``, ``not installed`` if it is missing."""
     try:
         return str(getattr(__import__(module), "__version__", "?"))
     except ImportError:
