@@ -226,3 +226,22 @@ def test_study_output_keeps_what_was_printed(tmp_path: Path, capsys: pytest.Capt
 
 def test_render_output_plain_text_is_one_block() -> None:
     assert render_output("a | b\nc\n", markdown=False) == "```text\na | b\nc\n```"
+
+
+def test_other_outputs_and_a_claims_run_are_picked_up(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    results.mkdir()
+    for entry in (ROOT / "results").iterdir():
+        (results / entry.name).symlink_to(entry, target_is_directory=entry.is_dir())
+    (results / "claims").symlink_to(ROOT / "results" / "stress", target_is_directory=True)
+    (results / "mutation").mkdir()
+    (results / "mutation" / "summary.md").write_text("# Mutation testing\n\n42 mutants, 40 killed.\n", encoding="utf-8")
+    (tmp_path / "benchmarks").symlink_to(ROOT / "benchmarks", target_is_directory=True)
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "templates").symlink_to(ROOT / "docs" / "templates", target_is_directory=True)
+    generated = generate(tmp_path, readme=False)
+    page = generated.texts["docs/results.md"]
+    assert "## `results/mutation/`\n\n### Mutation testing\n\n42 mutants, 40 killed." in page
+    assert "--out results/claims" in page
+    claims = generated.texts["docs/claims.md"]
+    assert "computed on\n`results/claims`:" in claims and "not committed yet" not in claims

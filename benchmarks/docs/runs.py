@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import json
 import math
+import os
 import re
 import shlex
 from collections.abc import Mapping, Sequence
@@ -67,11 +68,11 @@ class Run:
 
 
 def load_runs(root: Path) -> list[Run]:
-    """Every folder of ``results/`` with a ``run.json`` and records, sorted by name."""
+    """Every folder of ``results/`` with a ``run.json`` and records, sorted by name (symbolic links followed)."""
     base = root / RESULTS_DIR
     runs = []
-    for run_file in sorted(base.rglob(RUN_FILE)):
-        folder = run_file.parent
+    folders = sorted(Path(path) for path, _dirs, files in os.walk(base, followlinks=True) if RUN_FILE in files)
+    for folder in folders:
         records, info = load_results(folder)
         runs.append(Run(folder.relative_to(base).as_posix(), folder, records, info))
     return runs
