@@ -146,7 +146,7 @@ def number_text(value: float) -> str:
 
 
 def ms_text(value: float) -> str:
-    """A time in ms: 3 significant digits below 100 ms, whole ms above; ``n/a`` if not finite."""
+    """A time in milliseconds: 3 significant digits, whole numbers from a hundred up; ``n/a`` if not finite."""
     if not math.isfinite(value):
         return "n/a"
     return f"{value:.3g}" if value < 100 else f"{value:.0f}"
