@@ -13,6 +13,7 @@ the study scripts' outputs in ``results/studies/`` and the code (:mod:`rmpc_env.
 - ``docs/performance.md``: the Table I analogue of the default run and the study outputs;
 - ``docs/env.md``: observation, action, reward, config and ``info`` tables;
 - ``docs/assets/results/<run>/``: copies of each run's ``summary.md`` and PNG figures;
+- the ``deviations`` region of ``docs/deviations.md`` (:mod:`benchmarks.docs.deviations`);
 - the ``headline`` region of ``README.md``, between :data:`BEGIN_MARKER` and :data:`END_MARKER`.
 
 Hand-written prose lives in ``docs/templates/<page>.md`` with ``{{ name }}`` placeholders.
@@ -34,6 +35,7 @@ from typing import Any
 from benchmarks.docs.common import (
     ASSET_DIR,
     BEGIN_MARKER,
+    CLAIMS_RUNS,
     END_MARKER,
     GENERATED_NOTE,
     GENERATED_PAGES,
@@ -47,6 +49,7 @@ from benchmarks.docs.common import (
     fill_template,
     replace_region,
 )
+from benchmarks.docs.deviations import DEVIATIONS_REGION, deviations_region
 from benchmarks.docs.environment import env_values
 from benchmarks.docs.runs import (
     claims_values,
@@ -75,6 +78,10 @@ __all__ = [
     "stale_files",
     "write",
 ]
+
+
+DEVIATIONS_PAGE = "docs/deviations.md"
+"""The hand-written deviations page whose ``deviations`` region is generated (:mod:`benchmarks.docs.deviations`)."""
 
 
 def _unified(path: str, committed: str | None, generated: str) -> str:
@@ -173,6 +180,15 @@ def generate(root: Path, readme: bool = True) -> Generated:
     generated.texts["docs/claims.md"] = _page(
         root, "docs/claims.md", claims_values(by_name), "the records in `results/` (rules: `benchmarks/claims.py`)"
     )
+    claims_run = next((by_name[name] for name in CLAIMS_RUNS if name in by_name), None)
+    deviations = root / DEVIATIONS_PAGE
+    if claims_run is not None and deviations.exists():
+        generated.texts[DEVIATIONS_PAGE] = replace_region(
+            deviations.read_text(encoding="utf-8"),
+            DEVIATIONS_REGION,
+            deviations_region(root, claims_run.records),
+            where=DEVIATIONS_PAGE,
+        )
     generated.texts["docs/performance.md"] = _page(
         root, "docs/performance.md", performance_values(root, by_name), f"`results/{HEADLINE_RUN}` and `{STUDIES_DIR}/`"
     )

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.claims import claims_markdown
+from benchmarks.claims import claims_markdown, claims_report, claims_side_by_side
 from benchmarks.docs.common import (
     ASSET_DIR,
     CITED_STUDIES,
@@ -433,6 +433,7 @@ def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
         else f" (`results/{CLAIMS_RUNS[0]}` is not committed yet; the claims are judged on `results/{chosen.name}`)"
     )
     designs = sorted({str(d) for r in chosen.records if (d := r.get("design")) is not None})
+    report = claims_report(chosen.records)
     return {
         "claims_run": f"`results/{chosen.name}`{note}",
         "claims_episodes": str(len(chosen.records)),
@@ -440,7 +441,8 @@ def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
         if designs
         else "the project's (records without a `design` field)",
         "claims_command": run_command(chosen.info, f"{RESULTS_DIR}/{chosen.name}"),
-        "claims_table": claims_markdown(chosen.records),
+        "claims_side_by_side": claims_side_by_side(report),
+        "claims_table": claims_markdown(report),
     }
 
 
