@@ -71,6 +71,7 @@ __all__ = [
     "claims_markdown",
     "claims_report",
     "claims_side_by_side",
+    "claims_verdicts",
     "clopper_pearson",
     "design_claims",
     "paired_values",
@@ -886,6 +887,22 @@ def claims_side_by_side(report: Mapping[str, Any]) -> str:
     for claim_id, claim in by_design[designs[0]].items():
         cells = [_verdict_cell(by_design[d][claim_id]) if claim_id in by_design[d] else "n/a" for d in designs]
         lines.append(f"| {claim['claim']} | {claim['rule']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def claims_verdicts(report: Mapping[str, Any]) -> str:
+    """Each claim's verdict per design, one column per design (the README's short form of :func:`claims_side_by_side`)."""
+    designs = [d for d in DESIGNS if d in report["designs"]]
+    if not designs:
+        return "No RMPC controller in the records: no claim to judge."
+    by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
+    lines = [
+        "| paper's claim | measured by | " + " | ".join(f"`{d}` design" for d in designs) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
+    ]
+    for claim_id, claim in by_design[designs[0]].items():
+        cells = [by_design[d][claim_id]["verdict"] if claim_id in by_design[d] else "n/a" for d in designs]
+        lines.append(f"| {claim['claim']} | {claim['metric']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
