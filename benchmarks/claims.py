@@ -76,6 +76,7 @@ __all__ = [
     "design_claims",
     "paired_values",
     "robust_vs_nominal",
+    "robust_vs_nominal_markdown",
     "signed_rank_p",
     "split_label",
     "write_claims",
@@ -845,9 +846,12 @@ def _design_markdown(block: Mapping[str, Any]) -> list[str]:
             lines[-1] = lines[-1][: lines[-1].rindex("|", 0, -1)] + f"| **{claim['verdict']}** |"
         else:
             lines.append(f"| | | all pairs | {'<br>'.join(extra)} | | | **{claim['verdict']}** |")
-    robust = block["robust_vs_nominal"]
-    lines += [
-        "",
+    return [*lines, "", *_robust_markdown(block["robust_vs_nominal"])]
+
+
+def _robust_markdown(robust: Mapping[str, Any]) -> list[str]:
+    """The robust-offline-against-nominal-MPC table of one design."""
+    lines = [
         f"Not a claim of the paper: {robust['claim']}, every scenario of the run "
         f"({', '.join(robust['scenarios'])}), paired differences offline - nominal.",
         "",
@@ -863,6 +867,18 @@ def _design_markdown(block: Mapping[str, Any]) -> list[str]:
         )
     lines += ["", "Failures: " + "; ".join(_counts_cell(label, v) for label, v in robust["counts"].items()) + "."]
     return lines
+
+
+def robust_vs_nominal_markdown(records: Sequence[Record]) -> str:
+    """The robust offline table against ``nominal-mpc`` for each design the records hold (the docs show it on the
+    stress run)."""
+    designs = [d for d in DESIGNS if any(_name_and_design(r) == ("offline", d) for r in records)]
+    if not designs:
+        return "No `offline` records: nothing to compare with `nominal-mpc`."
+    lines: list[str] = []
+    for design in designs:
+        lines += [f"### Design `{design}`", "", *_robust_markdown(robust_vs_nominal(records, design)), ""]
+    return "\n".join(lines).rstrip("\n")
 
 
 def _verdict_cell(claim: Mapping[str, Any]) -> str:

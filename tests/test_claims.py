@@ -21,6 +21,7 @@ from benchmarks.claims import (
     claims_markdown,
     claims_report,
     claims_side_by_side,
+    robust_vs_nominal_markdown,
     clopper_pearson,
     paired_values,
     signed_rank_p,
@@ -358,6 +359,10 @@ def test_robust_table_against_nominal_mpc_says_which_is_better():
     robust = claims_report(paper + nominal)["designs"]["paper"]["robust_vs_nominal"]
     assert robust["rows"][0]["a"] == "offline@paper" and robust["rows"][0]["b"] == "nominal-mpc"
     assert "| rms_e_y (lower is better) | offline@paper - nominal-mpc |" in claims_markdown(claims_report(paper + nominal))
+    both = robust_vs_nominal_markdown(records + paper)
+    assert both.index("### Design `paper`") < both.index("### Design `project`")
+    assert "| offline - nominal-mpc |" in both and "| offline@paper - nominal-mpc |" in both
+    assert robust_vs_nominal_markdown(nominal).startswith("No `offline` records")
 
 
 # ---------------------------------------------------------------- output

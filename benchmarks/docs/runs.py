@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.claims import claims_markdown, claims_report, claims_side_by_side
+from benchmarks.claims import claims_markdown, claims_report, claims_side_by_side, robust_vs_nominal_markdown
 from benchmarks.docs.common import (
     ASSET_DIR,
     CITED_STUDIES,
@@ -420,6 +420,10 @@ def headline_region(run: Run) -> str:
     )
 
 
+STRESS_RUN = "stress"
+"""The run of the claims page's robust-against-nominal comparison."""
+
+
 def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
     """The placeholder values of ``docs/templates/claims.md``, judged on the first of :data:`CLAIMS_RUNS` committed."""
     chosen = next((runs[name] for name in CLAIMS_RUNS if name in runs), None)
@@ -442,6 +446,9 @@ def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
         else "the project's (records without a `design` field)",
         "claims_command": run_command(chosen.info, f"{RESULTS_DIR}/{chosen.name}"),
         "claims_side_by_side": claims_side_by_side(report),
+        "stress_robust_vs_nominal": robust_vs_nominal_markdown(runs[STRESS_RUN].records)
+        if STRESS_RUN in runs
+        else f"`results/{STRESS_RUN}` is not committed.",
         "claims_table": claims_markdown(report),
     }
 
