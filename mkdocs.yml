@@ -11,6 +11,9 @@ validation:
 # the griffe extension is build code, not a page
 exclude_docs: |
   *.py
+# the runs' full summaries copied by `rmpc-bench docs`: linked from the results page, not in the nav
+not_in_nav: |
+  /assets/results/
 
 nav:
   - Home: index.md
