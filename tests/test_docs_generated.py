@@ -57,6 +57,8 @@ def test_committed_pages_are_current(pages: Generated) -> None:
 def test_readme_headline_region_is_current() -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert BEGIN in readme and END in readme, f"README.md lacks the {BEGIN!r} / {END!r} markers of the headline table"
+    for marker in (BEGIN_MARKER, END_MARKER):
+        assert marker.format(name="claims") in readme, "README.md lacks the markers of the claims' verdicts"
     generated = generate(ROOT)
     assert generated.texts["README.md"] == readme, "README.md's headline table is stale: run `python -m benchmarks docs`"
 
@@ -232,7 +234,8 @@ def test_other_outputs_and_a_claims_run_are_picked_up(tmp_path: Path) -> None:
     results = tmp_path / "results"
     results.mkdir()
     for entry in (ROOT / "results").iterdir():
-        (results / entry.name).symlink_to(entry, target_is_directory=entry.is_dir())
+        if entry.name != "claims":
+            (results / entry.name).symlink_to(entry, target_is_directory=entry.is_dir())
     (results / "claims").symlink_to(ROOT / "results" / "stress", target_is_directory=True)
     (results / "mutation").mkdir()
     (results / "mutation" / "summary.md").write_text("# Mutation testing\n\n42 mutants, 40 killed.\n", encoding="utf-8")
