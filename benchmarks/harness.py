@@ -36,7 +36,8 @@ from benchmarks.records import (
     jsonable,
 )
 from benchmarks.video import caption_lines, write_video
-from rmpc_env.spec import ENV_ID, V2X, Ego
+from rmpc_env.settings import control_settings_of
+from rmpc_env.spec import ENV_ID, V2X, Ego, v2x_warning_on
 
 if TYPE_CHECKING:
     from benchmarks.executors import Executor
@@ -262,7 +263,7 @@ class _EpisodeRecorder:
         time_end = float(info.get("time_s", np.nan))
         v2x = np.asarray(obs["v2x"], dtype=float)
         rows["time_end_s"].append(time_end)
-        rows["warning_onset_s"].append(time_end - v2x[V2X.TIME_SINCE_WARNING] if v2x[V2X.WARNING] > 0.5 else np.nan)
+        rows["warning_onset_s"].append(time_end - v2x[V2X.TIME_SINCE_WARNING] if v2x_warning_on(v2x) else np.nan)
         rows["lateral_acceleration_mps2"].append(float(info.get("lateral_acceleration_mps2", np.nan)))
         rows["reward"].append(float(reward))
         rows["steering_angle"].append(float(info.get("steering_angle", np.nan)))
@@ -369,13 +370,14 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             check_spaces(env.observation_space, env.action_space)
         policy.reset(obs, info)  # designs the controller for info["control"], or raises ValueError
         config = env.unwrapped.config
-        Ts = 1.0 / float(config["policy_frequency"])
+        settings = control_settings_of(info, who="the harness")
+        Ts = settings.control_period_s
         record["actuator"] = {
-            "action_type": config["action_type"],
+            "action_type": settings.action_type,
             "Ts": Ts,
-            "steering_rate_max": float(config["steering_rate_max"]),
-            "steering_angle_max": float(config["steering_angle_max"]),
-            "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
+            "steering_rate_max": settings.steering_rate_max_radps,
+            "steering_angle_max": settings.steering_angle_max_rad,
+            "steering_servo_time_constant_s": settings.steering_servo_time_constant_s,
         }
         reference: _PassiveReference | None = None
         physical = _physical_observation(env, obs)

@@ -14,6 +14,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from rmpc_env.model import DEFAULT_TS_S
+
 __all__ = [
     "DEFAULT_STATE_MAX",
     "ERROR_STATE_NAMES",
@@ -301,7 +303,7 @@ def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX
 
 
 def episode_metrics(
-    series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX, period_s: float = 0.05
+    series: Mapping[str, np.ndarray], xi_max: Sequence[float] = DEFAULT_STATE_MAX, period_s: float = DEFAULT_TS_S
 ) -> dict[str, float | int | bool]:
     """All metrics of one episode from its per-step series.
 

@@ -16,8 +16,9 @@
 The policy reads the observation, the road adhesion included
 (``obs["v2x"][V2X.ROAD_MU_ESTIMATE]``, read at every step; the planner bounds its lateral
 acceleration by it, so single and vector use agree), and, at :meth:`HierarchicalPolicy.reset`,
-the env's documented ``info["control"]`` (:data:`rmpc_env.spec.CONTROL_SETTINGS`, the env docstring's Info
-section). It is designed for those settings: the tracker for the control period
+the env's ``info["control"]`` (a :class:`~rmpc_env.settings.ControlSettings`, read by
+:func:`~rmpc_env.settings.control_settings_of`; the env docstring's Info section). It is designed
+for those settings: the tracker for the control period
 ``control_period_s``, the steering limits and the speed ``speed_mps``
 (:class:`~controllers.rmpc.trackers.TrackerDesign`; one tracker per design is built and kept
 in this process, the offline tables are also cached on disk; the table policies
@@ -26,7 +27,10 @@ in this process, the offline tables are also cached on disk; the table policies
 period (its horizon kept at ``n_traj * Ts`` = 2 s by default). ``reset`` raises
 ``ValueError`` naming the setting and what is supported when the policy cannot serve it:
 
-- no ``info["control"]`` (an old caller, or ``info=None``): nothing to design for;
+- no ``info["control"]`` (an old caller, or ``info=None``): nothing to design for; a bad one
+  (a value of the wrong type or out of range, naming the key);
+- an ``info`` of another env than ``obs``: its ``speed_mps`` or ``observation_objects`` contradict
+  the observation's ego speed or object rows (:meth:`~rmpc_env.settings.ControlSettings.check_observation`);
 - ``observation_mode`` other than ``"physical"``: the planner and tracker read SI units;
 - ``action_type``: the augmented trackers command the steering rate, ``offline-no-am`` the
   angle (:attr:`HierarchicalPolicy.action_type`);
@@ -77,7 +81,8 @@ from controllers.rmpc.designs import design_options
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import DEFAULT_SPEED_MPS
-from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, OBSERVATION_MODES, V2X, Ego
+from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of
+from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, V2X, Ego, v2x_warning_on
 
 __all__ = [
     "SCHEDULED_TRACKERS",
@@ -102,7 +107,7 @@ SERVO_TIME_CONSTANT_MAX_S: float = 0.03
 """Largest steering-servo time constant (s) the angle-commanding ``offline-no-am`` is validated for: the
 env's default; its design treats the commanded angle as applied within the control period."""
 
-_DEFAULT_HORIZON_S = 40 * 0.05  # PlannerConfig's n_traj * Ts
+_DEFAULT_HORIZON_S = PlannerConfig.n_traj * PlannerConfig.Ts  # the planner's default horizon (s)
 _TRACKERS: dict[tuple[str, str], Tracker] = {}
 """One tracker per ``(name, design)`` built in this process; policies take deep copies."""
 
@@ -126,22 +131,7 @@ def is_first_step(obs: Mapping[str, np.ndarray]) -> bool:
     """
     ego, v2x = np.asarray(obs["ego"]), np.asarray(obs["v2x"])
     at_start = ego[[Ego.X, Ego.PSI, Ego.VY, Ego.R, Ego.DELTA]]
-    return bool(np.all(at_start == 0.0) and v2x[V2X.WARNING] == 0.0 and v2x[V2X.TIME_SINCE_WARNING] == 0.0)
-
-
-def control_settings_of(info: Mapping[str, Any] | None) -> dict[str, Any]:
-    """``info["control"]`` checked for its keys; ``ValueError`` when it is missing."""
-    settings = None if info is None else info.get(CONTROL_INFO_KEY)
-    if not isinstance(settings, Mapping):
-        raise ValueError(
-            f"reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] (the control period, "
-            "steering limits, action type and speed the controller is designed for; RmpcLaneChange-v0 sets it), "
-            f"got info={None if info is None else sorted(info)}"
-        )
-    missing = [key for key in CONTROL_SETTINGS if key not in settings]
-    if missing:
-        raise ValueError(f"info[{CONTROL_INFO_KEY!r}] lacks {missing}; expected keys: {', '.join(CONTROL_SETTINGS)}")
-    return dict(settings)
+    return bool(np.all(at_start == 0.0) and not v2x_warning_on(v2x) and v2x[V2X.TIME_SINCE_WARNING] == 0.0)
 
 
 _PLANNER_KEYS = frozenset(PlannerConfig.__dataclass_fields__)
@@ -165,8 +155,9 @@ def _is_batch(obs: Mapping[str, np.ndarray]) -> bool:
 class HierarchicalPolicy:
     """APF planner + the tracker ``name`` acting on RmpcLaneChange-v0 (see the module docstring).
 
-    The constructor builds the tracker for the default design (``Ts`` = 0.05 s, the default
-    steering limits, 15 m/s) or the one given; :meth:`reset` rebuilds it for the env's
+    The constructor builds the tracker for the default env's settings
+    (:data:`~rmpc_env.settings.DEFAULT_CONTROL`: ``Ts`` = 0.05 s, the default steering limits, 15 m/s)
+    or the ones given; :meth:`reset` rebuilds it for the env's
     ``info["control"]`` when they differ.
 
     :param name: tracker name, one of ``controllers.TRACKER_NAMES``
@@ -210,8 +201,8 @@ class HierarchicalPolicy:
         """The tracker's design (``None``: a tracker with one design)."""
         self.label = design_label(name, self.design)
         """The controller's label in records and reports (``offline``, ``offline@paper``)."""
-        self.Ts = 0.05 if Ts is None else float(Ts)
-        self.limits = limits or SteeringLimits()
+        self.Ts = DEFAULT_CONTROL.control_period_s if Ts is None else float(Ts)
+        self.limits = limits or DEFAULT_CONTROL.steering_limits
         planner_options = {k: v for k, v in options.items() if k in _PLANNER_KEYS}
         extra_tracker_options = {k: v for k, v in options.items() if k not in _PLANNER_KEYS}
         if planner is not None and planner_options:
@@ -244,7 +235,7 @@ class HierarchicalPolicy:
         self.input_kind: str = kind
         self.action_type: str = "steering_angle" if kind == "steering_angle" else "steering_rate"
         """The env config ``action_type`` this policy commands (the only one it accepts)."""
-        self.settings: dict[str, Any] | None = None
+        self.settings: ControlSettings | None = None
         """The env's ``info["control"]`` of the last :meth:`reset` (``None`` before)."""
         self.diagnostics: PolicyDiagnostics = {}
         self._info: dict[str, Any] | None = None
@@ -273,9 +264,9 @@ class HierarchicalPolicy:
             options["speed_cell_mps"] = speed_cell(speed)
         return options
 
-    def _fit(self, settings: Mapping[str, Any]) -> None:
+    def _fit(self, settings: ControlSettings) -> None:
         """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""
-        action_type = settings["action_type"]
+        action_type = settings.action_type
         if action_type != self.action_type:
             supported = self.action_type
             raise ValueError(
@@ -283,22 +274,22 @@ class HierarchicalPolicy:
                 f"{'steering angle' if supported == 'steering_angle' else 'steering rate'}; supported: "
                 f"action_type={supported!r} (valid env values: {', '.join(ACTION_TYPES)})"
             )
-        servo_tau = float(settings["steering_servo_time_constant_s"])
+        servo_tau = settings.steering_servo_time_constant_s
         if action_type == "steering_angle" and servo_tau > SERVO_TIME_CONSTANT_MAX_S:
             raise ValueError(
                 f"steering_servo_time_constant_s={servo_tau:g} s is not supported by {self.name!r}: its design takes "
                 f"the commanded angle as applied within the control period; supported: <= {SERVO_TIME_CONSTANT_MAX_S:g} s "
                 "(controllers.hierarchical.SERVO_TIME_CONSTANT_MAX_S, the validated default)"
             )
-        speed = float(settings["speed_mps"])
+        speed = settings.speed_mps
         lo, hi = SPEED_RANGE_MPS
         if not (lo <= speed <= hi):
             raise ValueError(
                 f"speed={speed:g} m/s is outside the range {self.name!r} is validated for: {lo:g}-{hi:g} m/s "
                 "(controllers.hierarchical.SPEED_RANGE_MPS)"
             )
-        Ts = float(settings["control_period_s"])
-        limits = SteeringLimits(float(settings["steering_angle_max_rad"]), float(settings["steering_rate_max_radps"]))
+        Ts = settings.control_period_s
+        limits = settings.steering_limits
         if self._pinned_ts and not np.isclose(Ts, self.Ts, rtol=0, atol=1e-12):
             raise ValueError(
                 f"control period {Ts:g} s (policy_frequency={1 / Ts:g}) differs from the {self.Ts:g} s this "
@@ -348,8 +339,8 @@ class HierarchicalPolicy:
                 batch.append(copy_i)
             self._batch = batch
             return
-        settings = control_settings_of(info)
-        observation_mode = settings["observation_mode"]
+        settings = control_settings_of(info, obs, f"{self.name!r} policy reset(obs, info)")
+        observation_mode = settings.observation_mode
         if observation_mode != "physical":
             raise ValueError(
                 f"observation_mode={observation_mode!r} is not supported by {self.name!r}: its planner and tracker "

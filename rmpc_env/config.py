@@ -11,9 +11,8 @@ import math
 from numbers import Integral, Real
 from typing import Any
 
-from rmpc_env.limits import SteeringLimits
-from rmpc_env.plant import DEFAULT_SERVO_TIME_CONSTANT_S
 from rmpc_env.scenarios import check_scenario_overrides
+from rmpc_env.settings import CONTROL_RANGES, DEFAULT_CONTROL
 from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
 __all__ = ["RENAMED_KEYS", "default_config", "validate_config"]
@@ -26,44 +25,46 @@ def default_config() -> dict[str, Any]:
     """The default configuration (a fresh dict).
 
     Keys of highway-env's ``AbstractEnv`` that its viewer reads (``screen_width``,
-    ``scaling``, ``offscreen_rendering``, ...) are kept with the same meaning.
+    ``scaling``, ``offscreen_rendering``, ...) are kept with the same meaning. The keys of the
+    controllers' settings (``info["control"]``) take their defaults from
+    :data:`rmpc_env.settings.DEFAULT_CONTROL`.
     """
-    limits = SteeringLimits()
+    control = DEFAULT_CONTROL
     return {
         # scenario and road
         "scenario": "normal",
         "scenario_params": {},  # overrides of rmpc_env.scenarios.ScenarioParams fields
         "randomize_scenario": False,  # draw scenario parameters from the seed (documented ranges)
-        "road_mu": 1.0,
+        "road_mu": control.road_mu,
         # relative error of the adhesion estimate in obs["v2x"] (V2X.ROAD_MU_ESTIMATE): the estimate is
         # road_mu * (1 + e), e uniform in [-err, err] drawn once per episode from the seeded np_random
         "road_mu_estimate_error": 0.0,
-        "lanes_count": 3,
-        "lane_width": 4.0,  # m
+        "lanes_count": control.lanes_count,
+        "lane_width": control.lane_width_m,  # m
         "ego_lane": 1,
         "target_lane": 0,
         "vehicles_count": 3,  # IDM background vehicles (besides scenario actors)
         "human_lane_changes": False,  # background vehicles change lanes (MOBIL) if True
         # ego plant
-        "speed": 15.0,  # m/s, constant longitudinal speed of the ego
+        "speed": control.speed_mps,  # m/s, constant longitudinal speed of the ego
         "kappa": 1.2,  # plant stiffness box [C/kappa, kappa*C]
         "stiffness_mode": "episode",  # fixed | episode | time_varying
         "stiffness_factors": (1.0, 1.0),  # (Cf/C, Cr/C) in "fixed" mode, each in [1/kappa, kappa]
         "stiffness_variation_hz": (0.05, 0.3),  # frequency range of the time_varying mode (Hz)
         "tyre": "fiala",
-        "steering_angle_max": limits.angle_max_rad,  # rad
-        "steering_rate_max": limits.rate_max_radps,  # rad/s
-        "action_type": "steering_rate",  # steering_rate | steering_angle
+        "steering_angle_max": control.steering_angle_max_rad,  # rad
+        "steering_rate_max": control.steering_rate_max_radps,  # rad/s
+        "action_type": control.action_type,  # steering_rate | steering_angle
         # s, first-order steering-angle servo (steering_angle mode), bandwidth 1/(2 pi tau) = 5.3 Hz
-        "steering_servo_time_constant_s": DEFAULT_SERVO_TIME_CONSTANT_S,
+        "steering_servo_time_constant_s": control.steering_servo_time_constant_s,
         # timing
-        "policy_frequency": 20,  # Hz, env steps per second
+        "policy_frequency": round(1.0 / control.control_period_s),  # Hz, env steps per second (20)
         "simulation_frequency": 20,  # Hz, traffic frames per second (multiple of policy_frequency)
         "plant_frequency": 200,  # Hz, RK4 rate of the ego plant (multiple of simulation_frequency)
         "duration": 15.0,  # s, episode truncation
         # observation
-        "observation_mode": "physical",  # physical (SI units) | normalized (ego-relative, in [-1, 1])
-        "observation_objects": 8,
+        "observation_mode": control.observation_mode,  # physical (SI units) | normalized (ego-relative, in [-1, 1])
+        "observation_objects": control.observation_objects,
         "perception_range": 150.0,  # m
         # reward: weight of each term of rmpc_env.spec.REWARD_TERMS, key "<term>_reward"
         "lane_reward": 0.6,
@@ -111,6 +112,15 @@ def _integer(config: dict, key: str, lo: int, hi: int) -> int:
     if not lo <= value <= hi:
         raise ValueError(f"config[{key!r}] must be an integer in [{lo}, {hi}], got {value!r}")
     return value
+
+
+def _setting(config: dict, key: str, setting: str) -> Any:
+    """``config[key]`` checked against the range of the controllers' setting ``setting``
+    (:data:`rmpc_env.settings.CONTROL_RANGES`, the one definition of those ranges)."""
+    lo, hi, lo_open = CONTROL_RANGES[setting]
+    if isinstance(lo, int) and isinstance(hi, int):
+        return _integer(config, key, lo, hi)
+    return _number(config, key, lo, hi, lo_open=lo_open)
 
 
 def _choice(config: dict, key: str, allowed: tuple) -> str:
@@ -175,10 +185,10 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["scenario_params"] = dict(config["scenario_params"])  # normalized below, the caller's dict is kept
     check_scenario_overrides(config["scenario_params"])
     _boolean(config, "randomize_scenario")
-    config["road_mu"] = _number(config, "road_mu", 0.0, 1.2, lo_open=True)
+    config["road_mu"] = _setting(config, "road_mu", "road_mu")
     config["road_mu_estimate_error"] = _number(config, "road_mu_estimate_error", 0.0, 0.5)
-    config["lanes_count"] = _integer(config, "lanes_count", 2, 8)
-    config["lane_width"] = _number(config, "lane_width", 2.5, 6.0)
+    config["lanes_count"] = _setting(config, "lanes_count", "lanes_count")
+    config["lane_width"] = _setting(config, "lane_width", "lane_width_m")
     config["ego_lane"] = _integer(config, "ego_lane", 0, config["lanes_count"] - 1)
     config["target_lane"] = _integer(config, "target_lane", 0, config["lanes_count"] - 1)
     if abs(config["target_lane"] - config["ego_lane"]) != 1:
@@ -190,7 +200,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["vehicles_count"] = _integer(config, "vehicles_count", 0, 30)
     _boolean(config, "human_lane_changes")
 
-    config["speed"] = _number(config, "speed", 1.0, 40.0)
+    config["speed"] = _setting(config, "speed", "speed_mps")
     config["kappa"] = _number(config, "kappa", 1.0, 3.0)
     _choice(config, "stiffness_mode", STIFFNESS_MODES)
     config["stiffness_factors"] = _pair(config, "stiffness_factors", 1.0 / config["kappa"] - 1e-12, config["kappa"] + 1e-12)
@@ -200,10 +210,11 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
             f"config['stiffness_variation_hz'] must be (low, high) with low <= high, got {config['stiffness_variation_hz']!r}"
         )
     _choice(config, "tyre", TYRES)
-    config["steering_angle_max"] = _number(config, "steering_angle_max", 0.0, 1.0, lo_open=True)
-    config["steering_rate_max"] = _number(config, "steering_rate_max", 0.0, 10.0, lo_open=True)
+    config["steering_angle_max"] = _setting(config, "steering_angle_max", "steering_angle_max_rad")
+    config["steering_rate_max"] = _setting(config, "steering_rate_max", "steering_rate_max_radps")
     _choice(config, "action_type", ACTION_TYPES)
-    config["steering_servo_time_constant_s"] = _number(config, "steering_servo_time_constant_s", 0.0, 1.0)
+    servo = "steering_servo_time_constant_s"
+    config[servo] = _setting(config, servo, servo)
 
     config["policy_frequency"] = _integer(config, "policy_frequency", 1, 1000)
     config["simulation_frequency"] = _integer(config, "simulation_frequency", 1, 1000)
@@ -221,7 +232,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["duration"] = _number(config, "duration", 0.0, 600.0, lo_open=True)
 
     _choice(config, "observation_mode", OBSERVATION_MODES)
-    config["observation_objects"] = _integer(config, "observation_objects", 1, 64)
+    config["observation_objects"] = _setting(config, "observation_objects", "observation_objects")
     config["perception_range"] = _number(config, "perception_range", 0.0, 1000.0, lo_open=True)
 
     for term in REWARD_TERMS:  # bonuses >= 0, penalties <= 0

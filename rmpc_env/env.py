@@ -18,7 +18,8 @@ from rmpc_env.model import VehicleParams
 from rmpc_env.observation import LaneChangeObservation, NormalizedLaneChangeObservation
 from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, SCENARIO_SPEED_MPS, ScenarioParams, scenario_params
-from rmpc_env.spec import CONTROL_INFO_KEY, CONTROL_SETTINGS, REWARD_TERMS
+from rmpc_env.settings import ControlSettings
+from rmpc_env.spec import CONTROL_INFO_KEY, REWARD_TERMS
 from rmpc_env.stiffness import StiffnessSchedule
 from rmpc_env.traffic import (
     EgoVehicle,
@@ -242,9 +243,12 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``control`` (below).
 
     ``info["control"]`` (key :data:`rmpc_env.spec.CONTROL_INFO_KEY`, at ``reset`` and every
-    step, a fresh dict; names :data:`rmpc_env.spec.CONTROL_SETTINGS`) holds the settings a
-    controller must be designed for, read by the policies at ``reset(obs, info)``
-    (:func:`control_settings` computes it from a configuration):
+    step) is a :class:`rmpc_env.settings.ControlSettings` (a frozen dataclass, also a read-only
+    mapping of the keys :data:`rmpc_env.spec.CONTROL_SETTINGS`): the settings a controller must
+    be designed for, read by the policies at ``reset(obs, info)``
+    (:func:`rmpc_env.settings.control_settings_of`). They are the settings in effect in the
+    episode, taken at ``reset``: a :meth:`configure` in the middle of an episode shows in
+    ``info["control"]`` from the next ``reset`` on, when it takes effect:
 
     | key | value | unit |
     |---|---|---|
@@ -258,6 +262,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | ``steering_servo_time_constant_s`` | ``steering_servo_time_constant_s`` | s |
     | ``road_mu`` | ``road_mu`` | - |
     | ``observation_mode`` | ``"physical"`` or ``"normalized"`` | - |
+    | ``observation_objects`` | ``observation_objects``, the rows of ``obs["objects"]`` | - |
 
     Actuator entries, per control period ``k`` (``Ts = 1 / policy_frequency``,
     ``delta(k)`` the steering angle at its start, ``c`` = ``steering_cmd``):
@@ -484,6 +489,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
             variation_hz=cfg["stiffness_variation_hz"],
             nominal=self.nominal_params,
         )
+        self.control_settings = ControlSettings.from_config(cfg)  # info["control"]: in effect until the next reset
         self._frames_per_step = cfg["simulation_frequency"] // cfg["policy_frequency"]
         self._frame_dt = 1.0 / cfg["simulation_frequency"]
         self._max_frames = round(cfg["duration"] * cfg["simulation_frequency"])
@@ -857,24 +863,14 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "scenario": self.config["scenario"],
             "rewards": dict(self._last_rewards),
             "is_success": self._is_success(),
-            CONTROL_INFO_KEY: control_settings(self.config),
+            CONTROL_INFO_KEY: self.control_settings,
         }
         return info
 
 
-def control_settings(config: dict[str, Any]) -> dict[str, Any]:
-    """``info["control"]`` for the env configuration ``config`` (see the env's Info section)."""
-    settings = {
-        "control_period_s": 1.0 / float(config["policy_frequency"]),
-        "steering_angle_max_rad": float(config["steering_angle_max"]),
-        "steering_rate_max_radps": float(config["steering_rate_max"]),
-        "action_type": str(config["action_type"]),
-        "speed_mps": float(config["speed"]),
-        "lane_width_m": float(config["lane_width"]),
-        "lanes_count": int(config["lanes_count"]),
-        "steering_servo_time_constant_s": float(config["steering_servo_time_constant_s"]),
-        "road_mu": float(config["road_mu"]),
-        "observation_mode": str(config["observation_mode"]),
-    }
-    assert tuple(settings) == CONTROL_SETTINGS
-    return settings
+def control_settings(config: dict[str, Any]) -> ControlSettings:
+    """``info["control"]`` of an episode of the env configuration ``config`` (see the env's Info section).
+
+    :raises ValueError: a value of ``config`` outside the settings' ranges (naming the key)
+    """
+    return ControlSettings.from_config(config)

@@ -38,8 +38,10 @@ the gain.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from numbers import Real
 
 import numpy as np
 from scipy.linalg import expm
@@ -50,6 +52,7 @@ __all__ = [
     "YAW_REF_DECAY",
     "VehicleParams",
     "augmented_model",
+    "check_yaw_ref_decay",
     "discrete_error_model",
     "discretize",
     "error_dynamics",
@@ -67,6 +70,27 @@ DEFAULT_TS_S: float = 0.05
 
 YAW_REF_DECAY: float = 0.99
 """Default ``lambda`` of ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)`` (paper: 1.0)."""
+
+
+def check_yaw_ref_decay(value: float, allow_paper_model: bool = False) -> float:
+    """``lambda`` of the augmented model's ``psi_dot_ref(k+1) = lambda * psi_dot_ref(k)``, checked: the one rule.
+
+    A controller design needs ``0 < lambda < 1``: at the paper's ``lambda = 1`` the RMPC LMIs are
+    infeasible (the module docstring); the model itself can be built at 1 (``allow_paper_model``).
+
+    :param value: ``lambda`` (-)
+    :param allow_paper_model: accept ``lambda = 1`` (the paper's model as written)
+    :return: ``lambda`` as a float
+    :raises ValueError: not a finite number in ``(0, 1)`` (``(0, 1]`` with ``allow_paper_model``)
+    """
+    allowed = "(0, 1]" if allow_paper_model else "(0, 1)"
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(float(value)):
+        raise ValueError(f"yaw_ref_decay must be a finite number in {allowed}, got {value!r}")
+    lam = float(value)
+    if not (0.0 < lam < 1.0 or (allow_paper_model and lam == 1.0)):
+        paper = " (1.0, the paper's model, makes the RMPC LMIs infeasible)" if lam == 1.0 else ""
+        raise ValueError(f"yaw_ref_decay must be in {allowed}, got {value!r}{paper}")
+    return lam
 
 
 @dataclass(frozen=True)
@@ -188,9 +212,7 @@ def augmented_model(
     :param yaw_ref_decay: ``lambda`` in ``(0, 1]``
     :return: ``A`` (n+p, n+p), ``B`` (n+p, m)
     """
-    lam = float(yaw_ref_decay)
-    if not (0.0 < lam <= 1.0):
-        raise ValueError(f"yaw_ref_decay must be in (0, 1], got {yaw_ref_decay!r}")
+    lam = check_yaw_ref_decay(yaw_ref_decay, allow_paper_model=True)
     n, m = B_ext.shape
     p = E_ext.shape[1]
     A = np.block([[A_ext, E_ext], [np.zeros((p, n)), lam * np.eye(p)]])

@@ -33,6 +33,7 @@ from rmpc_env.spec import (
     EgoNormalized,
     Kind,
     Obj,
+    v2x_warning_on,
 )
 from rmpc_env.traffic import Pedestrian, is_a, kind_of
 
@@ -262,7 +263,7 @@ class NormalizedLaneChangeObservation(LaneChangeObservation):
         w, width = self.lane_width_m, self.road_width_m
         v2x_p = physical["v2x"].astype(np.float64)
         warning, target_y = v2x_p[V2X.WARNING], v2x_p[V2X.TARGET_LANE_Y]
-        reference_y = target_y if warning > 0.0 else self.ego_lane_y_m
+        reference_y = target_y if v2x_warning_on(v2x_p) else self.ego_lane_y_m
         lane_centres = physical["road"][: self.lanes_count].astype(np.float64)
         nearest_y = lane_centres[np.argmin(np.abs(lane_centres - y))]
         ego = np.array(

@@ -7,7 +7,7 @@ instead of writing the literal again. This module imports nothing heavy.
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import Final
+from typing import Any, Final
 
 __all__ = [
     "ACTION_TYPES",
@@ -34,6 +34,7 @@ __all__ = [
     "EgoNormalized",
     "Kind",
     "Obj",
+    "v2x_warning_on",
 ]
 
 ENV_ID: Final = "RmpcLaneChange-v0"
@@ -64,11 +65,13 @@ CONTROL_SETTINGS: Final = (
     "steering_servo_time_constant_s",
     "road_mu",
     "observation_mode",
+    "observation_objects",
 )
-"""Keys of ``info["control"]``: control period ``1 / policy_frequency`` (s), steering angle
-limit (rad), steering rate limit (rad/s), ``action_type`` (one of :data:`ACTION_TYPES`), ego
-speed (m/s), lane width (m), number of lanes, steering servo time constant (s), road
-adhesion ``mu`` (-), ``observation_mode`` (one of :data:`OBSERVATION_MODES`)."""
+"""Keys of ``info["control"]`` (the fields of :class:`rmpc_env.settings.ControlSettings`): control
+period ``1 / policy_frequency`` (s), steering angle limit (rad), steering rate limit (rad/s),
+``action_type`` (one of :data:`ACTION_TYPES`), ego speed (m/s), lane width (m), number of lanes,
+steering servo time constant (s), road adhesion ``mu`` (-), ``observation_mode`` (one of
+:data:`OBSERVATION_MODES`), rows of ``obs["objects"]``."""
 
 OBSERVATION_MODES: Final = ("physical", "normalized")
 """What the env observes: the ``Dict`` in SI units (``"physical"``, default) or the ego-relative
@@ -141,6 +144,12 @@ class V2X(IntEnum):
     TARGET_LANE_Y = 1
     TIME_SINCE_WARNING = 2
     ROAD_MU_ESTIMATE = 3
+
+
+def v2x_warning_on(v2x: Any) -> bool:
+    """Whether the V2X warning is on in ``v2x`` = ``obs["v2x"]`` (4,): its ``V2X.WARNING`` entry is 1 (on)
+    or 0 (off), in the physical and the normalized observation alike."""
+    return float(v2x[V2X.WARNING]) > 0.5
 
 
 class Kind(IntEnum):

@@ -171,8 +171,11 @@ def test_an_env_the_policy_was_not_trained_for_is_refused_at_reset(trained, conf
         policy.reset(obs, _default_info(**config))
     with pytest.raises(ValueError, match=r"needs the env's reset info"):
         policy.reset(obs, {})
-    # a model trained on other settings says so
-    rl.RLPolicy(trained.path, control={**rl.TRAINED_CONTROL, "speed_mps": 20.0}).reset(obs, _default_info(speed=20.0))
+    # a model trained on other settings says so (on an observation of that env: 20 m/s)
+    fast_obs, fast_info = gym.make(ENV_ID, config={"speed": 20.0}).reset(seed=0)
+    rl.RLPolicy(trained.path, control={**rl.TRAINED_CONTROL, "speed_mps": 20.0}).reset(fast_obs, fast_info)
+    with pytest.raises(ValueError, match=r"'speed_mps'\]=20 m/s contradicts the observation's ego speed"):
+        rl.RLPolicy(trained.path, control={**rl.TRAINED_CONTROL, "speed_mps": 20.0}).reset(obs, fast_info)
 
 
 def test_the_normalized_observation_is_refused_naming_the_mode(trained):
@@ -188,7 +191,7 @@ def test_observation_of_another_layout_is_rejected(trained):
     obs = _observations(1)[0]
     fewer_objects = {**obs, "objects": obs["objects"][:4]}
     with pytest.raises(ValueError, match=r"observation\['objects'\] has shape \(4, 8\).*trained on \(8, 8\)"):
-        policy.reset(fewer_objects, {})
+        policy.reset(fewer_objects, _default_info())
     with pytest.raises(ValueError, match="lacks 'v2x'"):
         policy.act({k: v for k, v in obs.items() if k != "v2x"})
 

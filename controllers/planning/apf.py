@@ -89,7 +89,8 @@ from controllers.planning.potentials import (
     validate_observation,
 )
 from controllers.planning.trajectory import Trajectory, quintic_lane_change, quintic_profile
-from rmpc_env.spec import GRAVITY_MPS2, V2X, Ego, Kind, Obj
+from rmpc_env.model import DEFAULT_TS_S
+from rmpc_env.spec import GRAVITY_MPS2, V2X, Ego, Kind, Obj, v2x_warning_on
 
 __all__ = ["APFPlanner", "PlannerConfig"]
 
@@ -135,7 +136,7 @@ class PlannerConfig:
     """
 
     n_traj: int = 40
-    Ts: float = 0.05
+    Ts: float = DEFAULT_TS_S
     plan_dt_s: float | None = None
     replan_period_s: float = 0.1
     q_traj: float = 1.0
@@ -384,7 +385,7 @@ class APFPlanner:
             self._lane_y = self._nearest_lane(obs)
         self._read_road_mu(obs)
         v2x = np.asarray(obs["v2x"], float)
-        if v2x[V2X.WARNING] > 0.5:
+        if v2x_warning_on(v2x):
             target = float(v2x[V2X.TARGET_LANE_Y])
             if not self._warning:
                 self._warning = True

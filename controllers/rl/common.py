@@ -1,5 +1,6 @@
 """What the RL policies share (:class:`~controllers.rl.policy.RLPolicy`, :class:`~controllers.rl.external.SB3Policy`):
-the check of the env's settings against the ones a model was trained for, and one timed model call."""
+the check of the env's settings (read by :func:`rmpc_env.settings.control_settings_of`) against the ones a
+model was trained for, and one timed model call."""
 
 from __future__ import annotations
 
@@ -10,23 +11,15 @@ from typing import Any
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
-from rmpc_env.spec import CONTROL_INFO_KEY
+from rmpc_env.settings import ControlSettings
 
-__all__ = ["check_trained_setting", "control_settings_of_info", "timed_prediction"]
-
-
-def control_settings_of_info(info: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
-    """``info["control"]`` of an env's reset info (the first sub-env's of a vector env's batched info), or ``None``."""
-    settings = info.get(CONTROL_INFO_KEY) if isinstance(info, Mapping) else None
-    if isinstance(settings, Mapping) and isinstance(settings.get("action_type"), np.ndarray):  # a vector env's
-        settings = {key: np.asarray(value).reshape(-1)[0] for key, value in settings.items() if not key.startswith("_")}
-    return settings if isinstance(settings, Mapping) else None
+__all__ = ["check_trained_setting", "timed_prediction"]
 
 
-def check_trained_setting(settings: Mapping[str, Any], control: Mapping[str, Any], key: str, owner: str) -> None:
+def check_trained_setting(settings: ControlSettings, control: Mapping[str, Any], key: str, owner: str) -> None:
     """Raise ``ValueError`` naming ``key`` when ``settings[key]`` differs from the trained ``control[key]``.
 
-    :param settings: the env's ``info["control"]``
+    :param settings: the env's ``info["control"]`` (:func:`rmpc_env.settings.control_settings_of`)
     :param control: the settings the model was trained for (strings compared exactly, numbers with ``np.isclose``)
     :param key: the setting to check
     :param owner: the model, for the message (e.g. ``"the RL policy runs/model.zip"``)

@@ -12,7 +12,7 @@ import numpy as np
 from controllers.base import Policy
 from controllers.rl.wrappers import check_choices
 from rmpc_env.env import RmpcLaneChangeEnv
-from rmpc_env.spec import ENV_ID, V2X, Ego
+from rmpc_env.spec import ENV_ID, Ego, v2x_warning_on
 
 __all__ = ["CLEARANCE_THRESHOLD_M", "evaluate"]
 
@@ -78,7 +78,7 @@ def evaluate(
                     crashed |= bool(info.get("crashed"))
                     offroad |= bool(info.get("offroad"))
                     clearance = min(clearance, float(info["min_distance_m"]))
-                    if obs["v2x"][V2X.WARNING] < 0.5:
+                    if not v2x_warning_on(obs["v2x"]):
                         early = max(early, abs(float(physical()["ego"][Ego.Y]) - y0))
                     done = terminated or truncated
                 prewarning.append(early)

@@ -37,9 +37,10 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
-from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
+from controllers.rl.common import check_trained_setting, timed_prediction
 from rmpc_env._optional import require
-from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS
+from rmpc_env.settings import control_settings_of
+from rmpc_env.spec import ACTION_TYPES, CONTROL_SETTINGS
 
 __all__ = ["SB3_ALGORITHMS", "SB3Policy", "detect_algorithm"]
 
@@ -248,17 +249,15 @@ class SB3Policy:
     def reset(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any] | None = None) -> None:
         """Start an episode: the env's ``info["control"]`` must hold the model's settings.
 
-        :raises ValueError: no ``info["control"]``, a setting that differs (naming it), or an
-            observation of other keys or shapes than the model's
+        :raises ValueError: no ``info["control"]``, a setting that differs (naming it), an
+            observation of other keys or shapes than the model's, or an ``info`` that contradicts ``obs``
         """
         self._check_observation(obs)
-        settings = control_settings_of_info(info)
-        if settings is None:
-            raise ValueError(
-                f"SB3Policy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}], got info={info!r:.80}"
-            )
+        who = f"SB3Policy.reset(obs, info) of {self.path}"
+        settings = control_settings_of(info, who=who)
         for key in self.control:
             check_trained_setting(settings, self.control, key, f"the model {self.path}")
+        settings.check_observation(obs, who)
         self.diagnostics = {}
 
     def _model_input(self, obs: Mapping[str, np.ndarray]) -> Any:

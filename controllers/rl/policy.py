@@ -21,24 +21,29 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import PolicyDiagnostics
-from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
+from controllers.rl.common import check_trained_setting, timed_prediction
 from controllers.rl.external import detect_algorithm
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
 from rmpc_env._optional import require
-from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
+from rmpc_env.settings import DEFAULT_CONTROL, control_settings_of
+from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy"]
 
 TRAINED_CONTROL: dict[str, Any] = {
-    "action_type": "steering_rate",
-    "control_period_s": 0.05,
-    "steering_angle_max_rad": 0.30,
-    "steering_rate_max_radps": 0.60,
-    "speed_mps": 15.0,
-    "observation_mode": "physical",
+    key: DEFAULT_CONTROL[key]
+    for key in (
+        "action_type",
+        "control_period_s",
+        "steering_angle_max_rad",
+        "steering_rate_max_radps",
+        "speed_mps",
+        "observation_mode",
+    )
 }
-"""The ``info["control"]`` settings ``rmpc-train-rl`` trains with (the default env's): the ones an RL policy
-is refused without (pass ``control=`` for a model trained on other settings)."""
+"""The ``info["control"]`` settings ``rmpc-train-rl`` trains with (the default env's,
+:data:`~rmpc_env.settings.DEFAULT_CONTROL`): the ones an RL policy is refused without (pass
+``control=`` for a model trained on other settings)."""
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_ppo.zip"
 """The shipped policy (trained with the command recorded in ``rl_ppo.json`` next to it)."""
@@ -230,21 +235,18 @@ class RLPolicy:
         :data:`TRAINED_CONTROL` (the default env's settings, or ``control=`` of the constructor),
         ``observation_mode`` included (checked first: the normalized observation has another layout).
 
-        :raises ValueError: no ``info["control"]``, or a setting that differs, naming it
+        :raises ValueError: no ``info["control"]``, a setting that differs, naming it, or an ``info`` that
+            contradicts ``obs`` (:meth:`~rmpc_env.settings.ControlSettings.check_observation`)
         """
-        settings = control_settings_of_info(info)
+        who = f"RLPolicy.reset(obs, info) of {self.path}"
+        settings = control_settings_of(info, who=who)
         owner = f"the RL policy {self.path}"
-        if settings is not None and "observation_mode" in self.control:
-            # before the layout check, which would not name it
+        if "observation_mode" in self.control:  # before the layout check, which would not name it
             check_trained_setting(settings, self.control, "observation_mode", owner)
         self._check_observation(obs)
-        if settings is None:
-            raise ValueError(
-                f"RLPolicy.reset(obs, info) needs the env's reset info with info[{CONTROL_INFO_KEY!r}] "
-                f"(the settings {self.path} was trained for: {self.control}), got info={info!r:.80}"
-            )
         for key in self.control:
             check_trained_setting(settings, self.control, key, owner)
+        settings.check_observation(obs, who)
         self.diagnostics = {}
 
     def predict(

@@ -22,7 +22,7 @@ import numpy as np
 
 from controllers.rl.features import FeatureObservation, target_lane_gaps
 from rmpc_env._optional import require
-from rmpc_env.spec import EGO_WIDTH_M, ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego
+from rmpc_env.spec import EGO_WIDTH_M, ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego, v2x_warning_on
 
 __all__ = [
     "MONITOR_INFO_KEYWORDS",
@@ -214,7 +214,7 @@ class PreWarningPenalty(RewardPenalty):
         return obs, info
 
     def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
-        if obs["v2x"][V2X.WARNING] >= 0.5:
+        if v2x_warning_on(obs["v2x"]):
             return 0.0
         return self.weight * min(abs(float(obs["ego"][Ego.Y]) - self._y0) / self._lane_width, 1.0)
 

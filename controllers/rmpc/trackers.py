@@ -76,6 +76,7 @@ from rmpc_env.model import (
     DEFAULT_TS_S,
     YAW_REF_DECAY,
     VehicleParams,
+    check_yaw_ref_decay,
     discrete_error_model,
     polytope,
     speed_polytope,
@@ -207,11 +208,7 @@ class TrackerDesign:
             _check_speed_cell(self.speed_cell_mps, self.speed_mps)
         if not (isinstance(self.kappa, (int, float)) and math.isfinite(self.kappa) and self.kappa >= 1.0):
             raise ValueError(f"kappa must be a finite number >= 1 (stiffness box [C/kappa, kappa*C]), got {self.kappa!r}")
-        if not (0.0 < self.yaw_ref_decay < 1.0):
-            raise ValueError(
-                f"yaw_ref_decay must be in (0, 1), got {self.yaw_ref_decay!r} "
-                "(1.0, the paper's model, makes the RMPC LMIs infeasible)"
-            )
+        check_yaw_ref_decay(self.yaw_ref_decay)
         for name in ("online_solver", "table_solver"):
             if str(getattr(self, name)).upper() not in SOLVERS:
                 raise ValueError(f"{name} must be one of {SOLVERS}, got {getattr(self, name)!r}")
