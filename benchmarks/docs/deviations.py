@@ -16,6 +16,8 @@ from typing import Any
 
 from benchmarks.docs.common import STUDIES_DIR
 from benchmarks.records import EpisodeRecord
+from benchmarks.statistics import ordered
+from controllers.base import REPORT_ORDER
 from controllers.rmpc.designs import DESIGN_DIFFERENCES
 from rmpc_env.spec import SCENARIOS
 
@@ -68,7 +70,7 @@ def _by_controller(records: Sequence[EpisodeRecord]) -> dict[str, list[dict[str,
     for r in records:
         if (metrics := r.get("metrics")) is not None:
             out.setdefault(str(r["controller"]), []).append({"scenario": r["scenario"], **metrics})
-    return out
+    return {label: out[label] for label in ordered(list(out), REPORT_ORDER)}
 
 
 def _reanchor_table(records: Sequence[EpisodeRecord], ablation: Mapping[str, Any]) -> list[str]:
@@ -90,12 +92,15 @@ def _reanchor_table(records: Sequence[EpisodeRecord], ablation: Mapping[str, Any
             cells.append(f"{_mean(values):.2f} ({share:.0%})" if known else "n/a")
         lines.append(f"| `{label}` | " + " | ".join(cells) + " |")
     rows = {(r["variant"], r["metric"]): r for r in ablation["rows"]}
-    lines += [
-        "",
-        "Without re-anchoring (`offline`, project design; the same episodes as the ablation above), minus with it: "
-        f"max e_y {_effect(rows.get(('project, no re-anchoring', 'max_e_y')))} m, "
-        f"RMS e_y {_effect(rows.get(('project, no re-anchoring', 'rms_e_y')))} m.",
-    ]
+    lines += ["", "`offline` without re-anchoring minus with it, on the ablation's episodes:", ""]
+    for design in ("paper", "project"):
+        variant = f"{design}, no re-anchoring"
+        lines.append(
+            f"- {design} design: max e_y {_effect(rows.get((variant, 'max_e_y')))} m, RMS e_y "
+            f"{_effect(rows.get((variant, 'rms_e_y')))} m, smallest clearance "
+            f"{_effect(rows.get((variant, 'min_distance_m')))} m, re-anchorings per episode "
+            f"{_effect(rows.get((variant, 'planner_reanchors')))}."
+        )
     return lines
 
 

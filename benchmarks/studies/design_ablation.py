@@ -7,14 +7,13 @@ Variants of ``offline``, each run on the same episodes (every scenario and mu, h
 - ``paper + <option>``: the paper design with one option of
   :data:`~controllers.rmpc.designs.DESIGN_DIFFERENCES` at the project's value;
 - ``project``: the project design (the default);
-- ``project, no re-anchoring``: the project design with the planner never replanning from the measured state
-  (``reinit_threshold_m`` and ``reinit_heading_rad`` out of reach).
+- ``paper, no re-anchoring`` and ``project, no re-anchoring``: either design with the planner never replanning from
+  the measured state (``reinit_threshold_m`` and ``reinit_heading_rad`` out of reach).
 
-Each variant against its reference (``paper`` for the single changes and ``project``; ``project`` for the
-re-anchoring) is judged like the claims (:mod:`benchmarks.claims`): the paired mean difference of a metric, its
-bootstrap 95% interval and the Wilcoxon signed-rank p-value. The records go to ``OUT/episodes.jsonl`` (resumed),
-the table to ``OUT/summary.md`` and ``OUT/ablation.json``.
-"""
+Each variant against its reference (``paper`` for the single changes, ``project`` and the paper design without re-
+anchoring; ``project`` for the project design without it) is judged like the claims (:mod:`benchmarks.claims`): the
+paired mean difference of a metric, its bootstrap 95% interval and the Wilcoxon signed-rank p-value. The records go
+to ``OUT/episodes.jsonl`` (resumed), the table to ``OUT/summary.md`` and ``OUT/ablation.json``."""
 
 from __future__ import annotations
 
@@ -60,6 +59,7 @@ def variants() -> dict[str, tuple[dict[str, Any], str | None]]:
             options.pop("table_cornering", None)  # the visited design takes no cornering ladder
         out[f"paper + {difference.option}"] = (options, "paper")
     out["project"] = ({}, "paper")
+    out["paper, no re-anchoring"] = (dict(paper) | NO_REANCHOR, "paper")
     out["project, no re-anchoring"] = (dict(NO_REANCHOR), "project")
     return out
 

@@ -104,7 +104,7 @@ DESIGN_DIFFERENCES: tuple[DesignDifference, ...] = (
     DesignDifference(
         "yaw_ref_decay",
         _AUGMENTED,
-        f"lambda = 1 - {1 - PAPER_YAW_REF_DECAY:.0e} (the closest to the paper's infeasible 1 that certifies)",
+        f"lambda = {PAPER_YAW_REF_DECAY:g} (the closest to the paper's infeasible 1 whose solves certify)",
         "lambda = 0.99",
         "a 5 s time constant of the modelled psi_dot_ref: the feed-forward part of the gain tracks better",
     ),
