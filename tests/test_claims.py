@@ -406,10 +406,17 @@ def test_write_claims_json_schema(tmp_path: Path):
     assert (default["seeds"]["design"] is None) == source.startswith("unavailable:")
 
 
-def test_the_committed_default_run_reports_without_the_new_metrics():
+def test_records_without_the_new_metrics_report_them_as_na():
+    """Records written before the input requests, the dead-banded reversals and nominal-mpc judge those claims n/a."""
     path = REPO / "results" / "default" / "episodes.jsonl"
     records = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-    report = claims_report(records)
+    new = {"input_request_over_limit_steps", *(f"steering_rate_cmd_reversals_db{b}" for b in ("0", "0.001", "0.01"))}
+    old = [
+        {**r, "metrics": {k: v for k, v in r["metrics"].items() if k not in new}}
+        for r in records
+        if r["controller"] != "nominal-mpc" and r["metrics"] is not None
+    ]
+    report = claims_report(old)
     assert list(report["designs"]) == ["project"]
     verdicts = {c["id"]: c["verdict"] for c in report["designs"]["project"]["claims"]}
     assert verdicts["hard-input-violations"] == "n/a"
@@ -418,6 +425,8 @@ def test_the_committed_default_run_reports_without_the_new_metrics():
     assert verdicts["table1-online-cost"] != "n/a" and verdicts["normal-similar-tracking"] != "n/a"
     assert all(r["verdict"] == "n/a" for r in report["designs"]["project"]["robust_vs_nominal"]["rows"])
     assert "### Design `project`" in claims_markdown(report)
+    full = {c["id"]: c["verdict"] for c in claims_report(records)["designs"]["project"]["claims"]}
+    assert full["hard-input-violations"] != "n/a", "the committed default run records the input requests"
 
 
 def test_the_report_command_writes_claims_json_and_the_tables(tmp_path: Path):
