@@ -6,6 +6,7 @@
                    [--quick] [--env KEY=VALUE ...] [--record [--video-format mp4|gif]]
     rmpc-bench report DIR
     rmpc-bench compare BASELINE CANDIDATE --controller NAME [--candidate-controller NAME] [--rtol R]
+    rmpc-bench export-vecnormalize PKL OUT --allow-pickle
 
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
 again with the same ``--out`` resumes), then writes ``summary.md``, ``results.csv``,
@@ -168,7 +169,7 @@ def _label_path(text: str) -> tuple[str, str]:
     label, sep, path = text.partition("=")
     if not sep or not label or not path:
         raise argparse.ArgumentTypeError(
-            f"invalid --vecnormalize {text!r}: expected LABEL=PATH, e.g. zoo-ppo=vecnormalize.pkl"
+            f"invalid --vecnormalize {text!r}: expected LABEL=PATH, e.g. zoo-ppo=vecnormalize.json"
         )
     return label, path
 
@@ -181,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rmpc-bench",
         description="Benchmark the lane-change controllers of rmpc-env on the paper's scenarios.",
     )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare,export-vecnormalize}")
     run = commands.add_parser(
         "run",
         help="run the comparison (resumes from --out) and write the report",
@@ -212,8 +213,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="LABEL=PATH",
-        help="VecNormalize statistics (VecNormalize.save, e.g. the zoo's vecnormalize.pkl) of the SB3 agent LABEL "
+        help="VecNormalize statistics of the SB3 agent LABEL: their JSON export (rmpc-bench export-vecnormalize; "
+        "rmpc-train-rl writes one), or with --allow-pickle the VecNormalize.save pickle "
         "(repeatable)",
+    )
+    run.add_argument(
+        "--allow-pickle",
+        action="store_true",
+        help="unpickle the SB3 agents' model zips and VecNormalize pickles (they can run any code they hold: only "
+        "for files you trust); by default nothing is unpickled (convert a VecNormalize pickle once with "
+        "rmpc-bench export-vecnormalize)",
     )
     run.add_argument(
         "--scenarios",
@@ -329,6 +338,15 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--only-worse", action="store_true", help="list only the metrics that got worse")
     compare.add_argument("--out", type=Path, default=None, help="also write the table to this markdown file")
     compare.add_argument("--fail-on-worse", action="store_true", help="exit with status 1 if any metric got worse")
+    export = commands.add_parser(
+        "export-vecnormalize",
+        help="convert a VecNormalize pickle to the data-only JSON export that --vecnormalize loads",
+        description="Unpickle PKL (VecNormalize.save; needs --allow-pickle: a pickle can run any code it holds) "
+        "and write its statistics and options to the JSON file OUT, which loads without unpickling.",
+    )
+    export.add_argument("pkl", type=Path, metavar="PKL", help="the VecNormalize.save file (e.g. the zoo's vecnormalize.pkl)")
+    export.add_argument("out", type=Path, metavar="OUT", help="the JSON file to write")
+    export.add_argument("--allow-pickle", action="store_true", help="confirm that PKL is trusted (required)")
     return parser
 
 
@@ -395,7 +413,9 @@ def _unserved_env_config(specs: Sequence[AgentSpec], env_config: dict[str, Any],
     return f"--env {given}: " + "; ".join(problems) + " (choose --controllers that can, or drop the override)"
 
 
-def _parse_agents(texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]]) -> list[AgentSpec]:
+def _parse_agents(
+    texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]], allow_pickle: bool = False
+) -> list[AgentSpec]:
     """The agents of ``--controllers`` with their ``--vecnormalize`` files (not loaded yet).
 
     :raises ValueError: a bad source or label, a label used twice, a ``--vecnormalize`` of no SB3 agent
@@ -407,32 +427,43 @@ def _parse_agents(texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]])
         raise ValueError("--vecnormalize names a label more than once")
     specs = []
     for text in texts:
-        spec = parse_agent(text)
+        spec = parse_agent(text, allow_pickle=allow_pickle)
         if spec.label in normalizers:
-            spec = parse_agent(text, normalizers[spec.label])
+            spec = parse_agent(text, normalizers[spec.label], allow_pickle=allow_pickle)
         specs.append(spec)
     check_labels(specs)
     check_vecnormalize_labels(normalizers, specs)
     return specs
 
 
-def _load_agents(specs: Sequence[AgentSpec]) -> tuple[list[AgentSpec], dict[str, Policy]]:
+def _load_agents(specs: Sequence[AgentSpec], env_config: Mapping[str, Any]) -> tuple[list[AgentSpec], dict[str, Policy]]:
     """Load every agent that is not a plain built-in name, once, in this process (before any episode).
 
+    :param env_config: the run's env config (an SB3 model's spaces are those of its env)
     :return: the specs (with the action type of each loaded policy) and the loaded policies by label
     :raises ValueError: an agent that cannot be loaded, naming it
     """
+    import gymnasium as gym
+
+    import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
     from controllers.agents import load_agent, with_action_type
+    from rmpc_env.spec import ENV_ID
 
     specs = list(specs)
     loaded: dict[str, Policy] = {}
     for index, spec in enumerate(specs):
         if spec.is_plain_builtin:
             continue  # built in: made (and skipped if unavailable) as before
+        env = None
         try:
-            policy = load_agent(spec)
+            if spec.kind == "sb3":
+                env = gym.make(ENV_ID, config={"action_type": spec.action_type, **env_config}, disable_env_checker=True)
+            policy = load_agent(spec, env)
         except (FileNotFoundError, ValueError, ImportError) as error:  # ImportError: a missing extra, named
             raise ValueError(f"--controllers {spec.label}={spec.source}: {error}") from None
+        finally:
+            if env is not None:
+                env.close()
         specs[index] = with_action_type(spec, policy)
         loaded[spec.label] = policy
     return specs, loaded
@@ -540,7 +571,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as error:
         parser.error(str(error))
     try:
-        selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize)
+        selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize, args.allow_pickle)
     except ValueError as error:
         parser.error(str(error))
     problem = _invalid_env_config(selection["env_config"])
@@ -612,7 +643,7 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     from controllers.agents import describe_agent
 
     try:
-        specs, loaded = _load_agents(selection["agents"])
+        specs, loaded = _load_agents(selection["agents"], selection["env_config"])
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     builtin = [spec.label for spec in specs if spec.label not in loaded]
@@ -727,6 +758,27 @@ def _compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 1 if args.fail_on_worse and any(c.verdict == "worse" for c in changes) else 0
 
 
+def _export_vecnormalize(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from controllers.rl.loading import export_normalizer, unpickle_vecnormalize
+
+    if not args.allow_pickle:
+        parser.error(
+            f"export-vecnormalize unpickles {args.pkl}, and a pickle can run any code it holds: "
+            "pass --allow-pickle to confirm the file is trusted"
+        )
+    if not args.pkl.is_file():
+        parser.error(f"{args.pkl} does not exist")
+    try:
+        vec_normalize = unpickle_vecnormalize(args.pkl, allow_pickle=True)
+        out = export_normalizer(vec_normalize, args.out)
+    except (ValueError, ImportError) as error:
+        parser.error(str(error))
+    except OSError as error:
+        parser.error(f"cannot write {args.out}: {error}")
+    print(f"wrote {out} (the statistics of {args.pkl}; pass it to --vecnormalize)")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc-bench`` / ``python -m benchmarks``; returns the exit status."""
     parser = build_parser()
@@ -739,6 +791,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args, parser)
         if args.command == "compare":
             return _compare(args, parser)
+        if args.command == "export-vecnormalize":
+            return _export_vecnormalize(args, parser)
         return _report(args, parser)
     except SystemExit as exit_:  # parser.error inside the commands
         return int(exit_.code or 0)

@@ -290,14 +290,17 @@ class _EpisodeRecorder:
         return stored
 
 
-def make_policy(task: EpisodeTask) -> Policy:
-    """The task's policy: ``controllers.make(controller)``, or its agent loaded by :func:`controllers.agents.load_agent`."""
+def make_policy(task: EpisodeTask, env: Any = None) -> Policy:
+    """The task's policy: ``controllers.make(controller)``, or its agent loaded by :func:`controllers.agents.load_agent`.
+
+    :param env: the episode's env (an SB3 model's spaces are its spaces)
+    """
     import controllers
 
     if task.agent is not None:
         from controllers.agents import load_agent
 
-        return load_agent(task.agent, **dict(task.controller_options))
+        return load_agent(task.agent, env, **dict(task.controller_options))
     return controllers.make(task.controller, **dict(task.controller_options))
 
 
@@ -312,7 +315,7 @@ def play_episode(task: EpisodeTask) -> Iterator[tuple[Any, Policy, dict[str, Any
     env = make_env(task)
     try:
         obs, info = env.reset(seed=int(task.seed))
-        policy = make_policy(task)
+        policy = make_policy(task, env)
         policy.reset(obs, info)
         done = False
         while not done:
@@ -351,7 +354,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     try:
         env = make_env(task)
         obs, info = env.reset(seed=int(task.seed))
-        policy = make_policy(task)
+        policy = make_policy(task, env)
         check_spaces = getattr(policy, "check_spaces", None)
         if callable(check_spaces):  # an external model refuses spaces it was not trained on
             check_spaces(env.observation_space, env.action_space)

@@ -16,6 +16,10 @@ carry it to worker processes, which load the policy again with :func:`load_agent
 may define ``check_spaces(observation_space, action_space)``: the benchmark calls it with
 the env's spaces before ``reset`` (:class:`~controllers.rl.external.SB3Policy` refuses spaces
 it was not trained on).
+
+Model files are data: an SB3 zip or ``VecNormalize`` file is loaded without unpickling anything
+(:mod:`controllers.rl.loading`) unless the agent is given ``allow_pickle=True``
+(``rmpc-bench run --allow-pickle``), which warns that the file can run code.
 """
 
 from __future__ import annotations
@@ -83,12 +87,14 @@ class AgentSpec:
     :param source: see :func:`load_policy`
     :param vecnormalize: path of the ``VecNormalize`` statistics of an SB3 model, or ``None``
     :param action_type: the env ``action_type`` the agent commands (one of ``rmpc_env.spec.ACTION_TYPES``)
+    :param allow_pickle: unpickle its model / statistics files (they can run code; only for trusted files)
     """
 
     label: str
     source: str
     vecnormalize: str | None = None
     action_type: str = "steering_rate"
+    allow_pickle: bool = False
 
     @property
     def kind(self) -> str:
@@ -114,12 +120,13 @@ def _check_label(label: str, source: str) -> str:
     return label
 
 
-def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None) -> AgentSpec:
+def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None, allow_pickle: bool = False) -> AgentSpec:
     """The :class:`AgentSpec` of ``[LABEL=]SOURCE`` (the default label: the name itself, the file stem, the callable's name).
 
     The text before the first ``=`` is the label unless it holds ``/`` or ``:`` (then the whole
     text is the source). A file path is made absolute (worker processes may run elsewhere).
 
+    :param allow_pickle: let an SB3 agent's files be unpickled (see :func:`load_policy`)
     :raises ValueError: an invalid label or source (naming it)
     """
     label, sep, source = text.partition("=")
@@ -138,7 +145,13 @@ def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None) -> Age
         raise ValueError(f"agent {label!r} ({source}) is not a stable-baselines3 model: it takes no VecNormalize statistics")
     action_type = POLICY_ACTION_TYPES[source] if kind == "builtin" else "steering_rate"
     normalizer = str(Path(vecnormalize).expanduser().resolve()) if vecnormalize is not None else None
-    return AgentSpec(label=label, source=source, vecnormalize=normalizer, action_type=action_type)
+    return AgentSpec(
+        label=label,
+        source=source,
+        vecnormalize=normalizer,
+        action_type=action_type,
+        allow_pickle=bool(allow_pickle) and kind == "sb3",
+    )
 
 
 def _import_callable(source: str) -> Any:
@@ -175,14 +188,20 @@ def _checked_policy(source: str, policy: Any) -> Policy:
     return policy
 
 
-def load_policy(source: str, vecnormalize: str | os.PathLike | None = None, **options: Any) -> Policy:
+def load_policy(
+    source: str, vecnormalize: str | os.PathLike | None = None, *, allow_pickle: bool = False, **options: Any
+) -> Policy:
     """Build the policy ``source`` names (see the module docstring).
 
     :param source: a built-in name, an SB3 model ``.zip`` path or ``module:callable``
-    :param vecnormalize: ``VecNormalize`` statistics file of an SB3 model (``VecNormalize.save``)
+    :param vecnormalize: ``VecNormalize`` statistics of an SB3 model: their JSON export
+        (:func:`controllers.rl.loading.load_normalizer`), or with ``allow_pickle`` the ``VecNormalize.save`` pickle
+    :param allow_pickle: unpickle an SB3 model's pickled fields and a pickled ``VecNormalize`` (warned:
+        the files can run any code they hold); by default nothing is unpickled
     :param options: keyword arguments of ``controllers.make`` / :class:`~controllers.rl.external.SB3Policy`
-        (``action_type``, ``control``, ``deterministic``) / the callable
+        (``action_type``, ``control``, ``deterministic``, ``observation_space``, ``action_space``) / the callable
     :raises FileNotFoundError: a file does not exist
+    :raises controllers.rl.loading.PickleRefused: a file needs unpickling and ``allow_pickle`` is false
     :raises ValueError: the source is not a usable agent, naming it and why
     """
     kind = agent_kind(source)
@@ -191,11 +210,13 @@ def load_policy(source: str, vecnormalize: str | os.PathLike | None = None, **op
     if kind == "builtin":
         from controllers import make
 
+        if allow_pickle and source == "rl-ppo":
+            options = {**options, "allow_pickle": True}
         return make(source, **options)
     if kind == "sb3":
         from controllers.rl.external import SB3Policy
 
-        return SB3Policy(source, vecnormalize=vecnormalize, **options)
+        return SB3Policy(source, vecnormalize=vecnormalize, allow_pickle=allow_pickle, **options)
     factory = _import_callable(source)
     try:
         policy = factory(**options)
@@ -204,14 +225,17 @@ def load_policy(source: str, vecnormalize: str | os.PathLike | None = None, **op
     return _checked_policy(source, policy)
 
 
-def load_agent(spec: AgentSpec, **options: Any) -> Policy:
-    """:func:`load_policy` of ``spec``; an SB3 model is given ``spec.action_type``.
+def load_agent(spec: AgentSpec, env: Any = None, **options: Any) -> Policy:
+    """:func:`load_policy` of ``spec``; an SB3 model is given ``spec.action_type`` and the spaces of ``env``.
 
+    :param env: the env the agent will drive (an SB3 model's spaces are its spaces; default: the default env's)
     :raises ValueError: as :func:`load_policy`, or the policy commands another action type than ``spec``'s
     """
     if spec.kind == "sb3":
         options = {"action_type": spec.action_type, **options}
-    policy = load_policy(spec.source, spec.vecnormalize, **options)
+        if env is not None:
+            options.update(observation_space=env.observation_space, action_space=env.action_space)
+    policy = load_policy(spec.source, spec.vecnormalize, allow_pickle=spec.allow_pickle, **options)
     if policy.action_type != spec.action_type:
         raise ValueError(f"agent {spec.label!r} commands {policy.action_type!r}, its spec says {spec.action_type!r}")
     return policy

@@ -27,6 +27,7 @@ from benchmarks.records import ResultsStore
 from benchmarks.report import RESULTS_FILE, RUN_FILE
 from controllers import load_policy
 from controllers.agents import parse_agent
+from controllers.rl.loading import export_normalizer
 from rmpc_env.spec import ENV_ID
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -42,6 +43,7 @@ def models(tmp_path_factory) -> dict[str, Path]:
     ppo.learn(200)
     ppo.save(folder / "tiny_ppo.zip")
     venv.save(str(folder / "vecnormalize.pkl"))
+    export_normalizer(venv, folder / "vecnormalize_export.json")
     sac = SAC("MultiInputPolicy", gym.make(ENV_ID), learning_starts=40, buffer_size=1000, batch_size=32, seed=0, device="cpu")
     sac.learn(60)
     sac.save(folder / "tiny_sac.zip")
@@ -86,7 +88,7 @@ def agents_module(models, monkeypatch):
 
 def test_sb3_policy_acts_like_the_model_on_normalized_obs(models):
     """The flattened PPO sees gymnasium's flattening of the obs, normalized by the user's VecNormalize file."""
-    policy = load_policy(str(models["tiny_ppo"]), vecnormalize=models["vecnormalize"])
+    policy = load_policy(str(models["tiny_ppo"]), vecnormalize=models["vecnormalize_export"])
     assert (policy.algorithm, policy.observation) == ("PPO", "flattened")
     env = gym.make(ENV_ID)
     obs, info = env.reset(seed=3)
@@ -120,7 +122,7 @@ def test_sb3_policy_refuses_settings_it_was_not_trained_for(models):
     with pytest.raises(ValueError, match=r"controllers.load_policy\(path"):  # the project's own format points here
         controllers.make("rl-ppo", path=models["tiny_sac"])
     with pytest.raises(ValueError, match="statistics are of the observation space"):
-        load_policy(str(models["tiny_sac"]), vecnormalize=models["vecnormalize"])
+        load_policy(str(models["tiny_sac"]), vecnormalize=models["vecnormalize_export"])
 
 
 def test_benchmark_sb3_models_and_a_callable_next_to_a_builtin(models, agents_module, tmp_path):
@@ -133,7 +135,7 @@ def test_benchmark_sb3_models_and_a_callable_next_to_a_builtin(models, agents_mo
         str(models["tiny_ppo"]),
         "agents_module:make_straight",
         "--vecnormalize",
-        f"tiny_ppo={models['vecnormalize']}",
+        f"tiny_ppo={models['vecnormalize_export']}",
         *QUICK,
         "--out",
         str(out),
@@ -168,7 +170,7 @@ def test_benchmark_sb3_models_and_a_callable_next_to_a_builtin(models, agents_mo
         (["bad*label={tiny_sac}"], [], "label 'bad*label' of agent"),
         (["nothing-here"], [], "agent 'nothing-here' is not a built-in controller name"),
         (["{tiny_sac}"], ["--vecnormalize", "other=x.pkl"], "no stable-baselines3 agent has the label 'other'"),
-        (["{tiny_sac}"], ["--env", "observation_objects=4"], "'tiny_sac' cannot drive it"),
+        (["{tiny_sac}"], ["--env", "observation_objects=4"], "weights do not fit the env's observation space"),
     ],
 )
 def test_bad_agents_exit_2_naming_the_problem(models, agents_module, tmp_path, capsys, controllers, extra, message):
@@ -209,7 +211,8 @@ def test_zoo_trains_with_the_shipped_hyperparameters_then_benchmarks(tmp_path):
     model, stats = run / f"{ENV_ID}.zip", run / ENV_ID / "vecnormalize.pkl"
     out = tmp_path / "bench"
     argv = ["run", "--controllers", f"zoo-ppo={model}", "--vecnormalize", f"zoo-ppo={stats}", *QUICK, "--out", str(out)]
-    assert main(argv) == 0
+    assert main(argv) == 2  # the zoo's statistics are a pickle: refused unless allowed
+    assert main([*argv, "--allow-pickle"]) == 0
     records = ResultsStore(out / RESULTS_FILE).load()
     assert [r["controller"] for r in records] == ["zoo-ppo"] and records[0]["status"] == "ok", records[0]["error"]
     agent = json.loads((out / RUN_FILE).read_text())["agents"]["zoo-ppo"]

@@ -15,6 +15,8 @@ import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from controllers import rl
 from controllers.rl import cli as rl_cli
+from controllers.rl.loading import load_normalizer
+from controllers.rl.train import normalizer_path
 from rmpc_env.spec import EGO_WIDTH_M, ENV_ID
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
@@ -90,10 +92,12 @@ def test_reloaded_policy_acts_exactly_like_the_trained_model(trained):
     policy = rl.RLPolicy(trained.path)
     vec_normalize = trained.vec_normalize
     assert not np.allclose(vec_normalize.obs_rms.var, 1.0)  # statistics were learned
+    export = load_normalizer(normalizer_path(trained.path))  # the data-only export next to the model
     observations = _observations(40)
     policy.reset(observations[0], _default_info())
     for obs in observations:
         features = vec_normalize.normalize_obs(rl.observation_features(obs)[None])
+        np.testing.assert_array_equal(export.normalize_obs(rl.observation_features(obs)[None]), features)
         expected, _ = trained.model.predict(features, deterministic=True)
         action = policy.act(obs)
         assert action.shape == (1,) and action.dtype == np.float32

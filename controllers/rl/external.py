@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -38,8 +37,9 @@ import numpy as np
 
 from controllers.base import PolicyDiagnostics
 from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
+from controllers.rl.loading import load_normalizer, load_sb3_model, stored_shape, stored_space_type
 from rmpc_env._optional import require
-from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS
+from rmpc_env.spec import ACTION_TYPES, CONTROL_INFO_KEY, CONTROL_SETTINGS, ENV_ID
 
 __all__ = ["SB3_ALGORITHMS", "SB3Policy", "detect_algorithm"]
 
@@ -114,18 +114,34 @@ def _space_text(space: gym.Space) -> str:
     return str(space)
 
 
+def _default_spaces(action_type: str) -> tuple[gym.Space, gym.Space]:
+    """The observation and action spaces of the default env with ``action_type``."""
+    import rmpc_env  # noqa: F401  (registers the env id)
+
+    env = gym.make(ENV_ID, config={"action_type": action_type}, disable_env_checker=True)
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
 class SB3Policy:
     """A stable-baselines3 model acting on RmpcLaneChange-v0 (interface of :class:`controllers.base.Policy`).
 
     :param path: the model ``.zip`` (``model.save``; the zoo's ``<env>.zip`` or ``best_model.zip``)
-    :param vecnormalize: the ``VecNormalize`` statistics the model was trained with (the
-        ``vecnormalize.pkl`` of ``VecNormalize.save``), or ``None`` (raw observations)
+    :param vecnormalize: the ``VecNormalize`` statistics the model was trained with (their JSON
+        export, :func:`controllers.rl.loading.load_normalizer`), or ``None`` (raw observations)
     :param action_type: the env ``action_type`` the model was trained with (one of
         ``rmpc_env.spec.ACTION_TYPES``)
     :param control: further ``info["control"]`` settings the model was trained with (keys of
         ``rmpc_env.spec.CONTROL_SETTINGS``), checked at :meth:`reset`
     :param deterministic: act with the mean action (``True``) or sample
+    :param observation_space: the (Dict) observation space of the env the model drives; default: the
+        default env's with ``action_type``
+    :param action_space: that env's action space (same default)
+    :param allow_pickle: unpickle the zip's fields and a pickled ``VecNormalize`` (warned: they can run code)
     :raises FileNotFoundError: a file does not exist
+    :raises controllers.rl.loading.PickleRefused: a file needs unpickling and ``allow_pickle`` is false
     :raises ValueError: a file is not such a model / statistics, or an option is invalid (naming it)
     """
 
@@ -136,6 +152,9 @@ class SB3Policy:
         action_type: str = "steering_rate",
         control: Mapping[str, Any] | None = None,
         deterministic: bool = True,
+        observation_space: gym.Space | None = None,
+        action_space: gym.Space | None = None,
+        allow_pickle: bool = False,
     ) -> None:
         if action_type not in ACTION_TYPES:
             raise ValueError(f"action_type={action_type!r} is not valid; valid: {', '.join(ACTION_TYPES)}")
@@ -148,7 +167,12 @@ class SB3Policy:
         self.control["action_type"] = action_type
         self.deterministic = bool(deterministic)
         self.algorithm = detect_algorithm(self.path)
-        self.model = self._load_model()
+        self.allow_pickle = bool(allow_pickle)
+        if observation_space is None or action_space is None:
+            default_obs, default_action = _default_spaces(action_type)
+            observation_space = default_obs if observation_space is None else observation_space
+            action_space = default_action if action_space is None else action_space
+        self.model = self._load_model(observation_space, action_space)
         space = self.model.observation_space
         if isinstance(space, gym.spaces.Dict):
             self.observation = "dict"
@@ -165,11 +189,23 @@ class SB3Policy:
         self._normalizer = self._load_normalizer(self.vecnormalize) if self.vecnormalize is not None else None
         self.diagnostics: PolicyDiagnostics = {}
 
-    def _load_model(self) -> Any:
+    def _load_model(self, observation_space: gym.Space, action_space: gym.Space) -> Any:
         stable_baselines3 = require("stable_baselines3", "rl", f"loading the stable-baselines3 model {self.path}")
         cls = getattr(stable_baselines3, self.algorithm)
+        data = _read_data(self.path)
+        stored_action = data.get("action_space")
+        if not self.allow_pickle and (
+            stored_space_type(stored_action) not in (None, "Box") or stored_shape(stored_action) not in (None, (1,))
+        ):
+            n = stored_action.get("n") if isinstance(stored_action, dict) else None
+            shown = f"({n})" if isinstance(n, str) and n.isdigit() else f" of shape {stored_shape(stored_action)}"
+            self._refuse_action_space(f"{stored_space_type(stored_action)}{shown}")
+        if stored_space_type(data.get("observation_space")) == "Box" and isinstance(observation_space, gym.spaces.Dict):
+            observation_space = gym.spaces.flatten_space(observation_space)  # a model of the flattened observation
         try:
-            model = cls.load(self.path, device="cpu")
+            model = load_sb3_model(cls, self.path, observation_space, action_space, allow_pickle=self.allow_pickle)
+        except ValueError:
+            raise
         except Exception as error:  # SB3/torch raise many kinds on a damaged or foreign file
             raise ValueError(
                 f"{self.path} could not be loaded as a stable-baselines3 {self.algorithm} model: {error!r}"
@@ -181,29 +217,32 @@ class SB3Policy:
             and np.all(space.low == -1.0)
             and np.all(space.high == 1.0)
         ):
-            raise ValueError(
-                f"{self.path}: action space {space} is not the env's continuous normalized action "
-                "Box(-1.0, 1.0, (1,), float32) (a discrete or multi-dimensional action cannot drive RmpcLaneChange-v0)"
-            )
+            self._refuse_action_space(str(space))
         return model
 
-    def _load_normalizer(self, path: Path) -> Any:
-        VecNormalize = require("stable_baselines3.common.vec_env", "rl", f"loading the VecNormalize file {path}").VecNormalize
+    def _refuse_action_space(self, space: str) -> None:
+        raise ValueError(
+            f"{self.path}: action space {space} is not the env's continuous normalized action "
+            "Box(-1.0, 1.0, (1,), float32) (a discrete or multi-dimensional action cannot drive RmpcLaneChange-v0)"
+        )
 
-        what = "the pickled VecNormalize statistics written by VecNormalize.save (e.g. the zoo's vecnormalize.pkl)"
-        if not path.is_file():
-            raise FileNotFoundError(f"VecNormalize file {path} does not exist; expected {what}")
-        try:
-            with path.open("rb") as handle:
-                normalizer = pickle.load(handle)
-        except Exception as error:  # pickle raises many kinds on a foreign file
-            raise ValueError(f"{path} is not {what}: {error!r}") from None
-        if not isinstance(normalizer, VecNormalize):
-            raise ValueError(f"{path} holds a {type(normalizer).__name__}, not {what}")
-        if normalizer.observation_space != self.model.observation_space:
+    def _load_normalizer(self, path: Path) -> Any:
+        normalizer = load_normalizer(path, allow_pickle=self.allow_pickle)
+        space = self.model.observation_space
+        wanted: Any = (
+            {key: tuple(sub.shape or ()) for key, sub in space.spaces.items()}
+            if isinstance(space, gym.spaces.Dict)
+            else tuple(space.shape)
+        )
+        shapes = normalizer.shapes()
+        if isinstance(shapes, dict) and isinstance(wanted, dict):
+            fits = all(wanted.get(key) == shape for key, shape in shapes.items())
+        else:
+            fits = shapes == wanted
+        if not fits:
             raise ValueError(
-                f"{path}: its statistics are of the observation space {_space_text(normalizer.observation_space)}, "
-                f"the model {self.path} has {_space_text(self.model.observation_space)}"
+                f"{path}: its statistics are of the observation space of shape {shapes}, "
+                f"the model {self.path} has {_space_text(space)}"
             )
         return normalizer
 

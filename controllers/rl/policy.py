@@ -5,6 +5,10 @@ File format: a model file is SB3's own PPO ``.zip`` with one extra member,
 the Dict observation the policy was trained on, so a single file carries everything the
 policy needs (SB3 ignores the extra member when it loads the zip). It is written by
 :func:`controllers.rl.train.save_model`.
+
+Loading unpickles nothing unless ``allow_pickle=True`` (:func:`controllers.rl.loading.load_sb3_model`):
+the model's observation space is the ``Box`` of the stored layout's features, its action space
+the env's normalized ``Box(-1, 1, (1,))``, the weights load with ``weights_only=True``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from controllers.base import PolicyDiagnostics
 from controllers.rl.common import check_trained_setting, control_settings_of_info, timed_prediction
 from controllers.rl.external import detect_algorithm
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, observation_features
+from controllers.rl.loading import load_sb3_model, read_sb3_data, stored_bounds, stored_shape, stored_space_type
 from rmpc_env._optional import require
 from rmpc_env.spec import CONTROL_INFO_KEY, EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
@@ -61,8 +66,11 @@ class RLPolicy:
     :param control: the ``info["control"]`` settings the model was trained for (keys of
         :data:`TRAINED_CONTROL`; default: the default env's); :meth:`reset` refuses an env with others
     :param deterministic: act with the mean action (``True``) or sample from the policy
+    :param allow_pickle: unpickle the zip's pickled fields as SB3 does (warned: the file can run code);
+        by default nothing is unpickled
     :raises MissingExtraError: stable-baselines3 is not installed (the ``rl`` extra)
     :raises FileNotFoundError: the file does not exist
+    :raises controllers.rl.loading.PickleRefused: the file needs unpickling and ``allow_pickle`` is false
     :raises ValueError: the file is not such a model, or was trained on another
         observation/action space
     """
@@ -70,7 +78,11 @@ class RLPolicy:
     action_type = "steering_rate"
 
     def __init__(
-        self, path: str | os.PathLike | None = None, deterministic: bool = True, control: Mapping[str, Any] | None = None
+        self,
+        path: str | os.PathLike | None = None,
+        deterministic: bool = True,
+        control: Mapping[str, Any] | None = None,
+        allow_pickle: bool = False,
     ) -> None:
         require("stable_baselines3", "rl", "the PPO policy (controllers.make('rl-ppo'))")
         self.path = Path(path) if path is not None else DEFAULT_MODEL_PATH
@@ -80,10 +92,10 @@ class RLPolicy:
         if unknown:
             raise ValueError(f"control has unknown key(s) {unknown}; allowed: {sorted(TRAINED_CONTROL)}")
         self._stats = self._read_stats(self.path)
-        self.model = self._load_model(self.path)
-        n_features = int(self.model.observation_space.shape[0])
         self._layout = {key: tuple(shape) for key, shape in self._stats["observation_layout"].items()}
         expected = observation_features({key: np.zeros(shape) for key, shape in self._layout.items()}).shape[0]
+        self.model = self._load_model(self.path, expected, allow_pickle)
+        n_features = int(self.model.observation_space.shape[0])
         mean = np.asarray(self._stats["obs_mean"], dtype=np.float64)
         if n_features != expected or mean.shape != (expected,):
             raise ValueError(
@@ -177,7 +189,7 @@ class RLPolicy:
                 raise ValueError(f"{path}: {STATS_MEMBER} {key!r} must be a finite number > 0, got {value!r}")
 
     @staticmethod
-    def _load_model(path: Path):
+    def _load_model(path: Path, n_features: int, allow_pickle: bool):
         import stable_baselines3
 
         algorithm = detect_algorithm(path)
@@ -186,8 +198,22 @@ class RLPolicy:
                 f"{path} is a {algorithm} model; RLPolicy loads the algorithms rmpc-train-rl trains "
                 f"({', '.join(TRAINED_ALGORITHMS)}); load others with controllers.load_policy(path, vecnormalize=...)"
             )
+        stored = read_sb3_data(path).get("action_space")
+        if (
+            stored_space_type(stored) not in (None, "Box")
+            or stored_shape(stored) not in (None, (1,))
+            or (stored_bounds(stored) not in (None, ([-1.0], [1.0])))
+        ):
+            keys = (":type:", "_shape", "low", "high", "n")
+            shown = {key: stored.get(key) for key in keys} if isinstance(stored, dict) else stored
+            raise ValueError(f"{path}: action space {shown}, expected Box(-1.0, 1.0, (1,), float32)")
+        # the features the policy computes itself, normalized and clipped (prediction reads only the shape)
+        features = gym.spaces.Box(-np.inf, np.inf, shape=(n_features,), dtype=np.float32)
+        action = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         try:
-            model = getattr(stable_baselines3, algorithm).load(path, device="cpu")
+            model = load_sb3_model(getattr(stable_baselines3, algorithm), path, features, action, allow_pickle)
+        except ValueError:
+            raise
         except Exception as error:  # SB3 raises KeyError/ValueError/RuntimeError on foreign zips
             raise ValueError(f"{path} could not be loaded as a stable-baselines3 {algorithm} model: {error!r}") from None
         space = model.action_space

@@ -2,7 +2,10 @@
 
 :func:`train` takes a :class:`TrainConfig` (the hyperparameters and the training
 distribution, with their defaults defined once, there) and writes the model with its
-normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.policy`).
+normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.policy`), and the
+statistics again as the data-only ``VecNormalize`` export next to it (``<model>_vecnormalize.json``,
+:func:`controllers.rl.loading.export_normalizer`: what ``--vecnormalize`` of ``rmpc-bench`` reads).
+No pickle is written.
 
 Training distribution (the RL side; the evaluation uses the env's defaults and reward):
 each episode draws the scenario (a name repeated in ``scenarios`` is drawn more often),
@@ -43,6 +46,7 @@ import numpy as np
 
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
+from controllers.rl.loading import export_normalizer
 from controllers.rl.policy import STATS_MEMBER, RLPolicy
 from controllers.rl.wrappers import (
     MONITOR_INFO_KEYWORDS,
@@ -68,6 +72,7 @@ __all__ = [
     "TRAIN_WARNING_TIME_S",
     "TrainConfig",
     "TrainingResult",
+    "normalizer_path",
     "save_model",
     "train",
 ]
@@ -280,8 +285,14 @@ def _embed_stats(zip_path: Path, stats: Mapping[str, Any]) -> None:
         archive.writestr(STATS_MEMBER, json.dumps(stats))
 
 
+def normalizer_path(model_path: str | os.PathLike) -> Path:
+    """The data-only ``VecNormalize`` export :func:`save_model` writes next to ``model_path``: ``<stem>_vecnormalize.json``."""
+    model_path = Path(model_path)
+    return model_path.with_name(f"{model_path.stem}_vecnormalize.json")
+
+
 def save_model(model, vec_normalize, dict_space: gym.spaces.Dict, path: str | os.PathLike) -> Path:
-    """Save a PPO or SAC model with its ``VecNormalize`` statistics in one ``.zip``.
+    """Save a PPO or SAC model with its ``VecNormalize`` statistics in one ``.zip`` (and in :func:`normalizer_path`).
 
     :param model: the trained ``stable_baselines3.PPO`` or ``SAC``
     :param vec_normalize: the training ``VecNormalize`` wrapper
@@ -297,6 +308,7 @@ def save_model(model, vec_normalize, dict_space: gym.spaces.Dict, path: str | os
     stats = {"features_version": FEATURES_VERSION, "observation_layout": observation_layout(dict_space)}
     stats.update(_normalization_stats(vec_normalize))
     _embed_stats(path, stats)
+    export_normalizer(vec_normalize, normalizer_path(path))
     return path
 
 
