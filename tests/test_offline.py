@@ -158,10 +158,49 @@ def test_cache_roundtrip_corrupt_and_stale(tmp_path):
     np.testing.assert_allclose(fresh.K, first.K, rtol=1e-6)
 
     # tampered values with the right key: fails verification, rebuilt
-    tampered = OfflineTable(first.Q * 3.0, first.Y, first.gamma, first.states, first.interpolable, first.u_max, key=first.key)
+    tampered = OfflineTable(
+        first.Q * 3.0, first.Y, first.gamma, first.states, first.interpolable, first.u_max, key=first.key, design=first.design
+    )
     tampered.save(path)
     with pytest.warns(UserWarning, match="rebuilding"):
         OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, **kwargs)
+
+
+def _tampered_cache(path, **changes) -> None:
+    """Rewrite the cache file ``path`` with some arrays changed, its key and stored design inputs kept."""
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: np.array(data[name]) for name in data.files}
+    for name, change in changes.items():
+        arrays[name] = change(arrays[name])
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize(
+    ("changes", "named"),
+    [
+        ({"u_max": lambda u: u * 1e-9}, "u_max"),
+        ({"u_max": lambda u: u * 1e6}, "u_max"),
+        ({name: (lambda a: a[:0]) for name in ("Q", "Y", "gamma", "states")} | {"interpolable": lambda a: a[:0]}, "levels"),
+        ({name: (lambda a: a[:1]) for name in ("Q", "Y", "gamma", "states")} | {"interpolable": lambda a: a[:0]}, "levels"),
+        ({"states": lambda a: a + np.eye(*a.shape)[::-1] * 1e-12}, "design states"),
+        ({"design_u_max": lambda u: u * 1e-9}, "hash to"),
+        ({"design_Qw": lambda q: q * 2.0}, "hash to"),
+    ],
+    ids=["u_max-1e-9", "u_max-1e6", "zero-levels", "one-level", "changed-state", "design-u_max", "design-weights"],
+)
+def test_a_cache_that_is_not_the_design_s_table_is_rebuilt_naming_what_differs(tmp_path, changes, named):
+    """The same key with other contents: the table's own u_max, its levels, its states or its stored design
+    inputs differ from the design it is looked up for; each is rebuilt with a warning naming it."""
+    first = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path)
+    path = OfflineTable.cache_path(first.key, tmp_path)
+    _tampered_cache(path, **changes)
+    with pytest.warns(UserWarning, match="rebuilding") as caught:
+        rebuilt = OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path)
+    assert named in str(caught[0].message)
+    assert not rebuilt.loaded_from_cache and rebuilt.size == len(STATES)
+    np.testing.assert_array_equal(rebuilt.u_max, first.u_max)
+    np.testing.assert_array_equal(rebuilt.K, first.K)
+    assert OfflineTable.load_or_build(VERTICES, QW, RW, U_MAX, None, STATES, cache_dir=tmp_path).loaded_from_cache
 
 
 @pytest.mark.parametrize("damage", ["truncated", "bad_crc"])
@@ -219,7 +258,7 @@ def test_table_is_certified_level_by_level(table):
 )
 def test_a_table_that_is_not_a_certificate_is_rejected_and_rebuilt(table, tmp_path, tamper, condition):
     Q, Y, gamma = tamper(table.Q, table.Y, table.gamma)
-    bad = OfflineTable(Q, Y, gamma, table.states, table.interpolable, table.u_max, key=table.key)
+    bad = OfflineTable(Q, Y, gamma, table.states, table.interpolable, table.u_max, key=table.key, design=table.design)
     with pytest.raises(LMIError, match=r"level\[\d+\]\." + condition) as err:
         bad.verify(VERTICES, QW, RW, U_MAX, None)
     assert err.value.constraint.split(".")[-1].startswith(condition) and err.value.violation < -1e-9

@@ -31,7 +31,13 @@ and the smallest ellipsoid holding ``x`` is the last one with a value ``<= 1``. 
 ``E_1`` gets the outermost gain with the input saturated and is flagged, never an exception.
 
 Tables are cached on disk (``.npz``, no pickle, written atomically) under a key that
-hashes every design parameter; a corrupt or stale file is rebuilt with a warning.
+hashes every design input (:func:`design_key`: the model's vertices, so the speed, kappa and
+lambda; the weights ``Qw``, ``Rw``; the limits ``u_max``, ``x_max``; the design states, so the
+number of levels; the solver and its options). The file stores those inputs next to the table.
+A cached file is used only if the digest recomputed from its stored inputs is its key and the
+key of the design it is looked up for, the table's own contents match that design (as many
+levels as design states, the same states, the same ``u_max``) and it passes its certificate;
+anything else (corrupt, stale, tampered) is rebuilt with a warning naming what differed.
 """
 
 from __future__ import annotations
@@ -60,17 +66,20 @@ __all__ = [
     "TableLookup",
     "default_cache_dir",
     "design_key",
+    "design_record",
     "geometric_states",
 ]
 
-CACHE_FORMAT_VERSION: int = 4
+CACHE_FORMAT_VERSION: int = 5
 """Bumped whenever the table format, the design algorithm or the solver's numerics change (invalidates
 caches, so that a cached table is the one this code builds).
 2: tables built with the IPM (Clarabel's tables were not certificates) and certified.
 3: the compiled IPM (its gains differ from the numpy IPM's by up to 7e-8). The key does not record
 whether numba compiled the solver: under ``NUMBA_DISABLE_JIT=1`` a table built fresh may differ from a
 cached one in the last digits (both are certified at load).
-4: a level whose IPM solve stalls is re-solved at ``lmi.IPM_RETRY_STEP_FRACTION`` before Clarabel."""
+4: a level whose IPM solve stalls is re-solved at ``lmi.IPM_RETRY_STEP_FRACTION`` before Clarabel.
+5: the file stores the design inputs the key hashes; a load recomputes the key from them and checks
+the table's levels, states and ``u_max`` against the design it is looked up for."""
 
 INTERPOLATION_MARGIN: float = CERTIFICATE_TOL
 """Smallest margin of Wan & Kothare's condition accepted for interpolation: the condition is a
@@ -103,10 +112,47 @@ def geometric_states(direction: Sequence[float] | np.ndarray, start: float, stop
     return scales[:, None] * d[None, :]
 
 
-def _hash_array(h: hashlib._Hash, name: str, a: Any) -> None:
-    a = np.ascontiguousarray(np.asarray(a, dtype=float))
-    h.update(f"{name}:{a.shape}:".encode())
-    h.update(a.tobytes())
+DESIGN_FIELDS: tuple[str, ...] = ("A", "B", "Qw", "Rw", "u_max", "x_max", "states", "solver")
+"""The design inputs a cache file stores (as ``design_<name>``) and :func:`design_key` hashes."""
+
+
+def design_record(
+    vertices: Sequence[tuple[np.ndarray, np.ndarray]],
+    Qw: np.ndarray,
+    Rw: np.ndarray,
+    u_max: np.ndarray,
+    x_max: np.ndarray | None,
+    states: np.ndarray,
+    solver: str,
+    solver_options: dict[str, Any],
+) -> dict[str, np.ndarray]:
+    """The design inputs of a table as arrays (:data:`DESIGN_FIELDS`): float64 arrays, ``A`` (J, n, n) and
+    ``B`` (J, n, m) the vertices, ``x_max`` NaN for none, ``solver`` a JSON string of the solver and its options."""
+    as_float = lambda a: np.ascontiguousarray(np.asarray(a, dtype=float))  # noqa: E731
+    return {
+        "A": as_float([A for A, _ in vertices]),
+        "B": as_float([B for _, B in vertices]),
+        "Qw": as_float(Qw),
+        "Rw": as_float(Rw),
+        "u_max": as_float(u_max),
+        "x_max": as_float(x_max),
+        "states": as_float(states),
+        "solver": np.array(json.dumps({"solver": solver, "options": solver_options}, sort_keys=True, default=str)),
+    }
+
+
+def record_key(record: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of a :func:`design_record` and of the format version."""
+    h = hashlib.sha256()
+    h.update(f"rmpc-env offline table v{CACHE_FORMAT_VERSION}".encode())
+    for name in DESIGN_FIELDS:
+        a = record[name]
+        if name == "solver":
+            h.update(str(a).encode())
+            continue
+        h.update(f"{name}:{a.shape}:".encode())
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
 
 
 def design_key(
@@ -119,16 +165,18 @@ def design_key(
     solver: str,
     solver_options: dict[str, Any],
 ) -> str:
-    """SHA-256 (hex) of every design parameter of a table, and of the format version."""
-    h = hashlib.sha256()
-    h.update(f"rmpc-env offline table v{CACHE_FORMAT_VERSION}".encode())
-    for j, (A, B) in enumerate(vertices):
-        _hash_array(h, f"A{j}", A)
-        _hash_array(h, f"B{j}", B)
-    for name, a in (("Qw", Qw), ("Rw", Rw), ("u_max", u_max), ("x_max", x_max), ("states", states)):
-        _hash_array(h, name, a)
-    h.update(json.dumps({"solver": solver, "options": solver_options}, sort_keys=True, default=str).encode())
-    return h.hexdigest()
+    """SHA-256 (hex) of every design parameter of a table, and of the format version (:func:`record_key`
+    of :func:`design_record`)."""
+    return record_key(design_record(vertices, Qw, Rw, u_max, x_max, states, solver, solver_options))
+
+
+def _differences(stored: dict[str, np.ndarray], wanted: dict[str, np.ndarray]) -> list[str]:
+    """The :data:`DESIGN_FIELDS` whose arrays differ (shape or any bit)."""
+    return [
+        name
+        for name in DESIGN_FIELDS
+        if stored[name].shape != wanted[name].shape or stored[name].tobytes() != wanted[name].tobytes()
+    ]
 
 
 class TableLookup(NamedTuple):
@@ -172,6 +220,8 @@ class OfflineTable:
     :ivar interpolable: (N-1,) Wan & Kothare's condition holds for the pair ``(k, k+1)``
     :ivar u_max: (m,) input bounds
     :ivar key: the design key (:func:`design_key`)
+    :ivar design: the design inputs (:func:`design_record`) of a built or loaded table, ``None`` for one
+        made from arrays (it is then not cached)
     :ivar margins: the certificate's margins (dimensionless, all ``>= -tol``; interpolation
         ``> tol``), ``{"level[k].decrease[j]": ..., "level[k].nesting": ..., "pair[k].interpolation[j]": ...}``;
         set by :meth:`verify` (empty until then)
@@ -188,6 +238,7 @@ class OfflineTable:
         key: str = "",
         build_time_s: float = float("nan"),
         interpolate: bool = True,
+        design: dict[str, np.ndarray] | None = None,
     ) -> None:
         self.Q = np.array(Q, dtype=float)
         self.Y = np.array(Y, dtype=float)
@@ -205,6 +256,7 @@ class OfflineTable:
         self.P = 0.5 * (self.P + np.swapaxes(self.P, 1, 2))
         self.K = np.linalg.solve(self.Q, np.swapaxes(self.Y, 1, 2)).swapaxes(1, 2)
         self.key = str(key)
+        self.design: dict[str, np.ndarray] | None = dict(design) if design is not None else None
         self.build_time_s = float(build_time_s)
         self.interpolate = bool(interpolate)
         self.loaded_from_cache = False
@@ -287,9 +339,10 @@ class OfflineTable:
             gammas.append(sol.gamma)
         Q, Y = np.array(Qs), np.array(Ys)
         interpolable = _interpolation_condition(first.vertices, Q, Y)
-        key = design_key(
+        record = design_record(
             first.vertices, first.Qw, first.Rw, first.u_max, first.x_max, states, first.solver, _key_options(first)
         )
+        key = record_key(record)
         table = cls(
             Q,
             Y,
@@ -300,6 +353,7 @@ class OfflineTable:
             key=key,
             build_time_s=time.perf_counter() - t0,
             interpolate=interpolate,
+            design=record,
         )
         table.verify(vertices, Qw, Rw, u_max, x_max)
         return table
@@ -324,9 +378,11 @@ class OfflineTable:
     ) -> OfflineTable:
         """:meth:`build`, or load the cached table with the same design key.
 
-        A loaded table is certified again (:meth:`verify`). A cache file that cannot be read,
-        holds another key or fails its certificate is rebuilt (with a ``UserWarning`` naming
-        the path and the failing condition) and overwritten atomically.
+        A loaded table must match this design (:meth:`check_design`) and is certified again
+        (:meth:`verify`). A cache file that cannot be read, holds another key, whose stored
+        design inputs do not hash to its key, whose contents differ from this design or that
+        fails its certificate is rebuilt (with a ``UserWarning`` naming the path and what
+        differed or failed) and overwritten atomically.
 
         :param cache_dir: directory of the cache (default :func:`default_cache_dir`)
         :param use_cache: ``False``: always build, never touch the disk
@@ -334,7 +390,7 @@ class OfflineTable:
         options = _problem_options(solver, solver_options, fallback_solver, fallback_options)
         problem = KothareProblem(vertices, Qw, Rw, u_max, x_max, **options)
         states_arr = np.asarray(states, dtype=float)
-        key = design_key(
+        record = design_record(
             problem.vertices,
             problem.Qw,
             problem.Rw,
@@ -344,6 +400,7 @@ class OfflineTable:
             problem.solver,
             _key_options(problem),
         )
+        key = record_key(record)
         kwargs: _BuildOptions = {
             "solver": solver,
             "solver_options": solver_options,
@@ -357,6 +414,7 @@ class OfflineTable:
         if path.exists():
             try:
                 table = cls.load(path, expected_key=key, interpolate=interpolate)
+                table.check_design(record)
                 table.verify(vertices, Qw, Rw, u_max, x_max)
                 table.loaded_from_cache = True
                 return table
@@ -377,24 +435,27 @@ class OfflineTable:
 
     # ---------------------------------------------------------------- storage
     def save(self, path: str | os.PathLike) -> None:
-        """Write the table to ``path`` (``.npz``) atomically: a temporary file, then ``os.replace``."""
+        """Write the table and its design inputs to ``path`` (``.npz``) atomically: a temporary file, then
+        ``os.replace``. A table without :attr:`design` is written without them (and is refused as a cache)."""
         path = Path(path)
+        design = {f"design_{name}": a for name, a in (self.design or {}).items()}
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f,
-                    format_version=np.array(CACHE_FORMAT_VERSION),
-                    key=np.array(self.key),
-                    Q=self.Q,
-                    Y=self.Y,
-                    gamma=self.gamma,
-                    states=self.states,
-                    interpolable=self.interpolable,
-                    u_max=self.u_max,
-                    build_time_s=np.array(self.build_time_s),
-                )
+                arrays: dict[str, np.ndarray] = {
+                    "format_version": np.array(CACHE_FORMAT_VERSION),
+                    "key": np.array(self.key),
+                    "Q": self.Q,
+                    "Y": self.Y,
+                    "gamma": self.gamma,
+                    "states": self.states,
+                    "interpolable": self.interpolable,
+                    "u_max": self.u_max,
+                    "build_time_s": np.array(self.build_time_s),
+                    **design,
+                }
+                np.savez(f, **arrays)  # type: ignore[arg-type]
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)
@@ -407,21 +468,63 @@ class OfflineTable:
     def load(cls, path: str | os.PathLike, expected_key: str | None = None, interpolate: bool = True) -> OfflineTable:
         """Read a table written by :meth:`save` (``allow_pickle=False``).
 
-        :raises ValueError: wrong format version, another design key, or inconsistent arrays
+        :param expected_key: the key of the design the table is looked up for (``None``: any); the
+            file must then hold its design inputs, and they must hash to its key
+        :raises ValueError: wrong format version, no design inputs or ones that do not hash to the
+            stored key, another design key, or inconsistent arrays
         """
         with np.load(Path(path), allow_pickle=False) as data:
             version = int(data["format_version"])
             if version != CACHE_FORMAT_VERSION:
                 raise ValueError(f"format version {version}, expected {CACHE_FORMAT_VERSION}")
             key = str(data["key"])
-            if expected_key is not None and key != expected_key:
-                raise ValueError(f"stale cache: key {key[:12]}... differs from the design key {expected_key[:12]}...")
             arrays = {name: np.array(data[name]) for name in ("Q", "Y", "gamma", "states", "interpolable", "u_max")}
             build_time = float(data["build_time_s"])
+            stored = [f"design_{name}" for name in DESIGN_FIELDS if f"design_{name}" in data.files]
+            design = (
+                {name: np.array(data[f"design_{name}"]) for name in DESIGN_FIELDS}
+                if len(stored) == len(DESIGN_FIELDS)
+                else None
+            )
+        if expected_key is not None:
+            if design is None:
+                raise ValueError("the file holds no design inputs (a table not built by OfflineTable.build)")
+            if design["solver"].dtype.kind != "U" or any(design[n].dtype.kind != "f" for n in DESIGN_FIELDS[:-1]):
+                raise ValueError("its design inputs are not float arrays and a solver string")
+            digest = record_key(design)
+            if digest != key:
+                raise ValueError(
+                    f"tampered cache: its design inputs hash to {digest[:12]}..., not to its stored key {key[:12]}..."
+                )
+            if key != expected_key:
+                raise ValueError(f"stale cache: key {key[:12]}... differs from the design key {expected_key[:12]}...")
         for name, a in arrays.items():
             if a.dtype.kind not in "fb" or not np.all(np.isfinite(a.astype(float))):
                 raise ValueError(f"array {name!r} is not finite numbers")
-        return cls(**arrays, key=key, build_time_s=build_time, interpolate=interpolate)
+        return cls(**arrays, key=key, build_time_s=build_time, interpolate=interpolate, design=design)
+
+    def check_design(self, record: dict[str, np.ndarray]) -> None:
+        """The table must be the one of the design ``record`` (:func:`design_record`): its stored design
+        inputs equal ``record``, it has one level per design state, and its design states and ``u_max``
+        are the design's, bit for bit.
+
+        :raises ValueError: naming every input or content that differs
+        """
+        if self.design is None:
+            raise ValueError("the table holds no design inputs")
+        differ = [f"design input {name}" for name in _differences(self.design, record)]
+        states = record["states"]
+        if self.size != states.shape[0]:
+            differ.append(f"number of levels ({self.size}, the design has {states.shape[0]})")
+        elif self.states.shape != states.shape or not np.array_equal(self.states, states):
+            rows: list[int] = []
+            if self.states.shape == states.shape:
+                rows = [int(k) for k in np.flatnonzero(np.any(self.states != states, axis=1))]
+            differ.append(f"design states (levels {rows})" if rows else "design states")
+        if self.u_max.shape != record["u_max"].shape or not np.array_equal(self.u_max, record["u_max"]):
+            differ.append(f"u_max ({self.u_max.tolist()}, the design has {record['u_max'].tolist()})")
+        if differ:
+            raise ValueError("the table is not the one of this design: " + "; ".join(differ) + " differ(s)")
 
     def verify(
         self,
