@@ -9,12 +9,21 @@ tool. Non-finite floats are written as JSON's ``NaN`` / ``Infinity`` extensions 
 
 Per-step series are stored compactly by :func:`encode_array` (zlib + base64, optionally
 quantized to :data:`SERIES_QUANTA`) and read back by :func:`decode_series`.
+
+Every line is validated when it is read (:func:`record_problem`): the types of the fields, a
+known scenario and a controller label of :data:`controllers.agents.LABEL_PATTERN`, a finite
+``mu > 0``, the :data:`REQUIRED_METRICS` of an ``ok`` record (which must have metrics), numbers
+as metric values, and series and timings that decode. A broken line is skipped with the same
+counted warning as a line that is not JSON; a record of another env config than the run's is
+refused with its own counted warning naming the configs, never mixed in.
 """
 
 from __future__ import annotations
 
 import base64
+import binascii
 import json
+import math
 import os
 import warnings
 import zlib
@@ -25,6 +34,7 @@ from typing import Any, Literal, NotRequired, TypedDict, cast
 import numpy as np
 
 __all__ = [
+    "REQUIRED_METRICS",
     "SERIES_QUANTA",
     "TIMING_SERIES",
     "EncodedArray",
@@ -32,6 +42,7 @@ __all__ = [
     "Metrics",
     "RecordKey",
     "ResultsStore",
+    "RunFileError",
     "Snapshot",
     "decode_array",
     "decode_record",
@@ -40,7 +51,9 @@ __all__ = [
     "encode_array",
     "encode_record",
     "jsonable",
+    "load_run_info",
     "record_key",
+    "record_problem",
 ]
 
 RecordKey = tuple[str, str, float, int]
@@ -131,15 +144,129 @@ def record_key(record: Mapping[str, Any]) -> RecordKey:
 
 
 def is_record(value: Any) -> bool:
-    """Whether a decoded JSON value has the shape of an episode record (its key fields and status)."""
-    if not isinstance(value, dict):
-        return False
+    """Whether a decoded JSON value is a valid episode record (:func:`record_problem` finds nothing)."""
+    return record_problem(value) is None
+
+
+REQUIRED_METRICS: dict[str, type] = {"success": bool, "steps": int}
+"""The metrics every ``ok`` record has (the report counts successes and steps), with their type."""
+
+RUN_FILE_NAME = "run.json"
+"""The run's description next to ``episodes.jsonl`` (``benchmarks.report.RUN_FILE``), where the run's env config is."""
+
+
+class RunFileError(ValueError):
+    """A ``run.json`` that is not the JSON object ``rmpc-bench run`` writes (the message names the file)."""
+
+
+def load_run_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``run.json`` at ``path`` (``{}`` if there is none).
+
+    :raises RunFileError: not readable, not JSON, not an object, or an ``env_config`` that is not an object
+    """
+    path = Path(path)
+    if not path.exists():
+        return {}
     try:
-        record_key(value)
-    except (KeyError, TypeError, ValueError):
-        return False
-    metrics = value.get("metrics")
-    return isinstance(value.get("status"), str) and (metrics is None or isinstance(metrics, dict))
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise RunFileError(f"{path} is not a readable JSON file ({error}); delete it or restore it") from None
+    if not isinstance(info, dict):
+        raise RunFileError(f"{path} holds a JSON {type(info).__name__}, not the object rmpc-bench run writes")
+    if not isinstance(info.get("env_config", {}), dict):
+        raise RunFileError(f"{path}: 'env_config' is not a JSON object")
+    return info
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _encoded_problem(name: str, value: Any) -> str | None:
+    """Why the :class:`EncodedArray` ``value`` does not decode, or None."""
+    if not isinstance(value, Mapping) or not isinstance(value.get("zlib_b64"), str):
+        return f"{name} is not an encoded array"
+    shape = value.get("shape")
+    if not (isinstance(shape, list) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
+        return f"{name} has no valid shape"
+    try:
+        decode_array(value)
+    except (binascii.Error, zlib.error, ValueError, KeyError, TypeError) as error:
+        return f"{name} does not decode ({type(error).__name__}: {error})"
+    return None
+
+
+def _key_problem(value: dict[str, Any]) -> str | None:
+    """Why the key fields, env config, status or error of a record are not valid, or None."""
+    from controllers.agents import LABEL_PATTERN
+    from rmpc_env.spec import SCENARIOS
+
+    missing = [key for key in ("controller", "scenario", "mu", "seed", "env_config", "status") if key not in value]
+    if missing:
+        return f"no {missing}"
+    controller, scenario, mu, seed = (value[key] for key in ("controller", "scenario", "mu", "seed"))
+    problems = [
+        (not isinstance(controller, str) or not LABEL_PATTERN.fullmatch(controller), "is not a controller label"),
+        (scenario not in SCENARIOS, f"is not one of {', '.join(SCENARIOS)}"),
+        (not _number(mu) or not (math.isfinite(mu) and mu > 0), "is not a finite number > 0"),
+        (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0, "is not an integer >= 0"),
+        (not isinstance(value["env_config"], dict), "is not an object"),
+        (value["status"] not in ("ok", "failed"), "is neither 'ok' nor 'failed'"),
+        (not (value.get("error") is None or isinstance(value["error"], str)), "is not a string"),
+    ]
+    names = ("controller", "scenario", "mu", "seed", "env_config", "status", "error")
+    for name, (bad, why) in zip(names, problems, strict=True):
+        if bad:
+            return f"{name} {value.get(name)!r:.40} {why}"
+    return None
+
+
+def _metrics_problem(status: str, metrics: Any) -> str | None:
+    """Why the metrics of a record of ``status`` are not valid, or None."""
+    if metrics is None:
+        return "status ok without metrics" if status == "ok" else None
+    if not isinstance(metrics, dict):
+        return "metrics is not an object"
+    bad = sorted(key for key, v in metrics.items() if not isinstance(v, (int, float)))
+    if bad:
+        return f"metric(s) {bad[:3]} are not numbers"
+    if status != "ok":
+        return None
+    absent = [key for key in REQUIRED_METRICS if key not in metrics]
+    if absent:
+        return f"metrics lack {absent}"
+    for key, kind in REQUIRED_METRICS.items():
+        v = metrics[key]
+        wrong = not isinstance(v, bool) if kind is bool else isinstance(v, bool) or not isinstance(v, kind)
+        if wrong:
+            return f"metric {key!r} is {v!r:.40}, not a {kind.__name__}"
+    return None
+
+
+def _arrays_problem(value: dict[str, Any]) -> str | None:
+    """Why the series, timings or snapshot of a record are not valid (an array that does not decode), or None."""
+    for group in ("series", "timings"):
+        arrays = value.get(group)
+        if arrays is None:
+            continue
+        if not isinstance(arrays, dict):
+            return f"{group} is not an object"
+        for name, encoded in arrays.items():
+            if (isinstance(encoded, Mapping) and "zlib_b64" in encoded) or group == "timings":
+                problem = _encoded_problem(f"{group}[{name!r}]", encoded)
+                if problem is not None:
+                    return problem
+    snapshot = value.get("snapshot")
+    if snapshot is not None and not (isinstance(snapshot, dict) and isinstance(snapshot.get("obs"), dict)):
+        return "snapshot is not an object with an 'obs' object"
+    return None
+
+
+def record_problem(value: Any) -> str | None:
+    """Why a decoded JSON value is not a valid episode record, or None if it is one (see the module docstring)."""
+    if not isinstance(value, dict):
+        return f"a JSON {type(value).__name__}, not an object"
+    return _key_problem(value) or _metrics_problem(value["status"], value.get("metrics")) or _arrays_problem(value)
 
 
 # --------------------------------------------------------------------------- compact arrays
@@ -279,22 +406,41 @@ class ResultsStore:
     """Append-only JSONL file of episode records, one flushed line per episode.
 
     :param path: the JSONL file (created with its directory on first append)
+    :param env_config: the run's env config, which every record must have; ``None``: the
+        ``env_config`` of ``run.json`` next to the file if there is one, else the first valid record's
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], env_config: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
+        self.env_config = dict(env_config) if env_config is not None else None
+        self.refused: list[tuple[int, dict[str, Any]]] = []
+        """``(line number, env config)`` of the records the last :meth:`load` refused for their env config."""
 
-    def load(self) -> list[EpisodeRecord]:
-        """All complete records in file order.
+    def _expected_env_config(self) -> dict[str, Any] | None:
+        if self.env_config is not None:
+            return self.env_config
+        run = load_run_info(self.path.parent / RUN_FILE_NAME)
+        return dict(run["env_config"]) if "env_config" in run else None
 
-        A line that is not an episode record (a truncated line of an interrupted write, a
-        corrupt line, valid JSON of another shape) is skipped with one ``UserWarning`` that
-        counts them and names their line numbers.
+    def load(self, warn: bool = True) -> list[EpisodeRecord]:
+        """All valid records of the run's env config, in file order.
+
+        A line that is not a valid episode record (a truncated line of an interrupted write, a
+        corrupt line, valid JSON of another shape, a record that fails :func:`record_problem`) is
+        skipped with one ``UserWarning`` that counts them and names their line numbers and the
+        first problem. A record of another env config is refused (:attr:`refused`) with one
+        ``UserWarning`` that counts them and names both configs.
+
+        :param warn: emit the warnings (``False``: the caller reports :attr:`refused` itself)
+        :raises RunFileError: the ``run.json`` next to the file is broken (only without ``env_config``)
         """
+        self.refused = []
         if not self.path.exists():
             return []
+        expected = self._expected_env_config()
         records = []
         skipped: list[int] = []
+        first_problem = ""
         with self.path.open("r", encoding="utf-8", errors="replace") as handle:
             for number, line in enumerate(handle, start=1):
                 line = line.strip()
@@ -303,17 +449,34 @@ class ResultsStore:
                 try:
                     record = decode_record(line)
                 except json.JSONDecodeError:
+                    problem: str | None = "not one complete JSON value"
+                else:
+                    problem = record_problem(record)
+                if problem is not None:
                     skipped.append(number)
+                    first_problem = first_problem or f"line {number}: {problem}"
                     continue
-                if not is_record(record):
-                    skipped.append(number)
+                if expected is None:
+                    expected = dict(record["env_config"])
+                if record["env_config"] != expected:
+                    self.refused.append((number, dict(record["env_config"])))
                     continue
                 records.append(record)
-        if skipped:
+        if skipped and warn:
             shown = ", ".join(map(str, skipped[:10])) + (", ..." if len(skipped) > 10 else "")
             warnings.warn(
                 f"{self.path}: skipped {len(skipped)} line(s) that are not episode records "
-                f"(truncated, corrupt or of another shape; line {shown}); their episodes count as not run",
+                f"(truncated, corrupt or invalid; line {shown}; first problem at {first_problem}); "
+                "their episodes count as not run",
+                UserWarning,
+                stacklevel=2,
+            )
+        if self.refused and warn:
+            lines = ", ".join(str(n) for n, _ in self.refused[:10]) + (", ..." if len(self.refused) > 10 else "")
+            warnings.warn(
+                f"{self.path}: refused {len(self.refused)} record(s) of another env config "
+                f"(line {lines}: {json.dumps(self.refused[0][1])}); the run's is {json.dumps(expected)}; "
+                "they are not mixed in (their episodes count as not run)",
                 UserWarning,
                 stacklevel=2,
             )

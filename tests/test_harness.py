@@ -30,7 +30,7 @@ def _fake(task: EpisodeTask) -> dict:
         "env_config": dict(task.env_config),
         "status": "ok",
         "error": None,
-        "metrics": {"success": True},
+        "metrics": {"success": True, "steps": 1},
         "series": None,
     }
 

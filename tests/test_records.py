@@ -148,19 +148,25 @@ def test_a_record_survives_the_jsonl_round_trip(tmp_path: Path):
     assert decode_timings({k: v for k, v in first.items() if k != "timings"}) is None
 
 
+def _minimal(seed: int, **fields: Any) -> dict[str, Any]:
+    """The smallest valid record: its key, env config, status and the required metrics."""
+    record = {"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": seed, "env_config": {}, "status": "ok"}
+    return record | {"error": None, "metrics": {"success": True, "steps": 10}} | fields
+
+
 def test_failed_episodes_are_kept_unless_retried(tmp_path: Path):
     store = ResultsStore(tmp_path / "episodes.jsonl")
-    store.append({"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 0, "status": "failed", "error": "boom"})
+    store.append(_minimal(0, status="failed", error="boom", metrics=None))
     assert store.finished_keys() == {("lqr", "normal", 1.0, 0)}
     assert store.finished_keys(retry_failed=True) == set()
 
 
 def test_an_append_after_a_truncated_line_starts_a_new_line(tmp_path: Path):
     store = ResultsStore(tmp_path / "episodes.jsonl")
-    store.append({"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 0, "status": "ok"})
+    store.append(_minimal(0))
     with store.path.open("a") as handle:
         handle.write('{"controller": "lqr", "scen')  # the process died in the middle of a line
-    store.append({"controller": "lqr", "scenario": "normal", "mu": 1.0, "seed": 1, "status": "ok"})
+    store.append(_minimal(1))
     assert [r["seed"] for r in store.load()] == [0, 1]
 
 
