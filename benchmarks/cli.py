@@ -24,6 +24,7 @@ preset. ``run.json`` records the preset and the flags that overrode it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -114,12 +115,15 @@ def _controller_names() -> tuple[str, ...]:
 
 
 def _mu(text: str) -> float:
+    from rmpc_env.config import ROAD_MU_RANGE
+
+    lo, hi = ROAD_MU_RANGE
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: expected a number in (0, 1.2]") from None
-    if not (math.isfinite(value) and 0.0 < value <= 1.2):
-        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: road adhesion must be in (0, 1.2]")
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: expected a number in [{lo:g}, {hi:g}]") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: road adhesion must be in [{lo:g}, {hi:g}]")
     return value
 
 
@@ -238,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_mu,
         default=None,
         metavar="MU",
-        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]})",
+        help=f"road adhesion values in [0.05, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]})",
     )
     run.add_argument(
         "--seeds",
@@ -308,6 +312,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=SERIES_CHOICES,
         default=None,
         help="keep per-step series (for the figures) for the first seed (default), all seeds, or none",
+    )
+    run.add_argument(
+        "--episode-timeout",
+        type=_positive_float,
+        default=None,
+        metavar="S",
+        help="end an episode that runs longer than S seconds (wall clock) with a failed record (default: no limit)",
     )
     run.add_argument("--retry-failed", action="store_true", help="run again the episodes recorded as failed")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -405,6 +416,8 @@ def _unserved_env_config(specs: Sequence[AgentSpec], env_config: dict[str, Any],
             policy.reset(obs, info)
         except ValueError as error:
             problems.append(f"{spec.label!r} cannot drive it: {error}")
+        except (Exception, SystemExit) as error:  # the agent's own code failed: not the env config's doing
+            return f"--controllers {spec.label}: the agent failed when probed on the env ({type(error).__name__}: {error})"
         finally:
             env.close()
     if not problems:
@@ -526,6 +539,7 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
         "env_config": env_config,
         "preset": args.preset,
         "preset_overrides": _preset_overrides(args, preset) if preset is not None else [],
+        "episode_timeout": args.episode_timeout,
     }
 
 
@@ -553,6 +567,7 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
                 keep_series=series == "all" or (series == "first" and seed == first_seed),
                 record_path=video,
                 agent=agents.get(controller),
+                timeout_s=selection.get("episode_timeout"),
             )
         )
     tasks.sort(key=lambda t: -_COST.get(t.controller, _COST["rl-ppo"] if t.agent is not None else 1.0))
@@ -566,6 +581,13 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if missing_ray is not None:
         print(f"error: {missing_ray}", file=sys.stderr)
         return 2
+    if args.ray_address is not None:
+        from benchmarks.executors import ray_address_problem
+
+        problem = ray_address_problem(args.ray_address)
+        if problem is not None:
+            print(f"error: --ray-address {args.ray_address}: {problem}", file=sys.stderr)
+            return 2
     try:
         selection = _selection(args)
     except ValueError as error:
@@ -603,28 +625,51 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         lock.close()
 
 
-def _lock_out(out: Path) -> Any:
-    """Take the exclusive lock of ``out`` (``out/.rmpc-bench.lock``, held until closed).
+class _RunLock:
+    """The lock of a ``--out`` directory: ``flock`` on the directory itself (so deleting the lock file
+    does not release it) and the lock file naming the run that holds it."""
 
-    :return: the open lock file, or a message naming the run that holds it
+    def __init__(self, directory_fd: int, note: Any) -> None:
+        self.directory_fd, self.note = directory_fd, note
+
+    def close(self) -> None:
+        import fcntl
+
+        with contextlib.suppress(OSError):
+            self.note.close()
+        with contextlib.suppress(OSError):
+            fcntl.flock(self.directory_fd, fcntl.LOCK_UN)
+        os.close(self.directory_fd)
+
+
+def _lock_out(out: Path) -> Any:
+    """Take the exclusive lock of ``out`` (``flock`` of the directory, held until closed; ``out/.rmpc-bench.lock``
+    says who holds it).
+
+    :return: the lock (``close()`` releases it), or a message naming the run that holds it
     """
     import fcntl
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / LOCK_FILE
-    handle = path.open("a+", encoding="utf-8")
+    directory_fd = os.open(out, os.O_RDONLY)
     try:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(directory_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
-        handle.seek(0)
-        holder = handle.read().strip() or "unknown"
-        handle.close()
+        os.close(directory_fd)
+        try:
+            holder = path.read_text(encoding="utf-8").strip() or "unknown"
+        except OSError:
+            holder = "unknown: its lock file was deleted"
         return f"--out {out} is in use by another rmpc-bench run ({holder}); wait for it to finish or choose another --out"
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}\n")
-    handle.flush()
-    return handle
+    try:
+        note = path.open("w", encoding="utf-8")
+        note.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}\n")
+        note.flush()
+    except OSError as error:
+        os.close(directory_fd)
+        return f"--out {out}: cannot write its lock file {path} ({error})"
+    return _RunLock(directory_fd, note)
 
 
 def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selection: dict[str, Any], out: Path) -> int:
@@ -633,11 +678,11 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     from benchmarks.records import ResultsStore
     from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
 
-    store = ResultsStore(out / RESULTS_FILE)
-    mismatched = [r for r in store.load() if (r.get("env_config") or {}) != selection["env_config"]]
-    if mismatched:
+    store = ResultsStore(out / RESULTS_FILE, env_config=selection["env_config"])
+    store.load(warn=False)
+    if store.refused:
         parser.error(
-            f"--out {out} holds episodes run with env config {json.dumps(mismatched[0].get('env_config') or {})}, "
+            f"--out {out} holds episodes run with env config {json.dumps(store.refused[0][1])}, "
             f"this run uses {json.dumps(selection['env_config'])}; choose another --out to keep results comparable"
         )
     from controllers.agents import describe_agent
@@ -660,7 +705,11 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         parser.error(problem)
     agents_info = {label: describe_agent(spec, loaded[label]) for spec in specs if (label := spec.label) in loaded}
     tasks = _tasks(selection, selection["series"], args.video_format if args.record else None, out.resolve())
-    executor = make_executor(args.executor, args.workers, args.ray_address)
+    try:
+        executor = make_executor(args.executor, args.workers, args.ray_address)
+    except ValueError as error:  # a Ray address nothing answers at
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     started = time.perf_counter()
     try:
         records = run_sweep(tasks, store, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
@@ -669,6 +718,13 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         return 130
     except WorkerPoolBroken as error:
         print(f"error: {error} ({store.path})", file=sys.stderr)
+        return 1
+    except OSError as error:  # disk full, a read-only or vanished --out: the appended records are on disk
+        print(
+            f"\nerror: cannot write to {out} ({error}); the episodes recorded before are kept in {store.path}: "
+            "free space or fix --out, then run the same command again to resume",
+            file=sys.stderr,
+        )
         return 1
     wall = time.perf_counter() - started
     run_info = {
@@ -690,9 +746,19 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         "notes": notes,
         "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
     try:
+        (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
         build_report(out)
+    except ValueError as error:  # a broken run.json (named) or records the report cannot read
+        print(f"error: the report of {out} was not written: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        print(
+            f"error: cannot write the report into {out} ({error}); the episodes are kept in {store.path}: "
+            f"free space, then rebuild it with: rmpc-bench report {out}",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt:
         print(
             f"\ninterrupted while writing the report: the episodes are in {store.path}; "
@@ -725,6 +791,9 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         figures = build_report(args.dir, figures=not args.no_figures)
     except FileNotFoundError as error:
         parser.error(str(error))
+    except ValueError as error:  # a broken run.json (named) or records the report cannot read
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(
             f"\ninterrupted: the report of {args.dir} is incomplete; run again: rmpc-bench report {args.dir}", file=sys.stderr
@@ -753,8 +822,12 @@ def _compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     print(text, end="")
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text, encoding="utf-8")
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text, encoding="utf-8")
+        except OSError as error:
+            print(f"error: cannot write --out {args.out} ({type(error).__name__}: {error})", file=sys.stderr)
+            return 2
     return 1 if args.fail_on_worse and any(c.verdict == "worse" for c in changes) else 0
 
 

@@ -1,7 +1,9 @@
 """Executors: run a list of episode tasks and yield their records as they finish.
 
-- ``local``: a :class:`concurrent.futures.ProcessPoolExecutor` over the cores (in-process
-  when ``workers == 1``);
+- ``local``: a pool of worker processes over the cores (in-process when ``workers == 1``),
+  each running one episode at a time, so a worker that dies in an episode (``os._exit``, a
+  crash, out of memory) or outlives the episode's timeout (killed) gives that episode a failed
+  record and is replaced, and the sweep goes on;
 - ``ray``: the same :func:`benchmarks.harness.run_episode` as Ray tasks, on the cluster at
   ``address`` or on a local instance started for the sweep.
 
@@ -11,21 +13,31 @@ or the number of workers (except the measured times).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
+from multiprocessing.connection import Connection, wait
+from typing import Any
 
 from threadpoolctl import threadpool_limits
 
-from benchmarks.harness import EpisodeTask, run_episode
+from benchmarks.harness import EpisodeTask, failed_record, make_env, run_episode, user_interrupts
 from benchmarks.records import EpisodeRecord
 from rmpc_env._optional import check_installed, require
 
-__all__ = ["EXECUTOR_NAMES", "Executor", "WorkerPoolBroken", "local_executor", "make_executor", "ray_executor"]
+__all__ = [
+    "EXECUTOR_NAMES",
+    "RAY_CONNECT_TIMEOUT_S",
+    "Executor",
+    "WorkerPoolBroken",
+    "local_executor",
+    "make_executor",
+    "ray_address_problem",
+    "ray_executor",
+]
 
 EXECUTOR_NAMES: tuple[str, ...] = ("local", "ray")
 """Names accepted by :func:`make_executor` (and ``rmpc-bench run --executor``)."""
@@ -40,7 +52,12 @@ _SINGLE_THREAD_ENV = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS
 
 
 class WorkerPoolBroken(RuntimeError):
-    """A worker process of the local pool died; the sweep stops (and can be resumed)."""
+    """The local pool cannot start its worker processes; the sweep stops (and can be resumed)."""
+
+
+TIMEOUT_GRACE_S = 5.0
+"""How long after its episode's timeout a worker is killed (its own ``SIGALRM`` ends the episode first,
+unless the agent hangs where Python cannot interrupt it)."""
 
 
 PARENT_POLL_S = 1.0
@@ -74,28 +91,132 @@ def _init_worker(parent_pid: int | None = None) -> None:
         _watch_parent(parent_pid)
 
 
-def _crashed_record(task: EpisodeTask, error: BaseException) -> EpisodeRecord:
-    """Record of an episode whose task raised outside :func:`run_episode`'s own handler
-    (a Ray worker that died in this episode, an unpicklable result)."""
-    return {
-        "controller": task.controller,
-        "scenario": task.scenario,
-        "mu": float(task.mu),
-        "seed": int(task.seed),
-        "env_config": dict(task.env_config),
-        "status": "failed",
-        "error": f"worker failed: {type(error).__name__}: {error}",
-        "metrics": None,
-        "series": None,
-        "snapshot": None,
-        "wall_time_s": float("nan"),
-    }
+def _crashed_record(task: EpisodeTask, error: BaseException | str) -> EpisodeRecord:
+    """Record of an episode whose task failed outside :func:`run_episode`'s own handler
+    (a worker process that died or was killed in this episode, an unpicklable result)."""
+    reason = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
+    return failed_record(task, f"worker failed: {reason}")
+
+
+def _worker_main(connection: Connection, parent_pid: int) -> None:
+    """A pool worker: run the episode tasks it receives, send back each record; ``None`` ends it."""
+    _init_worker(parent_pid)
+    with contextlib.suppress(Exception):  # the first env's imports, before the first episode's timeout runs
+        make_env(EpisodeTask("lqr", "normal", 1.0, 0)).close()
+
+    with user_interrupts(), contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: the parent stops the sweep
+        while True:
+            try:
+                task = connection.recv()
+            except (EOFError, OSError):
+                return
+            if task is None:
+                return
+            connection.send(("started", None))
+            record = run_episode(task)
+            try:
+                connection.send(("record", record))
+            except Exception as error:  # an unpicklable result
+                connection.send(("record", _crashed_record(task, error)))
+
+
+class _Worker:
+    """One worker process of the local pool and the task it runs."""
+
+    def __init__(self, context: Any) -> None:
+        self.connection, child = context.Pipe()
+        self.process = context.Process(target=_worker_main, args=(child, os.getpid()), daemon=True)
+        self.process.start()
+        child.close()
+        self.task: EpisodeTask | None = None
+        self.started: float | None = None
+        """``time.monotonic()`` when the worker started the task's episode (None before it says so)."""
+
+    def give(self, task: EpisodeTask) -> None:
+        self.task, self.started = task, None
+        self.connection.send(task)
+
+    def overdue(self, now: float) -> bool:
+        """The task's episode started (the worker said so) longer ago than its timeout and the grace."""
+        timeout = self.task.timeout_s if self.task is not None else None
+        return timeout is not None and self.started is not None and now - self.started > timeout + TIMEOUT_GRACE_S
+
+    def stop(self, kill: bool = False) -> None:
+        if kill:
+            self.process.kill()
+        else:
+            with contextlib.suppress(OSError, ValueError):
+                self.connection.send(None)
+        self.process.join(timeout=5.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout=5.0)
+        self.connection.close()
+
+
+def _outcome(worker: _Worker, ready: list[Any], now: float) -> tuple[EpisodeRecord | None, bool]:
+    """The record of ``worker``'s task if it ended (sent one, died or is overdue: then killed), and whether
+    the worker must be replaced; ``(None, False)`` while it runs."""
+    task = worker.task
+    assert task is not None
+    if worker.connection in ready or worker.process.sentinel in ready:
+        try:
+            message = worker.connection.recv() if worker.connection.poll() else None
+        except (EOFError, OSError):
+            message = None
+        if message is not None and message[0] == "started":
+            worker.started = now
+            return None, False
+        if message is not None:
+            return message[1], False
+        worker.process.join(timeout=5.0)  # the process ended without a record
+        return _crashed_record(task, f"the worker process exited with code {worker.process.exitcode}"), True
+    if worker.overdue(now):
+        reason = f"the episode ran longer than its timeout of {task.timeout_s:g} s; the worker was killed"
+        return _crashed_record(task, reason), True
+    return None, False
+
+
+def _pool(tasks: list[EpisodeTask], count: int) -> Iterator[EpisodeRecord]:
+    """Run ``tasks`` on ``count`` worker processes, one episode each at a time; yield records as they finish."""
+    context = get_context("spawn")
+    queue = list(reversed(tasks))
+    workers: list[_Worker] = []
+    try:
+        try:
+            workers.extend(_Worker(context) for _ in range(min(count, len(tasks))))
+        except OSError as error:
+            raise WorkerPoolBroken(f"cannot start a worker process ({error})") from error
+        for worker in workers:
+            worker.give(queue.pop())
+        while any(worker.task is not None for worker in workers):
+            busy = [worker for worker in workers if worker.task is not None]
+            ready = wait([w.connection for w in busy] + [w.process.sentinel for w in busy], timeout=1.0)
+            now = time.monotonic()
+            for index, worker in enumerate(list(workers)):
+                if worker.task is None:
+                    continue
+                record, replace = _outcome(worker, list(ready), now)
+                if record is None:
+                    continue
+                worker.task = None
+                if replace:
+                    worker.stop(kill=True)
+                    workers[index] = worker = _Worker(context)
+                if queue:
+                    worker.give(queue.pop())
+                yield record
+    finally:
+        # on an interruption, drop the queued episodes instead of finishing them
+        for worker in workers:
+            worker.stop(kill=worker.task is not None)
 
 
 def local_executor(workers: int | None = None) -> Executor:
     """Process-pool executor.
 
-    :param workers: number of processes (default: all cores); 1 runs in this process
+    :param workers: number of processes (default: all cores); 1 runs in this process (where an
+        agent that calls ``os._exit`` or hangs in C code ends the run: it needs a worker process)
     """
     count = workers or os.cpu_count() or 1
     if count < 1:
@@ -105,34 +226,36 @@ def local_executor(workers: int | None = None) -> Executor:
         if not tasks:
             return
         if count == 1:
-            for task in tasks:
-                yield run_episode(task)
+            with user_interrupts():
+                for task in tasks:
+                    yield run_episode(task)
             return
-        pool = ProcessPoolExecutor(
-            max_workers=min(count, len(tasks)),
-            mp_context=get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(os.getpid(),),
-        )
-        try:
-            futures: dict[Future[EpisodeRecord], EpisodeTask] = {pool.submit(run_episode, task): task for task in tasks}
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    error = future.exception()
-                    if isinstance(error, BrokenProcessPool):
-                        # the pool cannot tell which episode killed it: record none of them
-                        raise WorkerPoolBroken(
-                            "a worker process died (killed, out of memory or crashed); the finished episodes "
-                            "are saved, run the same command again to resume"
-                        ) from error
-                    yield _crashed_record(futures[future], error) if error is not None else future.result()
-        finally:
-            # on an interruption, drop the queued episodes instead of finishing them
-            pool.shutdown(wait=True, cancel_futures=True)
+        yield from _pool(tasks, count)
 
     return execute
+
+
+RAY_CONNECT_TIMEOUT_S = 10.0
+"""How long :func:`ray_address_problem` waits for the cluster's address to accept a connection (s)."""
+
+
+def ray_address_problem(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> str | None:
+    """None if something accepts TCP connections at the Ray ``address`` (``host:port`` or ``ray://host:port``;
+    ``auto`` and ``local`` are Ray's own), else why not (``ray.init`` would wait for it for minutes)."""
+    import socket
+
+    if address in ("auto", "local"):
+        return None
+    target = address.removeprefix("ray://")
+    host, sep, port_text = target.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        return "expected HOST:PORT (or ray://HOST:PORT, auto)"
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=timeout_s):
+            return None
+    except OSError as error:
+        return f"no Ray cluster answers there ({type(error).__name__}: {error}; waited up to {timeout_s:g} s)"
 
 
 def ray_executor(workers: int | None = None, address: str | None = None) -> Executor:
@@ -143,9 +266,13 @@ def ray_executor(workers: int | None = None, address: str | None = None) -> Exec
     :param address: address of a running Ray cluster (``ray.init(address=...)``), or None
         to start a local instance for the sweep (shut down at the end)
     :raises MissingExtraError: Ray is not installed (the ``ray`` extra)
-    :raises ValueError: ``workers`` is negative
+    :raises ValueError: ``workers`` is negative, or nothing answers at ``address`` (naming it)
     """
     check_installed("ray", "ray", RAY_PURPOSE)
+    if address is not None:
+        problem = ray_address_problem(address)
+        if problem is not None:
+            raise ValueError(f"--ray-address {address}: {problem}")
     count = workers or os.cpu_count() or 1
     if count < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")

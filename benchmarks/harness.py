@@ -9,12 +9,23 @@ one :class:`~benchmarks.records.EpisodeRecord` (metrics, every step's computatio
 and optionally the per-step series needed for the figures, all stored compactly). :func:`run_sweep` appends each record
 to a :class:`~benchmarks.records.ResultsStore` as soon as it finishes, so an interrupted
 sweep keeps what it finished and resumes by skipping the keys already in the file.
+
+An agent cannot take the sweep with it: whatever its ``act`` raises (an exception,
+``SystemExit``, a ``KeyboardInterrupt`` the user did not cause: see :func:`user_interrupts`),
+an action that is ``None``, of another shape than the env's action space or not finite, and
+an episode longer than its ``timeout_s`` (:class:`EpisodeTimeout`, a ``SIGALRM`` timer in the
+main thread) end the episode with a failed record that names the reason, the same in a worker
+process and in this one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import itertools
+import math
+import signal
+import threading
 import time
 import traceback
 import warnings
@@ -43,7 +54,17 @@ if TYPE_CHECKING:
     from controllers.agents import AgentSpec
     from controllers.base import Policy
 
-__all__ = ["EpisodeTask", "make_env", "make_policy", "play_episode", "run_episode", "run_sweep"]
+__all__ = [
+    "EpisodeTask",
+    "EpisodeTimeout",
+    "failed_record",
+    "make_env",
+    "make_policy",
+    "play_episode",
+    "run_episode",
+    "run_sweep",
+    "user_interrupts",
+]
 """Safety cap on the number of steps of one episode (the env's own time limit ends it first)."""
 
 _SNAPSHOT_EVENTS = ("start", "warning", "pedestrian")
@@ -69,6 +90,8 @@ class EpisodeTask:
         options needs its own results store
     :param agent: the agent to load in the worker (:func:`controllers.agents.load_agent`) when
         it is not the built-in ``controller``; its label must be ``controller``
+    :param timeout_s: wall-clock limit of the episode (s), env construction included; ``None``: none.
+        Not part of :attr:`key`
     """
 
     controller: str
@@ -80,15 +103,130 @@ class EpisodeTask:
     record_path: str | None = None
     controller_options: Mapping[str, Any] = field(default_factory=dict)
     agent: AgentSpec | None = None
+    timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.agent is not None and self.agent.label != self.controller:
             raise ValueError(f"EpisodeTask: controller {self.controller!r} must be the agent's label {self.agent.label!r}")
+        if self.timeout_s is not None and not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ValueError(f"EpisodeTask: timeout_s must be a finite number of seconds > 0, got {self.timeout_s!r}")
 
     @property
     def key(self) -> RecordKey:
         """The ``(controller, scenario, mu, seed)`` key of the task's record."""
         return (self.controller, self.scenario, float(self.mu), int(self.seed))
+
+
+class EpisodeTimeout(BaseException):
+    """The episode ran longer than its task's ``timeout_s`` (not an ``Exception``: an agent's ``except Exception``
+    cannot swallow it)."""
+
+
+_USER_INTERRUPTED = threading.Event()
+"""Set by the SIGINT handler of :func:`user_interrupts`: the user pressed Ctrl-C (not the agent's own raise)."""
+
+
+@contextlib.contextmanager
+def user_interrupts() -> Iterator[None]:
+    """Tell a ``KeyboardInterrupt`` from the user (SIGINT, Ctrl-C) from one the agent raises itself.
+
+    Inside, SIGINT sets a flag and then does what it did before (raise ``KeyboardInterrupt``);
+    :func:`run_episode` re-raises a ``KeyboardInterrupt`` only when the flag is set, and records
+    any other one as the agent's failure. Only in the main thread (signals are delivered there);
+    elsewhere it does nothing, and every ``KeyboardInterrupt`` counts as the user's.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        _USER_INTERRUPTED.set()  # cannot tell them apart: treat every one as the user's
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        _USER_INTERRUPTED.set()
+        if callable(previous):
+            previous(signum, frame)
+        raise KeyboardInterrupt
+
+    _USER_INTERRUPTED.clear()
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _user_stop(error: BaseException) -> bool:
+    """Whether ``error`` stops the sweep (the user's Ctrl-C) rather than fails the episode."""
+    return isinstance(error, KeyboardInterrupt) and (_USER_INTERRUPTED.is_set() or not _watching_sigint())
+
+
+def _watching_sigint() -> bool:
+    handler = signal.getsignal(signal.SIGINT)
+    return getattr(handler, "__qualname__", "").startswith("user_interrupts.")
+
+
+class _EpisodeAlarm:
+    """Raise :class:`EpisodeTimeout` in the main thread ``timeout_s`` after :meth:`start` (``signal.setitimer``),
+    unless :meth:`cancel` came first; does nothing without a timeout or outside the main thread."""
+
+    def __init__(self, timeout_s: float | None) -> None:
+        self.timeout_s = timeout_s
+        self.armed = False
+        self.previous: Any = None
+
+    def _on_alarm(self, signum: int, frame: Any) -> None:
+        if self.armed:
+            self.armed = False
+            raise EpisodeTimeout(f"the episode ran longer than its timeout of {self.timeout_s:g} s")
+
+    def start(self) -> None:
+        if self.timeout_s is None or threading.current_thread() is not threading.main_thread():
+            return
+        self.previous = signal.signal(signal.SIGALRM, self._on_alarm)
+        self.armed = True
+        signal.setitimer(signal.ITIMER_REAL, float(self.timeout_s))
+
+    def cancel(self) -> None:
+        if self.previous is None:
+            return
+        self.armed = False
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, self.previous)
+        self.previous = None
+
+
+def failed_record(task: EpisodeTask, reason: str, wall_time_s: float = float("nan")) -> EpisodeRecord:
+    """The record of ``task``'s episode that failed for ``reason`` (no metrics, no series)."""
+    record: dict[str, Any] = {
+        "controller": task.controller,
+        "scenario": task.scenario,
+        "mu": float(task.mu),
+        "seed": int(task.seed),
+        "env_config": dict(task.env_config),
+        "status": "failed",
+        "error": reason,
+        "metrics": None,
+        "series": None,
+        "snapshot": None,
+        "wall_time_s": float(wall_time_s),
+    }
+    return cast(EpisodeRecord, jsonable(record))
+
+
+def _checked_action(action: Any, space: Any) -> np.ndarray:
+    """The agent's action as an array of the env's action shape, finite; else a ValueError saying what it is."""
+    if action is None:
+        raise ValueError("the agent's act(obs) returned None, not an action")
+    try:
+        array = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"the agent's act(obs) returned a {type(action).__name__}, not an array of numbers") from None
+    shape = getattr(space, "shape", None)
+    if shape is not None and array.shape != tuple(shape):
+        raise ValueError(f"the agent's act(obs) returned an action of shape {array.shape}, the env's is {tuple(shape)}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"the agent's act(obs) returned a non-finite action {array.tolist()}")
+    return np.asarray(action)
 
 
 # --------------------------------------------------------------------------- one episode
@@ -326,11 +464,25 @@ def play_episode(task: EpisodeTask) -> Iterator[tuple[Any, Policy, dict[str, Any
         env.close()
 
 
+def _write_video(
+    task: EpisodeTask, path: str, frames: list[np.ndarray], frame_times: list[float], Ts: float, record: dict[str, Any]
+) -> None:
+    """Write the episode's captioned video to ``path``; on failure the record keeps its metrics and notes why."""
+    try:
+        captions = [caption_lines(task.controller, task.scenario, task.mu, t) for t in frame_times]
+        write_video(frames, path, 1.0 / Ts, captions=captions)
+        record["video"] = path
+    except (ImportError, OSError, ValueError, RuntimeError) as error:  # the metrics are kept, the video is not
+        warnings.warn(f"episode {task.key}: video {path} not written ({error})", UserWarning, stacklevel=3)
+        record["video_error"] = f"{type(error).__name__}: {error}"
+
+
 def run_episode(task: EpisodeTask) -> EpisodeRecord:
     """Play one episode and return its record.
 
     A controller (or env) that raises is caught: the record then has ``status="failed"``
-    and the error text, so a sweep goes on.
+    and the error text, so a sweep goes on (see the module docstring: ``SystemExit``, the agent's
+    own ``KeyboardInterrupt``, a bad action and the task's timeout too).
 
     :return: the episode's record, JSON-serializable (``video`` only with ``record_path``)
     """
@@ -351,7 +503,9 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     started = time.perf_counter()
     env = None
     froze = False
+    alarm = _EpisodeAlarm(task.timeout_s)
     try:
+        alarm.start()
         env = make_env(task)
         obs, info = env.reset(seed=int(task.seed))
         policy = make_policy(task, env)
@@ -389,7 +543,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
                     f"the env did not end the episode after {max_steps} steps (duration {config['duration']} s)"
                 )
             tic = time.perf_counter()
-            action = policy.act(obs)
+            action = _checked_action(policy.act(obs), env.action_space)
             act_time = time.perf_counter() - tic
             diagnostics = getattr(policy, "diagnostics", None) or {}
             if reference is None and diagnostics.get("xi") is None:
@@ -415,14 +569,11 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
         if task.keep_series:
             record["series"] = recorder.stored_series(series)
         if task.record_path is not None and frames:
-            try:
-                captions = [caption_lines(task.controller, task.scenario, task.mu, t) for t in frame_times]
-                write_video(frames, task.record_path, 1.0 / Ts, captions=captions)
-                record["video"] = task.record_path
-            except (ImportError, OSError, ValueError, RuntimeError) as error:  # the metrics are kept, the video is not
-                warnings.warn(f"episode {task.key}: video {task.record_path} not written ({error})", UserWarning, stacklevel=2)
-                record["video_error"] = f"{type(error).__name__}: {error}"
-    except Exception as error:
+            _write_video(task, task.record_path, frames, frame_times, Ts, record)
+    except (Exception, SystemExit, KeyboardInterrupt, EpisodeTimeout) as error:
+        alarm.cancel()
+        if _user_stop(error):
+            raise
         record.pop("timings", None)
         record.update(
             status="failed",
@@ -431,10 +582,12 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             error=f"{type(error).__name__}: {error}\n" + traceback.format_exc(limit=6),
         )
     finally:
+        alarm.cancel()
         if froze:
             gc.unfreeze()
         if env is not None:
-            env.close()
+            with contextlib.suppress(Exception):
+                env.close()
     record["wall_time_s"] = time.perf_counter() - started
     return cast(EpisodeRecord, jsonable(record))
 

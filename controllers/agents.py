@@ -158,8 +158,10 @@ def _import_callable(source: str) -> Any:
     module_name, _, attribute = source.partition(":")
     try:
         target: Any = importlib.import_module(module_name)
-    except ImportError as error:
-        raise ValueError(f"agent {source!r}: module {module_name!r} cannot be imported ({error})") from None
+    except (Exception, SystemExit) as error:  # ImportError, SyntaxError, whatever the module raises on import
+        raise ValueError(
+            f"agent {source!r}: module {module_name!r} cannot be imported ({type(error).__name__}: {error})"
+        ) from None
     for part in attribute.split("."):
         if not hasattr(target, part):
             raise ValueError(f"agent {source!r}: {module_name!r} has no attribute {attribute!r}")
@@ -220,7 +222,7 @@ def load_policy(
     factory = _import_callable(source)
     try:
         policy = factory(**options)
-    except Exception as error:
+    except (Exception, SystemExit) as error:
         raise ValueError(f"agent {source!r} raised {error!r} when called") from None
     return _checked_policy(source, policy)
 
