@@ -16,7 +16,7 @@ from rmpc_env.plant import DEFAULT_SERVO_TIME_CONSTANT_S
 from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
-__all__ = ["RENAMED_KEYS", "default_config", "validate_config"]
+__all__ = ["MAX_SCREEN_PIXELS", "RENAMED_KEYS", "ROAD_MU_RANGE", "SCALING_RANGE", "default_config", "validate_config"]
 
 RENAMED_KEYS: dict[str, str] = {"steering_penalty": "steering_reward"}
 """Old config keys that are rejected with their new name (``steering_reward = -steering_penalty``)."""
@@ -100,6 +100,18 @@ def _number(config: dict, key: str, lo: float, hi: float, lo_open: bool = False,
     return value
 
 
+ROAD_MU_RANGE: tuple[float, float] = (0.05, 1.2)
+"""Accepted ``road_mu`` (-): from below ice (the paper sweeps dry 1.0 to snow 0.3) to the plant's upper bound;
+below it the tyre's peak force ``mu * Fz`` is too small for the plant's sliding-slip arithmetic."""
+
+SCALING_RANGE: tuple[float, float] = (0.1, 1000.0)
+"""Accepted render ``scaling`` (pixels per m): highway-env draws lane stripes over the visible road, whose
+length grows as ``1 / scaling`` (10 km across a 1000-pixel screen at the lower bound)."""
+
+MAX_SCREEN_PIXELS: int = 8192 * 4096
+"""Largest ``screen_width * screen_height``: one RGB frame of ~100 MB."""
+
+
 def _integer(config: dict, key: str, lo: int, hi: int) -> int:
     value = config[key]
     if isinstance(value, bool) or not isinstance(value, Integral):
@@ -175,7 +187,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     config["scenario_params"] = dict(config["scenario_params"])  # normalized below, the caller's dict is kept
     check_scenario_overrides(config["scenario_params"])
     _boolean(config, "randomize_scenario")
-    config["road_mu"] = _number(config, "road_mu", 0.0, 1.2, lo_open=True)
+    config["road_mu"] = _number(config, "road_mu", *ROAD_MU_RANGE)
     config["road_mu_estimate_error"] = _number(config, "road_mu_estimate_error", 0.0, 0.5)
     config["lanes_count"] = _integer(config, "lanes_count", 2, 8)
     config["lane_width"] = _number(config, "lane_width", 2.5, 6.0)
@@ -233,7 +245,12 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     # highway-env viewer
     config["screen_width"] = _integer(config, "screen_width", 16, 8192)
     config["screen_height"] = _integer(config, "screen_height", 16, 8192)
-    config["scaling"] = _number(config, "scaling", 0.0, 1000.0, lo_open=True)  # pixels per m
+    if config["screen_width"] * config["screen_height"] > MAX_SCREEN_PIXELS:
+        raise ValueError(
+            f"config['screen_width'] * config['screen_height'] must be at most {MAX_SCREEN_PIXELS} pixels "
+            f"(an RGB frame of ~100 MB, e.g. 8192 x 4096), got {config['screen_width']} x {config['screen_height']}"
+        )
+    config["scaling"] = _number(config, "scaling", *SCALING_RANGE)  # pixels per m
     config["centering_position"] = list(_pair(config, "centering_position", 0.0, 1.0))  # fraction of the screen
     for key in ("show_trajectories", "render_agent", "real_time_rendering", "manual_control"):
         _boolean(config, key)

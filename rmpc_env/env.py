@@ -407,11 +407,25 @@ class RmpcLaneChangeEnv(AbstractEnv):
         :param seed: seeds the env's ``np_random`` (scenario, stiffness, traffic)
         :param options: ``{"config": {...}}`` reconfigures before the reset (validated)
         :raises ValueError: a bad ``options["config"]``; the env is then unchanged
+        :raises Exception: whatever a reset with a valid configuration raises; the env's attributes and
+            its random generator are then put back as they were (the previous episode goes on)
         """
         # validated here because AbstractEnv.reset reseeds the RNG before it configures
         if options and "config" in options:
             validate_config({**self.config, **options["config"]})
-        result = super().reset(seed=seed, options=options)
+        # a reset that fails after the reconfiguration leaves the env as it was: every attribute it
+        # rebinds (config, spaces, road, plant, ...) and the generator's state are restored
+        saved = dict(self.__dict__)
+        generator = getattr(self, "_np_random", None)
+        rng_state = generator.bit_generator.state if generator is not None else None
+        try:
+            result = super().reset(seed=seed, options=options)
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            if generator is not None:
+                generator.bit_generator.state = rng_state
+            raise
         self._episode_ended = False
         self._ended_warned = False
         return result

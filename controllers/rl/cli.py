@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
 from collections.abc import Sequence
@@ -16,12 +17,55 @@ from collections.abc import Sequence
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import ALGORITHMS, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
+from rmpc_env.config import ROAD_MU_RANGE, default_config, validate_config
 from rmpc_env.spec import SCENARIOS
 
 __all__ = ["CLI_FINAL_EVAL_EPISODES", "main", "parser"]
 
 CLI_FINAL_EVAL_EPISODES = 50
 """Default of ``--final-eval-episodes``: episodes per (scenario, mu) of the final evaluation."""
+
+
+def _integer(minimum: int):
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected an integer >= {minimum}")
+        return value
+
+    return parse
+
+
+def _number(lo: float, hi: float = math.inf, lo_open: bool = False):
+    """An argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``)."""
+    bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and (lo < value if lo_open else lo <= value) and value <= hi):
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a finite number in {bounds}")
+        return value
+
+    return parse
+
+
+def _json_object(text: str) -> dict:
+    """An argparse type: a JSON object (the env config)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"invalid JSON {text!r}: {error}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"invalid env config {text!r}: expected a JSON object such as '{{\"kappa\": 1.5}}'")
+    return value
 
 
 def parser() -> argparse.ArgumentParser:
@@ -32,22 +76,24 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--algorithm", choices=ALGORITHMS, default=d.algorithm, help="default %(default)s")
     p.add_argument(
-        "--total-timesteps", type=int, default=d.total_timesteps, help="env steps over all envs (default %(default)s)"
+        "--total-timesteps", type=_integer(1), default=d.total_timesteps, help="env steps over all envs (default %(default)s)"
     )
-    p.add_argument("--n-envs", type=int, default=d.n_envs, help="parallel envs, SubprocVecEnv if > 1 (default %(default)s)")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument(
+        "--n-envs", type=_integer(1), default=d.n_envs, help="parallel envs, SubprocVecEnv if > 1 (default %(default)s)"
+    )
+    p.add_argument("--seed", type=_integer(0), default=d.seed)
     p.add_argument("--output-dir", default=str(d.output_dir), help="output directory (default %(default)s)")
     p.add_argument("--scenarios", nargs="+", default=list(d.scenarios), choices=SCENARIOS)
-    p.add_argument("--road-mus", nargs="+", type=float, default=list(d.road_mus))
+    p.add_argument("--road-mus", nargs="+", type=_number(*ROAD_MU_RANGE), default=list(d.road_mus))
     p.add_argument(
         "--env-config",
-        type=json.loads,
+        type=_json_object,
         default=d.env_config,
         help=f"extra env configuration as JSON (default {json.dumps(d.env_config)})",
     )
     p.add_argument(
         "--warning-time",
-        type=float,
+        type=_number(0.0),
         nargs=2,
         default=list(d.warning_time_s or ()),
         metavar=("LOW", "HIGH"),
@@ -56,63 +102,65 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--env-warning-time", action="store_true", help="keep the env's own warning time instead")
     p.add_argument(
         "--prewarning-penalty",
-        type=float,
+        type=_number(0.0),
         default=d.prewarning_penalty,
         help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)",
     )
     p.add_argument(
         "--clearance-penalty",
-        type=float,
+        type=_number(0.0),
         default=d.clearance_penalty,
         help="RL-side penalty per step at contact, falling linearly to 0 at --clearance-margin, 0 = off (default %(default)s)",
     )
     p.add_argument(
         "--clearance-margin",
-        type=float,
+        type=_number(0.0, lo_open=True),
         default=d.clearance_margin_m,
         help="clearance to every road user from which on the clearance penalty is 0 (m, default %(default)s)",
     )
     p.add_argument(
         "--rear-approach-penalty",
-        type=float,
+        type=_number(0.0),
         default=d.rear_approach_penalty,
         help="RL-side penalty per step for being in the target lane when the road user behind reaches the ego, "
         "falling linearly to 0 at --rear-approach-time-gap, 0 = off (default %(default)s)",
     )
     p.add_argument(
         "--rear-approach-time-gap",
-        type=float,
+        type=_number(0.0, lo_open=True),
         default=d.rear_approach_time_gap_s,
         help="time gap (s) from which on the rear approach penalty is 0 (default %(default)s)",
     )
-    p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--n-epochs", type=int, default=d.n_epochs)
-    p.add_argument("--learning-rate", type=float, default=d.learning_rate)
-    p.add_argument("--gamma", type=float, default=d.gamma)
-    p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
-    p.add_argument("--clip-range", type=float, default=d.clip_range)
-    p.add_argument("--ent-coef", type=float, default=d.ent_coef, help="PPO entropy coefficient")
-    p.add_argument("--buffer-size", type=int, default=d.buffer_size, help="SAC replay buffer (default %(default)s)")
-    p.add_argument("--learning-starts", type=int, default=d.learning_starts, help="SAC (default %(default)s)")
-    p.add_argument("--tau", type=float, default=d.tau, help="SAC (default %(default)s)")
-    p.add_argument("--train-freq", type=int, default=d.train_freq, help="SAC (default %(default)s)")
-    p.add_argument("--gradient-steps", type=int, default=d.gradient_steps, help="SAC (default %(default)s)")
+    p.add_argument("--n-steps", type=_integer(1), default=d.n_steps, help="rollout length per env (default %(default)s)")
+    p.add_argument("--batch-size", type=_integer(1), default=d.batch_size)
+    p.add_argument("--n-epochs", type=_integer(1), default=d.n_epochs)
+    p.add_argument("--learning-rate", type=_number(0.0, lo_open=True), default=d.learning_rate)
+    p.add_argument("--gamma", type=_number(0.0, 1.0, lo_open=True), default=d.gamma)
+    p.add_argument("--gae-lambda", type=_number(0.0, 1.0), default=d.gae_lambda)
+    p.add_argument("--clip-range", type=_number(0.0, lo_open=True), default=d.clip_range)
+    p.add_argument("--ent-coef", type=_number(0.0), default=d.ent_coef, help="PPO entropy coefficient")
+    p.add_argument("--buffer-size", type=_integer(1), default=d.buffer_size, help="SAC replay buffer (default %(default)s)")
+    p.add_argument("--learning-starts", type=_integer(0), default=d.learning_starts, help="SAC (default %(default)s)")
+    p.add_argument("--tau", type=_number(0.0, 1.0, lo_open=True), default=d.tau, help="SAC (default %(default)s)")
+    p.add_argument("--train-freq", type=_integer(1), default=d.train_freq, help="SAC (default %(default)s)")
+    p.add_argument("--gradient-steps", type=_integer(1), default=d.gradient_steps, help="SAC (default %(default)s)")
     p.add_argument(
-        "--net-arch", type=int, nargs="+", default=list(d.net_arch), help="hidden layer sizes (default %(default)s)"
+        "--net-arch", type=_integer(1), nargs="+", default=list(d.net_arch), help="hidden layer sizes (default %(default)s)"
     )
-    p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="env steps between evaluations, 0 = off")
-    p.add_argument("--eval-episodes", type=int, default=d.n_eval_episodes, help="episodes per evaluation")
-    p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq, help="env steps between checkpoints, 0 = off")
+    p.add_argument("--eval-freq", type=_integer(0), default=d.eval_freq, help="env steps between evaluations, 0 = off")
+    p.add_argument("--eval-episodes", type=_integer(1), default=d.n_eval_episodes, help="episodes per evaluation")
+    p.add_argument(
+        "--checkpoint-freq", type=_integer(0), default=d.checkpoint_freq, help="env steps between checkpoints, 0 = off"
+    )
     p.add_argument(
         "--final-eval-episodes",
-        type=int,
+        type=_integer(0),
         default=CLI_FINAL_EVAL_EPISODES,
         help="episodes per (scenario, mu) in the final evaluation, 0 = off (default %(default)s)",
     )
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUTPUT_DIR/tb")
     p.add_argument("--no-progress-bar", action="store_true")
-    p.add_argument("--verbose", type=int, default=d.verbose)
+    p.add_argument("--verbose", type=int, choices=(0, 1, 2), default=d.verbose)
     return p
 
 
@@ -159,13 +207,26 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rmpc-train-rl``."""
-    args = parser().parse_args(argv)
+    p = parser()
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exit_:  # an argparse refusal (exit 2) or --help (exit 0)
+        return int(exit_.code or 0)
     command = shlex.join(["rmpc-train-rl", *(sys.argv[1:] if argv is None else argv)])
     try:
-        result = train(config_from_args(args), command=command)
+        config = config_from_args(args)
+        validate_config({**default_config(), **(config.env_config or {})})  # the env's refusal, naming the key
+    except ValueError as error:  # what the options' own types cannot refuse (a combination, the env config)
+        print(f"{p.prog}: error: {error}", file=sys.stderr)
+        return 2
+    try:
+        result = train(config, command=command)
     except MissingExtraError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:
+        print(f"{p.prog}: error: cannot write the outputs to {args.output_dir}: {error}", file=sys.stderr)
+        return 1
     path, metadata = result.path, result.metadata
     print(
         f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) after {metadata['total_timesteps']} steps "

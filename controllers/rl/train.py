@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import shlex
@@ -210,6 +211,21 @@ class TrainConfig:
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        for name, lo, hi, lo_open in (
+            ("learning_rate", 0.0, math.inf, True),
+            ("gamma", 0.0, 1.0, True),
+            ("gae_lambda", 0.0, 1.0, False),
+            ("clip_range", 0.0, math.inf, True),
+            ("ent_coef", 0.0, math.inf, False),
+            ("tau", 0.0, 1.0, True),
+        ):
+            value = getattr(self, name)
+            number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not number or not (lo < value if lo_open else lo <= value) or value > hi:
+                bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" if math.isfinite(hi) else f"> {lo:g}"
+                raise ValueError(f"{name} must be a finite number in {bounds}, got {value!r}")
+        if self.env_config is not None and not isinstance(self.env_config, Mapping):
+            raise ValueError(f"env_config must be a mapping of env config keys, got {self.env_config!r}")
         if not self.net_arch or any(int(h) < 1 for h in self.net_arch):
             raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {list(self.net_arch)!r}")
         check_penalties(
