@@ -20,6 +20,7 @@ from rmpc_env.plant import SingleTrackPlant
 from rmpc_env.scenarios import FIELD_RANGES, PEDESTRIAN_AFTER, SCENARIO_SPEED_MPS, ScenarioParams, scenario_params
 from rmpc_env.spec import CONTROL_INFO_KEY, CONTROL_SETTINGS, REWARD_TERMS
 from rmpc_env.stiffness import StiffnessSchedule
+from rmpc_env.traffic import PRUNE_BEHIND_M as _PRUNE_BEHIND_M
 from rmpc_env.traffic import (
     EgoVehicle,
     HumanMobilVehicle,
@@ -30,6 +31,7 @@ from rmpc_env.traffic import (
     TrafficRoad,
     clearance,
     make_slow_vehicle,
+    prune_behind,
 )
 
 __all__ = ["RmpcLaneChangeEnv", "control_settings"]
@@ -296,7 +298,15 @@ class RmpcLaneChangeEnv(AbstractEnv):
     ``<term>_reward``). Unknown keys or out-of-range values raise ``ValueError``; so does
     the old key ``steering_penalty`` (now ``steering_reward`` = ``-steering_penalty``).
     ``reset(options={"config": {...}})`` reconfigures. :meth:`inject_pedestrian` adds a
-    crossing pedestrian at any time. The env is registered without a ``TimeLimit``
+    crossing pedestrian at any time.
+
+    Road users that can no longer interact with the ego are removed after each step
+    (:func:`rmpc_env.traffic.prune_behind`): those more than ``max(300 m, perception_range)``
+    behind the ego (so never observed) that cannot come closer (pedestrians, obstacles and
+    vehicles no faster than the ego, with no faster road user behind them). They leave
+    ``road.vehicles``, ``road.objects`` and the clearance; ``info["pedestrian_visible"]`` still
+    counts a removed pedestrian that had become visible. So a long episode with injected
+    pedestrians costs per step what its nearby road users cost. The env is registered without a ``TimeLimit``
     (``max_episode_steps=None``): ``duration`` alone decides truncation, whatever the
     ``policy_frequency``.
     """
@@ -507,6 +517,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self.lane_change_completed = False
         self._completion_this_step = False
         self.pedestrians: list[Pedestrian] = []
+        self._removed_pedestrian_visible = False
         self._create_road()
         self._create_vehicles()
         # the adhesion estimate of the V2X message, drawn only with an error (so the default
@@ -749,12 +760,24 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self.enable_auto_render = False
         if time_varying:
             self.plant.set_stiffness(*self.stiffness.at(self.time))
+        self._prune_road_users()
         self._min_distance = min_distance
         rate_applied = (self.plant.state_tuple[5] - delta_before) * self.config["policy_frequency"]
         self._step_info = self._actuator_info(
             self.action_type.last_command, self.action_type.last_clipped, delta_before, rate_applied
         )
         self._update_completion()
+
+    def _prune_road_users(self) -> None:
+        """Remove the road users behind the ego that can no longer interact with it (see the class docstring)."""
+        cfg = self.config
+        removed = prune_behind(self.road, self.vehicle, cfg["speed"], max(_PRUNE_BEHIND_M, cfg["perception_range"]))
+        if removed and self.pedestrians:
+            gone = {id(u) for u in removed}
+            self._removed_pedestrian_visible = self._removed_pedestrian_visible or any(
+                p.visible for p in self.pedestrians if id(p) in gone
+            )
+            self.pedestrians = [p for p in self.pedestrians if id(p) not in gone]
 
     def _actuator_info(self, command: float, action_clipped: bool, delta_start: float, rate_applied: float) -> dict[str, Any]:
         """The actuator entries of ``info`` for one control period (see the class docstring, Info).
@@ -862,7 +885,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "target_lane_y": float(self.target_lane_y),
             "crashed": bool(self.vehicle.crashed),
             "offroad": bool(self._offroad()),
-            "pedestrian_visible": any(p.visible for p in self.pedestrians),
+            "pedestrian_visible": self._removed_pedestrian_visible or any(p.visible for p in self.pedestrians),
             **self._step_info,
             "steering_angle": float(self.plant.state_tuple[5]),
             "lane_change_completed": bool(self.lane_change_completed),

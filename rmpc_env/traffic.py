@@ -9,10 +9,17 @@ generic code, without its per-call numpy overhead):
 - :class:`AxisAlignedLane` computes lane coordinates with two subtractions;
 - :class:`StraightRoadNetwork` finds the closest lane from ``y`` in O(1) and
   :class:`TrafficRoad` searches neighbours with plain float comparisons.
+
+The work per frame is linear in the number of road users (up to a sort), not all-pairs:
+:meth:`TrafficRoad.step` tests for collisions only the pairs a sweep along ``x`` finds
+within reach, and :meth:`TrafficRoad.neighbour_vehicles` bisects the road users sorted
+along the lane; both give highway-env's answer, pair by pair, in its order. Road users that
+can no longer interact with the ego are removed (:func:`prune_behind`).
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 
@@ -44,6 +51,7 @@ __all__ = [
     "is_a",
     "kind_of",
     "planar_velocity",
+    "prune_behind",
 ]
 
 ROAD_NODES = ("a", "b")
@@ -113,6 +121,8 @@ class TrafficRoad(Road):
         if not lane_index:
             return None, None
         lane = self.network.get_lane(lane_index)
+        if self._positions is not None:
+            return self._sorted_neighbours(vehicle, lane)
         x0, y_lane = lane._x0, lane._y0
         half_width = lane.width / 2.0 + 1.0  # highway-env's margin=1
         s_max = lane.length + lane.VEHICLE_LENGTH
@@ -121,7 +131,7 @@ class TrafficRoad(Road):
         ignored = getattr(vehicle, "ignored", ())
         s_front = s_rear = None
         v_front = v_rear = None
-        for v, x_v, y_v in self._positions if self._positions is not None else self.road_user_positions():
+        for v, x_v, y_v in self.road_user_positions():
             if v is vehicle or (ignored and v in ignored):
                 continue
             if abs(y_v - y_lane) > half_width:
@@ -135,7 +145,64 @@ class TrafficRoad(Road):
                 s_rear, v_rear = s_v, v
         return v_front, v_rear
 
+    def _sorted_neighbours(self, vehicle: Vehicle, lane: AxisAlignedLane):
+        """:meth:`neighbour_vehicles` by bisection in the road users sorted along ``s = x - x0``.
+
+        The same answer as the linear scan, ties included: the scan keeps the last of equal ``s``
+        in front (``s_v <= s_front``) and the first of equal ``s`` behind (``s_v > s_rear``).
+        """
+        x0, y_lane = lane._x0, lane._y0
+        users, keys = self._sorted_along(x0)
+        half_width = lane.width / 2.0 + 1.0  # highway-env's margin=1
+        s_max = lane.length + lane.VEHICLE_LENGTH
+        s_min = -lane.VEHICLE_LENGTH
+        s = float(vehicle.position[0]) - x0
+        ignored = getattr(vehicle, "ignored", ())
+
+        def candidate(index: int) -> RoadObject | None:
+            v, s_v, y_v = users[index]
+            if v is vehicle or (ignored and v in ignored) or abs(y_v - y_lane) > half_width:
+                return None
+            return v if s_min <= s_v < s_max else None
+
+        start = bisect.bisect_left(keys, s)
+        v_front = None
+        for index in range(start, len(users)):
+            found = candidate(index)
+            if found is not None:
+                s_front = users[index][1]
+                v_front = found
+                for later in range(index + 1, len(users)):  # equal s: the scan keeps the last one
+                    if users[later][1] != s_front:
+                        break
+                    v_front = found if (found := candidate(later)) is not None else v_front
+                break
+        v_rear = None
+        for index in range(start - 1, -1, -1):
+            found = candidate(index)
+            if found is not None:
+                s_rear = users[index][1]
+                v_rear = found
+                for earlier in range(index - 1, -1, -1):  # equal s: the scan keeps the first one
+                    if users[earlier][1] != s_rear:
+                        break
+                    v_rear = found if (found := candidate(earlier)) is not None else v_rear
+                break
+        return v_front, v_rear
+
     _positions: list[tuple[RoadObject, float, float]] | None = None
+    _sorted: dict[float, tuple[list[tuple[RoadObject, float, float]], list[float]]] | None = None
+
+    def _sorted_along(self, x0: float) -> tuple[list[tuple[RoadObject, float, float]], list[float]]:
+        """``(road_user, s, y)`` of :attr:`_positions` sorted by ``s = x - x0`` (stable: the road's order
+        among equal ``s``), and the list of ``s``; built once per :meth:`act` and lane origin."""
+        assert self._positions is not None
+        if self._sorted is None:
+            self._sorted = {}
+        if x0 not in self._sorted:
+            along = sorted(((v, x_v - x0, y_v) for v, x_v, y_v in self._positions), key=lambda item: item[1])
+            self._sorted[x0] = (along, [item[1] for item in along])
+        return self._sorted[x0]
 
     def road_user_positions(self) -> list[tuple[RoadObject, float, float]]:
         """``(road_user, x, y)`` of ``vehicles + objects`` without the landmarks, the candidates of
@@ -144,39 +211,103 @@ class TrafficRoad(Road):
 
     def act(self) -> None:
         """highway-env's ``Road.act``: every vehicle decides. No road user moves while they
-        decide, so their positions are read once for all :meth:`neighbour_vehicles` calls."""
+        decide, so their positions are read (and sorted) once for all :meth:`neighbour_vehicles` calls."""
         self._positions = self.road_user_positions()
+        self._sorted = None
         try:
             for vehicle in self.vehicles:
                 vehicle.act()
         finally:
             self._positions = None
+            self._sorted = None
 
     def step(self, dt: float) -> None:
-        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats, and
+        """highway-env's ``Road.step`` with its spherical collision pre-check done in floats on the pairs
+        a sweep along ``x`` finds within reach (the others fail it), in highway-env's pair order, and
         the pairs that :func:`clearly_separated` proves apart left out of its polygon test."""
         vehicles = self.vehicles
         for vehicle in vehicles:
             vehicle.step(dt)
         # the collision tests move no one (an impact applies at the next step): positions read once
         users = vehicles + self.objects
+        n_vehicles = len(vehicles)
         xs = [float(u.position[0]) for u in users]
         ys = [float(u.position[1]) for u in users]
-        for i in range(len(vehicles)):
-            vehicle = users[i]
-            checks = vehicle.check_collisions
-            for j in range(i + 1, len(users)):
-                other = users[j]
-                if not (checks or other.check_collisions):
-                    continue
-                dx = xs[j] - xs[i]
-                dy = ys[j] - ys[i]
-                reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
-                if dx * dx + dy * dy > reach * reach:
-                    continue  # highway-env would return "no collision" here too
-                if clearly_separated(vehicle, other, dt):
-                    continue  # and here (its separating-axis test finds the same axes apart)
-                vehicle.handle_collisions(other, dt)
+        if not users:
+            return
+        # every reach (d_i + d_j) / 2 + speed_i dt is at most this bound: a pair farther apart in x fails
+        diagonals = [float(u.diagonal) for u in users]
+        speeds = [abs(float(u.speed)) for u in vehicles]
+        bound = max(diagonals) + (max(speeds) if speeds else 0.0) * dt + 1e-6  # slack: beyond it dx^2 > reach^2
+        order = sorted(range(len(users)), key=xs.__getitem__)
+        count = len(order)
+        pairs: list[tuple[int, int]] = []
+        for rank in range(count):
+            i = order[rank]
+            x_i = xs[i]
+            for later in range(rank + 1, count):
+                j = order[later]
+                if xs[j] - x_i > bound:
+                    break
+                if i < j:
+                    if i < n_vehicles:
+                        pairs.append((i, j))
+                elif j < n_vehicles:
+                    pairs.append((j, i))
+        pairs.sort()
+        for i, j in pairs:
+            vehicle, other = users[i], users[j]
+            if not (vehicle.check_collisions or other.check_collisions):
+                continue
+            dx = xs[j] - xs[i]
+            dy = ys[j] - ys[i]
+            reach = (vehicle.diagonal + other.diagonal) / 2.0 + vehicle.speed * dt
+            if dx * dx + dy * dy > reach * reach:
+                continue  # highway-env would return "no collision" here too
+            if clearly_separated(vehicle, other, dt):
+                continue  # and here (its separating-axis test finds the same axes apart)
+            vehicle.handle_collisions(other, dt)
+
+
+PRUNE_BEHIND_M: float = 300.0
+"""How far behind the ego (m, at least; and beyond the perception range) a road user that cannot come
+closer is removed by :func:`prune_behind`."""
+
+
+def _top_speed(road_user: RoadObject) -> float:
+    """The largest forward speed the road user can reach (m/s): its speed, or an IDM driver's target speed;
+    0 for a pedestrian (it walks across the road) and a static obstacle."""
+    if is_a(road_user, Pedestrian) or not is_a(road_user, Vehicle):
+        return 0.0
+    return max(float(road_user.speed), float(getattr(road_user, "target_speed", 0.0)))
+
+
+def prune_behind(road: Road, ego: Vehicle, ego_speed_mps: float, behind_m: float = PRUNE_BEHIND_M) -> list[RoadObject]:
+    """Remove the road users that can no longer interact with the ego, and return them.
+
+    A road user is removed when it is more than ``behind_m`` behind the ego (centre to centre
+    along ``x``) and can never come closer: its top speed (:func:`_top_speed`: 0 for pedestrians
+    and obstacles) is at most ``ego_speed_mps``, and no road user that could catch up with the
+    ego (a faster one) is behind it, for which it would still be an obstacle. What is left
+    behind the ego then only falls back.
+
+    :param ego_speed_mps: the ego's longitudinal speed (m/s), constant
+    :param behind_m: the distance behind the ego (m), >= the perception range so that no
+        removed road user was observable
+    """
+    start = float(ego.position[0]) - behind_m
+    behind = [(u, x) for u in road.vehicles + road.objects if (x := float(u.position[0])) < start and u is not ego]
+    if not behind:
+        return []
+    # a faster road user ahead of `start` does not matter: nothing behind it is removed for it
+    slow = [(u, x) for u, x in behind if _top_speed(u) <= ego_speed_mps]
+    limit = min([start, *(x for u, x in behind if _top_speed(u) > ego_speed_mps)])
+    removed = [u for u, x in slow if x < limit]
+    if removed:
+        gone = {id(u) for u in removed}
+        road.vehicles[:] = [v for v in road.vehicles if id(v) not in gone]
+        road.objects[:] = [o for o in road.objects if id(o) not in gone]
+    return removed
 
 
 def _set_size(obj, length: float, width: float) -> None:
@@ -423,6 +554,8 @@ class Pedestrian(Vehicle):
         self.after = after
         self.visible_from_s = self.start_time_s if visible_from_s is None else float(visible_from_s)
         self.time_s = float(time_s)
+        self._offset: float | None = None
+        """The offset of the last pose update (None before the first)."""
         super().__init__(road, [self.x, self.y0], heading=self.walk_sign * math.pi / 2, speed=0.0)
         self.check_collisions = True
         self._update_pose()
@@ -450,6 +583,10 @@ class Pedestrian(Vehicle):
 
     def _update_pose(self) -> None:
         offset, signed_speed = self.offset_and_speed(self.time_s)
+        if signed_speed == 0.0 and offset == self._offset:
+            self.speed = 0.0  # standing where it stood: the same position, heading and lane
+            return
+        self._offset = offset
         self.position[0] = self.x
         self.position[1] = self.y0 + self.walk_sign * offset
         if signed_speed != 0.0:

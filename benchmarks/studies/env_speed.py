@@ -1,13 +1,22 @@
 """Environment speed: RmpcLaneChange-v0 per scenario against highway-env's ``highway-fast-v0``.
 
 ``python -m benchmarks.studies.env_speed [--steps 3000] [--highway-steps 300] [--repeats 5]``
+``python -m benchmarks.studies.env_speed --road-users [--steps 1000] [--repeats 3]``
 
 Random actions, no rendering, one process. Every figure is the median over
 ``--repeats`` timed runs (after one warm-up run) of ``steps / wall time``, resets
 included; the seeded random actions are drawn before the timed loop (gymnasium's
 ``Box.sample`` is not the env's time). Both envs are measured in the same run, so the
-ratio is fair on a shared machine. Targets: >= 1000 steps/s and >= 100x ``highway-fast-v0``
-(issue 15; it was 10x).
+ratio is fair on a shared machine. Targets: >= 1000 steps/s and >= 100x ``highway-fast-v0``.
+
+``--road-users``: the cost of road users, side by side in one run (:func:`road_users_table`).
+Every row drives ``normal`` (600 s episodes, no reset) with the same lane-changing law
+(:func:`lane_change_action`). Rows: 0, 20, 50, 100 and 200 pedestrians injected at the reset,
+standing beside the road ahead of where the timed run ends (so all of them stay on the road
+for the whole run), each row's steps/s and its ratio to the row without; then one 600 s
+episode with a pedestrian injected 100 m ahead every 100 steps: steps/s of its first and last
+minute and their ratio. Targets: >= 25% of the default rate with 100 pedestrians, >= 80% of
+the first minute's rate in the last minute.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import time
 from collections.abc import Sequence
 
 import gymnasium as gym
+import numpy as np
 
 from rmpc_env.spec import ENV_ID, SCENARIOS
 
@@ -25,6 +35,99 @@ HIGHWAY_ID = "highway-fast-v0"
 """The highway-env reference env."""
 TARGET_STEPS_PER_S = 1000.0
 TARGET_RATIO = 100.0
+PEDESTRIAN_COUNTS: tuple[int, ...] = (0, 20, 50, 100, 200)
+"""Injected pedestrians per row of the road-users table."""
+TARGET_PEDESTRIAN_RATIO = 0.25
+"""Steps/s with 100 injected pedestrians over steps/s without."""
+TARGET_LONG_RATIO = 0.8
+"""Last-minute over first-minute steps/s of the 600 s episode with a pedestrian every 100 steps."""
+LONG_EPISODE_S = 600.0
+INJECT_EVERY_STEPS = 100
+
+
+def lane_change_action(env: gym.Env) -> np.ndarray:
+    """A cheap lane-keeping / lane-changing steering law on the plant state (target lane after the
+    V2X warning), so an episode drives past the obstacle and on for minutes."""
+    u = env.unwrapped
+    _x, y, psi, vy, _r, delta = u.plant.state_tuple
+    cfg = u.config
+    y_ref = u.target_lane_y if u.v2x_warning else cfg["ego_lane"] * cfg["lane_width"]
+    delta_des = min(max(0.03 * (y_ref - y) - 0.4 * psi - 0.02 * vy, -0.08), 0.08)
+    return np.array([(delta_des - delta) * cfg["policy_frequency"] / cfg["steering_rate_max"]], dtype=np.float32)
+
+
+def _inject_ahead(env: gym.Env, count: int, start_m: float, spacing_m: float) -> None:
+    """``count`` pedestrians beside the road, ``spacing_m`` apart from ``start_m`` ahead of the ego,
+    alternating sides, each stepping 1 m towards the road and back (never onto it)."""
+    u = env.unwrapped
+    x_ego = float(u.vehicle.position[0])
+    for k in range(count):
+        u.inject_pedestrian(
+            x_ego + start_m + k * spacing_m, side="min" if k % 2 else "max", start_time_s=0.5 * k % 30.0, walk_m=1.0
+        )
+
+
+def _drive(env: gym.Env, steps: int, inject_every: int | None = None) -> tuple[list[float], int, int]:
+    """Step the lane-changing law ``steps`` times (injecting a pedestrian 100 m ahead every ``inject_every``
+    steps); return the wall time (s) of each block of 1200 steps (one minute at 20 Hz), the resets before
+    the last step and the most road users alive at once."""
+    blocks: list[float] = []
+    resets = peak = 0
+    road = env.unwrapped.road
+    start = time.perf_counter()
+    for step in range(1, steps + 1):
+        if inject_every and step % inject_every == 0:
+            _inject_ahead(env, 1, 100.0, 0.0)
+            peak = max(peak, len(road.vehicles) + len(road.objects))
+        _, _, terminated, truncated, _ = env.step(lane_change_action(env))
+        if (terminated or truncated) and step < steps:
+            env.reset()
+            road = env.unwrapped.road
+            resets += 1
+        if step % 1200 == 0 or step == steps:
+            now = time.perf_counter()
+            blocks.append(now - start)
+            start = now
+    return blocks, resets, peak
+
+
+def road_users_table(n_steps: int, repeats: int) -> dict[str, float]:
+    """The road-users rows (see the module docstring): steps/s by injected pedestrians, and the long episode."""
+    results: dict[str, float] = {}
+    config = {"scenario": "normal", "duration": LONG_EPISODE_S}
+    env = gym.make(ENV_ID, config=config)
+    speed_m = env.unwrapped.config["speed"] * n_steps / env.unwrapped.config["policy_frequency"]
+    print(f"road users: {n_steps} steps per timed run, median of {repeats} (one process, no rendering)")
+    print(f"{'injected pedestrians':<22}{'road users':>11}{'steps/s':>10}{'x default':>11}")
+    for count in PEDESTRIAN_COUNTS:
+        rates = []
+        for repeat in range(repeats + 1):  # the first run warms up
+            env.reset(seed=repeat)
+            _inject_ahead(env, count, speed_m + 200.0, 2000.0 / max(count, 1))
+            users = len(env.unwrapped.road.vehicles) + len(env.unwrapped.road.objects)
+            blocks, _, _ = _drive(env, n_steps)
+            if repeat:
+                rates.append(n_steps / sum(blocks))
+        results[f"pedestrians_{count}"] = rate = statistics.median(rates)
+        print(f"{count:<22}{users:>11}{rate:>10.0f}{rate / results['pedestrians_0']:>10.2f}x")
+    env.reset(seed=0)
+    total = round(LONG_EPISODE_S * env.unwrapped.config["policy_frequency"])
+    blocks, resets, peak = _drive(env, total, inject_every=INJECT_EVERY_STEPS)
+    first, last = 1200 / blocks[0], 1200 / blocks[-1]
+    results.update(long_first_minute=first, long_last_minute=last)
+    env.close()
+    ratio_100 = results["pedestrians_100"] / results["pedestrians_0"]
+    print(
+        f"{LONG_EPISODE_S:.0f} s episode, a pedestrian every {INJECT_EVERY_STEPS} steps "
+        f"({total // INJECT_EVERY_STEPS} in all, at most {peak} road users at once, {resets} resets): "
+        f"first minute {first:.0f} steps/s, last minute {last:.0f} steps/s ({last / first:.2f}x)"
+    )
+    print(
+        f"100 pedestrians: {ratio_100:.2f}x the default rate, target >= {TARGET_PEDESTRIAN_RATIO:.2f}x "
+        f"{'met' if ratio_100 >= TARGET_PEDESTRIAN_RATIO else 'NOT met'}; last minute {last / first:.2f}x the first, "
+        f"target >= {TARGET_LONG_RATIO:.2f}x {'met' if last / first >= TARGET_LONG_RATIO else 'NOT met'}"
+    )
+    return results
 
 
 def steps_per_s(env: gym.Env, n_steps: int, seed: int = 0) -> tuple[float, float]:
@@ -54,6 +157,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     parser.add_argument("--steps", type=int, default=3000, help="steps per timed run of RmpcLaneChange-v0")
     parser.add_argument("--highway-steps", type=int, default=300, help="steps per timed run of highway-fast-v0")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per env (the median is reported)")
+    parser.add_argument(
+        "--road-users", action="store_true", help="the cost of road users instead (injected pedestrians, a 600 s episode)"
+    )
     args = parser.parse_args(argv)
     for name in ("steps", "highway_steps", "repeats"):
         if getattr(args, name) < 1:
@@ -62,6 +168,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
     import rmpc_env  # noqa: F401
+
+    if args.road_users:
+        return road_users_table(args.steps, args.repeats)
 
     results: dict[str, float] = {}
     cpu_results: dict[str, float] = {}
