@@ -202,7 +202,10 @@ def _pool(tasks: list[EpisodeTask], count: int) -> Iterator[EpisodeRecord]:
                 worker.task = None
                 if replace:
                     worker.stop(kill=True)
-                    workers[index] = worker = _Worker(context)
+                    try:
+                        workers[index] = worker = _Worker(context)
+                    except OSError as error:
+                        raise WorkerPoolBroken(f"cannot start a worker process ({error})") from error
                 if queue:
                     worker.give(queue.pop())
                 yield record

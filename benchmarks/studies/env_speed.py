@@ -14,9 +14,10 @@ Every row drives ``normal`` (600 s episodes, no reset) with the same lane-changi
 (:func:`lane_change_action`). Rows: 0, 20, 50, 100 and 200 pedestrians injected at the reset,
 standing beside the road ahead of where the timed run ends (so all of them stay on the road
 for the whole run), each row's steps/s and its ratio to the row without; then one 600 s
-episode with a pedestrian injected 100 m ahead every 100 steps: steps/s of its first and last
-minute and their ratio. Targets: >= 25% of the default rate with 100 pedestrians, >= 80% of
-the first minute's rate in the last minute.
+episode with a pedestrian injected 100 m ahead every 100 steps: steps per wall and per CPU
+second of its first and last minute and their ratios. Targets: >= 25% of the default rate
+with 100 pedestrians, >= 80% of the first minute's rate in the last minute (per CPU second,
+which other processes on a shared machine disturb less than the wall clock).
 """
 
 from __future__ import annotations
@@ -25,10 +26,12 @@ import argparse
 import statistics
 import time
 from collections.abc import Sequence
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
 
+from rmpc_env.env import RmpcLaneChangeEnv
 from rmpc_env.spec import ENV_ID, SCENARIOS
 
 HIGHWAY_ID = "highway-fast-v0"
@@ -45,10 +48,14 @@ LONG_EPISODE_S = 600.0
 INJECT_EVERY_STEPS = 100
 
 
+def _inner(env: gym.Env) -> RmpcLaneChangeEnv:
+    return cast(RmpcLaneChangeEnv, env.unwrapped)
+
+
 def lane_change_action(env: gym.Env) -> np.ndarray:
     """A cheap lane-keeping / lane-changing steering law on the plant state (target lane after the
     V2X warning), so an episode drives past the obstacle and on for minutes."""
-    u = env.unwrapped
+    u = _inner(env)
     _x, y, psi, vy, _r, delta = u.plant.state_tuple
     cfg = u.config
     y_ref = u.target_lane_y if u.v2x_warning else cfg["ego_lane"] * cfg["lane_width"]
@@ -59,7 +66,7 @@ def lane_change_action(env: gym.Env) -> np.ndarray:
 def _inject_ahead(env: gym.Env, count: int, start_m: float, spacing_m: float) -> None:
     """``count`` pedestrians beside the road, ``spacing_m`` apart from ``start_m`` ahead of the ego,
     alternating sides, each stepping 1 m towards the road and back (never onto it)."""
-    u = env.unwrapped
+    u = _inner(env)
     x_ego = float(u.vehicle.position[0])
     for k in range(count):
         u.inject_pedestrian(
@@ -67,14 +74,15 @@ def _inject_ahead(env: gym.Env, count: int, start_m: float, spacing_m: float) ->
         )
 
 
-def _drive(env: gym.Env, steps: int, inject_every: int | None = None) -> tuple[list[float], int, int]:
+def _drive(env: gym.Env, steps: int, inject_every: int | None = None) -> tuple[list[float], list[float], int, int]:
     """Step the lane-changing law ``steps`` times (injecting a pedestrian 100 m ahead every ``inject_every``
-    steps); return the wall time (s) of each block of 1200 steps (one minute at 20 Hz), the resets before
-    the last step and the most road users alive at once."""
+    steps); return the wall and the CPU time (s) of each block of 1200 steps (one minute at 20 Hz), the
+    resets before the last step and the most road users alive at once."""
     blocks: list[float] = []
+    cpu_blocks: list[float] = []
     resets = peak = 0
-    road = env.unwrapped.road
-    start = time.perf_counter()
+    road = _inner(env).road
+    start, start_cpu = time.perf_counter(), time.process_time()
     for step in range(1, steps + 1):
         if inject_every and step % inject_every == 0:
             _inject_ahead(env, 1, 100.0, 0.0)
@@ -82,13 +90,14 @@ def _drive(env: gym.Env, steps: int, inject_every: int | None = None) -> tuple[l
         _, _, terminated, truncated, _ = env.step(lane_change_action(env))
         if (terminated or truncated) and step < steps:
             env.reset()
-            road = env.unwrapped.road
+            road = _inner(env).road
             resets += 1
         if step % 1200 == 0 or step == steps:
-            now = time.perf_counter()
+            now, now_cpu = time.perf_counter(), time.process_time()
             blocks.append(now - start)
-            start = now
-    return blocks, resets, peak
+            cpu_blocks.append(max(now_cpu - start_cpu, 1e-9))
+            start, start_cpu = now, now_cpu
+    return blocks, cpu_blocks, resets, peak
 
 
 def road_users_table(n_steps: int, repeats: int) -> dict[str, float]:
@@ -96,7 +105,7 @@ def road_users_table(n_steps: int, repeats: int) -> dict[str, float]:
     results: dict[str, float] = {}
     config = {"scenario": "normal", "duration": LONG_EPISODE_S}
     env = gym.make(ENV_ID, config=config)
-    speed_m = env.unwrapped.config["speed"] * n_steps / env.unwrapped.config["policy_frequency"]
+    speed_m = _inner(env).config["speed"] * n_steps / _inner(env).config["policy_frequency"]
     print(f"road users: {n_steps} steps per timed run, median of {repeats} (one process, no rendering)")
     print(f"{'injected pedestrians':<22}{'road users':>11}{'steps/s':>10}{'x default':>11}")
     for count in PEDESTRIAN_COUNTS:
@@ -104,28 +113,30 @@ def road_users_table(n_steps: int, repeats: int) -> dict[str, float]:
         for repeat in range(repeats + 1):  # the first run warms up
             env.reset(seed=repeat)
             _inject_ahead(env, count, speed_m + 200.0, 2000.0 / max(count, 1))
-            users = len(env.unwrapped.road.vehicles) + len(env.unwrapped.road.objects)
-            blocks, _, _ = _drive(env, n_steps)
+            users = len(_inner(env).road.vehicles) + len(_inner(env).road.objects)
+            blocks, _, _, _ = _drive(env, n_steps)
             if repeat:
                 rates.append(n_steps / sum(blocks))
         results[f"pedestrians_{count}"] = rate = statistics.median(rates)
         print(f"{count:<22}{users:>11}{rate:>10.0f}{rate / results['pedestrians_0']:>10.2f}x")
     env.reset(seed=0)
-    total = round(LONG_EPISODE_S * env.unwrapped.config["policy_frequency"])
-    blocks, resets, peak = _drive(env, total, inject_every=INJECT_EVERY_STEPS)
+    total = round(LONG_EPISODE_S * _inner(env).config["policy_frequency"])
+    blocks, cpu_blocks, resets, peak = _drive(env, total, inject_every=INJECT_EVERY_STEPS)
     first, last = 1200 / blocks[0], 1200 / blocks[-1]
-    results.update(long_first_minute=first, long_last_minute=last)
+    first_cpu, last_cpu = 1200 / cpu_blocks[0], 1200 / cpu_blocks[-1]
+    results.update(long_first_minute=first, long_last_minute=last, long_first_cpu=first_cpu, long_last_cpu=last_cpu)
     env.close()
     ratio_100 = results["pedestrians_100"] / results["pedestrians_0"]
     print(
         f"{LONG_EPISODE_S:.0f} s episode, a pedestrian every {INJECT_EVERY_STEPS} steps "
         f"({total // INJECT_EVERY_STEPS} in all, at most {peak} road users at once, {resets} resets): "
-        f"first minute {first:.0f} steps/s, last minute {last:.0f} steps/s ({last / first:.2f}x)"
+        f"first minute {first:.0f} steps/s, last minute {last:.0f} steps/s ({last / first:.2f}x); per CPU second "
+        f"{first_cpu:.0f} and {last_cpu:.0f} ({last_cpu / first_cpu:.2f}x: steadier on a shared machine)"
     )
     print(
         f"100 pedestrians: {ratio_100:.2f}x the default rate, target >= {TARGET_PEDESTRIAN_RATIO:.2f}x "
-        f"{'met' if ratio_100 >= TARGET_PEDESTRIAN_RATIO else 'NOT met'}; last minute {last / first:.2f}x the first, "
-        f"target >= {TARGET_LONG_RATIO:.2f}x {'met' if last / first >= TARGET_LONG_RATIO else 'NOT met'}"
+        f"{'met' if ratio_100 >= TARGET_PEDESTRIAN_RATIO else 'NOT met'}; last minute {last_cpu / first_cpu:.2f}x the first "
+        f"(CPU), target >= {TARGET_LONG_RATIO:.2f}x {'met' if last_cpu / first_cpu >= TARGET_LONG_RATIO else 'NOT met'}"
     )
     return results
 
