@@ -7,6 +7,7 @@
     rmpc-bench report DIR
     rmpc-bench docs [--check]
     rmpc-bench compare BASELINE CANDIDATE --controller NAME [--candidate-controller NAME] [--rtol R]
+    rmpc-bench export-vecnormalize PKL OUT --allow-pickle
 
 ``run`` appends one record per finished episode to ``DIR/episodes.jsonl`` (so running it
 again with the same ``--out`` resumes), then writes ``summary.md``, ``results.csv``,
@@ -24,6 +25,7 @@ preset. ``run.json`` records the preset and the flags that overrode it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -153,12 +155,15 @@ def _controller_names() -> tuple[str, ...]:
 
 
 def _mu(text: str) -> float:
+    from rmpc_env.config import ROAD_MU_RANGE
+
+    lo, hi = ROAD_MU_RANGE
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: expected a number in (0, 1.2]") from None
-    if not (math.isfinite(value) and 0.0 < value <= 1.2):
-        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: road adhesion must be in (0, 1.2]")
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: expected a number in [{lo:g}, {hi:g}]") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"invalid mu {text!r}: road adhesion must be in [{lo:g}, {hi:g}]")
     return value
 
 
@@ -208,7 +213,7 @@ def _label_path(text: str) -> tuple[str, str]:
     label, sep, path = text.partition("=")
     if not sep or not label or not path:
         raise argparse.ArgumentTypeError(
-            f"invalid --vecnormalize {text!r}: expected LABEL=PATH, e.g. zoo-ppo=vecnormalize.pkl"
+            f"invalid --vecnormalize {text!r}: expected LABEL=PATH, e.g. zoo-ppo=vecnormalize.json"
         )
     return label, path
 
@@ -221,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rmpc-bench",
         description="Benchmark the lane-change controllers of rmpc-env on the paper's scenarios.",
     )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare,docs}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{run,report,compare,docs,export-vecnormalize}")
     run = commands.add_parser(
         "run",
         help="run the comparison (resumes from --out) and write the report",
@@ -252,8 +257,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="LABEL=PATH",
-        help="VecNormalize statistics (VecNormalize.save, e.g. the zoo's vecnormalize.pkl) of the SB3 agent LABEL "
+        help="VecNormalize statistics of the SB3 agent LABEL: their JSON export (rmpc-bench export-vecnormalize; "
+        "rmpc-train-rl writes one), or with --allow-pickle the VecNormalize.save pickle "
         "(repeatable)",
+    )
+    run.add_argument(
+        "--allow-pickle",
+        action="store_true",
+        help="unpickle the SB3 agents' model zips and VecNormalize pickles (they can run any code they hold: only "
+        "for files you trust); by default nothing is unpickled (convert a VecNormalize pickle once with "
+        "rmpc-bench export-vecnormalize)",
     )
     run.add_argument(
         "--scenarios",
@@ -269,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_mu,
         default=None,
         metavar="MU",
-        help=f"road adhesion values in (0, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]})",
+        help=f"road adhesion values in [0.05, 1.2] (default: {' '.join(map(str, ROAD_MUS))}; --quick: {QUICK_MU[0]})",
     )
     run.add_argument(
         "--seeds",
@@ -348,6 +361,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="keep per-step series (for the figures) for the first seed (default), all seeds, or none",
     )
+    run.add_argument(
+        "--episode-timeout",
+        type=_positive_float,
+        default=None,
+        metavar="S",
+        help="end an episode that runs longer than S seconds (wall clock) with a failed record (default: no limit)",
+    )
     run.add_argument("--retry-failed", action="store_true", help="run again the episodes recorded as failed")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     report = commands.add_parser(
@@ -385,6 +405,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     docs.add_argument("--check", action="store_true", help="exit 1 with a diff if a committed generated file is stale")
     docs.add_argument("--root", type=Path, default=Path("."), help="repository root (default: the current directory)")
+    export = commands.add_parser(
+        "export-vecnormalize",
+        help="convert a VecNormalize pickle to the data-only JSON export that --vecnormalize loads",
+        description="Unpickle PKL (VecNormalize.save; needs --allow-pickle: a pickle can run any code it holds) "
+        "and write its statistics and options to the JSON file OUT, which loads without unpickling.",
+    )
+    export.add_argument("pkl", type=Path, metavar="PKL", help="the VecNormalize.save file (e.g. the zoo's vecnormalize.pkl)")
+    export.add_argument("out", type=Path, metavar="OUT", help="the JSON file to write")
+    export.add_argument("--allow-pickle", action="store_true", help="confirm that PKL is trusted (required)")
     return parser
 
 
@@ -443,6 +472,8 @@ def _unserved_env_config(specs: Sequence[AgentSpec], env_config: dict[str, Any],
             policy.reset(obs, info)
         except ValueError as error:
             problems.append(f"{spec.label!r} cannot drive it: {error}")
+        except (Exception, SystemExit) as error:  # the agent's own code failed: not the env config's doing
+            return f"--controllers {spec.label}: the agent failed when probed on the env ({type(error).__name__}: {error})"
         finally:
             env.close()
     if not problems:
@@ -451,7 +482,9 @@ def _unserved_env_config(specs: Sequence[AgentSpec], env_config: dict[str, Any],
     return f"--env {given}: " + "; ".join(problems) + " (choose --controllers that can, or drop the override)"
 
 
-def _parse_agents(texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]]) -> list[AgentSpec]:
+def _parse_agents(
+    texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]], allow_pickle: bool = False
+) -> list[AgentSpec]:
     """The agents of ``--controllers`` with their ``--vecnormalize`` files (not loaded yet).
 
     :raises ValueError: a bad source or label, a label used twice, a ``--vecnormalize`` of no SB3 agent
@@ -463,32 +496,43 @@ def _parse_agents(texts: Sequence[str], vecnormalize: Sequence[tuple[str, str]])
         raise ValueError("--vecnormalize names a label more than once")
     specs = []
     for text in texts:
-        spec = parse_agent(text)
+        spec = parse_agent(text, allow_pickle=allow_pickle)
         if spec.label in normalizers:
-            spec = parse_agent(text, normalizers[spec.label])
+            spec = parse_agent(text, normalizers[spec.label], allow_pickle=allow_pickle)
         specs.append(spec)
     check_labels(specs)
     check_vecnormalize_labels(normalizers, specs)
     return specs
 
 
-def _load_agents(specs: Sequence[AgentSpec]) -> tuple[list[AgentSpec], dict[str, Policy]]:
+def _load_agents(specs: Sequence[AgentSpec], env_config: Mapping[str, Any]) -> tuple[list[AgentSpec], dict[str, Policy]]:
     """Load every agent that is not a plain built-in name, once, in this process (before any episode).
 
+    :param env_config: the run's env config (an SB3 model's spaces are those of its env)
     :return: the specs (with the action type of each loaded policy) and the loaded policies by label
     :raises ValueError: an agent that cannot be loaded, naming it
     """
+    import gymnasium as gym
+
+    import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
     from controllers.agents import load_agent, with_action_type
+    from rmpc_env.spec import ENV_ID
 
     specs = list(specs)
     loaded: dict[str, Policy] = {}
     for index, spec in enumerate(specs):
         if spec.is_plain_builtin:
             continue  # built in: made (and skipped if unavailable) as before
+        env = None
         try:
-            policy = load_agent(spec)
+            if spec.kind == "sb3":
+                env = gym.make(ENV_ID, config={"action_type": spec.action_type, **env_config}, disable_env_checker=True)
+            policy = load_agent(spec, env)
         except (FileNotFoundError, ValueError, ImportError) as error:  # ImportError: a missing extra, named
             raise ValueError(f"--controllers {spec.label}={spec.source}: {error}") from None
+        finally:
+            if env is not None:
+                env.close()
         specs[index] = with_action_type(spec, policy)
         loaded[spec.label] = policy
     return specs, loaded
@@ -555,6 +599,7 @@ def _selection(args: argparse.Namespace) -> dict[str, Any]:
         "env_config": env_config,
         "preset": args.preset,
         "preset_overrides": _preset_overrides(args, preset) if preset is not None else [],
+        "episode_timeout": args.episode_timeout,
     }
 
 
@@ -582,6 +627,7 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
                 keep_series=series == "all" or (series == "first" and seed == first_seed),
                 record_path=video,
                 agent=agents.get(controller),
+                timeout_s=selection.get("episode_timeout"),
             )
         )
     tasks.sort(key=lambda t: -_COST.get(t.controller.partition("@")[0], _COST["rl-ppo"] if t.agent is not None else 1.0))
@@ -595,12 +641,19 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if missing_ray is not None:
         print(f"error: {missing_ray}", file=sys.stderr)
         return 2
+    if args.ray_address is not None:
+        from benchmarks.executors import ray_address_problem
+
+        problem = ray_address_problem(args.ray_address)
+        if problem is not None:
+            print(f"error: --ray-address {args.ray_address}: {problem}", file=sys.stderr)
+            return 2
     try:
         selection = _selection(args)
     except ValueError as error:
         parser.error(str(error))
     try:
-        selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize)
+        selection["agents"] = _parse_agents(selection["controllers"], args.vecnormalize, args.allow_pickle)
     except ValueError as error:
         parser.error(str(error))
     problem = _invalid_env_config(selection["env_config"])
@@ -632,28 +685,51 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         lock.close()
 
 
-def _lock_out(out: Path) -> Any:
-    """Take the exclusive lock of ``out`` (``out/.rmpc-bench.lock``, held until closed).
+class _RunLock:
+    """The lock of a ``--out`` directory: ``flock`` on the directory itself (so deleting the lock file
+    does not release it) and the lock file naming the run that holds it."""
 
-    :return: the open lock file, or a message naming the run that holds it
+    def __init__(self, directory_fd: int, note: Any) -> None:
+        self.directory_fd, self.note = directory_fd, note
+
+    def close(self) -> None:
+        import fcntl
+
+        with contextlib.suppress(OSError):
+            self.note.close()
+        with contextlib.suppress(OSError):
+            fcntl.flock(self.directory_fd, fcntl.LOCK_UN)
+        os.close(self.directory_fd)
+
+
+def _lock_out(out: Path) -> Any:
+    """Take the exclusive lock of ``out`` (``flock`` of the directory, held until closed; ``out/.rmpc-bench.lock``
+    says who holds it).
+
+    :return: the lock (``close()`` releases it), or a message naming the run that holds it
     """
     import fcntl
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / LOCK_FILE
-    handle = path.open("a+", encoding="utf-8")
+    directory_fd = os.open(out, os.O_RDONLY)
     try:
-        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(directory_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
-        handle.seek(0)
-        holder = handle.read().strip() or "unknown"
-        handle.close()
+        os.close(directory_fd)
+        try:
+            holder = path.read_text(encoding="utf-8").strip() or "unknown"
+        except OSError:
+            holder = "unknown: its lock file was deleted"
         return f"--out {out} is in use by another rmpc-bench run ({holder}); wait for it to finish or choose another --out"
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}\n")
-    handle.flush()
-    return handle
+    try:
+        note = path.open("w", encoding="utf-8")
+        note.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}\n")
+        note.flush()
+    except OSError as error:
+        os.close(directory_fd)
+        return f"--out {out}: cannot write its lock file {path} ({error})"
+    return _RunLock(directory_fd, note)
 
 
 def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selection: dict[str, Any], out: Path) -> int:
@@ -662,18 +738,18 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
     from benchmarks.records import ResultsStore
     from benchmarks.report import RESULTS_FILE, RUN_FILE, build_report, timing_table
 
-    store = ResultsStore(out / RESULTS_FILE)
-    mismatched = [r for r in store.load() if (r.get("env_config") or {}) != selection["env_config"]]
-    if mismatched:
+    store = ResultsStore(out / RESULTS_FILE, env_config=selection["env_config"])
+    store.load(warn=False)
+    if store.refused:
         parser.error(
-            f"--out {out} holds episodes run with env config {json.dumps(mismatched[0].get('env_config') or {})}, "
+            f"--out {out} holds episodes run with env config {json.dumps(store.refused[0][1])}, "
             f"this run uses {json.dumps(selection['env_config'])}; choose another --out to keep results comparable"
         )
     from controllers.agents import describe_agent
     from controllers.base import split_design
 
     try:
-        specs, loaded = _load_agents(selection["agents"])
+        specs, loaded = _load_agents(selection["agents"], selection["env_config"])
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     builtin = [spec.label for spec in specs if spec.label not in loaded]
@@ -690,7 +766,11 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         parser.error(problem)
     agents_info = {label: describe_agent(spec, loaded[label]) for spec in specs if (label := spec.label) in loaded}
     tasks = _tasks(selection, selection["series"], args.video_format if args.record else None, out.resolve())
-    executor = make_executor(args.executor, args.workers, args.ray_address)
+    try:
+        executor = make_executor(args.executor, args.workers, args.ray_address)
+    except ValueError as error:  # a Ray address nothing answers at
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     started = time.perf_counter()
     try:
         records = run_sweep(tasks, store, executor, progress=not args.no_progress, retry_failed=args.retry_failed)
@@ -699,6 +779,13 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         return 130
     except WorkerPoolBroken as error:
         print(f"error: {error} ({store.path})", file=sys.stderr)
+        return 1
+    except OSError as error:  # disk full, a read-only or vanished --out: the appended records are on disk
+        print(
+            f"\nerror: cannot write to {out} ({error}); the episodes recorded before are kept in {store.path}: "
+            "free space or fix --out, then run the same command again to resume",
+            file=sys.stderr,
+        )
         return 1
     wall = time.perf_counter() - started
     run_info = {
@@ -724,9 +811,19 @@ def _run_locked(args: argparse.Namespace, parser: argparse.ArgumentParser, selec
         "notes": notes,
         "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
     try:
+        (out / RUN_FILE).write_text(json.dumps(run_info, indent=1), encoding="utf-8")
         build_report(out)
+    except ValueError as error:  # a broken run.json (named) or records the report cannot read
+        print(f"error: the report of {out} was not written: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        print(
+            f"error: cannot write the report into {out} ({error}); the episodes are kept in {store.path}: "
+            f"free space, then rebuild it with: rmpc-bench report {out}",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt:
         print(
             f"\ninterrupted while writing the report: the episodes are in {store.path}; "
@@ -760,6 +857,9 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         figures = build_report(args.dir, figures=not args.no_figures)
     except FileNotFoundError as error:
         parser.error(str(error))
+    except ValueError as error:  # a broken run.json (named) or records the report cannot read
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(
             f"\ninterrupted: the report of {args.dir} is incomplete; run again: rmpc-bench report {args.dir}", file=sys.stderr
@@ -789,9 +889,34 @@ def _compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     print(text, end="")
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text, encoding="utf-8")
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text, encoding="utf-8")
+        except OSError as error:
+            print(f"error: cannot write --out {args.out} ({type(error).__name__}: {error})", file=sys.stderr)
+            return 2
     return 1 if args.fail_on_worse and any(c.verdict == "worse" for c in changes) else 0
+
+
+def _export_vecnormalize(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from controllers.rl.loading import export_normalizer, unpickle_vecnormalize
+
+    if not args.allow_pickle:
+        parser.error(
+            f"export-vecnormalize unpickles {args.pkl}, and a pickle can run any code it holds: "
+            "pass --allow-pickle to confirm the file is trusted"
+        )
+    if not args.pkl.is_file():
+        parser.error(f"{args.pkl} does not exist")
+    try:
+        vec_normalize = unpickle_vecnormalize(args.pkl, allow_pickle=True)
+        out = export_normalizer(vec_normalize, args.out)
+    except (ValueError, ImportError) as error:
+        parser.error(str(error))
+    except OSError as error:
+        parser.error(f"cannot write {args.out}: {error}")
+    print(f"wrote {out} (the statistics of {args.pkl}; pass it to --vecnormalize)")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -810,6 +935,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from benchmarks.docs import run as run_docs
 
             return run_docs(args.root, args.check)
+        if args.command == "export-vecnormalize":
+            return _export_vecnormalize(args, parser)
         return _report(args, parser)
     except SystemExit as exit_:  # parser.error inside the commands
         return int(exit_.code or 0)

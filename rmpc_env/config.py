@@ -15,7 +15,15 @@ from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.settings import CONTROL_RANGES, DEFAULT_CONTROL
 from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, REWARD_TERMS, SCENARIOS, STIFFNESS_MODES, TYRES
 
-__all__ = ["CONFIG_DOCS", "RENAMED_KEYS", "default_config", "validate_config"]
+__all__ = [
+    "CONFIG_DOCS",
+    "MAX_SCREEN_PIXELS",
+    "RENAMED_KEYS",
+    "ROAD_MU_RANGE",
+    "SCALING_RANGE",
+    "default_config",
+    "validate_config",
+]
 
 RENAMED_KEYS: dict[str, str] = {"steering_penalty": "steering_reward"}
 """Old config keys that are rejected with their new name (``steering_reward = -steering_penalty``)."""
@@ -151,6 +159,19 @@ def _number(config: dict, key: str, lo: float, hi: float, lo_open: bool = False,
         interval = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
         raise ValueError(f"config[{key!r}] must be in {interval}, got {value!r}")
     return value
+
+
+ROAD_MU_RANGE: tuple[float, float] = (CONTROL_RANGES["road_mu"][0], CONTROL_RANGES["road_mu"][1])
+"""Accepted ``road_mu`` (-, :data:`rmpc_env.settings.CONTROL_RANGES`): from below ice (the paper sweeps dry 1.0 to
+snow 0.3) to the plant's upper bound; below it the tyre's peak force ``mu * Fz`` is too small for the plant's
+sliding-slip arithmetic."""
+
+SCALING_RANGE: tuple[float, float] = (0.1, 1000.0)
+"""Accepted render ``scaling`` (pixels per m): highway-env draws lane stripes over the visible road, whose
+length grows as ``1 / scaling`` (10 km across a 1000-pixel screen at the lower bound)."""
+
+MAX_SCREEN_PIXELS: int = 8192 * 4096
+"""Largest ``screen_width * screen_height``: one RGB frame of ~100 MB."""
 
 
 def _integer(config: dict, key: str, lo: int, hi: int) -> int:
@@ -296,7 +317,12 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     # highway-env viewer
     config["screen_width"] = _integer(config, "screen_width", 16, 8192)
     config["screen_height"] = _integer(config, "screen_height", 16, 8192)
-    config["scaling"] = _number(config, "scaling", 0.0, 1000.0, lo_open=True)  # pixels per m
+    if config["screen_width"] * config["screen_height"] > MAX_SCREEN_PIXELS:
+        raise ValueError(
+            f"config['screen_width'] * config['screen_height'] must be at most {MAX_SCREEN_PIXELS} pixels "
+            f"(an RGB frame of ~100 MB, e.g. 8192 x 4096), got {config['screen_width']} x {config['screen_height']}"
+        )
+    config["scaling"] = _number(config, "scaling", *SCALING_RANGE)  # pixels per m
     config["centering_position"] = list(_pair(config, "centering_position", 0.0, 1.0))  # fraction of the screen
     for key in ("show_trajectories", "render_agent", "real_time_rendering", "manual_control"):
         _boolean(config, key)

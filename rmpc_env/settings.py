@@ -45,7 +45,7 @@ CONTROL_RANGES: dict[str, tuple[float, float, bool]] = {
     "lane_width_m": (2.5, 6.0, False),
     "lanes_count": (2, 8, False),
     "steering_servo_time_constant_s": (0.0, 1.0, False),
-    "road_mu": (0.0, 1.2, True),
+    "road_mu": (0.05, 1.2, False),  # below 0.05 the tyre's peak force is too small for the plant's arithmetic
     "observation_objects": (1, 64, False),
 }
 """``(low, high, low_open)`` of every numeric setting, high included: the ranges of the env config

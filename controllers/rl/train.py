@@ -2,7 +2,10 @@
 
 :func:`train` takes a :class:`TrainConfig` (the hyperparameters and the training
 distribution, with their defaults defined once, there) and writes the model with its
-normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.policy`).
+normalization statistics (:func:`save_model`, format in :mod:`controllers.rl.policy`), and the
+statistics again as the data-only ``VecNormalize`` export next to it (``<model>_vecnormalize.json``,
+:func:`controllers.rl.loading.export_normalizer`: what ``--vecnormalize`` of ``rmpc-bench`` reads).
+No pickle is written.
 
 Training distribution (the RL side; the evaluation uses the env's defaults and reward):
 each episode draws the scenario (a name repeated in ``scenarios`` is drawn more often),
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import shlex
@@ -43,6 +47,7 @@ import numpy as np
 
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
+from controllers.rl.loading import export_normalizer
 from controllers.rl.policy import STATS_MEMBER, RLPolicy
 from controllers.rl.wrappers import (
     MONITOR_INFO_KEYWORDS,
@@ -68,6 +73,7 @@ __all__ = [
     "TRAIN_WARNING_TIME_S",
     "TrainConfig",
     "TrainingResult",
+    "normalizer_path",
     "save_model",
     "train",
 ]
@@ -205,6 +211,21 @@ class TrainConfig:
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        for name, lo, hi, lo_open in (
+            ("learning_rate", 0.0, math.inf, True),
+            ("gamma", 0.0, 1.0, True),
+            ("gae_lambda", 0.0, 1.0, False),
+            ("clip_range", 0.0, math.inf, True),
+            ("ent_coef", 0.0, math.inf, False),
+            ("tau", 0.0, 1.0, True),
+        ):
+            value = getattr(self, name)
+            number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not number or not (lo < value if lo_open else lo <= value) or value > hi:
+                bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" if math.isfinite(hi) else f"> {lo:g}"
+                raise ValueError(f"{name} must be a finite number in {bounds}, got {value!r}")
+        if self.env_config is not None and not isinstance(self.env_config, Mapping):
+            raise ValueError(f"env_config must be a mapping of env config keys, got {self.env_config!r}")
         if not self.net_arch or any(int(h) < 1 for h in self.net_arch):
             raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {list(self.net_arch)!r}")
         check_penalties(
@@ -280,8 +301,14 @@ def _embed_stats(zip_path: Path, stats: Mapping[str, Any]) -> None:
         archive.writestr(STATS_MEMBER, json.dumps(stats))
 
 
+def normalizer_path(model_path: str | os.PathLike) -> Path:
+    """The data-only ``VecNormalize`` export :func:`save_model` writes next to ``model_path``: ``<stem>_vecnormalize.json``."""
+    model_path = Path(model_path)
+    return model_path.with_name(f"{model_path.stem}_vecnormalize.json")
+
+
 def save_model(model, vec_normalize, dict_space: gym.spaces.Dict, path: str | os.PathLike) -> Path:
-    """Save a PPO or SAC model with its ``VecNormalize`` statistics in one ``.zip``.
+    """Save a PPO or SAC model with its ``VecNormalize`` statistics in one ``.zip`` (and in :func:`normalizer_path`).
 
     :param model: the trained ``stable_baselines3.PPO`` or ``SAC``
     :param vec_normalize: the training ``VecNormalize`` wrapper
@@ -297,6 +324,7 @@ def save_model(model, vec_normalize, dict_space: gym.spaces.Dict, path: str | os
     stats = {"features_version": FEATURES_VERSION, "observation_layout": observation_layout(dict_space)}
     stats.update(_normalization_stats(vec_normalize))
     _embed_stats(path, stats)
+    export_normalizer(vec_normalize, normalizer_path(path))
     return path
 
 
