@@ -87,7 +87,7 @@ def test_env_page_tables_follow_the_code(pages: Generated) -> None:
     for key in default_config():
         assert f"| `{key}` |" in env, key
     # the allowed range is what validate_config enforces (read from its error message)
-    assert "| `road_mu` | `1` | (0.0, 1.2] |" in env
+    assert "| `road_mu` | `1` | [0.05, 1.2] |" in env
     assert "| `lanes_count` | `3` | an integer in [2, 8] |" in env
     assert "| `offscreen_rendering` | `None` | None or True or False |" in env
     assert "| `Ego.DELTA` = 5 | `delta` | rad | -0.3 | 0.3 |" in env

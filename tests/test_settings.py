@@ -28,7 +28,7 @@ def _env(**config):
         ("lane_width_m", math.nan, r"\['lane_width_m'\] must be a finite number in \[2.5, 6\] m, got nan"),
         ("lanes_count", 0, r"\['lanes_count'\] must be in \[2, 8\], got 0"),
         ("lanes_count", 3.0, r"\['lanes_count'\] must be an integer in \[2, 8\], got 3.0"),
-        ("road_mu", -1.0, r"\['road_mu'\] must be in \(0, 1.2\], got -1.0"),
+        ("road_mu", -1.0, r"\['road_mu'\] must be in \[0.05, 1.2\], got -1.0"),
         ("speed_mps", True, r"\['speed_mps'\] must be a finite number in \[1, 40\] m/s, got True"),
         ("action_type", "steering", r"\['action_type'\] must be one of \('steering_rate', 'steering_angle'\)"),
         ("observation_objects", 65, r"\['observation_objects'\] must be in \[1, 64\], got 65"),
