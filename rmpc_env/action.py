@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.action import ActionType
 
+from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import ACTION_TYPES
 from rmpc_env.traffic import EgoVehicle
 
@@ -44,8 +45,8 @@ class SteeringAction(ActionType):
         self,
         env: AbstractEnv,
         command: str = "steering_rate",
-        angle_max_rad: float = 0.30,
-        rate_max_radps: float = 0.60,
+        angle_max_rad: float = SteeringLimits.angle_max_rad,
+        rate_max_radps: float = SteeringLimits.rate_max_radps,
         **kwargs: Any,
     ) -> None:
         super().__init__(env, **kwargs)

@@ -23,6 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.observation import ObservationType
 
+from rmpc_env.limits import SteeringLimits
 from rmpc_env.spec import (
     EGO_FEATURES,
     NORMALIZED_EGO_FEATURES,
@@ -109,7 +110,7 @@ class LaneChangeObservation(ObservationType):
         objects_count: int = 8,
         perception_range_m: float = 150.0,
         lanes_count: int = 3,
-        steering_angle_max_rad: float = 0.30,
+        steering_angle_max_rad: float = SteeringLimits.angle_max_rad,
         **kwargs: Any,
     ) -> None:
         super().__init__(env, **kwargs)

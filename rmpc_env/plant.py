@@ -33,7 +33,7 @@ import numpy as np
 
 from rmpc_env._jit import compiled
 from rmpc_env.limits import SteeringLimits
-from rmpc_env.model import VehicleParams
+from rmpc_env.model import DEFAULT_SPEED_MPS, VehicleParams
 from rmpc_env.spec import ACTION_TYPES, GRAVITY_MPS2, TYRES
 
 __all__ = [
@@ -248,7 +248,7 @@ class SingleTrackPlant:
     def __init__(
         self,
         params: VehicleParams | None = None,
-        speed_mps: float = 15.0,
+        speed_mps: float = DEFAULT_SPEED_MPS,
         road_mu: float = 1.0,
         limits: SteeringLimits | None = None,
         integration_hz: float = 200.0,
