@@ -70,10 +70,13 @@ __all__ = [
     "bootstrap_mean_ci",
     "claims_markdown",
     "claims_report",
+    "claims_side_by_side",
+    "claims_verdicts",
     "clopper_pearson",
     "design_claims",
     "paired_values",
     "robust_vs_nominal",
+    "robust_vs_nominal_markdown",
     "signed_rank_p",
     "split_label",
     "write_claims",
@@ -118,7 +121,7 @@ MIN_PAIRS = 6
 
 ORDERS_OF_MAGNITUDE = 100.0
 """Table I: "online costs orders of magnitude more" is read as a ratio of at least 10^2 (the
-paper's own ratio, 1840 ms / 1.16 ms, is about 1586, above it)."""
+paper's own ratio in :data:`PAPER_TABLE_I_MS`, online over offline, is above it)."""
 
 SAME_COST_BAND = (0.5, 2.0)
 """Table I: two offline variants "cost about the same" when their time ratio lies within a
@@ -843,9 +846,12 @@ def _design_markdown(block: Mapping[str, Any]) -> list[str]:
             lines[-1] = lines[-1][: lines[-1].rindex("|", 0, -1)] + f"| **{claim['verdict']}** |"
         else:
             lines.append(f"| | | all pairs | {'<br>'.join(extra)} | | | **{claim['verdict']}** |")
-    robust = block["robust_vs_nominal"]
-    lines += [
-        "",
+    return [*lines, "", *_robust_markdown(block["robust_vs_nominal"])]
+
+
+def _robust_markdown(robust: Mapping[str, Any]) -> list[str]:
+    """The robust-offline-against-nominal-MPC table of one design."""
+    lines = [
         f"Not a claim of the paper: {robust['claim']}, every scenario of the run "
         f"({', '.join(robust['scenarios'])}), paired differences offline - nominal.",
         "",
@@ -861,6 +867,59 @@ def _design_markdown(block: Mapping[str, Any]) -> list[str]:
         )
     lines += ["", "Failures: " + "; ".join(_counts_cell(label, v) for label, v in robust["counts"].items()) + "."]
     return lines
+
+
+def robust_vs_nominal_markdown(records: Sequence[Record]) -> str:
+    """The robust offline table against ``nominal-mpc`` for each design the records hold (the docs show it on the
+    stress run)."""
+    designs = [d for d in DESIGNS if any(_name_and_design(r) == ("offline", d) for r in records)]
+    if not designs:
+        return "No `offline` records: nothing to compare with `nominal-mpc`."
+    lines: list[str] = []
+    for design in designs:
+        lines += [f"### Design `{design}`", "", *_robust_markdown(robust_vs_nominal(records, design)), ""]
+    return "\n".join(lines).rstrip("\n")
+
+
+def _verdict_cell(claim: Mapping[str, Any]) -> str:
+    """A claim's verdict with each pair's effect and interval, for the side-by-side table."""
+    if claim["kind"] == "counts":
+        cells = [_counts_cell(label, v) for label, v in claim["counts"].items()]
+    else:
+        cells = [f"{_pair_name(row)}: {_effect_cell(row)}" for row in claim["pairs"]]
+    return f"**{claim['verdict']}**<br>" + "<br>".join(cells)
+
+
+def claims_side_by_side(report: Mapping[str, Any]) -> str:
+    """The verdicts of both designs side by side (claim, rule, one column per design: verdict, effects [CI])."""
+    designs = [d for d in DESIGNS if d in report["designs"]]
+    if not designs:
+        return "No RMPC controller in the records: no claim to judge."
+    by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
+    lines = [
+        "| paper's claim | metric and rule | " + " | ".join(f"`{d}` design" for d in designs) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
+    ]
+    for claim_id, claim in by_design[designs[0]].items():
+        cells = [_verdict_cell(by_design[d][claim_id]) if claim_id in by_design[d] else "n/a" for d in designs]
+        lines.append(f"| {claim['claim']} | {claim['rule']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def claims_verdicts(report: Mapping[str, Any]) -> str:
+    """Each claim's verdict per design, one column per design (the README's short form of :func:`claims_side_by_side`)."""
+    designs = [d for d in DESIGNS if d in report["designs"]]
+    if not designs:
+        return "No RMPC controller in the records: no claim to judge."
+    by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
+    lines = [
+        "| paper's claim | measured by | " + " | ".join(f"`{d}` design" for d in designs) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
+    ]
+    for claim_id, claim in by_design[designs[0]].items():
+        cells = [by_design[d][claim_id]["verdict"] if claim_id in by_design[d] else "n/a" for d in designs]
+        lines.append(f"| {claim['claim']} | {claim['metric']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def claims_markdown(report: Mapping[str, Any] | Sequence[Record]) -> str:

@@ -20,8 +20,10 @@ from benchmarks.claims import (
     bootstrap_mean_ci,
     claims_markdown,
     claims_report,
+    claims_side_by_side,
     clopper_pearson,
     paired_values,
+    robust_vs_nominal_markdown,
     signed_rank_p,
     split_label,
     write_claims,
@@ -129,6 +131,19 @@ def test_each_design_gets_its_own_table_and_a_single_design_only_its_own():
     assert markdown.index("### Design `paper`") < markdown.index("### Design `project`")
     with pytest.raises(ValueError, match="says design 'project'"):
         claims_report([{**paper[0], "design": "project"}])
+
+
+def test_side_by_side_table_has_a_column_per_design_with_each_verdict():
+    project = _records(offsets={"offset-offline": {"rms_e_y": -0.01}, "offline-no-am": {"rms_e_y": -0.01}})
+    paper = [{**r, "controller": f"{r['controller']}@paper", "design": "paper"} for r in _records()]
+    report = claims_report(project + paper)
+    table = claims_side_by_side(report).splitlines()
+    assert table[0].count("design |") == 2 and table[0].index("`paper`") < table[0].index("`project`")
+    (row,) = [line for line in table if line.startswith("| normal driving: offset-offline")]
+    paper_cell, project_cell = row.split(" | ")[2:4]
+    assert paper_cell.startswith("**no detectable difference**") or paper_cell.startswith("**n/a**")
+    assert project_cell.startswith("**reproduced**") and "offset-offline - offline" in project_cell
+    assert claims_side_by_side({"designs": {}}).startswith("No RMPC controller")
 
 
 # ---------------------------------------------------------------- paired verdicts
@@ -344,6 +359,10 @@ def test_robust_table_against_nominal_mpc_says_which_is_better():
     robust = claims_report(paper + nominal)["designs"]["paper"]["robust_vs_nominal"]
     assert robust["rows"][0]["a"] == "offline@paper" and robust["rows"][0]["b"] == "nominal-mpc"
     assert "| rms_e_y (lower is better) | offline@paper - nominal-mpc |" in claims_markdown(claims_report(paper + nominal))
+    both = robust_vs_nominal_markdown(records + paper)
+    assert both.index("### Design `paper`") < both.index("### Design `project`")
+    assert "| offline - nominal-mpc |" in both and "| offline@paper - nominal-mpc |" in both
+    assert robust_vs_nominal_markdown(nominal).startswith("No `offline` records")
 
 
 # ---------------------------------------------------------------- output
