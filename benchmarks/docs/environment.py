@@ -217,7 +217,7 @@ INFO_DOCS: dict[str, str] = {
     "scenario": "the scenario's name",
     "rewards": "the reward terms, each in [0, 1] (names: `rmpc_env.spec.REWARD_TERMS`)",
     "is_success": "lane change completed, no crash, on the road",
-    "control": "the settings a controller is designed for (table below)",
+    "control": "the settings a controller is designed for, a `rmpc_env.settings.ControlSettings` (table below)",
 }
 """Meaning of each key of the env's ``info`` (the env docstring's Info section, in one line each);
 the generator fails when the env emits a key not listed here, or stops emitting a listed one."""
