@@ -71,8 +71,10 @@ import ast
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import random
+import resource
 import shlex
 import shutil
 import signal
@@ -80,7 +82,7 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -175,8 +177,14 @@ UNMUTATED_NAMES = frozenset({"CACHE_FORMAT_VERSION"})
 """Module constants not mutated: a new cache format version only invalidates the table caches."""
 
 TIMEOUT_FACTOR = 3.0
-"""A mutant's run may take this many times the unmutated run of its tests (plus :data:`TIMEOUT_SLACK_S`)."""
-TIMEOUT_SLACK_S = 30.0
+"""A mutant's run may take this many times the CPU time of the unmutated run of its tests (plus
+:data:`TIMEOUT_SLACK_S`, which also covers compiling a mutated numba kernel). The budget is CPU time
+(``RLIMIT_CPU`` of the child), not wall time: on a shared machine the wall time of a run depends on
+the other jobs. A wall-clock limit of :data:`WALL_FACTOR` times the CPU budget catches a run that sleeps."""
+TIMEOUT_SLACK_S = 60.0
+DEFAULT_CPU_S = 40.0
+"""The unmutated CPU time assumed for a module with ``--no-baseline`` (above every mapped set's)."""
+WALL_FACTOR = 20.0
 
 THIRD_PARTY = ("numpy", "scipy", "scipy.linalg", "scipy.signal", "gymnasium", "highway_env", "numba", "cvxpy", "pytest")
 """Imported once by the worker before it forks a child per mutant."""
@@ -552,11 +560,14 @@ def _first_failure(log: str) -> str:
     return ""
 
 
-def _child(copy: Path, tests: Sequence[str], log_path: Path, cache_dir: Path) -> None:
+def _child(copy: Path, tests: Sequence[str], log_path: Path, cache_dir: Path, cpu_limit_s: float) -> None:
     """In a forked child: import the project from ``copy`` and run pytest on ``tests``; never returns."""
     code = 3
     try:
         os.setpgid(0, 0)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        limit = math.ceil(cpu_limit_s)
+        resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 10))
         fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
@@ -588,27 +599,35 @@ def _child(copy: Path, tests: Sequence[str], log_path: Path, cache_dir: Path) ->
         os._exit(code)
 
 
-def run_tests(copy: Path, tests: Sequence[str], cache_dir: Path, timeout_s: float, log_path: Path) -> RunResult:
-    """Fork a child that runs ``tests`` in ``copy``; kill its process group after ``timeout_s``."""
+def run_tests(copy: Path, tests: Sequence[str], cache_dir: Path, cpu_limit_s: float, log_path: Path) -> RunResult:
+    """Fork a child that runs ``tests`` in ``copy`` with ``cpu_limit_s`` of CPU time (and
+    :data:`WALL_FACTOR` times that of wall time, then its process group is killed)."""
     t0 = time.monotonic()
     pid = os.fork()
     if pid == 0:  # pragma: no cover - the child
-        _child(copy, tests, log_path, cache_dir)
+        _child(copy, tests, log_path, cache_dir, cpu_limit_s)
     status = 0
     cpu_s = 0.0
-    while True:
-        done, status, usage = os.wait4(pid, os.WNOHANG)
-        if done:
-            cpu_s = usage.ru_utime + usage.ru_stime
-            break
-        if time.monotonic() - t0 > timeout_s:
-            with contextlib.suppress(ProcessLookupError):
+    try:
+        while True:
+            done, status, usage = os.wait4(pid, os.WNOHANG)
+            if done:
+                cpu_s = usage.ru_utime + usage.ru_stime
+                break
+            if time.monotonic() - t0 > WALL_FACTOR * cpu_limit_s:
                 os.killpg(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                return RunResult("timeout", "(wall-clock limit)", time.monotonic() - t0, -9, float("nan"))
+            time.sleep(0.1)
+    except BaseException:  # interrupted: leave no child behind
+        with contextlib.suppress(ProcessLookupError, ChildProcessError):
+            os.killpg(pid, signal.SIGKILL)
             os.waitpid(pid, 0)
-            return RunResult("timeout", "", time.monotonic() - t0, -9, float("nan"))
-        time.sleep(0.1)
+        raise
     duration = time.monotonic() - t0
     code = os.waitstatus_to_exitcode(status)
+    if code in (-signal.SIGXCPU, -signal.SIGKILL):
+        return RunResult("timeout", "(CPU-time limit)", duration, code, cpu_s)
     log = log_path.read_text(errors="replace") if log_path.exists() else ""
     if code == 0:
         return RunResult("survived", "", duration, code, cpu_s)
@@ -680,7 +699,7 @@ def _check_imports_from(copy: Path, log_dir: Path) -> None:
         "        assert Path(m.__file__).resolve().is_relative_to(ROOT), m.__file__\n"
     )
     try:
-        result = run_tests(copy, [str(probe.relative_to(copy))], copy / "tables", 600.0, log_dir / "probe.log")
+        result = run_tests(copy, [str(probe.relative_to(copy))], copy / "tables", 120.0, log_dir / "probe.log")
     finally:
         probe.unlink()
     if result.status != "survived":
@@ -695,10 +714,20 @@ def run_mutants(
     rerun: bool = False,
     timeout_factor: float = TIMEOUT_FACTOR,
     progress: bool = True,
+    baseline_cpu_s: dict[str, float] | None = None,
+    check_tests: Sequence[str] = (),
+    order_seed: int | None = None,
+    after_each: Callable[[], None] | None = None,
 ) -> dict[str, float]:
     """Run every mutant of ``mutants`` (in place: ``status``/``killed_by``, or the ``rerun_*`` fields).
 
-    :return: the unmutated run time (s) of each module's tests
+    :param baseline_cpu_s: CPU times of the unmutated runs per module (from an earlier run): given, the
+        modules' tests are not run unmutated first, only ``check_tests`` (which must pass)
+    :param check_tests: test files run once unmutated before the mutants when ``baseline_cpu_s`` is given
+    :param order_seed: run the mutants in this seeded random order (a run stopped early then covers
+        every module), default: as given
+    :param after_each: called after every mutant (e.g. to write the results so far)
+    :return: the CPU time (s) of the unmutated run of each module's tests
     """
     _warm_imports()
     with tempfile.TemporaryDirectory(prefix="rmpc-mutation-") as tmp:
@@ -714,30 +743,36 @@ def run_mutants(
         warm_tables.mkdir(exist_ok=True)
         _check_imports_from(copy, logs)
         modules = sorted({m.module for m in mutants}, key=list(TARGETS).index)
-        baseline: dict[str, float] = {}
-        for module in modules:
-            tests = _tests_for(module, without)
-            result = run_tests(copy, tests, warm_tables, 3600.0, logs / "baseline.log")
+        baseline: dict[str, float] = dict(baseline_cpu_s or {})
+        checks = [(f"check {t}", [t]) for t in check_tests] if baseline_cpu_s is not None else []
+        for module in modules if baseline_cpu_s is None else []:
+            checks.append((module, _tests_for(module, without)))
+        for module, tests in checks:
+            result = run_tests(copy, tests, warm_tables, 1800.0, logs / "baseline.log")
             if result.status != "survived":
                 raise RuntimeError(
                     f"the unmutated tests of {module} fail ({result.killed_by}); fix them first: "
                     + (logs / "baseline.log").read_text(errors="replace")[-3000:]
                 )
-            baseline[module] = result.duration_s
+            if not module.startswith("check "):
+                baseline[module] = result.cpu_s
             if progress:
                 print(
                     f"baseline {module}: {result.duration_s:.1f} s, cpu {result.cpu_s:.1f} s ({' '.join(tests)})", flush=True
                 )
         originals = {module: (copy / module).read_text() for module in modules}
-        for i, mutant in enumerate(mutants):
+        order = list(mutants)
+        if order_seed is not None:
+            random.Random(order_seed).shuffle(order)
+        for i, mutant in enumerate(order):
             tests = _tests_for(mutant.module, without)
-            timeout = timeout_factor * baseline[mutant.module] + TIMEOUT_SLACK_S
+            cpu_limit = timeout_factor * baseline.get(mutant.module, DEFAULT_CPU_S) + TIMEOUT_SLACK_S
             cache = warm_tables
             if mutant.module in TABLE_MODULES:
                 cache = Path(tempfile.mkdtemp(prefix="tables-", dir=root))
                 shutil.copytree(warm_tables, cache, dirs_exist_ok=True)
             with _mutated(copy, mutant, originals[mutant.module]):
-                result = run_tests(copy, tests, cache, timeout, logs / "mutant.log")
+                result = run_tests(copy, tests, cache, cpu_limit, logs / "mutant.log")
             if cache != warm_tables:
                 shutil.rmtree(cache, ignore_errors=True)
             if rerun:
@@ -751,6 +786,8 @@ def run_mutants(
                     f"{mutant.before!r} -> {mutant.after!r}  {result.killed_by}",
                     flush=True,
                 )
+            if after_each is not None:
+                after_each()
     return baseline
 
 
@@ -768,6 +805,7 @@ def score(mutants: Sequence[Mutant], verdicts: dict[str, dict[str, str]], after:
 
     :param after: count the survivors killed when run again (``rerun_status``) as killed
     """
+    mutants = [m for m in mutants if m.status != "pending"]  # not run (a run stopped early)
     final = {m.id: _final_status(m, after) for m in mutants}
     equivalent = {m.id for m in mutants if final[m.id] == "survived" and verdicts.get(m.id, {}).get("verdict") == "equivalent"}
     killed = sum(final[m.id] in ("killed", "timeout") for m in mutants)
@@ -818,10 +856,16 @@ def summary_markdown(meta: dict[str, Any], mutants: Sequence[Mutant], verdicts: 
         *meta.get("commands", []),
         "```",
         "",
-        f"{before['mutants']} mutants (seed {meta.get('seed')}), sampled from the sites of "
+        f"{before['mutants']} mutants run"
+        + (
+            f" of {len(mutants)} sampled (the run was stopped early; the rest are listed as not run)"
+            if before["mutants"] < len(mutants)
+            else ""
+        )
+        + f" (seed {meta.get('seed')}, in a seeded random order), sampled from the sites of "
         f"{len({m.module for m in mutants})} core modules; each applied to a temporary copy of the tree and "
-        "tested with the module's mapped test files (`-x -q`, a per-mutant timeout of "
-        f"{meta.get('timeout_factor', TIMEOUT_FACTOR):g} x the unmutated run + {TIMEOUT_SLACK_S:g} s). "
+        "tested with the module's mapped test files (`-x -q`, a per-mutant CPU-time limit of "
+        f"{meta.get('timeout_factor', TIMEOUT_FACTOR):g} x the unmutated run's + {TIMEOUT_SLACK_S:g} s). "
         f"The frozen reference trajectory (`{FROZEN_TRAJECTORY_TEST}`) is never run: its kills do not count.",
         "",
         "Operators: arithmetic swaps, comparison flips, constant changes (x2, /2, +1), sign flips, boolean "
@@ -900,6 +944,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--without", nargs="*", default=[], help="test files left out of the runs")
     parser.add_argument("--ids", nargs="+", help="run only these mutant ids of the sample")
     parser.add_argument("--timeout-factor", type=float, default=TIMEOUT_FACTOR)
+    parser.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="do not run each module's tests unmutated first (they must pass; the CPU limit then assumes "
+        f"{DEFAULT_CPU_S:g} s per module)",
+    )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory (default results/mutation)")
     parser.add_argument("--list", action="store_true", help="print the sampled mutants and exit")
     parser.add_argument("--rerun-survivors", action="store_true", help="run the survivors of OUT/mutants.json again")
@@ -907,13 +957,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with contextlib.suppress(OSError):
         os.nice(max(0, 10 - os.nice(0)))  # a shared machine: run at niceness 10
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # clean up the copy and the child on `kill`
     out: Path = args.out
     if args.summary_only or args.rerun_survivors:
         meta, mutants = _load(out)
         if args.rerun_survivors:
             survivors = [m for m in mutants if m.status == "survived"]
             print(f"running {len(survivors)} survivors again with the current tests", flush=True)
-            run_mutants(survivors, timeout_factor=meta.get("timeout_factor", TIMEOUT_FACTOR))
+            # the recorded unmutated CPU times bound the runs (plus the slack); the test files left out of
+            # the first run are checked once, unmutated
+            run_mutants(
+                survivors,
+                rerun=True,
+                timeout_factor=meta.get("timeout_factor", TIMEOUT_FACTOR),
+                baseline_cpu_s=meta.get("baseline_cpu_s") or {},
+                check_tests=meta.get("without", []),
+            )
             commands = meta.setdefault("commands", [])
             rerun = "python -m benchmarks.studies.mutation --rerun-survivors"
             if rerun not in commands:
@@ -931,8 +990,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         for m in mutants:
             print(f"{m.id}  {m.before!r} -> {m.after!r}")
         return 0
-    t0 = time.monotonic()
-    baseline = run_mutants(mutants, without=args.without, timeout_factor=args.timeout_factor)
     command = f"python -m benchmarks.studies.mutation --count {args.count} --seed {args.seed}"
     if args.modules:
         command += " --modules " + " ".join(args.modules)
@@ -940,6 +997,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         command += " --without " + " ".join(args.without)
     if args.ids:
         command += " --ids " + " ".join(args.ids)
+    if args.no_baseline:
+        command += " --no-baseline"
     if args.out != DEFAULT_OUT:
         command += f" --out {args.out}"
     meta = {
@@ -947,10 +1006,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "count": args.count,
         "without": list(args.without),
         "timeout_factor": args.timeout_factor,
-        "baseline_s": baseline,
-        "wall_time_s": time.monotonic() - t0,
+        "baseline_cpu_s": {},
         "commands": [f"nice -n 10 {command}"],
     }
+    baseline = run_mutants(
+        mutants,
+        without=args.without,
+        timeout_factor=args.timeout_factor,
+        baseline_cpu_s={} if args.no_baseline else None,
+        order_seed=args.seed,
+        after_each=lambda: write_results(out, meta, mutants),
+    )
+    meta["baseline_cpu_s"] = baseline
     write_results(out, meta, mutants)
     print((out / "summary.md").read_text().split("## Per module")[0])
     return 0
