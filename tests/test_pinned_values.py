@@ -552,3 +552,64 @@ def test_adapter_xi_on_a_hand_made_circular_plan(monkeypatch):
     e_psi = 0.01 - psi_r
     np.testing.assert_allclose(xi, [e_y, 0.1 + 15.0 * e_psi, e_psi, 0.02 - 0.05, -0.02, 0.05], rtol=1e-9, atol=1e-12)
     assert 0.199 < xi[0] < 0.2 and xi[5] == pytest.approx(0.05, rel=1e-12)  # psi_dot_ref = v / R, not 0
+
+
+# ----------------------------------------------------------------------------- designs follow the env
+
+
+def test_the_online_trackers_first_state_is_the_papers_outermost_axis_state():
+    """``table_start_m`` (0.6 m) of lateral error, the rest 0: no cornering in the first online solve."""
+    from controllers.rmpc.trackers import TrackerDesign
+
+    design = TrackerDesign()
+    np.testing.assert_array_equal(design.outermost_axis_state(), [design.table_start_m, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert design.table_start_m == 0.6
+
+
+def test_an_unpinned_policy_designs_its_tracker_for_the_envs_speed():
+    import controllers
+
+    obs = {
+        "ego": np.array([0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 20.0]),
+        "objects": np.zeros((8, 8)),
+        "road": ROAD,
+        "v2x": np.array([0.0, 0.0, 0.0, 1.0]),
+    }
+    info = {"control": control_settings({**default_config(), "speed": 20.0})}
+    policy = controllers.make("lqr")
+    policy.reset(obs, info)
+    assert policy.tracker.design.speed_mps == 20.0  # type: ignore[attr-defined]
+    pinned = controllers.make("lqr", speed_mps=20.0)
+    pinned.reset(obs, info)
+    assert pinned.tracker.design.speed_mps == 20.0  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="speed"):
+        controllers.make("lqr", speed_mps=15.0).reset(obs, info)
+
+
+def test_a_given_speed_cell_keeps_the_default_speed_inside_it_and_takes_its_lower_end_outside():
+    """Before any reset, a ``speed_cell_mps`` option holding the default 15 m/s designs at 15 m/s; a cell
+    that does not hold it designs at the cell's lower end."""
+    import controllers
+
+    inside = controllers.make("lqr", speed_cell_mps=(12.5, 17.5)).tracker.design  # type: ignore[attr-defined]
+    assert inside.speed_mps == 15.0 and inside.speed_cell_mps == (12.5, 17.5)
+    outside = controllers.make("lqr", speed_cell_mps=(20.0, 25.0)).tracker.design  # type: ignore[attr-defined]
+    assert outside.speed_mps == 20.0
+
+
+@pytest.mark.parametrize(
+    ("mu", "accel", "duration"),
+    [
+        (1.0, 4.0, 3.5),  # 0.6 mu g = 5.89 m/s^2, capped at 4 m/s^2; the quintic's own 2.17 s raised to 3.5 s
+        (0.5, 0.6 * 0.5 * 9.81, 3.5),  # 2.94 m/s^2; sqrt(5.7735 * 4 / 2.4525) = 3.07 s -> 3.5 s
+        (0.3, 0.6 * 0.3 * 9.81, math.sqrt(10 / math.sqrt(3) * 4.0 / (0.5 * 0.3 * 9.81))),  # 3.96 s
+    ],
+)
+def test_planner_bounds_at_the_default_configuration(mu, accel, duration):
+    """Lateral acceleration bound ``min(0.6 mu g, 4 m/s^2)``; quintic duration ``T`` from its peak
+    acceleration ``10 / sqrt(3) dy / T^2 = 0.5 mu g`` for ``dy = 4 m``, clipped to [3.5, 6] s."""
+    from controllers.planning import APFPlanner
+
+    planner = APFPlanner(road_mu=mu)
+    assert planner.lat_accel_max_mps2 == pytest.approx(accel, rel=1e-12)
+    assert planner.lane_change_duration_s == pytest.approx(duration, rel=1e-4)

@@ -107,6 +107,9 @@ DEFAULT_OUT = REPO / "results" / "mutation"
 FROZEN_TRAJECTORY_TEST = "tests/test_env_trajectory.py"
 """The frozen reference trajectory: never run for the score (see the module docstring)."""
 
+_PINNED = "tests/test_pinned_values.py"
+"""Values fixed by the paper, the physics and the documented defaults, by hand: first for every module."""
+
 _TRACKER_TESTS = " or ".join(
     (
         "paper_psi_dot_ref", "positive_definite_weight", "offset_steady_state", "lqr_matches", "bad_options",
@@ -117,23 +120,19 @@ _TRACKER_TESTS = " or ".join(
 table from scratch, minutes each); the trackers' closed loops run in ``tests/test_policies.py``."""
 
 TARGETS: dict[str, tuple[str, ...]] = {
-    "rmpc_env/env.py": (
-        "tests/test_pinned_values.py",
-        "tests/test_action.py",
-        "tests/test_env.py",
-    ),
-    "rmpc_env/plant.py": ("tests/test_pinned_values.py", "tests/test_plant.py", "tests/test_plant_compiled.py"),
-    "rmpc_env/traffic.py": ("tests/test_clearance.py", "tests/test_env.py"),
-    "rmpc_env/geometry.py": ("tests/test_geometry.py", "tests/test_clearance.py"),
-    "controllers/rmpc/certificate.py": ("tests/test_offline.py", "tests/test_lmi.py"),
-    "controllers/rmpc/offline.py": ("tests/test_pinned_values.py", "tests/test_offline.py"),
-    "controllers/rmpc/trackers.py": (f"tests/test_trackers.py -k '{_TRACKER_TESTS}'", "tests/test_policies.py"),
-    "controllers/planning/potentials.py": ("tests/test_pinned_values.py", "tests/test_planner.py"),
-    "controllers/planning/trajectory.py": ("tests/test_trajectory.py", "tests/test_planner.py"),
-    "controllers/planning/apf.py": ("tests/test_planner.py",),
-    "controllers/planning/_kernels.py": ("tests/test_planner.py",),
-    "controllers/hierarchical.py": ("tests/test_pinned_values.py", "tests/test_policies.py"),
-    "benchmarks/metrics.py": ("tests/test_pinned_values.py", "tests/test_metrics.py"),
+    "rmpc_env/env.py": (_PINNED, "tests/test_action.py", "tests/test_env.py"),
+    "rmpc_env/plant.py": (_PINNED, "tests/test_plant.py", "tests/test_plant_compiled.py"),
+    "rmpc_env/traffic.py": (_PINNED, "tests/test_clearance.py", "tests/test_env.py"),
+    "rmpc_env/geometry.py": (_PINNED, "tests/test_geometry.py", "tests/test_clearance.py"),
+    "controllers/rmpc/certificate.py": (_PINNED, "tests/test_offline.py", "tests/test_lmi.py"),
+    "controllers/rmpc/offline.py": (_PINNED, "tests/test_offline.py"),
+    "controllers/rmpc/trackers.py": (_PINNED, f"tests/test_trackers.py -k '{_TRACKER_TESTS}'", "tests/test_policies.py"),
+    "controllers/planning/potentials.py": (_PINNED, "tests/test_planner.py"),
+    "controllers/planning/trajectory.py": (_PINNED, "tests/test_trajectory.py", "tests/test_planner.py"),
+    "controllers/planning/apf.py": (_PINNED, "tests/test_planner.py"),
+    "controllers/planning/_kernels.py": (_PINNED, "tests/test_planner.py"),
+    "controllers/hierarchical.py": (_PINNED, "tests/test_policies.py"),
+    "benchmarks/metrics.py": (_PINNED, "tests/test_metrics.py"),
 }
 """Core module -> the test files run for its mutants, in order, one pytest run per entry (an entry may
 carry pytest options, e.g. ``-k``); the first failure ends a mutant's run, so the fastest, most
