@@ -613,3 +613,107 @@ def test_planner_bounds_at_the_default_configuration(mu, accel, duration):
     planner = APFPlanner(road_mu=mu)
     assert planner.lat_accel_max_mps2 == pytest.approx(accel, rel=1e-12)
     assert planner.lane_change_duration_s == pytest.approx(duration, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("name", "model", "input_kind", "n"),
+    [
+        ("offline", "augmented", "steering_increment", 6),  # the paper's method: augmented model, steering rate
+        ("offset-offline", "augmented", "steering_increment", 6),
+        ("offline-no-am", "tracking", "steering_angle", 4),  # w/o AM: the 4-state model, steering angle
+        ("lqr", "augmented", "steering_increment", 6),
+    ],
+)
+def test_each_tracker_name_is_the_documented_model_and_input(name, model, input_kind, n):
+    from controllers.rmpc.trackers import make_tracker
+
+    tracker = make_tracker(name)
+    assert (tracker.model, tracker.input_kind) == (model, input_kind)
+    if name != "lqr":
+        assert tracker.table.n == n  # type: ignore[attr-defined]
+    assert getattr(tracker, "offset", False) is (name == "offset-offline")
+
+
+def test_sign_reversals_count_rates_from_the_documented_deadband():
+    """``SIGN_DEADBAND_RADPS`` = 1e-3 rad/s: 1.5 mrad/s has a sign, 0.5 mrad/s has none."""
+    from benchmarks.metrics import SIGN_DEADBAND_RADPS, sign_reversals
+
+    assert SIGN_DEADBAND_RADPS == 1e-3
+    assert sign_reversals([0.0015, -0.0015, 0.0015, -0.0015]) == 3
+    assert sign_reversals([0.0015, -0.0005, 0.0005, -0.0015]) == 1
+    assert sign_reversals([0.001, -0.001]) == 1  # at the deadband: counted
+
+
+@pytest.mark.parametrize(("mu", "valid"), [(1.2, True), (1.21, False), (0.05, True), (0.0, False), (-0.1, False)])
+def test_road_adhesion_range_is_zero_to_1_2(mu, valid):
+    plant = SingleTrackPlant()
+    if valid:
+        plant.set_road_mu(mu)
+        assert plant.road_mu == mu and SingleTrackPlant(road_mu=mu).road_mu == mu
+    else:
+        with pytest.raises(ValueError, match="road_mu"):
+            plant.set_road_mu(mu)
+        with pytest.raises(ValueError, match="road_mu"):
+            SingleTrackPlant(road_mu=mu)
+
+
+@pytest.mark.parametrize(("tau", "valid"), [(0.0, True), (1.0, True), (1.01, False), (-0.01, False)])
+def test_servo_time_constant_range_is_zero_to_one_second(tau, valid):
+    if valid:
+        assert SingleTrackPlant(servo_time_constant_s=tau).servo_time_constant_s == tau
+    else:
+        with pytest.raises(ValueError, match="servo_time_constant_s"):
+            SingleTrackPlant(servo_time_constant_s=tau)
+
+
+def test_the_planner_follows_the_envs_control_period():
+    """An env at 10 Hz (Ts = 0.1 s): the planner is rebuilt for it, its horizon kept at 2 s (20 steps)."""
+    import controllers
+
+    policy = controllers.make("lqr")
+    assert policy.planner.config.Ts == 0.05 and policy.planner.config.n_traj == 40
+    info = {"control": control_settings({**default_config(), "action_type": "steering_rate", "policy_frequency": 10})}
+    obs = _warned_obs()
+    policy.reset(obs, info)
+    assert policy.planner.config.Ts == 0.1 and policy.planner.config.n_traj == 20
+
+
+def test_the_online_tracker_reports_no_fallback_when_its_solve_certifies():
+    from controllers.rmpc.trackers import make_tracker
+
+    tracker = make_tracker("online")
+    tracker.control(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert tracker.diagnostics["fallback"] is False and tracker.diagnostics["status"] == "optimal"
+    assert tracker.control(np.zeros(6)) == 0.0
+    assert tracker.diagnostics["fallback"] is False and tracker.diagnostics["status"] == "zero_state"
+
+
+def test_only_the_table_policies_are_scheduled_over_speed_cells():
+    import controllers
+    from controllers.hierarchical import SCHEDULED_TRACKERS
+    from controllers.rmpc.speed_schedule import speed_cell
+
+    assert set(SCHEDULED_TRACKERS) == {"offline", "offset-offline", "offline-no-am"}
+    assert controllers.make("offline").tracker.design.speed_cell_mps == speed_cell(15.0)  # type: ignore[attr-defined]
+    assert controllers.make("lqr").tracker.design.speed_cell_mps is None  # type: ignore[attr-defined]
+
+
+def test_the_compiled_cost_continues_the_road_potential_with_the_formulas_curvature():
+    """With eta = 1 m^2 the road formula's own curvature beats the wall's beyond the guard points: the
+    optimizer's compiled cost (``APFPlanner._syn``) equals ``road_potential`` there too."""
+    from controllers.planning.apf import APFPlanner
+
+    planner = APFPlanner(potentials=PotentialParams(eta=1.0))
+    obs = _scene()
+    planner.reset(obs)
+    planner.step(obs)
+    pb = planner._build(obs, 4.0, 0.0, 0.0)
+    pp = planner.config.potentials
+    n = planner.config.n_traj
+    for y in (np.linspace(pb.y_max - 0.2, pb.y_max + 0.5, n), np.linspace(pb.y_min - 0.5, pb.y_min + 0.2, n)):
+        J, dJ = planner._syn(y, pb)
+        obs_J, obs_dJ = obstacle_potential(0.0, y[:, None], -np.sqrt(2.0 * pb.x_term), pb.y_obs, 1.0, pb.sig_y, pp.A_obs, pp.c)
+        lane_J, lane_dJ = lane_potential(y, pb.marks.ravel(), pp.A_lane, pp.d_lane_m)
+        road_J, road_dJ = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
+        assert J == pytest.approx(obs_J.sum() + lane_J.sum() + road_J.sum(), rel=1e-10)
+        np.testing.assert_allclose(dJ, obs_dJ.sum(1) + lane_dJ + road_dJ, rtol=1e-9, atol=1e-12)
