@@ -164,6 +164,16 @@ def test_obstacle_lane_and_road_functions_at_hand_points():
     assert p.road_guard_m == ROAD_GUARD_M and p.road_wall_curvature == ROAD_WALL_CURVATURE
 
 
+def test_road_continuation_without_a_wall_is_the_second_order_taylor_expansion():
+    """``wall_curvature`` defaults to 0: beyond the guard point the formula's own value, slope and curvature."""
+    f, df = 1 / (3.75 - 4) - 1 / 3.75, -1 / (3.75 - 4) ** 2 + 1 / 3.75**2
+    ddf = 2 / (3.75 - 4) ** 3 - 2 / 3.75**3
+    J0, dJ0, ddJ0 = 0.5e-4 * f**2, 1e-4 * f * df, 1e-4 * (df**2 + f * ddf)
+    J, dJ = road_potential(np.array([4.5]), 0.0, 4.0, 1e-4, 0.25)
+    assert J[0] == pytest.approx(J0 + dJ0 * 0.75 + 0.5 * ddJ0 * 0.75**2, rel=1e-12)
+    assert dJ[0] == pytest.approx(dJ0 + ddJ0 * 0.75, rel=1e-12)
+
+
 def test_road_continuation_keeps_the_formulas_curvature_where_it_is_steeper_than_the_wall():
     # eta = 1 m^2 on a 0..4 m road: J'' at the guard point 3.75 m is about 800 / m^2 > 10 / m^2
     f, df = 1 / (3.75 - 4) - 1 / 3.75, -1 / (3.75 - 4) ** 2 + 1 / 3.75**2
@@ -257,6 +267,18 @@ def test_plant_derivative_equals_the_single_track_equations(state, mu):
     got = plant.derivatives(np.array([5.0, 1.0, psi, vy, r, delta]), -0.3)
     np.testing.assert_allclose(got[:5], _hand_derivative(psi, vy, r, delta, 15.0, mu), rtol=1e-12, atol=1e-12)
     assert got[5] == -0.3
+
+
+def test_plant_derivative_with_the_linear_tyre():
+    """``Fy = 2 C alpha`` per axle, no saturation: the single-track equations by hand."""
+    psi, vy, r, delta = 0.1, 0.4, 0.15, 0.08
+    plant = SingleTrackPlant(road_mu=0.3, tyre="linear")
+    got = plant.derivatives(np.array([0.0, 0.0, psi, vy, r, delta]), 0.0)
+    fyf = 2 * C_NPRAD * (delta - math.atan2(vy + LF_M * r, 15.0))
+    fyr = 2 * C_NPRAD * -math.atan2(vy - LR_M * r, 15.0)
+    dvy = (fyf * math.cos(delta) + fyr) / M_KG - 15.0 * r
+    dr = (LF_M * fyf * math.cos(delta) - LR_M * fyr) / IZ_KGM2
+    np.testing.assert_allclose(got[3:5], [dvy, dr], rtol=1e-12)
 
 
 def test_the_cases_above_cover_saturated_and_unsaturated_axles():
@@ -366,10 +388,10 @@ def test_metric_limit_flags_just_above_and_just_below_the_limits():
 # ----------------------------------------------------------------------------- completion rule
 
 
-def _completion_after_warning(psi: float) -> dict:
+def _completion_after_warning(psi: float, **config) -> dict:
     """Run zero commands until the warning is on, then put the ego in the target lane with heading
     ``psi`` at rest laterally (no slip: the heading stays) and take one more step."""
-    env = _env(action_type="steering_rate")
+    env = _env(action_type="steering_rate", **config)
     inner = env.unwrapped
     info: dict = {}
     while not inner.v2x_warning:
@@ -391,6 +413,13 @@ def test_completion_needs_the_heading_condition(psi, complete):
     assert info["lane_change_completed"] is complete
     assert info["rewards"]["completion"] == (1.0 if complete else 0.0)
     assert info["is_success"] is complete
+
+
+def test_completion_in_a_target_lane_away_from_y_0():
+    """Target lane 2 (y = 8 m, the ego in lane 1 at 4 m): the rule reads the distance to that lane."""
+    info = _completion_after_warning(0.0, target_lane=2)
+    assert info["target_lane_y"] == 8.0
+    assert info["lane_change_completed"] is True
 
 
 def test_completion_needs_the_lateral_condition():
@@ -717,3 +746,49 @@ def test_the_compiled_cost_continues_the_road_potential_with_the_formulas_curvat
         road_J, road_dJ = road_potential(y, pb.y_min, pb.y_max, pp.eta, pp.road_guard_m, pp.road_wall_curvature)
         assert J == pytest.approx(obs_J.sum() + lane_J.sum() + road_J.sum(), rel=1e-10)
         np.testing.assert_allclose(dJ, obs_dJ.sum(1) + lane_dJ + road_dJ, rtol=1e-9, atol=1e-12)
+
+
+def test_episode_start_flags_restart_exactly_the_marked_copies_of_a_batched_policy():
+    import controllers
+
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("RmpcLaneChange-v0", config={"scenario": "normal", "duration": 5.0}) for _ in range(2)]
+    )
+    obs, infos = vec.reset(seed=[3, 4])
+    policy = controllers.make("lqr")
+    policy.reset(obs, infos)
+    for _ in range(3):
+        actions, _ = policy.predict(obs)
+        obs, *_ = vec.step(actions)
+    policy.predict(obs, episode_start=np.array([True, False]))
+    assert [p._steps for p in policy._batch] == [1, 4]  # copy 0 restarted before acting
+    policy.predict(obs, episode_start=None)
+    assert [p._steps for p in policy._batch] == [2, 5]
+    policy.predict(obs, episode_start=np.array([False, True]))
+    assert [p._steps for p in policy._batch] == [3, 1]
+
+
+def test_tracking_error_projects_on_the_segment_after_the_nearest_sample_unless_the_ego_is_behind_it():
+    """Samples (0, 0), (0.75, 0.1), (1.5, 0.2) with psi 0, 0.2, 0.4 rad and psi_dot 0, 1, 2 rad/s.
+    The ego at (0.65, 1.1) is nearest sample 1 and not behind it (0.75 * -0.1 + 0.1 * 1.0 = 0.025 >= 0):
+    projection on segment 1 at lam = 0.025 / 0.5725; at (0.5, 0.3) it is behind sample 1 (nearest):
+    segment 0, lam = (0.5 * 0.75 + 0.3 * 0.1) / 0.5725."""
+    from controllers.planning import tracking_error
+
+    plan = Trajectory(
+        t=np.array([0.0, 0.05, 0.1]), x=np.array([0.0, 0.75, 1.5]), y=np.array([0.0, 0.1, 0.2]),
+        psi=np.array([0.0, 0.2, 0.4]), psi_dot=np.array([0.0, 1.0, 2.0]),
+    )  # fmt: skip
+
+    def expected(x, y, k, lam, psi=0.0, vy=0.0, r=0.0, vx=15.0):
+        x_r, y_r = plan.x[k] + lam * 0.75, plan.y[k] + lam * 0.1
+        psi_r = plan.psi[k] + lam * 0.2
+        psi_dot_r = plan.psi_dot[k] + lam * 1.0
+        e_y = -(x - x_r) * math.sin(psi_r) + (y - y_r) * math.cos(psi_r)
+        e_psi = psi - psi_r
+        return [e_y, vy + vx * e_psi, e_psi, r - psi_dot_r, psi_dot_r]
+
+    ego = np.array([0.65, 1.1, 0.0, 0.0, 0.0, 0.0, 15.0])
+    np.testing.assert_allclose(tracking_error(ego, plan), expected(0.65, 1.1, 1, 0.025 / 0.5725), rtol=1e-12)
+    ego = np.array([0.5, 0.3, 0.0, 0.0, 0.0, 0.0, 15.0])
+    np.testing.assert_allclose(tracking_error(ego, plan), expected(0.5, 0.3, 0, (0.375 + 0.03) / 0.5725), rtol=1e-12)
