@@ -792,3 +792,44 @@ def test_tracking_error_projects_on_the_segment_after_the_nearest_sample_unless_
     np.testing.assert_allclose(tracking_error(ego, plan), expected(0.65, 1.1, 1, 0.025 / 0.5725), rtol=1e-12)
     ego = np.array([0.5, 0.3, 0.0, 0.0, 0.0, 0.0, 15.0])
     np.testing.assert_allclose(tracking_error(ego, plan), expected(0.5, 0.3, 0, (0.375 + 0.03) / 0.5725), rtol=1e-12)
+
+
+def test_the_planners_obstacle_term_along_the_horizon_by_hand():
+    """The stopped car of the scene seen from the plan: at step ``k`` (t = 0.05 k s) the ego is at
+    x = 0.75 k m, ``x_term = (x - 20)^2 / (2 sigma_x)`` with the paper's ``sigma_x`` (floored at 94.09 m^2)."""
+    from controllers.planning.apf import APFPlanner
+
+    planner = APFPlanner()
+    obs = _scene()
+    planner.reset(obs)
+    planner.step(obs)
+    pb = planner._build(obs, 4.0, 0.0, 0.0)
+    expected = []
+    for k in range(1, planner.config.n_traj + 1):
+        dx = 0.75 * k - OBS_X
+        sx = max(min(15.0**2, dx**2), 94.09) if dx <= 0 else 94.09
+        expected.append(dx**2 / (2.0 * sx))
+    np.testing.assert_allclose(pb.x_term[:, 0], expected, rtol=1e-12)
+    np.testing.assert_allclose(pb.sig_y[:, 0], 3.8025, rtol=1e-12)
+    np.testing.assert_allclose(pb.y_obs[:, 0], OBS_Y, rtol=1e-12)
+
+
+def test_the_warning_turns_on_at_the_scenarios_warning_time():
+    """``normal``: the V2X warning at 0.75 s (step 15 at 20 Hz), not before."""
+    env = _env(action_type="steering_rate")
+    for _ in range(20):
+        info = env.step(np.zeros(1, dtype=np.float32))[4]
+        assert info["v2x_warning"] is (info["time_s"] >= 0.75 - 1e-9), info["time_s"]
+    assert info["v2x_warning"]
+
+
+def test_a_tracker_takes_its_state_as_n_numbers_in_any_single_row_or_column_layout():
+    from controllers.rmpc.trackers import make_tracker
+
+    tracker = make_tracker("lqr")
+    x = np.array([0.3, 0.1, 0.02, 0.0, 0.01, 0.05])
+    u = tracker.control(x)
+    assert tracker.control(x[None, :]) == u and tracker.control(x[:, None]) == u
+    for bad in (np.zeros(5), np.zeros((2, 4))):
+        with pytest.raises(ValueError, match=r"xi must have shape \(6,\)"):
+            tracker.control(bad)
