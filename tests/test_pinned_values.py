@@ -833,3 +833,42 @@ def test_a_tracker_takes_its_state_as_n_numbers_in_any_single_row_or_column_layo
     for bad in (np.zeros(5), np.zeros((2, 4))):
         with pytest.raises(ValueError, match=r"xi must have shape \(6,\)"):
             tracker.control(bad)
+
+
+def test_episode_metrics_judge_deadlines_and_jerk_at_the_default_20_hz_period():
+    """``period_s`` defaults to the env's 0.05 s: a 60 ms step misses its deadline, a 40 ms one does not,
+    and the jerk of a 0.1 m/s^2 step in ``a_y`` is 0.1 / 0.05 = 2 m/s^3."""
+    n = 6
+    series = {
+        "act_time_s": np.array([0.04, 0.06, 0.001, 0.07, 0.05, 0.0]),
+        "planner_time_s": np.full(n, np.nan),
+        "tracker_time_s": np.full(n, np.nan),
+        "xi": np.zeros((n, 4)),
+        "steering_angle": np.zeros(n),
+        "steering_rate": np.zeros(n),
+        "angle_limited": np.zeros(n, bool),
+        "rate_limited": np.zeros(n, bool),
+        "action_clipped": np.zeros(n, bool),
+        "crashed": np.zeros(n, bool),
+        "offroad": np.zeros(n, bool),
+        "lane_change_completed": np.zeros(n, bool),
+        "min_distance_m": np.full(n, 10.0),
+        "reward": np.zeros(n),
+        "lateral_acceleration_mps2": np.array([0.0, 0.0, 0.1, 0.1, 0.1, 0.1]),
+    }
+    metrics = episode_metrics(series)
+    assert metrics["deadline_misses"] == 2  # 0.06 and 0.07 s; 0.05 s is not more than the period
+    assert metrics["max_lateral_jerk_mps3"] == pytest.approx(2.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.5, 0.3])
+def test_the_v2x_adhesion_estimate_is_the_road_mu_without_an_error_and_within_it_with_one(mu):
+    from rmpc_env.spec import V2X
+
+    env = gym.make("RmpcLaneChange-v0", config={"scenario": "normal", "road_mu": mu})
+    obs, _ = env.reset(seed=1)
+    assert obs["v2x"][V2X.ROAD_MU_ESTIMATE] == pytest.approx(mu, rel=1e-6)
+    env = gym.make("RmpcLaneChange-v0", config={"scenario": "normal", "road_mu": mu, "road_mu_estimate_error": 0.2})
+    estimates = [env.reset(seed=s)[0]["v2x"][V2X.ROAD_MU_ESTIMATE] for s in range(8)]
+    assert all(0.8 * mu - 1e-6 <= e <= 1.2 * mu + 1e-6 for e in estimates), estimates
+    assert len(set(np.round(estimates, 9))) > 1  # drawn per episode
