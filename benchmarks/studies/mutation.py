@@ -720,7 +720,7 @@ def run_mutants(
 ) -> dict[str, float]:
     """Run every mutant of ``mutants`` (in place: ``status``/``killed_by``, or the ``rerun_*`` fields).
 
-    :param baseline_cpu_s: CPU times of the unmutated runs per module (from an earlier run): given, the
+    :param baseline_cpu_s: CPU times of the unmutated runs per module (recorded by a run before this one): given, the
         modules' tests are not run unmutated first, only ``check_tests`` (which must pass)
     :param check_tests: test files run once unmutated before the mutants when ``baseline_cpu_s`` is given
     :param order_seed: run the mutants in this seeded random order (a run stopped early then covers
