@@ -58,7 +58,7 @@ RUN_TITLES: dict[str, str] = {
     "default": "Default run: every controller on the paper's scenarios",
     "stress": "Stress sweep outside the trackers' design box",
     "claims": "Claims run: the paper's design beside the project's",
-    "rl": "RL baseline: the shipped PPO policy on held-out seeds",
+    "rl": "RL baseline: the shipped PPO policy, on the seeds its training seed was chosen on",
     "baselines": "Table-design baselines",
     "speed": "Speed sweep",
 }
