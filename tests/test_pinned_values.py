@@ -872,3 +872,20 @@ def test_the_v2x_adhesion_estimate_is_the_road_mu_without_an_error_and_within_it
     estimates = [env.reset(seed=s)[0]["v2x"][V2X.ROAD_MU_ESTIMATE] for s in range(8)]
     assert all(0.8 * mu - 1e-6 <= e <= 1.2 * mu + 1e-6 for e in estimates), estimates
     assert len(set(np.round(estimates, 9))) > 1  # drawn per episode
+
+
+def test_a_table_needs_a_stop_below_its_start():
+    from controllers.rmpc.trackers import TrackerDesign
+
+    with pytest.raises(ValueError, match="table_stop_m"):
+        TrackerDesign(table_start_m=0.6, table_stop_m=0.6)
+    assert TrackerDesign(table_start_m=0.6, table_stop_m=0.59).table_stop_m == 0.59
+
+
+def test_the_trackers_time_their_own_step():
+    from controllers.rmpc.trackers import make_tracker
+
+    for name in ("lqr", "offline", "online"):
+        tracker = make_tracker(name)
+        tracker.control(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        assert 0.0 <= tracker.diagnostics["time_s"] < 5.0, (name, tracker.diagnostics["time_s"])
