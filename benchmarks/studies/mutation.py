@@ -853,6 +853,7 @@ def summary_markdown(meta: dict[str, Any], mutants: Sequence[Mutant], verdicts: 
         "",
         "```bash",
         *meta.get("commands", []),
+        "python -m benchmarks.studies.mutation --summary-only  # this page, from the two files, without a run",
         "```",
         "",
         f"{before['mutants']} mutants run"
@@ -864,8 +865,13 @@ def summary_markdown(meta: dict[str, Any], mutants: Sequence[Mutant], verdicts: 
         + f" (seed {meta.get('seed')}, in a seeded random order), sampled from the sites of "
         f"{len({m.module for m in mutants})} core modules; each applied to a temporary copy of the tree and "
         "tested with the module's mapped test files (`-x -q`, a per-mutant CPU-time limit of "
-        f"{meta.get('timeout_factor', TIMEOUT_FACTOR):g} x the unmutated run's + {TIMEOUT_SLACK_S:g} s). "
-        f"The frozen reference trajectory (`{FROZEN_TRAJECTORY_TEST}`) is never run: its kills do not count.",
+        + (
+            f"{meta.get('timeout_factor', TIMEOUT_FACTOR):g} x the unmutated run's + {TIMEOUT_SLACK_S:g} s). "
+            if meta.get("baseline_cpu_s")
+            else f"{meta.get('timeout_factor', TIMEOUT_FACTOR) * DEFAULT_CPU_S + TIMEOUT_SLACK_S:g} s: `--no-baseline`, "
+            "the mapped tests were not run unmutated first; they pass on the tree the mutants come from). "
+        )
+        + f"The frozen reference trajectory (`{FROZEN_TRAJECTORY_TEST}`) is never run: its kills do not count.",
         "",
         "Operators: arithmetic swaps, comparison flips, constant changes (x2, /2, +1), sign flips, boolean "
         "negation, return-value replacements (the module docstring of `benchmarks/studies/mutation.py` lists "
@@ -973,7 +979,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 check_tests=meta.get("without", []),
             )
             commands = meta.setdefault("commands", [])
-            rerun = "python -m benchmarks.studies.mutation --rerun-survivors"
+            rerun = "nice -n 10 python -m benchmarks.studies.mutation --rerun-survivors"
             if rerun not in commands:
                 commands.append(rerun)
         write_results(out, meta, mutants)
