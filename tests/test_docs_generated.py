@@ -234,7 +234,7 @@ def test_other_outputs_and_a_claims_run_are_picked_up(tmp_path: Path) -> None:
     results = tmp_path / "results"
     results.mkdir()
     for entry in (ROOT / "results").iterdir():
-        if entry.name != "claims":
+        if entry.name not in ("claims", "mutation"):
             (results / entry.name).symlink_to(entry, target_is_directory=entry.is_dir())
     (results / "claims").symlink_to(ROOT / "results" / "stress", target_is_directory=True)
     (results / "mutation").mkdir()
