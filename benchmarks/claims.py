@@ -47,7 +47,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -890,36 +890,32 @@ def _verdict_cell(claim: Mapping[str, Any]) -> str:
     return f"**{claim['verdict']}**<br>" + "<br>".join(cells)
 
 
-def claims_side_by_side(report: Mapping[str, Any]) -> str:
-    """The verdicts of both designs side by side (claim, rule, one column per design: verdict, effects [CI])."""
+def _per_design_table(report: Mapping[str, Any], second: tuple[str, str], cell: Callable[[Mapping[str, Any]], str]) -> str:
+    """One row per claim, one column per design: ``second`` names the second column and its claim key, ``cell``
+    gives a design's cell for a claim."""
     designs = [d for d in DESIGNS if d in report["designs"]]
     if not designs:
         return "No RMPC controller in the records: no claim to judge."
     by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
+    title, key = second
     lines = [
-        "| paper's claim | metric and rule | " + " | ".join(f"`{d}` design" for d in designs) + " |",
+        f"| paper's claim | {title} | " + " | ".join(f"`{d}` design" for d in designs) + " |",
         "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
     ]
     for claim_id, claim in by_design[designs[0]].items():
-        cells = [_verdict_cell(by_design[d][claim_id]) if claim_id in by_design[d] else "n/a" for d in designs]
-        lines.append(f"| {claim['claim']} | {claim['rule']} | " + " | ".join(cells) + " |")
+        cells = [cell(by_design[d][claim_id]) if claim_id in by_design[d] else "n/a" for d in designs]
+        lines.append(f"| {claim['claim']} | {claim[key]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def claims_side_by_side(report: Mapping[str, Any]) -> str:
+    """The verdicts of both designs side by side (claim, rule, one column per design: verdict, effects [CI])."""
+    return _per_design_table(report, ("metric and rule", "rule"), _verdict_cell)
 
 
 def claims_verdicts(report: Mapping[str, Any]) -> str:
     """Each claim's verdict per design, one column per design (the README's short form of :func:`claims_side_by_side`)."""
-    designs = [d for d in DESIGNS if d in report["designs"]]
-    if not designs:
-        return "No RMPC controller in the records: no claim to judge."
-    by_design = {d: {c["id"]: c for c in report["designs"][d]["claims"]} for d in designs}
-    lines = [
-        "| paper's claim | measured by | " + " | ".join(f"`{d}` design" for d in designs) + " |",
-        "| --- | --- | " + " | ".join("---" for _ in designs) + " |",
-    ]
-    for claim_id, claim in by_design[designs[0]].items():
-        cells = [by_design[d][claim_id]["verdict"] if claim_id in by_design[d] else "n/a" for d in designs]
-        lines.append(f"| {claim['claim']} | {claim['metric']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _per_design_table(report, ("measured by", "metric"), lambda claim: str(claim["verdict"]))
 
 
 def claims_markdown(report: Mapping[str, Any] | Sequence[Record]) -> str:

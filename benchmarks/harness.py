@@ -205,15 +205,22 @@ class _EpisodeAlarm:
         self.previous = None
 
 
-def failed_record(task: EpisodeTask, reason: str, wall_time_s: float = float("nan")) -> EpisodeRecord:
-    """The record of ``task``'s episode that failed for ``reason`` (no metrics, no series)."""
-    record: dict[str, Any] = {
+def _record_head(task: EpisodeTask) -> dict[str, Any]:
+    """What ran: the key fields, the design and the env config of ``task``'s record."""
+    return {
         "controller": task.controller,
         "design": task.design,
         "scenario": task.scenario,
         "mu": float(task.mu),
         "seed": int(task.seed),
         "env_config": dict(task.env_config),
+    }
+
+
+def failed_record(task: EpisodeTask, reason: str, wall_time_s: float = float("nan")) -> EpisodeRecord:
+    """The record of ``task``'s episode that failed for ``reason`` (no metrics, no series)."""
+    record: dict[str, Any] = {
+        **_record_head(task),
         "status": "failed",
         "error": reason,
         "metrics": None,
@@ -501,12 +508,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
     :return: the episode's record, JSON-serializable (``video`` only with ``record_path``)
     """
     record: dict[str, Any] = {
-        "controller": task.controller,
-        "design": task.design,
-        "scenario": task.scenario,
-        "mu": float(task.mu),
-        "seed": int(task.seed),
-        "env_config": dict(task.env_config),
+        **_record_head(task),
         "status": "ok",
         "error": None,
         "metrics": None,
