@@ -55,8 +55,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.metrics import REVERSAL_DEAD_BANDS_RADPS, reversals_metric
+from controllers.base import DESIGN_SEPARATOR, DESIGNS, split_design
 from controllers.base import DESIGNED_TRACKERS as RMPC_NAMES
-from controllers.base import DESIGNS
 from rmpc_env.seeds import DESIGN_SEEDS
 
 __all__ = [
@@ -159,22 +159,18 @@ Key = tuple[str, float, int]
 def split_label(label: str) -> tuple[str, str | None]:
     """A record's controller label as ``(name, design)``.
 
-    ``"offline@paper"`` -> ``("offline", "paper")``; a bare RMPC name (:data:`RMPC_NAMES`) is
-    the project design, ``"offline"`` -> ``("offline", "project")``; any other bare label has
-    no design, ``"lqr"`` -> ``("lqr", None)``. A user label containing ``@`` whose suffix is
-    not a design stays whole, ``("my@agent", None)``.
+    An RMPC name (:data:`RMPC_NAMES`) is read by :func:`controllers.base.split_design`:
+    ``"offline@paper"`` -> ``("offline", "paper")``, ``"offline"`` -> ``("offline", "project")``; any
+    other label has no design and stays whole: ``("lqr", None)``, ``("my@agent", None)``.
 
     :param label: the ``controller`` field of an episode record
     :raises ValueError: an empty label, or an RMPC name with a suffix that is not a design
     """
     if not isinstance(label, str) or not label:
         raise ValueError(f"controller label must be a non-empty string, got {label!r}")
-    name, sep, design = label.rpartition("@")
-    if sep and name and design in DESIGNS:
-        return name, design
-    if sep and name in RMPC_NAMES:
-        raise ValueError(f"controller label {label!r}: the design after '@' must be one of {DESIGNS}")
-    return label, ("project" if label in RMPC_NAMES else None)
+    if label.partition(DESIGN_SEPARATOR)[0] in RMPC_NAMES:
+        return split_design(label)
+    return label, None
 
 
 def _name_and_design(record: Record) -> tuple[str, str | None]:
@@ -185,7 +181,7 @@ def _name_and_design(record: Record) -> tuple[str, str | None]:
         return name, design
     if stored not in DESIGNS:
         raise ValueError(f"record {record['controller']!r}: design must be one of {DESIGNS} or None, got {stored!r}")
-    if "@" in record["controller"] and design != stored:
+    if DESIGN_SEPARATOR in record["controller"] and design != stored:
         raise ValueError(f"record {record['controller']!r} says design {stored!r}, its label says {design!r}")
     return name, stored
 

@@ -607,6 +607,7 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
     """The episodes of the run; with a ``video_format`` the first seed and mu of each controller
     and scenario record ``out/videos/{controller}_{scenario}.{video_format}``."""
     from benchmarks.harness import EpisodeTask
+    from controllers.base import split_design
 
     first_seed, first_mu = selection["seeds"][0], selection["mu"][0]
     agents = {spec.label: spec for spec in selection["agents"] if not spec.is_plain_builtin}
@@ -630,7 +631,11 @@ def _tasks(selection: dict[str, Any], series: str, video_format: str | None, out
                 timeout_s=selection.get("episode_timeout"),
             )
         )
-    tasks.sort(key=lambda t: -_COST.get(t.controller.partition("@")[0], _COST["rl-ppo"] if t.agent is not None else 1.0))
+
+    def cost(task: EpisodeTask) -> float:
+        return _COST["rl-ppo"] if task.agent is not None else _COST.get(split_design(task.controller)[0], 1.0)
+
+    tasks.sort(key=lambda t: -cost(t))
     return tasks
 
 

@@ -70,13 +70,13 @@ import numpy as np
 
 from controllers.base import (
     DEFAULT_DESIGN,
+    DESIGNED_TRACKERS,
     INPUT_KINDS,
     TRACKER_NAMES,
     Policy,
     PolicyDiagnostics,
     Tracker,
     design_label,
-    split_design,
 )
 from controllers.planning import APFPlanner, PlannerConfig, Trajectory, tracking_error, validate_observation
 from controllers.rmpc.designs import design_options
@@ -199,7 +199,7 @@ class HierarchicalPolicy:
         if tracker is not None and design != DEFAULT_DESIGN:
             raise ValueError(f"design={design!r} builds its own tracker; give either tracker= or design=, not both")
         self.name = name
-        self.design: str | None = split_design(name)[1] if design == DEFAULT_DESIGN else design
+        self.design: str | None = design if name in DESIGNED_TRACKERS else None
         """The tracker's design (``None``: a tracker with one design)."""
         self.label = design_label(name, self.design)
         """The controller's label in records and reports (``offline``, ``offline@paper``)."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.claims import claims_markdown, claims_report, claims_side_by_side, robust_vs_nominal_markdown
+from benchmarks.claims import claims_markdown, claims_side_by_side, robust_vs_nominal_markdown
 from benchmarks.docs.common import (
     ASSET_DIR,
     CITED_STUDIES,
@@ -46,6 +46,7 @@ from rmpc_env.spec import SCENARIOS
 
 __all__ = [
     "Run",
+    "claims_run",
     "claims_values",
     "headline_region",
     "headline_table",
@@ -424,20 +425,28 @@ STRESS_RUN = "stress"
 """The run of the claims page's robust-against-nominal comparison."""
 
 
-def claims_values(runs: Mapping[str, Run]) -> dict[str, str]:
-    """The placeholder values of ``docs/templates/claims.md``, judged on the first of :data:`CLAIMS_RUNS` committed."""
+def claims_run(runs: Mapping[str, Run]) -> Run:
+    """The run the claims are judged on: the first of :data:`CLAIMS_RUNS` committed.
+
+    :raises FileNotFoundError: none of them is committed
+    """
     chosen = next((runs[name] for name in CLAIMS_RUNS if name in runs), None)
     if chosen is None:
         raise FileNotFoundError(
             f"no committed run to judge the claims on: expected one of {[f'results/{n}' for n in CLAIMS_RUNS]}"
         )
+    return chosen
+
+
+def claims_values(runs: Mapping[str, Run], chosen: Run, report: Mapping[str, Any]) -> dict[str, str]:
+    """The placeholder values of ``docs/templates/claims.md``: the claims of ``chosen`` (:func:`claims_run`), whose
+    :func:`~benchmarks.claims.claims_report` is ``report``, and the stress run's robust-against-nominal tables."""
     note = (
         ""
         if chosen.name == CLAIMS_RUNS[0]
         else f" (`results/{CLAIMS_RUNS[0]}` is not committed yet; the claims are judged on `results/{chosen.name}`)"
     )
     designs = sorted({str(d) for r in chosen.records if (d := r.get("design")) is not None})
-    report = claims_report(chosen.records)
     return {
         "claims_run": f"`results/{chosen.name}`{note}",
         "claims_episodes": str(len(chosen.records)),
