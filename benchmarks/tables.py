@@ -8,7 +8,7 @@ fraction as a percentage; any other format is a :func:`format` spec.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from benchmarks.metrics import ERROR_STATE_NAMES
@@ -29,6 +29,7 @@ __all__ = [
     "episode_rows",
     "markdown_table",
     "pooled_scenario_table",
+    "timing_rows_table",
 ]
 
 
@@ -283,6 +284,13 @@ def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -
         f"measured while {run.get('workers', 'several')} episodes ran in parallel."
     )
     parts.append("")
+    parts.append(timing_rows_table(records))
+    return "\n".join(parts)
+
+
+def timing_rows_table(records: Sequence[EpisodeRecord], format_ms: Callable[[float], str] = _format_ms) -> str:
+    """:func:`timing_table` as markdown: avg / p99 / max (ms, written by ``format_ms``) of the tracker, the planner
+    and the whole step, deadline misses, steps and episodes per controller."""
     header = ["method"]
     for part in ("tracker", "planner", "step"):
         header += [f"{part} avg [ms]", f"{part} p99 [ms]", f"{part} max [ms]"]
@@ -291,12 +299,11 @@ def _timing_markdown(records: Sequence[EpisodeRecord], run: Mapping[str, Any]) -
     for r in timing_table(records):
         cells = [r["controller"]]
         for part in ("tracker", "planner", "step"):
-            cells += [_format_ms(r[f"{part}_{stat}_ms"]) for stat in ("mean", "p99", "max")]
+            cells += [format_ms(r[f"{part}_{stat}_ms"]) for stat in ("mean", "p99", "max")]
         misses = r["deadline_misses"]
         cells += [f"{misses:.0f}" if math.isfinite(misses) else "n/a", str(r["steps"]), str(r["episodes"])]
         rows.append(cells)
-    parts.append(markdown_table(header, rows))
-    return "\n".join(parts)
+    return markdown_table(header, rows)
 
 
 def _preset_lines(run: Mapping[str, Any]) -> list[str]:

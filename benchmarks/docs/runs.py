@@ -42,6 +42,7 @@ from benchmarks.report import (
     timing_table,
 )
 from benchmarks.studies.output import render_output
+from benchmarks.tables import timing_rows_table
 from rmpc_env.spec import SCENARIOS
 
 __all__ = [
@@ -232,20 +233,8 @@ def _extra_pages(run: Run, generated: Generated) -> list[str]:
 
 
 def timing_markdown(records: Sequence[EpisodeRecord]) -> str:
-    """:func:`benchmarks.report.timing_table` as markdown (avg / p99 / max ms per part)."""
-    header = ["method"]
-    for part in ("tracker", "planner", "step"):
-        header += [f"{part} avg [ms]", f"{part} p99 [ms]", f"{part} max [ms]"]
-    header += ["deadline misses", "steps", "episodes"]
-    rows = []
-    for row in timing_table(records):
-        cells = [row["controller"]]
-        for part in ("tracker", "planner", "step"):
-            cells += [ms_text(row[f"{part}_{stat}_ms"]) for stat in ("mean", "p99", "max")]
-        misses = row["deadline_misses"]
-        cells += [f"{misses:.0f}" if math.isfinite(misses) else "n/a", str(row["steps"]), str(row["episodes"])]
-        rows.append(cells)
-    return markdown_table(header, rows)
+    """:func:`benchmarks.report.timing_table` as markdown (avg / p99 / max ms per part, :func:`ms_text`)."""
+    return timing_rows_table(records, ms_text)
 
 
 def _headline_line(run: Run) -> str:
