@@ -6,7 +6,10 @@
   :data:`controllers.base.BUILTIN_SOURCES`): ``controllers.make(name)``;
 - the path of a stable-baselines3 model ``.zip`` (PPO, SAC, TD3, A2C, DDPG; continuous action,
   on the env's Dict observation or on its flattened form):
-  :class:`controllers.rl.external.SB3Policy`, with optional ``VecNormalize`` statistics;
+  :class:`controllers.rl.external.SB3Policy`, with optional ``VecNormalize`` statistics; a model of
+  ``rmpc-train-rl`` (its zip carries its statistics and observation layout,
+  :func:`controllers.rl.policy.is_trained_model`) is loaded as ``rl-ppo`` is, by
+  :class:`controllers.rl.policy.RLPolicy`, on the physical observation;
 - ``package.module:callable``: the callable is imported and called with the options; it must
   return an object with the interface of :class:`controllers.base.Policy` (``action_type``,
   ``diagnostics``, ``reset``, ``act``, ``predict``).
@@ -67,6 +70,13 @@ LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+@-]{0,63}")
 
 _CALLABLE = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*")
 _SOURCES = "a built-in controller name ({names}), the path of a stable-baselines3 model .zip, or module:callable"
+
+
+def _is_trained_model(source: str) -> bool:
+    """Whether ``source`` is a model file of ``rmpc-train-rl`` (:func:`controllers.rl.policy.is_trained_model`)."""
+    from controllers.rl.policy import is_trained_model
+
+    return is_trained_model(source)
 
 
 def _sources_text() -> str:
@@ -233,6 +243,20 @@ def load_policy(
         if allow_pickle and source == "rl-ppo":
             options = {**options, "allow_pickle": True}
         return make(source, **options)
+    if kind == "sb3" and _is_trained_model(source):
+        from controllers.rl.policy import RLPolicy
+
+        if vecnormalize is not None:
+            raise ValueError(
+                f"agent {source!r} is a model of rmpc-train-rl, which carries its own normalization statistics: "
+                "it takes no VecNormalize statistics"
+            )
+        unknown = sorted(set(options) - {"deterministic", "control"})
+        if unknown:
+            raise ValueError(
+                f"agent {source!r} (an rmpc-train-rl model) takes the options deterministic and control, not {unknown}"
+            )
+        return RLPolicy(source, allow_pickle=allow_pickle, **options)
     if kind == "sb3":
         from controllers.rl.external import SB3Policy
 
@@ -251,7 +275,7 @@ def load_agent(spec: AgentSpec, env: Any = None, **options: Any) -> Policy:
     :param env: the env the agent will drive (an SB3 model's spaces are its spaces; default: the default env's)
     :raises ValueError: as :func:`load_policy`, or the policy commands another action type than ``spec``'s
     """
-    if spec.kind == "sb3":
+    if spec.kind == "sb3" and not _is_trained_model(spec.source):
         options = {"action_type": spec.action_type, **options}
         if env is not None:  # the env of the agent's observation_mode (benchmarks.harness.make_env)
             options.update(observation_space=env.observation_space, action_space=env.action_space)
@@ -311,8 +335,8 @@ def with_observation_mode(spec: AgentSpec, env_config: Mapping[str, Any] | None 
     :raises ValueError: the model fits no mode of ``env_config`` (naming what differs), or its file does not tell
     :raises MissingExtraError: stable-baselines3 is not installed (the ``rl`` extra)
     """
-    if spec.kind != "sb3" or (env_config and "observation_mode" in env_config):
-        return spec
+    if spec.kind != "sb3" or (env_config and "observation_mode" in env_config) or _is_trained_model(spec.source):
+        return spec  # an rmpc-train-rl model acts on the physical observation, as rl-ppo
     from rmpc_env._optional import require
 
     require("stable_baselines3", "rl", f"the stable-baselines3 model {spec.source}")  # named before the file is judged

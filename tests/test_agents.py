@@ -324,3 +324,22 @@ def test_a_model_trained_on_a_curved_road_fits_its_physical_observation(tmp_path
     assert trained_observation_mode(path, curved) == "physical"
     with pytest.raises(ValueError, match=r"observation_mode='normalized': the env refuses it \(.*observation_mode='physical'"):
         trained_observation_mode(path, {**curved, "observation_objects": 3})
+
+
+def test_a_model_of_rmpc_train_rl_benchmarks_by_its_path_as_rl_ppo_does(tmp_path):
+    """The shipped model's file, given by path: loaded as rl-ppo is (its own statistics, the physical
+    observation), so its records equal rl-ppo's; VecNormalize statistics for it are refused."""
+    from controllers.rl.policy import DEFAULT_MODEL_PATH, RLPolicy
+
+    spec = parse_agent(f"mine={DEFAULT_MODEL_PATH}")
+    assert isinstance(load_policy(spec.source), RLPolicy)
+    with pytest.raises(ValueError, match="carries its own normalization statistics"):
+        load_policy(spec.source, vecnormalize=str(DEFAULT_MODEL_PATH))
+    out = tmp_path / "bench"
+    argv = ["run", "--controllers", "rl-ppo", f"mine={DEFAULT_MODEL_PATH}", *QUICK, "--seeds", "0", "--out", str(out)]
+    assert main(argv) == 0
+    records = {r["controller"]: r for r in ResultsStore(out / RESULTS_FILE).load()}
+    assert {label: r["status"] for label, r in records.items()} == {"rl-ppo": "ok", "mine": "ok"}
+    assert records["mine"]["observation_mode"] == "physical"
+    for key in ("success", "steps", "return", "min_distance_m", "rms_e_y"):
+        assert records["mine"]["metrics"][key] == records["rl-ppo"]["metrics"][key], key

@@ -18,7 +18,7 @@ from controllers import rl
 from controllers.rl import cli as rl_cli
 from controllers.rl.loading import load_normalizer
 from controllers.rl.train import normalizer_path
-from rmpc_env.spec import EGO_WIDTH_M, ENV_ID
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, ENV_ID, Ego, Kind, Obj, object_rows
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
@@ -575,6 +575,66 @@ def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
     with pytest.raises(ValueError, match="rear_approach_time_gap_s must be finite and > 0"):
         rl.make_env(0, rear_approach_time_gap_s=0.0)
     shaped.close()
+
+
+def test_pedestrian_approach_penalty_charges_heading_for_the_pedestrian_not_passing_it():
+    """`unexpected`: steering straight for the target-lane centre puts the ego on a course at the
+    pedestrian, charged weight * (1 - tau / gap) seconds before contact; the offline policy's path
+    around it is never charged."""
+    config = {"scenario": "unexpected", "road_mu": 1.0}
+    weight, gap = 3.0, 2.0
+
+    def run(policy_step):
+        shaped = rl.PedestrianApproachPenalty(gym.make(ENV_ID, config=config), weight=weight, time_gap_s=gap)
+        obs, info = shaped.reset(seed=0)
+        charges, contact = [], False
+        for _ in range(200):
+            obs, _, terminated, truncated, info = shaped.step(policy_step(obs, info))
+            charges.append(info["pedestrian_approach_penalty"])
+            expected = 0.0
+            speed = float(obs["ego"][Ego.VX]) * np.cos(float(obs["ego"][Ego.PSI])) - float(obs["ego"][Ego.VY]) * np.sin(
+                float(obs["ego"][Ego.PSI])
+            )
+            for row in object_rows(obs):  # the term's formula, on the observation's pedestrians
+                if row[Obj.PRESENT] < 0.5 or round(row[Obj.KIND]) != Kind.PEDESTRIAN:
+                    continue
+                bumper_gap = row[Obj.DX] - 0.5 * (EGO_LENGTH_M + row[Obj.LENGTH])
+                closing = speed - row[Obj.VX]
+                if abs(row[Obj.DY]) < 0.5 * (EGO_WIDTH_M + row[Obj.WIDTH]) + 0.3 and bumper_gap > 0 and closing > 0:
+                    expected = max(expected, weight * max(0.0, 1.0 - bumper_gap / closing / gap))
+            assert charges[-1] == pytest.approx(expected, rel=1e-5, abs=1e-6)
+            contact |= bool(info["crashed"])
+            if terminated or truncated:
+                break
+        shaped.close()
+        return np.asarray(charges), contact
+
+    def offline_step(policy, hide_pedestrians: bool):
+        started = []
+
+        def step(obs, info):
+            if hide_pedestrians:  # the planner does not see the pedestrian: it drives to the target-lane centre
+                obs = dict(obs)
+                rows = object_rows(obs).copy()
+                rows[rows[:, Obj.KIND] == Kind.PEDESTRIAN] = 0.0
+                obs["objects"] = rows.reshape(-1)
+            if not started:
+                policy.reset(obs, info)
+                started.append(True)
+            return policy.act(obs)
+
+        return step
+
+    charges, contact = run(offline_step(controllers.make("offline"), hide_pedestrians=False))
+    assert not contact and np.all(charges == 0.0)
+
+    charges, _ = run(offline_step(controllers.make("offline"), hide_pedestrians=True))
+    charged = np.flatnonzero(charges > 0.0)
+    assert charged.size >= 10 and charges.max() > 0.5 * weight and charges.max() <= weight
+    with pytest.raises(ValueError, match="pedestrian_approach_time_gap_s must be finite and > 0"):
+        rl.make_env(0, pedestrian_approach_time_gap_s=0.0)
+    with pytest.raises(ValueError, match="pedestrian_approach_penalty must be finite and >= 0"):
+        rl.TrainConfig(pedestrian_approach_penalty=-1.0)
 
 
 def test_the_zoo_ppo_hyperparameters_are_the_recipes():

@@ -132,6 +132,19 @@ def parser() -> argparse.ArgumentParser:
         default=d.rear_approach_time_gap_s,
         help="time gap (s) from which on the rear approach penalty is 0 (default %(default)s)",
     )
+    p.add_argument(
+        "--pedestrian-approach-penalty",
+        type=_number(0.0),
+        default=d.pedestrian_approach_penalty,
+        help="RL-side penalty per step for heading for a pedestrian ahead when the ego reaches it, "
+        "falling linearly to 0 at --pedestrian-approach-time-gap, 0 = off (default %(default)s)",
+    )
+    p.add_argument(
+        "--pedestrian-approach-time-gap",
+        type=_number(0.0, lo_open=True),
+        default=d.pedestrian_approach_time_gap_s,
+        help="time gap (s) from which on the pedestrian approach penalty is 0 (default %(default)s)",
+    )
     p.add_argument("--n-steps", type=_integer(1), default=d.n_steps, help="rollout length per env (default %(default)s)")
     p.add_argument("--batch-size", type=_integer(1), default=d.batch_size)
     p.add_argument("--n-epochs", type=_integer(1), default=d.n_epochs)
@@ -185,6 +198,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         clearance_margin_m=args.clearance_margin,
         rear_approach_penalty=args.rear_approach_penalty,
         rear_approach_time_gap_s=args.rear_approach_time_gap,
+        pedestrian_approach_penalty=args.pedestrian_approach_penalty,
+        pedestrian_approach_time_gap_s=args.pedestrian_approach_time_gap,
         algorithm=args.algorithm,
         n_steps=args.n_steps,
         batch_size=args.batch_size,

@@ -36,7 +36,7 @@ from rmpc_env._optional import require
 from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of
 from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
-__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy"]
+__all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy", "is_trained_model"]
 
 TRAINED_CONTROL: dict[str, Any] = {
     key: DEFAULT_CONTROL[key]
@@ -61,6 +61,16 @@ TRAINED_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC")
 
 STATS_MEMBER = "rmpc_rl.json"
 """Name of the zip member holding the normalization statistics and observation layout."""
+
+
+def is_trained_model(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a zip file with a :data:`STATS_MEMBER` member: a model of :func:`controllers.rl.train.train`
+    (``rmpc-train-rl``), which :class:`RLPolicy` loads (it is not checked further here)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return STATS_MEMBER in archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 class _SubEnvEpisode:

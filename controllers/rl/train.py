@@ -65,6 +65,8 @@ __all__ = [
     "TRAIN_CLEARANCE_MARGIN_M",
     "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
+    "TRAIN_PEDESTRIAN_APPROACH_PENALTY",
+    "TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S",
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_REAR_APPROACH_PENALTY",
     "TRAIN_REAR_APPROACH_TIME_GAP_S",
@@ -95,6 +97,10 @@ TRAIN_REAR_APPROACH_PENALTY: float = 1.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (per step)."""
 TRAIN_REAR_APPROACH_TIME_GAP_S: float = 2.0
 """Time gap of :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (s)."""
+TRAIN_PEDESTRIAN_APPROACH_PENALTY: float = 0.0
+"""Weight of the RL-side :class:`~controllers.rl.wrappers.PedestrianApproachPenalty` during training (per step)."""
+TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S: float = 2.0
+"""Time gap of :class:`~controllers.rl.wrappers.PedestrianApproachPenalty` during training (s)."""
 TRAIN_ENV_CONFIG: Mapping[str, Any] = {"randomize_scenario": True}
 """Env configuration of training: scenario parameters drawn per episode from the env's
 documented ranges (obstacle distance, warning time, fast car, pedestrian), so the policy
@@ -130,6 +136,9 @@ class TrainConfig:
     :param rear_approach_penalty: weight of :class:`~controllers.rl.wrappers.RearApproachPenalty`
         (0 = not applied; default :data:`TRAIN_REAR_APPROACH_PENALTY`)
     :param rear_approach_time_gap_s: its time gap (s, default :data:`TRAIN_REAR_APPROACH_TIME_GAP_S`)
+    :param pedestrian_approach_penalty: weight of :class:`~controllers.rl.wrappers.PedestrianApproachPenalty`
+        (0 = not applied; default :data:`TRAIN_PEDESTRIAN_APPROACH_PENALTY`)
+    :param pedestrian_approach_time_gap_s: its time gap (s, default :data:`TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S`)
     :param algorithm: ``"ppo"`` or ``"sac"`` (:data:`ALGORITHMS`); the fields below marked
         PPO or SAC apply to that algorithm only
     :param n_steps: PPO rollout length per env between updates
@@ -170,6 +179,8 @@ class TrainConfig:
     clearance_margin_m: float = TRAIN_CLEARANCE_MARGIN_M
     rear_approach_penalty: float = TRAIN_REAR_APPROACH_PENALTY
     rear_approach_time_gap_s: float = TRAIN_REAR_APPROACH_TIME_GAP_S
+    pedestrian_approach_penalty: float = TRAIN_PEDESTRIAN_APPROACH_PENALTY
+    pedestrian_approach_time_gap_s: float = TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S
     algorithm: str = "ppo"
     n_steps: int = 1024
     batch_size: int = 256
@@ -234,6 +245,8 @@ class TrainConfig:
             self.clearance_margin_m,
             self.rear_approach_penalty,
             self.rear_approach_time_gap_s,
+            self.pedestrian_approach_penalty,
+            self.pedestrian_approach_time_gap_s,
         )
 
     def env_kwargs(self) -> dict[str, Any]:
@@ -248,6 +261,8 @@ class TrainConfig:
             "clearance_margin_m": float(self.clearance_margin_m),
             "rear_approach_penalty": float(self.rear_approach_penalty),
             "rear_approach_time_gap_s": float(self.rear_approach_time_gap_s),
+            "pedestrian_approach_penalty": float(self.pedestrian_approach_penalty),
+            "pedestrian_approach_time_gap_s": float(self.pedestrian_approach_time_gap_s),
         }
 
     def algorithm_kwargs(self) -> dict[str, Any]:
@@ -533,6 +548,8 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
         "clearance_margin_m": cfg.clearance_margin_m,
         "rear_approach_penalty": cfg.rear_approach_penalty,
         "rear_approach_time_gap_s": cfg.rear_approach_time_gap_s,
+        "pedestrian_approach_penalty": cfg.pedestrian_approach_penalty,
+        "pedestrian_approach_time_gap_s": cfg.pedestrian_approach_time_gap_s,
         "hyperparameters": {**cfg.algorithm_kwargs(), "net_arch": list(cfg.net_arch), "vec_normalize": dict(VEC_NORMALIZE)},
         "training_time_s": round(training_time_s, 1),
         "steps_per_s": round(model.num_timesteps / training_time_s, 1),

@@ -2,11 +2,13 @@
 
 - :class:`EpisodeSampler` draws the scenario, ``road_mu`` and the V2X warning time per episode
   and reports ``info["is_success"]`` at the end of an episode;
-- :class:`RewardPenalty` is the base of the three RL-side reward terms below;
+- :class:`RewardPenalty` is the base of the four RL-side reward terms below;
 - :class:`PreWarningPenalty` adds the RL-side cost of leaving the ego lane before the warning;
 - :class:`ClearancePenalty` adds the RL-side cost of passing a road user closer than a margin;
 - :class:`RearApproachPenalty` adds the RL-side cost of entering the target lane in front of a
   road user that would reach the ego within a time gap;
+- :class:`PedestrianApproachPenalty` adds the RL-side cost of heading for a pedestrian ahead that
+  the ego would reach within a time gap;
 - :func:`make_wrapped_env` stacks them with :class:`~controllers.rl.features.FeatureObservation`;
   :func:`make_env` returns a picklable factory of that env inside SB3's ``Monitor``.
 """
@@ -22,12 +24,25 @@ import numpy as np
 
 from controllers.rl.features import FeatureObservation, target_lane_gaps
 from rmpc_env._optional import require
-from rmpc_env.spec import EGO_WIDTH_M, ENV_ID, ROAD_MUS, SCENARIOS, V2X, Ego, v2x_warning_on
+from rmpc_env.spec import (
+    EGO_LENGTH_M,
+    EGO_WIDTH_M,
+    ENV_ID,
+    ROAD_MUS,
+    SCENARIOS,
+    V2X,
+    Ego,
+    Kind,
+    Obj,
+    object_rows,
+    v2x_warning_on,
+)
 
 __all__ = [
     "MONITOR_INFO_KEYWORDS",
     "ClearancePenalty",
     "EpisodeSampler",
+    "PedestrianApproachPenalty",
     "PreWarningPenalty",
     "RearApproachPenalty",
     "RewardPenalty",
@@ -76,16 +91,20 @@ def check_penalties(
     clearance_margin_m: float,
     rear_approach_penalty: float,
     rear_approach_time_gap_s: float,
+    pedestrian_approach_penalty: float = 0.0,
+    pedestrian_approach_time_gap_s: float = 2.0,
 ) -> None:
     """Refuse a penalty weight that is not finite and >= 0, or a margin or time gap that is not finite and > 0."""
     for name, value in (
         ("prewarning_penalty", prewarning_penalty),
         ("clearance_penalty", clearance_penalty),
         ("rear_approach_penalty", rear_approach_penalty),
+        ("pedestrian_approach_penalty", pedestrian_approach_penalty),
     ):
         _check_weight(name, value)
     _check_scale("clearance_margin_m", clearance_margin_m)
     _check_scale("rear_approach_time_gap_s", rear_approach_time_gap_s)
+    _check_scale("pedestrian_approach_time_gap_s", pedestrian_approach_time_gap_s)
 
 
 def _check_weight(name: str, value: float) -> float:
@@ -286,6 +305,52 @@ class RearApproachPenalty(RewardPenalty):
         return self.weight * max(0.0, 1.0 - (-rear_gap / closing) / self.time_gap_s)
 
 
+class PedestrianApproachPenalty(RewardPenalty):
+    """RL-side reward term: do not head for a pedestrian ahead.
+
+    For every observed pedestrian ahead whose lateral distance to the ego's centre is below
+    ``(EGO_WIDTH_M + width) / 2 + LATERAL_MARGIN_M`` (their rectangles would overlap
+    laterally, with a 0.3 m margin), ``tau = gap / closing`` is the time the ego needs to reach
+    it at the current closing speed (``gap`` = centre distance minus the two half lengths, m;
+    ``closing`` = ego speed along the road minus the pedestrian's, m/s). Subtracts
+    ``weight * max(0, 1 - tau / time_gap_s)`` for the smallest ``tau`` at every step. Why:
+    in ``unexpected`` the pedestrian stops inside the target lane 2.5-3 s ahead of the ego, and
+    :class:`ClearancePenalty` charges only the last metre, a fraction of a second before
+    contact at the ego's speed, while the lane term pays for driving at the target-lane centre
+    where the pedestrian stands; a time-based term charges being on a collision course seconds
+    before it. Evaluation uses the env's reward unchanged. The term is in
+    ``info["pedestrian_approach_penalty"]``.
+
+    :param env: an env with the ``RmpcLaneChange-v0`` physical Dict observation
+    :param weight: penalty per step when the ego reaches the pedestrian (``tau`` = 0, >= 0)
+    :param time_gap_s: ``tau`` from which on no penalty is charged (s, > 0)
+    """
+
+    info_key = "pedestrian_approach_penalty"
+
+    LATERAL_MARGIN_M = 0.3
+    """Lateral margin (m) added to the two half widths: the clearance the evaluation asks for."""
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, time_gap_s: float = 2.0) -> None:
+        super().__init__(env)
+        self.weight = _check_weight("pedestrian approach penalty weight", weight)
+        self.time_gap_s = _check_scale("pedestrian approach time gap", time_gap_s)
+
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        ego = np.asarray(obs["ego"], dtype=np.float64)
+        rows = object_rows(obs).astype(np.float64)
+        ego_vx = ego[Ego.VX] * np.cos(ego[Ego.PSI]) - ego[Ego.VY] * np.sin(ego[Ego.PSI])
+        gap = rows[:, Obj.DX] - 0.5 * (EGO_LENGTH_M + rows[:, Obj.LENGTH])
+        closing = ego_vx - rows[:, Obj.VX]
+        in_path = np.abs(rows[:, Obj.DY]) < 0.5 * (EGO_WIDTH_M + rows[:, Obj.WIDTH]) + self.LATERAL_MARGIN_M
+        pedestrian = (rows[:, Obj.PRESENT] > 0.5) & (np.rint(rows[:, Obj.KIND]) == Kind.PEDESTRIAN)
+        heading_for = pedestrian & in_path & (gap > 0.0) & (closing > 0.0)
+        if not heading_for.any():
+            return 0.0
+        tau = float(np.min(gap[heading_for] / closing[heading_for]))
+        return self.weight * max(0.0, 1.0 - tau / self.time_gap_s)
+
+
 def make_wrapped_env(
     seed: int | None = None,
     scenarios: Sequence[str] = SCENARIOS,
@@ -297,10 +362,12 @@ def make_wrapped_env(
     clearance_margin_m: float = 1.0,
     rear_approach_penalty: float = 0.0,
     rear_approach_time_gap_s: float = 2.0,
+    pedestrian_approach_penalty: float = 0.0,
+    pedestrian_approach_time_gap_s: float = 2.0,
 ) -> gym.Env:
     """One training env: ``RmpcLaneChange-v0`` -> :class:`EpisodeSampler` ->
     (:class:`PreWarningPenalty`) -> (:class:`ClearancePenalty`) -> (:class:`RearApproachPenalty`) ->
-    :class:`~controllers.rl.features.FeatureObservation`.
+    (:class:`PedestrianApproachPenalty`) -> :class:`~controllers.rl.features.FeatureObservation`.
 
     :param seed: seed of the episode draws (the env itself is seeded at its first reset)
     :param scenarios: scenarios drawn per episode
@@ -312,11 +379,21 @@ def make_wrapped_env(
     :param clearance_margin_m: margin of :class:`ClearancePenalty` (m)
     :param rear_approach_penalty: weight of :class:`RearApproachPenalty`, 0 = not applied
     :param rear_approach_time_gap_s: time gap of :class:`RearApproachPenalty` (s)
+    :param pedestrian_approach_penalty: weight of :class:`PedestrianApproachPenalty`, 0 = not applied
+    :param pedestrian_approach_time_gap_s: time gap of :class:`PedestrianApproachPenalty` (s)
     """
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    check_penalties(prewarning_penalty, clearance_penalty, clearance_margin_m, rear_approach_penalty, rear_approach_time_gap_s)
+    check_penalties(
+        prewarning_penalty,
+        clearance_penalty,
+        clearance_margin_m,
+        rear_approach_penalty,
+        rear_approach_time_gap_s,
+        pedestrian_approach_penalty,
+        pedestrian_approach_time_gap_s,
+    )
     config = dict(env_config or {})
     env = gym.make(ENV_ID, config=config) if config else gym.make(ENV_ID)
     env = EpisodeSampler(env, scenarios, road_mus, check_warning_range(warning_time_s), seed=seed)
@@ -326,6 +403,8 @@ def make_wrapped_env(
         env = ClearancePenalty(env, float(clearance_penalty), float(clearance_margin_m))
     if rear_approach_penalty > 0.0:
         env = RearApproachPenalty(env, float(rear_approach_penalty), float(rear_approach_time_gap_s))
+    if pedestrian_approach_penalty > 0.0:
+        env = PedestrianApproachPenalty(env, float(pedestrian_approach_penalty), float(pedestrian_approach_time_gap_s))
     return FeatureObservation(env)
 
 
@@ -347,6 +426,8 @@ def make_env(
     clearance_margin_m: float = 1.0,
     rear_approach_penalty: float = 0.0,
     rear_approach_time_gap_s: float = 2.0,
+    pedestrian_approach_penalty: float = 0.0,
+    pedestrian_approach_time_gap_s: float = 2.0,
 ) -> Callable[[], gym.Env]:
     """Picklable factory (for ``SubprocVecEnv``) of :func:`make_wrapped_env` inside SB3's ``Monitor``.
 
@@ -354,7 +435,15 @@ def make_env(
     once, not in a subprocess).
     """
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    check_penalties(prewarning_penalty, clearance_penalty, clearance_margin_m, rear_approach_penalty, rear_approach_time_gap_s)
+    check_penalties(
+        prewarning_penalty,
+        clearance_penalty,
+        clearance_margin_m,
+        rear_approach_penalty,
+        rear_approach_time_gap_s,
+        pedestrian_approach_penalty,
+        pedestrian_approach_time_gap_s,
+    )
     return partial(
         _monitored_env,
         seed=seed,
@@ -367,4 +456,6 @@ def make_env(
         clearance_margin_m=float(clearance_margin_m),
         rear_approach_penalty=float(rear_approach_penalty),
         rear_approach_time_gap_s=float(rear_approach_time_gap_s),
+        pedestrian_approach_penalty=float(pedestrian_approach_penalty),
+        pedestrian_approach_time_gap_s=float(pedestrian_approach_time_gap_s),
     )
