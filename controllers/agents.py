@@ -108,6 +108,7 @@ class AgentSpec:
     :param allow_pickle: unpickle its model / statistics files (they can run code; only for trusted files)
     :param observation_mode: the env ``observation_mode`` the agent acts on (one of ``rmpc_env.spec.OBSERVATION_MODES``);
         the benchmark builds its env in that mode unless the run's env config sets one
+    :param source_as_given: ``source`` as the user wrote it (a model file's path before it was made absolute), or ``None``
     """
 
     label: str
@@ -116,6 +117,7 @@ class AgentSpec:
     action_type: str = "steering_rate"
     allow_pickle: bool = False
     observation_mode: str = OBSERVATION_MODES[0]
+    source_as_given: str | None = None
 
     def __post_init__(self) -> None:
         if self.observation_mode not in OBSERVATION_MODES:
@@ -161,6 +163,7 @@ def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None, allow_
     if not sep or any(mark in label for mark in ("/", os.sep, ":")):  # no label: a path or callable holding "="
         label, source = "", text
     kind = agent_kind(source)
+    given = source
     if kind == "sb3":
         source = str(Path(source).expanduser().resolve())
         default = Path(source).stem
@@ -179,6 +182,7 @@ def parse_agent(text: str, vecnormalize: str | os.PathLike | None = None, allow_
         vecnormalize=normalizer,
         action_type=action_type,
         allow_pickle=bool(allow_pickle) and kind == "sb3",
+        source_as_given=given if given != source else None,
     )
 
 

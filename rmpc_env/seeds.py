@@ -11,6 +11,7 @@ from __future__ import annotations
 
 __all__ = [
     "CLAIMS_SEEDS",
+    "RL_SEEDS",
     "DEFAULT_SEEDS",
     "DESIGN_SEEDS",
     "DESIGN_SEED_USES",
@@ -25,11 +26,12 @@ DESIGN_SEED_USES: dict[str, tuple[int, ...]] = {
     "run and stress sweep": tuple(range(0, 10)),
     "lambda = 0.99 (benchmarks.studies.lambda_study)": (0, 1),
     "the RL recipe: training sub-envs (seed + index, seeds 0-2, up to 8 sub-envs)": tuple(range(0, 11)),
-    "the RL recipe: evaluations during training (seed + 10 000 000) and after it (seed + 20 000 000)": (
+    "the RL recipe and the shipped training seed (the median one): evaluations during training (seed + 10 000 000) "
+    "and after it (seed + 20 000 000)": (
         *range(10_000_000, 10_000_003),
         *range(20_000_000, 20_000_003),
     ),
-    "the shipped RL training seed, chosen on the RL benchmark run": tuple(range(100, 150)),
+    "the training seed of an earlier shipped RL model, chosen on an earlier RL benchmark run": tuple(range(100, 150)),
 }
 """What each group of design seeds chose, and its seeds."""
 
@@ -53,3 +55,8 @@ def held_out(seeds: tuple[int, ...] | list[int]) -> bool:
 
 SENSORS_SEEDS: tuple[int, ...] = tuple(range(4000, 4003))
 """Seeds of ``rmpc-bench run --preset sensors`` (held out): the sensor-noise and latency sweep."""
+
+
+RL_SEEDS: tuple[int, ...] = tuple(range(5000, 5050))
+"""The RL run (``results/rl``, held out): 50 seeds per (scenario, mu) cell for every training seed's policy,
+the shipped one, its safety-filtered form and the RMPCs it is compared with."""

@@ -341,5 +341,9 @@ def test_a_model_of_rmpc_train_rl_benchmarks_by_its_path_as_rl_ppo_does(tmp_path
     records = {r["controller"]: r for r in ResultsStore(out / RESULTS_FILE).load()}
     assert {label: r["status"] for label, r in records.items()} == {"rl-ppo": "ok", "mine": "ok"}
     assert records["mine"]["observation_mode"] == "physical"
+    run = json.loads((out / RUN_FILE).read_text())
+    assert run["agents"]["mine"]["source_as_given"] is None  # given as an absolute path already
+    relative = parse_agent("mine=controllers/policies/rl_ppo.zip")
+    assert (relative.source, relative.source_as_given) == (str(DEFAULT_MODEL_PATH), "controllers/policies/rl_ppo.zip")
     for key in ("success", "steps", "return", "min_distance_m", "rms_e_y"):
         assert records["mine"]["metrics"][key] == records["rl-ppo"]["metrics"][key], key

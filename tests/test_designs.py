@@ -151,7 +151,7 @@ def test_over_limit_steps_and_reversals_at_each_dead_band():
 
 
 def test_reported_seeds_are_held_out():
-    for reported in (seeds.CLAIMS_SEEDS, seeds.STRESS_SEEDS, seeds.DEFAULT_SEEDS):
+    for reported in (seeds.CLAIMS_SEEDS, seeds.STRESS_SEEDS, seeds.DEFAULT_SEEDS, seeds.RL_SEEDS, seeds.SENSORS_SEEDS):
         assert seeds.held_out(reported)
         assert not seeds.DESIGN_SEEDS.intersection(reported)
     assert not seeds.held_out((0,)) and not seeds.held_out((120,))
@@ -159,7 +159,7 @@ def test_reported_seeds_are_held_out():
     assert len(seeds.CLAIMS_SEEDS) >= 20 and PRESETS["claims"].design == "both"
 
 
-@pytest.mark.parametrize("run", ["claims", "stress"])
+@pytest.mark.parametrize("run", ["claims", "stress", "rl"])
 def test_the_committed_claims_and_stress_runs_are_held_out(run):
     """The committed runs that report verdicts use no design seed, and claims.json records both lists."""
     import json

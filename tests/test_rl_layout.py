@@ -17,7 +17,9 @@ import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from controllers.rl.features import FEATURES_VERSION, current_layout, observation_features
 from rmpc_env.spec import ENV_ID
 
-PINNED = json.loads((Path(__file__).parent / "data" / "rl_ppo_pinned.json").read_text())["episodes"]
+PINNED_FILE = Path(__file__).parent / "data" / "rl_ppo_pinned.json"
+PINNED = json.loads(PINNED_FILE.read_text())["episodes"]
+"""Recorded by ``python tests/test_rl_layout.py`` (after shipping a new model; a layout change must not change it)."""
 
 
 @pytest.mark.parametrize("episode", PINNED, ids=lambda e: f"{e['scenario']}-{e['road_mu']}-{e['seed']}")
@@ -45,6 +47,7 @@ def _shipped_with_stats(tmp_path: Path, edit) -> Path:
     """A copy of the shipped model whose statistics member is ``edit(stats)``."""
     from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER
 
+    tmp_path.mkdir(parents=True, exist_ok=True)
     target = tmp_path / "edited.zip"
     with zipfile.ZipFile(DEFAULT_MODEL_PATH) as source, zipfile.ZipFile(target, "w") as out:
         for item in source.infolist():
@@ -55,15 +58,25 @@ def _shipped_with_stats(tmp_path: Path, edit) -> Path:
     return target
 
 
-def test_the_shipped_model_stores_the_previous_layout_and_loads_in_the_flat_one():
-    """Its file says features_version 3 with objects [8, 8]; the policy checks observations against (64,)."""
-    from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, RLPolicy
+def _as_version(version: int, objects: list[int]):
+    """An edit of a model's statistics member: its layout stated in features ``version`` with ``objects``."""
 
-    with zipfile.ZipFile(DEFAULT_MODEL_PATH) as archive:
-        stats = json.loads(archive.read(STATS_MEMBER))
-    assert stats["features_version"] == 3 and stats["observation_layout"]["objects"] == [8, 8]
-    assert FEATURES_VERSION == 4 and current_layout(stats["observation_layout"], 3)["objects"] == [64]
-    policy = RLPolicy()
+    def edit(stats):
+        return {
+            **stats,
+            "features_version": version,
+            "observation_layout": {**stats["observation_layout"], "objects": objects},
+        }
+
+    return edit
+
+
+def test_a_model_of_the_previous_layout_loads_in_the_flat_one(tmp_path):
+    """A file that says features_version 3 with objects [8, 8] checks observations against (64,)."""
+    from controllers.rl.policy import RLPolicy
+
+    assert FEATURES_VERSION == 4 and current_layout({"objects": [8, 8]}, 3)["objects"] == [64]
+    policy = RLPolicy(_shipped_with_stats(tmp_path, _as_version(3, [8, 8])))
     assert policy._layout == {"ego": (7,), "objects": (64,), "road": (5,), "v2x": (4,)}
     obs, info = gym.make(ENV_ID).reset(seed=0)
     policy.reset(obs, info)
@@ -73,20 +86,19 @@ def test_the_shipped_model_stores_the_previous_layout_and_loads_in_the_flat_one(
 
 
 def test_the_translated_and_the_current_layout_give_the_same_policy(tmp_path):
-    """The shipped file restated in features version 4 (objects [64]) acts exactly as the version-3 file."""
+    """The shipped file stated in features version 3 (objects [8, 8]) and in version 4 (objects [64]) act
+    exactly alike."""
     from controllers.rl.policy import RLPolicy
-
-    def restated(stats):
-        return {**stats, "features_version": 4, "observation_layout": {**stats["observation_layout"], "objects": [64]}}
 
     env = gym.make(ENV_ID, config={"scenario": "aggressive"})
     obs, info = env.reset(seed=5)
-    shipped, current = controllers.make("rl-ppo"), RLPolicy(_shipped_with_stats(tmp_path, restated))
-    for policy in (shipped, current):
+    previous = RLPolicy(_shipped_with_stats(tmp_path / "v3", _as_version(3, [8, 8])))
+    current = RLPolicy(_shipped_with_stats(tmp_path / "v4", _as_version(4, [64])))
+    for policy in (previous, current):
         policy.reset(obs, info)
     for _ in range(40):
-        action = shipped.act(obs)
-        assert current.act(obs).tobytes() == action.tobytes()
+        action = current.act(obs)
+        assert previous.act(obs).tobytes() == action.tobytes()
         obs, *_ = env.step(action)
 
 
@@ -109,3 +121,42 @@ def test_a_layout_that_cannot_be_translated_is_refused_with_the_retrain_message(
     assert f"features_version {version!r}" in str(error.value) and f"'objects': {objects}" in str(error.value)
     if objects != [63]:
         assert "this code's observation has the layout {'ego': [7], 'objects': [64]" in str(error.value)
+
+
+def record_pinned_episodes() -> None:
+    """Write :data:`PINNED_FILE`: the shipped policy's actions over the pinned episodes and its features at one step."""
+    episodes = []
+    for scenario, road_mu, seed in (("aggressive", 0.5, 3), ("unexpected", 0.3, 7)):
+        env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": road_mu})
+        policy = controllers.make("rl-ppo")
+        obs, info = env.reset(seed=seed)
+        policy.reset(obs, info)
+        actions, features = [], []
+        for step in range(300):
+            if step == 60:
+                features = observation_features(obs).tolist()
+            action = policy.act(obs)
+            actions.append(float(action[0]))
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                break
+        episodes.append(
+            {
+                "scenario": scenario,
+                "road_mu": road_mu,
+                "seed": seed,
+                "actions": actions,
+                "features_step": 60,
+                "features": features,
+            }
+        )
+    about = (
+        "controllers.make('rl-ppo') on gym.make('RmpcLaneChange-v0', config={'scenario': s, 'road_mu': mu}), "
+        "reset(seed=seed): its action at every step (float32 as float) and observation_features(obs) at step 60, "
+        f"features_version {FEATURES_VERSION}; written by python tests/test_rl_layout.py"
+    )
+    PINNED_FILE.write_text(json.dumps({"about": about, "episodes": episodes}) + "\n")
+
+
+if __name__ == "__main__":
+    record_pinned_episodes()

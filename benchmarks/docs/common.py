@@ -105,6 +105,7 @@ STUDY_MODES: dict[str, tuple[str, str]] = {"env_speed_road_users": ("env_speed",
 STUDY_OUTPUTS: dict[str, str] = {
     "hero_image": "its output: `docs/assets/unexpected.png`, the README's picture",
     "rl_training": "its output: `results/rl/training/`, on the results page",
+    "rl_verdict": "its output: `results/rl/verdict/`, on the results page",
     "visited_directions": "its output: the design directions file of `controllers.rmpc.visited_directions`",
 }
 """Where the studies that write elsewhere than ``results/studies/`` keep their output."""

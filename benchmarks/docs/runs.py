@@ -116,7 +116,7 @@ def run_command(run: Mapping[str, Any], out: str) -> str:
     controllers = []
     for label in run.get("controllers", []):
         agent = agents.get(label)
-        source = agent.get("source") if isinstance(agent, Mapping) else None
+        source = (agent.get("source_as_given") or agent.get("source")) if isinstance(agent, Mapping) else None
         controllers.append(f"{label}={source}" if source and source != label else label)
     words += ["--controllers", *controllers]
     for label, agent in agents.items():
