@@ -2,9 +2,14 @@
 
 The plant is deliberately *not* the controllers' linear model (:mod:`rmpc_env.model`):
 
-- dynamic single-track (bicycle) model at constant longitudinal speed ``vx``, state
-  ``[x, y, psi, vy, r, delta]`` (m, m, rad, m/s, rad/s, rad) in the world frame of
-  highway-env (``x`` along the road, ``psi`` from ``+x`` towards ``+y``);
+- dynamic single-track (bicycle) model, state ``[x, y, psi, vy, r, delta]`` (m, m, rad, m/s,
+  rad/s, rad) in the world frame of highway-env (``x`` along the road, ``psi`` from ``+x``
+  towards ``+y``), at the longitudinal (body-frame) speed ``vx``: constant, or driven by a
+  longitudinal acceleration ``ax`` held over each :meth:`SingleTrackPlant.step`
+  (:meth:`SingleTrackPlant.set_longitudinal_acceleration`; ``dvx = ax``, exogenous: the lateral
+  equations below hold at a time-varying ``vx``); while ``ax != 0`` each tyre's peak lateral force
+  is derated by the friction ellipse, ``mu Fz sqrt(1 - (ax / (mu g))^2)`` (the longitudinal force
+  shared by the axles in proportion to their static loads; no load transfer);
 - nonlinear Fiala (brush) tyre per tyre, cornering stiffness ``C`` (N/rad per tyre, the
   paper's ``Cf``/``Cr``), peak force ``mu * Fz`` with the static axle load ``Fz``;
 - steering actuator with an angle limit and a rate limit, commanded either by the
@@ -20,6 +25,7 @@ Equations (``Fyf``, ``Fyr`` axle forces = 2 x tyre force)::
     dpsi = r
     dvy  = (Fyf cos delta + Fyr) / m - vx r         dr   = (lf Fyf cos delta - lr Fyr) / Iz
     ddelta = steering rate (after the actuator limits; angle mode: the servo of servo_angle)
+    dvx  = ax (held over a step; vx at the RK4 stages is vx + ax t, exact)
 
 Linearized at straight driving this is exactly the Rajamani model of
 :func:`rmpc_env.model.error_dynamics` (checked in ``tests/test_model.py``).
@@ -170,10 +176,11 @@ def _integrate(
     command: float, duration_s: float, n_sub: int, angle_mode: bool,
     rate_max: float, angle_max: float, tau: float,
     vx: float, lf: float, lr: float, m: float, Iz: float, Cf: float, Cr: float, fz_f: float, fz_r: float,
-    fiala: bool,
-) -> tuple[float, float, float, float, float, float, bool, bool]:  # fmt: skip
+    fiala: bool, ax: float,
+) -> tuple[float, float, float, float, float, float, float, bool, bool]:  # fmt: skip
     """``n_sub`` RK4 sub-steps over ``duration_s`` with the actuator of
-    :meth:`SingleTrackPlant.step`: the state at the end, then the rate and angle saturation flags."""
+    :meth:`SingleTrackPlant.step` and the held longitudinal acceleration ``ax`` (m/s^2): the state at
+    the end, ``vx`` at the end, then the rate and angle saturation flags."""
     h = duration_s / n_sub
     hh = 0.5 * h
     h6 = h / 6.0
@@ -210,32 +217,38 @@ def _integrate(
             delta_half = delta + hh * rate
             delta_end = delta + h * rate
         # classic RK4 (the delta stage is the exact actuator angle above, not integrated)
+        # vx at the stages: exact for the held ax (ax = 0 leaves vx's bits unchanged)
+        vx_half = vx + ax * hh
+        vx_end = vx + ax * h
         a0, a1, a2, a3, a4 = _single_track_derivative(psi, vy, r, delta, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala)
         b0, b1, b2, b3, b4 = _single_track_derivative(
-            psi + hh * a2, vy + hh * a3, r + hh * a4, delta_half, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+            psi + hh * a2, vy + hh * a3, r + hh * a4, delta_half, vx_half, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
         )
         c0, c1, c2, c3, c4 = _single_track_derivative(
-            psi + hh * b2, vy + hh * b3, r + hh * b4, delta_half, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+            psi + hh * b2, vy + hh * b3, r + hh * b4, delta_half, vx_half, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
         )
         d0, d1, d2, d3, d4 = _single_track_derivative(
-            psi + h * c2, vy + h * c3, r + h * c4, delta_end, vx, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
+            psi + h * c2, vy + h * c3, r + h * c4, delta_end, vx_end, lf, lr, m, Iz, Cf, Cr, fz_f, fz_r, fiala
         )
         x += h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
         y += h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
         psi += h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
         vy += h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
         r += h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+        vx = vx_end
         # exact clamp against round-off
         delta = _min(_max(delta_end, -angle_max), angle_max)
-    return x, y, psi, vy, r, delta, rate_saturated, angle_saturated
+    return x, y, psi, vy, r, delta, vx, rate_saturated, angle_saturated
 
 
 class SingleTrackPlant:
-    """Nonlinear dynamic single-track vehicle at constant speed with a steering actuator.
+    """Nonlinear dynamic single-track vehicle with a steering actuator, at a constant longitudinal speed
+    or one driven by :meth:`set_longitudinal_acceleration` (the module docstring).
 
     :param params: vehicle parameters; ``Cf``, ``Cr`` are the nominal stiffnesses (per tyre);
         ``None``: :class:`VehicleParams` defaults
-    :param speed_mps: constant longitudinal (body-frame) speed ``vx`` (m/s), > 0
+    :param speed_mps: initial longitudinal (body-frame) speed ``vx`` (m/s), > 0; constant while the
+        longitudinal acceleration is 0 (the default)
     :param road_mu: road adhesion coefficient ``mu`` in (0, 1.2]
     :param limits: steering angle and rate limits; ``None``: :class:`SteeringLimits` defaults
     :param integration_hz: RK4 rate (Hz), >= 100
@@ -289,6 +302,8 @@ class SingleTrackPlant:
         self.Fz_rear = 0.5 * params.m * GRAVITY_MPS2 * params.lf / wheelbase
         self.Cf = params.Cf
         self.Cr = params.Cr
+        self.longitudinal_acceleration_mps2 = 0.0
+        """The held longitudinal acceleration ``ax`` (m/s^2) of the next :meth:`step` calls."""
         self._s = [0.0] * 6  # x, y, psi, vy, r, delta
 
     # ------------------------------------------------------------------ state
@@ -342,14 +357,43 @@ class SingleTrackPlant:
             raise ValueError(f"road_mu must be in (0, 1.2], got {road_mu!r}")
         self.road_mu = road_mu
 
+    def set_longitudinal_acceleration(self, ax_mps2: float) -> None:
+        """Hold the longitudinal acceleration ``ax`` (m/s^2) over the next :meth:`step` calls.
+
+        ``|ax|`` must stay below the adhesion ``mu g``: the friction ellipse then leaves each tyre
+        ``sqrt(1 - (ax / (mu g))^2)`` of its peak lateral force (module docstring).
+
+        :raises ValueError: ``ax`` not finite, or ``|ax| >= road_mu * g``
+        """
+        ax = float(ax_mps2)
+        limit = self.road_mu * GRAVITY_MPS2
+        if not (math.isfinite(ax) and abs(ax) < limit):
+            raise ValueError(
+                f"longitudinal acceleration must be finite with |ax| < road_mu * g = {limit:.4g} m/s^2, got {ax_mps2!r}"
+            )
+        self.longitudinal_acceleration_mps2 = ax
+
+    def lateral_force_share(self) -> float:
+        """Share of the peak lateral tyre force the held longitudinal acceleration leaves (-), in (0, 1]:
+        ``sqrt(1 - (ax / (mu g))^2)``, exactly 1 at ``ax = 0``."""
+        ax = self.longitudinal_acceleration_mps2
+        if ax == 0.0:
+            return 1.0
+        return math.sqrt(1.0 - (ax / (self.road_mu * GRAVITY_MPS2)) ** 2)
+
     # -------------------------------------------------------------- dynamics
     def _constants(self) -> tuple[float, float, float, float, float, float, float, float, float]:
         """``(vx, lf, lr, m, Iz, Cf, Cr, mu Fz_front, mu Fz_rear)``: the arguments of
-        :func:`_single_track_derivative` and :func:`_integrate` after the state."""
+        :func:`_single_track_derivative` and :func:`_integrate` after the state (the peak forces
+        derated by :meth:`lateral_force_share` while ``ax != 0``)."""
         p = self.params
+        fz_f, fz_r = self.road_mu * self.Fz_front, self.road_mu * self.Fz_rear
+        if self.longitudinal_acceleration_mps2 != 0.0:
+            share = self.lateral_force_share()
+            fz_f, fz_r = fz_f * share, fz_r * share
         return (
             float(self.speed_mps), float(p.lf), float(p.lr), float(p.m), float(p.Iz), float(self.Cf), float(self.Cr),
-            float(self.road_mu * self.Fz_front), float(self.road_mu * self.Fz_rear),
+            float(fz_f), float(fz_r),
         )  # fmt: skip
 
     def derivatives(self, state: np.ndarray, steering_rate: float) -> np.ndarray:
@@ -411,15 +455,22 @@ class SingleTrackPlant:
         if mode not in ACTION_TYPES:
             raise ValueError(f"mode must be one of {ACTION_TYPES}, got {mode!r}")
         n_sub = max(1, math.ceil(duration_s * self.integration_hz - 1e-9))
+        ax = self.longitudinal_acceleration_mps2
+        if not self.speed_mps + ax * duration_s > 0.0:
+            raise ValueError(
+                f"the held longitudinal acceleration {ax:g} m/s^2 stops the plant within the step "
+                f"(vx = {self.speed_mps:g} m/s, {duration_s:g} s); the single-track model needs vx > 0"
+            )
         x, y, psi, vy, r, delta = self._s
         delta_start = delta
         limits = self.limits
-        *state, rate_saturated, angle_saturated = _integrate(
+        *state, vx, rate_saturated, angle_saturated = _integrate(
             x, y, psi, vy, r, delta, command, duration_s, n_sub, mode == "steering_angle",
             float(limits.rate_max_radps), float(limits.angle_max_rad), self.servo_time_constant_s,
-            *self._constants(), self._fiala,
+            *self._constants(), self._fiala, float(ax),
         )  # fmt: skip
         self._s = state
+        self.speed_mps = vx
         delta = state[5]
         return {
             "steering_rate_applied": (delta - delta_start) / duration_s,

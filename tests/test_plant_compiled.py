@@ -9,6 +9,7 @@ its Python source).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -72,9 +73,10 @@ def test_compiled_servo_angle_equals_its_source():
         assert compiled(*args) == compiled.py_func(*args)
 
 
+@pytest.mark.parametrize("ax", [0.0, -3.0])
 @pytest.mark.parametrize("angle_mode", [False, True])
 @pytest.mark.parametrize("fiala", [True, False])
-def test_compiled_integration_equals_its_python_source(angle_mode, fiala):
+def test_compiled_integration_equals_its_python_source(angle_mode, fiala, ax):
     compiled = plant_module._integrate
     constants = SingleTrackPlant(VehicleParams(), road_mu=0.5)._constants()
     rng = np.random.default_rng(4)
@@ -82,9 +84,13 @@ def test_compiled_integration_equals_its_python_source(angle_mode, fiala):
     for psi, vy, r, delta in _random_states(300, seed=5):
         command = float(rng.uniform(-0.8, 0.8))  # beyond the limits at times: rate 0.6 rad/s, angle 0.3 rad
         args = (1.0, 4.0, float(psi), float(vy), float(r), float(delta), command, 0.05, 10, angle_mode, 0.6, 0.3, 0.03)
-        out = compiled(*args, *constants, fiala)
-        assert out == compiled.py_func(*args, *constants, fiala)
-        flags.add(out[6:])
+        out = compiled(*args, *constants, fiala, ax)
+        assert out == compiled.py_func(*args, *constants, fiala, ax)
+        if ax == 0.0:
+            assert out[6] == constants[0]  # vx's bits unchanged
+        else:
+            assert out[6] == pytest.approx(constants[0] + ax * 0.05, rel=1e-12)
+        flags.add(out[7:])
     assert len(flags) >= 3  # saturated and unsaturated steps
 
 
@@ -92,19 +98,19 @@ def plant_runs() -> list[list[str]]:
     """States (float hex) of plant runs through both tyres, both command modes, sliding,
     the actuator limits and a time-varying stiffness: the compiled and the Python path must agree."""
     runs = []
-    for tyre in ("fiala", "linear"):
-        for mode in ("steering_rate", "steering_angle"):
-            plant = SingleTrackPlant(VehicleParams(), speed_mps=20.0, road_mu=0.3, tyre=tyre)
-            plant.reset(np.array([0.0, 4.0, 0.0, 0.0, 0.0, 0.0]))
-            states = []
-            for k in range(120):
-                plant.set_stiffness(80_000.0 * (1.0 + 0.2 * math.sin(0.1 * k)), 80_000.0 * (1.0 - 0.2 * math.sin(0.07 * k)))
-                command = 0.9 * math.sin(0.15 * k) if mode == "steering_rate" else 0.4 * math.copysign(1.0, math.sin(0.2 * k))
-                out = plant.step(command, 0.05, mode)
-                values = [*plant.state_tuple, out["steering_rate_applied"], plant.lateral_acceleration()]
-                flags = f"{out['servo_rate_saturated']:d}{out['servo_angle_saturated']:d}"
-                states.append(" ".join(float(v).hex() for v in values) + " " + flags)
-            runs.append(states)
+    for tyre, mode, ax in itertools.product(("fiala", "linear"), ("steering_rate", "steering_angle"), (0.0, -2.0)):
+        plant = SingleTrackPlant(VehicleParams(), speed_mps=20.0, road_mu=0.3, tyre=tyre)
+        plant.reset(np.array([0.0, 4.0, 0.0, 0.0, 0.0, 0.0]))
+        plant.set_longitudinal_acceleration(ax)  # braking from 20 to 8 m/s over the run
+        states = []
+        for k in range(120):
+            plant.set_stiffness(80_000.0 * (1.0 + 0.2 * math.sin(0.1 * k)), 80_000.0 * (1.0 - 0.2 * math.sin(0.07 * k)))
+            command = 0.9 * math.sin(0.15 * k) if mode == "steering_rate" else 0.4 * math.copysign(1.0, math.sin(0.2 * k))
+            out = plant.step(command, 0.05, mode)
+            values = [*plant.state_tuple, plant.speed_mps, out["steering_rate_applied"], plant.lateral_acceleration()]
+            flags = f"{out['servo_rate_saturated']:d}{out['servo_angle_saturated']:d}"
+            states.append(" ".join(float(v).hex() for v in values) + " " + flags)
+        runs.append(states)
     return runs
 
 
