@@ -98,7 +98,7 @@ from controllers.rmpc.designs import design_options
 from controllers.rmpc.speed_schedule import SPEED_GRID_MPS, speed_cell
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import DEFAULT_SPEED_MPS
-from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of
+from rmpc_env.settings import DEFAULT_CONTROL, SPEED_TOLERANCE_MPS, ControlSettings, control_settings_of
 from rmpc_env.spec import ACTION_TYPES, OBSERVATION_MODES, Ego
 
 __all__ = [
@@ -277,6 +277,37 @@ class HierarchicalPolicy(BindablePolicy):
             options["speed_cell_mps"] = speed_cell(speed)
         return options
 
+    def _schedule(self, speed_mps: float) -> None:
+        """Re-design the tracker for the ego's current speed ``speed_mps`` (m/s) when its design does not serve it.
+
+        A design serves the speeds of its ``speed_cell_mps``, or, designed at one speed (the episode's start
+        speed), the speeds of that speed's cell (:func:`~controllers.rmpc.speed_schedule.speed_cell`). Out
+        of it, the tracker becomes the design for the cell of ``speed_mps`` (at the cell's middle speed,
+        robust over the cell; built once per process, :func:`_cached_tracker`), reset.
+
+        :raises ValueError: ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, or a design fixed at construction
+            (``tracker=`` or a ``speed_mps`` tracker option) that does not serve it
+        """
+        design = getattr(self.tracker, "design", None)
+        if design is None or _serves(design, speed_mps):
+            return
+        lo, hi = SPEED_RANGE_MPS
+        if not (lo <= speed_mps <= hi):
+            raise ValueError(
+                f"the ego's speed {speed_mps:.4g} m/s left the range {self.name!r} is validated for: {lo:g}-{hi:g} m/s "
+                "(controllers.hierarchical.SPEED_RANGE_MPS)"
+            )
+        if self._tracker_given or self._pinned_speed:
+            raise ValueError(
+                f"the ego's speed {speed_mps:.4g} m/s is outside the design of this {self.name!r} policy "
+                f"(speed_mps={design.speed_mps:g}, speed_cell_mps={design.speed_cell_mps}, fixed by tracker= or the "
+                "speed_mps tracker option); build the policy without them to follow the ego's speed"
+            )
+        cell = speed_cell(speed_mps)
+        options = {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
+        self.tracker = _cached_tracker(self.name, options)
+        self.tracker.reset()
+
     def _fit(self, settings: ControlSettings) -> None:
         """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""
         action_type = settings.action_type
@@ -406,6 +437,7 @@ class HierarchicalPolicy(BindablePolicy):
         measured = obs
         if self._estimator is not None:
             obs = self._estimator.estimate(measured)
+        self._schedule(float(obs["ego"][Ego.VX]))
         t0 = time.perf_counter()
         trajectory: Trajectory = self.planner.step(obs)
         planner_time = time.perf_counter() - t0
@@ -568,6 +600,18 @@ class PolicyBatch:
             out.append(policy.act(obs))
             self._steps[i] += 1
         return np.stack(out), None
+
+
+def _serves(design: Any, speed_mps: float) -> bool:
+    """Whether a tracker design serves the speed ``speed_mps`` (m/s): inside its ``speed_cell_mps``, or, for a
+    single-speed design, inside the cell of its ``speed_mps`` (exactly that speed outside the schedule)."""
+    cell = design.speed_cell_mps
+    if cell is None:
+        lo, hi = SPEED_RANGE_MPS
+        if not lo <= design.speed_mps <= hi:
+            return abs(speed_mps - design.speed_mps) <= SPEED_TOLERANCE_MPS
+        cell = speed_cell(design.speed_mps)
+    return cell[0] - SPEED_TOLERANCE_MPS <= speed_mps <= cell[1] + SPEED_TOLERANCE_MPS
 
 
 def _info_at(infos: Mapping[str, Any] | None, i: int) -> dict[str, Any] | None:

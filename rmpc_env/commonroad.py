@@ -15,16 +15,16 @@ and turns it into a :class:`CommonRoadScene`:
   measured over the stretch (:attr:`CommonRoadScene.lane_centre_error_m`) and a file whose error
   exceeds :data:`LANE_CENTRE_TOLERANCE_M` is refused;
 - **ego**: the planning problem's initial state (position, orientation, velocity): its lateral
-  offset and heading relative to the lane, its speed is the env's constant ``speed``;
+  offset and heading relative to the lane, its speed is the env's ``speed`` (the start speed of the
+  env's default ``ego_speed_control="idm"`` on these scenes, :mod:`rmpc_env.longitudinal`);
 - **traffic**: every dynamic obstacle, replayed along its recorded trajectory with its own
   rectangle (:class:`rmpc_env.replay.ReplayedVehicle`); uncertain states (position sets,
   intervals) are replayed at their centres;
 - **target lane**: the lane of the planning problem's goal lanelet when it is not the ego's
   lane; otherwise the only lane next to the ego's, or the side ``"left"``/``"right"`` given in
   the configuration (``commonroad_target_lane``), else the file is refused;
-- **goal**: the goal's time interval and position (lanelets or shapes, in world coordinates);
-  velocity and orientation intervals of the goal are not judged (the ego drives at constant
-  speed).
+- **goal**: the goal's time interval, position (lanelets or shapes, in world coordinates) and
+  velocity interval (the ego's ``vx``); an orientation interval is not judged.
 
 The XML reader of ``commonroad-io`` does not import protobuf (its package pins protobuf 3.20.2,
 which ray and tensorboard do not accept): install ``commonroad-io`` without its dependencies,
@@ -91,17 +91,26 @@ class GoalRegion:
     :param t_end_s: its end (s)
     :param shapes: world polygons of the goal position (empty: any position)
     :param description: what the goal asks, for messages and reports
+    :param speed_range_mps: the goal's velocity interval ``(lo, hi)`` (m/s); ``None``: any speed
     """
 
     t_start_s: float
     t_end_s: float
     shapes: tuple[Any, ...]
     description: str
+    speed_range_mps: tuple[float, float] | None = None
 
-    def contains(self, t_s: float, world_xy: tuple[float, float]) -> bool:
-        """Whether the ego's centre ``world_xy`` (m) at time ``t_s`` (s) is in the goal region."""
+    def contains(self, t_s: float, world_xy: tuple[float, float], speed_mps: float | None = None) -> bool:
+        """Whether the ego's centre ``world_xy`` (m) at time ``t_s`` (s), at the speed ``speed_mps`` (m/s), is in
+        the goal region (a goal with a velocity interval needs ``speed_mps``)."""
         if not (self.t_start_s - 1e-9 <= t_s <= self.t_end_s + 1e-9):
             return False
+        if self.speed_range_mps is not None:
+            if speed_mps is None:
+                raise ValueError(f"the goal ({self.description}) has a velocity interval: contains() needs speed_mps")
+            lo, hi = self.speed_range_mps
+            if not (lo - 1e-9 <= float(speed_mps) <= hi + 1e-9):
+                return False
         if not self.shapes:
             return True
         point = shapely.Point(*world_xy)
@@ -214,11 +223,18 @@ def _goal(problem: Any, network: Any, dt: float) -> GoalRegion:
         for occupancy in getattr(position, "occupancies", None) or getattr(position, "shapes", None) or [position]:
             shapes.append(occupancy.shapely_object)
         described.append("a position shape")
+    speed_range = None
+    velocity = getattr(state, "velocity", None)
+    if velocity is not None:
+        lo, hi = (float(velocity.start), float(velocity.end)) if hasattr(velocity, "start") else (float(velocity),) * 2
+        speed_range = (lo, hi)
+        described.append(f"speed {lo:g}-{hi:g} m/s")
     return GoalRegion(
         t_start_s=float(dt_goal.start) * dt,
         t_end_s=float(dt_goal.end) * dt,
         shapes=tuple(shapes),
         description=", ".join(described) or "any position",
+        speed_range_mps=speed_range,
     )
 
 

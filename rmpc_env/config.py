@@ -11,6 +11,7 @@ import math
 from numbers import Integral, Real
 from typing import Any
 
+from rmpc_env.longitudinal import ego_speed_control
 from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.sensors import delay_steps, sensor_noise
 from rmpc_env.settings import CONTROL_RANGES, DEFAULT_CONTROL
@@ -74,7 +75,8 @@ def default_config() -> dict[str, Any]:
         "vehicles_count": 3,  # IDM background vehicles (besides scenario actors)
         "human_lane_changes": False,  # background vehicles change lanes (MOBIL) if True
         # ego plant
-        "speed": control.speed_mps,  # m/s, constant longitudinal speed of the ego
+        "speed": control.speed_mps,  # m/s, the ego's longitudinal speed (its start speed with ego_speed_control="idm")
+        "ego_speed_control": None,  # constant | idm | None: idm on commonroad, constant otherwise (rmpc_env.longitudinal)
         "kappa": 1.2,  # plant stiffness box [C/kappa, kappa*C]
         "stiffness_mode": "episode",  # fixed | episode | time_varying
         "stiffness_factors": (1.0, 1.0),  # (Cf/C, Cr/C) in "fixed" mode, each in [1/kappa, kappa]
@@ -141,7 +143,10 @@ CONFIG_DOCS: dict[str, str] = {
     "target_lane": "the lane the V2X warning asks for; adjacent to `ego_lane`",
     "vehicles_count": "IDM background vehicles, besides the scenario's actors",
     "human_lane_changes": "background vehicles change lanes (MOBIL)",
-    "speed": "constant longitudinal speed of the ego (m/s)",
+    "speed": "longitudinal speed of the ego (m/s): constant, or its start speed and the IDM's desired speed with "
+    "`ego_speed_control='idm'`",
+    "ego_speed_control": "the ego's longitudinal speed: `constant`, or `idm` (car following on the leader in its lane, "
+    "`rmpc_env.longitudinal`); None: `idm` on `scenario='commonroad'`, `constant` on the paper's scenarios",
     "kappa": "plant cornering-stiffness box `[C/kappa, kappa C]` (-)",
     "stiffness_mode": "how the plant stiffness is drawn: fixed, per episode, or varying in time",
     "stiffness_factors": "(Cf/C, Cr/C) in the `fixed` mode, each in [1/kappa, kappa]",
@@ -465,6 +470,7 @@ def validate_config(config: dict[str, Any]) -> dict[str, Any]:
     _boolean(config, "human_lane_changes")
 
     config["speed"] = _setting(config, "speed", "speed_mps")
+    ego_speed_control(config["ego_speed_control"], config["scenario"])  # None (the scenario's) or a valid name
     config["kappa"] = _number(config, "kappa", 1.0, 3.0)
     _choice(config, "stiffness_mode", STIFFNESS_MODES)
     config["stiffness_factors"] = _pair(config, "stiffness_factors", 1.0 / config["kappa"] - 1e-12, config["kappa"] + 1e-12)

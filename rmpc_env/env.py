@@ -16,6 +16,7 @@ from rmpc_env.commonroad import CommonRoadScene, load_scene
 from rmpc_env.config import COMMONROAD_KEYS, COMMONROAD_SCENARIO, validate_config, validate_reset_options
 from rmpc_env.config import default_config as _default_config
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.longitudinal import MIN_SPEED_MPS, IDMSpeedControl, ego_speed_control
 from rmpc_env.model import VehicleParams
 from rmpc_env.observation import LaneChangeObservation, NormalizedLaneChangeObservation
 from rmpc_env.path import ArcPath, PathFrame
@@ -620,6 +621,8 @@ class RmpcLaneChangeEnv(AbstractEnv):
             name = "unexpected" if cfg["commonroad_pedestrian"] else "normal"
         elif cfg["road_curvature"] != 0.0:  # a synthetic curved road: an arc along the ego lane's centre
             self.path_frame = PathFrame(ArcPath(cfg["road_curvature"]), cfg["ego_lane"] * cfg["lane_width"])
+        self.ego_speed_control = ego_speed_control(cfg["ego_speed_control"], cfg["scenario"])
+        """The episode's longitudinal speed control, ``"constant"`` or ``"idm"`` (:mod:`rmpc_env.longitudinal`)."""
         self.scenario: ScenarioParams = scenario_params(
             name, rng, cfg["randomize_scenario"], cfg["scenario_params"], speed_mps=cfg["speed"]
         )
@@ -729,6 +732,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self.plant = plant
         ego = self.action_type.vehicle_class(road, plant, command_mode=cfg["action_type"])
         ego.path_frame = self.path_frame
+        if self.ego_speed_control == "idm":
+            ego.target_speed = cfg["speed"]  # the IDM's desired speed
+            ego.speed_control = IDMSpeedControl(cfg["speed"], cfg["road_mu"], self._frame_dt)
         road.vehicles.append(ego)
         self.controlled_vehicles = [ego]
         if self.scene is not None:
@@ -804,7 +810,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
         assert self.path_frame is not None
         x, y, psi = self.plant.state_tuple[:3]
         world = self.path_frame.to_world(x, y, psi)
-        self.goal_reached = self.scene.goal.contains(self.time, (world[0], world[1]))
+        self.goal_reached = self.scene.goal.contains(self.time, (world[0], world[1]), self.plant.speed_mps)
 
     def _create_background_traffic(self, rng: np.random.Generator, ego: EgoVehicle) -> None:
         """``vehicles_count`` IDM vehicles: alternately in the other lanes near the ego, and
@@ -966,7 +972,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     def _prune_road_users(self) -> None:
         """Remove the road users behind the ego that can no longer interact with it (see the class docstring)."""
         cfg = self._episode_config
-        removed = prune_behind(self.road, self.vehicle, cfg["speed"], max(_PRUNE_BEHIND_M, cfg["perception_range"]))
+        # a braking ego can be caught up by any road user faster than its lowest speed
+        ego_speed = cfg["speed"] if self.ego_speed_control == "constant" else MIN_SPEED_MPS
+        removed = prune_behind(self.road, self.vehicle, ego_speed, max(_PRUNE_BEHIND_M, cfg["perception_range"]))
         if removed and self.pedestrians:
             gone = {id(u) for u in removed}
             self._removed_pedestrian_visible = self._removed_pedestrian_visible or any(
@@ -1089,6 +1097,8 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "lane_change_completed": bool(self.lane_change_completed),
             "min_distance_m": float(self._min_distance),
             "lateral_acceleration_mps2": float(self.plant.lateral_acceleration()),
+            "ego_speed_mps": float(self.plant.speed_mps),
+            "longitudinal_acceleration_mps2": float(self.plant.longitudinal_acceleration_mps2),
             "scenario": self._episode_config["scenario"],
             "rewards": dict(self._last_rewards),
             "is_success": self._is_success(),

@@ -22,6 +22,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import shapely
@@ -349,8 +350,16 @@ class EgoVehicle(Vehicle):
         self.servo_rate_saturated = False
         self.servo_angle_saturated = False
 
+    speed_control: Any = None
+    """The longitudinal layer (:class:`rmpc_env.longitudinal.IDMSpeedControl`, ``None``: constant speed)."""
+
     def act(self, action: dict | str | None = None) -> None:
-        """The ego's action is :attr:`command`, set by the env; nothing to decide here."""
+        """The steering is :attr:`command`, set by the env; with a :attr:`speed_control`, its acceleration
+        for the next frame is held by the plant (``action["acceleration"]``)."""
+        if self.speed_control is not None:
+            acceleration = self.speed_control.command(self, self.road)
+            self.plant.set_longitudinal_acceleration(acceleration)
+            self.action["acceleration"] = acceleration
 
     path_frame: PathFrame | None = None
     """A curved road's :class:`rmpc_env.path.PathFrame` (``None``: straight): the pose after each frame is
@@ -375,6 +384,7 @@ class EgoVehicle(Vehicle):
         self.position[0] = x
         self.position[1] = y
         self.heading = psi
+        self.speed = self.plant.speed_mps
         self.action["steering"] = delta
         self.lane_index = self.road.network.get_closest_lane_index(self.position)
         self.lane = self.road.network.get_lane(self.lane_index)

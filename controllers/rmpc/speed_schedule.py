@@ -2,8 +2,8 @@
 
 The error model's coefficients scale with ``1/vx`` (:func:`rmpc_env.model.error_dynamics`), so a
 table designed at one speed serves that speed only. The offline trackers of the policies are
-therefore designed per **speed cell** ``[v_i, v_{i+1}]`` of :data:`SPEED_GRID_MPS` (6.25-35 m/s in
-1.25 m/s steps): one table robust over the 8 vertices "stiffness corner x end speed"
+therefore designed per **speed cell** ``[v_i, v_{i+1}]`` of :data:`SPEED_GRID_MPS` (2.5-35 m/s, cells of
+0.625 m/s below 6.25 m/s and of 1.25 m/s above): one table robust over the 8 vertices "stiffness corner x end speed"
 (:func:`rmpc_env.model.speed_polytope`), cached per cell, and the cell of the env's speed
 serves it (:func:`speed_cell`).
 
@@ -29,12 +29,12 @@ import numpy as np
 
 __all__ = ["CHECK_STEP_MPS", "SPEED_GRID_MPS", "check_speeds", "speed_cell"]
 
-SPEED_GRID_MPS: tuple[float, ...] = tuple(6.25 + 1.25 * i for i in range(24))
-"""Edges of the speed cells (m/s), increasing: cell ``i`` is ``[grid[i], grid[i+1]]``; 6.25-35 m/s in
-1.25 m/s steps (23 cells; recorded traffic drives at 5-30 m/s, NGSIM's congested US-101 below
-10 m/s). Below 6.25 m/s the table of the cell 5-6.25 m/s is infeasible at its outermost design
-state (its LMIs need a relaxation of 2.5e-3), so the schedule, and the policies, start at 6.25 m/s.
-Wider cells cost tracking: the table robust over 12.5-15 m/s reached a max
+SPEED_GRID_MPS: tuple[float, ...] = tuple(2.5 + 0.625 * i for i in range(6)) + tuple(6.25 + 1.25 * i for i in range(24))
+"""Edges of the speed cells (m/s), increasing: cell ``i`` is ``[grid[i], grid[i+1]]``; 2.5-6.25 m/s in 0.625 m/s
+steps, then 6.25-35 m/s in 1.25 m/s steps (29 cells; recorded traffic drives at 5-30 m/s, NGSIM's congested
+US-101 below 10 m/s, and an ego that brakes behind it, ``ego_speed_control="idm"``, down to about 3 m/s). The
+error model's coefficients go with ``1/vx``, so the low cells are narrower: their ratio ``hi/lo`` is at most
+1.25 (6.25-7.5 m/s: 1.2). Wider cells cost tracking: the table robust over 12.5-15 m/s reached a max
 ``|e_y|`` of 0.52 m where the 15 m/s table reached 0.09 m (``unexpected``, ``mu`` 0.3, seed 0, at 15 m/s),
 the one over 15-16.25 m/s 0.10 m (the committed speed sweep: docs, Results)."""
 
