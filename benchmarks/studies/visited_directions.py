@@ -6,9 +6,7 @@ policy with the curve design (``table_design="curve"``) on ``unexpected`` episod
 (seeds 10-15, randomized: not the seeds of the benchmark's sweeps), collects the tracking-error states
 ``xi`` (6,) of every control step, and stores per cell the median of ``xi / e_y`` over the states with
 ``|e_y| >`` the threshold (0.15 m; lowered to 0.10 and 0.05 m while fewer than 20 states pass) in
-:data:`controllers.rmpc.visited_directions.DIRECTIONS_FILE`, with the episodes, threshold and count. A cell
-whose closed loop keeps ``|e_y|`` at or below 0.05 m in all but 19 states has no direction to measure: it
-stores the ``e_y`` axis (the paper's design states) with a ``fallback`` note and the largest ``|e_y|`` met.
+:data:`controllers.rmpc.visited_directions.DIRECTIONS_FILE`, with the episodes, threshold and count.
 """
 
 from __future__ import annotations
@@ -54,15 +52,8 @@ def cell_direction(cell: tuple[float, float], seeds: Sequence[int] = SEEDS) -> d
         big = X[np.abs(X[:, 0]) > threshold]
         if len(big) >= MIN_STATES:
             break
-    else:  # the closed loop visits no large error here: no direction to measure, the e_y axis (the paper's)
-        return {
-            "direction": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            "states": len(big),
-            "threshold_m": threshold,
-            "speed_mps": speed,
-            "max_abs_e_y_m": float(np.max(np.abs(X[:, 0]))),
-            "fallback": f"e_y axis: fewer than {MIN_STATES} states with |e_y| > {threshold:g} m",
-        }
+    else:
+        raise RuntimeError(f"cell {cell_key(cell)}: fewer than {MIN_STATES} states with |e_y| > {THRESHOLDS_M[-1]} m")
     d = np.median(big / big[:, :1], axis=0)
     d[0] = 1.0
     return {"direction": [float(v) for v in d], "states": len(big), "threshold_m": threshold, "speed_mps": speed}

@@ -35,11 +35,12 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   at every speed; ``vx`` the top of a table's speed cell, else ``speed_mps``: ``online``, ``lqr`` and
   single-speed tables), ``diag(1, 0.1, 1, 0.1)`` for the 4-state model;
   ``Rw = 100`` on ``Delta u`` / ``Rw = 10`` on ``delta_f``;
-- offline tables: 30 states ``x_k = s_k (e_y + 0.5 (d - e_y))`` with ``s_k`` geometric from 0.6 m
-  to 0.01 m and ``d`` the direction of the closed loop's large-error states measured for the speed
+- offline tables: 30 states ``x_k = s_k (e_y + f (d - e_y))`` with ``s_k`` geometric from 0.6 m
+  to 0.01 m, ``d`` the direction of the closed loop's large-error states measured for the speed
   cell (``table_design="visited"``, :mod:`controllers.rmpc.visited_directions`; measured with
   ``offline``, and used by ``offset-offline``'s table too, although that table is looked up at
-  ``xi - xi_o``). ``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k``
+  ``xi - xi_o``) and ``f`` = 0.5, or below 5.625 m/s the first of 0.25 and 0 (the ``e_y`` axis) whose
+  table certifies (``visited_scale``). ``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k``
   at the steady state ``xi_o`` of a curve of ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering``,
   2 rad/s per m at 15 m/s); the paper's ``x_k = s_k e_y`` is ``c = 0``, and the 4-state table's;
 - speed: the model at ``speed_mps`` (15 m/s), or, for a table with ``speed_cell_mps``, robust
@@ -70,7 +71,7 @@ from controllers.rmpc.certificate import condition_vertex
 from controllers.rmpc.lmi import FAST_SOLVER, SOLVERS, KothareProblem, LMIError
 from controllers.rmpc.offline import OfflineTable, geometric_states
 from controllers.rmpc.speed_schedule import CHECK_STEP_MPS, check_speeds, speed_cell
-from controllers.rmpc.visited_directions import VISITED_SCALE, visited_direction
+from controllers.rmpc.visited_directions import VISITED_SCALE_LADDER, visited_direction
 from rmpc_env.limits import SteeringLimits
 from rmpc_env.model import (
     DEFAULT_SPEED_MPS,
@@ -151,10 +152,12 @@ class TrackerDesign:
         table (no ``psi_dot_ref`` state) is always along ``e_y``
     :param table_design: ``"visited"`` (default): ``x_k = s_k (e_y + f (d - e_y))`` with ``d`` the
         direction of the closed loop's large-error states measured for the design's speed cell and
-        ``f`` = :data:`~controllers.rmpc.visited_directions.VISITED_SCALE`
-        (:mod:`controllers.rmpc.visited_directions`); ``"curve"``: the design states of
+        ``f`` = :attr:`visited_scale` (:mod:`controllers.rmpc.visited_directions`); ``"curve"``: the design states of
         :attr:`table_cornering` (which only this design takes). The 4-state table is along ``e_y``
         either way
+    :param visited_scale: ``f`` of the ``"visited"`` design, in [0, 1]; ``None``: the first ``f`` of
+        :data:`~controllers.rmpc.visited_directions.VISITED_SCALE_LADDER` whose table certifies (0.5 from
+        5.625 m/s up; :meth:`TrackerDesign.feasible_table`). Only with ``table_design="visited"``
     :param interpolate: interpolate the gain between ellipsoids (Wan & Kothare)
     :param use_cache: cache offline tables on disk
     :param cache_dir: cache directory (default ``$RMPC_CACHE_DIR`` or ``~/.cache/rmpc-env``)
@@ -187,6 +190,7 @@ class TrackerDesign:
     table_stop_m: float = 0.01
     table_cornering: float | None = None
     table_design: str = "visited"
+    visited_scale: float | None = None
     interpolate: bool = True
     use_cache: bool = True
     cache_dir: str | None = None
@@ -232,6 +236,11 @@ class TrackerDesign:
             raise ValueError(f"table_cornering must be None or a finite number >= 0 (rad/s per m), got {c!r}")
         if self.table_design not in TABLE_DESIGNS:
             raise ValueError(f"table_design must be one of {TABLE_DESIGNS}, got {self.table_design!r}")
+        f = self.visited_scale
+        if f is not None and not (isinstance(f, (int, float)) and math.isfinite(f) and 0.0 <= f <= 1.0):
+            raise ValueError(f"visited_scale must be None or a number in [0, 1], got {f!r}")
+        if f is not None and self.table_design != "visited":
+            raise ValueError(f"visited_scale={f!r} applies to table_design='visited' only")
         if self.table_design == "visited" and c is not None:
             raise ValueError(
                 f"table_cornering={c!r} applies to table_design='curve' only; pass table_design='curve' with it "
@@ -300,7 +309,9 @@ class TrackerDesign:
                         f"table_design='visited' has measured directions for the speed cells of SPEED_GRID_MPS only; "
                         f"speed_mps={self.speed_mps!r} has none: pass table_design='curve' ({exc})"
                     ) from exc
-            d = d + VISITED_SCALE * (visited_direction(cell) - d)
+            if self.visited_scale is None:
+                raise ValueError("visited_scale=None has no design states of its own: see feasible_table()")
+            d = d + float(self.visited_scale) * (visited_direction(cell) - d)
             return geometric_states(d, self.table_start_m, self.table_stop_m, int(self.table_size))
         if augmented and self.table_cornering is None:
             raise ValueError("table_cornering=None has no design states of its own: see feasible_table()")
@@ -320,6 +331,8 @@ class TrackerDesign:
         states = self.table_design if augmented else "e_y"
         if augmented and self.table_design == "curve":
             states += f", c = {self.table_cornering:g}" if self.table_cornering is not None else ""
+        if augmented and self.table_design == "visited" and self.visited_scale not in (None, VISITED_SCALE_LADDER[0]):
+            states += f", f = {self.visited_scale:g}"
         decay = f", lambda = {self.yaw_ref_decay:g}" if augmented else ""
         return f"of the {model} {speed} ('{states}' design states{decay})"
 
@@ -366,28 +379,36 @@ class TrackerDesign:
         return table
 
     def _takes_ladder(self, augmented: bool) -> bool:
-        """The table's ``c`` is the first of :data:`TABLE_CORNERING_LADDER` that certifies (augmented curve
-        design without a given ``table_cornering``)."""
-        return augmented and self.table_design == "curve" and self.table_cornering is None
+        """The table's ``c`` (``f``) is the first of :data:`TABLE_CORNERING_LADDER`
+        (:data:`~controllers.rmpc.visited_directions.VISITED_SCALE_LADDER`) that certifies: an augmented curve
+        (visited) design without a given ``table_cornering`` (``visited_scale``)."""
+        if not augmented:
+            return False
+        if self.table_design == "curve":
+            return self.table_cornering is None
+        return self.visited_scale is None
 
     def feasible_table(self, augmented: bool) -> tuple[TrackerDesign, OfflineTable]:
-        """This design and its table. With ``table_design="curve"``, the design has a concrete
-        :attr:`table_cornering`: the given ``c``, or for ``None`` the first ``c`` of
-        :data:`TABLE_CORNERING_LADDER` whose table builds and certifies; otherwise it is returned as is.
+        """This design and its table. The augmented design has a concrete :attr:`table_cornering`
+        (``table_design="curve"``) or :attr:`visited_scale` (``"visited"``): the given one, or for ``None`` the first
+        of :data:`TABLE_CORNERING_LADDER` (:data:`~controllers.rmpc.visited_directions.VISITED_SCALE_LADDER`) whose
+        table builds and certifies; otherwise it is returned as is.
 
-        :raises LMIError: no ``c`` of the ladder gives a table (the message lists each failure)
+        :raises LMIError: no step of the ladder gives a table (the message lists each failure)
         """
         if not self._takes_ladder(augmented):
             return self, self.table(augmented)
         failures = []
-        for c in TABLE_CORNERING_LADDER:
-            design = replace(self, table_cornering=c)
+        curve = self.table_design == "curve"
+        key = "table_cornering" if curve else "visited_scale"
+        for value in TABLE_CORNERING_LADDER if curve else VISITED_SCALE_LADDER:
+            design = replace(self, **{key: value})
             try:
                 return design, design.table(augmented)
             except LMIError as exc:
-                if exc.status not in _LADDER_STEPS_ON:  # a solver or numerical failure is not "no table at this c"
+                if exc.status not in _LADDER_STEPS_ON:  # a solver or numerical failure is not "no table at this step"
                     raise
-                failures.append(f"table_cornering={c:g}: {exc}")
+                failures.append(f"{key}={value:g}: {exc}")
         raise LMIError("no offline table certifies at this design: " + "; ".join(failures), status="infeasible")
 
     def outermost_axis_state(self) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DIRECTIONS_FILE", "VISITED_SCALE", "cell_key", "load_directions", "visited_direction"]
+__all__ = ["DIRECTIONS_FILE", "VISITED_SCALE", "VISITED_SCALE_LADDER", "cell_key", "load_directions", "visited_direction"]
 
 DIRECTIONS_FILE: Path = Path(__file__).with_name("visited_directions.json")
 """The measured directions (JSON): ``{"meta": {...}, "cells": {"15-16.25": {"direction": [6 floats], "states": N}}}``."""
@@ -27,6 +27,12 @@ DIRECTIONS_FILE: Path = Path(__file__).with_name("visited_directions.json")
 VISITED_SCALE: float = 0.5
 """``f``: the design direction is ``e_y + f (d - e_y)``. Measured at 15 m/s on the stress preset's
 episodes: f = 0.4-0.6 hold the stress sweep's ``unexpected`` episodes below 0.28 m, 0.3 and 1.0 do not."""
+
+VISITED_SCALE_LADDER: tuple[float, ...] = (VISITED_SCALE, 0.25, 0.0)
+"""With ``visited_scale=None`` (the default) a table takes the first ``f`` of these whose table builds and
+certifies (``TrackerDesign.feasible_table``): :data:`VISITED_SCALE` in every cell from 5.625 m/s up; below it the
+outermost visited state of ``f`` = 0.5 admits no certificate (its LMIs need a relaxation of 5.6e-4 to 2.9e-2),
+and 0 is the paper's ``e_y`` axis."""
 
 
 def _edge(v: float) -> str:
