@@ -646,6 +646,9 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             check_spaces(env.observation_space, env.action_space)
         policy.reset(obs, info)  # designs the controller for info["control"], or raises ValueError
         config = env.unwrapped.episode_config
+        prepare_speeds = getattr(policy, "prepare_speeds", None)
+        if callable(prepare_speeds) and getattr(env.unwrapped, "ego_speed_control", "constant") != "constant":
+            prepare_speeds(0.0, float(config["speed"]))  # a braking ego's designs, built before the steps are timed
         settings = control_settings_of(info, who="the harness")
         Ts = settings.control_period_s
         record["actuator"] = {

@@ -75,6 +75,7 @@ episode (:class:`~controllers.binding.EnvBinding`), which is what stable-baselin
 from __future__ import annotations
 
 import copy
+import itertools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -307,6 +308,28 @@ class HierarchicalPolicy(BindablePolicy):
         options = {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
         self.tracker = _cached_tracker(self.name, options)
         self.tracker.reset()
+
+    def prepare_speeds(self, low_mps: float, high_mps: float) -> None:
+        """Build now the tracker designs :meth:`act` re-schedules to while the ego's speed stays in
+        ``[low_mps, high_mps]`` (m/s, clipped to :data:`SPEED_RANGE_MPS`): one per speed cell, kept in this process,
+        so that a speed change in the episode costs a look-up, not a table load and certificate check.
+
+        :raises RuntimeError: before :meth:`reset`
+        :raises ValueError: ``low_mps > high_mps``
+        :raises controllers.rmpc.lmi.LMIError: a cell's table does not certify
+        """
+        if self.settings is None:
+            raise RuntimeError(f"{self.name!r} policy: call reset(obs, info) before prepare_speeds()")
+        if not low_mps <= high_mps:
+            raise ValueError(f"prepare_speeds needs low_mps <= high_mps, got {low_mps!r} > {high_mps!r}")
+        design = getattr(self.tracker, "design", None)
+        if design is None or self._tracker_given or self._pinned_speed:
+            return  # a fixed design: nothing to schedule
+        lo, hi = max(low_mps, SPEED_RANGE_MPS[0]), min(high_mps, SPEED_RANGE_MPS[1])
+        for cell in itertools.pairwise(SPEED_GRID_MPS):
+            if cell[1] < lo or cell[0] > hi or _serves(design, 0.5 * (cell[0] + cell[1])):
+                continue
+            _cached_tracker(self.name, {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell})
 
     def _fit(self, settings: ControlSettings) -> None:
         """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""
