@@ -613,6 +613,14 @@ def _write_video(
         record["video_error"] = f"{type(error).__name__}: {error}"
 
 
+def _prepare_speeds(policy: Policy, env: Any) -> None:
+    """With an ego whose speed varies (``ego_speed_control`` not ``"constant"``, :mod:`rmpc_env.longitudinal`), build
+    the policy's designs for the speeds up to the start speed before the steps are timed (``prepare_speeds``)."""
+    prepare_speeds = getattr(policy, "prepare_speeds", None)
+    if callable(prepare_speeds) and getattr(env.unwrapped, "ego_speed_control", "constant") != "constant":
+        prepare_speeds(0.0, float(env.unwrapped.episode_config["speed"]))
+
+
 def run_episode(task: EpisodeTask) -> EpisodeRecord:
     """Play one episode and return its record.
 
@@ -646,9 +654,7 @@ def run_episode(task: EpisodeTask) -> EpisodeRecord:
             check_spaces(env.observation_space, env.action_space)
         policy.reset(obs, info)  # designs the controller for info["control"], or raises ValueError
         config = env.unwrapped.episode_config
-        prepare_speeds = getattr(policy, "prepare_speeds", None)
-        if callable(prepare_speeds) and getattr(env.unwrapped, "ego_speed_control", "constant") != "constant":
-            prepare_speeds(0.0, float(config["speed"]))  # a braking ego's designs, built before the steps are timed
+        _prepare_speeds(policy, env)
         settings = control_settings_of(info, who="the harness")
         Ts = settings.control_period_s
         record["actuator"] = {

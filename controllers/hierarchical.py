@@ -329,7 +329,9 @@ class HierarchicalPolicy(BindablePolicy):
         for cell in itertools.pairwise(SPEED_GRID_MPS):
             if cell[1] < lo or cell[0] > hi or _serves(design, 0.5 * (cell[0] + cell[1])):
                 continue
-            _cached_tracker(self.name, {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell})
+            _cached_tracker(
+                self.name, {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
+            )
 
     def _fit(self, settings: ControlSettings) -> None:
         """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""

@@ -58,12 +58,15 @@ def test_both_files_load_as_scenes(path, lanes, ego_lane, speed, tracks, goal):
 
 def test_the_us101_goal_is_its_lanelet_in_world_coordinates():
     scene = load_scene(US101)
-    assert scene.goal.description == "lanelet 31"
+    assert scene.goal.description == "lanelet 31, speed 0-8.6007 m/s"
     x, y, _ = scene.path.to_world(20.0, 0.0, 0.0)  # the ego's lane centre, 20 m ahead
-    assert scene.goal.contains(3.05, (x, y))
-    assert not scene.goal.contains(1.0, (x, y))  # outside the goal's time interval
+    assert scene.goal.contains(3.05, (x, y), 5.0)
+    assert not scene.goal.contains(3.05, (x, y), 9.65)  # the recorded start speed is above the goal's velocity
+    assert not scene.goal.contains(1.0, (x, y), 5.0)  # outside the goal's time interval
+    with pytest.raises(ValueError, match="velocity interval"):
+        scene.goal.contains(3.05, (x, y))
     x, y, _ = scene.path.to_world(20.0, -scene.lane_width_m, 0.0)  # the lane to the right
-    assert not scene.goal.contains(3.05, (x, y))
+    assert not scene.goal.contains(3.05, (x, y), 5.0)
 
 
 @pytest.mark.parametrize("path", [A9, US101])
@@ -200,15 +203,46 @@ def test_commonroad_keys_need_the_commonroad_scenario():
 
 
 def test_a_speed_outside_the_schedule_is_refused_naming_it(tmp_path):
-    """A recorded ego below the controllers' 6.25-35 m/s: the env runs it, the policy refuses naming the speed."""
-    text = US101.read_text().replace("<exact>9.6500</exact>", "<exact>5.0000</exact>", 1)
+    """A recorded ego below the controllers' 2.5-35 m/s: the env runs it, the policy refuses naming the speed."""
+    text = US101.read_text().replace("<exact>9.6500</exact>", "<exact>2.0000</exact>", 1)
     slow = tmp_path / "slow.xml"
     slow.write_text(text)
     env = _env(slow)
     obs, info = env.reset(seed=0)
-    assert env.unwrapped.config["speed"] == 5.0
-    with pytest.raises(ValueError, match=r"speed=5 m/s is outside the range 'offline' is validated for: 6.25-35 m/s"):
+    assert env.unwrapped.config["speed"] == 2.0
+    with pytest.raises(ValueError, match=r"speed=2 m/s is outside the range 'offline' is validated for: 2.5-35 m/s"):
         controllers.make("offline").reset(obs, info)
+
+
+def test_a_braking_ego_below_the_schedule_is_refused_naming_its_speed():
+    """The IDM ego brakes below the lowest speed cell: the policy's next act refuses, naming the speed."""
+    policy = controllers.make("offline")
+    obs, info = _env(US101).reset(seed=0)
+    policy.reset(obs, info)
+    obs["ego"][Ego.VX] = 2.4
+    with pytest.raises(ValueError, match=r"the ego's speed 2.4 m/s left the range 'offline' is validated for: 2.5-35 m/s"):
+        policy.act(obs)
+
+
+@pytest.mark.parametrize("name", ["offline", "online"])
+def test_the_us101_scene_is_completed_by_braking_behind_the_recorded_leader(name):
+    """NGSIM congestion: the leader brakes from 9.3 to 2.7 m/s; the IDM ego follows it in its lane and reaches the
+    goal (its lanelet at t = 3.0-3.1 s below 8.6 m/s) without a collision, the tracker re-scheduled on its speed."""
+    env = _env(US101, road_mu=1.0)
+    obs, info = env.reset(seed=3000)
+    assert env.unwrapped.ego_speed_control == "idm"
+    policy = controllers.make(name)
+    policy.reset(obs, info)
+    policy.prepare_speeds(0.0, 9.65)
+    speeds, errors, done = [], [], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        done = terminated or truncated
+        speeds.append(float(obs["ego"][Ego.VX]))
+        errors.append(abs(float(policy.diagnostics["xi"][0])))
+    assert info["goal_reached"] and info["is_success"] and not info["crashed"]
+    assert 2.5 < min(speeds) < 4.0 and speeds[-1] < 8.6
+    assert max(errors) < 0.3
 
 
 def test_without_commonroad_io_the_error_names_the_extra(monkeypatch, tmp_path):

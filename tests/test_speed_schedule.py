@@ -47,14 +47,18 @@ def test_speed_cell_selects_the_cell_holding_a_speed():
     for v in np.linspace(6.25, 35.0, 231):
         lo, hi = speed_cell(v)
         assert lo <= v <= hi and hi - lo == pytest.approx(1.25)
-    for bad in (6.24, 35.01, math.nan, math.inf):
-        with pytest.raises(ValueError, match=r"outside the scheduled range 6\.25-35 m/s"):
+    for v in np.linspace(2.5, 6.2, 38):  # below 6.25 m/s: cells of 0.625 m/s, hi / lo <= 1.25
+        lo, hi = speed_cell(v)
+        assert lo <= v <= hi and hi - lo == pytest.approx(0.625) and hi / lo <= 1.25 + 1e-12
+    assert speed_cell(3.15) == (3.125, 3.75)  # the lowest speed of the braking US-101 ego
+    for bad in (2.49, 35.01, math.nan, math.inf):
+        with pytest.raises(ValueError, match=r"outside the scheduled range 2\.5-35 m/s"):
             speed_cell(bad)
     with pytest.raises(ValueError, match="increasing speeds"):
         speed_cell(11.0, grid=(10.0, 10.0, 12.0))
     assert speed_cell(11.0, grid=(10.0, 12.5, 15.0)) == (10.0, 12.5)
-    assert SPEED_GRID_MPS[0] == 6.25 and SPEED_GRID_MPS[-1] == 35.0 and len(SPEED_GRID_MPS) == 24
-    assert set(SPEED_GRID_MPS) >= {10.0 + 1.25 * i for i in range(17)}  # the cells of 10-30 m/s kept their edges
+    assert SPEED_GRID_MPS[0] == 2.5 and SPEED_GRID_MPS[-1] == 35.0 and len(SPEED_GRID_MPS) == 30
+    assert set(SPEED_GRID_MPS) >= {6.25 + 1.25 * i for i in range(24)}  # the cells of 6.25-35 m/s kept their edges
 
 
 def test_check_speeds_cover_the_cell_at_the_step():
@@ -166,13 +170,33 @@ def test_cell_table_monte_carlo_with_the_speed_varying_inside_the_cell(cell_desi
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["offline", "offset-offline", "offline-no-am"])
 def test_every_cell_of_the_schedule_certifies(name, cache_dir):
-    """The tables of all 23 cells (6.25-35 m/s) build, certify at their check speeds, and serve a speed inside."""
+    """The tables of all 29 cells (2.5-35 m/s) build, certify at their check speeds, and serve a speed inside."""
     for lo, hi in itertools.pairwise(SPEED_GRID_MPS):
         tracker = make_tracker(name, speed_mps=0.5 * (lo + hi), speed_cell_mps=(lo, hi), cache_dir=cache_dir)
         assert min(tracker.table.margins.values()) >= -CERTIFICATE_TOL
         n = 4 if name == "offline-no-am" else 6
         u = tracker.control(np.r_[0.2, np.zeros(n - 1)])
         assert u < 0 and not tracker.diagnostics["outside"]
+
+
+@pytest.mark.parametrize("name", ["offline", "offset-offline", "offline-no-am"])
+def test_the_low_speed_cells_certify_with_the_first_visited_scale_that_does(name, cache_dir):
+    """Below 6.25 m/s (cells of 0.625 m/s): every table builds and certifies at its check speeds; the visited design
+    takes ``f`` = 0.5 where that certifies (5.625-6.25 m/s) and 0 (the ``e_y`` axis) below, where 0.5's outermost
+    state admits no certificate (an LMIError at the outermost level, not a relaxed solution)."""
+    from controllers.rmpc.lmi import LMIError
+
+    for lo, hi in itertools.pairwise(SPEED_GRID_MPS[:7]):
+        tracker = make_tracker(name, speed_mps=0.5 * (lo + hi), speed_cell_mps=(lo, hi), cache_dir=cache_dir)
+        assert min(tracker.table.margins.values()) >= -CERTIFICATE_TOL
+        n = 4 if name == "offline-no-am" else 6
+        u = tracker.control(np.r_[0.2, np.zeros(n - 1)])
+        assert u < 0 and not tracker.diagnostics["outside"]
+        if name != "offline-no-am":
+            assert tracker.design.visited_scale == (0.5 if lo >= 5.625 else 0.0)
+    if name == "offline":
+        with pytest.raises(LMIError, match="level 0"):
+            make_tracker(name, speed_mps=2.8, speed_cell_mps=(2.5, 3.125), visited_scale=0.5, cache_dir=cache_dir)
 
 
 @pytest.mark.parametrize(("speed", "cell"), [(12.0, (11.25, 12.5)), (30.0, (30.0, 31.25)), (35.0, (33.75, 35.0))])

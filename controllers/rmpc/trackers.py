@@ -39,8 +39,8 @@ Design (all options of :class:`TrackerDesign`, defaults documented there):
   to 0.01 m, ``d`` the direction of the closed loop's large-error states measured for the speed
   cell (``table_design="visited"``, :mod:`controllers.rmpc.visited_directions`; measured with
   ``offline``, and used by ``offset-offline``'s table too, although that table is looked up at
-  ``xi - xi_o``) and ``f`` = 0.5, or below 5.625 m/s the first of 0.25 and 0 (the ``e_y`` axis) whose
-  table certifies (``visited_scale``). ``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k``
+  ``xi - xi_o``) and ``f`` = 0.5, or below 5.625 m/s, where that table does not certify, 0 (the paper's
+  ``e_y`` axis; ``visited_scale``). ``table_design="curve"``: ``x_k = s_k (e_y + c xi_o)``, a lateral error ``s_k``
   at the steady state ``xi_o`` of a curve of ``psi_dot_ref = c s_k`` (``c`` = ``table_cornering``,
   2 rad/s per m at 15 m/s); the paper's ``x_k = s_k e_y`` is ``c = 0``, and the 4-state table's;
 - speed: the model at ``speed_mps`` (15 m/s), or, for a table with ``speed_cell_mps``, robust

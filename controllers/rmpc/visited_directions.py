@@ -28,11 +28,12 @@ VISITED_SCALE: float = 0.5
 """``f``: the design direction is ``e_y + f (d - e_y)``. Measured at 15 m/s on the stress preset's
 episodes: f = 0.4-0.6 hold the stress sweep's ``unexpected`` episodes below 0.28 m, 0.3 and 1.0 do not."""
 
-VISITED_SCALE_LADDER: tuple[float, ...] = (VISITED_SCALE, 0.25, 0.0)
+VISITED_SCALE_LADDER: tuple[float, ...] = (VISITED_SCALE, 0.0)
 """With ``visited_scale=None`` (the default) a table takes the first ``f`` of these whose table builds and
 certifies (``TrackerDesign.feasible_table``): :data:`VISITED_SCALE` in every cell from 5.625 m/s up; below it the
-outermost visited state of ``f`` = 0.5 admits no certificate (its LMIs need a relaxation of 5.6e-4 to 2.9e-2),
-and 0 is the paper's ``e_y`` axis."""
+outermost visited state of ``f`` = 0.5 admits no certificate (its LMIs need a relaxation of 5.6e-4 to 2.9e-2), and
+0 is the paper's ``e_y`` axis (its outermost ellipsoid reaches 0.6 m of pure ``e_y``; ``f`` = 0.25 also certifies
+there but reaches 0.12-0.46 m only)."""
 
 
 def _edge(v: float) -> str:
