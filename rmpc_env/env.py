@@ -73,7 +73,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     An emergency lane change on a straight highway (highway-env road and IDM traffic).
     The ego vehicle drives at constant speed (default 15 m/s, no braking) and is steered
-    only. It is a nonlinear dynamic single-track vehicle with Fiala tyres (peak force
+    only; with ``ego_speed_control="idm"`` (the default of ``commonroad``) an env-side IDM layer
+    brakes it behind the road user ahead in its lane (:mod:`rmpc_env.longitudinal`), the action
+    staying the steering command. It is a nonlinear dynamic single-track vehicle with Fiala tyres (peak force
     ``road_mu * Fz``), cornering stiffness in ``[C/kappa, kappa*C]``
     (:class:`rmpc_env.stiffness.StiffnessSchedule`), and a steering actuator with angle
     and rate limits (:class:`rmpc_env.plant.SingleTrackPlant`, RK4 at
@@ -268,7 +270,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     (smallest distance between the ego's rotated rectangle and any other road user's, the
     shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
     intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
-    ``lateral_acceleration_mps2`` (the ego's body-frame lateral acceleration
+    ``ego_speed_mps`` (the ego's longitudinal speed ``vx`` at the end of the step, m/s),
+    ``longitudinal_acceleration_mps2`` (the acceleration it held over the step's last frame, m/s^2; 0 at
+    constant speed), ``lateral_acceleration_mps2`` (the ego's body-frame lateral acceleration
     ``a_y = dvy/dt + vx r`` of the plant's state at the end of the step, from the plant's
     derivative, m/s^2, :meth:`rmpc_env.plant.SingleTrackPlant.lateral_acceleration`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
@@ -289,7 +293,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | ``steering_angle_max_rad`` | ``steering_angle_max`` | rad |
     | ``steering_rate_max_radps`` | ``steering_rate_max`` | rad/s |
     | ``action_type`` | ``"steering_rate"`` or ``"steering_angle"`` | - |
-    | ``speed_mps`` | ``speed``, the ego's constant longitudinal speed | m/s |
+    | ``speed_mps`` | ``speed``, the ego's start speed (constant unless ``ego_speed_control="idm"``) | m/s |
     | ``lane_width_m`` | ``lane_width`` | m |
     | ``lanes_count`` | ``lanes_count`` | - |
     | ``steering_servo_time_constant_s`` | ``steering_servo_time_constant_s`` | s |

@@ -20,6 +20,7 @@ command either way. Config ``ego_speed_control`` (:data:`EGO_SPEED_CONTROLS`):
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from highway_env.vehicle.behavior import IDMVehicle
 
@@ -100,9 +101,9 @@ class IDMSpeedControl:
         """The last command (m/s^2), the start of the next one's jerk limit."""
         self.leader = None
         """The road user the last command followed (``None``: a free road)."""
-        self._idm = _EgoIDM()
+        self._idm: Any = _EgoIDM()  # highway-env's IDM methods on the ego's constants
 
-    def command(self, ego, road) -> float:
+    def command(self, ego: Any, road: Any) -> float:
         """The acceleration (m/s^2) for the next frame: the IDM on the leader in ``ego``'s lane, limited.
 
         :param ego: the ego vehicle (a highway-env ``Vehicle`` with ``speed``, ``lane_index``, ``target_speed``)

@@ -63,8 +63,9 @@ keys they come from (:func:`rmpc_env.config.validate_config` uses them)."""
 
 SPEED_TOLERANCE_MPS: float = 1e-3
 """Largest difference between ``speed_mps`` and the observed ego speed ``obs["ego"][Ego.VX]`` (m/s)
-that :meth:`ControlSettings.check_observation` accepts: the ego's longitudinal speed is constant, the
-observation is float32 (its rounding at 40 m/s is 2e-6 m/s)."""
+that :meth:`ControlSettings.check_observation` accepts at a reset: the ego's longitudinal speed starts at
+``speed_mps`` (and stays there unless ``ego_speed_control="idm"``), the observation is float32 (its rounding at
+40 m/s is 2e-6 m/s)."""
 
 _INTEGERS = frozenset({"lanes_count", "observation_objects"})
 _CHOICES: dict[str, tuple[str, ...]] = {"action_type": ACTION_TYPES, "observation_mode": OBSERVATION_MODES}
@@ -114,7 +115,8 @@ class ControlSettings(Mapping[str, Any]):
     :param steering_angle_max_rad: steering angle limit ``steering_angle_max`` (rad)
     :param steering_rate_max_radps: steering rate limit ``steering_rate_max`` (rad/s)
     :param action_type: what the normalized action commands (one of :data:`~rmpc_env.spec.ACTION_TYPES`)
-    :param speed_mps: the ego's constant longitudinal speed ``speed`` (m/s)
+    :param speed_mps: the ego's longitudinal speed ``speed`` at the start (m/s): constant unless
+        ``ego_speed_control="idm"`` (:mod:`rmpc_env.longitudinal`)
     :param lane_width_m: ``lane_width`` (m)
     :param lanes_count: ``lanes_count``
     :param steering_servo_time_constant_s: ``steering_servo_time_constant_s`` (s)

@@ -402,7 +402,7 @@ class TrackerDesign:
         curve = self.table_design == "curve"
         key = "table_cornering" if curve else "visited_scale"
         for value in TABLE_CORNERING_LADDER if curve else VISITED_SCALE_LADDER:
-            design = replace(self, **{key: value})
+            design = replace(self, table_cornering=value) if curve else replace(self, visited_scale=value)
             try:
                 return design, design.table(augmented)
             except LMIError as exc:
