@@ -101,8 +101,15 @@ def test_an_episode_runs_with_the_file_settings_and_replays_the_recording(path):
                 assert vehicle.position[1] == pytest.approx(np.interp(t, track.t, track.y), abs=1e-9)
     assert "goal_reached" in info and info["min_distance_m"] >= 0.0
     if path == US101:
-        # the recorded congestion brakes ahead of the ego (its lead from 9.1 to 2.4 m/s): the ego, at a constant
-        # 9.65 m/s, runs into the recorded car, a road user as solid as any other
+        # the recorded congestion brakes ahead of the ego: the IDM ego (the scene's default) brakes behind it and,
+        # steered straight, reaches the goal (its lanelet, below the goal's speed)
+        assert truncated and info["goal_reached"] and info["is_success"] and info["ego_speed_mps"] < 8.6
+        # at a constant 9.65 m/s it runs into the recorded car, a road user as solid as any other
+        env = _env(path, ego_speed_control="constant")
+        env.reset(seed=0)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            _obs, _r, terminated, truncated, info = env.step(np.zeros(1, np.float32))
         assert terminated and info["crashed"] and info["min_distance_m"] == 0.0 and not info["is_success"]
     else:
         # A9: the goal is the time interval alone; zero steering keeps the ego on the road to its end

@@ -58,7 +58,7 @@ def test_the_tracker_and_planner_are_designed_for_the_env_and_designs_are_cached
         ("lqr", {"action_type": "steering_angle"}, "action_type='steering_angle' is not supported by 'lqr'"),
         ("offline-no-am", {}, "action_type='steering_rate' is not supported by 'offline-no-am'.*'steering_angle'"),
         ("lqr", {"speed": 36.0}, r"speed=36 m/s is outside the range 'lqr' is validated for: 2.5-35 m/s"),
-        ("lqr", {"speed": 6.0}, r"speed=6 m/s is outside"),
+        ("lqr", {"speed": 2.0}, r"speed=2 m/s is outside"),
         ("offline", {"speed": 35.5}, r"speed=35.5 m/s is outside the range 'offline' is validated for: 2.5-35 m/s"),
         (
             "offline-no-am",

@@ -522,7 +522,12 @@ def test_the_default_table_lies_along_the_visited_direction_of_its_cell(offline)
     np.testing.assert_array_equal(design.table_states(False), s[:, None] * np.eye(4)[0])
     cells = load_directions()
     assert sorted(cells) == sorted(cell_key(c) for c in itertools.pairwise(SPEED_GRID_MPS))
-    cell_design = TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0))
+    assert design.visited_scale == VISITED_SCALE  # the ladder's first step certifies here
+    with pytest.raises(ValueError, match="visited_scale=None has no design states of its own"):
+        TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0)).table_states(True)
+    with pytest.raises(ValueError, match=r"visited_scale must be None or a number in \[0, 1\]"):
+        TrackerDesign(visited_scale=1.5)
+    cell_design = TrackerDesign(speed_mps=29.0, speed_cell_mps=(28.75, 30.0), visited_scale=VISITED_SCALE)
     np.testing.assert_allclose(
         cell_design.table_states(True)[0] / s[0],
         np.eye(6)[0] + VISITED_SCALE * (visited_direction((28.75, 30.0)) - np.eye(6)[0]),
