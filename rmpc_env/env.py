@@ -16,6 +16,7 @@ from rmpc_env.commonroad import CommonRoadScene, load_scene
 from rmpc_env.config import COMMONROAD_KEYS, COMMONROAD_SCENARIO, validate_config, validate_reset_options
 from rmpc_env.config import default_config as _default_config
 from rmpc_env.limits import SteeringLimits
+from rmpc_env.longitudinal import MIN_SPEED_MPS, IDMSpeedControl, ego_speed_control
 from rmpc_env.model import VehicleParams
 from rmpc_env.observation import LaneChangeObservation, NormalizedLaneChangeObservation
 from rmpc_env.path import ArcPath, PathFrame
@@ -72,7 +73,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
 
     An emergency lane change on a straight highway (highway-env road and IDM traffic).
     The ego vehicle drives at constant speed (default 15 m/s, no braking) and is steered
-    only. It is a nonlinear dynamic single-track vehicle with Fiala tyres (peak force
+    only; with ``ego_speed_control="idm"`` (the default of ``commonroad``) an env-side IDM layer
+    brakes it behind the road user ahead in its lane (:mod:`rmpc_env.longitudinal`), the action
+    staying the steering command. It is a nonlinear dynamic single-track vehicle with Fiala tyres (peak force
     ``road_mu * Fz``), cornering stiffness in ``[C/kappa, kappa*C]``
     (:class:`rmpc_env.stiffness.StiffnessSchedule`), and a steering actuator with angle
     and rate limits (:class:`rmpc_env.plant.SingleTrackPlant`, RK4 at
@@ -267,7 +270,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     (smallest distance between the ego's rotated rectangle and any other road user's, the
     shapes of highway-env's collision test, over the step's frames, m, 0 exactly when they
     intersect, ``inf`` if there is none, :func:`rmpc_env.traffic.clearance`),
-    ``lateral_acceleration_mps2`` (the ego's body-frame lateral acceleration
+    ``ego_speed_mps`` (the ego's longitudinal speed ``vx`` at the end of the step, m/s),
+    ``longitudinal_acceleration_mps2`` (the acceleration it held over the step's last frame, m/s^2; 0 at
+    constant speed), ``lateral_acceleration_mps2`` (the ego's body-frame lateral acceleration
     ``a_y = dvy/dt + vx r`` of the plant's state at the end of the step, from the plant's
     derivative, m/s^2, :meth:`rmpc_env.plant.SingleTrackPlant.lateral_acceleration`),
     ``scenario``, ``rewards`` (the terms above), ``is_success`` (the lane change is
@@ -288,7 +293,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
     | ``steering_angle_max_rad`` | ``steering_angle_max`` | rad |
     | ``steering_rate_max_radps`` | ``steering_rate_max`` | rad/s |
     | ``action_type`` | ``"steering_rate"`` or ``"steering_angle"`` | - |
-    | ``speed_mps`` | ``speed``, the ego's constant longitudinal speed | m/s |
+    | ``speed_mps`` | ``speed``, the ego's start speed (constant unless ``ego_speed_control="idm"``) | m/s |
     | ``lane_width_m`` | ``lane_width`` | m |
     | ``lanes_count`` | ``lanes_count`` | - |
     | ``steering_servo_time_constant_s`` | ``steering_servo_time_constant_s`` | s |
@@ -620,6 +625,8 @@ class RmpcLaneChangeEnv(AbstractEnv):
             name = "unexpected" if cfg["commonroad_pedestrian"] else "normal"
         elif cfg["road_curvature"] != 0.0:  # a synthetic curved road: an arc along the ego lane's centre
             self.path_frame = PathFrame(ArcPath(cfg["road_curvature"]), cfg["ego_lane"] * cfg["lane_width"])
+        self.ego_speed_control = ego_speed_control(cfg["ego_speed_control"], cfg["scenario"])
+        """The episode's longitudinal speed control, ``"constant"`` or ``"idm"`` (:mod:`rmpc_env.longitudinal`)."""
         self.scenario: ScenarioParams = scenario_params(
             name, rng, cfg["randomize_scenario"], cfg["scenario_params"], speed_mps=cfg["speed"]
         )
@@ -729,6 +736,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
         self.plant = plant
         ego = self.action_type.vehicle_class(road, plant, command_mode=cfg["action_type"])
         ego.path_frame = self.path_frame
+        if self.ego_speed_control == "idm":
+            ego.target_speed = cfg["speed"]  # the IDM's desired speed
+            ego.speed_control = IDMSpeedControl(cfg["speed"], cfg["road_mu"], self._frame_dt)
         road.vehicles.append(ego)
         self.controlled_vehicles = [ego]
         if self.scene is not None:
@@ -804,7 +814,7 @@ class RmpcLaneChangeEnv(AbstractEnv):
         assert self.path_frame is not None
         x, y, psi = self.plant.state_tuple[:3]
         world = self.path_frame.to_world(x, y, psi)
-        self.goal_reached = self.scene.goal.contains(self.time, (world[0], world[1]))
+        self.goal_reached = self.scene.goal.contains(self.time, (world[0], world[1]), self.plant.speed_mps)
 
     def _create_background_traffic(self, rng: np.random.Generator, ego: EgoVehicle) -> None:
         """``vehicles_count`` IDM vehicles: alternately in the other lanes near the ego, and
@@ -966,7 +976,9 @@ class RmpcLaneChangeEnv(AbstractEnv):
     def _prune_road_users(self) -> None:
         """Remove the road users behind the ego that can no longer interact with it (see the class docstring)."""
         cfg = self._episode_config
-        removed = prune_behind(self.road, self.vehicle, cfg["speed"], max(_PRUNE_BEHIND_M, cfg["perception_range"]))
+        # a braking ego can be caught up by any road user faster than its lowest speed
+        ego_speed = cfg["speed"] if self.ego_speed_control == "constant" else MIN_SPEED_MPS
+        removed = prune_behind(self.road, self.vehicle, ego_speed, max(_PRUNE_BEHIND_M, cfg["perception_range"]))
         if removed and self.pedestrians:
             gone = {id(u) for u in removed}
             self._removed_pedestrian_visible = self._removed_pedestrian_visible or any(
@@ -1089,6 +1101,8 @@ class RmpcLaneChangeEnv(AbstractEnv):
             "lane_change_completed": bool(self.lane_change_completed),
             "min_distance_m": float(self._min_distance),
             "lateral_acceleration_mps2": float(self.plant.lateral_acceleration()),
+            "ego_speed_mps": float(self.plant.speed_mps),
+            "longitudinal_acceleration_mps2": float(self.plant.longitudinal_acceleration_mps2),
             "scenario": self._episode_config["scenario"],
             "rewards": dict(self._last_rewards),
             "is_success": self._is_success(),
