@@ -11,10 +11,10 @@ from __future__ import annotations
 
 __all__ = [
     "CLAIMS_SEEDS",
-    "RL_SEEDS",
     "DEFAULT_SEEDS",
     "DESIGN_SEEDS",
     "DESIGN_SEED_USES",
+    "RL_SEEDS",
     "SENSORS_SEEDS",
     "STRESS_SEEDS",
     "held_out",

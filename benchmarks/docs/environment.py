@@ -216,8 +216,7 @@ INFO_DOCS: dict[str, str] = {
     "lane_change_completed": "the lane change is completed (within `lane_change_tolerance_m`, heading small)",
     "min_distance_m": "smallest true-shape clearance to any road user over the step's frames (m; 0 on contact)",
     "lateral_acceleration_mps2": "body-frame lateral acceleration a_y = dvy/dt + vx r at the end of the step (m/s^2)",
-    "ego_speed_mps": "the ego's longitudinal speed vx at the end of the step (m/s); constant unless "
-    "`ego_speed_control='idm'`",
+    "ego_speed_mps": "the ego's longitudinal speed vx at the end of the step (m/s); constant unless `ego_speed_control='idm'`",
     "longitudinal_acceleration_mps2": "the longitudinal acceleration the ego held over the step's last frame (m/s^2); "
     "0 at constant speed",
     "scenario": "the scenario's name",
