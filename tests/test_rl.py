@@ -260,13 +260,15 @@ def test_bad_arguments_raise_value_errors(tmp_path):
 
 
 def test_a_stronger_rear_approach_penalty_outweighs_the_lane_term_seconds_before_the_fast_vehicle():
-    """Cutting in at once in `aggressive`: with the default weighting (1, 2 s) the target lane's lane term
-    (0.6) outweighs the rear-approach term until the fast car is < 0.8 s away; with (3, 3 s), the recipe trial
-    of results/rl/recipe-trials, the term outweighs it as soon as the body reaches in, while the car is > 2 s away."""
+    """Cutting in at once in `aggressive`: with the earlier weighting (1, 2 s) the target lane's lane term
+    (0.6) outweighs the rear-approach term until the fast car is < 0.8 s away; with the recipe's (3, 3 s), from
+    the trial of results/rl/recipe-trials, the term outweighs it as soon as the body reaches in, while the car
+    is > 2 s away."""
     config = {"scenario": "aggressive", "scenario_params": {"warning_time_s": 0.5}}
     env = gym.make(ENV_ID, config=config)
-    default = rl.RearApproachPenalty(env, weight=rl.TRAIN_REAR_APPROACH_PENALTY, time_gap_s=rl.TRAIN_REAR_APPROACH_TIME_GAP_S)
-    trial = rl.RearApproachPenalty(env, weight=3.0, time_gap_s=3.0)
+    default = rl.RearApproachPenalty(env, weight=1.0, time_gap_s=2.0)
+    trial = rl.RearApproachPenalty(env, weight=rl.TRAIN_REAR_APPROACH_PENALTY, time_gap_s=rl.TRAIN_REAR_APPROACH_TIME_GAP_S)
+    assert (trial.weight, trial.time_gap_s) == (3.0, 3.0)
     obs, _ = env.reset(seed=0)
     net_default, net_trial, taus = [], [], []
     for k in range(25):
@@ -279,8 +281,8 @@ def test_a_stronger_rear_approach_penalty_outweighs_the_lane_term_seconds_before
             net_default.append(lane_term - default.penalty(obs, info))
             net_trial.append(lane_term - trial.penalty(obs, info))
     assert len(taus) >= 8 and min(taus) > 1.8  # in the target lane, the fast car still seconds away
-    assert all(net > 0.1 for net in net_default)  # the default weighting still pays for the cut-in
-    assert all(net < -0.3 for net in net_trial)  # the trial's charges it
+    assert all(net > 0.1 for net in net_default)  # the earlier weighting still pays for the cut-in
+    assert all(net < -0.3 for net in net_trial)  # the recipe's charges it
     env.close()
 
 

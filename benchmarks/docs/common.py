@@ -66,7 +66,7 @@ RUN_TITLES: dict[str, str] = {
     "default": "Default run: every controller on the paper's scenarios",
     "stress": "Stress sweep outside the trackers' design box",
     "claims": "Claims run: the paper's design beside the project's",
-    "rl": "RL baseline: the shipped PPO policy, on the seeds its training seed was chosen on",
+    "rl": "RL baseline: every training seed of the recipe, the shipped policy and its safety filter beside the RMPCs",
     "rl-filter": "Safety-filtered RL policy: rl-ppo-filtered beside rl-ppo and offline (default and stress seeds)",
     "baselines": "Table-design baselines",
     "speed": "Speed sweep",
@@ -76,6 +76,15 @@ RUN_TITLES: dict[str, str] = {
 """Section titles of the runs (a run not listed is titled by its folder)."""
 RUN_ORDER: tuple[str, ...] = ("default", "stress", "claims", "rl", "rl-filter", "baselines", "speed", "sensors", "commonroad")
 RUN_NOTES: dict[str, str] = {
+    "rl": (
+        "Held-out seeds (`rmpc_env.seeds.RL_SEEDS`), every scenario and mu. `ppo-seed0`, `ppo-seed1` and `ppo-seed2` "
+        "are the policies of `rmpc-train-rl --seed S` with the default recipe for S = 0, 1, 2 (their models, "
+        "metadata and learning curves are in `results/rl/seeds/`); `rl-ppo` is the shipped one of them, the "
+        "median seed of `rmpc-train-rl`'s own final evaluation (seeds the benchmark never uses); `rl-ppo-filtered` "
+        "is it behind the safety filter. The verdict below (`results/rl/verdict/verdict.md`, "
+        "`python -m benchmarks.studies.rl_verdict`) judges every seed in every cell against a 95% success and "
+        "clearance share, and the lane-change time against the RMPCs' paired by seed, with intervals."
+    ),
     "commonroad": (
         "The two files of `tests/data/commonroad/` (BSD-3, from commonroad-io's test data) replayed in the env "
         "(`scenario='commonroad'`, `rmpc_env.commonroad`): the road is the path frame of the ego lane's centre line, "

@@ -270,11 +270,14 @@ def _run_section(root: Path, run: Run, generated: Generated) -> str:
     parts = [f"## {title}", "", f"Records: `results/{run.name}/` ({len(run.records)} episodes).", ""]
     parts += [_run_facts(run), "", "Regenerate the records (then this page with `" + REGENERATE + "`):", ""]
     parts += ["```bash", run_command(run.info, f"{RESULTS_DIR}/{run.name}"), "```", ""]
+    recorded = any("scenario_file" in r for r in run.records)
+    note = RUN_NOTES.get(run.name)
+    if note and not recorded:
+        parts += [note, ""]
     if any(r.get("metrics") for r in run.records):
         parts += [_headline_line(run), ""]
-        if any("scenario_file" in r for r in run.records):
+        if recorded:
             parts += ["### Recorded scenes: outcome per file, controller and mu", ""]
-            note = RUN_NOTES.get(run.name)
             parts += [*([note, ""] if note else []), recorded_scenes_table(run.records), ""]
         parts += ["### Fair comparison (every mu and seed pooled)", "", comparison_table(run.records), ""]
         parts += ["### Success / clearance share / smallest clearance [m] per scenario and mu", ""]

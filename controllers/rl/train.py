@@ -93,9 +93,9 @@ TRAIN_CLEARANCE_PENALTY: float = 3.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.ClearancePenalty` during training (per step at contact)."""
 TRAIN_CLEARANCE_MARGIN_M: float = 1.0
 """Margin of :class:`~controllers.rl.wrappers.ClearancePenalty` during training (m)."""
-TRAIN_REAR_APPROACH_PENALTY: float = 1.0
+TRAIN_REAR_APPROACH_PENALTY: float = 3.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (per step)."""
-TRAIN_REAR_APPROACH_TIME_GAP_S: float = 2.0
+TRAIN_REAR_APPROACH_TIME_GAP_S: float = 3.0
 """Time gap of :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (s)."""
 TRAIN_PEDESTRIAN_APPROACH_PENALTY: float = 0.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.PedestrianApproachPenalty` during training (per step)."""
@@ -166,7 +166,7 @@ class TrainConfig:
     :raises ValueError: a value out of range (naming the option)
     """
 
-    total_timesteps: int = 500_000
+    total_timesteps: int = 1_000_000
     n_envs: int = 2
     seed: int = 0
     output_dir: str | os.PathLike = "runs/rl-ppo"

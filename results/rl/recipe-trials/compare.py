@@ -1,6 +1,6 @@
 """Final evaluations of the recipe-trial runs beside today's recipe, per scenario x mu.
 
-Reads ``results/rl/training/training.json`` (today's recipe, per seed) and the ``rl_ppo.json`` of each run
+Reads ``earlier-recipe-training.json`` (the earlier recipe, per seed: the ``results/rl/training/training.json`` it was trained for) and the ``rl_ppo.json`` of each run
 directory given (the trial), and prints one markdown table per seed present in both:
 success / collision / off-road / clearance >= 0.3 m.
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-TODAY = Path(__file__).resolve().parents[1] / "training" / "training.json"
+TODAY = Path(__file__).resolve().parent / "earlier-recipe-training.json"
 METRICS = ("success_rate", "collision_rate", "offroad_rate", "clearance_ok_rate")
 
 
