@@ -69,7 +69,7 @@ def load_run(path: str | Path) -> TrainingRun:
     :raises ValueError: more than one ``rl_*.json``, or a metadata file without the final evaluation
     """
     path = Path(path)
-    metadata_files = sorted(path.glob("rl_*.json"))
+    metadata_files = sorted(p for p in path.glob("rl_*.json") if not p.name.endswith("_vecnormalize.json"))
     if not metadata_files:
         raise FileNotFoundError(f"{path}: no rl_*.json (the metadata rmpc-train-rl writes)")
     if len(metadata_files) > 1:

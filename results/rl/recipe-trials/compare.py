@@ -32,7 +32,7 @@ def main(run_dirs: list[str]) -> None:
         seed, today = meta["seed"], today_cells(meta["seed"])
         print(f"### seed {seed}: `{meta['command']}`")
         print()
-        print(f"{meta['total_timesteps']} steps in {meta['training_time_s']:.0f} s; each cell: today -> trial, 50 episodes")
+        print(f"{meta['total_timesteps']} steps in {meta['training_time_s']:.0f} s; each cell: earlier recipe -> this run, 50 episodes")
         print()
         print("| scenario | mu | success | collision | off-road | clearance >= 0.3 m |")
         print("| --- | --- | --- | --- | --- | --- |")
@@ -48,11 +48,11 @@ def main(run_dirs: list[str]) -> None:
 
 
 def summary(run_dirs: list[str]) -> None:
-    """Per cell, mean +- std over the given runs' seeds: today's recipe, then the trial."""
+    """Per cell, mean +- std over the given runs' seeds: the earlier recipe, then the runs."""
     metas = [json.loads((Path(d) / "rl_ppo.json").read_text()) for d in run_dirs]
     seeds = [meta["seed"] for meta in metas]
     todays = [today_cells(seed) for seed in seeds]
-    print(f"### mean +- std over seeds {', '.join(map(str, seeds))}: today -> trial")
+    print(f"### mean +- std over seeds {', '.join(map(str, seeds))}: earlier recipe -> these runs")
     print()
     print("| scenario | mu | success | collision | off-road | clearance >= 0.3 m |")
     print("| --- | --- | --- | --- | --- | --- |")
