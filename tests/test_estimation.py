@@ -179,3 +179,18 @@ def test_the_kalman_estimator_refuses_a_curved_road():
     env.close()
     with pytest.raises(ValueError, match="estimator='kalman' does not support a curved road"):
         controllers.make("offline", estimator="kalman").reset(obs, info)
+
+
+def test_the_kalman_estimator_refuses_an_ego_whose_speed_varies():
+    """Its model is at the settings' constant speed: an observed vx away from it (an IDM ego) is refused, naming both."""
+    env = gym.make(ENV_ID, config={"scenario": "normal"}, disable_env_checker=True)
+    obs, info = env.reset(seed=0)
+    policy = controllers.make("offline", estimator="kalman")
+    policy.reset(obs, info)
+    obs, *_ = env.step(policy.act(obs))
+    obs, *_ = env.step(policy.act(obs))  # at the settings' speed: accepted
+    slower = {**obs, "ego": obs["ego"].copy()}
+    slower["ego"][Ego.VX] = 14.0
+    with pytest.raises(ValueError, match=r"constant speed 15 m/s, but it drives at 14 m/s .*ego_speed_control='constant'"):
+        policy.act(slower)
+    env.close()

@@ -650,3 +650,17 @@ def test_the_zoo_ppo_hyperparameters_are_the_recipes():
         assert zoo[name] == pytest.approx(value), name
     assert zoo["n_envs"] == config.n_envs and zoo["n_timesteps"] == config.total_timesteps
     assert f"pi=[{', '.join(map(str, config.net_arch))}]" in zoo["policy_kwargs"]
+
+
+def test_the_rl_policy_refuses_an_ego_whose_speed_left_the_trained_one():
+    """Trained at a constant 15 m/s: an observed vx away from it (an IDM ego) is refused, naming both speeds."""
+    env = gym.make(ENV_ID, config={"scenario": "normal"})
+    obs, info = env.reset(seed=0)
+    policy = controllers.make("rl-ppo")
+    policy.reset(obs, info)
+    policy.act(obs)
+    slower = {**obs, "ego": obs["ego"].copy()}
+    slower["ego"][Ego.VX] = 12.0
+    with pytest.raises(ValueError, match=r"drives at 12 m/s, the policy .* trained at the constant speed 15 m/s"):
+        policy.act(slower)
+    env.close()

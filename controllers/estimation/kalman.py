@@ -259,12 +259,30 @@ class LateralKalmanEstimator:
         if self._at_reset:
             self._at_reset = False
             return self._predicted(obs)
+        self._check_speed(obs)
         self._step += 1
         k_meas = self._step - self.sensor_delay  # the step the measurement is of
         self.filter.predict(self._applied(k_meas - 1))
         self.filter.update(self._measurement(np.asarray(obs["ego"])))
         self._filter_objects(obs)
         return self._predicted(obs)
+
+    SPEED_TOLERANCE_MPS = 0.01
+    """Largest difference (m/s) between the observed ego speed and the settings' ``speed_mps`` the model is of."""
+
+    def _check_speed(self, obs: Mapping[str, np.ndarray]) -> None:
+        """Refuse an ego whose speed left the one the filter's model is designed at.
+
+        :raises ValueError: ``obs["ego"]``'s ``vx`` differs from ``settings.speed_mps`` by more than
+            :data:`SPEED_TOLERANCE_MPS` (an ego under ``ego_speed_control="idm"``)
+        """
+        vx = float(np.asarray(obs["ego"])[Ego.VX])
+        if abs(vx - self.settings.speed_mps) > self.SPEED_TOLERANCE_MPS:
+            raise ValueError(
+                f"estimator='kalman' models the ego at its constant speed {self.settings.speed_mps:g} m/s, but it drives "
+                f"at {vx:.3g} m/s (ego_speed_control='idm' varies it); supported: ego_speed_control='constant', or "
+                "estimator=None"
+            )
 
     def command(self, value: float) -> None:
         """Record the command issued at this step (rad/s, or rad for ``"steering_angle"``), as the plant will apply it."""

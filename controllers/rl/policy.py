@@ -34,7 +34,7 @@ from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, TRANSLATED_VERSI
 from controllers.rl.loading import load_sb3_model, read_sb3_data, stored_bounds, stored_shape, stored_space_type
 from rmpc_env._optional import require
 from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of
-from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
+from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES, Ego
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy", "is_trained_model"]
 
@@ -58,6 +58,9 @@ DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_p
 
 TRAINED_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC")
 """The stable-baselines3 algorithms of :func:`controllers.rl.train.train` (``TrainConfig.algorithm``), which RLPolicy loads."""
+
+SPEED_TOLERANCE_MPS = 0.01
+"""Largest difference (m/s) between the observed ego speed and the trained ``speed_mps`` a policy acts at."""
 
 STATS_MEMBER = "rmpc_rl.json"
 """Name of the zip member holding the normalization statistics and observation layout."""
@@ -279,6 +282,15 @@ class RLPolicy(BindablePolicy):
                 raise ValueError(f"observation[{key!r}] must be an array of numbers") from None
             if not finite:
                 raise ValueError(f"observation[{key!r}] contains NaN or inf values; the policy {self.path} needs finite ones")
+        trained_speed = self.control.get("speed_mps")
+        if trained_speed is not None:
+            vx = np.asarray(obs["ego"], dtype=np.float64)[..., Ego.VX]
+            if np.any(np.abs(vx - float(trained_speed)) > SPEED_TOLERANCE_MPS):
+                raise ValueError(
+                    f"the ego drives at {float(np.ravel(vx)[0]):.3g} m/s, the policy {self.path} was trained at the constant "
+                    f"speed {float(trained_speed):g} m/s (ego_speed_control='idm' varies it); supported: "
+                    "ego_speed_control='constant' at that speed"
+                )
 
     def _normalize(self, features: np.ndarray) -> np.ndarray:
         return np.clip((features - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
