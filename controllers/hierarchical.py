@@ -282,9 +282,9 @@ class HierarchicalPolicy(BindablePolicy):
         """Re-design the tracker for the ego's current speed ``speed_mps`` (m/s) when its design does not serve it.
 
         A design serves the speeds of its ``speed_cell_mps``, or, designed at one speed (the episode's start
-        speed), the speeds of that speed's cell (:func:`~controllers.rmpc.speed_schedule.speed_cell`). Out
-        of it, the tracker becomes the design for the cell of ``speed_mps`` (at the cell's middle speed,
-        robust over the cell; built once per process, :func:`_cached_tracker`), reset.
+        speed), that speed alone. Out of it, the tracker becomes the design for the cell of ``speed_mps``
+        (:func:`~controllers.rmpc.speed_schedule.speed_cell`; at the cell's middle speed, robust over the cell
+        where the design is robust; built once per process, :func:`_cached_tracker`), reset.
 
         :raises ValueError: ``speed_mps`` outside :data:`SPEED_RANGE_MPS`, or a design fixed at construction
             (``tracker=`` or a ``speed_mps`` tracker option) that does not serve it
@@ -629,13 +629,11 @@ class PolicyBatch:
 
 def _serves(design: Any, speed_mps: float) -> bool:
     """Whether a tracker design serves the speed ``speed_mps`` (m/s): inside its ``speed_cell_mps``, or, for a
-    single-speed design, inside the cell of its ``speed_mps`` (exactly that speed outside the schedule)."""
+    single-speed design (no cell: designed at its ``speed_mps`` alone), that speed within
+    :data:`SPEED_TOLERANCE_MPS`."""
     cell = design.speed_cell_mps
     if cell is None:
-        lo, hi = SPEED_RANGE_MPS
-        if not lo <= design.speed_mps <= hi:
-            return abs(speed_mps - design.speed_mps) <= SPEED_TOLERANCE_MPS
-        cell = speed_cell(design.speed_mps)
+        return abs(speed_mps - design.speed_mps) <= SPEED_TOLERANCE_MPS
     return cell[0] - SPEED_TOLERANCE_MPS <= speed_mps <= cell[1] + SPEED_TOLERANCE_MPS
 
 

@@ -100,7 +100,8 @@ def test_a_run_without_evaluations_or_final_evaluation_is_refused(tmp_path: Path
 
 def test_the_normalizer_file_beside_the_metadata_is_not_taken_for_a_second_run(tmp_path: Path):
     path = _write_run(tmp_path, "ppo", 4, {("normal", 1.0): 1.0}, [1.0])
-    (path / "rl_ppo_vecnormalize.json").write_text("{}")  # rmpc-train-rl writes it beside rl_ppo.json
+    (path / "rl_ppo.zip").write_bytes(b"")  # the model, and the normalizer rmpc-train-rl writes beside it
+    (path / "rl_ppo_vecnormalize.json").write_text("{}")
     assert rl_training.load_run(path).metadata["seed"] == 4
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from benchmarks.records import ResultsStore
@@ -70,7 +71,32 @@ def test_lane_change_ratios_are_paired_geometric_means_with_intervals():
     a = next(r for r in rows if r["policy"] == "rl-a" and r["scenario"] == "normal")
     b = next(r for r in rows if r["policy"] == "rl-b" and r["scenario"] == "normal")
     assert a["ratio"] == pytest.approx(2.0) and a["low"] == pytest.approx(2.0) and not a["met"] and a["n_pairs"] == 20
-    assert b["ratio"] == pytest.approx(1.1) and b["met"]
+    assert b["ratio"] == pytest.approx(1.1) and b["met"] and b["p"] < 1e-3
+    failed = next(r for r in rows if r["policy"] == "rl-b" and r["scenario"] == "unexpected")
+    assert (failed["n_pairs"], failed["n_excluded"]) == (19, 1)  # the failed episode's lane change is not compared
+
+
+def test_the_lane_change_goal_needs_the_interval_below_it():
+    """Ratios 1.0 and 1.5 on alternate seeds: geometric mean ~1.22 <= 1.3, but the interval reaches above 1.3."""
+    records = []
+    for seed in range(12):
+        records.append(_record("offline", "normal", 1.0, seed, time_to_complete_s=2.0))
+        records.append(_record("rl", "normal", 1.0, seed, time_to_complete_s=2.0 * (1.0 if seed % 2 else 1.5)))
+    (row,) = [r for r in rl_verdict.lane_change_ratios(records, ["rl"], ["offline"]) if r["scenario"] == "normal"]
+    assert row["ratio"] == pytest.approx(1.5**0.5) and row["ratio"] <= 1.3 < row["high"] and not row["met"]
+
+
+def test_the_seed_bootstrap_resamples_whole_seeds():
+    """Two seeds of three values each, all equal within a seed: the interval spans the two seeds' means, and
+    it does not depend on the order of the values."""
+    values = np.array([1.0, 1.0, 1.0, 3.0, 3.0, 3.0])
+    seeds = np.array([5, 5, 5, 9, 9, 9])
+    low, high = rl_verdict.seed_bootstrap_mean_ci(values, seeds)
+    assert (low, high) == (1.0, 3.0)
+    order = np.array([3, 0, 5, 1, 4, 2])
+    assert rl_verdict.seed_bootstrap_mean_ci(values[order], seeds[order]) == (low, high)
+    with pytest.raises(ValueError, match="one shape"):
+        rl_verdict.seed_bootstrap_mean_ci(values, seeds[:3])
 
 
 def test_the_study_writes_its_page_and_refuses_unknown_labels(tmp_path, capsys):
@@ -83,7 +109,8 @@ def test_the_study_writes_its_page_and_refuses_unknown_labels(tmp_path, capsys):
     argv = [str(run), "--seeds", "rl-a", "rl-b", "--references", "offline", "--out", str(out)]
     assert rl_verdict.main(argv) == 0
     page = (out / "verdict.md").read_text()
-    assert "2.00 [2.00, 2.00] (n=20)" in page and "| cells passed | | 2/2 | 1/2 |" in page
+    assert "2.00 [2.00, 2.00] (n=20+0, p=" in page and "| cells passed | | 2/2 | 1/2 |" in page
+    assert page.startswith("# RL policies on seeds that include design seeds (no verdict)")  # seeds 0-19 chose things
     assert json.loads((out / "verdict.json").read_text())["cells"]["policies"]["rl-b"]["passed"] == 1
     with pytest.raises(SystemExit) as exit_info:
         rl_verdict.main([str(run), "--seeds", "rl-c", "--references", "offline", "--out", str(out)])

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
+from controllers.rl.train import normalizer_path
 
 __all__ = ["TrainingRun", "load_run", "main", "plot_learning_curves", "summary_table"]
 
@@ -69,7 +70,8 @@ def load_run(path: str | Path) -> TrainingRun:
     :raises ValueError: more than one ``rl_*.json``, or a metadata file without the final evaluation
     """
     path = Path(path)
-    metadata_files = sorted(p for p in path.glob("rl_*.json") if not p.name.endswith("_vecnormalize.json"))
+    normalizers = {normalizer_path(zip_path) for zip_path in path.glob("rl_*.zip")}
+    metadata_files = sorted(p for p in path.glob("rl_*.json") if p not in normalizers)
     if not metadata_files:
         raise FileNotFoundError(f"{path}: no rl_*.json (the metadata rmpc-train-rl writes)")
     if len(metadata_files) > 1:

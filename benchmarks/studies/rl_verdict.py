@@ -10,13 +10,16 @@ and ``DIR/verdict.json``:
   interval; a cell passes when both shares reach :data:`CELL_GOAL`; then per cell the mean +- std over the
   seeds (population std);
 - **lane-change time**: per RL policy (``--seeds`` and ``--policies``), scenario of :data:`LANE_CHANGE_SCENARIOS`
-  and reference controller, the geometric mean of the paired ratio of ``time_to_complete_s`` (paired by
-  scenario, mu and seed; episodes that did not complete the lane change on either side are left out and
-  counted) with the percentile-bootstrap 95% interval of the mean log ratio mapped back
-  (:func:`benchmarks.claims.bootstrap_mean_ci`); the goal is a ratio of at most :data:`LANE_CHANGE_RATIO_GOAL`;
+  and reference controller, the geometric mean of the paired ratio of ``time_to_complete_s`` over the
+  episodes both completed successfully (:func:`lane_change_ratios`), with its 95% interval and signed-rank p;
+  the goal is an interval whose upper end is at most :data:`LANE_CHANGE_RATIO_GOAL`;
 - **comfort and clearance with intervals**: per controller (every policy and reference) and scenario, the mean of
-  each :data:`COMFORT_METRICS` over the episodes with its bootstrap 95% interval, and the clearance share
-  with its exact interval.
+  each :data:`COMFORT_METRICS` over the episodes with its 95% interval, and the clearance share with its exact
+  interval.
+
+The intervals of means resample whole episode seeds (:func:`seed_bootstrap_mean_ci`): a seed draws the scene,
+so its episodes at several ``mu`` are not independent. A run whose seeds include design seeds
+(:data:`rmpc_env.seeds.DESIGN_SEEDS`) is titled so: it is no verdict.
 
 Every figure is of the records; nothing is re-simulated. The interval levels and the bootstrap seed are
 :mod:`benchmarks.claims`'.
@@ -33,11 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.claims import bootstrap_mean_ci, clopper_pearson, paired_values
+from benchmarks.claims import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CONFIDENCE, clopper_pearson, signed_rank_p
 from benchmarks.records import ResultsStore
 from benchmarks.report import RESULTS_FILE
 from benchmarks.statistics import ordered
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
+from rmpc_env.seeds import held_out
 
 __all__ = [
     "CELL_GOAL",
@@ -48,6 +52,7 @@ __all__ = [
     "comfort_intervals",
     "lane_change_ratios",
     "main",
+    "seed_bootstrap_mean_ci",
     "verdict_markdown",
 ]
 
@@ -70,11 +75,56 @@ Record = Mapping[str, Any]
 
 
 def _metric(record: Record, key: str) -> float | None:
+    """A finite metric of an ``ok`` record, else ``None``."""
+    if record.get("status") != "ok":
+        return None
     value = (record.get("metrics") or {}).get(key)
     if value is None:
         return None
     value = float(value)
     return value if math.isfinite(value) else None
+
+
+def _succeeded(record: Record) -> bool:
+    return record.get("status") == "ok" and bool((record.get("metrics") or {}).get("success"))
+
+
+def _clear(record: Record) -> bool:
+    """Whether an ``ok`` record's clearance is at least the threshold (``inf``, no road user seen, is clear)."""
+    value = (record.get("metrics") or {}).get("min_distance_m") if record.get("status") == "ok" else None
+    return value is not None and float(value) >= CLEARANCE_THRESHOLD_M
+
+
+def _key(record: Record) -> tuple[str, float, int]:
+    return (str(record["scenario"]), float(record["mu"]), int(record["seed"]))
+
+
+def seed_bootstrap_mean_ci(
+    values: np.ndarray, seeds: np.ndarray, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``values`` resampling whole seeds.
+
+    An episode seed draws the scene, the traffic and the stiffness, so the episodes of one seed at several
+    ``mu`` are not independent: the seeds (the clusters) are drawn with replacement, each with all its values.
+
+    :param values: shape (n,)
+    :param seeds: the episode seed of each value, shape (n,)
+    :param resamples: number of resamples
+    :param seed: seed of ``numpy.random.default_rng``, fresh for this call
+    :return: ``(low, high)`` at :data:`benchmarks.claims.CONFIDENCE`, in the unit of ``values``
+    """
+    values, seeds = np.asarray(values, dtype=float), np.asarray(seeds)
+    if values.ndim != 1 or values.size == 0 or seeds.shape != values.shape:
+        raise ValueError(f"values and seeds must be non-empty 1-D arrays of one shape, got {values.shape}, {seeds.shape}")
+    clusters, index = np.unique(seeds, return_inverse=True)
+    sums = np.bincount(index, weights=values)
+    counts = np.bincount(index).astype(float)
+    rng = np.random.default_rng(seed)
+    drawn = rng.integers(0, clusters.size, size=(resamples, clusters.size))
+    means = sums[drawn].sum(axis=1) / counts[drawn].sum(axis=1)
+    alpha = (1.0 - CONFIDENCE) / 2.0
+    low, high = np.quantile(means, [alpha, 1.0 - alpha])
+    return float(low), float(high)
 
 
 def _share(k: int, n: int) -> dict[str, Any]:
@@ -101,8 +151,8 @@ def cell_verdicts(records: Sequence[Record], policies: Sequence[str]) -> dict[st
                 if not group:
                     continue
                 n = len(group)
-                success = sum(1 for r in group if r.get("status") == "ok" and _metric(r, "success"))
-                clear = sum(1 for r in group if (d := _metric(r, "min_distance_m")) is not None and d >= CLEARANCE_THRESHOLD_M)
+                success = sum(1 for r in group if _succeeded(r))
+                clear = sum(1 for r in group if _clear(r))
                 row = {
                     "scenario": scenario,
                     "mu": mu,
@@ -133,31 +183,41 @@ def cell_verdicts(records: Sequence[Record], policies: Sequence[str]) -> dict[st
 def lane_change_ratios(records: Sequence[Record], policies: Sequence[str], references: Sequence[str]) -> list[dict[str, Any]]:
     """Per policy, scenario of :data:`LANE_CHANGE_SCENARIOS` and reference: the paired lane-change time ratio.
 
-    :return: rows ``{policy, reference, scenario, ratio, low, high, n_pairs, n_left_out, met}``; ``ratio`` is the
-        geometric mean of policy / reference over the pairs (``nan`` without pairs)
+    The pairs are the (scenario, mu, seed) episodes that both controllers completed successfully (a failed
+    episode's lane change says nothing about driving like a controller); the others are counted in
+    ``n_excluded``. The ratio is the geometric mean of policy / reference, its interval the seed bootstrap
+    (:func:`seed_bootstrap_mean_ci`) of the mean log ratio mapped back, ``p`` the two-sided signed-rank
+    p-value of the log ratios (:func:`benchmarks.claims.signed_rank_p`); the goal is met when the interval's
+    upper end is at most :data:`LANE_CHANGE_RATIO_GOAL`.
+
+    :return: rows ``{policy, reference, scenario, ratio, low, high, p, n_pairs, n_excluded, met}``
     """
     rows = []
     for policy in policies:
-        mine = [r for r in records if r["controller"] == policy]
-        for scenario in LANE_CHANGE_SCENARIOS:
-            for reference in references:
-                theirs = [r for r in records if r["controller"] == reference]
-                _keys, x, y, left_out = paired_values(mine, theirs, "time_to_complete_s", (scenario,))
-                positive = (x > 0) & (y > 0)
-                logs = np.log(x[positive] / y[positive])
+        for reference in references:
+            mine = {_key(r): r for r in records if r["controller"] == policy}
+            theirs = {_key(r): r for r in records if r["controller"] == reference}
+            for scenario in LANE_CHANGE_SCENARIOS:
+                keys = sorted(k for k in mine.keys() & theirs.keys() if k[0] == scenario)
+                pairs = []
+                for k in keys:
+                    x, y = _metric(mine[k], "time_to_complete_s"), _metric(theirs[k], "time_to_complete_s")
+                    if _succeeded(mine[k]) and _succeeded(theirs[k]) and x and y and x > 0 and y > 0:
+                        pairs.append((k[2], math.log(x / y)))
                 row: dict[str, Any] = {
                     "policy": policy,
                     "reference": reference,
                     "scenario": scenario,
-                    "n_pairs": int(logs.size),
-                    "n_left_out": int(left_out + 2 * np.count_nonzero(~positive)),
+                    "n_pairs": len(pairs),
+                    "n_excluded": len(keys) - len(pairs),
                 }
-                if logs.size:
-                    low, high = bootstrap_mean_ci(logs)
+                if pairs:
+                    seeds, logs = (np.array(v) for v in zip(*pairs, strict=True))
+                    low, high = seed_bootstrap_mean_ci(logs, seeds)
                     row.update(ratio=float(np.exp(logs.mean())), low=float(np.exp(low)), high=float(np.exp(high)))
-                    row["met"] = bool(row["ratio"] <= LANE_CHANGE_RATIO_GOAL)
+                    row.update(p=signed_rank_p(logs), met=bool(np.exp(high) <= LANE_CHANGE_RATIO_GOAL))
                 else:
-                    row.update(ratio=math.nan, low=math.nan, high=math.nan, met=False)
+                    row.update(ratio=math.nan, low=math.nan, high=math.nan, p=math.nan, met=False)
                 rows.append(row)
     return rows
 
@@ -171,18 +231,19 @@ def comfort_intervals(records: Sequence[Record], controllers: Sequence[str]) -> 
     rows = []
     for controller in controllers:
         for scenario in scenarios:
-            group = [r for r in records if r["controller"] == controller and r["scenario"] == scenario]
+            group = sorted((r for r in records if r["controller"] == controller and r["scenario"] == scenario), key=_key)
             if not group:
                 continue
             metrics: dict[str, Any] = {}
             for key, _title, _fmt in COMFORT_METRICS:
-                values = np.array([v for r in group if (v := _metric(r, key)) is not None])
+                pairs = [(int(r["seed"]), v) for r in group if (v := _metric(r, key)) is not None]
+                values = np.array([v for _seed, v in pairs])
                 if values.size:
-                    low, high = bootstrap_mean_ci(values)
+                    low, high = seed_bootstrap_mean_ci(values, np.array([seed for seed, _v in pairs]))
                     metrics[key] = {"mean": float(values.mean()), "low": low, "high": high, "n": int(values.size)}
                 else:
                     metrics[key] = {"mean": math.nan, "low": math.nan, "high": math.nan, "n": 0}
-            clear = sum(1 for r in group if (d := _metric(r, "min_distance_m")) is not None and d >= CLEARANCE_THRESHOLD_M)
+            clear = sum(1 for r in group if _clear(r))
             rows.append(
                 {
                     "controller": controller,
@@ -219,17 +280,22 @@ def verdict_markdown(report: Mapping[str, Any]) -> str:
         "| scenario | mu | " + " | ".join(policies) + " |",
         "| --- | --- | " + " | ".join("---" for _ in policies) + " |",
     ]
-    for index, first in enumerate(cells["policies"][policies[0]]["cells"]):
+    by_key = {label: {(c["scenario"], c["mu"]): c for c in cells["policies"][label]["cells"]} for label in policies}
+    keys = list(dict.fromkeys(key for label in policies for key in by_key[label]))
+    for key in keys:
         texts = []
         for label in policies:
-            c = cells["policies"][label]["cells"][index]
-            text = f"success {_pct(c['success'])}; clear {_pct(c['clearance'])}"
-            texts.append(text if c["passed"] else f"**{text}**")
-        lines.append(f"| {first['scenario']} | {first['mu']:g} | " + " | ".join(texts) + " |")
+            c = by_key[label].get(key)
+            text = f"success {_pct(c['success'])}; clear {_pct(c['clearance'])}" if c else "n/a"
+            texts.append(text if c and c["passed"] else f"**{text}**")
+        lines.append(f"| {key[0]} | {key[1]:g} | " + " | ".join(texts) + " |")
     passed = [f"{cells['policies'][label]['passed']}/{cells['policies'][label]['cells_total']}" for label in policies]
     lines.append("| cells passed | | " + " | ".join(passed) + " |")
     lines += ["", "Over the seeds (mean +- std, population std):", ""]
-    lines += ["| scenario | mu | success | clearance >= 0.3 m | seeds |", "| --- | --- | --- | --- | --- |"]
+    lines += [
+        f"| scenario | mu | success | clearance >= {CLEARANCE_THRESHOLD_M:g} m | seeds |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for c in cells["cells"]:
         lines.append(
             f"| {c['scenario']} | {c['mu']:g} | {c['success']['mean']:.1%} +- {c['success']['std']:.1%} | "
@@ -238,8 +304,9 @@ def verdict_markdown(report: Mapping[str, Any]) -> str:
     lines += ["", f"## Lane-change time against the RMPCs (goal: ratio <= {LANE_CHANGE_RATIO_GOAL:g})", ""]
     lines.append(
         "Geometric mean of the paired ratio policy / reference of the time from the V2X warning to the completed lane "
-        "change, every mu pooled, with its bootstrap 95% interval and the number of pairs (episodes without a "
-        "completed lane change on either side are left out)."
+        "change, every mu pooled, [95% interval: bootstrap over the episode seeds], the pairs n (the episodes both "
+        "controllers completed successfully; the pairs left out, where either failed, after +) and the two-sided "
+        f"signed-rank p of the log ratios. The goal is met when the interval's upper end is <= {LANE_CHANGE_RATIO_GOAL:g}."
     )
     references = report["references"]
     lines += ["", "| policy | scenario | " + " | ".join(f"vs {ref}" for ref in references) + " | goal met |"]
@@ -249,14 +316,17 @@ def verdict_markdown(report: Mapping[str, Any]) -> str:
         for scenario in LANE_CHANGE_SCENARIOS:
             rows = [r for r in ratios if r["policy"] == policy and r["scenario"] == scenario]
             texts = [
-                f"{r['ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}] (n={r['n_pairs']})" if r["n_pairs"] else "n/a"
+                f"{r['ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}] (n={r['n_pairs']}+{r['n_excluded']}, p={r['p']:.2g})"
+                if r["n_pairs"]
+                else "n/a"
                 for r in rows
             ]
             met = "yes" if rows and all(r["met"] for r in rows) else "**no**"
             lines.append(f"| {policy} | {scenario} | " + " | ".join(texts) + f" | {met} |")
     lines += ["", "## Comfort and clearance with their intervals (every mu pooled)", ""]
     lines.append(
-        "Mean over the episodes [bootstrap 95% interval of the mean]; clearance share = episodes with a true-shape "
+        "Mean over the episodes [95% interval of the mean: bootstrap over the episode seeds]; clearance share = "
+        "episodes with a true-shape "
         f"clearance >= {CLEARANCE_THRESHOLD_M:g} m, k/n [exact 95% interval]. LC time over the episodes that completed it."
     )
     titles = [title for _key, title, _fmt in COMFORT_METRICS]
@@ -305,6 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed_policies": list(args.seeds),
         "rl_policies": rl_policies,
         "references": list(args.references),
+        "held_out": held_out(seeds),
         "seeds_text": f"{len(seeds)} benchmark seeds {seeds[0]}-{seeds[-1]} per cell" if seeds else "none",
         "cells": cell_verdicts(records, args.seeds),
         "lane_change_ratios": lane_change_ratios(records, rl_policies, args.references),
@@ -325,9 +396,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         ]
     )
     (args.out / "verdict.json").write_text(json.dumps(_json_safe(report), indent=1) + "\n")
-    (args.out / "verdict.md").write_text(
-        f"# RL policies judged on held-out seeds\n\nMade by `{command}` from the run's records.\n\n{text}"
+    title = (
+        "RL policies judged on held-out seeds"
+        if report["held_out"]
+        else "RL policies on seeds that include design seeds (no verdict)"
     )
+    (args.out / "verdict.md").write_text(f"# {title}\n\nMade by `{command}` from the run's records.\n\n{text}")
     print(text)
     return 0
 

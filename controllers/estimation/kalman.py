@@ -38,7 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from rmpc_env.model import VehicleParams, discretize, error_dynamics
-from rmpc_env.settings import ControlSettings
+from rmpc_env.settings import SPEED_TOLERANCE_MPS, ControlSettings
 from rmpc_env.spec import OBJECT_FEATURES, ROAD_CURVATURE_KEY, V2X, Ego, Obj, v2x_warning_on
 
 __all__ = [
@@ -267,17 +267,14 @@ class LateralKalmanEstimator:
         self._filter_objects(obs)
         return self._predicted(obs)
 
-    SPEED_TOLERANCE_MPS = 0.01
-    """Largest difference (m/s) between the observed ego speed and the settings' ``speed_mps`` the model is of."""
-
     def _check_speed(self, obs: Mapping[str, np.ndarray]) -> None:
         """Refuse an ego whose speed left the one the filter's model is designed at.
 
         :raises ValueError: ``obs["ego"]``'s ``vx`` differs from ``settings.speed_mps`` by more than
-            :data:`SPEED_TOLERANCE_MPS` (an ego under ``ego_speed_control="idm"``)
+            :data:`rmpc_env.settings.SPEED_TOLERANCE_MPS` (an ego under ``ego_speed_control="idm"``)
         """
         vx = float(np.asarray(obs["ego"])[Ego.VX])
-        if abs(vx - self.settings.speed_mps) > self.SPEED_TOLERANCE_MPS:
+        if abs(vx - self.settings.speed_mps) > SPEED_TOLERANCE_MPS:
             raise ValueError(
                 f"estimator='kalman' models the ego at its constant speed {self.settings.speed_mps:g} m/s, but it drives "
                 f"at {vx:.3g} m/s (ego_speed_control='idm' varies it); supported: ego_speed_control='constant', or "

@@ -33,7 +33,7 @@ from controllers.rl.external import detect_algorithm
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, TRANSLATED_VERSIONS, current_layout, observation_features
 from controllers.rl.loading import load_sb3_model, read_sb3_data, stored_bounds, stored_shape, stored_space_type
 from rmpc_env._optional import require
-from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of
+from rmpc_env.settings import DEFAULT_CONTROL, SPEED_TOLERANCE_MPS, ControlSettings, control_settings_of
 from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES, Ego
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy", "is_trained_model"]
@@ -58,9 +58,6 @@ DEFAULT_MODEL_PATH = Path(__file__).resolve().parent.parent / "policies" / "rl_p
 
 TRAINED_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC")
 """The stable-baselines3 algorithms of :func:`controllers.rl.train.train` (``TrainConfig.algorithm``), which RLPolicy loads."""
-
-SPEED_TOLERANCE_MPS = 0.01
-"""Largest difference (m/s) between the observed ego speed and the trained ``speed_mps`` a policy acts at."""
 
 STATS_MEMBER = "rmpc_rl.json"
 """Name of the zip member holding the normalization statistics and observation layout."""
@@ -282,12 +279,16 @@ class RLPolicy(BindablePolicy):
                 raise ValueError(f"observation[{key!r}] must be an array of numbers") from None
             if not finite:
                 raise ValueError(f"observation[{key!r}] contains NaN or inf values; the policy {self.path} needs finite ones")
+
+    def _check_speed(self, obs: Mapping[str, np.ndarray]) -> None:
+        """Refuse an observed ego speed away from the trained constant one (an ego under ``ego_speed_control="idm"``)."""
         trained_speed = self.control.get("speed_mps")
         if trained_speed is not None:
-            vx = np.asarray(obs["ego"], dtype=np.float64)[..., Ego.VX]
-            if np.any(np.abs(vx - float(trained_speed)) > SPEED_TOLERANCE_MPS):
+            vx = np.ravel(np.asarray(obs["ego"], dtype=np.float64)[..., Ego.VX])
+            off = np.flatnonzero(np.abs(vx - float(trained_speed)) > SPEED_TOLERANCE_MPS)
+            if off.size:
                 raise ValueError(
-                    f"the ego drives at {float(np.ravel(vx)[0]):.3g} m/s, the policy {self.path} was trained at the constant "
+                    f"the ego drives at {vx[off[0]]:.3g} m/s, the policy {self.path} was trained at the constant "
                     f"speed {float(trained_speed):g} m/s (ego_speed_control='idm' varies it); supported: "
                     "ego_speed_control='constant' at that speed"
                 )
@@ -363,6 +364,7 @@ class RLPolicy(BindablePolicy):
         obs = observation
         self._check_observation(obs)
         self._check_bound_env(obs, episode_start)
+        self._check_speed(obs)
         deterministic = self.deterministic if deterministic is None else bool(deterministic)
         features = self._normalize(observation_features(obs))
         action, self.diagnostics = timed_prediction(self.model, features, deterministic)
