@@ -22,24 +22,38 @@ PINNED = json.loads(PINNED_FILE.read_text())["episodes"]
 """Recorded by ``python tests/test_rl_layout.py`` (after shipping a new model; a layout change must not change it)."""
 
 
+def _drive_shipped(scenario: str, road_mu: float, seed: int, steps: int, features_step: int):
+    """rl-ppo on a seeded episode for up to ``steps`` steps: its actions (float32 as float), the feature
+    vector at ``features_step`` and the step the episode ended at (``None`` if it ran on)."""
+    env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": road_mu})
+    policy = controllers.make("rl-ppo")
+    obs, info = env.reset(seed=seed)
+    policy.reset(obs, info)
+    actions, features, ended = [], None, None
+    for step in range(steps):
+        if step == features_step:
+            features = observation_features(obs)
+        action = policy.act(obs)
+        actions.append(float(action[0]))
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            ended = step
+            break
+    env.close()
+    return actions, features, ended
+
+
 @pytest.mark.parametrize("episode", PINNED, ids=lambda e: f"{e['scenario']}-{e['road_mu']}-{e['seed']}")
 def test_shipped_policy_drives_the_pinned_episode_bit_identically(episode):
     """rl-ppo's action at every step of a seeded episode, and the feature vector the network
     sees at one step, equal those recorded before the observation layout changed."""
-    env = gym.make(ENV_ID, config={"scenario": episode["scenario"], "road_mu": episode["road_mu"]})
-    policy = controllers.make("rl-ppo")
-    obs, info = env.reset(seed=episode["seed"])
-    policy.reset(obs, info)
-    actions = []
-    for step in range(len(episode["actions"])):
-        if step == episode["features_step"]:
-            features = observation_features(obs)
-            assert features.dtype == np.float32
-            assert features.tolist() == episode["features"]
-        action = policy.act(obs)
-        actions.append(float(action[0]))
-        obs, _, terminated, truncated, _ = env.step(action)
-        assert not (terminated or truncated) or step == len(episode["actions"]) - 1
+    steps = len(episode["actions"])
+    actions, features, ended = _drive_shipped(
+        episode["scenario"], episode["road_mu"], episode["seed"], steps, episode["features_step"]
+    )
+    assert features is not None and features.dtype == np.float32
+    assert features.tolist() == episode["features"]
+    assert ended is None or ended == steps - 1
     assert actions == episode["actions"]
 
 
@@ -127,19 +141,8 @@ def record_pinned_episodes() -> None:
     """Write :data:`PINNED_FILE`: the shipped policy's actions over the pinned episodes and its features at one step."""
     episodes = []
     for scenario, road_mu, seed in (("aggressive", 0.5, 3), ("unexpected", 0.3, 7)):
-        env = gym.make(ENV_ID, config={"scenario": scenario, "road_mu": road_mu})
-        policy = controllers.make("rl-ppo")
-        obs, info = env.reset(seed=seed)
-        policy.reset(obs, info)
-        actions, features = [], []
-        for step in range(300):
-            if step == 60:
-                features = observation_features(obs).tolist()
-            action = policy.act(obs)
-            actions.append(float(action[0]))
-            obs, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                break
+        actions, features, _ended = _drive_shipped(scenario, road_mu, seed, steps=300, features_step=60)
+        assert features is not None
         episodes.append(
             {
                 "scenario": scenario,
@@ -147,7 +150,7 @@ def record_pinned_episodes() -> None:
                 "seed": seed,
                 "actions": actions,
                 "features_step": 60,
-                "features": features,
+                "features": features.tolist(),
             }
         )
     about = (
