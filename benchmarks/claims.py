@@ -74,6 +74,7 @@ __all__ = [
     "claims_verdicts",
     "clopper_pearson",
     "design_claims",
+    "episode_value",
     "paired_values",
     "robust_vs_nominal",
     "robust_vs_nominal_markdown",
@@ -217,7 +218,7 @@ class _Controllers:
 # ---------------------------------------------------------------- statistics
 
 
-def _value(record: Record, metric: str) -> float | None:
+def episode_value(record: Record, metric: str) -> float | None:
     """The episode's finite value of ``metric`` (bools as 0/1), or None."""
     metrics = record.get("metrics")
     if metric == FAILED:
@@ -260,7 +261,7 @@ def paired_values(
         out: dict[Key, float | None] = {}
         for r in records:
             if r["scenario"] in scenarios:
-                out[(str(r["scenario"]), float(r["mu"]), int(r["seed"]))] = _value(r, metric)
+                out[(str(r["scenario"]), float(r["mu"]), int(r["seed"]))] = episode_value(r, metric)
         return out
 
     va, vb = by_key(a), by_key(b)
@@ -346,7 +347,7 @@ def _checked_pairs(
             return None
     keys, x, y, unpaired = paired_values(a.records, b.records, metric, scenarios)
     row.update(n_pairs=len(keys), n_unpaired=unpaired, seeds=sorted({k[2] for k in keys}))
-    if not keys and metric != FAILED and not any(_value(r, metric) is not None for r in (*a.records, *b.records)):
+    if not keys and metric != FAILED and not any(episode_value(r, metric) is not None for r in (*a.records, *b.records)):
         row["note"] = f"the records have no {metric}"
         return None
     if len(keys) < MIN_PAIRS:
@@ -423,7 +424,7 @@ def _failure_counts(group: _Group, scenarios: Sequence[str]) -> dict[str, Any]:
     failed = sum(r.get("status") != "ok" or r.get("metrics") is None for r in records)
     collision = sum(bool((r.get("metrics") or {}).get("collision")) for r in records)
     offroad = sum(bool((r.get("metrics") or {}).get("offroad")) for r in records)
-    events = sum(_value(r, FAILED) == 1.0 for r in records)
+    events = sum(episode_value(r, FAILED) == 1.0 for r in records)
     low, high = clopper_pearson(events, len(records)) if records else (math.nan, math.nan)
     return {
         "episodes": len(records),
@@ -443,7 +444,7 @@ def _limit_counts(group: _Group, scenarios: Sequence[str]) -> dict[str, Any]:
     records = [r for r in group.records if r["scenario"] in scenarios]
     out: dict[str, Any] = {"episodes": len(records)}
     for metric in ("input_request_over_limit_steps", "rate_limit_steps"):
-        values = [v for r in records if (v := _value(r, metric)) is not None]
+        values = [v for r in records if (v := episode_value(r, metric)) is not None]
         out[metric] = {
             "episodes_with_data": len(values),
             "episodes_over_zero": sum(v > 0 for v in values),
@@ -534,7 +535,7 @@ def design_claims(records: Sequence[Record], design: str) -> list[dict[str, Any]
     table_i = {}
     for name in (*OFFLINE_FAMILY, "online"):
         group = c.get(name, design)
-        values = [v for r in group.records if (v := _value(r, metric)) is not None]
+        values = [v for r in group.records if (v := episode_value(r, metric)) is not None]
         ours = float(np.mean(values)) if values else None
         table_i[group.label] = {"ours_ms": ours, "paper_ms": PAPER_TABLE_I_MS[name], "episodes": len(values)}
     claims[-1]["table_i"] = table_i

@@ -36,7 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.claims import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CONFIDENCE, clopper_pearson, signed_rank_p
+from benchmarks.claims import (
+    BOOTSTRAP_RESAMPLES,
+    BOOTSTRAP_SEED,
+    CONFIDENCE,
+    clopper_pearson,
+    episode_value,
+    signed_rank_p,
+)
 from benchmarks.records import ResultsStore
 from benchmarks.report import RESULTS_FILE
 from benchmarks.statistics import ordered
@@ -72,17 +79,6 @@ COMFORT_METRICS: tuple[tuple[str, str, str], ...] = (
 """Per-episode metrics of the comfort and clearance table: (record metric, title, format)."""
 
 Record = Mapping[str, Any]
-
-
-def _metric(record: Record, key: str) -> float | None:
-    """A finite metric of an ``ok`` record, else ``None``."""
-    if record.get("status") != "ok":
-        return None
-    value = (record.get("metrics") or {}).get(key)
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
 
 
 def _succeeded(record: Record) -> bool:
@@ -194,14 +190,14 @@ def lane_change_ratios(records: Sequence[Record], policies: Sequence[str], refer
     """
     rows = []
     for policy in policies:
+        mine = {_key(r): r for r in records if r["controller"] == policy}
         for reference in references:
-            mine = {_key(r): r for r in records if r["controller"] == policy}
             theirs = {_key(r): r for r in records if r["controller"] == reference}
             for scenario in LANE_CHANGE_SCENARIOS:
                 keys = sorted(k for k in mine.keys() & theirs.keys() if k[0] == scenario)
                 pairs = []
                 for k in keys:
-                    x, y = _metric(mine[k], "time_to_complete_s"), _metric(theirs[k], "time_to_complete_s")
+                    x, y = episode_value(mine[k], "time_to_complete_s"), episode_value(theirs[k], "time_to_complete_s")
                     if _succeeded(mine[k]) and _succeeded(theirs[k]) and x and y and x > 0 and y > 0:
                         pairs.append((k[2], math.log(x / y)))
                 row: dict[str, Any] = {
@@ -236,7 +232,7 @@ def comfort_intervals(records: Sequence[Record], controllers: Sequence[str]) -> 
                 continue
             metrics: dict[str, Any] = {}
             for key, _title, _fmt in COMFORT_METRICS:
-                pairs = [(int(r["seed"]), v) for r in group if (v := _metric(r, key)) is not None]
+                pairs = [(int(r["seed"]), v) for r in group if (v := episode_value(r, key)) is not None]
                 values = np.array([v for _seed, v in pairs])
                 if values.size:
                     low, high = seed_bootstrap_mean_ci(values, np.array([seed for seed, _v in pairs]))
