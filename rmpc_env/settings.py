@@ -36,6 +36,7 @@ __all__ = [
     "SPEED_TOLERANCE_MPS",
     "ControlSettings",
     "control_settings_of",
+    "speed_departure",
 ]
 
 _NOISE_FIELDS: dict[str, str] = {
@@ -245,25 +246,22 @@ class ControlSettings(Mapping[str, Any]):
         :param where: the caller, for the message
         :raises ValueError: naming both values
         """
-        from rmpc_env.observation import SPEED_MAX_MPS
-        from rmpc_env.spec import OBJECT_FEATURES, Ego
+        from rmpc_env.spec import OBJECT_FEATURES
 
         if not isinstance(obs, Mapping) or "ego" not in obs or "objects" not in obs:
             return  # not the env's Dict observation: the policy's own check names what it needs
         ego = np.asarray(obs["ego"], dtype=np.float64)
         objects = np.asarray(obs["objects"])
         batched = ego.ndim == 2
-        normalized = self.observation_mode == "normalized"
-        speeds = (ego[..., EgoNormalized.VX] * SPEED_MAX_MPS if normalized else ego[..., Ego.VX]).reshape(-1)
         # the rows of object_rows(obs), without its refusal of a length that is no multiple of 8: the
         # count then differs from observation_objects and the message below names the shape
         rows = objects.shape[-1] / len(OBJECT_FEATURES) if objects.ndim >= 1 else 0
-        off = np.flatnonzero(~(np.abs(speeds - self.speed_mps) <= SPEED_TOLERANCE_MPS))
-        if off.size:
-            at = f" (sub-env {int(off[0])})" if batched else ""
+        off = speed_departure(obs, self.speed_mps, self.observation_mode)
+        if off is not None:
+            at = f" (sub-env {off[0]})" if batched else ""
             raise ValueError(
                 f"{where}: info[{CONTROL_INFO_KEY!r}]['speed_mps']={self.speed_mps:g} m/s contradicts the observation's "
-                f"ego speed obs['ego'][VX]={float(speeds[off[0]]):.6g} m/s{at} (tolerance {SPEED_TOLERANCE_MPS:g} m/s): "
+                f"ego speed obs['ego'][VX]={off[1]:.6g} m/s{at} (tolerance {SPEED_TOLERANCE_MPS:g} m/s): "
                 "the info is of another env than the observation"
             )
         if rows != self.observation_objects:
@@ -355,3 +353,21 @@ def control_settings_of(
     if obs is not None:
         settings.check_observation(obs, who)
     return settings
+
+
+def speed_departure(obs: Mapping[str, Any], speed_mps: float, observation_mode: str = "physical") -> tuple[int, float] | None:
+    """The first ego speed of ``obs`` that is not ``speed_mps`` within :data:`SPEED_TOLERANCE_MPS` (NaN included).
+
+    The speed is ``obs["ego"][Ego.VX]`` (``observation_mode="normalized"``: ``EgoNormalized.VX`` times
+    :data:`rmpc_env.observation.SPEED_MAX_MPS`); a batch (leading axis = sub-env) is read row by row.
+
+    :return: ``(row, speed)`` (row 0 for one observation; m/s), or ``None`` when every speed is ``speed_mps``
+    """
+    from rmpc_env.observation import SPEED_MAX_MPS
+    from rmpc_env.spec import Ego
+
+    ego = np.asarray(obs["ego"], dtype=np.float64)
+    normalized = observation_mode == "normalized"
+    speeds = (ego[..., EgoNormalized.VX] * SPEED_MAX_MPS if normalized else ego[..., Ego.VX]).reshape(-1)
+    off = np.flatnonzero(~(np.abs(speeds - speed_mps) <= SPEED_TOLERANCE_MPS))
+    return (int(off[0]), float(speeds[off[0]])) if off.size else None

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from rmpc_env.model import VehicleParams, discretize, error_dynamics
-from rmpc_env.settings import SPEED_TOLERANCE_MPS, ControlSettings
+from rmpc_env.settings import ControlSettings, speed_departure
 from rmpc_env.spec import OBJECT_FEATURES, ROAD_CURVATURE_KEY, V2X, Ego, Obj, v2x_warning_on
 
 __all__ = [
@@ -273,11 +273,11 @@ class LateralKalmanEstimator:
         :raises ValueError: ``obs["ego"]``'s ``vx`` differs from ``settings.speed_mps`` by more than
             :data:`rmpc_env.settings.SPEED_TOLERANCE_MPS` (an ego under ``ego_speed_control="idm"``)
         """
-        vx = float(np.asarray(obs["ego"])[Ego.VX])
-        if abs(vx - self.settings.speed_mps) > SPEED_TOLERANCE_MPS:
+        off = speed_departure(obs, self.settings.speed_mps)
+        if off is not None:
             raise ValueError(
                 f"estimator='kalman' models the ego at its constant speed {self.settings.speed_mps:g} m/s, but it drives "
-                f"at {vx:.3g} m/s (ego_speed_control='idm' varies it); supported: ego_speed_control='constant', or "
+                f"at {off[1]:.3g} m/s (ego_speed_control='idm' varies it); supported: ego_speed_control='constant', or "
                 "estimator=None"
             )
 

@@ -33,8 +33,8 @@ from controllers.rl.external import detect_algorithm
 from controllers.rl.features import FEATURES_VERSION, OBS_KEYS, TRANSLATED_VERSIONS, current_layout, observation_features
 from controllers.rl.loading import load_sb3_model, read_sb3_data, stored_bounds, stored_shape, stored_space_type
 from rmpc_env._optional import require
-from rmpc_env.settings import DEFAULT_CONTROL, SPEED_TOLERANCE_MPS, ControlSettings, control_settings_of
-from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES, Ego
+from rmpc_env.settings import DEFAULT_CONTROL, ControlSettings, control_settings_of, speed_departure
+from rmpc_env.spec import EGO_FEATURES, OBJECT_FEATURES, V2X_FEATURES
 
 __all__ = ["DEFAULT_MODEL_PATH", "STATS_MEMBER", "TRAINED_ALGORITHMS", "TRAINED_CONTROL", "RLPolicy", "is_trained_model"]
 
@@ -283,15 +283,15 @@ class RLPolicy(BindablePolicy):
     def _check_speed(self, obs: Mapping[str, np.ndarray]) -> None:
         """Refuse an observed ego speed away from the trained constant one (an ego under ``ego_speed_control="idm"``)."""
         trained_speed = self.control.get("speed_mps")
-        if trained_speed is not None:
-            vx = np.ravel(np.asarray(obs["ego"], dtype=np.float64)[..., Ego.VX])
-            off = np.flatnonzero(np.abs(vx - float(trained_speed)) > SPEED_TOLERANCE_MPS)
-            if off.size:
-                raise ValueError(
-                    f"the ego drives at {vx[off[0]]:.3g} m/s, the policy {self.path} was trained at the constant "
-                    f"speed {float(trained_speed):g} m/s (ego_speed_control='idm' varies it); supported: "
-                    "ego_speed_control='constant' at that speed"
-                )
+        if trained_speed is None:
+            return
+        off = speed_departure(obs, float(trained_speed))
+        if off is not None:
+            raise ValueError(
+                f"the ego drives at {off[1]:.3g} m/s, the policy {self.path} was trained at the constant "
+                f"speed {float(trained_speed):g} m/s (ego_speed_control='idm' varies it); supported: "
+                "ego_speed_control='constant' at that speed"
+            )
 
     def _normalize(self, features: np.ndarray) -> np.ndarray:
         return np.clip((features - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
