@@ -304,9 +304,7 @@ class HierarchicalPolicy(BindablePolicy):
                 f"(speed_mps={design.speed_mps:g}, speed_cell_mps={design.speed_cell_mps}, fixed by tracker= or the "
                 "speed_mps tracker option); build the policy without them to follow the ego's speed"
             )
-        cell = speed_cell(speed_mps)
-        options = {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
-        self.tracker = _cached_tracker(self.name, options)
+        self.tracker = _cached_tracker(self.name, self._cell_design_options(speed_cell(speed_mps)))
         self.tracker.reset()
 
     def prepare_speeds(self, low_mps: float, high_mps: float) -> None:
@@ -329,9 +327,11 @@ class HierarchicalPolicy(BindablePolicy):
         for cell in itertools.pairwise(SPEED_GRID_MPS):
             if cell[1] < lo or cell[0] > hi or _serves(design, 0.5 * (cell[0] + cell[1])):
                 continue
-            _cached_tracker(
-                self.name, {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
-            )
+            _cached_tracker(self.name, self._cell_design_options(cell))
+
+    def _cell_design_options(self, cell: tuple[float, float]) -> dict[str, Any]:
+        """The tracker options of the design for the speed cell ``cell`` (m/s): at its middle speed, over the cell."""
+        return {**self._design_options(self.Ts, self.limits, 0.5 * (cell[0] + cell[1])), "speed_cell_mps": cell}
 
     def _fit(self, settings: ControlSettings) -> None:
         """Design the planner and tracker for the env's ``settings`` or raise ``ValueError``."""
