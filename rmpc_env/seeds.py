@@ -27,11 +27,13 @@ DESIGN_SEED_USES: dict[str, tuple[int, ...]] = {
     "lambda = 0.99 (benchmarks.studies.lambda_study)": (0, 1),
     "the RL recipe: training sub-envs (seed + index, seeds 0-2, up to 8 sub-envs)": tuple(range(0, 11)),
     "the RL recipe and the shipped training seed (the median one): evaluations during training (seed + 10 000 000) "
-    "and after it (seed + 20 000 000)": (
+    "and after it (seed + 20 000 000 + episode, 50 episodes per cell)": (
         *range(10_000_000, 10_000_003),
-        *range(20_000_000, 20_000_003),
+        *range(20_000_000, 20_000_052),
     ),
     "the training seed of an earlier shipped RL model, chosen on an earlier RL benchmark run": tuple(range(100, 150)),
+    "the RL recipe's road-edge and friction-use terms, chosen on the earlier recipe's failures on an earlier RL "
+    "benchmark run": tuple(range(5000, 5050)),
 }
 """What each group of design seeds chose, and its seeds."""
 
@@ -57,6 +59,6 @@ SENSORS_SEEDS: tuple[int, ...] = tuple(range(4000, 4003))
 """Seeds of ``rmpc-bench run --preset sensors`` (held out): the sensor-noise and latency sweep."""
 
 
-RL_SEEDS: tuple[int, ...] = tuple(range(5000, 5050))
+RL_SEEDS: tuple[int, ...] = tuple(range(6000, 6050))
 """The RL run (``results/rl``, held out): 50 seeds per (scenario, mu) cell for every training seed's policy,
 the shipped one, its safety-filtered form and the RMPCs it is compared with."""

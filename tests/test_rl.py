@@ -18,7 +18,7 @@ from controllers import rl
 from controllers.rl import cli as rl_cli
 from controllers.rl.loading import load_normalizer
 from controllers.rl.train import normalizer_path
-from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, ENV_ID, Ego, Kind, Obj, object_rows
+from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, ENV_ID, GRAVITY_MPS2, Ego, Kind, Obj, object_rows
 
 TINY = dict(n_steps=256, batch_size=128, n_epochs=2, progress_bar=False, final_eval_episodes=0)
 
@@ -452,6 +452,84 @@ def test_features_give_the_road_and_the_target_lane_relative_to_the_ego():
     env.close()
 
 
+def test_road_edge_penalty_charges_the_bodys_last_margin_before_the_road_edge():
+    """Steering off the road on the target-lane side: 0 while the ego's body is more than the
+    margin inside the road, then weight * (1 - d / margin) of the body's distance d to the edge,
+    capped at the weight, until the centre leaves the road."""
+    config = {"scenario": "normal", "vehicles_count": 0}
+    shaped = rl.RoadEdgePenalty(gym.make(ENV_ID, config=config), weight=2.0, margin_m=0.5)
+    obs, _ = shaped.reset(seed=0)
+    y_min, y_max = (float(v) for v in obs["road"][-2:])
+    assert (y_min, y_max) == shaped.unwrapped.road_edges
+    penalties, terminated, info = [], False, {}
+    while not terminated:
+        action = np.array([-0.2 if len(penalties) < 10 else 0.0], dtype=np.float32)  # a constant heading to the right
+        obs, _, terminated, _, info = shaped.step(action)
+        y = float(obs["ego"][Ego.Y])
+        side = min(y - y_min, y_max - y) - 0.5 * EGO_WIDTH_M
+        assert info["road_edge_penalty"] == pytest.approx(2.0 * min(1.0, max(0.0, 1.0 - side / 0.5)), abs=1e-5)
+        penalties.append(info["road_edge_penalty"])
+    assert info["offroad"] and penalties[-1] == pytest.approx(2.0)  # past the edge: the whole weight
+    assert penalties[0] == 0.0 and 0.0 < min(p for p in penalties if p > 0) < 2.0
+    with pytest.raises(ValueError, match="road_edge_margin_m must be finite and > 0"):
+        rl.RewardShaping(road_edge_margin_m=0.0)
+    shaped.close()
+
+
+def test_friction_use_penalty_charges_the_band_below_the_friction_limit():
+    """A steering pulse at mu 0.3 takes the lateral acceleration to the limit: the term is
+    weight * (u - threshold) / (1 - threshold) of the share u = |a_y| / (mu g), 0 below the threshold;
+    the offline policy's lane change at mu 1 is never charged."""
+    config = {"scenario": "normal", "road_mu": 0.3, "vehicles_count": 0}
+    shaped = rl.FrictionUsePenalty(gym.make(ENV_ID, config=config), weight=2.0, threshold=0.8)
+    shaped.reset(seed=0)
+    shares, penalties = [], []
+    for k in range(40):
+        _, _, terminated, _, info = shaped.step(np.array([1.0 if k < 8 else 0.0], dtype=np.float32))
+        share = min(abs(info["lateral_acceleration_mps2"]) / (0.3 * GRAVITY_MPS2), 1.0)
+        assert info["friction_use_penalty"] == pytest.approx(2.0 * max(0.0, (share - 0.8) / 0.2))
+        shares.append(share)
+        penalties.append(info["friction_use_penalty"])
+        if terminated:
+            break
+    assert max(shares) > 0.95 and max(penalties) > 1.5 and penalties[0] == 0.0
+    offline = controllers.make("offline")
+    shaped = rl.FrictionUsePenalty(gym.make(ENV_ID, config={"scenario": "normal", "road_mu": 1.0}), weight=2.0, threshold=0.8)
+    obs, info = shaped.reset(seed=0)
+    offline.reset(obs, info)
+    for _ in range(120):
+        obs, _, _, _, info = shaped.step(offline.act(obs))
+        assert info["friction_use_penalty"] == 0.0
+    with pytest.raises(ValueError, match=r"friction_use_threshold must be in \(0, 1\)"):
+        rl.RewardShaping(friction_use_threshold=1.0)
+    with pytest.raises(ValueError, match="friction_use_penalty must be finite and >= 0"):
+        rl.TrainConfig(friction_use_penalty=-1.0)
+
+
+def test_reward_shaping_stacks_the_terms_of_nonzero_weight_in_order():
+    """The training env of the recipe applies every term of TrainConfig's non-zero weights, and
+    a weight of 0 leaves its wrapper out."""
+
+    def chain(env):
+        names = []
+        while isinstance(env, gym.Wrapper):
+            names.append(type(env).__name__)
+            env = env.env
+        return names
+
+    recipe = rl.make_wrapped_env(0, **rl.TrainConfig().env_kwargs())
+    penalties = [n for n in chain(recipe) if n.endswith("Penalty")]
+    assert penalties == [
+        "FrictionUsePenalty",
+        "RoadEdgePenalty",
+        "RearApproachPenalty",
+        "ClearancePenalty",
+        "PreWarningPenalty",
+    ]
+    assert [n for n in chain(rl.make_wrapped_env(0)) if n.endswith("Penalty")] == []
+    recipe.close()
+
+
 def test_clearance_penalty_charges_the_last_metre_before_contact_linearly():
     """Driving straight into the obstacle: 0 while the clearance is above the margin, then
     weight * (1 - d / margin) from the env's own true-shape clearance."""
@@ -476,7 +554,7 @@ def test_clearance_penalty_charges_the_last_metre_before_contact_linearly():
     with pytest.raises(ValueError, match="clearance margin must be finite and > 0"):
         rl.ClearancePenalty(gym.make(ENV_ID), margin_m=0.0)
     with pytest.raises(ValueError, match="clearance_penalty must be finite and >= 0"):
-        rl.make_env(0, clearance_penalty=-1.0)
+        rl.RewardShaping(clearance_penalty=-1.0)
     shaped.close()
     plain.close()
 
@@ -575,7 +653,7 @@ def test_rear_approach_penalty_charges_cutting_in_front_of_the_fast_vehicle():
     assert not any(charged[:15]) and all(charged[24:])
     assert rl.RearApproachPenalty.EGO_HALF_WIDTH_M == 0.5 * EGO_WIDTH_M  # the spec's ego, not a copy
     with pytest.raises(ValueError, match="rear_approach_time_gap_s must be finite and > 0"):
-        rl.make_env(0, rear_approach_time_gap_s=0.0)
+        rl.RewardShaping(rear_approach_time_gap_s=0.0)
     shaped.close()
 
 
@@ -634,7 +712,7 @@ def test_pedestrian_approach_penalty_charges_heading_for_the_pedestrian_not_pass
     charged = np.flatnonzero(charges > 0.0)
     assert charged.size >= 10 and charges.max() > 0.5 * weight and charges.max() <= weight
     with pytest.raises(ValueError, match="pedestrian_approach_time_gap_s must be finite and > 0"):
-        rl.make_env(0, pedestrian_approach_time_gap_s=0.0)
+        rl.RewardShaping(pedestrian_approach_time_gap_s=0.0)
     with pytest.raises(ValueError, match="pedestrian_approach_penalty must be finite and >= 0"):
         rl.TrainConfig(pedestrian_approach_penalty=-1.0)
 

@@ -64,6 +64,7 @@ def test_the_report_gives_mean_and_std_over_seeds_per_algorithm_and_cell(tmp_pat
     ppo = report["ppo"]
     # overall success per seed: mean over its cells; then mean and population std over seeds
     assert [r["success_rate"] for r in ppo["runs"]] == pytest.approx([0.95, 0.75])
+    assert [r["clearance_ok_rate"] for r in ppo["runs"]] == pytest.approx([0.475, 0.375])  # what ranks tied seeds
     assert ppo["success_rate"]["mean"] == pytest.approx(0.85) and ppo["success_rate"]["std"] == pytest.approx(0.1)
     aggressive = next(c for c in ppo["cells"] if c["scenario"] == "aggressive")
     assert aggressive["success_rate"]["mean"] == pytest.approx(0.8)
@@ -71,6 +72,7 @@ def test_the_report_gives_mean_and_std_over_seeds_per_algorithm_and_cell(tmp_pat
     assert aggressive["clearance_ok_rate"]["values"] == pytest.approx([0.45, 0.35])
     assert report["sac"]["success_rate"]["std"] == 0.0 and len(report["sac"]["runs"]) == 1
     text = (out / "training.md").read_text()
+    assert "| 0 | 1000 | 10 | 100 | 95.0% | 47.5% | 50 |" in text
     assert "PPO: 2 seeds, success 85.0% +- 10.0%" in text and "| aggressive | 0.3 | 80.0% +- 10.0%" in text
     png = (out / "learning_curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

@@ -80,10 +80,13 @@ RUN_NOTES: dict[str, str] = {
         "Held-out seeds (`rmpc_env.seeds.RL_SEEDS`), every scenario and mu. `ppo-seed0`, `ppo-seed1` and `ppo-seed2` "
         "are the policies of `rmpc-train-rl --seed S` with the default recipe for S = 0, 1, 2 (their models, "
         "metadata and learning curves are in `results/rl/seeds/`); `rl-ppo` is the shipped one of them, the "
-        "median seed of `rmpc-train-rl`'s own final evaluation (seeds the benchmark never uses); `rl-ppo-filtered` "
+        "median seed of `rmpc-train-rl`'s own final evaluation by success, then clearance share (seeds the benchmark "
+        "never uses); `rl-ppo-filtered` "
         "is it behind the safety filter. The verdict below (`results/rl/verdict/verdict.md`, "
         "`python -m benchmarks.studies.rl_verdict`) judges every seed in every cell against a 95% success and "
-        "clearance share, and the lane-change time against the RMPCs' paired by seed, with intervals."
+        "clearance share, and the lane-change time against the RMPCs' paired by seed, with intervals; "
+        "`results/rl/verdict/failures.md` (`python -m benchmarks.studies.rl_failures`) drives every failed RL "
+        "episode again and says how it ended. `results/rl/recipe-trials/` holds the trials that chose the recipe."
     ),
     "commonroad": (
         "The two files of `tests/data/commonroad/` (BSD-3, from commonroad-io's test data) replayed in the env "

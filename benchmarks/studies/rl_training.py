@@ -153,6 +153,7 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
                 entry[key] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "values": values}
             stats.append(entry)
         overall = [float(np.mean([row["success_rate"] for row in run.metadata["evaluation"]])) for run in group]
+        clear = [float(np.mean([row["clearance_ok_rate"] for row in run.metadata["evaluation"]])) for run in group]
         out[algorithm] = {
             "runs": [
                 {
@@ -163,6 +164,7 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
                     "training_time_s": run.metadata["training_time_s"],
                     "steps_per_s": run.metadata["steps_per_s"],
                     "success_rate": overall[i],
+                    "clearance_ok_rate": clear[i],
                     "episodes_per_cell": run.metadata["evaluation"][0]["episodes"],
                 }
                 for i, run in enumerate(group)
@@ -188,12 +190,13 @@ def summary_table(report: dict[str, Any]) -> str:
         lines += [
             f"## {algorithm.upper()}: {seeds}, success {_spread(entry['success_rate'], len(runs))} ({over} over all cells)",
             "",
-            "| seed | env steps | training time (s) | steps/s | success (all cells) | episodes per cell |",
-            "| --- | --- | --- | --- | --- | --- |",
+            "| seed | env steps | training time (s) | steps/s | success (all cells) | "
+            f"clearance >= {CLEARANCE_THRESHOLD_M} m (all cells) | episodes per cell |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
         ]
         lines += [
             f"| {r['seed']} | {r['total_timesteps']} | {r['training_time_s']:.0f} | {r['steps_per_s']:.0f} | "
-            f"{r['success_rate']:.1%} | {r['episodes_per_cell']} |"
+            f"{r['success_rate']:.1%} | {r['clearance_ok_rate']:.1%} | {r['episodes_per_cell']} |"
             for r in runs
         ]
         lines += [

@@ -56,10 +56,12 @@ __all__ = [
     "LANE_CHANGE_RATIO_GOAL",
     "LANE_CHANGE_SCENARIOS",
     "cell_verdicts",
+    "clear_of_road_users",
     "comfort_intervals",
     "lane_change_ratios",
     "main",
     "seed_bootstrap_mean_ci",
+    "succeeded",
     "verdict_markdown",
 ]
 
@@ -81,11 +83,12 @@ COMFORT_METRICS: tuple[tuple[str, str, str], ...] = (
 Record = Mapping[str, Any]
 
 
-def _succeeded(record: Record) -> bool:
+def succeeded(record: Record) -> bool:
+    """Whether the record is ``ok`` and its episode succeeded."""
     return record.get("status") == "ok" and bool((record.get("metrics") or {}).get("success"))
 
 
-def _clear(record: Record) -> bool:
+def clear_of_road_users(record: Record) -> bool:
     """Whether an ``ok`` record's clearance is at least the threshold (``inf``, no road user seen, is clear)."""
     value = (record.get("metrics") or {}).get("min_distance_m") if record.get("status") == "ok" else None
     return value is not None and float(value) >= CLEARANCE_THRESHOLD_M
@@ -147,8 +150,8 @@ def cell_verdicts(records: Sequence[Record], policies: Sequence[str]) -> dict[st
                 if not group:
                     continue
                 n = len(group)
-                success = sum(1 for r in group if _succeeded(r))
-                clear = sum(1 for r in group if _clear(r))
+                success = sum(1 for r in group if succeeded(r))
+                clear = sum(1 for r in group if clear_of_road_users(r))
                 row = {
                     "scenario": scenario,
                     "mu": mu,
@@ -198,7 +201,7 @@ def lane_change_ratios(records: Sequence[Record], policies: Sequence[str], refer
                 pairs = []
                 for k in keys:
                     x, y = episode_value(mine[k], "time_to_complete_s"), episode_value(theirs[k], "time_to_complete_s")
-                    if _succeeded(mine[k]) and _succeeded(theirs[k]) and x and y and x > 0 and y > 0:
+                    if succeeded(mine[k]) and succeeded(theirs[k]) and x and y and x > 0 and y > 0:
                         pairs.append((k[2], math.log(x / y)))
                 row: dict[str, Any] = {
                     "policy": policy,
@@ -239,7 +242,7 @@ def comfort_intervals(records: Sequence[Record], controllers: Sequence[str]) -> 
                     metrics[key] = {"mean": float(values.mean()), "low": low, "high": high, "n": int(values.size)}
                 else:
                     metrics[key] = {"mean": math.nan, "low": math.nan, "high": math.nan, "n": 0}
-            clear = sum(1 for r in group if _clear(r))
+            clear = sum(1 for r in group if clear_of_road_users(r))
             rows.append(
                 {
                     "controller": controller,

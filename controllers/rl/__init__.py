@@ -1,9 +1,10 @@
 """RL lane-change baseline: stable-baselines3 PPO (or SAC) on ``RmpcLaneChange-v0``.
 
 - :mod:`~controllers.rl.features`: the observation features (:class:`FeatureObservation`);
-- :mod:`~controllers.rl.wrappers`: the training distribution (:class:`EpisodeSampler`,
-  :class:`PreWarningPenalty`, :class:`ClearancePenalty`, :class:`RearApproachPenalty`) and
-  :func:`make_env`;
+- :mod:`~controllers.rl.wrappers`: the training distribution (:class:`EpisodeSampler`), the
+  RL-side reward terms (:class:`RewardShaping`: :class:`PreWarningPenalty`, :class:`ClearancePenalty`,
+  :class:`RearApproachPenalty`, :class:`PedestrianApproachPenalty`, :class:`RoadEdgePenalty`,
+  :class:`FrictionUsePenalty`) and :func:`make_env`;
 - :mod:`~controllers.rl.train`: :func:`train` with its :class:`TrainConfig`, :func:`save_model`;
 - :mod:`~controllers.rl.policy`: :class:`RLPolicy` (``controllers.make("rl-ppo", path=...)``);
 - :mod:`~controllers.rl.evaluation`: :func:`evaluate`;
@@ -27,11 +28,15 @@ from controllers.rl.train import (
     TRAIN_CLEARANCE_MARGIN_M,
     TRAIN_CLEARANCE_PENALTY,
     TRAIN_ENV_CONFIG,
+    TRAIN_FRICTION_USE_PENALTY,
+    TRAIN_FRICTION_USE_THRESHOLD,
     TRAIN_PEDESTRIAN_APPROACH_PENALTY,
     TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S,
     TRAIN_PREWARNING_PENALTY,
     TRAIN_REAR_APPROACH_PENALTY,
     TRAIN_REAR_APPROACH_TIME_GAP_S,
+    TRAIN_ROAD_EDGE_MARGIN_M,
+    TRAIN_ROAD_EDGE_PENALTY,
     TRAIN_ROAD_MUS,
     TRAIN_SCENARIOS,
     TRAIN_WARNING_TIME_S,
@@ -43,9 +48,12 @@ from controllers.rl.train import (
 from controllers.rl.wrappers import (
     ClearancePenalty,
     EpisodeSampler,
+    FrictionUsePenalty,
     PedestrianApproachPenalty,
     PreWarningPenalty,
     RearApproachPenalty,
+    RewardShaping,
+    RoadEdgePenalty,
     make_env,
     make_wrapped_env,
 )
@@ -62,21 +70,28 @@ __all__ = [
     "TRAIN_CLEARANCE_MARGIN_M",
     "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
+    "TRAIN_FRICTION_USE_PENALTY",
+    "TRAIN_FRICTION_USE_THRESHOLD",
     "TRAIN_PEDESTRIAN_APPROACH_PENALTY",
     "TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S",
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_REAR_APPROACH_PENALTY",
     "TRAIN_REAR_APPROACH_TIME_GAP_S",
+    "TRAIN_ROAD_EDGE_MARGIN_M",
+    "TRAIN_ROAD_EDGE_PENALTY",
     "TRAIN_ROAD_MUS",
     "TRAIN_SCENARIOS",
     "TRAIN_WARNING_TIME_S",
     "ClearancePenalty",
     "EpisodeSampler",
     "FeatureObservation",
+    "FrictionUsePenalty",
     "PedestrianApproachPenalty",
     "PreWarningPenalty",
     "RLPolicy",
     "RearApproachPenalty",
+    "RewardShaping",
+    "RoadEdgePenalty",
     "TrainConfig",
     "TrainingResult",
     "evaluate",

@@ -145,6 +145,32 @@ def parser() -> argparse.ArgumentParser:
         default=d.pedestrian_approach_time_gap_s,
         help="time gap (s) from which on the pedestrian approach penalty is 0 (default %(default)s)",
     )
+    p.add_argument(
+        "--road-edge-penalty",
+        type=_number(0.0),
+        default=d.road_edge_penalty,
+        help="RL-side penalty per step with the ego's body at a road edge, falling linearly to 0 at "
+        "--road-edge-margin inside the road, 0 = off (default %(default)s)",
+    )
+    p.add_argument(
+        "--road-edge-margin",
+        type=_number(0.0, lo_open=True),
+        default=d.road_edge_margin_m,
+        help="distance of the ego's body to a road edge from which on the road edge penalty is 0 (m, default %(default)s)",
+    )
+    p.add_argument(
+        "--friction-use-penalty",
+        type=_number(0.0),
+        default=d.friction_use_penalty,
+        help="RL-side penalty per step with the lateral acceleration at the friction limit road_mu * g, falling "
+        "linearly to 0 at --friction-use-threshold of it, 0 = off (default %(default)s)",
+    )
+    p.add_argument(
+        "--friction-use-threshold",
+        type=_number(0.0, 1.0, lo_open=True),
+        default=d.friction_use_threshold,
+        help="share of the friction limit from which on the friction use penalty is charged (default %(default)s)",
+    )
     p.add_argument("--n-steps", type=_integer(1), default=d.n_steps, help="rollout length per env (default %(default)s)")
     p.add_argument("--batch-size", type=_integer(1), default=d.batch_size)
     p.add_argument("--n-epochs", type=_integer(1), default=d.n_epochs)
@@ -200,6 +226,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         rear_approach_time_gap_s=args.rear_approach_time_gap,
         pedestrian_approach_penalty=args.pedestrian_approach_penalty,
         pedestrian_approach_time_gap_s=args.pedestrian_approach_time_gap,
+        road_edge_penalty=args.road_edge_penalty,
+        road_edge_margin_m=args.road_edge_margin,
+        friction_use_penalty=args.friction_use_penalty,
+        friction_use_threshold=args.friction_use_threshold,
         algorithm=args.algorithm,
         n_steps=args.n_steps,
         batch_size=args.batch_size,

@@ -11,12 +11,16 @@ Training distribution (the RL side; the evaluation uses the env's defaults and r
 each episode draws the scenario (a name repeated in ``scenarios`` is drawn more often),
 ``road_mu`` (likewise; :data:`TRAIN_ROAD_MUS`), and the V2X warning time in :data:`TRAIN_WARNING_TIME_S`; the env's own
 ``randomize_scenario`` draws the obstacle distance, the fast car and the pedestrian. The
-reward is the env's plus three RL-side terms of :mod:`controllers.rl.wrappers`:
+reward is the env's plus the RL-side terms of :mod:`controllers.rl.wrappers`
+(:meth:`TrainConfig.shaping`):
 :class:`~controllers.rl.wrappers.PreWarningPenalty` (leaving the ego lane before the warning
 costs; without it PPO starts the lane change before the warning because it sees the obstacle
 from the start), :class:`~controllers.rl.wrappers.ClearancePenalty` (closing within a margin of
-any road user costs) and :class:`~controllers.rl.wrappers.RearApproachPenalty` (cutting into
-the target lane in front of a faster car closing within a time gap costs).
+any road user costs), :class:`~controllers.rl.wrappers.RearApproachPenalty` (cutting into
+the target lane in front of a faster car closing within a time gap costs),
+:class:`~controllers.rl.wrappers.RoadEdgePenalty` (the body's last half metre before a road edge
+costs) and :class:`~controllers.rl.wrappers.FrictionUsePenalty` (a lateral acceleration above
+0.9 of the friction limit costs).
 
 Observation: the Dict observation goes through
 :func:`~controllers.rl.features.observation_features`, then through SB3's ``VecNormalize``
@@ -51,8 +55,8 @@ from controllers.rl.loading import export_normalizer
 from controllers.rl.policy import STATS_MEMBER, RLPolicy
 from controllers.rl.wrappers import (
     MONITOR_INFO_KEYWORDS,
+    RewardShaping,
     check_choices,
-    check_penalties,
     check_warning_range,
     make_env,
     make_wrapped_env,
@@ -65,11 +69,15 @@ __all__ = [
     "TRAIN_CLEARANCE_MARGIN_M",
     "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
+    "TRAIN_FRICTION_USE_PENALTY",
+    "TRAIN_FRICTION_USE_THRESHOLD",
     "TRAIN_PEDESTRIAN_APPROACH_PENALTY",
     "TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S",
     "TRAIN_PREWARNING_PENALTY",
     "TRAIN_REAR_APPROACH_PENALTY",
     "TRAIN_REAR_APPROACH_TIME_GAP_S",
+    "TRAIN_ROAD_EDGE_MARGIN_M",
+    "TRAIN_ROAD_EDGE_PENALTY",
     "TRAIN_ROAD_MUS",
     "TRAIN_SCENARIOS",
     "TRAIN_WARNING_TIME_S",
@@ -101,6 +109,14 @@ TRAIN_PEDESTRIAN_APPROACH_PENALTY: float = 0.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.PedestrianApproachPenalty` during training (per step)."""
 TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S: float = 2.0
 """Time gap of :class:`~controllers.rl.wrappers.PedestrianApproachPenalty` during training (s)."""
+TRAIN_ROAD_EDGE_PENALTY: float = 3.0
+"""Weight of the RL-side :class:`~controllers.rl.wrappers.RoadEdgePenalty` during training (per step at the edge)."""
+TRAIN_ROAD_EDGE_MARGIN_M: float = 0.5
+"""Margin of :class:`~controllers.rl.wrappers.RoadEdgePenalty` during training (m)."""
+TRAIN_FRICTION_USE_PENALTY: float = 3.0
+"""Weight of the RL-side :class:`~controllers.rl.wrappers.FrictionUsePenalty` during training (per step at the limit)."""
+TRAIN_FRICTION_USE_THRESHOLD: float = 0.9
+"""Threshold of :class:`~controllers.rl.wrappers.FrictionUsePenalty` during training (share of the friction limit)."""
 TRAIN_ENV_CONFIG: Mapping[str, Any] = {"randomize_scenario": True}
 """Env configuration of training: scenario parameters drawn per episode from the env's
 documented ranges (obstacle distance, warning time, fast car, pedestrian), so the policy
@@ -139,6 +155,13 @@ class TrainConfig:
     :param pedestrian_approach_penalty: weight of :class:`~controllers.rl.wrappers.PedestrianApproachPenalty`
         (0 = not applied; default :data:`TRAIN_PEDESTRIAN_APPROACH_PENALTY`)
     :param pedestrian_approach_time_gap_s: its time gap (s, default :data:`TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S`)
+    :param road_edge_penalty: weight of :class:`~controllers.rl.wrappers.RoadEdgePenalty`
+        (0 = not applied; default :data:`TRAIN_ROAD_EDGE_PENALTY`)
+    :param road_edge_margin_m: its margin (m, default :data:`TRAIN_ROAD_EDGE_MARGIN_M`)
+    :param friction_use_penalty: weight of :class:`~controllers.rl.wrappers.FrictionUsePenalty`
+        (0 = not applied; default :data:`TRAIN_FRICTION_USE_PENALTY`)
+    :param friction_use_threshold: its threshold (share of the friction limit, default
+        :data:`TRAIN_FRICTION_USE_THRESHOLD`)
     :param algorithm: ``"ppo"`` or ``"sac"`` (:data:`ALGORITHMS`); the fields below marked
         PPO or SAC apply to that algorithm only
     :param n_steps: PPO rollout length per env between updates
@@ -166,7 +189,7 @@ class TrainConfig:
     :raises ValueError: a value out of range (naming the option)
     """
 
-    total_timesteps: int = 1_000_000
+    total_timesteps: int = 2_000_000
     n_envs: int = 2
     seed: int = 0
     output_dir: str | os.PathLike = "runs/rl-ppo"
@@ -181,6 +204,10 @@ class TrainConfig:
     rear_approach_time_gap_s: float = TRAIN_REAR_APPROACH_TIME_GAP_S
     pedestrian_approach_penalty: float = TRAIN_PEDESTRIAN_APPROACH_PENALTY
     pedestrian_approach_time_gap_s: float = TRAIN_PEDESTRIAN_APPROACH_TIME_GAP_S
+    road_edge_penalty: float = TRAIN_ROAD_EDGE_PENALTY
+    road_edge_margin_m: float = TRAIN_ROAD_EDGE_MARGIN_M
+    friction_use_penalty: float = TRAIN_FRICTION_USE_PENALTY
+    friction_use_threshold: float = TRAIN_FRICTION_USE_THRESHOLD
     algorithm: str = "ppo"
     n_steps: int = 1024
     batch_size: int = 256
@@ -239,15 +266,11 @@ class TrainConfig:
             raise ValueError(f"env_config must be a mapping of env config keys, got {self.env_config!r}")
         if not self.net_arch or any(int(h) < 1 for h in self.net_arch):
             raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {list(self.net_arch)!r}")
-        check_penalties(
-            self.prewarning_penalty,
-            self.clearance_penalty,
-            self.clearance_margin_m,
-            self.rear_approach_penalty,
-            self.rear_approach_time_gap_s,
-            self.pedestrian_approach_penalty,
-            self.pedestrian_approach_time_gap_s,
-        )
+        self.shaping()  # refuses a bad weight, margin, time gap or threshold
+
+    def shaping(self) -> RewardShaping:
+        """The RL-side reward terms of this configuration (its fields of the same names)."""
+        return RewardShaping(**{f.name: getattr(self, f.name) for f in dataclasses.fields(RewardShaping)})
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~controllers.rl.wrappers.make_wrapped_env` (without the seed)."""
@@ -256,13 +279,7 @@ class TrainConfig:
             "road_mus": self.road_mus,
             "env_config": dict(self.env_config or {}),
             "warning_time_s": self.warning_time_s,
-            "prewarning_penalty": float(self.prewarning_penalty),
-            "clearance_penalty": float(self.clearance_penalty),
-            "clearance_margin_m": float(self.clearance_margin_m),
-            "rear_approach_penalty": float(self.rear_approach_penalty),
-            "rear_approach_time_gap_s": float(self.rear_approach_time_gap_s),
-            "pedestrian_approach_penalty": float(self.pedestrian_approach_penalty),
-            "pedestrian_approach_time_gap_s": float(self.pedestrian_approach_time_gap_s),
+            "shaping": self.shaping(),
         }
 
     def algorithm_kwargs(self) -> dict[str, Any]:
@@ -543,13 +560,7 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
         "road_mus": list(cfg.road_mus),
         "env_config": dict(cfg.env_config or {}),
         "warning_time_s": list(cfg.warning_time_s) if cfg.warning_time_s is not None else None,
-        "prewarning_penalty": cfg.prewarning_penalty,
-        "clearance_penalty": cfg.clearance_penalty,
-        "clearance_margin_m": cfg.clearance_margin_m,
-        "rear_approach_penalty": cfg.rear_approach_penalty,
-        "rear_approach_time_gap_s": cfg.rear_approach_time_gap_s,
-        "pedestrian_approach_penalty": cfg.pedestrian_approach_penalty,
-        "pedestrian_approach_time_gap_s": cfg.pedestrian_approach_time_gap_s,
+        **dataclasses.asdict(cfg.shaping()),
         "hyperparameters": {**cfg.algorithm_kwargs(), "net_arch": list(cfg.net_arch), "vec_normalize": dict(VEC_NORMALIZE)},
         "training_time_s": round(training_time_s, 1),
         "steps_per_s": round(model.num_timesteps / training_time_s, 1),

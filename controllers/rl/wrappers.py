@@ -2,20 +2,24 @@
 
 - :class:`EpisodeSampler` draws the scenario, ``road_mu`` and the V2X warning time per episode
   and reports ``info["is_success"]`` at the end of an episode;
-- :class:`RewardPenalty` is the base of the four RL-side reward terms below;
+- :class:`RewardPenalty` is the base of the six RL-side reward terms below, and
+  :class:`RewardShaping` their weights and scales (a weight of 0 leaves a term out);
 - :class:`PreWarningPenalty` adds the RL-side cost of leaving the ego lane before the warning;
 - :class:`ClearancePenalty` adds the RL-side cost of passing a road user closer than a margin;
 - :class:`RearApproachPenalty` adds the RL-side cost of entering the target lane in front of a
   road user that would reach the ego within a time gap;
 - :class:`PedestrianApproachPenalty` adds the RL-side cost of heading for a pedestrian ahead that
   the ego would reach within a time gap;
-- :func:`make_wrapped_env` stacks them with :class:`~controllers.rl.features.FeatureObservation`;
+- :class:`RoadEdgePenalty` adds the RL-side cost of the ego's body coming within a margin of a road edge;
+- :class:`FrictionUsePenalty` adds the RL-side cost of a lateral acceleration near the road's friction limit;
+- :func:`make_wrapped_env` stacks them (:meth:`RewardShaping.wrap`) with :class:`~controllers.rl.features.FeatureObservation`;
   :func:`make_env` returns a picklable factory of that env inside SB3's ``Monitor``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
@@ -28,6 +32,7 @@ from rmpc_env.spec import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
     ENV_ID,
+    GRAVITY_MPS2,
     ROAD_MUS,
     SCENARIOS,
     V2X,
@@ -42,12 +47,14 @@ __all__ = [
     "MONITOR_INFO_KEYWORDS",
     "ClearancePenalty",
     "EpisodeSampler",
+    "FrictionUsePenalty",
     "PedestrianApproachPenalty",
     "PreWarningPenalty",
     "RearApproachPenalty",
     "RewardPenalty",
+    "RewardShaping",
+    "RoadEdgePenalty",
     "check_choices",
-    "check_penalties",
     "check_warning_range",
     "make_env",
     "make_wrapped_env",
@@ -85,28 +92,6 @@ def check_warning_range(warning_time_s: Sequence[float] | None) -> tuple[float, 
     return low, high
 
 
-def check_penalties(
-    prewarning_penalty: float,
-    clearance_penalty: float,
-    clearance_margin_m: float,
-    rear_approach_penalty: float,
-    rear_approach_time_gap_s: float,
-    pedestrian_approach_penalty: float = 0.0,
-    pedestrian_approach_time_gap_s: float = 2.0,
-) -> None:
-    """Refuse a penalty weight that is not finite and >= 0, or a margin or time gap that is not finite and > 0."""
-    for name, value in (
-        ("prewarning_penalty", prewarning_penalty),
-        ("clearance_penalty", clearance_penalty),
-        ("rear_approach_penalty", rear_approach_penalty),
-        ("pedestrian_approach_penalty", pedestrian_approach_penalty),
-    ):
-        _check_weight(name, value)
-    _check_scale("clearance_margin_m", clearance_margin_m)
-    _check_scale("rear_approach_time_gap_s", rear_approach_time_gap_s)
-    _check_scale("pedestrian_approach_time_gap_s", pedestrian_approach_time_gap_s)
-
-
 def _check_weight(name: str, value: float) -> float:
     """``value`` as a float if finite and >= 0, else ``ValueError`` naming ``name``."""
     if not (np.isfinite(value) and value >= 0.0):
@@ -118,6 +103,13 @@ def _check_scale(name: str, value: float) -> float:
     """``value`` as a float if finite and > 0, else ``ValueError`` naming ``name``."""
     if not (np.isfinite(value) and value > 0.0):
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return float(value)
+
+
+def _check_share(name: str, value: float) -> float:
+    """``value`` as a float if in (0, 1), else ``ValueError`` naming ``name``."""
+    if not (np.isfinite(value) and 0.0 < value < 1.0):
+        raise ValueError(f"{name} must be in (0, 1), got {value!r}")
     return float(value)
 
 
@@ -351,61 +343,148 @@ class PedestrianApproachPenalty(RewardPenalty):
         return self.weight * max(0.0, 1.0 - tau / self.time_gap_s)
 
 
+class RoadEdgePenalty(RewardPenalty):
+    """RL-side reward term: keep the ego's body a margin inside the road.
+
+    Subtracts ``weight * min(1, max(0, 1 - d / margin_m))`` from the reward at every step, with
+    ``d`` the distance between the ego's side and the nearer road edge (``obs["road"]``'s last two
+    entries, m): its centre's distance minus half the ego's width, negative past the edge. Why:
+    the env ends an episode when the ego's centre leaves the road, and its lane term pays 0.5 per
+    step there still, so a policy returning to the target lane fast (after the pedestrian of
+    ``unexpected``) can overshoot it by a lane half-width and leave the road; this term charges
+    the last ``margin_m`` before the body reaches the edge. At the centre of a 4 m lane the body is
+    1.05 m from the edge. Evaluation uses the env's reward unchanged. The term is in
+    ``info["road_edge_penalty"]``.
+
+    :param env: an env with the ``RmpcLaneChange-v0`` physical Dict observation
+    :param weight: penalty per step with the body at (or past) the edge (>= 0)
+    :param margin_m: distance of the body to the edge from which on no penalty is charged (m, > 0)
+    """
+
+    info_key = "road_edge_penalty"
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, margin_m: float = 0.5) -> None:
+        super().__init__(env)
+        self.weight = _check_weight("road edge penalty weight", weight)
+        self.margin_m = _check_scale("road edge margin", margin_m)
+
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        road = np.asarray(obs["road"], dtype=float)
+        y = float(obs["ego"][Ego.Y])
+        side_m = min(y - float(road[-2]), float(road[-1]) - y) - 0.5 * EGO_WIDTH_M
+        return self.weight * min(1.0, max(0.0, 1.0 - side_m / self.margin_m))
+
+
+class FrictionUsePenalty(RewardPenalty):
+    """RL-side reward term: stay below the road's friction limit.
+
+    Subtracts ``weight * max(0, (u - threshold) / (1 - threshold))`` from the reward at every
+    step, with ``u = |a_y| / (road_mu * g)`` the share of the friction limit the ego's lateral
+    acceleration uses (``info["lateral_acceleration_mps2"]``, ``info["road_mu"]``; 1 when the tyres
+    saturate). Why: at ``road_mu`` 0.3 a policy that steers at the limit in the recovery after the
+    pedestrian of ``unexpected`` saturates the tyres, yaws far past its lane-change heading and spins off
+    the road or into traffic, while the RMPCs keep a margin to the limit; the term charges the band
+    between ``threshold`` and the limit. Evaluation uses the env's reward unchanged. The
+    term is in ``info["friction_use_penalty"]``.
+
+    :param env: an ``RmpcLaneChange-v0`` env (its info carries the lateral acceleration and ``road_mu``)
+    :param weight: penalty per step at the friction limit (>= 0)
+    :param threshold: friction share from which on the penalty is charged (in (0, 1))
+    """
+
+    info_key = "friction_use_penalty"
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, threshold: float = 0.9) -> None:
+        super().__init__(env)
+        self.weight = _check_weight("friction use penalty weight", weight)
+        self.threshold = _check_share("friction use threshold", threshold)
+
+    def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
+        used = abs(float(info["lateral_acceleration_mps2"])) / (float(info["road_mu"]) * GRAVITY_MPS2)
+        return self.weight * max(0.0, (min(used, 1.0) - self.threshold) / (1.0 - self.threshold))
+
+
+@dataclass(frozen=True)
+class RewardShaping:
+    """The RL-side reward terms of a training env, applied by :meth:`wrap` (a weight of 0 leaves its term out).
+
+    :param prewarning_penalty: weight of :class:`PreWarningPenalty`
+    :param clearance_penalty: weight of :class:`ClearancePenalty`
+    :param clearance_margin_m: its margin (m)
+    :param rear_approach_penalty: weight of :class:`RearApproachPenalty`
+    :param rear_approach_time_gap_s: its time gap (s)
+    :param pedestrian_approach_penalty: weight of :class:`PedestrianApproachPenalty`
+    :param pedestrian_approach_time_gap_s: its time gap (s)
+    :param road_edge_penalty: weight of :class:`RoadEdgePenalty`
+    :param road_edge_margin_m: its margin (m)
+    :param friction_use_penalty: weight of :class:`FrictionUsePenalty`
+    :param friction_use_threshold: its threshold (share of the friction limit)
+    :raises ValueError: a weight that is not finite and >= 0, a margin or time gap that is not
+        finite and > 0, or a threshold outside (0, 1) (naming the field)
+    """
+
+    prewarning_penalty: float = 0.0
+    clearance_penalty: float = 0.0
+    clearance_margin_m: float = 1.0
+    rear_approach_penalty: float = 0.0
+    rear_approach_time_gap_s: float = 2.0
+    pedestrian_approach_penalty: float = 0.0
+    pedestrian_approach_time_gap_s: float = 2.0
+    road_edge_penalty: float = 0.0
+    road_edge_margin_m: float = 0.5
+    friction_use_penalty: float = 0.0
+    friction_use_threshold: float = 0.9
+
+    def __post_init__(self) -> None:
+        weights = ("prewarning_penalty", "clearance_penalty", "rear_approach_penalty", "pedestrian_approach_penalty")
+        for name in (*weights, "road_edge_penalty", "friction_use_penalty"):
+            object.__setattr__(self, name, _check_weight(name, getattr(self, name)))
+        for name in ("clearance_margin_m", "rear_approach_time_gap_s", "pedestrian_approach_time_gap_s", "road_edge_margin_m"):
+            object.__setattr__(self, name, _check_scale(name, getattr(self, name)))
+        object.__setattr__(self, "friction_use_threshold", _check_share("friction_use_threshold", self.friction_use_threshold))
+
+    def wrap(self, env: gym.Env) -> gym.Env:
+        """``env`` inside the terms of non-zero weight, in the order of the fields."""
+        if self.prewarning_penalty > 0.0:
+            env = PreWarningPenalty(env, self.prewarning_penalty)
+        if self.clearance_penalty > 0.0:
+            env = ClearancePenalty(env, self.clearance_penalty, self.clearance_margin_m)
+        if self.rear_approach_penalty > 0.0:
+            env = RearApproachPenalty(env, self.rear_approach_penalty, self.rear_approach_time_gap_s)
+        if self.pedestrian_approach_penalty > 0.0:
+            env = PedestrianApproachPenalty(env, self.pedestrian_approach_penalty, self.pedestrian_approach_time_gap_s)
+        if self.road_edge_penalty > 0.0:
+            env = RoadEdgePenalty(env, self.road_edge_penalty, self.road_edge_margin_m)
+        if self.friction_use_penalty > 0.0:
+            env = FrictionUsePenalty(env, self.friction_use_penalty, self.friction_use_threshold)
+        return env
+
+
 def make_wrapped_env(
     seed: int | None = None,
     scenarios: Sequence[str] = SCENARIOS,
     road_mus: Sequence[float] = ROAD_MUS,
     env_config: Mapping[str, Any] | None = None,
     warning_time_s: tuple[float, float] | None = None,
-    prewarning_penalty: float = 0.0,
-    clearance_penalty: float = 0.0,
-    clearance_margin_m: float = 1.0,
-    rear_approach_penalty: float = 0.0,
-    rear_approach_time_gap_s: float = 2.0,
-    pedestrian_approach_penalty: float = 0.0,
-    pedestrian_approach_time_gap_s: float = 2.0,
+    shaping: RewardShaping | None = None,
 ) -> gym.Env:
-    """One training env: ``RmpcLaneChange-v0`` -> :class:`EpisodeSampler` ->
-    (:class:`PreWarningPenalty`) -> (:class:`ClearancePenalty`) -> (:class:`RearApproachPenalty`) ->
-    (:class:`PedestrianApproachPenalty`) -> :class:`~controllers.rl.features.FeatureObservation`.
+    """One training env: ``RmpcLaneChange-v0`` -> :class:`EpisodeSampler` -> the terms of
+    ``shaping`` (:meth:`RewardShaping.wrap`) -> :class:`~controllers.rl.features.FeatureObservation`.
 
     :param seed: seed of the episode draws (the env itself is seeded at its first reset)
     :param scenarios: scenarios drawn per episode
     :param road_mus: road adhesion values drawn per episode
     :param env_config: extra env configuration (the scenario and ``road_mu`` are drawn)
     :param warning_time_s: range of the warning-time draw (s), see :class:`EpisodeSampler`
-    :param prewarning_penalty: weight of :class:`PreWarningPenalty`, 0 = not applied
-    :param clearance_penalty: weight of :class:`ClearancePenalty`, 0 = not applied
-    :param clearance_margin_m: margin of :class:`ClearancePenalty` (m)
-    :param rear_approach_penalty: weight of :class:`RearApproachPenalty`, 0 = not applied
-    :param rear_approach_time_gap_s: time gap of :class:`RearApproachPenalty` (s)
-    :param pedestrian_approach_penalty: weight of :class:`PedestrianApproachPenalty`, 0 = not applied
-    :param pedestrian_approach_time_gap_s: time gap of :class:`PedestrianApproachPenalty` (s)
+    :param shaping: the RL-side reward terms (default: none, the env's reward)
     """
     import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    check_penalties(
-        prewarning_penalty,
-        clearance_penalty,
-        clearance_margin_m,
-        rear_approach_penalty,
-        rear_approach_time_gap_s,
-        pedestrian_approach_penalty,
-        pedestrian_approach_time_gap_s,
-    )
     config = dict(env_config or {})
     env = gym.make(ENV_ID, config=config) if config else gym.make(ENV_ID)
     env = EpisodeSampler(env, scenarios, road_mus, check_warning_range(warning_time_s), seed=seed)
-    if prewarning_penalty > 0.0:
-        env = PreWarningPenalty(env, float(prewarning_penalty))
-    if clearance_penalty > 0.0:
-        env = ClearancePenalty(env, float(clearance_penalty), float(clearance_margin_m))
-    if rear_approach_penalty > 0.0:
-        env = RearApproachPenalty(env, float(rear_approach_penalty), float(rear_approach_time_gap_s))
-    if pedestrian_approach_penalty > 0.0:
-        env = PedestrianApproachPenalty(env, float(pedestrian_approach_penalty), float(pedestrian_approach_time_gap_s))
-    return FeatureObservation(env)
+    return FeatureObservation((shaping or RewardShaping()).wrap(env))
 
 
 def _monitored_env(**kwargs: Any) -> gym.Env:
@@ -421,13 +500,7 @@ def make_env(
     road_mus: Sequence[float] = ROAD_MUS,
     env_config: Mapping[str, Any] | None = None,
     warning_time_s: tuple[float, float] | None = None,
-    prewarning_penalty: float = 0.0,
-    clearance_penalty: float = 0.0,
-    clearance_margin_m: float = 1.0,
-    rear_approach_penalty: float = 0.0,
-    rear_approach_time_gap_s: float = 2.0,
-    pedestrian_approach_penalty: float = 0.0,
-    pedestrian_approach_time_gap_s: float = 2.0,
+    shaping: RewardShaping | None = None,
 ) -> Callable[[], gym.Env]:
     """Picklable factory (for ``SubprocVecEnv``) of :func:`make_wrapped_env` inside SB3's ``Monitor``.
 
@@ -435,15 +508,6 @@ def make_env(
     once, not in a subprocess).
     """
     scenarios, road_mus = check_choices(scenarios, road_mus)
-    check_penalties(
-        prewarning_penalty,
-        clearance_penalty,
-        clearance_margin_m,
-        rear_approach_penalty,
-        rear_approach_time_gap_s,
-        pedestrian_approach_penalty,
-        pedestrian_approach_time_gap_s,
-    )
     return partial(
         _monitored_env,
         seed=seed,
@@ -451,11 +515,5 @@ def make_env(
         road_mus=road_mus,
         env_config=dict(env_config or {}),
         warning_time_s=check_warning_range(warning_time_s),
-        prewarning_penalty=float(prewarning_penalty),
-        clearance_penalty=float(clearance_penalty),
-        clearance_margin_m=float(clearance_margin_m),
-        rear_approach_penalty=float(rear_approach_penalty),
-        rear_approach_time_gap_s=float(rear_approach_time_gap_s),
-        pedestrian_approach_penalty=float(pedestrian_approach_penalty),
-        pedestrian_approach_time_gap_s=float(pedestrian_approach_time_gap_s),
+        shaping=shaping,
     )

@@ -1,7 +1,9 @@
-"""Final evaluations of the recipe-trial runs beside today's recipe, per scenario x mu.
+"""Final evaluations of the recipe-trial runs beside an earlier recipe's, per scenario x mu.
 
-Reads ``earlier-recipe-training.json`` (the earlier recipe, per seed: the ``results/rl/training/training.json`` it was trained for) and the ``rl_ppo.json`` of each run
-directory given (the trial), and prints one markdown table per seed present in both:
+Reads the earlier recipe, per seed: by default ``earlier-recipe-training.json`` (the
+``results/rl/training/training.json`` it was trained for), or with ``--baseline DIR [DIR ...] --``
+the ``rl_ppo.json`` of those run directories; and the ``rl_ppo.json`` of each run directory given
+(the trial), and prints one markdown table per seed present in both:
 success / collision / off-road / clearance >= 0.3 m.
 
 Run: ``python results/rl/recipe-trials/compare.py results/rl/recipe-trials/ppo-s0 ...``
@@ -19,8 +21,18 @@ TODAY = Path(__file__).resolve().parent / "earlier-recipe-training.json"
 METRICS = ("success_rate", "collision_rate", "offroad_rate", "clearance_ok_rate")
 
 
+BASELINES: list[str] = []
+"""Run directories of the earlier recipe (``--baseline``); empty: :data:`TODAY`."""
+
+
 def today_cells(seed: int) -> dict[tuple[str, float], dict[str, float]]:
-    """Today's recipe, seed ``seed``: ``{(scenario, mu): {metric: rate}}``."""
+    """The earlier recipe, seed ``seed``: ``{(scenario, mu): {metric: rate}}``."""
+    for run_dir in BASELINES:
+        meta = json.loads((Path(run_dir) / "rl_ppo.json").read_text())
+        if meta["seed"] == seed:
+            return {(c["scenario"], float(c["road_mu"])): {m: c[m] for m in METRICS} for c in meta["evaluation"]}
+    if BASELINES:
+        raise SystemExit(f"no --baseline run of seed {seed}")
     ppo = json.loads(TODAY.read_text())["ppo"]
     index = [run["seed"] for run in ppo["runs"]].index(seed)
     return {(c["scenario"], float(c["road_mu"])): {m: c[m]["values"][index] for m in METRICS} for c in ppo["cells"]}
@@ -74,6 +86,11 @@ def summary(run_dirs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
-    if len(sys.argv) > 2:
-        summary(sys.argv[1:])
+    args = sys.argv[1:]
+    if args[:1] == ["--baseline"]:
+        end = args.index("--")
+        BASELINES.extend(args[1:end])
+        args = args[end + 1 :]
+    main(args)
+    if len(args) > 1:
+        summary(args)
