@@ -3,7 +3,7 @@
 A seed that chose anything (a design direction, a scale, a weight, ``lambda``, an RL recipe or the
 training seed to ship) is listed in :data:`DESIGN_SEED_USES` and is never used to report a result;
 the benchmark's reported runs (:data:`DEFAULT_SEEDS`, :data:`STRESS_SEEDS`, :data:`CLAIMS_SEEDS`) use seeds
-disjoint from them (``tests/test_seeds.py`` fails if they intersect). A seed of ``env.reset(seed=...)``
+disjoint from them (``tests/test_designs.py`` fails if they intersect). A seed of ``env.reset(seed=...)``
 draws the scenario, the traffic and the plant's stiffness.
 """
 
@@ -32,7 +32,7 @@ DESIGN_SEED_USES: dict[str, tuple[int, ...]] = {
         *range(20_000_000, 20_000_052),
     ),
     "the training seed of an earlier shipped RL model, chosen on an earlier RL benchmark run": tuple(range(100, 150)),
-    "the RL recipe's road-edge and friction-use terms, chosen on the earlier recipe's failures on an earlier RL "
+    "the RL recipe's road-edge and friction-use terms, chosen on the failures of the 1e6-step recipe without them on an RL "
     "benchmark run": tuple(range(5000, 5050)),
 }
 """What each group of design seeds chose, and its seeds."""

@@ -479,7 +479,7 @@ def test_road_edge_penalty_charges_the_bodys_last_margin_before_the_road_edge():
 def test_friction_use_penalty_charges_the_band_below_the_friction_limit():
     """A steering pulse at mu 0.3 takes the lateral acceleration to the limit: the term is
     weight * (u - threshold) / (1 - threshold) of the share u = |a_y| / (mu g), 0 below the threshold;
-    the offline policy's lane change at mu 1 is never charged."""
+    the offline policy's normal lane change at mu 0.3 is never charged at the recipe's threshold."""
     config = {"scenario": "normal", "road_mu": 0.3, "vehicles_count": 0}
     shaped = rl.FrictionUsePenalty(gym.make(ENV_ID, config=config), weight=2.0, threshold=0.8)
     shaped.reset(seed=0)
@@ -493,8 +493,8 @@ def test_friction_use_penalty_charges_the_band_below_the_friction_limit():
         if terminated:
             break
     assert max(shares) > 0.95 and max(penalties) > 1.5 and penalties[0] == 0.0
-    offline = controllers.make("offline")
-    shaped = rl.FrictionUsePenalty(gym.make(ENV_ID, config={"scenario": "normal", "road_mu": 1.0}), weight=2.0, threshold=0.8)
+    offline = controllers.make("offline")  # its normal lane change at mu 0.3 peaks below 0.9 of the limit
+    shaped = rl.FrictionUsePenalty(gym.make(ENV_ID, config={"scenario": "normal", "road_mu": 0.3}), weight=2.0, threshold=0.9)
     obs, info = shaped.reset(seed=0)
     offline.reset(obs, info)
     for _ in range(120):
@@ -528,6 +528,32 @@ def test_reward_shaping_stacks_the_terms_of_nonzero_weight_in_order():
     ]
     assert [n for n in chain(rl.make_wrapped_env(0)) if n.endswith("Penalty")] == []
     recipe.close()
+    shaping = rl.RewardShaping(
+        prewarning_penalty=1.5,
+        clearance_penalty=2.5,
+        clearance_margin_m=1.25,
+        rear_approach_penalty=3.5,
+        rear_approach_time_gap_s=2.75,
+        pedestrian_approach_penalty=4.5,
+        pedestrian_approach_time_gap_s=1.75,
+        road_edge_penalty=5.5,
+        road_edge_margin_m=0.75,
+        friction_use_penalty=6.5,
+        friction_use_threshold=0.8,
+    )
+    env = shaping.wrap(gym.make(ENV_ID))
+    found = {}
+    while isinstance(env, gym.Wrapper):
+        found[type(env).__name__] = {
+            k: v for k, v in vars(env).items() if k in ("weight", "margin_m", "time_gap_s", "threshold")
+        }
+        env = env.env
+    assert found["PreWarningPenalty"] == {"weight": 1.5}
+    assert found["ClearancePenalty"] == {"weight": 2.5, "margin_m": 1.25}
+    assert found["RearApproachPenalty"] == {"weight": 3.5, "time_gap_s": 2.75}
+    assert found["PedestrianApproachPenalty"] == {"weight": 4.5, "time_gap_s": 1.75}
+    assert found["RoadEdgePenalty"] == {"weight": 5.5, "margin_m": 0.75}
+    assert found["FrictionUsePenalty"] == {"weight": 6.5, "threshold": 0.8}
 
 
 def test_clearance_penalty_charges_the_last_metre_before_contact_linearly():
@@ -742,3 +768,14 @@ def test_the_rl_policy_refuses_an_ego_whose_speed_left_the_trained_one():
     with pytest.raises(ValueError, match=r"drives at 12 m/s, the policy .* trained at the constant speed 15 m/s"):
         policy.act(slower)
     env.close()
+
+
+@pytest.mark.parametrize("value", ["0", "1", "1.5", "nan"])
+def test_the_cli_refuses_a_friction_use_threshold_outside_the_open_unit_interval(value, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        rl_cli.parser().parse_args(["--friction-use-threshold", value])
+    assert exit_.value.code == 2
+    assert f"invalid value '{value}': expected a finite number in (0, 1)" in capsys.readouterr().err
+    args = rl_cli.parser().parse_args(["--friction-use-threshold", "0.95", "--road-edge-margin", "0.25"])
+    config = rl_cli.config_from_args(args)
+    assert config.shaping().friction_use_threshold == 0.95 and config.shaping().road_edge_margin_m == 0.25

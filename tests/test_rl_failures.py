@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 pytest.importorskip("stable_baselines3")
@@ -31,11 +33,18 @@ def test_a_failed_episode_is_driven_again_and_classified_by_its_end():
     assert "| rl-ppo | normal | 1 | 0 | collision |" in text and "| rl-ppo | 1 | collision 1 |" in text
 
 
-def test_a_re_driven_episode_that_ends_otherwise_than_its_record_is_refused():
+@pytest.mark.parametrize(("metric", "change"), [("steps", lambda v: v + 1), ("collision", lambda v: not v)])
+def test_a_re_driven_episode_that_ends_otherwise_than_its_record_is_refused(metric, change):
     record = _record()
-    record["metrics"]["steps"] += 1
-    with pytest.raises(ValueError, match=r"ran .* steps, its record .*: is .* the model of that run"):
+    record["metrics"][metric] = change(record["metrics"][metric])
+    with pytest.raises(ValueError, match=r"ran .* steps .*, its record .*: is .* the model of that run"):
         rl_failures.classify(record, DEFAULT_MODEL_PATH)
+
+
+def test_a_label_without_records_in_the_run_is_refused(tmp_path):
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(_record()) + "\n")
+    with pytest.raises(ValueError, match="has no records of ppo-seed3"):
+        rl_failures.failures(tmp_path, {"rl-ppo": DEFAULT_MODEL_PATH, "ppo-seed3": DEFAULT_MODEL_PATH})
 
 
 def test_friction_shares_are_each_controllers_largest_over_its_episodes():

@@ -128,6 +128,8 @@ STUDY_OUTPUTS: dict[str, str] = {
     "hero_image": "its output: `docs/assets/unexpected.png`, the README's picture",
     "rl_training": "its output: `results/rl/training/`, on the results page",
     "rl_verdict": "its output: `results/rl/verdict/`, on the results page",
+    "rl_failures": "its outputs: `results/rl/verdict/failures.md` and "
+    "`results/rl/recipe-trials/recipe-1e6-heldout/failures.md`, on the results page",
     "visited_directions": "its output: the design directions file of `controllers.rmpc.visited_directions`",
 }
 """Where the studies that write elsewhere than ``results/studies/`` keep their output."""

@@ -16,8 +16,9 @@ what happened:
 A second table gives, from the records alone, every controller's largest friction share per
 scenario (``max_lateral_acceleration_mps2 / (mu g)``, the largest over its episodes and ``mu``).
 
-A re-driven episode must end as its record did (same step count and outcome); a mismatch is
-refused, since the table would then describe another episode.
+A re-driven episode must end as its record did (same step count, collision, off-road and
+success); a mismatch is refused, since the table would then describe another episode. So is a
+label without records in the run.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ def _failed(record: Mapping[str, Any]) -> bool:
 def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
     """Drive ``record``'s episode again with the model at ``model_path`` and classify its end.
 
-    :raises ValueError: the re-driven episode ends after another number of steps than the record's
+    :raises ValueError: the re-driven episode ends otherwise than the record's (steps, collision,
+        off-road or success)
     """
     from controllers.rl import RLPolicy
 
@@ -97,10 +99,14 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
         share = max(share, abs(info["lateral_acceleration_mps2"]) / (float(record["mu"]) * GRAVITY_MPS2))
         edge = min(edge, y - y_min if target_low else y_max - y)
     env.close()
-    if steps != int(record["metrics"]["steps"]):
+    metrics = record["metrics"]
+    again = (steps, bool(info["crashed"]), bool(info["offroad"]), bool(info["is_success"]))
+    recorded = (int(metrics["steps"]), bool(metrics["collision"]), bool(metrics["offroad"]), bool(metrics["success"]))
+    if again != recorded:
         raise ValueError(
             f"{record['controller']} {record['scenario']} mu {record['mu']} seed {record['seed']}: the re-driven episode "
-            f"ran {steps} steps, its record {record['metrics']['steps']}: is {model_path} the model of that run?"
+            f"ran {steps} steps (collision, off-road, success: {again[1:]}), its record {recorded[0]} "
+            f"({recorded[1:]}): is {model_path} the model of that run?"
         )
     if info["crashed"]:
         end = "collision"
@@ -125,8 +131,16 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
 
 
 def failures(run: str | Path, models: Mapping[str, str | Path]) -> list[Failure]:
-    """Every failed episode of the labels of ``models`` in ``run``, re-driven (:func:`classify`)."""
-    chosen = [r for r in _records(run) if r["controller"] in models and _failed(r)]
+    """Every failed episode of the labels of ``models`` in ``run``, re-driven (:func:`classify`).
+
+    :raises ValueError: a label of ``models`` without records in ``run``, or a re-driven episode that
+        ends otherwise than its record
+    """
+    records = _records(run)
+    missing = sorted(set(models) - {str(r["controller"]) for r in records})
+    if missing:
+        raise ValueError(f"{run} has no records of {', '.join(missing)}")
+    chosen = [r for r in records if r["controller"] in models and _failed(r)]
     chosen.sort(key=lambda r: (r["controller"], r["scenario"], -float(r["mu"]), int(r["seed"])))
     return [classify(record, models[record["controller"]]) for record in chosen]
 

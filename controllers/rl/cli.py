@@ -42,16 +42,19 @@ def _integer(minimum: int):
     return parse
 
 
-def _number(lo: float, hi: float = math.inf, lo_open: bool = False):
-    """An argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``)."""
-    bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
+def _number(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False):
+    """An argparse type: a finite number in ``[lo, hi]`` (``(lo`` if ``lo_open``, ``hi)`` if ``hi_open``)."""
+    closing = ")" if hi_open else "]"
+    bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{closing}" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             value = math.nan
-        if not (math.isfinite(value) and (lo < value if lo_open else lo <= value) and value <= hi):
+        if not (
+            math.isfinite(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
+        ):
             raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a finite number in {bounds}")
         return value
 
@@ -167,7 +170,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--friction-use-threshold",
-        type=_number(0.0, 1.0, lo_open=True),
+        type=_number(0.0, 1.0, lo_open=True, hi_open=True),
         default=d.friction_use_threshold,
         help="share of the friction limit from which on the friction use penalty is charged (default %(default)s)",
     )

@@ -348,10 +348,11 @@ class RoadEdgePenalty(RewardPenalty):
 
     Subtracts ``weight * min(1, max(0, 1 - d / margin_m))`` from the reward at every step, with
     ``d`` the distance between the ego's side and the nearer road edge (``obs["road"]``'s last two
-    entries, m): its centre's distance minus half the ego's width, negative past the edge. Why:
-    the env ends an episode when the ego's centre leaves the road, and its lane term pays 0.5 per
-    step there still, so a policy returning to the target lane fast (after the pedestrian of
-    ``unexpected``) can overshoot it by a lane half-width and leave the road; this term charges
+    entries, m): its centre's distance minus half the ego's width (the body's extent at zero
+    heading), negative past the edge. Why: the env ends an episode when the ego's centre leaves the
+    road, and its lane term still pays half its weight per step there, so a policy returning to the
+    target lane fast (after the pedestrian of ``unexpected``) can overshoot it by a lane half-width
+    and leave the road; this term charges
     the last ``margin_m`` before the body reaches the edge. At the centre of a 4 m lane the body is
     1.05 m from the edge. Evaluation uses the env's reward unchanged. The term is in
     ``info["road_edge_penalty"]``.
