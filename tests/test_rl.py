@@ -255,6 +255,8 @@ def test_bad_arguments_raise_value_errors(tmp_path):
         rl.EpisodeSampler(gym.make(ENV_ID), warning_time_s=(2.0, 1.0))
     with pytest.raises(ValueError, match="road_mu must be in"):
         rl.make_env(0, road_mus=(0.0,))
+    with pytest.raises(ValueError, match="shaping must be a RewardShaping or None, got dict"):
+        rl.make_env(0, shaping={"clearance_penalty": 1.0})
     with pytest.raises(ValueError, match="n_envs must be an integer >= 1"):
         rl.train(total_timesteps=10, n_envs=0, output_dir=tmp_path)
 

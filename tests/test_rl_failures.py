@@ -28,6 +28,7 @@ def test_a_failed_episode_is_driven_again_and_classified_by_its_end():
     assert not record["metrics"]["success"] and record["metrics"]["collision"]  # it holds its lane into the obstacle
     found = rl_failures.classify(record, DEFAULT_MODEL_PATH)
     assert found.end == "collision" and found.steps == record["metrics"]["steps"]
+    assert found.nearest_road_user == "obstacle"  # the broken-down car in its lane
     assert found.peak_heading_rad < 0.1 and found.target_edge_distance_m > 3.0  # it never left its lane
     text = rl_failures.markdown([found], {"rl-ppo": DEFAULT_MODEL_PATH})
     assert "| rl-ppo | normal | 1 | 0 | collision |" in text and "| rl-ppo | 1 | collision 1 |" in text

@@ -10,8 +10,10 @@ what happened:
 - the end: ``collision``, ``off-road (target side)`` / ``off-road (far side)`` (the ego's
   centre past the road edge next to the target lane or the other one), ``no lane change`` or
   ``clearance`` (succeeded with a small clearance);
-- the peak ``|psi|`` (rad) and the peak friction share ``|a_y| / (mu g)`` of the episode, and the
-  ego's smallest distance of its centre to the target lane's outer road edge (m).
+- the peak ``|psi|`` (rad) and the peak friction share ``|a_y| / (mu g)`` of the episode, the
+  ego's smallest distance of its centre to the target lane's outer road edge (m), and the road
+  user nearest to the ego (true shapes, :func:`rmpc_env.traffic.clearance`) at the end of the step
+  on which the episode's clearance was smallest: ``pedestrian``, ``obstacle`` or ``vehicle``.
 
 A second table gives, from the records alone, every controller's largest friction share per
 scenario (``max_lateral_acceleration_mps2 / (mu g)``, the largest over its episodes and ``mu``).
@@ -29,6 +31,7 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
@@ -37,6 +40,7 @@ import numpy as np
 from benchmarks.studies.rl_verdict import clear_of_road_users, succeeded
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from rmpc_env.spec import ENV_ID, GRAVITY_MPS2
+from rmpc_env.traffic import Pedestrian, StaticObstacle, clearance
 
 __all__ = ["Failure", "classify", "failures", "friction_shares", "main", "markdown", "shares_markdown"]
 
@@ -54,6 +58,8 @@ class Failure:
     :param peak_heading_rad: largest ``|psi|`` (rad)
     :param peak_friction_share: largest ``|a_y| / (mu g)``
     :param target_edge_distance_m: smallest distance of the ego's centre to the road edge beside the target lane (m)
+    :param nearest_road_user: ``pedestrian``, ``obstacle`` or ``vehicle``: the road user nearest to the ego
+        at the end of the step of the episode's smallest clearance (``-`` without one)
     """
 
     label: str
@@ -65,6 +71,25 @@ class Failure:
     peak_heading_rad: float
     peak_friction_share: float
     target_edge_distance_m: float
+    nearest_road_user: str
+
+
+def _kind(road_user: Any) -> str:
+    if isinstance(road_user, Pedestrian):
+        return "pedestrian"
+    return "obstacle" if isinstance(road_user, StaticObstacle) else "vehicle"
+
+
+def _nearest_road_user(env: Any) -> str:
+    """The kind of the road user nearest to the ego now, by true-shape clearance (``-`` without one)."""
+    ego, best, kind = env.vehicle, float("inf"), "-"
+    for other in env.road.vehicles + env.road.objects:
+        if other is ego or not (other.collidable and other.solid):
+            continue
+        distance = clearance(SimpleNamespace(vehicles=[other], objects=[]), ego, env.path_frame)
+        if distance < best:
+            best, kind = distance, _kind(other)
+    return kind
 
 
 def _failed(record: Mapping[str, Any]) -> bool:
@@ -90,6 +115,7 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
     y_min, y_max = lane_change.road_edges
     target_low = lane_change.target_lane_y < plant.state_tuple[1]
     heading, share, edge, steps = 0.0, 0.0, np.inf, 0
+    closest, nearest = np.inf, "-"
     terminated = truncated = False
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
@@ -98,6 +124,8 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
         heading = max(heading, abs(psi))
         share = max(share, abs(info["lateral_acceleration_mps2"]) / (float(record["mu"]) * GRAVITY_MPS2))
         edge = min(edge, y - y_min if target_low else y_max - y)
+        if info["min_distance_m"] < closest:
+            closest, nearest = info["min_distance_m"], _nearest_road_user(lane_change)
     env.close()
     metrics = record["metrics"]
     again = (steps, bool(info["crashed"]), bool(info["offroad"]), bool(info["is_success"]))
@@ -127,6 +155,7 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
         heading,
         share,
         float(edge),
+        nearest,
     )
 
 
@@ -175,13 +204,13 @@ def markdown(found: Sequence[Failure], models: Mapping[str, str | Path]) -> str:
     """The table of ``found`` and the count of each end per label."""
     lines = [
         "| policy | scenario | mu | seed | end | steps | peak abs psi [rad] | peak abs a_y / (mu g) | "
-        "closest to the target-side edge [m] |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "closest to the target-side edge [m] | nearest road user at the smallest clearance |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for f in found:
         lines.append(
             f"| {f.label} | {f.scenario} | {f.mu:g} | {f.seed} | {f.end} | {f.steps} | {f.peak_heading_rad:.2f} | "
-            f"{f.peak_friction_share:.2f} | {f.target_edge_distance_m:.2f} |"
+            f"{f.peak_friction_share:.2f} | {f.target_edge_distance_m:.2f} | {f.nearest_road_user} |"
         )
     counts = ["", "| policy | failed episodes | ends |", "| --- | --- | --- |"]
     for label in models:

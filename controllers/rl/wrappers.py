@@ -509,6 +509,8 @@ def make_env(
     once, not in a subprocess).
     """
     scenarios, road_mus = check_choices(scenarios, road_mus)
+    if shaping is not None and not isinstance(shaping, RewardShaping):
+        raise ValueError(f"shaping must be a RewardShaping or None, got {type(shaping).__name__} {shaping!r}")
     return partial(
         _monitored_env,
         seed=seed,
