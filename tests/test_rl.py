@@ -512,23 +512,24 @@ def test_reward_shaping_stacks_the_terms_of_nonzero_weight_in_order():
     """The training env of the recipe applies every term of TrainConfig's non-zero weights, and
     a weight of 0 leaves its wrapper out."""
 
-    def chain(env):
-        names = []
+    def penalties(env):
+        """The penalty wrappers of ``env``, outermost first."""
+        found = []
         while isinstance(env, gym.Wrapper):
-            names.append(type(env).__name__)
+            if type(env).__name__.endswith("Penalty"):
+                found.append(env)
             env = env.env
-        return names
+        return found
 
     recipe = rl.make_wrapped_env(0, **rl.TrainConfig().env_kwargs())
-    penalties = [n for n in chain(recipe) if n.endswith("Penalty")]
-    assert penalties == [
+    assert [type(w).__name__ for w in penalties(recipe)] == [
         "FrictionUsePenalty",
         "RoadEdgePenalty",
         "RearApproachPenalty",
         "ClearancePenalty",
         "PreWarningPenalty",
     ]
-    assert [n for n in chain(rl.make_wrapped_env(0)) if n.endswith("Penalty")] == []
+    assert penalties(rl.make_wrapped_env(0)) == []
     recipe.close()
     shaping = rl.RewardShaping(
         prewarning_penalty=1.5,
@@ -543,13 +544,10 @@ def test_reward_shaping_stacks_the_terms_of_nonzero_weight_in_order():
         friction_use_penalty=6.5,
         friction_use_threshold=0.8,
     )
-    env = shaping.wrap(gym.make(ENV_ID))
-    found = {}
-    while isinstance(env, gym.Wrapper):
-        found[type(env).__name__] = {
-            k: v for k, v in vars(env).items() if k in ("weight", "margin_m", "time_gap_s", "threshold")
-        }
-        env = env.env
+    names = ("weight", "margin_m", "time_gap_s", "threshold")
+    found = {
+        type(w).__name__: {k: v for k, v in vars(w).items() if k in names} for w in penalties(shaping.wrap(gym.make(ENV_ID)))
+    }
     assert found["PreWarningPenalty"] == {"weight": 1.5}
     assert found["ClearancePenalty"] == {"weight": 2.5, "margin_m": 1.25}
     assert found["RearApproachPenalty"] == {"weight": 3.5, "time_gap_s": 2.75}

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 pytest.importorskip("stable_baselines3")
 
 from benchmarks.harness import EpisodeTask, run_episode
 from benchmarks.studies import rl_failures
-from controllers.rl import DEFAULT_MODEL_PATH
+from controllers.rl import DEFAULT_MODEL_PATH, RLPolicy
 
 # the shipped policy steered by a straight course into the obstacle: the warning never comes
 _NO_WARNING = {"duration": 8.0, "scenario_params": {"warning_time_s": 30.0}}
@@ -26,7 +24,7 @@ def _record(**env_config) -> dict:
 def test_a_failed_episode_is_driven_again_and_classified_by_its_end():
     record = _record()
     assert not record["metrics"]["success"] and record["metrics"]["collision"]  # it holds its lane into the obstacle
-    found = rl_failures.classify(record, DEFAULT_MODEL_PATH)
+    found = rl_failures.classify(record, RLPolicy(DEFAULT_MODEL_PATH))
     assert found.end == "collision" and found.steps == record["metrics"]["steps"]
     assert found.nearest_road_user == "obstacle"  # the broken-down car in its lane
     assert found.peak_heading_rad < 0.1 and found.target_edge_distance_m > 3.0  # it never left its lane
@@ -39,13 +37,12 @@ def test_a_re_driven_episode_that_ends_otherwise_than_its_record_is_refused(metr
     record = _record()
     record["metrics"][metric] = change(record["metrics"][metric])
     with pytest.raises(ValueError, match=r"ran .* steps .*, its record .*: is .* the model of that run"):
-        rl_failures.classify(record, DEFAULT_MODEL_PATH)
+        rl_failures.classify(record, RLPolicy(DEFAULT_MODEL_PATH))
 
 
-def test_a_label_without_records_in_the_run_is_refused(tmp_path):
-    (tmp_path / "episodes.jsonl").write_text(json.dumps(_record()) + "\n")
+def test_a_label_without_records_in_the_run_is_refused():
     with pytest.raises(ValueError, match="has no records of ppo-seed3"):
-        rl_failures.failures(tmp_path, {"rl-ppo": DEFAULT_MODEL_PATH, "ppo-seed3": DEFAULT_MODEL_PATH})
+        rl_failures.failures([_record()], {"rl-ppo": DEFAULT_MODEL_PATH, "ppo-seed3": DEFAULT_MODEL_PATH})
 
 
 def test_friction_shares_are_each_controllers_largest_over_its_episodes():

@@ -1,11 +1,12 @@
 """How RL policies fail in a benchmark run: each failed episode re-driven and classified.
 
 ``python -m benchmarks.studies.rl_failures RUN_DIR LABEL=MODEL [LABEL=MODEL ...] --out FILE``
-reads ``RUN_DIR/episodes.jsonl``, takes every episode of each ``LABEL`` that did not succeed or
-whose true-shape clearance fell below :data:`controllers.rl.evaluation.CLEARANCE_THRESHOLD_M`,
-drives it again with ``MODEL`` (an ``rmpc-train-rl`` zip, :class:`controllers.rl.RLPolicy`) on
-the record's scenario, ``mu``, seed and env configuration, and writes a Markdown table of
-what happened:
+reads ``RUN_DIR/episodes.jsonl`` (:class:`benchmarks.records.ResultsStore`), takes every episode
+of each ``LABEL`` that did not succeed or whose true-shape clearance fell below
+:data:`controllers.rl.evaluation.CLEARANCE_THRESHOLD_M`, drives it again with ``MODEL`` (an
+``rmpc-train-rl`` zip, :class:`controllers.rl.RLPolicy`) in the record's env
+(:func:`benchmarks.harness.make_env` of its scenario, ``mu``, seed, env configuration and
+scenario file), and writes a Markdown table of what happened:
 
 - the end: ``collision``, ``off-road (target side)`` / ``off-road (far side)`` (the ego's
   centre past the road edge next to the target lane or the other one), ``no lane change`` or
@@ -26,7 +27,6 @@ label without records in the run.
 from __future__ import annotations
 
 import argparse
-import json
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -34,13 +34,15 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
+from benchmarks.harness import EpisodeTask, make_env
+from benchmarks.records import ResultsStore
+from benchmarks.report import RESULTS_FILE
 from benchmarks.studies.rl_verdict import clear_of_road_users, succeeded
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
-from rmpc_env.spec import ENV_ID, GRAVITY_MPS2
-from rmpc_env.traffic import Pedestrian, StaticObstacle, clearance
+from rmpc_env.spec import GRAVITY_MPS2
+from rmpc_env.traffic import clearance, kind_of
 
 __all__ = ["Failure", "classify", "failures", "friction_shares", "main", "markdown", "shares_markdown"]
 
@@ -74,12 +76,6 @@ class Failure:
     nearest_road_user: str
 
 
-def _kind(road_user: Any) -> str:
-    if isinstance(road_user, Pedestrian):
-        return "pedestrian"
-    return "obstacle" if isinstance(road_user, StaticObstacle) else "vehicle"
-
-
 def _nearest_road_user(env: Any) -> str:
     """The kind of the road user nearest to the ego now, by true-shape clearance (``-`` without one)."""
     ego, best, kind = env.vehicle, float("inf"), "-"
@@ -88,7 +84,7 @@ def _nearest_road_user(env: Any) -> str:
             continue
         distance = clearance(SimpleNamespace(vehicles=[other], objects=[]), ego, env.path_frame)
         if distance < best:
-            best, kind = distance, _kind(other)
+            best, kind = distance, kind_of(other).name.lower()
     return kind
 
 
@@ -97,18 +93,25 @@ def _failed(record: Mapping[str, Any]) -> bool:
     return record.get("status") == "ok" and not (succeeded(record) and clear_of_road_users(record))
 
 
-def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
-    """Drive ``record``'s episode again with the model at ``model_path`` and classify its end.
+def classify(record: Mapping[str, Any], policy: Any) -> Failure:
+    """Drive ``record``'s episode again with ``policy`` and classify its end.
 
+    :param record: an episode record of a benchmark run
+    :param policy: the :class:`controllers.rl.RLPolicy` of the record's controller (its ``path`` is named in errors)
     :raises ValueError: the re-driven episode ends otherwise than the record's (steps, collision,
         off-road or success)
     """
-    from controllers.rl import RLPolicy
-
-    policy = RLPolicy(model_path)
-    config = {**record["env_config"], "scenario": record["scenario"], "road_mu": float(record["mu"])}
-    env = gym.make(ENV_ID, config=config)
-    obs, info = env.reset(seed=int(record["seed"]))
+    task = EpisodeTask(
+        str(record["controller"]),
+        str(record["scenario"]),
+        float(record["mu"]),
+        int(record["seed"]),
+        env_config=record["env_config"],
+        keep_series=False,
+        scenario_file=record.get("scenario_file"),
+    )
+    env = make_env(task)  # the env the benchmark drove the episode in
+    obs, info = env.reset(seed=task.seed)
     policy.reset(obs, info)
     lane_change: Any = env.unwrapped  # the RmpcLaneChangeEnv
     plant = lane_change.plant
@@ -134,7 +137,7 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
         raise ValueError(
             f"{record['controller']} {record['scenario']} mu {record['mu']} seed {record['seed']}: the re-driven episode "
             f"ran {steps} steps (collision, off-road, success: {again[1:]}), its record {recorded[0]} "
-            f"({recorded[1:]}): is {model_path} the model of that run?"
+            f"({recorded[1:]}): is {policy.path} the model of that run?"
         )
     if info["crashed"]:
         end = "collision"
@@ -159,23 +162,25 @@ def classify(record: Mapping[str, Any], model_path: str | Path) -> Failure:
     )
 
 
-def failures(run: str | Path, models: Mapping[str, str | Path]) -> list[Failure]:
-    """Every failed episode of the labels of ``models`` in ``run``, re-driven (:func:`classify`).
+def failures(records: Sequence[Mapping[str, Any]], models: Mapping[str, str | Path]) -> list[Failure]:
+    """Every failed episode of the labels of ``models`` among ``records``, re-driven (:func:`classify`).
 
-    :raises ValueError: a label of ``models`` without records in ``run``, or a re-driven episode that
-        ends otherwise than its record
+    :param records: the episode records of one run
+    :param models: each label's model zip (loaded once per label)
+    :raises ValueError: a label of ``models`` without records, or a re-driven episode that ends otherwise
+        than its record
     """
-    records = _records(run)
+    from controllers.rl import RLPolicy
+
     missing = sorted(set(models) - {str(r["controller"]) for r in records})
     if missing:
-        raise ValueError(f"{run} has no records of {', '.join(missing)}")
-    chosen = [r for r in records if r["controller"] in models and _failed(r)]
-    chosen.sort(key=lambda r: (r["controller"], r["scenario"], -float(r["mu"]), int(r["seed"])))
-    return [classify(record, models[record["controller"]]) for record in chosen]
-
-
-def _records(run: str | Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in (Path(run) / "episodes.jsonl").read_text().splitlines() if line]
+        raise ValueError(f"the run has no records of {', '.join(missing)}")
+    chosen = sorted(
+        (r for r in records if r["controller"] in models and _failed(r)),
+        key=lambda r: (r["controller"], r["scenario"], -float(r["mu"]), int(r["seed"])),
+    )
+    policies = {label: RLPolicy(path) for label, path in models.items()}
+    return [classify(record, policies[str(record["controller"])]) for record in chosen]
 
 
 def friction_shares(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], float]:
@@ -232,8 +237,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not sep or not label or not path:
             parser.exit(2, f"error: {item!r} is not LABEL=MODEL\n")
         models[label] = path
+    store = Path(args.run) / RESULTS_FILE
+    if not store.is_file():
+        parser.exit(2, f"error: {store} does not exist (not an rmpc-bench run directory)\n")
+    records = ResultsStore(store).load()
     try:
-        found = failures(args.run, models)
+        found = failures(records, models)
     except (FileNotFoundError, ValueError) as error:
         parser.exit(2, f"error: {error}\n")
     command = " ".join(["python -m benchmarks.studies.rl_failures", args.run, *args.models, "--out", args.out])
@@ -243,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         + markdown(found, models)
         + "\n## Largest friction share per controller and scenario\n\n"
         + "The largest `max_lateral_acceleration_mps2 / (mu g)` over the run's episodes and mu, from the records:\n\n"
-        + shares_markdown(friction_shares(_records(args.run)))
+        + shares_markdown(friction_shares(records))
     )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

@@ -437,8 +437,14 @@ class RewardShaping:
     friction_use_threshold: float = 0.9
 
     def __post_init__(self) -> None:
-        weights = ("prewarning_penalty", "clearance_penalty", "rear_approach_penalty", "pedestrian_approach_penalty")
-        for name in (*weights, "road_edge_penalty", "friction_use_penalty"):
+        for name in (
+            "prewarning_penalty",
+            "clearance_penalty",
+            "rear_approach_penalty",
+            "pedestrian_approach_penalty",
+            "road_edge_penalty",
+            "friction_use_penalty",
+        ):
             object.__setattr__(self, name, _check_weight(name, getattr(self, name)))
         for name in ("clearance_margin_m", "rear_approach_time_gap_s", "pedestrian_approach_time_gap_s", "road_edge_margin_m"):
             object.__setattr__(self, name, _check_scale(name, getattr(self, name)))
