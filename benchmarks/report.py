@@ -238,7 +238,8 @@ def _summary_markdown(
         parts.append(
             "Cells: share of the control steps (pooled over the episodes) whose action the safety filter replaced "
             "with the offline RMPC's command (`controllers.rl.filtered`), then the steps on which each check failed "
-            "(ellipsoid: the predicted error state leaves the offline table's outermost ellipsoid; road: the "
+            "(ellipsoid: the predicted error state leaves the filter's level set of the offline table's outermost "
+            "ellipsoid; road: the "
             "predicted body crosses a road edge; clearance: the predicted clearance to a road user is below the "
             "margin; a step can fail several), n episodes."
         )

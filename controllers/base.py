@@ -111,8 +111,8 @@ InputKind = Literal["steering_increment", "steering_angle"]
 INPUT_KINDS: tuple[str, ...] = ("steering_increment", "steering_angle")
 
 INTERVENTION_REASONS: tuple[str, ...] = ("ellipsoid", "road", "clearance")
-"""Why a safety filter replaced a step's action (:mod:`controllers.rl.filtered`): it would leave the offline
-table's outermost ellipsoid, the road, or the clearance margin to a road user."""
+"""Why a safety filter replaced a step's action (:mod:`controllers.rl.filtered`): it would leave the filter's
+level set of the offline table's outermost ellipsoid, the road, or the clearance margin to a road user."""
 
 
 class TrackerDiagnostics(TypedDict):

@@ -34,6 +34,8 @@ DESIGN_SEED_USES: dict[str, tuple[int, ...]] = {
     "the training seed of an earlier shipped RL model, chosen on an earlier RL benchmark run": tuple(range(100, 150)),
     "the RL recipe's road-edge and friction-use terms, chosen on the failures of the 1e6-step recipe without them on an RL "
     "benchmark run": tuple(range(5000, 5050)),
+    "the RL recipe's 1.5 m clearance margin, chosen on the clearance misses of the recipe with a 1 m margin on an RL "
+    "benchmark run, and the safety filter's ellipsoid level (benchmarks.studies.filter_level)": tuple(range(6000, 6050)),
 }
 """What each group of design seeds chose, and its seeds."""
 
@@ -59,6 +61,6 @@ SENSORS_SEEDS: tuple[int, ...] = tuple(range(4000, 4003))
 """Seeds of ``rmpc-bench run --preset sensors`` (held out): the sensor-noise and latency sweep."""
 
 
-RL_SEEDS: tuple[int, ...] = tuple(range(6000, 6050))
+RL_SEEDS: tuple[int, ...] = tuple(range(7000, 7050))
 """The RL run (``results/rl``, held out): 50 seeds per (scenario, mu) cell for every training seed's policy,
 the shipped one, its safety-filtered form and the RMPCs it is compared with."""

@@ -48,7 +48,15 @@ def test_registered_with_the_builtins():
     assert POLICY_ACTION_TYPES["rl-ppo-filtered"] == "steering_rate"
     with pytest.raises(ValueError, match="design"):
         controllers.make("rl-ppo-filtered", design="paper")
-    for bad in ({"horizon_steps": 0}, {"clearance_margin_m": -0.1}, {"road_margin_m": float("nan")}):
+    for bad in (
+        {"horizon_steps": 0},
+        {"clearance_margin_m": -0.1},
+        {"road_margin_m": float("nan")},
+        {"ellipsoid_level": 0.0},
+        {"ellipsoid_level": 1.5},
+        {"ellipsoid_level": float("nan")},
+        {"ellipsoid_level": True},
+    ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             controllers.make("rl-ppo-filtered", **bad)
 
@@ -69,7 +77,8 @@ def test_keeps_the_rl_action_well_inside_the_ellipsoid_and_away_from_edges_and_o
 
 def test_switches_to_the_offline_command_when_the_rl_action_leaves_the_ellipsoid(policy, monkeypatch):
     """An RL policy that always steers left at the full rate: the filter lets it drive until its next step
-    would leave the outermost ellipsoid, then applies the offline RMPC's command; the car stays on the road."""
+    would leave the level set of the outermost ellipsoid, then applies the offline RMPC's command; the car
+    stays on the road."""
     env, obs = _reset(policy)
     _fixed_rl_action(monkeypatch, policy, 1.0)
     kept = replaced = 0
@@ -81,17 +90,37 @@ def test_switches_to_the_offline_command_when_the_rl_action_leaves_the_ellipsoid
         assert diag["filter_ellipsoid_value"] == pytest.approx(value, rel=1e-9)
         if diag["intervened"]:
             replaced += 1
-            assert "ellipsoid" in diag["intervention_reasons"] and value > 1.0
+            assert "ellipsoid" in diag["intervention_reasons"] and value > policy.ellipsoid_level
             np.testing.assert_array_equal(action, diag["offline_action"])
         else:
             kept += 1
-            assert value <= 1.0 and action[0] == np.float32(1.0)
+            assert value <= policy.ellipsoid_level and action[0] == np.float32(1.0)
         obs, _, terminated, truncated, info = env.step(action)
         assert not (info["crashed"] or info["offroad"])
         if terminated or truncated:
             break
     env.close()
     assert kept > 0 and replaced > 0
+
+
+def test_a_lower_ellipsoid_level_takes_over_earlier_on_the_same_steps(monkeypatch):
+    """The same steady RL steering (a fifth of the rate limit) under two levels: the lower level's first
+    intervention comes earlier, and each level intervenes exactly where the predicted value exceeds it."""
+    first: dict[float, int] = {}
+    for level in (1.0, 0.3):
+        filtered = controllers.make("rl-ppo-filtered", ellipsoid_level=level)
+        assert isinstance(filtered, FilteredRLPolicy) and filtered.ellipsoid_level == level
+        env, obs = _reset(filtered)
+        _fixed_rl_action(monkeypatch, filtered, 0.2)
+        for step in range(40):
+            action = filtered.act(obs)
+            diag = filtered.diagnostics
+            assert ("ellipsoid" in diag["intervention_reasons"]) == (diag["filter_ellipsoid_value"] > level)
+            if "ellipsoid" in diag["intervention_reasons"] and level not in first:
+                first[level] = step
+            obs, *_ = env.step(action)
+        env.close()
+    assert first[0.3] < first[1.0]
 
 
 def test_switches_to_the_offline_command_when_the_rl_action_leaves_the_road(monkeypatch):
@@ -257,3 +286,13 @@ def test_a_curved_road_is_refused_at_the_reset(policy):
     env.close()
     with pytest.raises(ValueError, match="'rl-ppo-filtered' does not support a curved road"):
         policy.clone().reset(obs, info)
+
+
+def test_the_filter_level_study_refuses_held_out_seeds_and_levels_out_of_range(capsys):
+    """The study that chose the level runs on design seeds only, and only on levels the filter accepts."""
+    from benchmarks.studies import filter_level
+
+    for argv, message in ((["--seeds", "3000"], "must be design seeds"), (["--levels", "1.5"], "--levels must be in (0, 1]")):
+        with pytest.raises(SystemExit):
+            filter_level.main(argv)
+        assert message in capsys.readouterr().err

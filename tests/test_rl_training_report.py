@@ -24,6 +24,7 @@ def _write_run(root: Path, algorithm: str, seed: int, success: dict[tuple[str, f
             "collision_rate": 1.0 - rate,
             "offroad_rate": 0.0,
             "clearance_ok_rate": rate / 2,
+            "min_clearance_m": rate,
         }
         for (scenario, mu), rate in success.items()
     ]
@@ -71,11 +72,35 @@ def test_the_report_gives_mean_and_std_over_seeds_per_algorithm_and_cell(tmp_pat
     assert aggressive["success_rate"]["std"] == pytest.approx(0.1)
     assert aggressive["clearance_ok_rate"]["values"] == pytest.approx([0.45, 0.35])
     assert report["sac"]["success_rate"]["std"] == 0.0 and len(report["sac"]["runs"]) == 1
+    assert [r["min_clearance_m"] for r in ppo["runs"]] == pytest.approx([0.9, 0.7])  # the smallest over the cells
+    assert ppo["median_seed"] == 1  # the lower middle of two
     text = (out / "training.md").read_text()
-    assert "| 0 | 1000 | 10 | 100 | 95.0% | 47.5% | 50 |" in text
+    assert "| 0 | 1000 | 10 | 100 | 95.0% | 47.5% | 0.90 | 50 |" in text
+    assert "Median seed: 1 " in text
     assert "PPO: 2 seeds, success 85.0% +- 10.0%" in text and "| aggressive | 0.3 | 80.0% +- 10.0%" in text
     png = (out / "learning_curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_the_median_seed_ranks_by_success_then_clearance_share_then_smallest_clearance():
+    def run(seed: int, success: float, share: float, smallest: float) -> dict:
+        return {"seed": seed, "success_rate": success, "clearance_ok_rate": share, "min_clearance_m": smallest}
+
+    # success decides first, whatever the clearances
+    assert rl_training.median_run([run(0, 1.0, 0.5, 0.1), run(1, 0.9, 1.0, 2.0), run(2, 0.95, 0.9, 1.0)])["seed"] == 2
+    # tied on success: the clearance share decides
+    assert rl_training.median_run([run(0, 1.0, 1.0, 0.1), run(1, 1.0, 0.98, 2.0), run(2, 1.0, 0.99, 1.0)])["seed"] == 2
+    # tied on both: the smallest clearance decides
+    assert rl_training.median_run([run(0, 1.0, 1.0, 0.68), run(1, 1.0, 1.0, 0.46), run(2, 1.0, 1.0, 0.58)])["seed"] == 2
+
+
+def test_the_shipped_policy_is_the_median_seed_of_the_committed_training_report():
+    root = Path(__file__).resolve().parents[1]
+    median = json.loads((root / "results" / "rl" / "training" / "training.json").read_text())["ppo"]["median_seed"]
+    shipped = root / "controllers" / "policies"
+    assert json.loads((shipped / "rl_ppo.json").read_text())["seed"] == median
+    seed_run = root / "results" / "rl" / "seeds" / f"ppo-s{median}"
+    assert (shipped / "rl_ppo.zip").read_bytes() == (seed_run / "rl_ppo.zip").read_bytes()
 
 
 def test_curves_are_the_success_share_of_each_evaluation(tmp_path: Path):

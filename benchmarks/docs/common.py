@@ -80,9 +80,9 @@ RUN_NOTES: dict[str, str] = {
         "Held-out seeds (`rmpc_env.seeds.RL_SEEDS`), every scenario and mu. `ppo-seed0`, `ppo-seed1` and `ppo-seed2` "
         "are the policies of `rmpc-train-rl --seed S` with the default recipe for S = 0, 1, 2 (their models, "
         "metadata and learning curves are in `results/rl/seeds/`); `rl-ppo` is the shipped one of them, the "
-        "median seed of `rmpc-train-rl`'s own final evaluation by success, then clearance share (seeds the benchmark "
-        "never uses); `rl-ppo-filtered` "
-        "is it behind the safety filter. The verdict below (`results/rl/verdict/verdict.md`, "
+        "median seed of `rmpc-train-rl`'s own final evaluation by success, then clearance share, then smallest "
+        'clearance (seeds the benchmark never uses; the "Median seed" of `results/rl/training/training.md`); '
+        "`rl-ppo-filtered` is it behind the safety filter. The verdict below (`results/rl/verdict/verdict.md`, "
         "`python -m benchmarks.studies.rl_verdict`) judges every seed in every cell against a 95% success and "
         "clearance share, and the lane-change time against the RMPCs' paired by seed, with intervals; "
         "`results/rl/verdict/failures.md` (`python -m benchmarks.studies.rl_failures`) drives every failed RL "
@@ -120,6 +120,7 @@ CITED_STUDIES: tuple[str, ...] = (
     "certificate_margins",
     "lambda_study",
     "rl_speed",
+    "filter_level",
 )
 """The studies the pages embed (``results/studies/<name>.json``; a missing one shows its command)."""
 STUDY_MODES: dict[str, tuple[str, str]] = {"env_speed_road_users": ("env_speed", "--road-users")}
@@ -128,8 +129,8 @@ STUDY_OUTPUTS: dict[str, str] = {
     "hero_image": "its output: `docs/assets/unexpected.png`, the README's picture",
     "rl_training": "its output: `results/rl/training/`, on the results page",
     "rl_verdict": "its output: `results/rl/verdict/`, on the results page",
-    "rl_failures": "its outputs: `results/rl/verdict/failures.md` and "
-    "`results/rl/recipe-trials/recipe-1e6-heldout/failures.md`, on the results page",
+    "rl_failures": "its outputs: `results/rl/verdict/failures.md`, on the results page, and the "
+    "`failures.md` of `results/rl/recipe-trials/recipe-1e6-heldout/` and `recipe-1m-margin-heldout/`",
     "visited_directions": "its output: the design directions file of `controllers.rmpc.visited_directions`",
 }
 """Where the studies that write elsewhere than ``results/studies/`` keep their output."""

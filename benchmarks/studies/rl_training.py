@@ -11,7 +11,7 @@
   final evaluation (success, collision, off-road rates and the share of episodes with a
   true-shape clearance >= :data:`controllers.rl.evaluation.CLEARANCE_THRESHOLD_M` per
   scenario and ``mu``), and per algorithm the mean +- std (population std, ``ddof=0``) over
-  its runs.
+  its runs and its median seed (:func:`median_run`), the one to ship.
 
 The runs of one algorithm are its seeds; the report groups them by the ``algorithm`` of
 their metadata.
@@ -31,10 +31,13 @@ import numpy as np
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import normalizer_path
 
-__all__ = ["TrainingRun", "load_run", "main", "plot_learning_curves", "summary_table"]
+__all__ = ["MEDIAN_RANKING", "TrainingRun", "load_run", "main", "median_run", "plot_learning_curves", "summary_table"]
 
 RATE_KEYS: tuple[str, ...] = ("success_rate", "collision_rate", "offroad_rate", "clearance_ok_rate")
 """Final-evaluation rates reported per (scenario, mu), as mean +- std over seeds."""
+MEDIAN_RANKING: tuple[str, ...] = ("success_rate", "clearance_ok_rate", "min_clearance_m")
+"""What ranks the runs for :func:`median_run`, each key breaking the ties of the ones before it: the success over
+all cells, the share of episodes with a clearance >= the threshold, then the smallest clearance of any episode (m)."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +144,8 @@ def _cells(run: TrainingRun) -> dict[tuple[str, float], dict[str, Any]]:
 
 
 def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
-    """Per algorithm: the runs' training time and final evaluation, and mean +- std of each rate per cell."""
+    """Per algorithm: the runs' training time and final evaluation, mean +- std of each rate per cell, and the
+    median seed (:func:`median_run`)."""
     out: dict[str, Any] = {}
     for algorithm, group in sorted(_by_algorithm(runs).items()):
         rows = [_cells(run) for run in group]
@@ -154,6 +158,7 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
             stats.append(entry)
         overall = [float(np.mean([row["success_rate"] for row in run.metadata["evaluation"]])) for run in group]
         clear = [float(np.mean([row["clearance_ok_rate"] for row in run.metadata["evaluation"]])) for run in group]
+        smallest = [min(float(row["min_clearance_m"]) for row in run.metadata["evaluation"]) for run in group]
         out[algorithm] = {
             "runs": [
                 {
@@ -165,6 +170,7 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
                     "steps_per_s": run.metadata["steps_per_s"],
                     "success_rate": overall[i],
                     "clearance_ok_rate": clear[i],
+                    "min_clearance_m": smallest[i],
                     "episodes_per_cell": run.metadata["evaluation"][0]["episodes"],
                 }
                 for i, run in enumerate(group)
@@ -172,7 +178,17 @@ def summary(runs: Sequence[TrainingRun]) -> dict[str, Any]:
             "success_rate": {"mean": float(np.mean(overall)), "std": float(np.std(overall))},
             "cells": stats,
         }
+        out[algorithm]["median_seed"] = median_run(out[algorithm]["runs"])["seed"]
     return out
+
+
+def median_run(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The run in the middle of ``runs`` ranked by :data:`MEDIAN_RANKING` (the lower middle of an even count).
+
+    :param runs: the ``runs`` entries of :func:`summary` (each with the keys of :data:`MEDIAN_RANKING`)
+    """
+    ranked = sorted(runs, key=lambda run: tuple(float(run[key]) for key in MEDIAN_RANKING))
+    return ranked[(len(ranked) - 1) // 2]
 
 
 def _spread(stat: dict[str, float], n_runs: int) -> str:
@@ -191,13 +207,18 @@ def summary_table(report: dict[str, Any]) -> str:
             f"## {algorithm.upper()}: {seeds}, success {_spread(entry['success_rate'], len(runs))} ({over} over all cells)",
             "",
             "| seed | env steps | training time (s) | steps/s | success (all cells) | "
-            f"clearance >= {CLEARANCE_THRESHOLD_M} m (all cells) | episodes per cell |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
+            f"clearance >= {CLEARANCE_THRESHOLD_M} m (all cells) | smallest clearance (m) | episodes per cell |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         lines += [
             f"| {r['seed']} | {r['total_timesteps']} | {r['training_time_s']:.0f} | {r['steps_per_s']:.0f} | "
-            f"{r['success_rate']:.1%} | {r['clearance_ok_rate']:.1%} | {r['episodes_per_cell']} |"
+            f"{r['success_rate']:.1%} | {r['clearance_ok_rate']:.1%} | {r['min_clearance_m']:.2f} | {r['episodes_per_cell']} |"
             for r in runs
+        ]
+        lines += [
+            "",
+            f"Median seed: {entry['median_seed']} (ranked by success, then the clearance share, then the smallest "
+            "clearance, all over every cell).",
         ]
         lines += [
             "",

@@ -6,8 +6,9 @@ offline look-up table) side by side at every control step, and applies the RL ac
 on the error model over ``horizon_steps`` control periods, with the RL's steering increment held,
 says it would
 
-- **ellipsoid**: leave the offline table's outermost ellipsoid ``{xi: xi' P_0 xi <= 1}``
-  (``P_0 = Q_0^-1``, the largest, robustly invariant under the table's law) around the APF plan:
+- **ellipsoid**: leave the level set ``{xi: xi' P_0 xi <= c}`` of the offline table's outermost ellipsoid
+  (``P_0 = Q_0^-1``, the largest, robustly invariant under the table's law; ``c = ellipsoid_level`` in
+  ``(0, 1]``: with ``c < 1`` the rest of the ellipsoid is a margin for the model's error) around the APF plan:
   ``xi = [e_y, de_y, e_psi, de_psi, delta, psi_dot_ref]`` (m, m/s, rad, rad/s, rad, rad/s) is the
   offline tracker's error state against the plan, predicted ``xi(k+1) = A_j xi(k) + B_j Delta u``
   for every vertex ``(A_j, B_j)`` of the polytope the table is certified on (the largest value
@@ -58,6 +59,7 @@ from rmpc_env.settings import ControlSettings
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, ROAD_CURVATURE_KEY, Ego, Obj, object_rows
 
 __all__ = [
+    "DEFAULT_ELLIPSOID_LEVEL",
     "DEFAULT_HORIZON_STEPS",
     "INTERVENTION_REASONS",
     "FilteredRLPolicy",
@@ -67,6 +69,8 @@ __all__ = [
 
 DEFAULT_HORIZON_STEPS: int = 1
 """Control periods the checks look ahead with the RL action held (the one-step check)."""
+DEFAULT_ELLIPSOID_LEVEL: float = 0.3
+"""Level ``c`` of the outermost ellipsoid ``xi' P_0 xi <= c`` the RL action's predicted error state must stay in."""
 
 
 def box_distance(dx: np.ndarray, dy: np.ndarray, half_x: np.ndarray, half_y: np.ndarray) -> np.ndarray:
@@ -120,7 +124,8 @@ class SafetyCheck:
         return out
 
     def ellipsoid_value(self, xi: np.ndarray, du: float) -> float:
-        """Largest predicted ``xi' P_0 xi`` (-) over the horizon and the vertices; > 1 leaves the ellipsoid."""
+        """Largest predicted ``xi' P_0 xi`` (-) over the horizon and the vertices; > 1 leaves the ellipsoid (the
+        policy compares it with its ``ellipsoid_level``)."""
         X = self._rollout(xi, du)
         return float(np.max(np.einsum("hvi,ij,hvj->hv", X, self.P0, X)))
 
@@ -173,6 +178,8 @@ class FilteredRLPolicy(BindablePolicy):
 
     :param path: the RL model file (default: the shipped policy, :class:`~controllers.rl.policy.RLPolicy`)
     :param horizon_steps: control periods predicted with the RL action held (>= 1)
+    :param ellipsoid_level: level ``c`` of the outermost ellipsoid, ``xi' P_0 xi <= c``, the prediction must
+        stay in (``0 < c <= 1``; default :data:`DEFAULT_ELLIPSOID_LEVEL`)
     :param clearance_margin_m: smallest predicted clearance to a road user (m, >= 0; default
         :data:`~controllers.rl.evaluation.CLEARANCE_THRESHOLD_M`)
     :param road_margin_m: smallest predicted distance from the ego's body to a road edge (m, finite)
@@ -191,6 +198,7 @@ class FilteredRLPolicy(BindablePolicy):
         path: Any = None,
         *,
         horizon_steps: int = DEFAULT_HORIZON_STEPS,
+        ellipsoid_level: float = DEFAULT_ELLIPSOID_LEVEL,
         clearance_margin_m: float = CLEARANCE_THRESHOLD_M,
         road_margin_m: float = 0.0,
         allow_pickle: bool = False,
@@ -200,6 +208,11 @@ class FilteredRLPolicy(BindablePolicy):
 
         if isinstance(horizon_steps, bool) or not isinstance(horizon_steps, int) or horizon_steps < 1:
             raise ValueError(f"horizon_steps must be an integer >= 1 (control periods), got {horizon_steps!r}")
+        is_number = isinstance(ellipsoid_level, (int, float)) and not isinstance(ellipsoid_level, bool)
+        if not (is_number and 0.0 < ellipsoid_level <= 1.0):
+            raise ValueError(
+                f"ellipsoid_level must be a number in (0, 1] (the level of the outermost ellipsoid), got {ellipsoid_level!r}"
+            )
         if not (
             isinstance(clearance_margin_m, (int, float)) and math.isfinite(clearance_margin_m) and clearance_margin_m >= 0
         ):
@@ -207,6 +220,7 @@ class FilteredRLPolicy(BindablePolicy):
         if not (isinstance(road_margin_m, (int, float)) and math.isfinite(road_margin_m)):
             raise ValueError(f"road_margin_m must be a finite number (m), got {road_margin_m!r}")
         self.horizon_steps = horizon_steps
+        self.ellipsoid_level = float(ellipsoid_level)
         self.clearance_margin_m = float(clearance_margin_m)
         self.road_margin_m = float(road_margin_m)
         self.rl = RLPolicy(path, allow_pickle=allow_pickle)
@@ -290,7 +304,7 @@ class FilteredRLPolicy(BindablePolicy):
             reason
             for reason, failed in zip(
                 INTERVENTION_REASONS,
-                (value > 1.0, road_margin < self.road_margin_m, clearance < self.clearance_margin_m),
+                (value > self.ellipsoid_level, road_margin < self.road_margin_m, clearance < self.clearance_margin_m),
                 strict=True,
             )
             if failed

@@ -99,7 +99,7 @@ TRAIN_PREWARNING_PENALTY: float = 5.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.PreWarningPenalty` during training."""
 TRAIN_CLEARANCE_PENALTY: float = 3.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.ClearancePenalty` during training (per step at contact)."""
-TRAIN_CLEARANCE_MARGIN_M: float = 1.0
+TRAIN_CLEARANCE_MARGIN_M: float = 1.5
 """Margin of :class:`~controllers.rl.wrappers.ClearancePenalty` during training (m)."""
 TRAIN_REAR_APPROACH_PENALTY: float = 3.0
 """Weight of the RL-side :class:`~controllers.rl.wrappers.RearApproachPenalty` during training (per step)."""
