@@ -266,3 +266,11 @@ def test_other_outputs_and_a_claims_run_are_picked_up(tmp_path: Path) -> None:
     assert "--out results/claims" in page
     claims = generated.texts["docs/claims.md"]
     assert "computed on\n`results/claims`:" in claims and "not committed yet" not in claims
+
+
+def test_a_runs_verdict_comes_before_what_led_to_it_on_the_results_page():
+    """The RL run's verdict, then its failures and training report, then the recipe trials (SUBFOLDER_PAGE_ORDER)."""
+    text = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+    order = ["From `results/rl/verdict/verdict.md`", "From `results/rl/verdict/failures.md`", "From `results/rl/training/"]
+    positions = [text.index(marker) for marker in [*order, "From `results/rl/recipe-trials/"]]
+    assert positions == sorted(positions)

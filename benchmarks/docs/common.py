@@ -28,6 +28,7 @@ __all__ = [
     "STUDIES_DIR",
     "STUDY_MODES",
     "STUDY_OUTPUTS",
+    "SUBFOLDER_PAGE_ORDER",
     "TEMPLATE_DIR",
     "Generated",
     "cell_text",
@@ -74,6 +75,9 @@ RUN_TITLES: dict[str, str] = {
     "sensors": "Sensors sweep: noise and latency, with and without the estimator",
 }
 """Section titles of the runs (a run not listed is titled by its folder)."""
+SUBFOLDER_PAGE_ORDER: tuple[str, ...] = ("verdict/verdict.md", "verdict/failures.md", "training/training.md")
+"""Pages of a run's subfolders embedded first, in this order (a verdict before what led to it); the others follow
+by path."""
 RUN_ORDER: tuple[str, ...] = ("default", "stress", "claims", "rl", "rl-filter", "baselines", "speed", "sensors", "commonroad")
 RUN_NOTES: dict[str, str] = {
     "rl": (

@@ -27,6 +27,7 @@ from benchmarks.docs.common import (
     STUDIES_DIR,
     STUDY_MODES,
     STUDY_OUTPUTS,
+    SUBFOLDER_PAGE_ORDER,
     Generated,
     demote,
     ms_text,
@@ -214,11 +215,17 @@ def _figure_key(png: Path) -> tuple[int, int, str]:
     return (len(SCENARIOS), 0, png.name)
 
 
+def _page_rank(relative: str) -> tuple[int, str]:
+    """Sort key of a subfolder page's path in its run: :data:`SUBFOLDER_PAGE_ORDER` first, then by path."""
+    order = SUBFOLDER_PAGE_ORDER
+    return (order.index(relative) if relative in order else len(order), relative)
+
+
 def _extra_pages(run: Run, generated: Generated) -> list[str]:
     """Markdown outputs in the run's subfolders (e.g. ``training/training.md``), embedded with their PNGs; other
     markdown files of the run's folder (e.g. ``rmpc-bench compare`` tables), copied and linked."""
     parts: list[str] = []
-    for page in sorted(run.path.glob("*/*.md")):
+    for page in sorted(run.path.glob("*/*.md"), key=lambda page: _page_rank(page.relative_to(run.path).as_posix())):
         sub = page.parent.relative_to(run.path).as_posix()
         text = page.read_text(encoding="utf-8")
         for png in sorted(page.parent.glob("*.png")):
