@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,7 @@ __all__ = [
     "lateral_jerk",
     "limit_flags",
     "max_abs",
+    "pooled_intervention_rate",
     "rms",
     "rms_above",
     "sign_reversals",
@@ -302,6 +304,15 @@ def state_violations(xi: np.ndarray, xi_max: Sequence[float] = DEFAULT_STATE_MAX
     with np.errstate(invalid="ignore"):
         outside = np.abs(xi[:, : bounds.size]) > bounds
     return int(np.count_nonzero(np.any(outside, axis=1)))
+
+
+def pooled_intervention_rate(metrics: Sequence[Mapping[str, Any]]) -> float:
+    """Share of the control steps a safety filter replaced, pooled over episodes (0-1; NaN without steps).
+
+    :param metrics: the episodes' metrics, each with ``steps`` and ``interventions`` (:func:`intervention_metrics`)
+    """
+    steps = sum(int(m["steps"]) for m in metrics)
+    return sum(int(m["interventions"]) for m in metrics) / steps if steps else math.nan
 
 
 def intervention_metrics(series: Mapping[str, np.ndarray]) -> dict[str, float | int]:

@@ -12,7 +12,7 @@ import re
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from benchmarks.metrics import ERROR_STATE_NAMES
+from benchmarks.metrics import ERROR_STATE_NAMES, pooled_intervention_rate
 from benchmarks.records import EpisodeRecord, follows_own_plan, record_key
 from benchmarks.statistics import NEW_METRICS, _axes_of, _predates, metric_summary, pooled_statistic, timing_table
 from controllers.base import INTERVENTION_REASONS
@@ -210,15 +210,14 @@ def intervention_table(records: Sequence[EpisodeRecord]) -> str:
                     for r in finished
                     if r["controller"] == name and r["scenario"] == scenario and float(r["mu"]) == mu
                 ]
-                steps = sum(int(m["steps"]) for m in group)
-                if not steps:
+                rate = pooled_intervention_rate(group)
+                if math.isnan(rate):
                     cells.append("n/a")
                     continue
-                replaced = sum(int(m["interventions"]) for m in group)
                 counts = ", ".join(
                     f"{reason} {sum(int(m[f'interventions_{reason}']) for m in group)}" for reason in INTERVENTION_REASONS
                 )
-                cells.append(f"{replaced / steps:.1%} ({counts}; n={len(group)})")
+                cells.append(f"{rate:.1%} ({counts}; n={len(group)})")
             rows.append([name, scenario, *cells])
     return markdown_table(header, rows)
 

@@ -47,6 +47,7 @@ __all__ = [
     "SingleTrackPlant",
     "fiala_sliding_slip",
     "fiala_tyre_force",
+    "friction_share",
     "linear_tyre_force",
     "servo_angle",
 ]
@@ -55,6 +56,11 @@ DEFAULT_SERVO_TIME_CONSTANT_S = 0.03
 """Time constant ``tau`` (s) of the steering-angle servo: small-signal bandwidth
 ``1 / (2 pi tau)`` = 5.3 Hz, a fast electric power steering / steer-by-wire angle loop,
 below the 10 Hz Nyquist frequency of the 20 Hz control loop."""
+
+
+def friction_share(lateral_acceleration_mps2: float, road_mu: float) -> float:
+    """Share of the road's friction limit a lateral acceleration uses (-): ``|a_y| / (road_mu g)``, 1 at the limit."""
+    return abs(float(lateral_acceleration_mps2)) / (float(road_mu) * GRAVITY_MPS2)
 
 
 def fiala_sliding_slip(stiffness: float, mu_fz: float) -> float:

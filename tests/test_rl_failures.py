@@ -65,3 +65,11 @@ def test_friction_shares_are_each_controllers_largest_over_its_episodes():
     assert shares == pytest.approx({("offline", "normal"): 0.8, ("offline", "unexpected"): 1.0})
     table = rl_failures.shares_markdown(shares)
     assert "| controller | normal | unexpected |" in table and "| offline | 0.80 | 1.00 |" in table
+
+
+def test_the_friction_share_is_the_lateral_acceleration_over_mu_g_either_sign():
+    from rmpc_env.plant import friction_share
+    from rmpc_env.spec import GRAVITY_MPS2
+
+    assert friction_share(-0.3 * GRAVITY_MPS2, 0.3) == pytest.approx(1.0)
+    assert friction_share(1.5, 0.5) == pytest.approx(1.5 / (0.5 * GRAVITY_MPS2))

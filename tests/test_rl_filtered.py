@@ -11,7 +11,7 @@ pytest.importorskip("stable_baselines3")
 import controllers
 import rmpc_env  # noqa: F401  (registers RmpcLaneChange-v0)
 from benchmarks.harness import EpisodeTask, run_episode
-from benchmarks.metrics import intervention_metrics
+from benchmarks.metrics import intervention_metrics, pooled_intervention_rate
 from controllers.base import INTERVENTION_REASONS, POLICY_ACTION_TYPES, POLICY_NAMES
 from controllers.rl.filtered import FilteredRLPolicy, SafetyCheck, box_distance
 from rmpc_env.spec import EGO_LENGTH_M, EGO_WIDTH_M, ENV_ID, OBJECT_FEATURES, Ego, Obj
@@ -193,6 +193,10 @@ def test_intervention_metrics_count_the_steps_and_reasons():
         "interventions_clearance": 0,
     }
     assert intervention_metrics({"intervened": np.full(4, np.nan)}) == {} == intervention_metrics({})
+    # pooled over episodes: steps replaced over all steps, not the mean of the episodes' rates
+    episodes = [{"steps": 4, "interventions": 2}, {"steps": 16, "interventions": 1}]
+    assert pooled_intervention_rate(episodes) == pytest.approx(3 / 20)
+    assert np.isnan(pooled_intervention_rate([]))
 
 
 def test_a_short_benchmark_episode_records_the_interventions():

@@ -46,6 +46,7 @@ def level_rows(level: float, seeds: Sequence[int], workers: int) -> list[dict[st
     """Per cell of :data:`CELLS`: episodes, successes, collisions, off-road and the pooled intervention rate."""
     from benchmarks.executors import local_executor
     from benchmarks.harness import EpisodeTask
+    from benchmarks.metrics import pooled_intervention_rate
 
     tasks = [
         EpisodeTask(
@@ -71,7 +72,6 @@ def level_rows(level: float, seeds: Sequence[int], workers: int) -> list[dict[st
             first = failed[0]["error"]
             raise RuntimeError(f"level {level}, {plant} {scenario} mu {mu}: {len(failed)} episodes failed: {first}")
         metrics: list[dict[str, Any]] = [dict(r["metrics"] or {}) for r in cell]
-        steps = sum(int(m["steps"]) for m in metrics)
         rows.append(
             {
                 "level": level,
@@ -82,7 +82,7 @@ def level_rows(level: float, seeds: Sequence[int], workers: int) -> list[dict[st
                 "successes": sum(bool(m["success"]) for m in metrics),
                 "collisions": sum(bool(m["collision"]) for m in metrics),
                 "offroad": sum(bool(m["offroad"]) for m in metrics),
-                "intervention_rate": sum(int(m["interventions"]) for m in metrics) / steps,
+                "intervention_rate": pooled_intervention_rate(metrics),
             }
         )
     return rows

@@ -41,7 +41,7 @@ from benchmarks.records import ResultsStore
 from benchmarks.report import RESULTS_FILE
 from benchmarks.studies.rl_verdict import clear_of_road_users, succeeded
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
-from rmpc_env.spec import GRAVITY_MPS2
+from rmpc_env.plant import friction_share
 from rmpc_env.traffic import clearance, kind_of
 
 __all__ = ["Failure", "classify", "failures", "friction_shares", "main", "markdown", "shares_markdown"]
@@ -125,7 +125,7 @@ def classify(record: Mapping[str, Any], policy: Any) -> Failure:
         steps += 1
         y, psi = plant.state_tuple[1], plant.state_tuple[2]
         heading = max(heading, abs(psi))
-        share = max(share, abs(info["lateral_acceleration_mps2"]) / (float(record["mu"]) * GRAVITY_MPS2))
+        share = max(share, friction_share(info["lateral_acceleration_mps2"], record["mu"]))
         edge = min(edge, y - y_min if target_low else y_max - y)
         if info["min_distance_m"] < closest:
             closest, nearest = info["min_distance_m"], _nearest_road_user(lane_change)
@@ -189,7 +189,7 @@ def friction_shares(records: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str
     for record in records:
         if record.get("status") != "ok":
             continue
-        share = float(record["metrics"]["max_lateral_acceleration_mps2"]) / (float(record["mu"]) * GRAVITY_MPS2)
+        share = friction_share(record["metrics"]["max_lateral_acceleration_mps2"], record["mu"])
         key = (str(record["controller"]), str(record["scenario"]))
         shares[key] = max(shares.get(key, 0.0), share)
     return shares

@@ -28,11 +28,11 @@ import numpy as np
 
 from controllers.rl.features import FeatureObservation, target_lane_gaps
 from rmpc_env._optional import require
+from rmpc_env.plant import friction_share
 from rmpc_env.spec import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
     ENV_ID,
-    GRAVITY_MPS2,
     ROAD_MUS,
     SCENARIOS,
     V2X,
@@ -401,7 +401,7 @@ class FrictionUsePenalty(RewardPenalty):
         self.threshold = _check_share("friction use threshold", threshold)
 
     def penalty(self, obs: Mapping[str, np.ndarray], info: Mapping[str, Any]) -> float:
-        used = abs(float(info["lateral_acceleration_mps2"])) / (float(info["road_mu"]) * GRAVITY_MPS2)
+        used = friction_share(info["lateral_acceleration_mps2"], info["road_mu"])
         return self.weight * max(0.0, (min(used, 1.0) - self.threshold) / (1.0 - self.threshold))
 
 
