@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import zipfile
 from typing import Any, cast
@@ -779,3 +780,55 @@ def test_the_cli_refuses_a_friction_use_threshold_outside_the_open_unit_interval
     args = rl_cli.parser().parse_args(["--friction-use-threshold", "0.95", "--road-edge-margin", "0.25"])
     config = rl_cli.config_from_args(args)
     assert config.shaping().friction_use_threshold == 0.95 and config.shaping().road_edge_margin_m == 0.25
+
+
+SHAPING_FLAGS = {
+    "--prewarning-penalty": "prewarning_penalty",
+    "--clearance-penalty": "clearance_penalty",
+    "--clearance-margin": "clearance_margin_m",
+    "--rear-approach-penalty": "rear_approach_penalty",
+    "--rear-approach-time-gap": "rear_approach_time_gap_s",
+    "--pedestrian-approach-penalty": "pedestrian_approach_penalty",
+    "--pedestrian-approach-time-gap": "pedestrian_approach_time_gap_s",
+    "--road-edge-penalty": "road_edge_penalty",
+    "--road-edge-margin": "road_edge_margin_m",
+    "--friction-use-penalty": "friction_use_penalty",
+    "--friction-use-threshold": "friction_use_threshold",
+}
+"""The documented ``rmpc-train-rl`` flag of each RewardShaping field (the recipe commands use them)."""
+
+
+def test_each_reward_term_flag_sets_its_own_field_and_the_defaults_are_the_recipes():
+    assert set(SHAPING_FLAGS.values()) == {f.name for f in dataclasses.fields(rl.RewardShaping)}
+    assert rl_cli.config_from_args(rl_cli.parser().parse_args([])).shaping() == rl.TrainConfig().shaping()
+    values = {flag: 0.01 * (i + 1) for i, flag in enumerate(SHAPING_FLAGS)}  # a distinct value per flag
+    argv = [arg for flag, value in values.items() for arg in (flag, str(value))]
+    shaping = rl_cli.config_from_args(rl_cli.parser().parse_args(argv)).shaping()
+    assert {flag: getattr(shaping, field) for flag, field in SHAPING_FLAGS.items()} == pytest.approx(values)
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "expected"),
+    [(flag, "-1", "a finite number >= 0") for flag, field in SHAPING_FLAGS.items() if field.endswith("_penalty")]
+    + [(flag, "0", "a finite number > 0") for flag, field in SHAPING_FLAGS.items() if field.endswith(("_m", "_s"))],
+)
+def test_the_cli_refuses_a_negative_weight_and_a_zero_margin_or_time_gap(flag, value, expected, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        rl_cli.parser().parse_args([flag, value])
+    assert exit_.value.code == 2
+    error = capsys.readouterr().err
+    assert flag in error and f"invalid value '{value}': expected {expected}" in error
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "expected"),
+    [
+        ("learning_rate", 0.0, "learning_rate must be a finite number > 0, got 0.0"),
+        ("ent_coef", -0.5, "ent_coef must be a finite number >= 0, got -0.5"),
+        ("gamma", 0.0, r"gamma must be a finite number in \(0, 1\], got 0.0"),
+        ("gae_lambda", 1.5, r"gae_lambda must be a finite number in \[0, 1\], got 1.5"),
+    ],
+)
+def test_train_config_names_the_allowed_range_of_a_refused_hyperparameter(field, value, expected):
+    with pytest.raises(ValueError, match=expected):
+        rl.TrainConfig(**{field: value})

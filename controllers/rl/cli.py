@@ -12,7 +12,8 @@ import json
 import math
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import ALGORITHMS, TrainConfig, train
@@ -21,7 +22,7 @@ from rmpc_env.config import ROAD_MU_RANGE, default_config, validate_config
 from rmpc_env.progress import progress_lines
 from rmpc_env.spec import SCENARIOS
 
-__all__ = ["CLI_FINAL_EVAL_EPISODES", "main", "parser"]
+__all__ = ["CLI_FINAL_EVAL_EPISODES", "SHAPING_OPTIONS", "ShapingOption", "main", "parser"]
 
 CLI_FINAL_EVAL_EPISODES = 50
 """Default of ``--final-eval-episodes``: episodes per (scenario, mu) of the final evaluation."""
@@ -45,7 +46,9 @@ def _integer(minimum: int):
 def _number(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False):
     """An argparse type: a finite number in ``[lo, hi]`` (``(lo`` if ``lo_open``, ``hi)`` if ``hi_open``)."""
     closing = ")" if hi_open else "]"
-    bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{closing}" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
+    bounds = (
+        f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{closing}" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
+    )
 
     def parse(text: str) -> float:
         try:
@@ -55,10 +58,84 @@ def _number(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: boo
         if not (
             math.isfinite(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
         ):
-            raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a finite number in {bounds}")
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a finite number {bounds}")
         return value
 
     return parse
+
+
+class ShapingOption(NamedTuple):
+    """The command-line option of one reward-term field."""
+
+    flag: str
+    parse: Callable[[str], float]
+    """the argparse type (its range check)"""
+    help: str
+
+
+SHAPING_OPTIONS: Mapping[str, ShapingOption] = {
+    "prewarning_penalty": ShapingOption(
+        "--prewarning-penalty",
+        _number(0.0),
+        "weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off",
+    ),
+    "clearance_penalty": ShapingOption(
+        "--clearance-penalty",
+        _number(0.0),
+        "RL-side penalty per step at contact, falling linearly to 0 at --clearance-margin, 0 = off",
+    ),
+    "clearance_margin_m": ShapingOption(
+        "--clearance-margin",
+        _number(0.0, lo_open=True),
+        "clearance (m) to every road user from which on the clearance penalty is 0",
+    ),
+    "rear_approach_penalty": ShapingOption(
+        "--rear-approach-penalty",
+        _number(0.0),
+        "RL-side penalty per step for being in the target lane when the road user behind reaches the ego, "
+        "falling linearly to 0 at --rear-approach-time-gap, 0 = off",
+    ),
+    "rear_approach_time_gap_s": ShapingOption(
+        "--rear-approach-time-gap",
+        _number(0.0, lo_open=True),
+        "time gap (s) from which on the rear approach penalty is 0",
+    ),
+    "pedestrian_approach_penalty": ShapingOption(
+        "--pedestrian-approach-penalty",
+        _number(0.0),
+        "RL-side penalty per step for heading for a pedestrian ahead when the ego reaches it, "
+        "falling linearly to 0 at --pedestrian-approach-time-gap, 0 = off",
+    ),
+    "pedestrian_approach_time_gap_s": ShapingOption(
+        "--pedestrian-approach-time-gap",
+        _number(0.0, lo_open=True),
+        "time gap (s) from which on the pedestrian approach penalty is 0",
+    ),
+    "road_edge_penalty": ShapingOption(
+        "--road-edge-penalty",
+        _number(0.0),
+        "RL-side penalty per step with the ego's body at a road edge, falling linearly to 0 at "
+        "--road-edge-margin inside the road, 0 = off",
+    ),
+    "road_edge_margin_m": ShapingOption(
+        "--road-edge-margin",
+        _number(0.0, lo_open=True),
+        "distance (m) of the ego's body to a road edge from which on the road edge penalty is 0",
+    ),
+    "friction_use_penalty": ShapingOption(
+        "--friction-use-penalty",
+        _number(0.0),
+        "RL-side penalty per step with the lateral acceleration at the friction limit road_mu * g, falling "
+        "linearly to 0 at --friction-use-threshold of it, 0 = off",
+    ),
+    "friction_use_threshold": ShapingOption(
+        "--friction-use-threshold",
+        _number(0.0, 1.0, lo_open=True, hi_open=True),
+        "share of the friction limit from which on the friction use penalty is charged",
+    ),
+}
+"""The options of the RL-side reward terms, per :class:`~controllers.rl.wrappers.RewardShaping` field (the
+default of each is :class:`TrainConfig`'s)."""
 
 
 def _json_object(text: str) -> dict:
@@ -104,76 +181,15 @@ def parser() -> argparse.ArgumentParser:
         help="range of the per-episode V2X warning time (s) (default %(default)s)",
     )
     p.add_argument("--env-warning-time", action="store_true", help="keep the env's own warning time instead")
-    p.add_argument(
-        "--prewarning-penalty",
-        type=_number(0.0),
-        default=d.prewarning_penalty,
-        help="weight of the RL-side penalty on leaving the ego lane before the V2X warning, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--clearance-penalty",
-        type=_number(0.0),
-        default=d.clearance_penalty,
-        help="RL-side penalty per step at contact, falling linearly to 0 at --clearance-margin, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--clearance-margin",
-        type=_number(0.0, lo_open=True),
-        default=d.clearance_margin_m,
-        help="clearance to every road user from which on the clearance penalty is 0 (m, default %(default)s)",
-    )
-    p.add_argument(
-        "--rear-approach-penalty",
-        type=_number(0.0),
-        default=d.rear_approach_penalty,
-        help="RL-side penalty per step for being in the target lane when the road user behind reaches the ego, "
-        "falling linearly to 0 at --rear-approach-time-gap, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--rear-approach-time-gap",
-        type=_number(0.0, lo_open=True),
-        default=d.rear_approach_time_gap_s,
-        help="time gap (s) from which on the rear approach penalty is 0 (default %(default)s)",
-    )
-    p.add_argument(
-        "--pedestrian-approach-penalty",
-        type=_number(0.0),
-        default=d.pedestrian_approach_penalty,
-        help="RL-side penalty per step for heading for a pedestrian ahead when the ego reaches it, "
-        "falling linearly to 0 at --pedestrian-approach-time-gap, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--pedestrian-approach-time-gap",
-        type=_number(0.0, lo_open=True),
-        default=d.pedestrian_approach_time_gap_s,
-        help="time gap (s) from which on the pedestrian approach penalty is 0 (default %(default)s)",
-    )
-    p.add_argument(
-        "--road-edge-penalty",
-        type=_number(0.0),
-        default=d.road_edge_penalty,
-        help="RL-side penalty per step with the ego's body at a road edge, falling linearly to 0 at "
-        "--road-edge-margin inside the road, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--road-edge-margin",
-        type=_number(0.0, lo_open=True),
-        default=d.road_edge_margin_m,
-        help="distance of the ego's body to a road edge from which on the road edge penalty is 0 (m, default %(default)s)",
-    )
-    p.add_argument(
-        "--friction-use-penalty",
-        type=_number(0.0),
-        default=d.friction_use_penalty,
-        help="RL-side penalty per step with the lateral acceleration at the friction limit road_mu * g, falling "
-        "linearly to 0 at --friction-use-threshold of it, 0 = off (default %(default)s)",
-    )
-    p.add_argument(
-        "--friction-use-threshold",
-        type=_number(0.0, 1.0, lo_open=True, hi_open=True),
-        default=d.friction_use_threshold,
-        help="share of the friction limit from which on the friction use penalty is charged (default %(default)s)",
-    )
+    for field, option in SHAPING_OPTIONS.items():
+        p.add_argument(
+            option.flag,
+            dest=field,  # the TrainConfig field, for config_from_args
+            metavar=option.flag.removeprefix("--").replace("-", "_").upper(),  # the flag's, not the field's
+            type=option.parse,
+            default=getattr(d, field),
+            help=f"{option.help} (default %(default)s)",
+        )
     p.add_argument("--n-steps", type=_integer(1), default=d.n_steps, help="rollout length per env (default %(default)s)")
     p.add_argument("--batch-size", type=_integer(1), default=d.batch_size)
     p.add_argument("--n-epochs", type=_integer(1), default=d.n_epochs)
@@ -222,17 +238,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         road_mus=tuple(args.road_mus),
         env_config=args.env_config,
         warning_time_s=None if args.env_warning_time else tuple(args.warning_time),
-        prewarning_penalty=args.prewarning_penalty,
-        clearance_penalty=args.clearance_penalty,
-        clearance_margin_m=args.clearance_margin,
-        rear_approach_penalty=args.rear_approach_penalty,
-        rear_approach_time_gap_s=args.rear_approach_time_gap,
-        pedestrian_approach_penalty=args.pedestrian_approach_penalty,
-        pedestrian_approach_time_gap_s=args.pedestrian_approach_time_gap,
-        road_edge_penalty=args.road_edge_penalty,
-        road_edge_margin_m=args.road_edge_margin,
-        friction_use_penalty=args.friction_use_penalty,
-        friction_use_threshold=args.friction_use_threshold,
+        **{field: getattr(args, field) for field in SHAPING_OPTIONS},
         algorithm=args.algorithm,
         n_steps=args.n_steps,
         batch_size=args.batch_size,

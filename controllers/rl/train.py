@@ -260,8 +260,9 @@ class TrainConfig:
             value = getattr(self, name)
             number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
             if not number or not (lo < value if lo_open else lo <= value) or value > hi:
-                bounds = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]" if math.isfinite(hi) else f"> {lo:g}"
-                raise ValueError(f"{name} must be a finite number in {bounds}, got {value!r}")
+                interval = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+                bounds = interval if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
+                raise ValueError(f"{name} must be a finite number {bounds}, got {value!r}")
         if self.env_config is not None and not isinstance(self.env_config, Mapping):
             raise ValueError(f"env_config must be a mapping of env config keys, got {self.env_config!r}")
         if not self.net_arch or any(int(h) < 1 for h in self.net_arch):
