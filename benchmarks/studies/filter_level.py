@@ -21,14 +21,15 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
+from benchmarks.cli import PRESETS
 from benchmarks.studies.output import add_out_argument, start_output
 
 __all__ = ["CELLS", "LEVEL_SEEDS", "level_rows", "main"]
 
-STRESS_PLANT: dict[str, Any] = {"randomize_scenario": True, "kappa": 1.8, "stiffness_mode": "time_varying"}
-"""The env config of ``rmpc-bench run --preset stress``."""
 DEFAULT_PLANT: dict[str, Any] = {"randomize_scenario": True}
 """The env config of the default ``rmpc-bench run``."""
+STRESS_PLANT: dict[str, Any] = {**DEFAULT_PLANT, **PRESETS["stress"].env}
+"""The env config of ``rmpc-bench run --preset stress``: the default run's with the preset's ``--env``."""
 CELLS: tuple[tuple[str, dict[str, Any], str, float], ...] = (
     ("stress", STRESS_PLANT, "aggressive", 0.5),
     ("stress", STRESS_PLANT, "aggressive", 0.3),
