@@ -15,6 +15,7 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
+from controllers.rl.common import range_text
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import ALGORITHMS, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
@@ -45,10 +46,7 @@ def _integer(minimum: int):
 
 def _number(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False):
     """An argparse type: a finite number in ``[lo, hi]`` (``(lo`` if ``lo_open``, ``hi)`` if ``hi_open``)."""
-    closing = ")" if hi_open else "]"
-    bounds = (
-        f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{closing}" if math.isfinite(hi) else f"{'>' if lo_open else '>='} {lo:g}"
-    )
+    bounds = range_text(lo, hi, lo_open, hi_open)
 
     def parse(text: str) -> float:
         try:

@@ -1,9 +1,12 @@
-"""What the RL policies share (:class:`~controllers.rl.policy.RLPolicy`, :class:`~controllers.rl.external.SB3Policy`):
-the check of the env's settings (read by :func:`rmpc_env.settings.control_settings_of`) against the ones a
-model was trained for, and one timed model call."""
+"""What the RL modules share: for the policies (:class:`~controllers.rl.policy.RLPolicy`,
+:class:`~controllers.rl.external.SB3Policy`), the check of the env's settings (read by
+:func:`rmpc_env.settings.control_settings_of`) against the ones a model was trained for and one timed model
+call; for training's checks (:class:`~controllers.rl.train.TrainConfig`, ``rmpc-train-rl``), how an allowed
+range reads in a refusal."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -13,7 +16,7 @@ import numpy as np
 from controllers.base import PolicyDiagnostics
 from rmpc_env.settings import ControlSettings
 
-__all__ = ["check_trained_setting", "timed_prediction"]
+__all__ = ["check_trained_setting", "range_text", "timed_prediction"]
 
 
 def check_trained_setting(settings: ControlSettings, control: Mapping[str, Any], key: str, owner: str) -> None:
@@ -56,3 +59,11 @@ def timed_prediction(model: Any, model_input: Any, deterministic: bool) -> tuple
         fallback=False,
     )
     return action, diagnostics
+
+
+def range_text(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False) -> str:
+    """How the range of a refused number reads: ``in [lo, hi]`` (``(`` / ``)`` at an open end), or ``>= lo``
+    (``> lo`` if ``lo_open``) without an upper bound."""
+    if not math.isfinite(hi):
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
