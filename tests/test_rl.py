@@ -557,6 +557,28 @@ def test_reward_shaping_stacks_the_terms_of_nonzero_weight_in_order():
     assert found["FrictionUsePenalty"] == {"weight": 6.5, "threshold": 0.8}
 
 
+def test_reward_shaping_with_weights_only_gives_each_term_its_wrappers_default_scale():
+    """A term switched on by its weight alone has the margin, time gap or threshold its wrapper has
+    when built with the weight alone."""
+    from controllers.rl import wrappers
+
+    env = gym.make(ENV_ID)
+    weights = ("clearance", "rear_approach", "pedestrian_approach", "road_edge", "friction_use")
+    wrapped, found = rl.RewardShaping(**{f"{term}_penalty": 1.0 for term in weights}).wrap(env), {}
+    while isinstance(wrapped, gym.Wrapper):
+        found[type(wrapped)] = wrapped
+        wrapped = wrapped.env
+    for cls, scale in (
+        (wrappers.ClearancePenalty, "margin_m"),
+        (wrappers.RearApproachPenalty, "time_gap_s"),
+        (wrappers.PedestrianApproachPenalty, "time_gap_s"),
+        (wrappers.RoadEdgePenalty, "margin_m"),
+        (wrappers.FrictionUsePenalty, "threshold"),
+    ):
+        assert getattr(found[cls], scale) == getattr(cls(env, weight=1.0), scale), cls.__name__
+    env.close()
+
+
 def test_clearance_penalty_charges_the_last_metre_before_contact_linearly():
     """Driving straight into the obstacle: 0 while the clearance is above the margin, then
     weight * (1 - d / margin) from the env's own true-shape clearance."""

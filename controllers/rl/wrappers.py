@@ -249,7 +249,10 @@ class ClearancePenalty(RewardPenalty):
 
     info_key = "clearance_penalty"
 
-    def __init__(self, env: gym.Env, weight: float = 1.0, margin_m: float = 1.0) -> None:
+    DEFAULT_MARGIN_M = 1.0
+    """Default ``margin_m`` (m)."""
+
+    def __init__(self, env: gym.Env, weight: float = 1.0, margin_m: float = DEFAULT_MARGIN_M) -> None:
         super().__init__(env)
         self.weight = _check_weight("clearance penalty weight", weight)
         self.margin_m = _check_scale("clearance margin", margin_m)
@@ -281,7 +284,10 @@ class RearApproachPenalty(RewardPenalty):
     EGO_HALF_WIDTH_M = 0.5 * EGO_WIDTH_M
     """Half the ego's width (m), added to half a lane width for the body's reach into the target lane."""
 
-    def __init__(self, env: gym.Env, weight: float = 1.0, time_gap_s: float = 2.0) -> None:
+    DEFAULT_TIME_GAP_S = 2.0
+    """Default ``time_gap_s`` (s)."""
+
+    def __init__(self, env: gym.Env, weight: float = 1.0, time_gap_s: float = DEFAULT_TIME_GAP_S) -> None:
         super().__init__(env)
         self.weight = _check_weight("rear approach penalty weight", weight)
         self.time_gap_s = _check_scale("rear approach time gap", time_gap_s)
@@ -323,7 +329,10 @@ class PedestrianApproachPenalty(RewardPenalty):
     LATERAL_MARGIN_M = 0.3
     """Lateral margin (m) added to the two half widths: the clearance the evaluation asks for."""
 
-    def __init__(self, env: gym.Env, weight: float = 3.0, time_gap_s: float = 2.0) -> None:
+    DEFAULT_TIME_GAP_S = 2.0
+    """Default ``time_gap_s`` (s)."""
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, time_gap_s: float = DEFAULT_TIME_GAP_S) -> None:
         super().__init__(env)
         self.weight = _check_weight("pedestrian approach penalty weight", weight)
         self.time_gap_s = _check_scale("pedestrian approach time gap", time_gap_s)
@@ -364,7 +373,10 @@ class RoadEdgePenalty(RewardPenalty):
 
     info_key = "road_edge_penalty"
 
-    def __init__(self, env: gym.Env, weight: float = 3.0, margin_m: float = 0.5) -> None:
+    DEFAULT_MARGIN_M = 0.5
+    """Default ``margin_m`` (m)."""
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, margin_m: float = DEFAULT_MARGIN_M) -> None:
         super().__init__(env)
         self.weight = _check_weight("road edge penalty weight", weight)
         self.margin_m = _check_scale("road edge margin", margin_m)
@@ -395,7 +407,10 @@ class FrictionUsePenalty(RewardPenalty):
 
     info_key = "friction_use_penalty"
 
-    def __init__(self, env: gym.Env, weight: float = 3.0, threshold: float = 0.9) -> None:
+    DEFAULT_THRESHOLD = 0.9
+    """Default ``threshold`` (share of the friction limit)."""
+
+    def __init__(self, env: gym.Env, weight: float = 3.0, threshold: float = DEFAULT_THRESHOLD) -> None:
         super().__init__(env)
         self.weight = _check_weight("friction use penalty weight", weight)
         self.threshold = _check_share("friction use threshold", threshold)
@@ -426,15 +441,15 @@ class RewardShaping:
 
     prewarning_penalty: float = 0.0
     clearance_penalty: float = 0.0
-    clearance_margin_m: float = 1.0
+    clearance_margin_m: float = ClearancePenalty.DEFAULT_MARGIN_M
     rear_approach_penalty: float = 0.0
-    rear_approach_time_gap_s: float = 2.0
+    rear_approach_time_gap_s: float = RearApproachPenalty.DEFAULT_TIME_GAP_S
     pedestrian_approach_penalty: float = 0.0
-    pedestrian_approach_time_gap_s: float = 2.0
+    pedestrian_approach_time_gap_s: float = PedestrianApproachPenalty.DEFAULT_TIME_GAP_S
     road_edge_penalty: float = 0.0
-    road_edge_margin_m: float = 0.5
+    road_edge_margin_m: float = RoadEdgePenalty.DEFAULT_MARGIN_M
     friction_use_penalty: float = 0.0
-    friction_use_threshold: float = 0.9
+    friction_use_threshold: float = FrictionUsePenalty.DEFAULT_THRESHOLD
 
     def __post_init__(self) -> None:
         for name in (
