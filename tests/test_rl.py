@@ -767,7 +767,7 @@ def test_pedestrian_approach_penalty_charges_heading_for_the_pedestrian_not_pass
 
 
 def test_the_zoo_ppo_hyperparameters_are_the_recipes():
-    """controllers/rl/zoo/ppo.yml states it holds TrainConfig's PPO values: each one equal."""
+    """controllers/rl/zoo/ppo.yml states it holds TrainConfig's PPO values and env configuration: each one equal."""
     yaml = pytest.importorskip("yaml")
     from controllers.rl.zoo import hyperparams_path
 
@@ -777,6 +777,7 @@ def test_the_zoo_ppo_hyperparameters_are_the_recipes():
         assert zoo[name] == pytest.approx(value), name
     assert zoo["n_envs"] == config.n_envs and zoo["n_timesteps"] == config.total_timesteps
     assert f"pi=[{', '.join(map(str, config.net_arch))}]" in zoo["policy_kwargs"]
+    assert zoo["env_kwargs"]["config"] == dict(config.env_config)
 
 
 def test_the_rl_policy_refuses_an_ego_whose_speed_left_the_trained_one():
