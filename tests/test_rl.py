@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import zipfile
 from typing import Any, cast
 
@@ -792,6 +793,25 @@ def test_the_rl_policy_refuses_an_ego_whose_speed_left_the_trained_one():
     with pytest.raises(ValueError, match=r"drives at 12 m/s, the policy .* trained at the constant speed 15 m/s"):
         policy.act(slower)
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("bounds", "text", "inside", "outside"),
+    [
+        ((0.0, 1.0, True, True), "in (0, 1)", (1e-9, 0.5, 1 - 1e-9), (0.0, 1.0, math.nan, math.inf)),
+        ((0.0, 1.0, False, False), "in [0, 1]", (0.0, 1.0), (-1e-9, 1 + 1e-9, math.nan)),
+        ((0.0, 1.0, True, False), "in (0, 1]", (1.0,), (0.0,)),
+        ((0.0, math.inf, False, False), ">= 0", (0.0, 1e300), (-1e-9, math.inf, math.nan)),
+        ((0.0, math.inf, True, False), "> 0", (1e-9,), (0.0, math.inf)),
+    ],
+)
+def test_a_range_reads_as_its_check_decides(bounds, text, inside, outside):
+    """range_text's words and in_range's decision describe the same range, open and closed ends, infinities and NaN."""
+    from controllers.rl.common import in_range, range_text
+
+    assert range_text(*bounds) == text
+    assert all(in_range(value, *bounds) for value in inside)
+    assert not any(in_range(value, *bounds) for value in outside)
 
 
 @pytest.mark.parametrize("value", ["0", "1", "1.5", "nan"])

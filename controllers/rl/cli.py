@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
-from controllers.rl.common import range_text
+from controllers.rl.common import in_range, range_text
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import ALGORITHMS, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
@@ -53,9 +53,7 @@ def _number(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: boo
             value = float(text)
         except ValueError:
             value = math.nan
-        if not (
-            math.isfinite(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
-        ):
+        if not in_range(value, lo, hi, lo_open, hi_open):
             raise argparse.ArgumentTypeError(f"invalid value {text!r}: expected a finite number {bounds}")
         return value
 

@@ -49,7 +49,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.rl.common import range_text
+from controllers.rl.common import in_range, range_text
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
 from controllers.rl.loading import export_normalizer
@@ -259,8 +259,8 @@ class TrainConfig:
             ("tau", 0.0, 1.0, True),
         ):
             value = getattr(self, name)
-            number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not number or not (lo < value if lo_open else lo <= value) or value > hi:
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not number or not in_range(value, lo, hi, lo_open):
                 raise ValueError(f"{name} must be a finite number {range_text(lo, hi, lo_open)}, got {value!r}")
         if self.env_config is not None and not isinstance(self.env_config, Mapping):
             raise ValueError(f"env_config must be a mapping of env config keys, got {self.env_config!r}")
