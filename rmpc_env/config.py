@@ -14,7 +14,7 @@ from typing import Any
 from rmpc_env.longitudinal import ego_speed_control
 from rmpc_env.scenarios import check_scenario_overrides
 from rmpc_env.sensors import delay_steps, sensor_noise
-from rmpc_env.settings import CONTROL_RANGES, DEFAULT_CONTROL
+from rmpc_env.settings import CONTROL_RANGES, DEFAULT_CONTROL, in_range
 from rmpc_env.spec import (
     ACTION_TYPES,
     OBSERVATION_MODES,
@@ -196,9 +196,7 @@ def _number(
     if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(float(value)):
         raise ValueError(f"{where}[{key!r}] must be a finite number, got {value!r}")
     value = float(value)
-    below = value <= lo if lo_open else value < lo
-    above = value >= hi if hi_open else value > hi
-    if below or above:
+    if not in_range(value, lo, hi, lo_open, hi_open):
         interval = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
         raise ValueError(f"{where}[{key!r}] must be in {interval}, got {value!r}")
     return value

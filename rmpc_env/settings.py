@@ -36,6 +36,7 @@ __all__ = [
     "SPEED_TOLERANCE_MPS",
     "ControlSettings",
     "control_settings_of",
+    "in_range",
     "speed_departure",
 ]
 
@@ -82,6 +83,12 @@ _UNITS = {
 }
 
 
+def in_range(value: float, lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False) -> bool:
+    """Whether ``value`` is finite and in the range from ``lo`` to ``hi``, each end open or closed as its flag says
+    (the comparison of every range check of the env's config, its settings and training's options)."""
+    return math.isfinite(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
+
+
 def _interval(key: str) -> str:
     lo, hi, lo_open = CONTROL_RANGES[key]
     return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{_UNITS.get(key, '')}"
@@ -103,7 +110,7 @@ def _checked(key: str, value: Any, where: str) -> Any:
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, Real) or not math.isfinite(float(value)):
             raise ValueError(f"{name} must be a finite number in {_interval(key)}, got {value!r}")
         number = float(value)
-    if (number <= lo if lo_open else number < lo) or number > hi:
+    if not in_range(number, lo, hi, lo_open):
         raise ValueError(f"{name} must be in {_interval(key)}, got {value!r}")
     return number
 

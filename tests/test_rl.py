@@ -807,7 +807,8 @@ def test_the_rl_policy_refuses_an_ego_whose_speed_left_the_trained_one():
 )
 def test_a_range_reads_as_its_check_decides(bounds, text, inside, outside):
     """range_text's words and in_range's decision describe the same range, open and closed ends, infinities and NaN."""
-    from controllers.rl.common import in_range, range_text
+    from controllers.rl.common import range_text
+    from rmpc_env.settings import in_range
 
     assert range_text(*bounds) == text
     assert all(in_range(value, *bounds) for value in inside)

@@ -15,12 +15,13 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
-from controllers.rl.common import in_range, range_text
+from controllers.rl.common import range_text
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
 from controllers.rl.train import ALGORITHMS, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
 from rmpc_env.config import ROAD_MU_RANGE, default_config, validate_config
 from rmpc_env.progress import progress_lines
+from rmpc_env.settings import in_range
 from rmpc_env.spec import SCENARIOS
 
 __all__ = ["CLI_FINAL_EVAL_EPISODES", "SHAPING_OPTIONS", "ShapingOption", "main", "parser"]

@@ -1,8 +1,8 @@
 """What the RL modules share: for the policies (:class:`~controllers.rl.policy.RLPolicy`,
 :class:`~controllers.rl.external.SB3Policy`), the check of the env's settings (read by
 :func:`rmpc_env.settings.control_settings_of`) against the ones a model was trained for and one timed model
-call; for training's checks (:class:`~controllers.rl.train.TrainConfig`, ``rmpc-train-rl``), whether a number
-is in an allowed range and how that range reads in a refusal."""
+call; for training's checks (:class:`~controllers.rl.train.TrainConfig`, ``rmpc-train-rl``), how an allowed
+range (decided by :func:`rmpc_env.settings.in_range`) reads in a refusal."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import numpy as np
 from controllers.base import PolicyDiagnostics
 from rmpc_env.settings import ControlSettings
 
-__all__ = ["check_trained_setting", "in_range", "range_text", "timed_prediction"]
+__all__ = ["check_trained_setting", "range_text", "timed_prediction"]
 
 
 def check_trained_setting(settings: ControlSettings, control: Mapping[str, Any], key: str, owner: str) -> None:
@@ -67,8 +67,3 @@ def range_text(lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: 
     if not math.isfinite(hi):
         return f"{'>' if lo_open else '>='} {lo:g}"
     return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-
-
-def in_range(value: float, lo: float, hi: float = math.inf, lo_open: bool = False, hi_open: bool = False) -> bool:
-    """Whether ``value`` is finite and in the range :func:`range_text` describes with the same arguments."""
-    return math.isfinite(value) and (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)

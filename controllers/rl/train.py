@@ -49,7 +49,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.rl.common import in_range, range_text
+from controllers.rl.common import range_text
 from controllers.rl.evaluation import evaluate
 from controllers.rl.features import FEATURES_VERSION, observation_layout
 from controllers.rl.loading import export_normalizer
@@ -63,6 +63,7 @@ from controllers.rl.wrappers import (
     make_wrapped_env,
 )
 from rmpc_env._optional import require
+from rmpc_env.settings import in_range
 from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 __all__ = [
