@@ -657,6 +657,33 @@ def test_sac_trains_saves_and_loads_as_the_rl_policy(tmp_path):
         rl.TrainConfig(algorithm="td3")
 
 
+def test_the_linear_learning_rate_schedule_reaches_zero_at_the_last_update(trained, tmp_path):
+    """``learning_rate_schedule="linear"`` anneals Adam's rate with the remaining progress: two PPO updates of a
+    512-step run use 1.5e-4 and then 0; the constant schedule (the fixture) ends at the rate it started with."""
+    assert trained.model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(3e-4)
+    assert trained.metadata["hyperparameters"]["learning_rate_schedule"] == "constant"
+    result = rl.train(
+        total_timesteps=512,
+        n_envs=1,
+        seed=5,
+        output_dir=tmp_path,
+        eval_freq=0,
+        checkpoint_freq=0,
+        learning_rate_schedule="linear",
+        **TINY,
+    )
+    rates = [result.model.lr_schedule(progress) for progress in (1.0, 0.5, 0.0)]
+    assert rates == pytest.approx([3e-4, 1.5e-4, 0.0])
+    assert result.model.policy.optimizer.param_groups[0]["lr"] == 0.0
+    meta = json.loads((tmp_path / "rl_ppo.json").read_text())
+    assert meta["hyperparameters"]["learning_rate"] == 3e-4
+    assert meta["hyperparameters"]["learning_rate_schedule"] == "linear"
+    args = rl_cli.parser().parse_args(["--learning-rate-schedule", "linear"])
+    assert rl_cli.config_from_args(args).learning_rate_schedule == "linear"
+    with pytest.raises(ValueError, match="learning_rate_schedule must be one of constant, linear, got 'cosine'"):
+        rl.TrainConfig(learning_rate_schedule="cosine")
+
+
 def test_target_lane_gaps_find_the_fast_vehicle_behind_and_nothing_ahead():
     """In `aggressive` the fast car starts behind the ego in the target lane: the rear gap is
     its centre distance, the closing speed its speed minus the ego's; the ego-lane obstacle and

@@ -25,6 +25,7 @@ from controllers.rl.features import (
 from controllers.rl.policy import DEFAULT_MODEL_PATH, STATS_MEMBER, TRAINED_ALGORITHMS, TRAINED_CONTROL, RLPolicy
 from controllers.rl.train import (
     ALGORITHMS,
+    LEARNING_RATE_SCHEDULES,
     TRAIN_CLEARANCE_MARGIN_M,
     TRAIN_CLEARANCE_PENALTY,
     TRAIN_ENV_CONFIG,
@@ -63,6 +64,7 @@ __all__ = [
     "CLEARANCE_THRESHOLD_M",
     "DEFAULT_MODEL_PATH",
     "FEATURES_VERSION",
+    "LEARNING_RATE_SCHEDULES",
     "STATS_MEMBER",
     "TARGET_LANE_FEATURES",
     "TRAINED_ALGORITHMS",

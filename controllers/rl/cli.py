@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 from controllers.rl.common import range_text
 from controllers.rl.evaluation import CLEARANCE_THRESHOLD_M
-from controllers.rl.train import ALGORITHMS, TrainConfig, train
+from controllers.rl.train import ALGORITHMS, LEARNING_RATE_SCHEDULES, TrainConfig, train
 from rmpc_env._optional import MissingExtraError
 from rmpc_env.config import ROAD_MU_RANGE, default_config, validate_config
 from rmpc_env.progress import progress_lines
@@ -191,6 +191,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_integer(1), default=d.batch_size)
     p.add_argument("--n-epochs", type=_integer(1), default=d.n_epochs)
     p.add_argument("--learning-rate", type=_number(0.0, lo_open=True), default=d.learning_rate)
+    p.add_argument(
+        "--learning-rate-schedule",
+        choices=LEARNING_RATE_SCHEDULES,
+        default=d.learning_rate_schedule,
+        help="constant, or linear from --learning-rate to 0 at the end (default %(default)s)",
+    )
     p.add_argument("--gamma", type=_number(0.0, 1.0, lo_open=True), default=d.gamma)
     p.add_argument("--gae-lambda", type=_number(0.0, 1.0), default=d.gae_lambda)
     p.add_argument("--clip-range", type=_number(0.0, lo_open=True), default=d.clip_range)
@@ -241,6 +247,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         batch_size=args.batch_size,
         n_epochs=args.n_epochs,
         learning_rate=args.learning_rate,
+        learning_rate_schedule=args.learning_rate_schedule,
         gamma=args.gamma,
         gae_lambda=args.gae_lambda,
         clip_range=args.clip_range,

@@ -68,6 +68,7 @@ from rmpc_env.spec import ROAD_MUS, SCENARIOS
 
 __all__ = [
     "ALGORITHMS",
+    "LEARNING_RATE_SCHEDULES",
     "TRAIN_CLEARANCE_MARGIN_M",
     "TRAIN_CLEARANCE_PENALTY",
     "TRAIN_ENV_CONFIG",
@@ -127,6 +128,11 @@ does not memorize one geometry. Evaluation uses the env's defaults."""
 ALGORITHMS: tuple[str, ...] = ("ppo", "sac")
 """The stable-baselines3 algorithms :func:`train` trains (``TrainConfig.algorithm``)."""
 
+LEARNING_RATE_SCHEDULES: tuple[str, ...] = ("constant", "linear")
+"""``TrainConfig.learning_rate_schedule``: ``"constant"`` keeps ``learning_rate`` for the whole run,
+``"linear"`` anneals it from ``learning_rate`` at the first update to 0 at ``total_timesteps``
+(stable-baselines3's ``LinearSchedule`` of the remaining progress)."""
+
 VEC_NORMALIZE: Mapping[str, Any] = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0}
 """``VecNormalize`` options of the training envs (the evaluation env normalizes observations only)."""
 
@@ -169,7 +175,9 @@ class TrainConfig:
     :param n_steps: PPO rollout length per env between updates
     :param batch_size: minibatch size (PPO and SAC)
     :param n_epochs: PPO epochs per update
-    :param learning_rate: Adam learning rate (PPO and SAC)
+    :param learning_rate: Adam learning rate (PPO and SAC), at the start of the run
+    :param learning_rate_schedule: ``"constant"`` or ``"linear"`` (to 0 at the end of the run,
+        :data:`LEARNING_RATE_SCHEDULES`)
     :param gamma: discount factor (also of ``VecNormalize``'s return statistics)
     :param gae_lambda: PPO GAE lambda
     :param clip_range: PPO clipping parameter
@@ -215,6 +223,7 @@ class TrainConfig:
     batch_size: int = 256
     n_epochs: int = 10
     learning_rate: float = 3e-4
+    learning_rate_schedule: str = "constant"
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -241,6 +250,11 @@ class TrainConfig:
         object.__setattr__(self, "net_arch", tuple(self.net_arch))
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+            raise ValueError(
+                f"learning_rate_schedule must be one of {', '.join(LEARNING_RATE_SCHEDULES)}, "
+                f"got {self.learning_rate_schedule!r}"
+            )
         positive: tuple[str, ...] = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs")
         positive += ("buffer_size", "train_freq", "gradient_steps")
         for name in positive:
@@ -304,6 +318,14 @@ class TrainConfig:
             "clip_range": self.clip_range,
             "ent_coef": self.ent_coef,
         }
+
+    def learning_rate_argument(self) -> Any:
+        """The ``learning_rate`` argument of the algorithm: the float, or a ``LinearSchedule`` of it down to 0."""
+        if self.learning_rate_schedule == "constant":
+            return self.learning_rate
+        from stable_baselines3.common.utils import LinearSchedule
+
+        return LinearSchedule(start=self.learning_rate, end=0.0, end_fraction=1.0)
 
     def policy_kwargs(self) -> dict[str, Any]:
         """``policy_kwargs`` of the algorithm: :attr:`net_arch` for the actor and the critic."""
@@ -499,7 +521,7 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
     model = algorithm_class(
         "MlpPolicy",
         venv,
-        **cfg.algorithm_kwargs(),
+        **{**cfg.algorithm_kwargs(), "learning_rate": cfg.learning_rate_argument()},
         policy_kwargs=cfg.policy_kwargs(),
         tensorboard_log=str(output_dir / "tb") if cfg.tensorboard else None,
         seed=cfg.seed,
@@ -562,7 +584,12 @@ def train(config: TrainConfig | None = None, *, command: str | None = None, **op
         "env_config": dict(cfg.env_config or {}),
         "warning_time_s": list(cfg.warning_time_s) if cfg.warning_time_s is not None else None,
         **dataclasses.asdict(cfg.shaping()),
-        "hyperparameters": {**cfg.algorithm_kwargs(), "net_arch": list(cfg.net_arch), "vec_normalize": dict(VEC_NORMALIZE)},
+        "hyperparameters": {
+            **cfg.algorithm_kwargs(),
+            "learning_rate_schedule": cfg.learning_rate_schedule,
+            "net_arch": list(cfg.net_arch),
+            "vec_normalize": dict(VEC_NORMALIZE),
+        },
         "training_time_s": round(training_time_s, 1),
         "steps_per_s": round(model.num_timesteps / training_time_s, 1),
         "library_versions": _library_versions(),
