@@ -130,8 +130,8 @@ ALGORITHMS: tuple[str, ...] = ("ppo", "sac")
 
 LEARNING_RATE_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 """``TrainConfig.learning_rate_schedule``: ``"constant"`` keeps ``learning_rate`` for the whole run,
-``"linear"`` anneals it from ``learning_rate`` at the first update to 0 at ``total_timesteps``
-(stable-baselines3's ``LinearSchedule`` of the remaining progress)."""
+``"linear"`` anneals it to 0 over ``total_timesteps``: each update runs at ``learning_rate`` times the share
+of the run left after its rollout (stable-baselines3's ``LinearSchedule`` of the remaining progress)."""
 
 VEC_NORMALIZE: Mapping[str, Any] = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0}
 """``VecNormalize`` options of the training envs (the evaluation env normalizes observations only)."""
