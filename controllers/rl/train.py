@@ -248,13 +248,9 @@ class TrainConfig:
         object.__setattr__(self, "road_mus", road_mus)
         object.__setattr__(self, "warning_time_s", check_warning_range(self.warning_time_s))
         object.__setattr__(self, "net_arch", tuple(self.net_arch))
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
-        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
-            raise ValueError(
-                f"learning_rate_schedule must be one of {', '.join(LEARNING_RATE_SCHEDULES)}, "
-                f"got {self.learning_rate_schedule!r}"
-            )
+        for name, choices in (("algorithm", ALGORITHMS), ("learning_rate_schedule", LEARNING_RATE_SCHEDULES)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
         positive: tuple[str, ...] = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs")
         positive += ("buffer_size", "train_freq", "gradient_steps")
         for name in positive:
